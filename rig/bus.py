@@ -1,0 +1,307 @@
+"""Zenoh in one place: opening sessions, key expressions under `earl/<rig_id>/`, typed pub/sub.
+
+Every process holds one `Bus` (a client session to the rig's router). Subscriptions decode each payload
+with its key's schema from `rig.messages`; a payload that does not decode is logged (at most once every
+few seconds per key, with a count) and dropped, and an exception in a handler is logged the same way, so
+nothing on the wire can kill a subscriber. Handlers run on Zenoh's threads: keep them short, hand work
+to your own thread or UI loop.
+
+Presence is a liveliness token `earl/<rig_id>/alive/<process>`; history for late joiners is a
+`zenoh.ext` advanced publisher with a cache, read by an advanced subscriber asking for history.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+from rig import messages
+from rig.config import RigConfig
+from rig.messages import LogRecord, Message, MessageError
+
+log = logging.getLogger(__name__)
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+JPEG = zenoh.Encoding.IMAGE_JPEG
+LOG_INTERVAL_S = 5.0  # rate limit for repeated decode / handler errors on one key
+
+
+class BusError(RuntimeError):
+    """The bus could not be opened or was used after close()."""
+
+
+def _base_config(mode: str) -> dict[str, Any]:
+    return {
+        "mode": mode,
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": mode == "router"}},
+        "timestamping": {"enabled": True},  # advanced publishers need timestamps for their caches
+    }
+
+
+def client_config(endpoint: str, *, user: str | None = None, password: str | None = None,
+                  timeout_ms: int = 3000) -> zenoh.Config:
+    """A client session to one router endpoint; usrpwd credentials when given."""
+    conf = _base_config("client")
+    conf["connect"] = {"endpoints": [endpoint], "timeout_ms": timeout_ms, "exit_on_failure": True}
+    if user is not None:
+        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password or ""}}}
+    return _to_zenoh(conf)
+
+
+def router_config(listen: list[str], extra: dict[str, Any] | None = None) -> zenoh.Config:
+    """A router-mode session listening on `listen`; `extra` is merged in (auth, access_control)."""
+    conf = _base_config("router")
+    conf["listen"] = {"endpoints": list(listen)}
+    conf["connect"] = {"endpoints": []}
+    for key, value in (extra or {}).items():
+        conf[key] = value
+    return _to_zenoh(conf)
+
+
+def _to_zenoh(conf: dict[str, Any]) -> zenoh.Config:
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def open_router(listen: list[str], extra: dict[str, Any] | None = None) -> zenoh.Session:
+    try:
+        return zenoh.open(router_config(listen, extra))
+    except zenoh.ZError as e:
+        raise BusError(f"cannot open a Zenoh router on {listen}: {e}; is the port already in use?") from e
+
+
+class _RateLimitedLog:
+    """Logs the first problem on a key, then at most one summary line every LOG_INTERVAL_S."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warn(self, key: str, text: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and now - last < LOG_INTERVAL_S:
+                self._suppressed[key] = self._suppressed.get(key, 0) + 1
+                return
+            suppressed = self._suppressed.pop(key, 0)
+            self._last[key] = now
+        more = f" ({suppressed} more since the last report)" if suppressed else ""
+        log.warning("%s: %s%s", key, text, more)
+
+
+class BusLogHandler(logging.Handler):
+    """Forwards WARNING and above to `log/<process>` for the dashboard."""
+
+    def __init__(self, bus: Bus) -> None:
+        super().__init__(level=logging.WARNING)
+        self._bus = bus
+        self._local = threading.local()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if getattr(self._local, "busy", False) or self._bus.closed:
+            return  # a log line raised while publishing a log line: stop the loop here
+        self._local.busy = True
+        try:
+            self._bus.publish(f"log/{self._bus.process}", LogRecord(
+                process=self._bus.process, level=record.levelname, message=record.getMessage(),
+                logger=record.name, time=record.created))
+        except Exception:  # logging must never raise into the caller
+            pass
+        finally:
+            self._local.busy = False
+
+
+class Bus:
+    """One Zenoh session of one process of one rig, with typed publish/subscribe."""
+
+    def __init__(self, session: zenoh.Session, *, process: str, rig_id: str = "rig0",
+                 announce: bool = True, log_to_bus: bool = True) -> None:
+        self.session = session
+        self.process = process
+        self.rig_id = rig_id
+        self.closed = False
+        self._errors = _RateLimitedLog()
+        self._publishers: dict[str, Any] = {}
+        self._entities: list[Any] = []
+        self._lock = threading.Lock()
+        self._token = session.liveliness().declare_token(self.key(f"alive/{process}")) if announce else None
+        self._log_handler = None
+        if log_to_bus:
+            self._log_handler = BusLogHandler(self)
+            logging.getLogger().addHandler(self._log_handler)
+
+    @classmethod
+    def connect(cls, target: str | RigConfig, process: str, rig_id: str | None = None, *,
+                user: str | None = None, password: str | None = None, announce: bool = True,
+                log_to_bus: bool = True) -> Bus:
+        """Open a client session to the router at `target` (an endpoint or a RigConfig)."""
+        if isinstance(target, RigConfig):
+            endpoint, rig_id = target.rig.connect, rig_id or target.rig.rig_id
+        else:
+            endpoint = target
+        try:
+            session = zenoh.open(client_config(endpoint, user=user, password=password))
+        except zenoh.ZError as e:
+            raise BusError(f"cannot reach the rig's router at {endpoint}: {e}; is `earl-router` running "
+                           "(or `earl up`), and are the credentials right?") from e
+        return cls(session, process=process, rig_id=rig_id or "rig0", announce=announce,
+                   log_to_bus=log_to_bus)
+
+    # --- keys ---------------------------------------------------------------------------------------
+
+    def key(self, suffix: str) -> str:
+        return f"earl/{self.rig_id}/{suffix}"
+
+    def suffix(self, key_expr: Any) -> str:
+        key = str(key_expr)
+        prefix = f"earl/{self.rig_id}/"
+        return key[len(prefix):] if key.startswith(prefix) else key
+
+    # --- publishing ---------------------------------------------------------------------------------
+
+    def publisher(self, suffix: str, history: int = 0):
+        """A declared publisher for `suffix`; `history` > 0 keeps that many samples for late joiners."""
+        self._check_open()
+        with self._lock:
+            pub = self._publishers.get(suffix)
+            if pub is None:
+                if history > 0:
+                    pub = zenoh.ext.declare_advanced_publisher(
+                        self.session, self.key(suffix), encoding=JSON,
+                        cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True)
+                else:
+                    pub = self.session.declare_publisher(self.key(suffix), encoding=JSON)
+                self._publishers[suffix] = pub
+            return pub
+
+    def publish(self, suffix: str, message: Message) -> None:
+        self._check_open()
+        pub = self._publishers.get(suffix) or self.publisher(suffix)
+        pub.put(messages.encode(message))
+
+    def publish_image(self, suffix: str, jpeg: bytes) -> None:
+        self._check_open()
+        self.session.put(self.key(suffix), jpeg, encoding=JPEG, congestion_control=zenoh.CongestionControl.DROP)
+
+    def put_raw(self, suffix: str, payload: bytes) -> None:
+        """Put arbitrary bytes (tests of malformed input; scripts)."""
+        self._check_open()
+        self.session.put(self.key(suffix), payload)
+
+    # --- subscribing --------------------------------------------------------------------------------
+
+    def subscribe(self, suffix: str, handler: Callable[[Message], None], *, history: bool = False,
+                  kind: type[Message] | None = None):
+        """Call `handler(message)` for every valid message on `suffix` (wildcards allowed with `kind`).
+
+        `history=True` also delivers what advanced publishers cached before we joined.
+        """
+        self._check_open()
+        if kind is None and "*" in suffix and not suffix.startswith("log/"):
+            raise ValueError(f"subscribe({suffix!r}): a wildcard key needs an explicit kind=")
+        fixed_kind = kind
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = self.suffix(sample.key_expr)
+            try:
+                decoded = messages.decode(sample.payload.to_bytes(), fixed_kind or messages.kind_for_key(key))
+            except (MessageError, KeyError) as e:
+                self._errors.warn(key, f"dropped a malformed message: {e}")
+                return
+            self._dispatch(key, handler, decoded)
+
+        return self._declare_subscriber(suffix, on_sample, history)
+
+    def subscribe_image(self, suffix: str, handler: Callable[[bytes], None]):
+        self._check_open()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._dispatch(self.suffix(sample.key_expr), handler, sample.payload.to_bytes())
+
+        return self._declare_subscriber(suffix, on_sample, False)
+
+    def subscribe_raw(self, suffix: str, handler: Callable[[str, bytes], None]):
+        """Undecoded samples as (key suffix, payload): `earl tail` and tools."""
+        self._check_open()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = self.suffix(sample.key_expr)
+            self._dispatch(key, handler, key, sample.payload.to_bytes())
+
+        return self._declare_subscriber(suffix, on_sample, False)
+
+    def _dispatch(self, key: str, handler: Callable, *args) -> None:
+        try:
+            handler(*args)
+        except Exception as e:  # a handler bug must not kill the subscription
+            self._errors.warn(key, f"handler {getattr(handler, '__qualname__', handler)} failed: {e!r}")
+
+    def _declare_subscriber(self, suffix: str, on_sample: Callable, history: bool):
+        if history:
+            sub = zenoh.ext.declare_advanced_subscriber(
+                self.session, self.key(suffix), on_sample,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+        else:
+            sub = self.session.declare_subscriber(self.key(suffix), on_sample)
+        with self._lock:
+            self._entities.append(sub)
+        return sub
+
+    # --- presence -----------------------------------------------------------------------------------
+
+    def alive(self, timeout: float = 1.0) -> set[str]:
+        """Names of the processes of this rig whose liveliness token is present now."""
+        self._check_open()
+        names = set()
+        for reply in self.session.liveliness().get(self.key("alive/*"), timeout=timeout):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        return names
+
+    def watch_alive(self, handler: Callable[[str, bool], None]):
+        """`handler(process, alive)` on every arrival and departure, starting with those present."""
+        self._check_open()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            self._dispatch("alive", handler, name, sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(self.key("alive/*"), on_sample, history=True)
+        with self._lock:
+            self._entities.append(sub)
+        return sub
+
+    # --- lifecycle ----------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise BusError(f"the bus of {self.process!r} is closed")
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        if self._log_handler is not None:
+            logging.getLogger().removeHandler(self._log_handler)
+        for entity in self._entities:
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass
+        if self._token is not None:
+            self._token.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,42 @@
+"""`earl <command>`: one entry point for the rig's tools. Each command lives in its own module with
+`main(argv) -> int`; only the chosen one is imported, so `earl status` does not pay for torch."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    # name: (module:function, one-line help)
+    "reproduce": ("rig.experiment.reproduce:main", "run the paper's batch protocol and write figures"),
+    "up": ("rig.up:main", "start the router and every process (the same commands as the systemd units)"),
+    "status": ("rig.inspect:status_main", "list live processes (Zenoh liveliness)"),
+    "tail": ("rig.inspect:tail_main", "print messages on a key as JSON lines"),
+    "calibrate": ("rig.recognition.calibrate_cli:main", "calibrate a user's expression prototypes"),
+    "dashboard": ("processes.dashboard:main", "open the experimenter's dashboard"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: earl <command> [options]", "", "commands:"]
+    lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += ["", "earl <command> --help shows a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"earl: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module_name, func_name = COMMANDS[name][0].split(":")
+    func = getattr(importlib.import_module(module_name), func_name)
+    return int(func(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""Bus message schemas: the single source of truth for every JSON payload on `earl/<rig_id>/...`.
+
+Each payload is a msgspec Struct encoded as a JSON object with a `schema` field naming its version
+(`"<name>/<major>"`). Remote scripts need only a JSON parser: field names here are the wire names.
+`KEYS` maps each key expression suffix (after `earl/<rig_id>/`) to its struct; images
+(`camera/preview`) are raw JPEG bytes and have no struct.
+
+Decoding is strict about types: a payload that does not match its schema raises `MessageError`,
+which the bus logs and drops (it never reaches a handler).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import msgspec
+
+EXPRESSIONS = ("neutral", "happy", "fear")
+Expression = Literal["neutral", "happy", "fear"]
+
+
+class MessageError(ValueError):
+    """A payload that is not valid JSON or does not match its key's schema."""
+
+
+def now() -> float:
+    """Wall-clock timestamp (Unix seconds) used for every `*_time` field."""
+    return time.time()
+
+
+class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=False):
+    """Base of every bus message. `schema` is set by each subclass's default."""
+
+
+# --- face/* (camera process) ---------------------------------------------------------------------
+
+
+class FaceExpression(Message, kw_only=True):
+    schema: str = "face.expression/1"
+    frame: int
+    capture_time: float
+    latency_ms: float
+    face_found: bool
+    intensities: dict[str, float]  # keys: neutral, happy, fear; values sum to 1
+    dominant: Expression
+    confidence: float = 1.0  # fraction of the 9 stickers tracked
+    points: list[tuple[float, float]] = []  # tracked stickers, nose-relative, scale-normalised
+    user: str | None = None
+    source: str = "synthetic"
+
+
+class FaceCalibration(Message, kw_only=True):
+    schema: str = "face.calibration/1"
+    user: str | None
+    file: str | None
+    stored: list[Expression] = []  # prototypes available for this user
+    active: bool = False  # a calibration wizard is running
+    prompt: str | None = None  # what the user should do now
+    expression: Expression | None = None  # the expression being captured
+    progress: float = 0.0  # 0..1 of the current capture
+    error: str | None = None
+
+
+# --- agent/* --------------------------------------------------------------------------------------
+
+
+class AgentStep(Message, kw_only=True):
+    schema: str = "agent.step/1"
+    session: str
+    setting: str
+    run: int
+    trial: int  # from 1
+    step: int  # from 1 within the trial
+    x: float
+    y: float
+    heading: int  # 0..15, h=0 east, counter-clockwise
+    cell: tuple[int, int]  # (i, j) = (column, row)
+    action: int  # 0..4: forward, left, right, left+forward, right+forward
+    env_reward: float
+    social_reward: float
+    social_source: Literal["none", "face", "manual", "scripted"] = "none"
+    value: float  # V(s)
+    next_value: float  # V(s')
+    td_error: float
+    preferences: list[float]  # P_a(s) for the 5 actions
+    in_social_cell: bool
+    paced: bool
+    done: bool = False
+    time: float = 0.0
+
+
+class AgentTrial(Message, kw_only=True):
+    schema: str = "agent.trial/1"
+    session: str
+    setting: str
+    run: int
+    trial: int
+    steps: int
+    capped: bool
+    env_reward: float
+    social_reward: float
+    social_events: int
+    manual_events: int = 0
+    time: float = 0.0
+
+
+class AgentStatus(Message, kw_only=True):
+    schema: str = "agent.status/1"
+    session: str
+    setting: str
+    run: int
+    trial: int
+    state: Literal["idle", "running", "paused", "stopped", "finished"]
+    paced: bool
+    variant: str = "default"
+    trials_total: int = 200
+    maze: str = "reference"
+    time: float = 0.0
+
+
+# --- emotion/*, head/* ----------------------------------------------------------------------------
+
+
+class EmotionState(Message, kw_only=True):
+    schema: str = "emotion.state/1"
+    model: str
+    pleasure: float  # PAD, each in [-1, 1]
+    arousal: float
+    dominance: float
+    intensities: dict[str, float] = {}  # e.g. joy, distress, hope, fear, relief, frustration
+    run: int = 0
+    trial: int = 0
+    step: int = 0
+    time: float = 0.0
+
+
+class HeadState(Message, kw_only=True):
+    schema: str = "head.state/1"
+    commanded: dict[str, float]  # joint name -> position, normalised [-1, 1]
+    measured: dict[str, float]
+    eye_rgb: tuple[int, int, int]
+    link: Literal["up", "down", "connecting"]
+    firmware: str | None = None
+    faults: list[str] = []
+    override: bool = False
+    time: float = 0.0
+
+
+# --- cmd/* (dashboard and scripts) ----------------------------------------------------------------
+
+
+class ExperimentCommand(Message, kw_only=True):
+    schema: str = "cmd.experiment/1"
+    action: Literal["start", "pause", "resume", "stop", "setting"]
+    setting: str | None = None  # for start / setting
+
+
+class CalibrateCommand(Message, kw_only=True):
+    schema: str = "cmd.calibrate/1"
+    action: Literal["start", "capture", "cancel"]
+    user: str | None = None
+
+
+class FeedbackCommand(Message, kw_only=True):
+    schema: str = "cmd.feedback/1"
+    expression: Expression  # happy -> +m, fear -> -m, neutral -> 0 (manual, marked in the data)
+    time: float = 0.0
+
+
+class HeadCommand(Message, kw_only=True):
+    schema: str = "cmd.head/1"
+    action: Literal["override", "release"]
+    pleasure: float = 0.0
+    arousal: float = 0.0
+    dominance: float = 0.0
+    joints: dict[str, float] = {}  # optional direct joint targets, normalised [-1, 1]
+
+
+# --- log/<process> --------------------------------------------------------------------------------
+
+
+class LogRecord(Message, kw_only=True):
+    schema: str = "log/1"
+    process: str
+    level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"]
+    message: str
+    logger: str = ""
+    time: float = 0.0
+
+
+KEYS: dict[str, type[Message]] = {
+    "face/expression": FaceExpression,
+    "face/calibration": FaceCalibration,
+    "agent/step": AgentStep,
+    "agent/trial": AgentTrial,
+    "agent/status": AgentStatus,
+    "emotion/state": EmotionState,
+    "head/state": HeadState,
+    "cmd/experiment": ExperimentCommand,
+    "cmd/calibrate": CalibrateCommand,
+    "cmd/feedback": FeedbackCommand,
+    "cmd/head": HeadCommand,
+}
+"""Key suffix -> schema. `log/<process>` uses LogRecord; `camera/preview` is `image/jpeg`."""
+
+IMAGE_KEYS = ("camera/preview",)
+
+_encoder = msgspec.json.Encoder()
+_decoders: dict[type, msgspec.json.Decoder] = {}
+
+
+def encode(message: Message) -> bytes:
+    return _encoder.encode(message)
+
+
+def decode(payload: bytes, kind: type[Message]) -> Message:
+    """Decode `payload` as `kind`, checking its schema name; raise MessageError otherwise."""
+    decoder = _decoders.get(kind)
+    if decoder is None:
+        decoder = _decoders[kind] = msgspec.json.Decoder(kind)
+    try:
+        message = decoder.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise MessageError(f"{kind.__name__}: {e}") from e
+    expected = schema_of(kind)
+    if message.schema.split("/")[0] != expected.split("/")[0]:
+        raise MessageError(f"{kind.__name__}: schema {message.schema!r}, expected {expected!r}")
+    return message
+
+
+def schema_of(kind: type[Message]) -> str:
+    """The `schema` value a struct writes by default, e.g. 'agent.step/1'."""
+    for field in msgspec.structs.fields(kind):
+        if field.name == "schema":
+            return field.default
+    raise TypeError(f"{kind.__name__} has no schema field")
+
+
+def kind_for_key(suffix: str) -> type[Message]:
+    """The schema for a key suffix such as 'agent/step' or 'log/camera'."""
+    if suffix.startswith("log/"):
+        return LogRecord
+    try:
+        return KEYS[suffix]
+    except KeyError:
+        raise KeyError(f"no schema for key {suffix!r}; known: {sorted(KEYS)} and log/<process>") from None
