@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -63,6 +65,33 @@ def router_config(listen: list[str], extra: dict[str, Any] | None = None) -> zen
     for key, value in (extra or {}).items():
         conf[key] = value
     return _to_zenoh(conf)
+
+
+def read_credentials(path: str | os.PathLike) -> dict[str, str]:
+    """A usrpwd file as Zenoh reads it: one `user:password` a line (blank lines and `#` comments skipped)."""
+    users = {}
+    for number, line in enumerate(Path(path).expanduser().read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not user:
+            raise BusError(f"credentials file {path}, line {number}: expected user:password")
+        users[user] = password
+    return users
+
+
+def read_password(path: str | os.PathLike | None, user: str, key: str = "credentials file") -> str:
+    """`user`'s password from a usrpwd file, with an error that says which file and key to fix."""
+    if path is None:
+        raise BusError(f"{key} is not set, so there is no password for user {user!r}")
+    try:
+        users = read_credentials(path)
+    except OSError as e:
+        raise BusError(f"{key}: cannot read {path}: {e}") from e
+    if user not in users:
+        raise BusError(f"{key}: {path} has no line for user {user!r}")
+    return users[user]
 
 
 def _to_zenoh(conf: dict[str, Any]) -> zenoh.Config:
@@ -141,14 +170,18 @@ class Bus:
     @classmethod
     def connect(cls, target: str | RigConfig, process: str, rig_id: str | None = None, *,
                 user: str | None = None, password: str | None = None, announce: bool = True,
-                log_to_bus: bool = True) -> Bus:
+                log_to_bus: bool = True, timeout: float = 3.0) -> Bus:
         """Open a client session to the router at `target` (an endpoint or a RigConfig)."""
         if isinstance(target, RigConfig):
             endpoint, rig_id = target.rig.connect, rig_id or target.rig.rig_id
+            if user is None and target.rig.user is not None:
+                user = target.rig.user
+                password = read_password(target.rig.credentials_file, user, key="rig.credentials_file")
         else:
             endpoint = target
         try:
-            session = zenoh.open(client_config(endpoint, user=user, password=password))
+            session = zenoh.open(client_config(endpoint, user=user, password=password,
+                                                       timeout_ms=int(timeout * 1000)))
         except zenoh.ZError as e:
             raise BusError(f"cannot reach the rig's router at {endpoint}: {e}; is `earl-router` running "
                            "(or `earl up`), and are the credentials right?") from e
@@ -228,7 +261,7 @@ class Bus:
 
         return self._declare_subscriber(suffix, on_sample, False)
 
-    def subscribe_raw(self, suffix: str, handler: Callable[[str, bytes], None]):
+    def subscribe_raw(self, suffix: str, handler: Callable[[str, bytes], None], *, history: bool = False):
         """Undecoded samples as (key suffix, payload): `earl tail` and tools."""
         self._check_open()
 
@@ -236,7 +269,7 @@ class Bus:
             key = self.suffix(sample.key_expr)
             self._dispatch(key, handler, key, sample.payload.to_bytes())
 
-        return self._declare_subscriber(suffix, on_sample, False)
+        return self._declare_subscriber(suffix, on_sample, history)
 
     def _dispatch(self, key: str, handler: Callable, *args) -> None:
         try:

@@ -34,11 +34,15 @@ def require(condition: bool, key: str, allowed: str, value: Any) -> None:
 
 @dataclass(frozen=True)
 class RigSection:
-    rig_id: str = "rig0"
+    rig_id: str = "rig0"  # names this rig on the bus: every key is earl/<rig_id>/...
     # Where processes reach the router (client mode). Local processes use loopback only.
     connect: str = "tcp/127.0.0.1:7447"
     session_dir: str = "sessions"  # per-run session directories (config snapshot, trials, checkpoints)
-    log_level: str = "INFO"
+    log_level: str = "INFO"  # DEBUG, INFO, WARNING or ERROR (stderr; journald under systemd)
+    # usrpwd login of this rig's own processes; needed only when router.remote_listen is set (then the
+    # router asks every client, local ones included, to authenticate). None: no authentication.
+    user: str | None = None
+    credentials_file: str | None = None  # a usrpwd file ("user:password" lines) holding rig.user's password
 
     def __post_init__(self) -> None:
         require(bool(self.rig_id) and self.rig_id.replace("_", "").replace("-", "").isalnum(),
@@ -46,39 +50,59 @@ class RigSection:
         require("/" in self.connect, "rig.connect", "a Zenoh endpoint like tcp/127.0.0.1:7447", self.connect)
         require(self.log_level in ("DEBUG", "INFO", "WARNING", "ERROR"), "rig.log_level",
                 "DEBUG, INFO, WARNING or ERROR", self.log_level)
+        if self.user is not None:
+            require(self.credentials_file is not None, "rig.credentials_file",
+                    "a usrpwd file with rig.user's password whenever rig.user is set", self.credentials_file)
 
 
 @dataclass(frozen=True)
 class RouterSection:
-    listen: str = "tcp/127.0.0.1:7447"
+    listen: str = "tcp/127.0.0.1:7447"  # the loopback endpoint of the rig's own processes
     # Optional endpoint for analysis machines; requires usrpwd authentication (see docs/security.md).
     remote_listen: str | None = None
     credentials_file: str | None = None  # "user:password" lines for usrpwd
-    readonly_users: list[str] = field(default_factory=lambda: ["analyst"])
+    readonly_users: list[str] = field(default_factory=lambda: ["analyst"])  # may subscribe, never put
+    # Users with full access (the rig's own processes log in as one of these, see rig.user). Users of the
+    # credentials file in neither list can connect but are denied everything.
+    local_users: list[str] = field(default_factory=lambda: ["rig"])
 
     def __post_init__(self) -> None:
         require(self.listen.startswith("tcp/127.") or self.listen.startswith("tcp/[::1]")
                 or self.listen.startswith("tcp/localhost"),
                 "router.listen", "a loopback endpoint (use router.remote_listen for others)", self.listen)
         if self.remote_listen is not None:
+            require("/" in self.remote_listen, "router.remote_listen", "a Zenoh endpoint like tcp/0.0.0.0:7448",
+                    self.remote_listen)
             require(self.credentials_file is not None, "router.credentials_file",
                     "a usrpwd file whenever router.remote_listen is set", self.credentials_file)
+        both = set(self.readonly_users) & set(self.local_users)
+        require(not both, "router.readonly_users", "names that are not also in router.local_users", sorted(both))
+        for user in [*self.readonly_users, *self.local_users]:
+            require(isinstance(user, str) and bool(user) and ":" not in user, "router.readonly_users/local_users",
+                    "non-empty user names without ':'", user)
 
 
 @dataclass(frozen=True)
 class AgentSection:
-    setting: str = "non-social"
+    setting: str = "non-social"  # the setting of the run started at launch (agent.settings_file names them)
     maze: str = "reference"  # a name under rig/world/mazes or a path
-    variant: str = "default"
-    trials: int = 200
-    cap: int = 5000
-    seed: int = 0
+    variant: str = "default"  # learner variant (rig.agent.variants; docs/learner.md)
+    trials: int = 200  # trials in a run
+    cap: int = 5000  # steps after which a trial is ended and recorded as capped
+    seed: int = 0  # run k of a setting in session_dir uses seed + k
     pace_seconds: float = 1.0  # one action per this many seconds in `e` during a critical window
     expression_stale_seconds: float = 0.5  # an older face reading counts as neutral
-    checkpoint_every_trials: int = 1
-    autostart: bool = True
+    checkpoint_every_trials: int = 1  # checkpoint after every N-th finished trial (and always on SIGTERM)
+    autostart: bool = True  # start (or resume) a run at launch; False: wait for cmd/experiment start
+    settings_file: str | None = None  # a settings TOML of your own; None: rig/experiment/settings.toml
+    device: str = "cpu"  # torch device of the learner
+    status_every_seconds: float = 1.0  # agent/status is also published on every state change
 
     def __post_init__(self) -> None:
+        require(self.device == "cpu" or self.device.startswith("cuda"), "agent.device", "cpu or cuda[:N]",
+                self.device)
+        require(0 < self.status_every_seconds <= 60, "agent.status_every_seconds", "a number in (0, 60]",
+                self.status_every_seconds)
         require(self.trials >= 1, "agent.trials", "an integer >= 1", self.trials)
         require(self.cap >= 1, "agent.cap", "an integer >= 1", self.cap)
         require(0 <= self.pace_seconds <= 60, "agent.pace_seconds", "a number in [0, 60]", self.pace_seconds)
@@ -100,10 +124,52 @@ class CameraSection:
     user: str = "default"
     calibration_dir: str = "~/.local/share/earl/calibration"
     preview_hz: float = 4.0
+    # Recognition (docs/recognition.md). Weights follow rig.recognition.face_geometry.POINT_NAMES.
+    point_weights: list[float] = field(default_factory=lambda: [0.0, 1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.0, 1.0])
+    temperature: float = 0.03  # softmax temperature over prototype distances (normalised units)
+    sticker_hue: int = 110  # OpenCV hue 0..179 the tracker looks for (blue)
+    hue_tolerance: int = 15
+    min_saturation: int = 100
+    min_value: int = 60
+    min_blob_area: int = 6  # pixels at camera.width x camera.height
+    max_blob_area: int = 2500
+    calibration_frames: int = 10  # frames averaged into each prototype
+    # Synthetic face: "observer" follows agent/step through the scripted observer (end-to-end mode),
+    # "script" plays camera.synthetic_script ("expression:seconds,..." looped; blends as happy=0.5+fear=0.5).
+    synthetic_driver: str = "observer"
+    synthetic_script: str = "neutral:3,happy:3,fear:3"
+    synthetic_hue: int = 110  # the rendered stickers' hue (differs from sticker_hue to test a mismatch)
+    synthetic_noise: float = 0.5  # 0 clean .. 1 the accuracy benchmark's noise, blur and lighting range
+    synthetic_motion: float = 0.5  # 0 still head .. 1 the accuracy benchmark's head-motion range
+    synthetic_face: int = 0  # 0 = the average face (the built-in prototypes); N > 0 = simulated user N's face
+    retry_max_seconds: float = 10.0  # longest wait between attempts to reopen a lost source
 
     def __post_init__(self) -> None:
         require(self.source in ("synthetic", "webcam", "file"), "camera.source",
                 "synthetic, webcam or file", self.source)
+        require(len(self.point_weights) == 9 and all(isinstance(w, (int, float)) and w >= 0
+                                                      for w in self.point_weights)
+                and sum(self.point_weights) > 0, "camera.point_weights",
+                "9 numbers >= 0 (nose, 4 brows, mouth corners, upper and lower lip) with a positive sum",
+                self.point_weights)
+        require(0 < self.temperature <= 10, "camera.temperature", "a number in (0, 10]", self.temperature)
+        for key in ("sticker_hue", "synthetic_hue"):
+            require(0 <= getattr(self, key) <= 179, f"camera.{key}", "an OpenCV hue in [0, 179]",
+                    getattr(self, key))
+        require(1 <= self.hue_tolerance <= 60, "camera.hue_tolerance", "an integer in [1, 60]", self.hue_tolerance)
+        for key in ("min_saturation", "min_value"):
+            require(0 <= getattr(self, key) <= 255, f"camera.{key}", "an integer in [0, 255]", getattr(self, key))
+        require(1 <= self.min_blob_area < self.max_blob_area, "camera.min_blob_area/max_blob_area",
+                "1 <= min_blob_area < max_blob_area", (self.min_blob_area, self.max_blob_area))
+        require(1 <= self.calibration_frames <= 300, "camera.calibration_frames", "an integer in [1, 300]",
+                self.calibration_frames)
+        require(self.synthetic_driver in ("observer", "script"), "camera.synthetic_driver",
+                "observer or script", self.synthetic_driver)
+        for key in ("synthetic_noise", "synthetic_motion"):
+            require(0 <= getattr(self, key) <= 2, f"camera.{key}", "a number in [0, 2]", getattr(self, key))
+        require(self.synthetic_face >= 0, "camera.synthetic_face", "an integer >= 0", self.synthetic_face)
+        require(0.1 <= self.retry_max_seconds <= 300, "camera.retry_max_seconds", "a number in [0.1, 300]",
+                self.retry_max_seconds)
         require(self.width > 0 and self.height > 0, "camera.width/height", "positive integers",
                 (self.width, self.height))
         require(0 < self.fps <= 240, "camera.fps", "a number in (0, 240]", self.fps)
@@ -120,6 +186,9 @@ class EmotionSection:
     intrinsic_reward_scale: float = 0.1
     as_meta_parameter: str = "none"  # none | beta | learning_rate
     meta_parameter_scale: float = 0.5
+    # The chosen model's parameters, e.g. {decay = 0.8}; names and ranges are checked by the model
+    # when the emotion process starts (rig.emotion.create_model), since each model has its own.
+    params: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         require(self.as_meta_parameter in ("none", "beta", "learning_rate"), "emotion.as_meta_parameter",
@@ -136,22 +205,47 @@ class HeadSection:
     baudrate: int = 115200
     move_seconds: float = 0.3
     watchdog_seconds: float = 1.0
+    reply_timeout_seconds: float = 0.1  # per try; a request is tried `tries` times
+    tries: int = 3
+    reconnect_seconds: float = 1.0  # between attempts to open a missing or vanished port
+    state_hz: float = 5.0  # head/state publications (each reads the head, which feeds its watchdog)
+    command_hz: float = 20.0  # at most this many pose commands a second; the newest emotion wins
 
     def __post_init__(self) -> None:
+        require(bool(self.port), "head.port", "'emulator' or a serial device path", self.port)
+        require(0.005 <= self.reply_timeout_seconds <= 5, "head.reply_timeout_seconds", "a number in [0.005, 5]",
+                self.reply_timeout_seconds)
+        require(1 <= self.tries <= 20, "head.tries", "an integer in [1, 20]", self.tries)
+        require(0.05 <= self.reconnect_seconds <= 60, "head.reconnect_seconds", "a number in [0.05, 60]",
+                self.reconnect_seconds)
+        require(0.5 <= self.state_hz <= 50, "head.state_hz", "a number in [0.5, 50]", self.state_hz)
+        require(1 <= self.command_hz <= 100, "head.command_hz", "a number in [1, 100]", self.command_hz)
         require(self.baudrate in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600),
                 "head.baudrate", "a standard baud rate (9600 ... 921600)", self.baudrate)
         require(0 < self.move_seconds <= 10, "head.move_seconds", "a number in (0, 10]", self.move_seconds)
         require(0.1 <= self.watchdog_seconds <= 10, "head.watchdog_seconds", "a number in [0.1, 10]",
                 self.watchdog_seconds)
+        # Each head/state read is a keep-alive: at least two per watchdog period, or a single lost
+        # frame makes the firmware go neutral while the host is fine.
+        require(self.state_hz * self.watchdog_seconds >= 2, "head.state_hz",
+                "at least 2/head.watchdog_seconds", self.state_hz)
 
 
 @dataclass(frozen=True)
 class DashboardSection:
     reference_results: str | None = None  # a finished `earl reproduce --out DIR`, for the reference curve
     refresh_hz: float = 10.0
+    stale_seconds: float = 3.0  # a panel whose last message is older is greyed
+    expected_processes: tuple[str, ...] = ("agent", "camera", "emotion", "head")  # listed even if absent
+    credentials_file: str | None = None  # "user:password" (first line) for a usrpwd router
 
     def __post_init__(self) -> None:
         require(0 < self.refresh_hz <= 60, "dashboard.refresh_hz", "a number in (0, 60]", self.refresh_hz)
+        require(0 < self.stale_seconds <= 3600, "dashboard.stale_seconds", "a number in (0, 3600]",
+                self.stale_seconds)
+        require(all(isinstance(p, str) and p for p in self.expected_processes),
+                "dashboard.expected_processes", "a list of process names", self.expected_processes)
+        object.__setattr__(self, "expected_processes", tuple(self.expected_processes))  # TOML gives a list
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ which the bus logs and drops (it never reaches a handler).
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Literal
 
@@ -46,6 +47,7 @@ class FaceExpression(Message, kw_only=True):
     dominant: Expression
     confidence: float = 1.0  # fraction of the 9 stickers tracked
     points: list[tuple[float, float]] = []  # tracked stickers, nose-relative, scale-normalised
+    point_names: list[str] = []  # which sticker each of `points` is (partial tracking leaves some out)
     user: str | None = None
     source: str = "synthetic"
 
@@ -88,6 +90,11 @@ class AgentStep(Message, kw_only=True):
     paced: bool
     done: bool = False
     time: float = 0.0
+    # A paced step is sent twice: first right after the action (provisional=true: the pose, V(s) and the
+    # preferences are final, but social_reward, next_value and td_error are 0 because the human has not
+    # reacted yet), so that the observer sees the move at once; then, after the reaction was read and the
+    # learner trained, complete (provisional=false). Consumers of transitions skip provisional steps.
+    provisional: bool = False
 
 
 class AgentTrial(Message, kw_only=True):
@@ -229,6 +236,7 @@ def decode(payload: bytes, kind: type[Message]) -> Message:
     return message
 
 
+@functools.cache
 def schema_of(kind: type[Message]) -> str:
     """The `schema` value a struct writes by default, e.g. 'agent.step/1'."""
     for field in msgspec.structs.fields(kind):

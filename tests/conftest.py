@@ -43,3 +43,47 @@ def bus_factory(router: str) -> Iterator[Callable[..., Bus]]:
     yield connect
     for bus in opened:
         bus.close()
+
+
+# --- real subprocesses of the rig -------------------------------------------------------------------
+
+
+class Spawned:
+    """Subprocesses started by a test; every one is killed at teardown, whatever happened."""
+
+    def __init__(self, log_dir) -> None:
+        self.log_dir = log_dir
+        self.procs: list = []
+
+    def start(self, name: str, args: list[str], **kwargs):
+        import subprocess
+        import sys
+        log = open(self.log_dir / f"{name}.log", "ab")
+        proc = subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, **kwargs)
+        proc.log_path = self.log_dir / f"{name}.log"
+        log.close()
+        self.procs.append(proc)
+        return proc
+
+    def kill_all(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+
+
+@pytest.fixture
+def spawn(tmp_path) -> Iterator[Spawned]:
+    spawned = Spawned(tmp_path)
+    try:
+        yield spawned
+    finally:
+        spawned.kill_all()
+
+
+def rig_overrides(rig_id: str, port: int, session_dir) -> list[str]:
+    """`--set` flags for a rig of its own: unique id, its own router port and session directory."""
+    flags = [f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}", f"router.listen=tcp/127.0.0.1:{port}",
+             f"rig.session_dir={session_dir}"]
+    return [a for flag in flags for a in ("--set", flag)]

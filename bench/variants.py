@@ -1,0 +1,101 @@
+"""Learning curves of learner variants: N runs each on a maze, trial-window means and stuck counts.
+
+    PYTHONPATH=. .venv/bin/python bench/variants.py --runs 30 paper default
+    PYTHONPATH=. .venv/bin/python bench/variants.py --runs 30 "default:value_lr_scale=3,untrained_decay=0.1"
+
+A variant is a name from rig.agent.variants.VARIANTS, optionally followed by ':key=value,...' changes
+(an ad hoc variant for research). All variants run together in one batch (per-slot variants), run k of
+every variant uses seed base_seed + k. A run is "stuck" when its last trial hit the cap. `--csv` writes
+every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import resource
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from rig.agent.runner import BatchRunner, RunSpec
+from rig.agent.variants import Variant, get_variant
+from rig.experiment.settings import get_setting
+from rig.world.maze import load_maze
+
+WINDOWS = ((1, 20), (91, 110), (181, 200))
+
+
+def parse_variant(text: str) -> Variant:
+    name, _, changes = text.partition(":")
+    variant = get_variant(name)
+    if not changes:
+        return variant
+    values = {}
+    for item in changes.split(","):
+        key, _, value = item.partition("=")
+        values[key.strip()] = ast.literal_eval(value.strip())
+    return variant.with_changes(name=text, **values)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("variants", nargs="+")
+    parser.add_argument("--runs", type=int, default=30)
+    parser.add_argument("--trials", type=int, default=200)
+    parser.add_argument("--cap", type=int, default=5000)
+    parser.add_argument("--maze", default="reference")
+    parser.add_argument("--setting", default="non-social")
+    parser.add_argument("--base-seed", type=int, default=1000)
+    parser.add_argument("--slots", type=int, default=240)
+    parser.add_argument("--csv", default=None)
+    args = parser.parse_args(argv)
+
+    variants = [parse_variant(v) for v in args.variants]
+    setting = get_setting(args.setting)
+    specs = [RunSpec(setting, run=i * args.runs + k, seed=args.base_seed + k, variant=v)
+             for i, v in enumerate(variants) for k in range(args.runs)]
+    runner = BatchRunner(load_maze(args.maze), specs, slots=args.slots, trials=args.trials, cap=args.cap)
+    steps = defaultdict(dict)  # run -> trial -> steps
+    capped = defaultdict(dict)
+    start = last = time.perf_counter()
+    total_steps = 0
+    while not runner.finished:
+        for r in runner.advance(2000):
+            steps[r.run][r.trial] = r.steps
+            capped[r.run][r.trial] = r.capped
+            total_steps += r.steps
+        if time.perf_counter() - last > 30:
+            last = time.perf_counter()
+            print(f"  ... {runner.runs_done}/{runner.runs_total} runs, {runner.trials_done} trials, "
+                  f"{total_steps / (last - start):,.0f} agent-steps/s", file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - start
+    windows = [w for w in WINDOWS if w[1] <= args.trials] or [(1, args.trials)]
+    head = " ".join(f"{f'{a}-{b}':>9}" for a, b in windows)
+    print(f"{'variant':<60} {head} {'stuck':>6} {'<150':>5}")
+    for i, v in enumerate(variants):
+        runs = range(i * args.runs, (i + 1) * args.runs)
+        table = np.array([[steps[r][t] for t in range(1, args.trials + 1)] for r in runs])
+        means = " ".join(f"{table[:, a - 1:b].mean():9.0f}" for a, b in windows)
+        stuck = sum(capped[r][args.trials] for r in runs)
+        good = int((table[:, -20:].mean(axis=1) < 150).sum())
+        print(f"{v.name:<60} {means} {stuck:>6} {good:>5}")
+    print(f"{args.runs} runs x {len(variants)} variants, {args.trials} trials, cap {args.cap}: "
+          f"{elapsed:.0f} s, {total_steps / elapsed:,.0f} agent-steps/s, "
+          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    if args.csv:
+        with open(args.csv, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["variant", "run", "trial", "steps", "capped"])
+            for i, v in enumerate(variants):
+                for k, r in enumerate(range(i * args.runs, (i + 1) * args.runs)):
+                    for t in range(1, args.trials + 1):
+                        w.writerow([v.name, k, t, steps[r][t], int(capped[r][t])])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

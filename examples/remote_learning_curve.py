@@ -1,0 +1,122 @@
+"""The learning curve of a rig's live run, from another machine. Needs only `pip install eclipse-zenoh`.
+
+Connects as a Zenoh client to the rig's router (its remote endpoint, with a read-only user's usrpwd
+credentials), asks the agent's history cache for every finished trial of the current run, then follows
+new trials as they finish. Prints one line a trial (steps, and a moving average over 6 trials, as in
+the paper's figures); `--plot FILE.png` also draws the curve (needs matplotlib).
+
+    python remote_learning_curve.py --connect tcp/rig-host:7448 --user analyst --password-file pw.txt
+
+Key and schema (docs/bus.md): `earl/<rig_id>/agent/trial`, JSON objects with schema "agent.trial/1" and the
+fields session, setting, run, trial, steps, capped, env_reward, social_reward, social_events.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+
+import zenoh
+import zenoh.ext
+
+WINDOW = 6  # moving average, as in the paper
+
+
+def client_config(endpoint: str, user: str | None, password: str | None) -> zenoh.Config:
+    conf = {"mode": "client", "connect": {"endpoints": [endpoint], "timeout_ms": 5000, "exit_on_failure": True},
+            "scouting": {"multicast": {"enabled": False}}}
+    if user:
+        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password or ""}}}
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def moving_average(values: list[float], window: int = WINDOW) -> float:
+    tail = values[-window:]
+    return sum(tail) / len(tail)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the rig router's endpoint")
+    parser.add_argument("--rig-id", default="rig0")
+    parser.add_argument("--user", help="usrpwd user (a read-only analyst)")
+    parser.add_argument("--password", help="usrpwd password (prefer --password-file)")
+    parser.add_argument("--password-file", help="a file whose first line is the password")
+    parser.add_argument("--count", type=int, default=0, help="stop after this many trials (default: follow)")
+    parser.add_argument("--timeout", type=float, default=0.0, help="stop after this many seconds (default: never)")
+    parser.add_argument("--plot", metavar="PNG", help="also save the curve as an image (needs matplotlib)")
+    args = parser.parse_args(argv)
+    password = args.password
+    if args.password_file:
+        with open(args.password_file) as f:
+            password = f.readline().strip()
+    try:
+        session = zenoh.open(client_config(args.connect, args.user, password))
+    except zenoh.ZError as e:
+        print(f"cannot connect to {args.connect}: {e} (right endpoint and credentials?)", file=sys.stderr)
+        return 1
+    trials: queue.Queue = queue.Queue()
+
+    def on_trial(sample: zenoh.Sample) -> None:
+        try:
+            message = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if isinstance(message, dict) and str(message.get("schema", "")).split("/")[0] == "agent.trial":
+            trials.put(message)
+
+    key = f"earl/{args.rig_id}/agent/trial"
+    subscriber = zenoh.ext.declare_advanced_subscriber(
+        session, key, on_trial, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+    deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
+    runs: dict[str, dict[int, int]] = {}  # session -> trial -> steps (the cache may repeat or reorder)
+    current = None
+    printed = 0
+    print("session\ttrial\tsteps\tmean6", flush=True)
+    try:
+        while args.count <= 0 or printed < args.count:
+            wait = 0.5 if deadline is None else min(0.5, deadline - time.monotonic())
+            if wait <= 0:
+                break
+            try:
+                t = trials.get(timeout=wait)
+            except queue.Empty:
+                continue
+            curve = runs.setdefault(t["session"], {})
+            if t["trial"] in curve:
+                continue
+            curve[t["trial"]] = t["steps"]
+            current = t["session"]
+            steps = [curve[n] for n in sorted(curve)]
+            print(f"{t['session']}\t{t['trial']}\t{t['steps']}\t{moving_average(steps):.1f}", flush=True)
+            printed += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        subscriber.undeclare()
+        session.close()
+    if args.plot and current is not None:
+        import matplotlib  # optional: only for --plot
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        curve = runs[current]
+        xs = sorted(curve)
+        ys = [curve[n] for n in xs]
+        smooth = [moving_average(ys[: i + 1]) for i in range(len(ys))]
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax.plot(xs, ys, alpha=0.3, label="steps")
+        ax.plot(xs, smooth, label=f"moving average ({WINDOW})")
+        ax.set_xlabel("trial")
+        ax.set_ylabel("steps to food")
+        ax.set_title(current)
+        ax.legend()
+        fig.savefig(args.plot, dpi=100)
+        print(f"saved {args.plot}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,382 @@
+"""`earl-agent`: one live run of one setting, paced for a human observer (DESIGN sections 1 and 4).
+
+The loop of a step: act; if the agent is now in the social cell `e` inside the setting's critical window,
+publish the move at once (a provisional `agent/step`), wait `agent.pace_seconds` for the human to react,
+and read the reaction; learn; publish the complete `agent/step`. Elsewhere it runs as fast as it can.
+
+The human's reaction is, in order: a manual feedback key (`cmd/feedback`, marked `social_source="manual"`)
+given during this step's wait, else the dominant expression of the newest `face/expression`; a reading
+older than `agent.expression_stale_seconds`, or one without a face, counts as neutral. The learner applies
+the social reward only in `e` inside the window; outside it the reaction is not read at all.
+
+`cmd/experiment` (start, pause, resume, stop, setting) arrives on Zenoh threads and is queued; the loop
+handles it between steps. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
+reward and beta / learning-rate scales (all neutral unless switched on in `[emotion]`).
+
+Every run lives in a session directory (`rig.session`): trials are on disk before they are published,
+checkpoints are written each trial and on SIGTERM/SIGINT, and a restart resumes the newest unfinished
+session of the same setting and seed (`--new` starts a fresh one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from rig.agent.live import LiveRun
+from rig.bus import Bus, BusError
+from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.emotion.feedback import NEUTRAL, Feedback, feedback
+from rig.experiment.settings import Setting, load_settings
+from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
+                          FeedbackCommand, encode, now)
+from rig.session import CheckpointError, Session, SessionInfo
+from rig.tomlwrite import dumps as toml_dumps
+from rig.world.maze import MazeError, load_maze
+
+log = logging.getLogger("earl.agent")
+
+HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
+CHECKPOINT_FORMAT = "earl.agent.checkpoint/1"
+CONNECT_TRIES = 20  # the router may still be starting (systemd ordering, `earl up`)
+
+
+def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.setting") -> Setting:
+    if name not in settings:
+        raise ConfigError(f"config key {key}: {name!r} is not allowed; expected one of {', '.join(settings)}")
+    return settings[name]
+
+
+class AgentService:
+    """The live agent: session handling, the paced step loop, commands and bus traffic."""
+
+    def __init__(self, cfg: RigConfig, bus: Bus, *, new_session: bool = False) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.maze = load_maze(cfg.agent.maze)
+        self.settings = load_settings(cfg.agent.settings_file)
+        self.setting = resolve_setting(cfg.agent.setting, self.settings)
+        self.state = "idle"
+        self.live: LiveRun | None = None
+        self.session: Session | None = None
+        self.records: list[dict[str, Any]] = []
+        self.manual_events = 0  # in the current trial
+        self._allow_resume = not new_session
+        self._stop = threading.Event()
+        self._commands: queue.Queue[ExperimentCommand] = queue.Queue()
+        self._lock = threading.Lock()
+        self._face: FaceExpression | None = None
+        self._manual: tuple[FeedbackCommand, float] | None = None  # with its monotonic arrival time
+        self._emotion: EmotionState | None = None
+        self._meta = (1.0, 1.0)
+        self._last_status = 0.0
+        self._step_pub = bus.publisher("agent/step")
+        # late joiners (dashboard, remote analysis) get every finished trial of the run
+        self._trial_pub = bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
+        self._status_pub = bus.publisher("agent/status", history=1)
+        bus.subscribe("cmd/experiment", self._on_command)
+        bus.subscribe("cmd/feedback", self._on_feedback)
+        bus.subscribe("face/expression", self._on_face)
+        bus.subscribe("emotion/state", self._on_emotion)
+
+    # --- bus callbacks (Zenoh threads: store and return) ---------------------------------------------
+
+    def _on_command(self, command: ExperimentCommand) -> None:
+        self._commands.put(command)
+
+    def _on_feedback(self, command: FeedbackCommand) -> None:
+        with self._lock:
+            self._manual = (command, time.monotonic())
+
+    def _on_face(self, reading: FaceExpression) -> None:
+        with self._lock:
+            self._face = reading
+
+    def _on_emotion(self, state: EmotionState) -> None:
+        with self._lock:
+            self._emotion = state
+
+    # --- the human's reaction -----------------------------------------------------------------------
+
+    def read_human(self) -> tuple[float, str]:
+        """(human in {-1, 0, 1}, source) for a paced step: manual key first, else a fresh face reading."""
+        limit = self.cfg.agent.expression_stale_seconds
+        with self._lock:
+            manual, self._manual = self._manual, None
+            face = self._face
+        if manual is not None and time.monotonic() - manual[1] <= self.cfg.agent.pace_seconds + limit:
+            return HUMAN[manual[0].expression], "manual"
+        if face is None or not face.face_found:
+            return 0.0, "none"
+        age = now() - face.capture_time
+        if not -limit <= age <= limit:  # stale, or stamped far in the future by a skewed clock
+            return 0.0, "none"
+        return HUMAN[face.dominant], "face"
+
+    def emotion_feedback(self) -> Feedback:
+        with self._lock:
+            state = self._emotion
+        return feedback(state, self.cfg.emotion) if state is not None else NEUTRAL
+
+    # --- sessions -----------------------------------------------------------------------------------
+
+    def _wanted(self, setting: Setting) -> SessionInfo:
+        a = self.cfg.agent
+        return SessionInfo(setting=setting.name, base_seed=a.seed, variant=a.variant, maze=a.maze,
+                           trials=a.trials, cap=a.cap)
+
+    def begin(self, setting: Setting) -> None:
+        """Resume the newest unfinished session of `setting` (unless --new), else start a new one."""
+        a = self.cfg.agent
+        root = self.cfg.rig.session_dir
+        want = self._wanted(setting)
+        session = Session.find_resumable(root, want) if self._allow_resume else None
+        self._allow_resume = True  # --new applies to the first run only
+        state = None
+        if session is not None:
+            try:
+                state = session.load_checkpoint()
+                if state is not None and state.get("format") != CHECKPOINT_FORMAT:
+                    raise CheckpointError(f"{session.checkpoint_path}: format {state.get('format')!r}, "
+                                          f"expected {CHECKPOINT_FORMAT!r}")
+            except CheckpointError as e:
+                log.error("cannot resume session %s (%s); it is kept as it is, marked 'refused', and a new "
+                          "session starts", session.path, e)
+                session.mark("refused", reason=str(e))
+                session, state = None, None
+        if session is None:
+            run = Session.next_run_index(root, want)
+            info = dataclasses.replace(want, run=run, seed=a.seed + run)
+            session = Session.create(root, info, toml_dumps(self.cfg.to_toml_dict()))
+            log.info("new session %s (setting %s, run %d, seed %d)", session.path, setting.name, run, info.seed)
+        self.session = session
+        self.setting = setting
+        self.live = LiveRun(self.maze, setting, variant=a.variant, trials=a.trials, cap=a.cap,
+                            seed=session.info.seed, device=a.device, run=session.info.run)
+        self.records = []
+        self.manual_events = 0
+        if state is not None:
+            self.live.load_state_dict(state["live"])
+            self.records = list(state["records"])
+            self.manual_events = int(state.get("manual_events", 0))
+            session.reconcile_trials(self.records)
+            log.info("resumed session %s at trial %d (%d trials done)", session.path, self.live.trial,
+                     len(self.records))
+        else:
+            session.reconcile_trials([])
+        for row in self.records:  # refill the history cache for late joiners
+            self._trial_pub.put(encode(AgentTrial(**row)))
+        self.state = "finished" if self.live.finished else "running"
+        self.publish_status()
+
+    def checkpoint(self) -> None:
+        if self.live is None or self.session is None:
+            return
+        self.session.save_checkpoint({"format": CHECKPOINT_FORMAT, "live": self.live.state_dict(),
+                                      "records": self.records, "manual_events": self.manual_events,
+                                      "time": now()})
+
+    def end_session(self, state: str) -> None:
+        if self.session is not None:
+            self.checkpoint()
+            self.session.mark(state)
+        self.live = None
+
+    # --- the step loop ------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        live = self.live
+        pending = live.act()
+        paced = bool(pending.in_social_cell and pending.in_window and self.setting.social)
+        human, source = 0.0, "none"
+        if paced:
+            self._publish_step(pending, None, paced=True, source="none", provisional=True)
+            if self.cfg.agent.pace_seconds > 0:
+                self._stop.wait(self.cfg.agent.pace_seconds)
+            human, source = self.read_human()
+        fb = self.emotion_feedback()
+        if (fb.beta_scale, fb.lr_scale) != self._meta:
+            live.set_meta(beta_scale=fb.beta_scale, lr_scale=fb.lr_scale)
+            self._meta = (fb.beta_scale, fb.lr_scale)
+        result = live.learn(human, extra_reward=fb.extra_reward)
+        if source == "manual" and result.social_reward != 0.0:
+            self.manual_events += 1
+        self._publish_step(pending, result, paced=paced, source=source if paced else "none")
+        if result.trial_record is not None:
+            self.finish_trial(result.trial_record)
+        if live.finished:
+            log.info("run finished: %d trials (session %s)", len(self.records), self.session.path)
+            self.end_session("finished")
+            self.state = "finished"
+            self.publish_status()
+
+    def finish_trial(self, record) -> None:
+        row = {"session": self.session.name, "setting": record.setting, "run": self.session.info.run,
+               "trial": record.trial, "steps": record.steps, "capped": record.capped,
+               "env_reward": float(record.env_reward), "social_reward": float(record.social_reward),
+               "social_events": int(record.social_events), "manual_events": self.manual_events, "time": now()}
+        self.records.append(row)
+        self.manual_events = 0
+        # checkpoint first, then the row: a crash between them leaves a checkpoint that holds the row,
+        # and resuming restores it (Session.reconcile_trials); the other order could lose the trial
+        if len(self.records) % self.cfg.agent.checkpoint_every_trials == 0:
+            self.checkpoint()
+        self.session.append_trial(row)
+        self._trial_pub.put(encode(AgentTrial(**row)))
+
+    def _publish_step(self, pending, result, *, paced: bool, source: str, provisional: bool = False) -> None:
+        message = AgentStep(
+            session=self.session.name, setting=self.setting.name, run=self.session.info.run,
+            trial=pending.trial, step=pending.step, x=pending.x, y=pending.y, heading=pending.heading,
+            cell=pending.cell, action=pending.action,
+            env_reward=pending.env_reward, social_reward=result.social_reward if result else 0.0,
+            social_source=source, value=pending.value, next_value=result.next_value if result else 0.0,
+            td_error=result.td_error if result else 0.0, preferences=list(pending.preferences),
+            in_social_cell=pending.in_social_cell, paced=paced, done=pending.done, time=now(),
+            provisional=provisional)
+        self._step_pub.put(encode(message))
+
+    # --- commands and status ------------------------------------------------------------------------
+
+    def handle(self, command: ExperimentCommand) -> None:
+        action = command.action
+        wanted = None
+        if command.setting is not None:
+            if command.setting not in self.settings:
+                log.warning("cmd/experiment %s: unknown setting %r; allowed: %s", action, command.setting,
+                            ", ".join(self.settings))
+                return
+            wanted = self.settings[command.setting]
+        active = self.state in ("running", "paused")
+        if action == "setting":
+            if wanted is None:
+                log.warning("cmd/experiment setting: no setting given")
+            elif active and wanted.name != self.setting.name:
+                log.warning("cmd/experiment setting %s refused: a run of %s is %s; stop it first",
+                            wanted.name, self.setting.name, self.state)
+            else:
+                self.setting = wanted
+                log.info("setting for the next run: %s", wanted.name)
+        elif action == "start":
+            if active and wanted is not None and wanted.name != self.setting.name:
+                log.warning("cmd/experiment start %s refused: a run of %s is %s; stop it first",
+                            wanted.name, self.setting.name, self.state)
+            elif self.state == "paused":
+                self.state = "running"
+            elif not active:
+                self.begin(wanted or self.setting)
+        elif action == "pause" and self.state == "running":
+            self.checkpoint()
+            self.state = "paused"
+        elif action == "resume" and self.state == "paused":
+            self.state = "running"
+        elif action == "stop" and active:
+            log.info("run stopped by the experimenter at trial %d", self.live.trial)
+            self.end_session("stopped")
+            self.state = "stopped"
+        else:
+            log.info("cmd/experiment %s ignored while %s", action, self.state)
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        self._last_status = time.monotonic()
+        live, session = self.live, self.session
+        trial = live.trial if live is not None else (self.records[-1]["trial"] if self.records else 0)
+        paced = bool(live is not None and self.setting.social and self.setting.in_window(trial))
+        self._status_pub.put(encode(AgentStatus(
+            session=session.name if session else "", setting=self.setting.name,
+            run=session.info.run if session else 0, trial=trial, state=self.state, paced=paced,
+            variant=self.cfg.agent.variant, trials_total=self.cfg.agent.trials, maze=self.cfg.agent.maze,
+            time=now())))
+
+    def serve(self, max_steps: int | None = None) -> int:
+        """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""
+        if self.cfg.agent.autostart and self.state == "idle":
+            self.begin(self.setting)
+        else:
+            self.publish_status()
+        steps = 0
+        while not self._stop.is_set() and (max_steps is None or steps < max_steps):
+            while True:
+                try:
+                    self.handle(self._commands.get_nowait())
+                except queue.Empty:
+                    break
+            if self.state == "running":
+                self.step()
+                steps += 1
+            else:
+                try:  # idle: sleep until a command arrives
+                    self._commands.put(self._commands.get(timeout=0.2))
+                except queue.Empty:
+                    pass
+            if time.monotonic() - self._last_status >= self.cfg.agent.status_every_seconds:
+                self.publish_status()
+        return steps
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        """Flush: a running or paused run is checkpointed (still resumable) on the way out."""
+        if self.state in ("running", "paused") and self.live is not None:
+            self.checkpoint()
+            log.info("checkpointed session %s at trial %d", self.session.path, self.live.trial)
+
+
+def connect(cfg: RigConfig, process: str) -> Bus:
+    """Connect to the router, retrying while it starts; the last error is raised."""
+    delay = 0.1
+    for attempt in range(CONNECT_TRIES):
+        try:
+            return Bus.connect(cfg, process=process)
+        except BusError as e:
+            if attempt == CONNECT_TRIES - 1:
+                raise
+            log.info("router not reachable yet (%s); retrying in %.1f s", e, delay)
+            time.sleep(delay)
+            delay = min(delay * 2, 2.0)
+    raise AssertionError("unreachable")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl-agent", description=__doc__.split("\n")[0])
+    add_config_arguments(parser)
+    parser.add_argument("--new", action="store_true", help="start a new session instead of resuming one")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+        resolve_setting(cfg.agent.setting, load_settings(cfg.agent.settings_file))
+        load_maze(cfg.agent.maze)
+    except (ConfigError, MazeError) as e:
+        print(f"earl-agent: {e}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        bus = connect(cfg, "agent")
+    except BusError as e:
+        log.error("%s", e)
+        return 1
+    try:
+        service = AgentService(cfg, bus, new_session=args.new)
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(signum, lambda *_: service.stop())
+        try:
+            service.serve()
+        finally:
+            service.close()
+    finally:
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""earl-camera: capture, sticker tracking, expression recognition and calibration.
+
+A capture thread keeps only the newest frame of the source (`camera.source`: synthetic, webcam or file);
+the main loop tracks the 9 stickers on it, recognises the expression against the user's prototypes and
+publishes `face/expression` for every processed frame, plus a downscaled `camera/preview` JPEG a few
+times a second. A lost camera or an ended file is published as `face_found = false` and retried with
+backoff. `cmd/calibrate` (start / capture / cancel) runs the calibration wizard, answered on
+`face/calibration`. With the synthetic source in observer mode the face follows `agent/step` through the
+scripted observer (end-to-end mode, the default of `earl up`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+import cv2
+import numpy as np
+
+from rig.bus import Bus, BusError
+from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
+from rig.recognition.calibration import CalibrationSession
+from rig.recognition.face_geometry import POINT_NAMES
+from rig.recognition.from_config import load_prototypes, make_recognizer, make_source, make_tracker
+from rig.recognition.grabber import LatestFrameGrabber
+from rig.recognition.observer_face import ObserverFace, check_settings_file
+from rig.recognition.prototypes import CalibrationStore, check_user
+from rig.recognition.recognizer import NO_FACE, Reading
+from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource, parse_script
+from rig.recognition.tracking import Constellation
+from rig.world.maze import MazeError, load_maze
+
+log = logging.getLogger("earl.camera")
+
+EXPRESSION_KEY = "face/expression"
+CALIBRATION_KEY = "face/calibration"
+PREVIEW_KEY = "camera/preview"
+NO_FRAME_REPORT_S = 0.25  # while the source is lost, publish "no face" this often
+PREVIEW_WIDTH = 320
+FAILURE_LOG_INTERVAL_S = 5.0
+
+
+class CameraService:
+    def __init__(self, config: RigConfig, bus: Bus, source: FrameSource | None = None) -> None:
+        self.config = config
+        self.camera = config.camera
+        self.bus = bus
+        self.source = source or make_source(self.camera)
+        self.tracker = make_tracker(self.camera)
+        self.store = CalibrationStore(self.camera.calibration_dir)
+        prototypes, self.prototype_error = load_prototypes(self.camera, self.camera.user)
+        self.recognizer = make_recognizer(self.camera, prototypes)
+        self.calibration: CalibrationSession | None = None
+        self.observer_face: ObserverFace | None = None
+        if isinstance(self.source, SyntheticFaceSource) and self.camera.synthetic_driver == "observer":
+            self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze), config.agent.settings_file)
+        self.grabber = LatestFrameGrabber(self.source, retry_max_s=self.camera.retry_max_seconds)
+        self.frames_processed = 0
+        self._lock = threading.Lock()  # guards recognizer and calibration, swapped from bus threads
+        self._last_preview = 0.0
+
+    # --- bus side -----------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self.bus.publisher(EXPRESSION_KEY)
+        self.bus.publisher(CALIBRATION_KEY, history=1)
+        self.bus.subscribe("cmd/calibrate", self.on_calibrate)
+        if self.observer_face is not None:
+            self.bus.subscribe("agent/step", self.on_step)
+        self.publish_calibration()
+        self.grabber.start()
+
+    def stop(self) -> None:
+        self.grabber.stop()
+
+    def on_step(self, step: AgentStep) -> None:
+        self.observer_face.on_step(step)
+
+    def on_calibrate(self, command: CalibrateCommand) -> None:
+        with self._lock:
+            if command.action == "start":
+                try:
+                    user = check_user(command.user or self.camera.user)
+                except ValueError as e:
+                    log.warning("calibration refused: %s", e)
+                    self.bus.publish(CALIBRATION_KEY, FaceCalibration(user=command.user, file=None, error=str(e)))
+                    return
+                self.calibration = CalibrationSession(user, self.store, self.camera.calibration_frames)
+                log.info("calibration started for %s", user)
+            elif self.calibration is None:
+                log.warning("cmd/calibrate %s without a calibration in progress; send start first", command.action)
+                return
+            elif command.action == "capture":
+                self.calibration.capture()
+            else:
+                self.calibration.cancel()
+            self._follow_prompt()
+        self.publish_calibration()
+
+    def _follow_prompt(self) -> None:
+        """A synthetic user does what the calibration prompt says (and goes back to its driver after)."""
+        if not isinstance(self.source, SyntheticFaceSource):
+            return
+        session = self.calibration
+        prompting = session is not None and session.active and session.expression is not None
+        if self.observer_face is not None:
+            self.observer_face.paused = prompting
+        if prompting:
+            self.source.set_expression({session.expression: 1.0})
+        elif self.observer_face is not None:
+            self.source.set_expression({self.observer_face.shown: 1.0})
+        else:
+            self.source.set_expression(None)
+
+    def publish_calibration(self) -> None:
+        with self._lock:
+            if self.calibration is not None:
+                status = self.calibration.status()
+            else:
+                prototypes = self.recognizer.prototypes
+                stored = list(prototypes.points) if prototypes.user is not None else []
+                status = FaceCalibration(user=self.camera.user, file=str(self.store.path_for(self.camera.user)),
+                                         stored=stored, error=self.prototype_error,
+                                         prompt=None if stored else "using the built-in prototypes")
+        self.bus.publish(CALIBRATION_KEY, status)
+
+    # --- frame side ---------------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        sequence, last_report, last_failure = 0, 0.0, -FAILURE_LOG_INTERVAL_S
+        while not stop.is_set():
+            got = self.grabber.next_frame(sequence, timeout=NO_FRAME_REPORT_S)
+            if got is None:
+                if self.grabber.problem is not None and time.monotonic() - last_report >= NO_FRAME_REPORT_S:
+                    last_report = time.monotonic()
+                    self.publish_no_frame()
+                continue
+            sequence, frame = got
+            try:
+                self.process(frame)
+            except Exception as e:  # an odd frame (depth, format) must not stop the camera
+                if time.monotonic() - last_failure >= FAILURE_LOG_INTERVAL_S:
+                    last_failure = time.monotonic()
+                    log.exception("frame %d could not be processed (%r); reported as no face", frame.index, e)
+                self.publish_no_frame()
+
+    def process(self, frame: Frame) -> FaceExpression:
+        constellation = self.tracker.track(frame.image)
+        with self._lock:
+            reading = self.recognizer.recognise(constellation)
+            session = self.calibration
+            calibration_changed = session is not None and session.feed(constellation, frame.capture_time)
+            if calibration_changed and session.result is not None:
+                self.recognizer = make_recognizer(self.camera, session.result)
+                self.prototype_error = None
+        message = self.expression_message(frame, constellation, reading)
+        self.bus.publish(EXPRESSION_KEY, message)
+        self.frames_processed += 1
+        if calibration_changed:
+            with self._lock:
+                self._follow_prompt()
+            self.publish_calibration()
+        if time.monotonic() - self._last_preview >= 1.0 / self.camera.preview_hz:
+            self._last_preview = time.monotonic()
+            self.bus.publish_image(PREVIEW_KEY, preview_jpeg(frame.image, constellation, reading))
+        return message
+
+    def expression_message(self, frame: Frame, constellation: Constellation, reading: Reading) -> FaceExpression:
+        present = constellation.present if constellation.found else np.zeros(len(POINT_NAMES), bool)
+        return FaceExpression(
+            frame=frame.index, capture_time=frame.capture_time, latency_ms=(now() - frame.capture_time) * 1000,
+            face_found=reading.found, intensities=reading.intensities, dominant=reading.dominant,
+            confidence=reading.confidence,
+            points=[(round(float(x), 4), round(float(y), 4)) for x, y in constellation.points[present]],
+            point_names=[name for name, p in zip(POINT_NAMES, present) if p],
+            user=self.recognizer.prototypes.user, source=self.source.name)
+
+    def publish_no_frame(self) -> None:
+        t = now()
+        self.bus.publish(EXPRESSION_KEY, FaceExpression(
+            frame=-1, capture_time=t, latency_ms=0.0, face_found=False, intensities=dict(NO_FACE),
+            dominant="neutral", confidence=0.0, user=self.recognizer.prototypes.user, source=self.source.name))
+
+
+def preview_jpeg(image: np.ndarray, constellation: Constellation, reading: Reading) -> bytes:
+    """A small annotated JPEG for the dashboard: tracked stickers and the dominant expression."""
+    height, width = image.shape[:2]
+    factor = PREVIEW_WIDTH / width
+    small = cv2.resize(image, (PREVIEW_WIDTH, max(1, round(height * factor))), interpolation=cv2.INTER_AREA)
+    if constellation.found:
+        for x, y in constellation.image_points[constellation.present]:
+            cv2.circle(small, (round(x * factor), round(y * factor)), 5, (0, 255, 255), 1, cv2.LINE_AA)
+    text = (f"{reading.dominant} {reading.intensities[reading.dominant]:.2f}" if reading.found else "no face")
+    cv2.putText(small, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 255, 0), 1, cv2.LINE_AA)
+    ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    return jpeg.tobytes() if ok else b""
+
+
+def check_camera_config(cfg: RigConfig) -> None:
+    """The checks that need the recognition package (the config module cannot import it)."""
+    check_settings_file(cfg.agent.settings_file)  # the observer face needs the agent's windows
+    for key, check in (("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
+                       ("camera.user", lambda: check_user(cfg.camera.user))):
+        try:
+            check()
+        except ValueError as e:
+            raise ConfigError(f"config key {key}: {e}") from e
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl-camera", description=__doc__.split("\n\n")[0])
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+        check_camera_config(cfg)
+    except ConfigError as e:
+        print(f"earl-camera: {e}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cv2.setNumThreads(1)  # one core for recognition; the agent and the router need the others
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        bus = Bus.connect(cfg, process="camera")
+    except BusError as e:
+        log.error("%s", e)
+        return 1
+    with bus:
+        try:
+            service = CameraService(cfg, bus)
+        except MazeError as e:
+            log.error("config key agent.maze: %s", e)
+            return 2
+        service.start()
+        log.info("camera running: source %s, user %s, on %s", service.source.name, cfg.camera.user, cfg.rig.connect)
+        try:
+            service.run(stop)
+        finally:
+            service.stop()
+            log.info("stopping after %d frames (%d dropped as stale)", service.frames_processed,
+                     service.grabber.frames_dropped)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

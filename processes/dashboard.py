@@ -1,0 +1,89 @@
+"""`earl dashboard` / `earl-dashboard`: the experimenter's terminal UI, a Zenoh client like any process.
+
+Locally it connects to `rig.connect`; from another machine give the router's remote endpoint and
+usrpwd credentials: `earl dashboard --connect tcp/HOST:7448 --credentials ~/.config/earl/credentials`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from rig.bus import Bus, BusError
+from rig.config import ConfigError, add_config_arguments, load_config
+from rig.dashboard.app import DashboardApp
+from rig.dashboard.link import RigLink
+from rig.dashboard.reference import load_reference
+from rig.dashboard.state import LiveState, StateLogHandler
+from rig.experiment.settings import load_settings
+
+log = logging.getLogger("processes.dashboard")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="earl dashboard", description="the experimenter's dashboard")
+    add_config_arguments(parser)
+    parser.add_argument("--connect", metavar="ENDPOINT",
+                        help="router endpoint, e.g. tcp/HOST:7447 (default: rig.connect)")
+    parser.add_argument("--user", help="usrpwd user name for a remote router")
+    parser.add_argument("--password", help="usrpwd password (prefer --credentials: argv is visible)")
+    parser.add_argument("--credentials", metavar="FILE",
+                        help="a file whose first line is user:password (default: dashboard.credentials_file)")
+    parser.add_argument("--observer", help="user name offered in the calibration wizard (default: camera.user)")
+    return parser
+
+
+def read_credentials(path: str) -> tuple[str, str]:
+    p = Path(path).expanduser()
+    try:
+        first = next((line.strip() for line in p.read_text().splitlines() if line.strip()), "")
+    except OSError as e:
+        raise ConfigError(f"cannot read credentials file {p}: {e}") from e
+    user, sep, password = first.partition(":")
+    if not sep or not user:
+        raise ConfigError(f"credentials file {p}: the first line must be user:password")
+    return user, password
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        config = load_config(args.config, args.set)
+        settings = load_settings()
+        user, password = args.user, args.password
+        credentials = args.credentials or config.dashboard.credentials_file
+        if credentials and user is None:
+            user, password = read_credentials(credentials)
+    except ConfigError as e:
+        print(f"earl dashboard: {e}", file=sys.stderr)
+        return 2
+    endpoint = args.connect or config.rig.connect
+    setting = config.agent.setting if config.agent.setting in settings else next(iter(settings))
+    try:
+        bus = Bus.connect(endpoint, process="dashboard", rig_id=config.rig.rig_id, user=user,
+                          password=password, log_to_bus=False)
+    except BusError as e:
+        print(f"earl dashboard: {e}", file=sys.stderr)
+        return 1
+    # Textual owns the terminal while it runs: our own warnings go to the log panel instead of stderr
+    state = LiveState()
+    panel_log = StateLogHandler(state)
+    logging.getLogger().addHandler(panel_log)
+    try:
+        link = RigLink(bus, state)
+        app = DashboardApp(link=link, state=state, config=config.dashboard, settings=settings, setting=setting,
+                           user=args.observer or config.camera.user,
+                           reference=load_reference(config.dashboard.reference_results), handle_signals=True)
+        app.run()
+    finally:
+        logging.getLogger().removeHandler(panel_log)
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

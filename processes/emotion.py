@@ -1,0 +1,134 @@
+"""earl-emotion: the artificial-emotion slot as a process.
+
+Subscribes `agent/step`, feeds each transition to the configured model (`emotion.model`, parameters in
+`[emotion.params]`) and publishes `emotion/state` (cached for late joiners such as a restarted head).
+The model is reset whenever a new run begins (a change of session, setting or run number); across the
+trials of one run it is not reset, so the joy of reaching the food fades on the head instead of
+vanishing with the jump back to the start (the models themselves forget what the agent was receiving
+when a trial ends). Provisional steps (a paced step sent before the learner trained on it) are skipped:
+the complete one follows. Malformed steps never get here: the bus drops them. A model that raises or returns
+values out of range is logged, reset or clamped, and the process carries on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+
+from rig.bus import Bus, BusError
+from rig.config import ConfigError, add_config_arguments, load_config
+from rig.emotion import Emotion, EmotionModel, Transition, create_model
+from rig.messages import AgentStep, now
+
+log = logging.getLogger("earl.emotion")
+
+STATE_KEY = "emotion/state"
+STEP_KEY = "agent/step"
+PROBLEM_LOG_INTERVAL_S = 5.0
+
+
+def _clamp(value: float, low: float, high: float) -> float:
+    value = float(value)
+    return 0.0 if not math.isfinite(value) else min(high, max(low, value))
+
+
+def sanitized(emotion: Emotion) -> tuple[Emotion, bool]:
+    """The emotion with PAD clamped into [-1, 1] and intensities into [0, 1]; and whether it had to be."""
+    clean = Emotion(_clamp(emotion.pleasure, -1.0, 1.0), _clamp(emotion.arousal, -1.0, 1.0),
+                    _clamp(emotion.dominance, -1.0, 1.0),
+                    {str(k): _clamp(v, 0.0, 1.0) for k, v in emotion.intensities.items()})
+    changed = clean.pad != emotion.pad or any(clean.intensities[str(k)] != v
+                                              for k, v in emotion.intensities.items())
+    return clean, changed
+
+
+class EmotionService:
+    """One model, fed from `agent/step`, published on `emotion/state`."""
+
+    def __init__(self, bus: Bus, model: EmotionModel, model_name: str) -> None:
+        self.bus = bus
+        self.model = model
+        self.model_name = model_name
+        self.steps = 0  # transitions appraised
+        self.failures = 0  # transitions the model raised on
+        self._run: tuple[str, str, int] | None = None
+        self._lock = threading.Lock()  # the model is stateful; Zenoh may call from several threads
+        self._last_problem_log = -math.inf
+
+    def start(self) -> None:
+        self.bus.publisher(STATE_KEY, history=1)
+        self.model.reset()
+        self.bus.publish(STATE_KEY, Emotion().to_message(self.model_name, time=now()))  # neutral until a step
+        self.bus.subscribe(STEP_KEY, self.on_step)
+
+    def on_step(self, step: AgentStep) -> None:
+        if step.provisional:
+            return  # sent before the human reacted: no TD error yet; the complete step follows
+        with self._lock:
+            run = (step.session, step.setting, step.run)
+            if run != self._run:
+                if self._run is not None:
+                    log.info("new run %s: resetting the %s model", run, self.model_name)
+                self.model.reset()
+                self._run = run
+            try:
+                emotion = self.model.step(Transition.from_step(step))
+            except Exception as e:  # a plug-in bug must not stop the emotion slot
+                self.failures += 1
+                self._problem(f"model {self.model_name!r} failed on run {step.run} trial {step.trial} "
+                              f"step {step.step}: {e!r}; resetting it")
+                self.model.reset()
+                return
+            emotion, clamped = sanitized(emotion)
+            if clamped:
+                self._problem(f"model {self.model_name!r} returned values out of range; clamped them")
+            self.steps += 1
+            # Published under the lock so that states leave in the order of the steps.
+            self.bus.publish(STATE_KEY, emotion.to_message(self.model_name, run=step.run, trial=step.trial,
+                                                           step=step.step, time=now()))
+
+    def _problem(self, text: str) -> None:
+        moment = time.monotonic()
+        if moment - self._last_problem_log >= PROBLEM_LOG_INTERVAL_S:
+            self._last_problem_log = moment
+            log.warning("%s (%d failures so far)", text, self.failures)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl-emotion", description=__doc__.split("\n\n")[0])
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+        model = create_model(cfg.emotion.model, cfg.emotion.params)
+    except ConfigError as e:
+        print(f"earl-emotion: {e}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        bus = Bus.connect(cfg, process="emotion")
+    except BusError as e:
+        log.error("%s", e)
+        return 1
+    with bus:
+        service = EmotionService(bus, model, cfg.emotion.model)
+        service.start()
+        log.info("emotion model %r running on %s (rig %s)", cfg.emotion.model, cfg.rig.connect,
+                 cfg.rig.rig_id)
+        while not stop.wait(0.5):
+            pass
+        log.info("stopping after %d steps", service.steps)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

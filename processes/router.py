@@ -1,0 +1,179 @@
+"""`earl-router`: the rig's Zenoh router; every other process connects to it as a client.
+
+The router listens on loopback (`router.listen`) for the rig's own processes. An optional
+`router.remote_listen` endpoint serves analysis machines; as soon as it is set the router asks every
+client to log in (Zenoh usrpwd applies to all listeners, it cannot be set per endpoint), and
+`access_control` gives `router.local_users` full access while `router.readonly_users` may only
+subscribe, query history and watch liveliness: their puts, deletes, queryables and liveliness tokens are
+dropped at the router, so nothing they send reaches `cmd/**`, `face/**`, `agent/**`, `emotion/**` or
+`head/**`. Everything else is denied.
+
+The effective Zenoh configuration is plain JSON (valid JSON5): `--print-config` / `--write-config PATH`
+emit it so that `zenohd -c PATH` can stand in for this process (docs/security.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from rig.bus import BusError, read_credentials
+from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+
+log = logging.getLogger("earl.router")
+
+# Zenoh's access-control message kinds (1.x). Read-only subjects may send the first group towards the
+# router and receive the second group from it.
+READ_INGRESS = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+READ_EGRESS = ["put", "delete", "reply", "declare_queryable", "liveliness_token", "declare_subscriber"]
+ALL_MESSAGES = sorted(set(READ_INGRESS) | set(READ_EGRESS) | {"put"})
+
+
+def rig_key_exprs(rig_id: str) -> list[str]:
+    # `**` does not match verbatim `@` chunks, and zenoh.ext advanced pub/sub keeps its caches and
+    # publisher tokens under `<key>/@adv/...`: without the second pattern late joiners get no history.
+    return [f"earl/{rig_id}/**", f"earl/{rig_id}/**/@adv/**"]
+
+
+def access_control(cfg: RigConfig) -> dict[str, Any]:
+    keys = rig_key_exprs(cfg.rig.rig_id)
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {"id": "rig-full", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"],
+             "permission": "allow", "key_exprs": keys},
+            {"id": "read-only-ingress", "messages": READ_INGRESS, "flows": ["ingress"],
+             "permission": "allow", "key_exprs": keys},
+            {"id": "read-only-egress", "messages": READ_EGRESS, "flows": ["egress"],
+             "permission": "allow", "key_exprs": keys},
+        ],
+        "subjects": [
+            {"id": "local-users", "usernames": list(cfg.router.local_users)},
+            {"id": "readonly-users", "usernames": list(cfg.router.readonly_users)},
+        ],
+        "policies": [
+            {"id": "rig-processes", "rules": ["rig-full"], "subjects": ["local-users"]},
+            {"id": "analysis", "rules": ["read-only-ingress", "read-only-egress"], "subjects": ["readonly-users"]},
+        ],
+    }
+
+
+def zenoh_config(cfg: RigConfig) -> dict[str, Any]:
+    """The router's whole Zenoh configuration as a JSON-able dict (what `--print-config` prints)."""
+    router = cfg.router
+    listen = [router.listen] + ([router.remote_listen] if router.remote_listen else [])
+    conf: dict[str, Any] = {
+        "mode": "router",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
+    }
+    if router.remote_listen:
+        credentials = Path(router.credentials_file).expanduser().resolve()
+        conf["transport"] = {"auth": {"usrpwd": {"dictionary_file": str(credentials)}}}
+        conf["access_control"] = access_control(cfg)
+    return conf
+
+
+def check_credentials(cfg: RigConfig) -> None:
+    """Fail at start, naming the key, if the usrpwd file cannot serve the configured users."""
+    router = cfg.router
+    if not router.remote_listen:
+        return
+    try:
+        users = read_credentials(router.credentials_file)
+    except (OSError, BusError) as e:
+        raise ConfigError(f"config key router.credentials_file: cannot use {router.credentials_file}: {e}") from e
+    if not any(user in users for user in router.local_users):
+        raise ConfigError(f"config key router.local_users: none of {router.local_users} has a line in "
+                          f"{router.credentials_file}, so the rig's own processes could not log in")
+
+
+class RouterService:
+    """Holds the router session and its liveliness token until stopped."""
+
+    def __init__(self, cfg: RigConfig) -> None:
+        self.cfg = cfg
+        self.session: zenoh.Session | None = None
+        self._token = None
+        self._stopped = threading.Event()
+
+    def start(self) -> None:
+        check_credentials(self.cfg)
+        conf = zenoh_config(self.cfg)
+        try:
+            self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        except zenoh.ZError as e:
+            raise BusError(f"cannot open the router on {conf['listen']['endpoints']}: {e}; "
+                           "is another router already listening there?") from e
+        # The router's own session counts as a local, fully trusted face: its token needs no login.
+        self._token = self.session.liveliness().declare_token(f"earl/{self.cfg.rig.rig_id}/alive/router")
+        log.info("router for rig %s listening on %s", self.cfg.rig.rig_id, ", ".join(conf["listen"]["endpoints"]))
+        if self.cfg.router.remote_listen:
+            log.info("remote endpoint %s: usrpwd login required; read-only users %s",
+                     self.cfg.router.remote_listen, ", ".join(self.cfg.router.readonly_users))
+
+    def wait(self) -> None:
+        self._stopped.wait()
+
+    def stop(self) -> None:
+        self._stopped.set()
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl-router", description=__doc__.split("\n")[0])
+    add_config_arguments(parser)
+    parser.add_argument("--print-config", action="store_true", help="print the Zenoh config (JSON5) and exit")
+    parser.add_argument("--write-config", metavar="PATH", help="write the Zenoh config (JSON5) to PATH and exit")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+    except ConfigError as e:
+        print(f"earl-router: {e}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.print_config or args.write_config:
+        text = json.dumps(zenoh_config(cfg), indent=2) + "\n"
+        if args.write_config:
+            Path(args.write_config).write_text(text)
+            print(f"wrote {args.write_config}; run it with: zenohd -c {args.write_config}", file=sys.stderr)
+        else:
+            sys.stdout.write(text)
+        return 0
+    service = RouterService(cfg)
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: service.stop())
+    try:
+        service.start()
+    except (ConfigError, BusError) as e:
+        log.error("%s", e)
+        return 1
+    try:
+        service.wait()
+    finally:
+        service.close()
+        log.info("router stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,362 @@
+"""The learner of `rig.agent.reference`, for R runs in lockstep, as a handful of batched torch ops a step.
+
+Layout: the 12 nets of a run (V, Q_0..4, N_0..4, R_social) are stacked into one hidden layer, so the
+weights of all runs are w1t (R, 24, 288) (input-major: the batched row-vector times matrix that this makes
+is about twice as fast on CPU as the hidden-major matrix times vector), b1 (R, 288), w2 (R, 12, 24),
+b2 (R, 12). One batched matmul a
+step computes every net's pre-activation on s'; all other forward passes are rank-1 corrections:
+an SGD step on input x changes the pre-activations on any input y by -d * (x . y + 1), where d is the
+hidden-layer error, so training on s and then on s' (compensation) needs no new matmul, and the
+pre-activations on s for the next step come for free. Both SGD updates of a step are merged into one
+rank-2 `baddbmm_` on w1. Gradients are written by hand (no autograd).
+
+Per-run state (each run at its own trial, with its own schedules, setting, seed and counters) lives in
+(R,) tensors; `load_run(slot, seed, setting)` puts a fresh run into a slot, so a runner can keep the batch
+full. The caller supplies `human` in {-1, 0, +1} per run between `act()` and `learn()`.
+Hooks for the emotion model: `extra_reward` per run in `learn`, and `beta_scale` / `lr_scale` tensors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rig.agent import core
+from rig.agent.variants import Variant, get_variant
+from rig.experiment.settings import Setting
+from rig.world.gridworld import PAD, BatchedWorld
+from rig.world.maze import CELL_SIZE, Maze
+
+NH = core.NETS * core.HIDDEN
+UNIFORM_BLOCK = 256  # action uniforms are hashed this many steps ahead at once
+
+
+@dataclass
+class Pending:
+    """What `act()` did, per run ((R,) tensors), waiting for `learn()`."""
+
+    action: torch.Tensor  # long
+    env_reward: torch.Tensor  # float64
+    food: torch.Tensor  # bool: s' ends the trial
+    in_social_cell: torch.Tensor  # bool: s' lies in a social cell
+    in_window: torch.Tensor  # bool: the run's current trial is inside its setting's window
+    preferences: torch.Tensor  # (R, 5) P_a(s) used for the choice
+    value: torch.Tensor  # V(s)
+    next_value: torch.Tensor  # V(s') before learning
+
+
+@dataclass
+class Learned:
+    """What `learn()` did, per run."""
+
+    target: torch.Tensor
+    td_error: torch.Tensor  # T - V(s)
+    social_reward: torch.Tensor  # the social part of the learning reward
+    ended: torch.Tensor  # bool: the trial ended with this step (food or cap)
+    ended_records: list[tuple[int, int, int, bool, float, float, int]]  # slot, trial, steps, capped, env, social, events
+
+
+class BatchedLearner:
+    def __init__(self, maze: Maze, runs: int, *, variant: str | Variant = "default", trials: int = 200,
+                 cap: int = 5000, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
+                 threads: int | None = 1):
+        # The ops here are small: more than one intra-op thread mostly waits on the others, and on a
+        # shared 2-core machine a busy neighbour makes OpenMP spin-waits ten times slower. `threads` sets
+        # torch's (process-wide) intra-op thread count; None leaves it alone.
+        if threads is not None and torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
+        self.maze, self.runs, self.trials, self.cap = maze, runs, trials, cap
+        self.variant = get_variant(variant)
+        self.device, self.dtype = torch.device(device), dtype
+        R, dev = runs, self.device
+        fl = dict(dtype=dtype, device=dev)
+        self.world = BatchedWorld(maze, R, dev)
+        social = np.zeros((maze.height + 2 * PAD, maze.width + 2 * PAD), dtype=bool)
+        for i, j in maze.social:
+            social[j + PAD, i + PAD] = True
+        self.social_table = torch.tensor(social.reshape(-1), device=dev)
+        self.w1t = torch.zeros(R, core.INPUTS, NH, **fl)
+        self.b1 = torch.zeros(R, NH, **fl)
+        self.w2 = torch.zeros(R, core.NETS, core.HIDDEN, **fl)
+        self.b2 = torch.zeros(R, core.NETS, **fl)
+        long = dict(dtype=torch.long, device=dev)
+        self.key = torch.zeros(R, **long)
+        self.counter = torch.zeros(R, **long)
+        self.trial = torch.ones(R, **long)  # from 1
+        self.step_in_trial = torch.zeros(R, **long)
+        self.magnitude = torch.zeros(R, **fl)
+        self.window_first = torch.zeros(R, **long)
+        self.window_last = torch.full((R,), -1, **long)  # an empty window
+        self.learns_social = torch.zeros(R, dtype=torch.bool, device=dev)
+        self.active = torch.zeros(R, dtype=torch.bool, device=dev)
+        self.beta_scale = torch.ones(R, **fl)
+        self.lr_scale = torch.ones(R, **fl)
+        self.env_total = torch.zeros(R, dtype=torch.float64, device=dev)
+        self.social_total = torch.zeros(R, dtype=torch.float64, device=dev)
+        self.social_events = torch.zeros(R, **long)
+        self.start_percept = self.world.percept(dtype)[0].clone()
+        self.s = self.start_percept.expand(R, -1).clone()
+        self.z = torch.zeros(R, NH, **fl)
+        # Variant switches per slot, so that one batch can compare variants (`load_run(..., variant=)`).
+        self.rate_table = torch.zeros(R, core.ACTIONS, core.NETS, **fl)
+        self.goal_table = torch.zeros(R, core.ACTIONS, core.NETS, **fl)
+        self.clip = torch.full((R,), float("inf"), **fl)
+        self.compensation = torch.zeros(R, **fl)
+        self.beta_gain = torch.ones(R, **fl)
+        self.slot_variant: list[Variant] = [self.variant] * R
+        for slot in range(R):
+            self._set_variant(slot, self.variant)
+        self.slots = torch.arange(R, device=dev)
+        self.beta_schedule = torch.zeros(R, **fl)
+        self.lr_schedule = torch.zeros(R, **fl)
+        self._update_schedules()
+        self.uniforms = torch.zeros(R, UNIFORM_BLOCK, **fl)
+        self.uniform_column = UNIFORM_BLOCK  # refill on the first act()
+        self.pending: Pending | None = None
+        self._pending_next: tuple | None = None
+
+    def _set_variant(self, slot: int, variant: Variant) -> None:
+        """Per action taken (5, 12): each net's learning-rate multiplier, and its target as a multiple of T;
+        the preference clip (inf = off) and whether compensation runs."""
+        rate = np.zeros((core.ACTIONS, core.NETS))
+        goal = np.zeros((core.ACTIONS, core.NETS))
+        decay = variant.untrained_decay
+        for a in range(core.ACTIONS):
+            taken = np.eye(core.ACTIONS)[a]
+            rate[a, core.V] = variant.value_lr_scale
+            rate[a, core.Q] = taken + decay * (1 - taken)
+            rate[a, core.N] = (1 - taken) + decay * taken
+            goal[a, core.V] = 1.0
+            goal[a, core.Q] = taken
+            goal[a, core.N] = -(1 - taken)
+        self.rate_table[slot] = torch.tensor(rate, dtype=self.dtype)
+        self.goal_table[slot] = torch.tensor(goal, dtype=self.dtype)
+        self.clip[slot] = variant.preference_clip if variant.preference_clip > 0 else float("inf")
+        self.compensation[slot] = float(variant.compensation)
+        self.beta_gain[slot] = variant.beta_gain
+        self.slot_variant[slot] = variant
+        self._refresh_flags()
+
+    # --- runs in slots -------------------------------------------------------------------------------
+
+    def _update_schedules(self) -> None:
+        # Beta and learning rate change only when a trial ends: computed then, not every step.
+        t = (self.trial - 1).to(self.dtype)
+        self.beta_schedule = core.beta_at(t, self.trials) * self.beta_gain
+        self.lr_schedule = core.learning_rate_at(t, self.trials) * self.active.to(self.dtype)
+
+    def _refill_uniforms(self) -> None:
+        # Column c holds the uniform for step counter + (c - uniform_column) of each run.
+        ahead = torch.arange(UNIFORM_BLOCK, device=self.device)
+        self.uniforms = core.action_uniforms(self.key[:, None], self.counter[:, None] + ahead).to(self.dtype)
+        self.uniform_column = 0
+
+    def _refresh_flags(self) -> None:
+        # Skip whole blocks of work when no slot needs them.
+        self.any_compensation = any(v.compensation for v in self.slot_variant)
+        self.clip_any = any(v.preference_clip > 0 for v in self.slot_variant)
+
+    def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
+        """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:
+        the engine's) may differ per slot."""
+        self._set_variant(slot, self.variant if variant is None else get_variant(variant))
+        w = core.initial_weights(seed)
+        fl = dict(dtype=self.dtype, device=self.device)
+        self.w1t[slot] = torch.tensor(w["w1"].reshape(NH, core.INPUTS).T, **fl)
+        self.b1[slot] = torch.tensor(w["b1"].reshape(NH), **fl)
+        self.w2[slot] = torch.tensor(w["w2"], **fl)
+        self.b2[slot] = torch.tensor(w["b2"], **fl)
+        self.key[slot] = core.seed_key(seed)
+        self.counter[slot] = 0
+        self.trial[slot] = 1
+        self.step_in_trial[slot] = 0
+        self.magnitude[slot] = setting.magnitude
+        first, last = setting.window if setting.window is not None else (0, -1)
+        self.window_first[slot], self.window_last[slot] = first, last
+        self.learns_social[slot] = setting.learns_social_model
+        self.active[slot] = True
+        self.beta_scale[slot] = 1.0
+        self.lr_scale[slot] = 1.0
+        self.env_total[slot] = self.social_total[slot] = 0.0
+        self.social_events[slot] = 0
+        mask = torch.zeros(self.runs, dtype=torch.bool, device=self.device)
+        mask[slot] = True
+        self.world.reset(mask)
+        self.s[slot] = self.start_percept
+        self.z[slot] = self.start_percept @ self.w1t[slot] + self.b1[slot]
+        self._update_schedules()
+        if self.uniform_column < UNIFORM_BLOCK:
+            ahead = torch.arange(UNIFORM_BLOCK - self.uniform_column, device=self.device)
+            self.uniforms[slot, self.uniform_column:] = core.action_uniforms(
+                self.key[slot].expand(len(ahead)), ahead).to(self.dtype)
+
+    def deactivate(self, slot: int) -> None:
+        """A slot with no run: it keeps stepping (the batch stays one shape) but learns nothing."""
+        self.active[slot] = False
+        self._update_schedules()
+
+    def outputs(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(hidden (R, 12, 24), outputs (R, 12)) of all nets from pre-activations (R, 288)."""
+        hidden = torch.sigmoid(z).view(self.runs, core.NETS, core.HIDDEN)
+        return hidden, (hidden * self.w2).sum(dim=2) + self.b2
+
+    # --- one step: act, then learn ---------------------------------------------------------------------
+
+    def act(self) -> Pending:
+        """Choose and apply one action per run; the transition waits for `learn()`."""
+        beta = self.beta_schedule * self.beta_scale
+        hidden, out = self.outputs(self.z)
+        preferences = out[:, core.Q] + out[:, core.N]
+        if self.clip_any:
+            preferences = torch.maximum(torch.minimum(preferences, self.clip[:, None]), -self.clip[:, None])
+        logits = beta[:, None] * preferences
+        weights = torch.exp(logits - logits.max(dim=1, keepdim=True).values)
+        cumulative = torch.cumsum(weights, dim=1)
+        if self.uniform_column == UNIFORM_BLOCK:
+            self._refill_uniforms()
+        u = self.uniforms[:, self.uniform_column]
+        action = (cumulative[:, :-1] <= (u * cumulative[:, -1])[:, None]).sum(dim=1).clamp(max=core.ACTIONS - 1)
+        env_reward, food = self.world.step(action)
+        s_next = self.world.percept(self.dtype)
+        z_next = torch.baddbmm(self.b1.unsqueeze(1), s_next.unsqueeze(1), self.w1t).squeeze(1)
+        hidden_next, out_next = self.outputs(z_next)
+        in_social = self.social_table[self.world.padded_cell_index()]
+        in_window = (self.trial >= self.window_first) & (self.trial <= self.window_last)
+        self.pending = Pending(action, env_reward, food, in_social, in_window, preferences, out[:, core.V],
+                               out_next[:, core.V])
+        self._pending_next = (hidden, out, s_next, z_next, hidden_next, out_next)
+        return self.pending
+
+    def learn(self, human: torch.Tensor | None = None, extra_reward: torch.Tensor | None = None) -> Learned:
+        """Train on the pending transitions. `human` (R,) in {-1, 0, +1}; `extra_reward` (R,) is added to r."""
+        p = self.pending
+        if p is None:
+            raise RuntimeError("learn() called without a pending act()")
+        hidden, out, s_next, z_next, hidden_next, out_next = self._pending_next
+        self.pending = self._pending_next = None
+        dt, R = self.dtype, self.runs
+
+        # Rewards: social only in `e` inside the window; setting c after its window uses R_social(s').
+        if human is None:
+            r_human = torch.zeros(R, dtype=dt, device=self.device)
+        else:
+            r_human = torch.where(p.in_social_cell & p.in_window, self.magnitude * human.to(dt), 0.0)
+        after_window = self.learns_social & (self.trial > self.window_last)
+        social_reward = torch.where(after_window, out_next[:, core.SOCIAL], r_human)
+        r = p.env_reward.to(dt) + social_reward
+        if extra_reward is not None:
+            r = r + extra_reward.to(dt)
+        v_next = torch.where(p.food, 0.0, out_next[:, core.V])
+        target = torch.minimum(torch.maximum(r + core.GAMMA * v_next, torch.minimum(r, v_next)),
+                               torch.maximum(r, v_next))
+
+        # Which nets learn, toward what, at which rate (R, 12).
+        lr = self.lr_schedule * self.lr_scale
+        rate = lr[:, None] * self.rate_table[self.slots, p.action]
+        goal = target[:, None] * self.goal_table[self.slots, p.action]
+
+        # First SGD step, on s (gradients with the weights before the step).
+        e1 = rate * (out - goal)
+        d1 = (e1[:, :, None] * self.w2 * hidden * (1.0 - hidden)).reshape(R, NH)
+        self.w2 -= e1[:, :, None] * hidden
+        self.b2 -= e1
+        z_next = z_next - d1 * ((self.s * s_next).sum(dim=1, keepdim=True) + 1.0)
+
+        # Second SGD step, on s': compensation toward the recorded X(s'), and R_social toward r_human.
+        learns_now = self.learns_social & p.in_window
+        if self.any_compensation or bool(learns_now.any()):
+            rate2 = rate * self.compensation[:, None]
+            rate2[:, core.SOCIAL] = torch.where(learns_now, lr, 0.0)
+            goal2 = out_next.clone()
+            goal2[:, core.SOCIAL] = r_human
+            hidden2, out2 = self.outputs(z_next)
+            e2 = rate2 * (out2 - goal2)
+            d2 = (e2[:, :, None] * self.w2 * hidden2 * (1.0 - hidden2)).reshape(R, NH)
+            self.w2 -= e2[:, :, None] * hidden2
+            self.b2 -= e2
+            self.b1 -= d1 + d2
+            self.w1t.baddbmm_(torch.stack((self.s, s_next), dim=2), torch.stack((d1, d2), dim=1), alpha=-1.0)
+            z_next = z_next - d2 * ((s_next * s_next).sum(dim=1, keepdim=True) + 1.0)
+        else:
+            self.b1 -= d1
+            self.w1t.addcmul_(self.s.unsqueeze(2), d1.unsqueeze(1), value=-1.0)
+
+        # Counters, totals, and the trials that end here.
+        self.counter += 1
+        self.uniform_column += 1
+        self.step_in_trial += 1
+        self.env_total += p.env_reward
+        self.social_total += social_reward.to(torch.float64)
+        self.social_events += (r_human != 0).long()
+        ended = p.food | (self.step_in_trial >= self.cap)
+        self.s, self.z = s_next, z_next
+        records = []
+        if bool(ended.any()):
+            records = self._end_trials(ended, p.food)
+        return Learned(target, target - out[:, core.V], social_reward, ended, records)
+
+    def _end_trials(self, ended: torch.Tensor, food: torch.Tensor) -> list:
+        slots = ended.nonzero().squeeze(1)
+        rows = zip(slots.tolist(), self.trial[slots].tolist(), self.step_in_trial[slots].tolist(),
+                   (~food[slots]).tolist(), self.env_total[slots].tolist(), self.social_total[slots].tolist(),
+                   self.social_events[slots].tolist())
+        records = [row for row in rows if bool(self.active[row[0]])]
+        self.trial += ended.long()
+        self._update_schedules()
+        self.step_in_trial[slots] = 0
+        self.env_total[slots] = 0.0
+        self.social_total[slots] = 0.0
+        self.social_events[slots] = 0
+        self.world.reset(ended)
+        self.s[slots] = self.start_percept
+        self.z[slots] = self.start_percept @ self.w1t[slots] + self.b1[slots]
+        return records
+
+    def weights(self, slot: int) -> dict[str, np.ndarray]:
+        """One run's weights in `core.initial_weights` layout, float64 numpy."""
+        return {"w1": self.w1t[slot].T.reshape(core.NETS, core.HIDDEN, core.INPUTS).double().cpu().numpy(),
+                "b1": self.b1[slot].reshape(core.NETS, core.HIDDEN).double().cpu().numpy(),
+                "w2": self.w2[slot].double().cpu().numpy(), "b2": self.b2[slot].double().cpu().numpy()}
+
+    # --- checkpoints ----------------------------------------------------------------------------------
+
+    TENSORS = ("w1t", "b1", "w2", "b2", "key", "counter", "trial", "step_in_trial", "magnitude", "window_first",
+               "window_last", "learns_social", "active", "beta_scale", "lr_scale", "env_total", "social_total",
+               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain")
+
+    def _config(self) -> dict:
+        return dict(runs=self.runs, trials=self.trials, cap=self.cap, variant=dataclasses.asdict(self.variant),
+                    dtype=str(self.dtype), maze=self.maze.render())
+
+    def state_dict(self) -> dict:
+        """Everything that determines the future of every slot (tensors on CPU, plain values otherwise)."""
+        if self.pending is not None:
+            raise RuntimeError("state_dict() between act() and learn(); checkpoint after learn()")
+        state = {name: getattr(self, name).cpu().clone() for name in self.TENSORS}
+        state.update(slot_variant=[dataclasses.asdict(v) for v in self.slot_variant], world_position=self.world.position.cpu().clone(), world_heading=self.world.heading.cpu().clone(),
+                     config=self._config())
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict()` output exactly; `ValueError` when it belongs to a differently built engine."""
+        config = state["config"]
+        for name, value in self._config().items():
+            if config.get(name) != value:
+                raise ValueError(f"checkpoint was made with {name}={config.get(name)!r}, this engine has {value!r}")
+        for name in self.TENSORS:
+            current = getattr(self, name)
+            value = state[name]
+            if not isinstance(value, torch.Tensor) or value.shape != current.shape or value.dtype != current.dtype:
+                raise ValueError(f"checkpoint tensor {name} is {tuple(value.shape)} {value.dtype}, "
+                                 f"expected {tuple(current.shape)} {current.dtype}")
+            setattr(self, name, value.to(self.device).clone())
+        self.world.position = state["world_position"].to(self.device).clone()
+        self.slot_variant = [Variant(**v) for v in state["slot_variant"]]
+        self._refresh_flags()
+        self.world.heading = state["world_heading"].to(self.device).clone()
+        self.pending = self._pending_next = None
+        self._update_schedules()
+        self.uniform_column = UNIFORM_BLOCK

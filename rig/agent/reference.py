@@ -1,0 +1,156 @@
+"""The learner of DESIGN section 3, written plainly for one agent: read this one to see the algorithm.
+
+Eleven small MLPs (V, Q_a and N_a for the 5 actions), each 24-24-1 with sigmoid hidden units, trained by
+per-sample SGD on squared error. Each step, with transition (s, a, r, s'):
+
+    v' = 0 if s' ends the trial else V(s')
+    T  = r + gamma * v', clipped into [min(r, v'), max(r, v')]            ("topped")
+    V   <- T;   Q_a <- T;   N_b <- -T for every b != a
+    compensation: for each trained X, record X(s'), train X on (s, target), then on (s', recorded)
+    P_a(s) = Q_a(s) + N_a(s);   p(a) ~ exp(beta * P_a(s))
+
+Social reward (DESIGN section 4): r_human = magnitude * human when s' is in a social cell `e` and the
+trial is inside the setting's window. Setting c also trains R_social(s') toward r_human at every step of
+the window, and after it learns from r_env + R_social(s').
+
+The batched engine (`rig.agent.batched`) must produce the same actions and weights as this file; the
+numbers it shares with it (initial weights, action uniforms, schedules) come from `rig.agent.core`.
+Switches from `rig.agent.variants.Variant` appear here as plain `if`s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig.agent import core
+from rig.agent.records import TrialRecord
+from rig.agent.variants import Variant, get_variant
+from rig.experiment.settings import Setting
+from rig.world.gridworld import World
+from rig.world.maze import Maze
+
+
+def sigmoid(z: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+class MLP:
+    """24 inputs, 24 sigmoid hidden units, 1 linear output; loss 0.5 * (output - target)^2."""
+
+    def __init__(self, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: float):
+        self.w1, self.b1, self.w2, self.b2 = w1.copy(), b1.copy(), w2.copy(), float(b2)
+
+    def __call__(self, s: np.ndarray) -> float:
+        return float(self.w2 @ sigmoid(self.w1 @ s + self.b1) + self.b2)
+
+    def train(self, s: np.ndarray, target: float, learning_rate: float) -> None:
+        hidden = sigmoid(self.w1 @ s + self.b1)
+        error = float(self.w2 @ hidden + self.b2) - target
+        hidden_error = error * self.w2 * hidden * (1.0 - hidden)  # with the output weights before this step
+        self.w2 -= learning_rate * error * hidden
+        self.b2 -= learning_rate * error
+        self.w1 -= learning_rate * np.outer(hidden_error, s)
+        self.b1 -= learning_rate * hidden_error
+
+
+class ReferenceLearner:
+    """One run: a world, eleven nets (plus R_social), and the trial counters."""
+
+    def __init__(self, maze: Maze, setting: Setting, *, variant: str | Variant = "paper", seed: int = 0,
+                 trials: int = 200, cap: int = 5000):
+        self.maze, self.setting, self.variant = maze, setting, get_variant(variant)
+        self.seed, self.trials, self.cap = seed, trials, cap
+        w = core.initial_weights(seed)
+        nets = [MLP(w["w1"][k], w["b1"][k], w["w2"][k], w["b2"][k]) for k in range(core.NETS)]
+        self.value = nets[core.V]
+        self.q = nets[core.Q]
+        self.n = nets[core.N]
+        self.social = nets[core.SOCIAL]
+        self.key = core.seed_key(seed)
+        self.world = World(maze)
+        self.trial = 1  # numbered from 1, as the settings' windows are
+        self.step_in_trial = 0
+        self.counter = 0  # steps over the whole run: picks this step's action uniform
+        self._new_trial_totals()
+
+    def _new_trial_totals(self) -> None:
+        self.env_reward = self.social_reward = 0.0
+        self.social_events = 0
+
+    @property
+    def finished(self) -> bool:
+        return self.trial > self.trials
+
+    def preferences(self, s: np.ndarray) -> np.ndarray:
+        p = np.array([self.q[a](s) + self.n[a](s) for a in range(core.ACTIONS)])
+        if self.variant.preference_clip > 0:
+            p = np.clip(p, -self.variant.preference_clip, self.variant.preference_clip)
+        return p
+
+    def step(self, human: float = 0.0, extra_reward: float = 0.0, beta_scale: float = 1.0,
+             lr_scale: float = 1.0) -> TrialRecord | None:
+        """One action and one learning step; the finished trial's record when this step ended it."""
+        t = self.trial - 1
+        beta = core.beta_at(t, self.trials) * self.variant.beta_gain * beta_scale
+        learning_rate = core.learning_rate_at(t, self.trials) * lr_scale
+
+        s = self.world.percept()
+        preferences = self.preferences(s)
+        probabilities = np.exp(beta * (preferences - preferences.max()))
+        probabilities /= probabilities.sum()
+        action = core.pick_action(probabilities, core.action_uniform(self.key, self.counter))
+        env_reward, reached_food = self.world.step(action)
+        s_next = self.world.percept()
+        self.counter += 1
+        self.step_in_trial += 1
+
+        # Social reward: only in `e`, only inside the window; setting c learns it and then uses its model.
+        in_window = self.setting.in_window(self.trial)
+        in_social_cell = self.world.cell in self.maze.social
+        r_human = self.setting.magnitude * human if (in_social_cell and in_window) else 0.0
+        social_reward = r_human
+        if self.setting.learns_social_model and in_window:
+            self.social.train(s_next, r_human, learning_rate)
+        elif self.setting.learns_social_model and self.setting.after_window(self.trial):
+            social_reward = self.social(s_next)
+        r = env_reward + social_reward + extra_reward
+
+        v_next = 0.0 if reached_food else self.value(s_next)
+        target = r + core.GAMMA * v_next
+        target = min(max(target, min(r, v_next)), max(r, v_next))
+
+        trained = [(self.value, target, learning_rate * self.variant.value_lr_scale),
+                   (self.q[action], target, learning_rate)]
+        trained += [(self.n[b], -target, learning_rate) for b in range(core.ACTIONS) if b != action]
+        if self.variant.untrained_decay > 0:
+            decay_rate = learning_rate * self.variant.untrained_decay
+            trained += [(self.n[action], 0.0, decay_rate)]
+            trained += [(self.q[b], 0.0, decay_rate) for b in range(core.ACTIONS) if b != action]
+        for net, net_target, rate in trained:
+            if self.variant.compensation:
+                recorded = net(s_next)
+                net.train(s, net_target, rate)
+                net.train(s_next, recorded, rate)
+            else:
+                net.train(s, net_target, rate)
+
+        self.env_reward += env_reward
+        self.social_reward += social_reward
+        self.social_events += int(r_human != 0.0)
+        self.last_action = action
+        capped = not reached_food and self.step_in_trial >= self.cap
+        if not (reached_food or capped):
+            return None
+        record = TrialRecord(self.setting.name, 0, self.trial, self.step_in_trial, capped, self.env_reward,
+                             self.social_reward, self.social_events)
+        self.trial += 1
+        self.step_in_trial = 0
+        self._new_trial_totals()
+        self.world.reset()
+        return record
+
+    def weights(self) -> dict[str, np.ndarray]:
+        """All 12 nets' weights in `core.initial_weights` layout (for comparing with the batched engine)."""
+        nets = [self.value, *self.q, *self.n, self.social]
+        return {"w1": np.stack([m.w1 for m in nets]), "b1": np.stack([m.b1 for m in nets]),
+                "w2": np.stack([m.w2 for m in nets]), "b2": np.array([m.b2 for m in nets])}

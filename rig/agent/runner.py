@@ -1,0 +1,139 @@
+"""Batch experiments: many runs through one `BatchedLearner`, keeping its batch full.
+
+    runner = BatchRunner(load_maze("reference"), [RunSpec(setting, run, seed), ...], slots=200)
+    while not runner.finished:
+        for record in runner.advance(10_000):   # lockstep steps; the trials that finished meanwhile
+            ...
+
+A run's seed alone fixes its initial weights and its action stream, whichever slot it lands in and
+however many slots there are; when a run finishes its last trial, its slot takes the next pending run.
+The observer, when given, is called only on steps where some run is in a social cell inside its window;
+it gets (x, y, heading) of every slot and returns human in {-1, 0, +1} per slot (the engine uses it only
+where it applies). `state_dict()` / `load_state_dict()` resume exactly, runs in flight included;
+`save(path)` / `load(path)` wrap them in a checkpoint file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from rig.agent.batched import BatchedLearner
+from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rig.agent.records import TrialRecord
+from rig.agent.variants import Variant
+from rig.experiment.settings import Setting
+from rig.world.maze import Maze
+
+__all__ = ["BatchRunner", "Observer", "RunSpec", "TrialRecord"]
+
+Observer = Callable[[Tensor, Tensor, Tensor], Tensor]  # (x (R,), y (R,), heading (R,) long) -> human (R,)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run to make. `variant`, when set, overrides the runner's variant for this run (to compare
+    variants within one batch)."""
+
+    setting: Setting
+    run: int
+    seed: int
+    variant: Variant | None = None
+
+
+def _spec_key(spec: RunSpec) -> list:
+    s = spec.setting
+    variant = dataclasses.asdict(spec.variant) if spec.variant is not None else None
+    return [s.name, s.magnitude, list(s.window) if s.window else None, s.learns_social_model, spec.run, spec.seed,
+            variant]
+
+
+class BatchRunner:
+    def __init__(self, maze: Maze, specs: list[RunSpec], *, slots: int = 200, trials: int = 200, cap: int = 5000,
+                 variant: str | Variant = "default", device: str = "cpu", observer: Observer | None = None,
+                 dtype: torch.dtype = torch.float32):
+        if not specs:
+            raise ValueError("BatchRunner needs at least one RunSpec")
+        if slots < 1:
+            raise ValueError(f"slots must be >= 1, got {slots}")
+        self.specs = list(specs)
+        self.trials = trials
+        self.observer = observer
+        self.engine = BatchedLearner(maze, min(slots, len(self.specs)), variant=variant, trials=trials, cap=cap,
+                                     device=device, dtype=dtype)
+        self.slot_spec: list[int | None] = [None] * self.engine.runs  # index into specs, None = idle
+        self.next_spec = 0
+        self.runs_done = 0
+        self.trials_done = 0
+        for slot in range(self.engine.runs):
+            self._fill(slot)
+
+    @property
+    def runs_total(self) -> int:
+        return len(self.specs)
+
+    @property
+    def finished(self) -> bool:
+        return self.runs_done == len(self.specs)
+
+    def _fill(self, slot: int) -> None:
+        if self.next_spec < len(self.specs):
+            spec = self.specs[self.next_spec]
+            self.engine.load_run(slot, spec.seed, spec.setting, spec.variant)
+            self.slot_spec[slot] = self.next_spec
+            self.next_spec += 1
+        else:
+            self.engine.deactivate(slot)
+            self.slot_spec[slot] = None
+
+    def advance(self, max_steps: int = 10_000) -> list[TrialRecord]:
+        """Up to `max_steps` lockstep steps (fewer when every run finishes); the trials finished meanwhile."""
+        engine = self.engine
+        records: list[TrialRecord] = []
+        for _ in range(max_steps):
+            if self.finished:
+                break
+            pending = engine.act()
+            human = None
+            if self.observer is not None:
+                asks = pending.in_social_cell & pending.in_window & engine.active
+                if bool(asks.any()):
+                    human = self.observer(engine.world.x, engine.world.y, engine.world.heading)
+            learned = engine.learn(human)
+            for slot, trial, steps, capped, env, social, events in learned.ended_records:
+                spec = self.specs[self.slot_spec[slot]]
+                records.append(TrialRecord(spec.setting.name, spec.run, trial, steps, capped, env, social, events))
+                self.trials_done += 1
+                if trial >= self.trials:
+                    self.runs_done += 1
+                    self._fill(slot)
+        return records
+
+    def state_dict(self) -> dict:
+        return {"engine": self.engine.state_dict(), "slot_spec": [-1 if i is None else i for i in self.slot_spec],
+                "next_spec": self.next_spec, "runs_done": self.runs_done, "trials_done": self.trials_done,
+                "specs": [_spec_key(s) for s in self.specs]}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["specs"] != [_spec_key(s) for s in self.specs]:
+            raise ValueError("checkpoint was made for a different list of runs (settings, run numbers or seeds)")
+        self.engine.load_state_dict(state["engine"])
+        self.slot_spec = [None if i < 0 else i for i in state["slot_spec"]]
+        self.next_spec = state["next_spec"]
+        self.runs_done = state["runs_done"]
+        self.trials_done = state["trials_done"]
+
+    def save(self, path: str | os.PathLike) -> None:
+        save_checkpoint(path, "BatchRunner", self.state_dict())
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Resume from a checkpoint made by `save`; `CheckpointError` when the file is unusable or foreign."""
+        try:
+            self.load_state_dict(load_checkpoint(path, "BatchRunner"))
+        except (KeyError, ValueError, TypeError) as e:
+            raise CheckpointError(f"checkpoint {path} does not fit this runner: {e}") from e

@@ -1,0 +1,64 @@
+"""Named learner variants: each departure from DESIGN section 3 is one switch, off in "paper".
+
+`Variant` is what the reference learner (`rig.agent.reference`) and the batched engine
+(`rig.agent.batched`) read; `VARIANTS` names the combinations that were measured (docs/learner.md gives
+each switch's evidence and the command that produced it). `get_variant(name)` looks one up.
+
+Switches:
+- `compensation`: the forward-propagation compensation step of the paper (train X on (s', X_old(s'))
+  after training it on (s, target)). Successive percepts are nearly identical (a step is 3 units, a cell
+  20), so this second step undoes most of each update.
+- `preference_clip`: when > 0, each preference P_a = Q_a + N_a is clipped into [-c, c] before the
+  Boltzmann choice, so a stale preference gap cannot make the policy deterministic for ever.
+- `value_lr_scale`: multiplies the learning rate of V (the net whose targets everything else bootstraps on).
+- `untrained_decay`: when > 0, the nets that a step does not train (N_a for the action taken, Q_b for the
+  others) are trained toward 0 on s with this fraction of the learning rate, so stale preferences fade.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from rig.config import ConfigError
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str = "paper"
+    compensation: bool = True
+    preference_clip: float = 0.0
+    value_lr_scale: float = 1.0
+    untrained_decay: float = 0.0
+    beta_gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.preference_clip < 0:
+            raise ConfigError(f"variant {self.name}: preference_clip must be >= 0 (0 = off), got {self.preference_clip}")
+        if self.value_lr_scale <= 0:
+            raise ConfigError(f"variant {self.name}: value_lr_scale must be > 0, got {self.value_lr_scale}")
+        if self.beta_gain <= 0:
+            raise ConfigError(f"variant {self.name}: beta_gain must be > 0, got {self.beta_gain}")
+        if not 0 <= self.untrained_decay <= 1:
+            raise ConfigError(f"variant {self.name}: untrained_decay must be in [0, 1], got {self.untrained_decay}")
+
+    def with_changes(self, **changes) -> Variant:
+        return dataclasses.replace(self, **changes)
+
+
+PAPER = Variant("paper")
+VARIANTS: dict[str, Variant] = {
+    "paper": PAPER,
+    "no-compensation+clip": PAPER.with_changes(name="no-compensation+clip", compensation=False,
+                                                preference_clip=0.5),
+}
+VARIANTS["default"] = VARIANTS["no-compensation+clip"].with_changes(name="default")
+
+
+def get_variant(name: str | Variant) -> Variant:
+    """The variant called `name` (a `Variant` passes through); `ConfigError` naming the allowed names."""
+    if isinstance(name, Variant):
+        return name
+    if name not in VARIANTS:
+        raise ConfigError(f"unknown learner variant {name!r}; allowed: {', '.join(VARIANTS)}")
+    return VARIANTS[name]

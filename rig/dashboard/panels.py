@@ -1,0 +1,168 @@
+"""Text for the dashboard's panels, built from a `Snapshot` and the current time.
+
+Pure functions (no Textual), so each panel's wording is testable on its own. A value older than
+`stale_s` is drawn grey with its age, so a silent process is visible rather than frozen-looking.
+"""
+
+from __future__ import annotations
+
+from rich.style import Style
+from rich.text import Text
+
+from rig.dashboard.state import Snapshot, Stamped
+from rig.messages import (EXPRESSIONS, AgentStatus, AgentStep, EmotionState, FaceCalibration,
+                          FaceExpression, HeadState)
+
+STALE = Style(color="grey42")
+EXPRESSION_COLOURS = {"neutral": "steel_blue", "happy": "green3", "fear": "red3"}
+LEVEL_COLOURS = {"WARNING": "yellow", "ERROR": "red", "CRITICAL": "bold red"}
+BAR_WIDTH = 20
+
+
+def age_text(stamped: Stamped | None, now: float) -> str:
+    if stamped is None:
+        return "never"
+    age = max(0.0, now - stamped.received)
+    # coarse on purpose: a text that changes only when the value does is not redrawn every tick
+    if age < 1:
+        return "<1s ago"
+    return f"{age:.0f}s ago" if age < 60 else f"{age / 60:.0f}min ago"
+
+
+def is_stale(stamped: Stamped | None, now: float, stale_s: float) -> bool:
+    return stamped is None or now - stamped.received > stale_s
+
+
+def bar(value: float, lo: float = 0.0, hi: float = 1.0, width: int = BAR_WIDTH) -> str:
+    """A horizontal bar; for a signed range the bar grows from the middle."""
+    value = min(hi, max(lo, value))
+    if lo < 0 < hi:
+        half = width // 2
+        n = round(abs(value) / max(hi, -lo) * half)
+        left = " " * (half - n) + "█" * n if value < 0 else " " * half
+        right = "█" * n + " " * (half - n) if value > 0 else " " * half
+        return left + "│" + right
+    n = round((value - lo) / (hi - lo) * width)
+    return "█" * n + "·" * (width - n)
+
+
+def _header(title: str, stamped: Stamped | None, now: float) -> Text:
+    return Text.assemble((title, "bold"), "  ", (age_text(stamped, now), "grey50"), "\n")
+
+
+def render_status(snap: Snapshot, now: float, stale_s: float, chosen_setting: str) -> Text:
+    """One line: the experiment's state, where the run is, whether the agent is paced."""
+    status: AgentStatus | None = snap.status.value if snap.status else None
+    step: AgentStep | None = snap.step.value if snap.step else None
+    text = Text(no_wrap=True, overflow="ellipsis")
+    if status is None:
+        text.append("agent: no status yet", STALE)
+    else:
+        style = STALE if is_stale(snap.status, now, stale_s * 10) else Style(bold=True)
+        text.append(f"{status.state.upper()}", style)
+        text.append(f"  setting {status.setting}  run {status.run}  "
+                    f"trial {status.trial}/{status.trials_total}  variant {status.variant}")
+    if step is not None:
+        text.append(f"  │ step {step.step} (trial {step.trial})")
+    if step is not None and step.paced and not is_stale(snap.step, now, stale_s):
+        text.append("  ◆ PACED: react now ◆", Style(color="black", bgcolor="bright_yellow", bold=True))
+    text.append(f"  │ next start: {chosen_setting}", "grey62")
+    return text
+
+
+def render_face(snap: Snapshot, now: float, stale_s: float) -> Text:
+    expr: FaceExpression | None = snap.expression.value if snap.expression else None
+    stale = is_stale(snap.expression, now, stale_s)
+    text = _header("Observer's face", snap.expression, now)
+    if expr is None:
+        text.append("no face reading yet\n", STALE)
+    else:
+        for name in EXPRESSIONS:
+            value = float(expr.intensities.get(name, 0.0))
+            style = STALE if stale else Style(color=EXPRESSION_COLOURS[name], bold=name == expr.dominant)
+            text.append(f"{name:<8}", style)
+            text.append(bar(value), style)
+            text.append(f" {value:4.2f}\n", style)
+        found = "face found" if expr.face_found else "NO FACE"
+        text.append(f"dominant {expr.dominant}  {found}  latency {expr.latency_ms:.0f} ms  "
+                    f"stickers {expr.confidence:.0%}\n", STALE if stale else Style())
+    text.append_text(render_calibration_line(snap.calibration.value if snap.calibration else None))
+    return text
+
+
+def render_calibration_line(cal: FaceCalibration | None) -> Text:
+    if cal is None:
+        return Text("calibration: unknown", STALE)
+    stored = ", ".join(cal.stored) or "none"
+    line = Text(f"calibration: user {cal.user or '-'}  stored {stored}")
+    if cal.active:
+        line.append("  WIZARD RUNNING", "bold yellow")
+    if cal.error:
+        line.append(f"  error: {cal.error}", "red")
+    return line
+
+
+def render_emotion(snap: Snapshot, now: float, stale_s: float) -> Text:
+    emo: EmotionState | None = snap.emotion.value if snap.emotion else None
+    text = _header("Agent's emotion", snap.emotion, now)
+    if emo is None:
+        return text.append("no emotion state yet", STALE)
+    style = STALE if is_stale(snap.emotion, now, stale_s) else Style()
+    text.append(f"model {emo.model}\n", style)
+    for name, value in (("P", emo.pleasure), ("A", emo.arousal), ("D", emo.dominance)):
+        text.append(f"{name} {bar(value, -1.0, 1.0, 16)} {value:+.2f}\n", style)
+    for name, value in sorted(emo.intensities.items(), key=lambda kv: -kv[1])[:6]:
+        text.append(f"{name:<11}{bar(value, 0.0, 1.0, 10)} {value:4.2f}\n", style)
+    text.rstrip()
+    return text
+
+
+def render_head(snap: Snapshot, now: float, stale_s: float) -> Text:
+    head: HeadState | None = snap.head.value if snap.head else None
+    text = _header("Head", snap.head, now)
+    if head is None:
+        return text.append("no head state yet", STALE)
+    style = STALE if is_stale(snap.head, now, stale_s) else Style()
+    link_style = {"up": "green", "connecting": "yellow", "down": "bold red"}[head.link]
+    text.append("link ")
+    text.append(head.link, STALE if style == STALE else link_style)
+    text.append(f"  fw {head.firmware or '?'}")
+    if head.override:
+        text.append("  OVERRIDE", "bold magenta")
+    r, g, b = (max(0, min(255, int(c))) for c in head.eye_rgb)
+    text.append("  eyes ")
+    text.append("    ", Style(bgcolor=f"#{r:02x}{g:02x}{b:02x}"))
+    text.append(f" ({r},{g},{b})\n")
+    for name in sorted(set(head.commanded) | set(head.measured)):
+        cmd, meas = head.commanded.get(name), head.measured.get(name)
+        cmd_s = f"{cmd:+.2f}" if cmd is not None else "  -  "
+        meas_s = f"{meas:+.2f}" if meas is not None else "  -  "
+        text.append(f"{name:<14}{cmd_s} → {meas_s}\n", style)
+    if head.faults:
+        text.append("faults: " + ", ".join(head.faults), "bold red")
+    text.rstrip()
+    return text
+
+
+def render_health(snap: Snapshot, expected: tuple[str, ...]) -> Text:
+    text = Text.assemble(("Processes", "bold"), "\n")
+    for name in sorted(set(expected) | snap.alive | snap.gone):
+        if name in snap.alive:
+            text.append("● ", "green")
+            text.append(f"{name}\n")
+        else:
+            text.append("○ ", "red")
+            text.append(f"{name} {'gone' if name in snap.gone else 'not seen'}\n", STALE)
+    text.rstrip()
+    return text
+
+
+def render_logs(snap: Snapshot, lines: int) -> Text:
+    text = Text.assemble(("Warnings and errors", "bold"), "\n", no_wrap=True, overflow="ellipsis")
+    if not snap.logs:
+        return text.append("none", STALE)
+    for record in snap.logs[-lines:]:
+        text.append(f"{record.level[:4]} ", LEVEL_COLOURS.get(record.level, ""))
+        text.append(f"{record.process}: {record.message}\n")
+    text.rstrip()
+    return text

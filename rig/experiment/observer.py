@@ -1,0 +1,68 @@
+"""The scripted observer (DESIGN section 4): a stand-in for the human, for automated runs and tests.
+
+In a social cell `e` it looks happy when the agent heads within 45 degrees of the shortest path to the
+food, fearful when it heads more than 90 degrees away from it, and neutral otherwise; outside `e` it stays
+neutral. Whether its reaction counts (the critical window) is the learner's business, as it is with a
+person. Results produced with it are always labelled "scripted", never presented as human data.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from rig.world.geodesic import geodesic_field
+from rig.world.maze import CELL_SIZE, Maze
+
+LABEL = "scripted"  # what every result driven by this observer is labelled with
+HEADINGS = 16
+HAPPY_WITHIN = math.pi / 4  # inclusive: a heading exactly 45 degrees off still counts as "on the way"
+FEAR_BEYOND = math.pi / 2  # exclusive: exactly 90 degrees off is neutral
+_TOLERANCE = 1e-5  # radians; headings are multiples of 22.5 degrees and the field is float32
+EXPRESSIONS = {-1: "fear", 0: "neutral", 1: "happy"}
+
+
+class ScriptedObserver:
+    """human(x, y, heading) in {-1 fear, 0 neutral, +1 happy}, batched, from the maze's geodesic field."""
+
+    label = LABEL
+
+    def __init__(self, maze: Maze, resolution: float = 1.0) -> None:
+        self.maze = maze
+        self.field = geodesic_field(maze, resolution)
+        social = torch.zeros(maze.height, maze.width, dtype=torch.bool)
+        for i, j in maze.social:
+            social[j, i] = True
+        self._social = social
+
+    def __call__(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """Reactions (long tensor like `heading`) for agents at (x, y) with headings 0..15."""
+        x = torch.as_tensor(x, dtype=torch.float32)
+        y = torch.as_tensor(y, dtype=torch.float32)
+        heading = torch.as_tensor(heading)
+        off = self.angle_off_path(x, y, heading)
+        defined = ~torch.isnan(off) & self.in_social_cell(x, y)
+        human = torch.zeros(heading.shape, dtype=torch.long, device=heading.device)
+        human = torch.where(defined & (off <= HAPPY_WITHIN + _TOLERANCE), torch.ones_like(human), human)
+        human = torch.where(defined & (off > FEAR_BEYOND + _TOLERANCE), -torch.ones_like(human), human)
+        return human
+
+    def expression(self, x: float, y: float, heading: int) -> str:
+        """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode)."""
+        human = self(torch.tensor([float(x)]), torch.tensor([float(y)]), torch.tensor([int(heading)]))
+        return EXPRESSIONS[int(human[0])]
+
+    def angle_off_path(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """Absolute angle (radians, 0..pi) between each heading and the shortest-path direction; NaN where
+        the direction is undefined (in food or wall)."""
+        direction = self.field.direction(x, y)
+        facing = heading.to(torch.float32) * (2 * math.pi / HEADINGS)
+        return torch.remainder(facing - direction + math.pi, 2 * math.pi).sub(math.pi).abs()
+
+    def in_social_cell(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        i = torch.floor(x / CELL_SIZE).long()
+        j = torch.floor(y / CELL_SIZE).long()
+        inside = (i >= 0) & (i < self.maze.width) & (j >= 0) & (j < self.maze.height)
+        social = self._social.to(x.device)[j.clamp(0, self.maze.height - 1), i.clamp(0, self.maze.width - 1)]
+        return inside & social

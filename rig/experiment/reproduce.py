@@ -1,0 +1,435 @@
+"""`earl reproduce --out DIR`: the paper's batch protocol, resumable, with figure and statistics.
+
+Runs every setting of the settings file (non-social ones `--runs` times, social ones `--social-runs` times)
+in lockstep batches with the scripted observer standing in for the human, then writes into DIR:
+trials.csv (appended and fsynced as trials finish) and trials.parquet, figure2.png, summary.md and
+summary.json. The runner's state is checkpointed atomically every few seconds and on SIGINT/SIGTERM;
+rerunning the same command continues where it stopped. A DIR made with other arguments is refused.
+
+Run k of every setting uses the same seed (common random numbers): social and non-social runs see the
+same initial weights and action draws, so until a critical window opens they are the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import logging
+import os
+import shlex
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
+import pyarrow.parquet as pq
+import torch
+from tqdm import tqdm
+
+from rig.agent.checkpoint import FORMAT as CHECKPOINT_FORMAT
+from rig.agent.checkpoint import CheckpointError, load_checkpoint
+from rig.agent.runner import BatchRunner, RunSpec, TrialRecord
+from rig.agent.variants import VARIANTS, get_variant
+from rig.config import ConfigError
+from rig.experiment.analysis import analyse, steps_matrix
+from rig.experiment.figure import plot_figure2
+from rig.experiment.observer import ScriptedObserver
+from rig.experiment.report import build_summary, write_summary
+from rig.experiment.settings import DEFAULT_FILE, Setting, load_settings
+from rig.world.maze import Maze, MazeError, load_maze
+
+log = logging.getLogger("earl.reproduce")
+
+# --quick: a small protocol (about two minutes on the 2-core development machine) that still shows the
+# shape of figure 2: enough trials to pass every window (c's ends at 45) and see the curves settle.
+QUICK = {"runs": 40, "social_runs": 10, "trials": 60, "cap": 1500}
+FULL = {"runs": 200, "social_runs": 15, "trials": 200, "cap": 5000}
+
+COLUMNS = ("setting", "run", "trial", "steps", "capped", "env_reward", "social_reward", "social_events")
+SCHEMA = pa.schema([("setting", pa.string()), ("run", pa.int64()), ("trial", pa.int64()), ("steps", pa.int64()),
+                    ("capped", pa.bool_()), ("env_reward", pa.float64()), ("social_reward", pa.float64()),
+                    ("social_events", pa.int64())])
+INTERRUPTED = 130  # exit status after SIGINT/SIGTERM with everything saved (the shell's 128 + SIGINT)
+CHECKPOINT_KIND = "earl reproduce"
+ADVANCE_SECONDS = 0.5  # target length of one `advance` call: how quickly a signal or the progress bar is served
+
+
+class ReproduceError(RuntimeError):
+    """A run that cannot start or continue, with what to do about it."""
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Everything that determines the rows: a DIR is only ever continued with an equal Protocol."""
+
+    runs: int
+    social_runs: int
+    trials: int
+    cap: int
+    seed: int
+    variant: str
+    device: str
+    slots: int
+    maze: str  # as given (name or path), for the reader
+    maze_layout: tuple[str, ...]  # the maze itself: two files with one layout are the same maze
+    settings_file: str
+    settings: tuple[tuple[str, float, tuple[int, int] | None, bool], ...]
+
+    # Flag that sets each field, for the refusal message.
+    FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
+             "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
+             "maze_layout": "--maze", "settings": "--settings"}
+
+    def to_json(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def differences(self, stored: dict) -> list[str]:
+        """Human-readable differences from a manifest's protocol (fields that change the results only)."""
+        mine = self.to_json()
+        out = []
+        for field, flag in self.FLAGS.items():
+            if stored.get(field) != mine[field]:
+                if field == "maze_layout":
+                    out.append(f"--maze: DIR has maze {stored.get('maze')!r}, this command {self.maze!r} "
+                               "(a different layout)")
+                elif field == "settings":
+                    out.append(f"--settings: DIR was made with the settings in {stored.get('settings_file')!r}, "
+                               f"this command's {self.settings_file!r} differ")
+                else:
+                    out.append(f"{flag}: DIR has {stored.get(field)!r}, this command {mine[field]!r}")
+        return out
+
+
+def run_seed(base_seed: int, run: int) -> int:
+    """Seed of run `run` (from 0) in every setting: common random numbers across settings."""
+    return base_seed * 1_000_003 + run
+
+
+def protocol_specs(protocol: Protocol, settings: dict[str, Setting]) -> list[RunSpec]:
+    specs = []
+    for setting in settings.values():
+        runs = protocol.social_runs if setting.social else protocol.runs
+        specs += [RunSpec(setting, run, run_seed(protocol.seed, run)) for run in range(runs)]
+    return specs
+
+
+def baseline_name(settings: dict[str, Setting], settings_file: str) -> str:
+    for name, setting in settings.items():
+        if not setting.social:
+            return name
+    raise ConfigError(f"settings file {settings_file}: no non-social setting (one without a window) "
+                      "to compare the social settings with")
+
+
+class Reproduction:
+    """One output directory: prepares or resumes it, runs the protocol, writes the results."""
+
+    def __init__(self, out: Path, protocol: Protocol, maze: Maze, settings: dict[str, Setting], *,
+                 checkpoint_seconds: float = 5.0, progress: bool = True, command: str = "",
+                 on_rows=None) -> None:
+        self.out = Path(out)
+        self.protocol, self.maze, self.settings = protocol, maze, settings
+        self.baseline = baseline_name(settings, protocol.settings_file)
+        self.checkpoint_seconds = checkpoint_seconds
+        self.progress = progress
+        self.command = command
+        self.on_rows = on_rows  # called with the number of rows written so far (tests inject failures here)
+        self.csv_path = self.out / "trials.csv"
+        self.checkpoint_path = self.out / "checkpoint.pt"
+        self.manifest_path = self.out / "manifest.json"
+        self._stop_signal: int | None = None
+
+    # --- directory ----------------------------------------------------------------------------------
+
+    def prepare(self) -> dict:
+        """Create DIR or check that it holds this protocol; returns the checkpoint to resume from, or {}."""
+        manifest = {"schema": 1, "tool": "earl reproduce", "protocol": self.protocol.to_json()}
+        if self.manifest_path.exists():
+            stored = json.loads(self.manifest_path.read_text())
+            differences = self.protocol.differences(stored.get("protocol", {}))
+            if differences:
+                raise ReproduceError(f"{self.out} was made with different arguments, so it cannot be continued:\n  "
+                                     + "\n  ".join(differences)
+                                     + "\nrerun with the arguments it was made with, or choose another --out")
+        else:
+            if self.out.exists() and any(self.out.iterdir()):
+                raise ReproduceError(f"{self.out} exists, is not empty and has no manifest.json: it was not made "
+                                     "by earl reproduce; choose a new or empty --out")
+            self.out.mkdir(parents=True, exist_ok=True)
+            _atomic_write_bytes(self.manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
+        checkpoint = {}
+        if self.checkpoint_path.exists():
+            try:
+                checkpoint = load_checkpoint(self.checkpoint_path, CHECKPOINT_KIND)
+            except CheckpointError as e:
+                raise ReproduceError(f"{e}; without it the runs in flight cannot be continued: start a new "
+                                     "--out (or delete checkpoint.pt and trials.csv to start this one over)") from e
+        self._align_rows(checkpoint.get("csv_bytes", 0))
+        return checkpoint
+
+    def _align_rows(self, committed: int) -> None:
+        """Cut trials.csv back to the rows the checkpoint covers; later ones are recomputed identically."""
+        header = (",".join(COLUMNS) + "\n").encode()
+        if not self.csv_path.exists() or self.csv_path.stat().st_size == 0:
+            if committed > len(header):
+                raise ReproduceError(f"{self.csv_path} is missing or empty but the checkpoint covers "
+                                     f"{committed} bytes of it; the directory is damaged, start a new --out")
+            _atomic_write_bytes(self.csv_path, header)
+            return
+        size = self.csv_path.stat().st_size
+        committed = max(committed, len(header))
+        if size < committed:
+            raise ReproduceError(f"{self.csv_path} has {size} bytes but the checkpoint covers {committed}: "
+                                 "rows were lost; the directory is damaged, start a new --out")
+        if size > committed:
+            with open(self.csv_path, "r+b") as f:
+                f.truncate(committed)
+                f.flush()
+                os.fsync(f.fileno())
+
+    # --- running ------------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Run (or finish) the protocol; 0 when complete, INTERRUPTED when stopped by a signal."""
+        self.session_started = time.monotonic()
+        checkpoint = self.prepare()
+        runner = BatchRunner(self.maze, protocol_specs(self.protocol, self.settings), slots=self.protocol.slots,
+                             trials=self.protocol.trials, cap=self.protocol.cap, variant=self.protocol.variant,
+                             device=self.protocol.device, observer=ScriptedObserver(self.maze))
+        if checkpoint:
+            runner.load_state_dict(checkpoint["runner"])
+        self.compute_seconds = float(checkpoint.get("compute_seconds", 0.0))
+        self.sessions = int(checkpoint.get("sessions", 0)) + (0 if checkpoint.get("finished") else 1)
+        rows_done = self._rows_written()
+        total = runner.runs_total * self.protocol.trials
+        if not runner.finished:
+            log.info("%s %s: %d of %d trials done", "resuming" if checkpoint else "starting", self.out,
+                     rows_done, total)
+            status = self._loop(runner, rows_done, total)
+            if status != 0:
+                return status
+        self.finish()
+        return 0
+
+    def _loop(self, runner: BatchRunner, rows_done: int, total: int) -> int:
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        bar = tqdm(total=total, initial=rows_done, unit="trial", desc="reproduce", disable=not self.progress,
+                   file=sys.stderr, dynamic_ncols=True)
+        last_checkpoint = mark = time.monotonic()
+        max_steps = 50
+        try:
+            with open(self.csv_path, "a", newline="") as f:
+                while not runner.finished and self._stop_signal is None:
+                    started = time.monotonic()
+                    records = runner.advance(max_steps=max_steps)
+                    elapsed = time.monotonic() - started
+                    # Aim each call at ADVANCE_SECONDS so signals and the progress bar are served promptly.
+                    max_steps = int(np.clip(max_steps * ADVANCE_SECONDS / max(elapsed, 1e-3), 10, 20_000))
+                    if records:
+                        rows_done += self._append(f, records)
+                        bar.update(len(records))
+                        bar.set_postfix(runs=f"{runner.runs_done}/{runner.runs_total}", refresh=False)
+                        if self.on_rows is not None:
+                            self.on_rows(rows_done)
+                    now = time.monotonic()
+                    self.compute_seconds += now - mark  # stepping, writing rows and checkpoints alike
+                    mark = now
+                    due = now - last_checkpoint >= self.checkpoint_seconds
+                    if due or runner.finished or self._stop_signal is not None:
+                        self._checkpoint(runner, os.fstat(f.fileno()).st_size)
+                        last_checkpoint = now
+        finally:
+            bar.close()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        if self._stop_signal is not None:
+            name = signal.Signals(self._stop_signal).name
+            print(f"earl reproduce: stopped by {name} after {rows_done} of {total} trials; everything is saved. "
+                  f"Rerun the same command to continue.", file=sys.stderr)
+            return INTERRUPTED
+        return 0
+
+    @staticmethod
+    def _append(f, records: list[TrialRecord]) -> int:
+        """Append rows and make them durable before any checkpoint can claim them."""
+        csv.writer(f, lineterminator="\n").writerows(_row(r) for r in records)
+        f.flush()
+        os.fsync(f.fileno())
+        return len(records)
+
+    def _on_signal(self, signum, frame) -> None:
+        if self._stop_signal is not None:  # a second Ctrl-C: stop now; the last checkpoint still holds
+            raise KeyboardInterrupt
+        self._stop_signal = signum
+
+    def _checkpoint(self, runner: BatchRunner, csv_bytes: int) -> None:
+        state = {"runner": runner.state_dict(), "csv_bytes": csv_bytes, "compute_seconds": self.compute_seconds,
+                 "sessions": self.sessions, "finished": runner.finished, "protocol": self.protocol.to_json()}
+        tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
+        with open(tmp, "wb") as f:  # the engine's checkpoint format, plus an fsync before the rename
+            torch.save({"format": CHECKPOINT_FORMAT, "kind": CHECKPOINT_KIND, "state": state}, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.checkpoint_path)
+        _fsync_dir(self.out)
+
+    def _rows_written(self) -> int:
+        with open(self.csv_path, "rb") as f:
+            return max(sum(1 for _ in f) - 1, 0)
+
+    # --- outputs ------------------------------------------------------------------------------------
+
+    def read_rows(self) -> pa.Table:
+        return pa_csv.read_csv(self.csv_path, convert_options=pa_csv.ConvertOptions(column_types=SCHEMA))
+
+    def finish(self) -> None:
+        table = self.read_rows()
+        pq.write_table(table, self.out / "trials.parquet.tmp")
+        os.replace(self.out / "trials.parquet.tmp", self.out / "trials.parquet")
+        columns = {name: table.column(name).to_pylist() for name in ("setting", "run", "trial", "steps", "capped")}
+        matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"],
+                                       name, self.protocol.trials) for name in self.settings}
+        analyses = analyse(matrices, self.settings, self.baseline, self.protocol.trials)
+        steps = int(np.sum(columns["steps"]))
+        p = self.protocol
+        meta = {"variant": p.variant, "seed": p.seed, "runs": p.runs, "social_runs": p.social_runs,
+                "trials": p.trials, "cap": p.cap, "maze": p.maze, "settings_file": p.settings_file,
+                "device": p.device, "baseline": self.baseline, "command": self.command,
+                "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
+                           "steps_per_second": steps / self.compute_seconds if self.compute_seconds else 0.0,
+                           "session_wall_seconds": time.monotonic() - self.session_started,
+                           "threads": torch.get_num_threads()}}
+        capped = {}
+        for name in self.settings:
+            chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
+            capped[name] = {"capped": int(sum(chosen)), "trials": len(chosen)}
+        write_summary(self.out, build_summary(analyses, meta, capped))
+        title = (f"variant {p.variant}, seed {p.seed}, {p.runs} non-social / {p.social_runs} social runs, "
+                 f"{p.trials} trials, cap {p.cap}, maze {p.maze}; observer: scripted (not human data)")
+        plot_figure2(self.out / "figure2.png", matrices, self.settings, self.baseline, title)
+        log.info("wrote %s (%d trials, %.1f s of compute, %.0f steps/s)", self.out, table.num_rows,
+                 self.compute_seconds, meta["timing"]["steps_per_second"])
+
+
+def _row(record: TrialRecord) -> list:
+    return [record.setting, record.run, record.trial, record.steps, "true" if record.capped else "false",
+            repr(float(record.env_reward)), repr(float(record.social_reward)), record.social_events]
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# --- command line -------------------------------------------------------------------------------------
+
+
+def _count(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    quick = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in QUICK.items())
+    parser = argparse.ArgumentParser(
+        prog="earl reproduce",
+        description="Run the paper's protocol with the scripted observer and write trials, figure 2 and "
+                    "statistics into --out. Interrupt it at any time; rerun the same command to continue.")
+    parser.add_argument("--out", required=True, type=Path, help="output directory (created; reused to resume)")
+    parser.add_argument("--runs", type=_count(1), help=f"runs of each non-social setting (default {FULL['runs']})")
+    parser.add_argument("--social-runs", type=_count(0),
+                        help=f"runs of each social setting; 0 runs only non-social (default {FULL['social_runs']})")
+    parser.add_argument("--trials", type=_count(1), help=f"trials per run (default {FULL['trials']})")
+    parser.add_argument("--cap", type=_count(1), help=f"step cap per trial (default {FULL['cap']})")
+    parser.add_argument("--seed", type=_count(0), default=0, help="base seed; run k gets its own (default 0)")
+    parser.add_argument("--variant", default="default", help=f"learner variant: {', '.join(VARIANTS)}")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device (default cpu)")
+    parser.add_argument("--maze", default="reference", help="maze name or file (default reference)")
+    parser.add_argument("--settings", default=None, help="settings file (default: the shipped settings.toml)")
+    parser.add_argument("--slots", type=_count(1), default=200, help="runs in lockstep per batch (default 200)")
+    parser.add_argument("--checkpoint-seconds", type=float, default=5.0,
+                        help="seconds between checkpoints (default 5; also on SIGINT/SIGTERM)")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"a small protocol, about two minutes on 2 CPU cores ({quick}); "
+                             "explicit flags still win")
+    parser.add_argument("--threads", type=_count(1), default=1,
+                        help="torch CPU threads (default 1: the lockstep ops are small, and on a busy 2-core "
+                             "machine more threads made each step slower; see docs/experiments.md)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[str, Setting]]:
+    sizes = QUICK if args.quick else FULL
+    values = {key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()}
+    variant = get_variant(args.variant).name
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda: no CUDA device is available here (torch.cuda.is_available() is False); "
+                          "use --device cpu")
+    if not args.checkpoint_seconds > 0:
+        raise ConfigError(f"--checkpoint-seconds must be > 0, got {args.checkpoint_seconds}")
+    maze = load_maze(args.maze)
+    settings_file = str(args.settings) if args.settings is not None else str(DEFAULT_FILE)
+    settings = load_settings(settings_file)
+    baseline_name(settings, settings_file)
+    table = tuple((s.name, s.magnitude, s.window, s.learns_social_model) for s in settings.values())
+    protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed, variant,
+                        args.device, args.slots, str(args.maze), tuple(maze.render()),
+                        "shipped settings.toml" if args.settings is None else settings_file, table)
+    return protocol, maze, settings
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    try:
+        protocol, maze, settings = protocol_from_args(args)
+        reproduction = Reproduction(args.out, protocol, maze, settings, checkpoint_seconds=args.checkpoint_seconds,
+                                    progress=not args.no_progress,
+                                    command=shlex.join(["earl", "reproduce", *argv]))
+        threads = torch.get_num_threads()
+        torch.set_num_threads(args.threads)
+        try:
+            return reproduction.run()
+        finally:
+            torch.set_num_threads(threads)  # main() may run inside a larger program (tests, notebooks)
+    except (ConfigError, MazeError, ReproduceError) as e:
+        print(f"earl reproduce: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, without a final checkpoint
+        print("earl reproduce: stopped at once; rerunning the same command continues from the last checkpoint",
+              file=sys.stderr)
+        return INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""The host end of the head's serial link: one reader thread, stop-and-wait requests, typed errors.
+
+A request is written, then its reply awaited for `reply_timeout` seconds; a lost or corrupted frame
+(either way) is retried with the same sequence number, so the firmware can tell a retry from a new
+command and never applies one twice. A port that vanishes (USB unplugged, emulator stopped) turns into
+`HeadLinkError`; the owner closes and reopens the link when it wants to try again.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from dataclasses import dataclass
+
+import serial
+
+from firmware_protocol.codec import (
+    DELIMITER, PROTOCOL_MAJOR, DecodeError, ErrorCode, FrameSplitter, Hello, HelloReply, Message, Nack, Packet,
+    decode, encode,
+)
+
+log = logging.getLogger("earl.head.link")
+
+# NACKs that mean "the frame did not arrive intact": the sequence byte itself may be garbled, so any of
+# them, whatever seq it carries, makes the outstanding request go out again at once.
+RESEND_NOW = frozenset({ErrorCode.BAD_FRAME, ErrorCode.BAD_CRC})
+
+
+class HeadLinkError(RuntimeError):
+    """The head cannot be reached: port missing, vanished, or no valid reply after every retry."""
+
+
+class HeadTimeout(HeadLinkError):
+    """The port is there but no valid reply came after every try (noise, a busy or unpowered head)."""
+
+
+class HeadRefused(HeadLinkError):
+    """The firmware answered with a NACK that a retry will not fix (limits, bad value, version)."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class LinkStats:
+    requests: int = 0
+    retries: int = 0  # frames sent again after a timeout or a transmission NACK
+    failed: int = 0  # requests that got no valid reply after every try
+    refused: int = 0
+    bad_frames: int = 0  # corrupted frames received from the device
+    stale_replies: int = 0  # replies to an earlier try or request, dropped
+
+
+def _code_name(code: int) -> str:
+    try:
+        return ErrorCode(code).name
+    except ValueError:  # a newer firmware's code
+        return f"error code {code}"
+
+
+_LOST = object()  # put on the reply queue by the reader thread when the port dies
+
+
+class HeadLink:
+    def __init__(self, port: str, baudrate: int = 115200, reply_timeout: float = 0.1, tries: int = 3):
+        self.port = port
+        self.baudrate = baudrate
+        self.reply_timeout = reply_timeout
+        self.tries = tries
+        self.stats = LinkStats()
+        self.firmware: HelloReply | None = None
+        self._serial: serial.Serial | None = None
+        self._reader: threading.Thread | None = None
+        self._replies: queue.Queue = queue.Queue()
+        self._lost: BaseException | None = None
+        self._request_lock = threading.Lock()
+        self._seq = 0
+
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None and self._lost is None
+
+    # --- lifecycle ----------------------------------------------------------------------------------
+
+    def open(self) -> HelloReply:
+        """Open the port, start the reader and do the version handshake."""
+        self.close()
+        try:
+            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.05, write_timeout=1.0)
+        except (serial.SerialException, OSError) as e:
+            self._serial = None
+            raise HeadLinkError(f"cannot open {self.port}: {e}; is the head plugged in "
+                                f"(or the emulator running)?") from e
+        self._lost = None
+        self._replies = queue.Queue()
+        try:
+            self._serial.reset_input_buffer()  # replies left over from a previous host are not ours
+        except (serial.SerialException, OSError) as e:
+            self.close()
+            raise HeadLinkError(f"cannot use {self.port}: {e}") from e
+        self._reader = threading.Thread(target=self._read_loop, args=(self._serial, self._replies),
+                                        name=f"head-reader {self.port}", daemon=True)
+        self._reader.start()
+        try:
+            self.firmware = self.handshake()  # its leading 0x00 ends any half frame the device holds
+        except HeadLinkError:
+            self.close()
+            raise
+        return self.firmware
+
+    def handshake(self) -> HelloReply:
+        reply = self.request(Hello())
+        if not isinstance(reply, HelloReply):
+            raise HeadLinkError(f"{self.port}: expected a hello reply, got {reply!r}")
+        if reply.major != PROTOCOL_MAJOR:
+            raise HeadRefused(f"{self.port}: firmware speaks protocol {reply.major}.{reply.minor}, "
+                              f"this host speaks {PROTOCOL_MAJOR}.x", ErrorCode.VERSION_MISMATCH)
+        self.firmware = reply
+        return reply
+
+    def close(self) -> None:
+        port, self._serial = self._serial, None
+        if port is not None:
+            try:
+                port.close()  # makes the reader's read() fail or return; it then exits
+            except (serial.SerialException, OSError):
+                pass
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(timeout=1.0)
+        self._reader = None
+
+    def __enter__(self) -> "HeadLink":
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- requests -----------------------------------------------------------------------------------
+
+    def request(self, message: Message) -> Message:
+        """Send `message`, return the device's reply (never a Nack: those raise)."""
+        with self._request_lock:
+            self._check_open()
+            self.stats.requests += 1
+            seq = self._seq
+            self._seq = (self._seq + 1) & 0xFF
+            # A leading delimiter too: if the previous frame's trailing 0x00 was corrupted, the device
+            # would otherwise glue this frame onto that one and lose both (costing two tries, not one).
+            frame = DELIMITER + encode(seq, message)
+            for attempt in range(self.tries):
+                if attempt:
+                    self.stats.retries += 1
+                self._write(frame)
+                reply = self._await_reply(seq)
+                if reply is None:
+                    continue
+                if isinstance(reply, Nack):
+                    if reply.code == ErrorCode.NOT_READY and not isinstance(message, Hello):
+                        # The device rebooted under us (brown-out, reset): handshake, then resend.
+                        log.warning("head on %s lost its handshake; redoing it", self.port)
+                        self._handshake_locked()
+                        continue
+                    self.stats.refused += 1
+                    what = f"{type(message).__name__}: {_code_name(reply.code)}"
+                    raise HeadRefused(f"head on {self.port} refused {what}", reply.code)
+                return reply
+            self.stats.failed += 1
+            raise HeadTimeout(f"no reply on {self.port} after {self.tries} tries; is the head powered?")
+
+    def _handshake_locked(self) -> None:
+        seq = self._seq
+        self._seq = (self._seq + 1) & 0xFF
+        self._write(DELIMITER + encode(seq, Hello()))
+        reply = self._await_reply(seq)
+        if isinstance(reply, HelloReply):
+            self.firmware = reply
+
+    def _await_reply(self, seq: int) -> Message | None:
+        """The reply to `seq`, or None when the try is over (timeout or transmission NACK)."""
+        timeout = self.reply_timeout
+        while True:
+            try:
+                item = self._replies.get(timeout=timeout)
+            except queue.Empty:
+                return None
+            if item is _LOST:
+                self._check_open()
+                continue
+            if isinstance(item, DecodeError):
+                self.stats.bad_frames += 1
+                continue  # wait on: the good copy may still come, else the timeout retries
+            packet: Packet = item
+            if isinstance(packet.message, Nack) and packet.message.code in RESEND_NOW:
+                return None
+            if packet.seq != seq:
+                self.stats.stale_replies += 1
+                continue
+            return packet.message
+
+    def _check_open(self) -> None:
+        if self._serial is None:
+            raise HeadLinkError(f"head link on {self.port} is closed")
+        if self._lost is not None:
+            raise HeadLinkError(f"lost the head on {self.port}: {self._lost}") from self._lost
+
+    def _write(self, data: bytes) -> None:
+        self._check_open()
+        try:
+            self._serial.write(data)
+        except (serial.SerialException, OSError) as e:
+            self._lost = e
+            raise HeadLinkError(f"lost the head on {self.port}: write failed: {e}") from e
+
+    def _read_loop(self, port: serial.Serial, replies: queue.Queue) -> None:
+        splitter = FrameSplitter()
+        while True:
+            try:
+                data = port.read(port.in_waiting or 1)
+            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
+                # TypeError/AttributeError: pyserial's read on a port closed by another thread
+                if self._serial is port:  # not our own close(): the device went away
+                    self._lost = e
+                    log.warning("head on %s vanished: %s", self.port, e)
+                replies.put(_LOST)
+                return
+            if not port.is_open:
+                replies.put(_LOST)
+                return
+            for raw in splitter.feed(data):
+                try:
+                    replies.put(decode(raw))
+                except DecodeError as e:
+                    replies.put(e)

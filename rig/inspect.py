@@ -1,0 +1,115 @@
+"""`earl status` (which processes are live) and `earl tail KEY` (messages on a key as JSON lines).
+
+Both are plain Zenoh clients: they declare no liveliness token and send nothing, so they also work as a
+read-only user on a rig's remote endpoint (`--connect tcp/HOST:7448 --user analyst --password ...`).
+`earl tail` prints one JSON object a line: `{"key": "agent/step", "message": {...}}`; images are shown as
+`{"key": "camera/preview", "jpeg_bytes": N}`, undecodable payloads as `{"key": ..., "raw": "..."}`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+
+from rig import messages
+from rig.bus import Bus, BusError, read_password
+from rig.config import ConfigError, add_config_arguments, load_config
+
+
+def _connection_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    parser.add_argument("--connect", metavar="ENDPOINT", help="router endpoint (default: rig.connect)")
+    parser.add_argument("--rig-id", help="rig id (default: rig.rig_id)")
+    parser.add_argument("--user", help="usrpwd user (remote endpoint)")
+    parser.add_argument("--password", help="usrpwd password (prefer --credentials: argv is visible)")
+    parser.add_argument("--credentials", metavar="FILE", help="usrpwd file holding --user's password")
+
+
+def _open(args: argparse.Namespace, process: str) -> Bus:
+    cfg = load_config(args.config, args.set)
+    endpoint = args.connect or cfg.rig.connect
+    rig_id = args.rig_id or cfg.rig.rig_id
+    user, password = args.user, args.password
+    if user is None and not args.connect and cfg.rig.user is not None:
+        user = cfg.rig.user
+        password = read_password(cfg.rig.credentials_file, user, key="rig.credentials_file")
+    elif user is not None and password is None:
+        password = read_password(args.credentials, user, key="--credentials")
+    return Bus.connect(endpoint, process=process, rig_id=rig_id, user=user, password=password,
+                       announce=False, log_to_bus=False)
+
+
+def status_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl status", description="list the rig's live processes")
+    _connection_arguments(parser)
+    parser.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for answers (default 1)")
+    parser.add_argument("--json", action="store_true", help="print a JSON list instead of lines")
+    args = parser.parse_args(argv)
+    try:
+        with _open(args, "status") as bus:
+            alive = sorted(bus.alive(timeout=args.timeout))
+            rig_id = bus.rig_id
+    except (BusError, ConfigError) as e:
+        print(f"earl status: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(alive))
+    elif alive:
+        print(f"rig {rig_id}: {len(alive)} live process(es)")
+        for name in alive:
+            print(f"  {name}")
+    else:
+        print(f"rig {rig_id}: no live processes")
+    return 0
+
+
+def render(key: str, payload: bytes) -> str:
+    if key in messages.IMAGE_KEYS:
+        return json.dumps({"key": key, "jpeg_bytes": len(payload)})
+    try:
+        return json.dumps({"key": key, "message": json.loads(payload)})
+    except (ValueError, UnicodeDecodeError):
+        return json.dumps({"key": key, "raw": payload.decode("utf-8", "replace")})
+
+
+def tail_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl tail", description="print messages on a key as JSON lines")
+    parser.add_argument("key", help="key after earl/<rig_id>/, wildcards allowed: agent/step, face/*, **")
+    _connection_arguments(parser)
+    parser.add_argument("--count", type=int, default=0, help="exit after N messages (default: never)")
+    parser.add_argument("--timeout", type=float, default=0.0, help="exit after S seconds (default: never)")
+    parser.add_argument("--history", action="store_true", help="also print what publishers cached (agent/trial)")
+    args = parser.parse_args(argv)
+    got: queue.Queue[str] = queue.Queue()
+    try:
+        bus = _open(args, "tail")
+    except (BusError, ConfigError) as e:
+        print(f"earl tail: {e}", file=sys.stderr)
+        return 1
+    deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
+    printed = 0
+    try:
+        bus.subscribe_raw(args.key, lambda key, payload: got.put(render(key, payload)), history=args.history)
+        while args.count <= 0 or printed < args.count:
+            wait = None if deadline is None else deadline - time.monotonic()
+            if wait is not None and wait <= 0:
+                break
+            try:
+                line = got.get(timeout=0.5 if wait is None else min(wait, 0.5))
+            except queue.Empty:
+                continue
+            print(line, flush=True)
+            printed += 1
+    except KeyboardInterrupt:
+        pass
+    except BrokenPipeError:  # `earl tail ... | head`
+        return 0
+    finally:
+        bus.close()
+    if args.count > 0 and printed < args.count:
+        print(f"earl tail: got {printed} of {args.count} messages before the timeout", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,148 @@
+"""`earl calibrate --user NAME`: calibrate a user's expression prototypes from the terminal.
+
+For each expression (neutral, happy, fear) the prompt says what to do; hold the expression and press
+space (or enter); `camera.calibration_frames` tracked frames are averaged into the prototype. `q`, escape
+or Ctrl-C cancels and keeps the previous file. The camera is opened directly (stop `earl-camera` first,
+or calibrate from the dashboard, which goes through the running camera process). With the synthetic
+source the rendered face does what each prompt asks, and `--auto` captures without waiting for keys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import sys
+import termios
+import time
+import tty
+from contextlib import contextmanager
+
+import cv2
+
+from rig.config import ConfigError, add_config_arguments, load_config
+from rig.recognition.calibration import CalibrationSession
+from rig.recognition.from_config import make_source, make_tracker
+from rig.recognition.grabber import LatestFrameGrabber
+from rig.recognition.prototypes import CalibrationFileError, CalibrationStore, check_user
+from rig.recognition.sources import SyntheticFaceSource
+
+CANCEL_KEYS = {"q", "Q", "\x1b", "\x03"}
+CAPTURE_KEYS = {" ", "\n", "\r"}
+
+
+class Cancelled(Exception):
+    pass
+
+
+@contextmanager
+def keys_mode(stream):
+    """Single key presses when `stream` is a terminal (restored afterwards); lines otherwise."""
+    if not stream.isatty():
+        yield
+        return
+    fd = stream.fileno()
+    saved = termios.tcgetattr(fd)
+    try:
+        tty.setcbreak(fd)
+        yield
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
+def read_key(stream, timeout: float) -> str | None:
+    """One key (terminal) or one line's first character (pipe, '\n' for an empty line); None if none yet."""
+    ready, _, _ = select.select([stream], [], [], timeout)
+    if not ready:
+        return None
+    if stream.isatty():
+        return os.read(stream.fileno(), 1).decode(errors="replace")
+    line = stream.readline()
+    if line == "":
+        raise Cancelled("input closed")
+    return line[0] if line.strip() else "\n"
+
+
+def run(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracker, *, auto: bool,
+        keys, out, timeout: float) -> int:
+    sequence = 0
+    while session.active:
+        expression = session.expression
+        if isinstance(source, SyntheticFaceSource):
+            source.set_expression({expression: 1.0})
+        print(f"\n[{expression}] {session.prompt}" + ("" if auto else "  (q cancels)"), file=out, flush=True)
+        waiting, found, last_status = not auto, None, 0.0
+        deadline = time.monotonic() + timeout
+        if auto:
+            session.capture()
+        while session.active and session.expression == expression:
+            if waiting:
+                key = read_key(keys, 0.0)
+                if key in CANCEL_KEYS:
+                    raise Cancelled("cancelled by the user")
+                if key in CAPTURE_KEYS:
+                    session.capture()
+                    waiting = False
+                    deadline = time.monotonic() + timeout
+            got = grabber.next_frame(sequence, timeout=0.1)
+            if got is None:
+                if grabber.problem and time.monotonic() - last_status > 2:
+                    print(f"  waiting for the camera: {grabber.problem}", file=out, flush=True)
+                    last_status = time.monotonic()
+            else:
+                sequence, frame = got
+                constellation = tracker.track(frame.image)
+                session.feed(constellation, frame.capture_time)
+                found = constellation.confidence
+            if not waiting and time.monotonic() > deadline:
+                print(f"  no complete face for {timeout:.0f} s (stickers tracked: {found or 0:.0%}); check the "
+                      "light and that all 9 stickers are visible", file=out, flush=True)
+                if auto:
+                    return 1
+                deadline = time.monotonic() + timeout
+        print(f"  captured {expression}", file=out, flush=True)
+    if session.saved is None:
+        print(f"calibration not saved: {session.error}", file=out, flush=True)
+        return 1
+    print(f"\nCalibration for {session.user} saved to {session.saved}", file=out, flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl calibrate", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--user", help="whose prototypes (default: camera.user)")
+    parser.add_argument("--auto", action="store_true", help="capture without key presses (for the synthetic face)")
+    parser.add_argument("--timeout", type=float, default=20.0,
+                        help="seconds without a complete face before complaining (--auto: giving up)")
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+        user = check_user(args.user or cfg.camera.user)
+    except (ConfigError, ValueError) as e:
+        print(f"earl calibrate: {e}", file=sys.stderr)
+        return 2
+    cv2.setNumThreads(1)
+    store = CalibrationStore(cfg.camera.calibration_dir)
+    try:
+        store.load(user)
+    except CalibrationFileError as e:
+        print(f"warning: {e}\n  It will be moved aside (timestamped) when the new calibration is saved.",
+              file=sys.stderr)
+    source = make_source(cfg.camera)
+    if args.auto and not isinstance(source, SyntheticFaceSource):
+        print("earl calibrate: --auto needs camera.source = 'synthetic' (a person has to hold each expression)",
+              file=sys.stderr)
+        return 2
+    session = CalibrationSession(user, store, cfg.camera.calibration_frames)
+    print(f"Calibrating {user} with the {source.name} camera; {cfg.camera.calibration_frames} frames per "
+          f"expression, saved to {store.path_for(user)}", flush=True)
+    with LatestFrameGrabber(source, retry_max_s=cfg.camera.retry_max_seconds) as grabber:
+        try:
+            with keys_mode(sys.stdin):
+                return run(session, grabber, source, make_tracker(cfg.camera), auto=args.auto, keys=sys.stdin,
+                           out=sys.stdout, timeout=args.timeout)
+        except (Cancelled, KeyboardInterrupt) as e:
+            session.cancel()
+            print(f"\nCalibration cancelled ({e or 'Ctrl-C'}); nothing was saved.", flush=True)
+            return 1

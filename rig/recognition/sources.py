@@ -1,0 +1,251 @@
+"""Frame sources behind one small interface: a webcam, a video file, and the synthetic face.
+
+A source is opened, read frame by frame, and closed. `read()` raises `SourceLost` when the device or
+file goes away (the grabber reopens it with backoff) and `SourceEnded` when a non-looping file is done.
+The synthetic face is a real source, not a fake: it renders frames at the configured rate.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+
+from rig.messages import EXPRESSIONS
+from rig.recognition.synthetic import FaceIdentity, FaceScene, render
+
+
+class SourceLost(RuntimeError):
+    """The camera or file cannot deliver frames now (unplugged, deleted, truncated); retry later."""
+
+
+class SourceEnded(RuntimeError):
+    """A video file reached its end and is not looping."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    image: np.ndarray  # BGR, uint8
+    capture_time: float  # wall clock (Unix seconds) when the frame was taken
+    index: int  # counts frames delivered by this source since it was created
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    name: str  # "webcam", "file" or "synthetic": what face/expression reports as its source
+
+    def open(self) -> None: ...
+
+    def read(self) -> Frame: ...
+
+    def close(self) -> None: ...
+
+
+class _Pacer:
+    """Sleeps so that frames come at most `fps` a second, like a camera's shutter."""
+
+    def __init__(self, fps: float) -> None:
+        self.period = 1.0 / fps
+        self._next = time.monotonic()
+
+    def wait(self) -> None:
+        now = time.monotonic()
+        if self._next > now:
+            time.sleep(self._next - now)
+        self._next = max(self._next + self.period, time.monotonic() - self.period)
+
+
+class WebcamSource:
+    name = "webcam"
+
+    def __init__(self, device: str = "0", width: int = 640, height: int = 480, fps: float = 30.0) -> None:
+        self.device = int(device) if device.isdigit() else device
+        self.width, self.height, self.fps = width, height, fps
+        self._capture: cv2.VideoCapture | None = None
+        self._count = 0
+
+    def open(self) -> None:
+        self.close()
+        capture = cv2.VideoCapture(self.device)
+        if not capture.isOpened():
+            capture.release()
+            raise SourceLost(f"cannot open webcam {self.device!r} (unplugged, or used by another program?)")
+        capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
+        capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
+        capture.set(cv2.CAP_PROP_FPS, self.fps)
+        self._capture = capture
+
+    def read(self) -> Frame:
+        if self._capture is None:
+            raise SourceLost(f"webcam {self.device!r} is not open")
+        ok, image = self._capture.read()
+        if not ok or image is None:
+            raise SourceLost(f"webcam {self.device!r} stopped delivering frames")
+        self._count += 1
+        return Frame(image, time.time(), self._count)
+
+    def close(self) -> None:
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
+
+class VideoFileSource:
+    """A recorded video played in real time (at the file's frame rate), looping or ending."""
+
+    name = "file"
+
+    def __init__(self, path: str, loop: bool = True, fps: float | None = None) -> None:
+        self.path = Path(path).expanduser()
+        self.loop = loop
+        self.fps = fps
+        self._capture: cv2.VideoCapture | None = None
+        self._pacer: _Pacer | None = None
+        self._count = 0
+
+    def open(self) -> None:
+        self.close()
+        if not self.path.is_file():
+            raise SourceLost(f"video file {self.path} does not exist")
+        capture = cv2.VideoCapture(str(self.path))
+        if not capture.isOpened():
+            capture.release()
+            raise SourceLost(f"cannot open video file {self.path} (not a video OpenCV can decode?)")
+        self._capture = capture
+        file_fps = capture.get(cv2.CAP_PROP_FPS)
+        self._pacer = _Pacer(self.fps or (file_fps if 0 < file_fps <= 240 else 30.0))
+
+    def read(self) -> Frame:
+        if self._capture is None:
+            raise SourceLost(f"video file {self.path} is not open")
+        ok, image = self._capture.read()
+        if not ok:
+            if not self.loop:
+                raise SourceEnded(f"video file {self.path} ended (camera.loop = false)")
+            self.open()  # rewind by reopening: it also notices a file deleted or replaced meanwhile
+            ok, image = self._capture.read()
+            if not ok:
+                raise SourceLost(f"video file {self.path} yields no frames (truncated or not a video?)")
+        self._pacer.wait()
+        self._count += 1
+        return Frame(image, time.time(), self._count)
+
+    def close(self) -> None:
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
+
+def parse_script(text: str) -> list[tuple[dict[str, float], float]]:
+    """'neutral:2,happy=0.7+fear=0.3:1.5' -> [({'neutral': 1}, 2.0), ({'happy': .7, 'fear': .3}, 1.5)]."""
+    segments = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        what, sep, seconds = item.rpartition(":")
+        if not sep:
+            raise ValueError(f"script segment {item!r} must be EXPRESSION:SECONDS or BLEND:SECONDS")
+        blend: dict[str, float] = {}
+        for term in what.split("+"):
+            name, eq, weight = term.strip().partition("=")
+            if name not in EXPRESSIONS:
+                raise ValueError(f"script segment {item!r}: unknown expression {name!r}; allowed: "
+                                 f"{', '.join(EXPRESSIONS)}")
+            blend[name] = float(weight) if eq else 1.0
+        duration = float(seconds)
+        if duration <= 0 or sum(blend.values()) <= 0:
+            raise ValueError(f"script segment {item!r}: needs seconds > 0 and a positive weight")
+        segments.append((blend, duration))
+    if not segments:
+        raise ValueError("an expression script needs at least one segment, e.g. 'neutral:2,happy:2'")
+    return segments
+
+
+class ExpressionScript:
+    """Expression over time, looped: what the synthetic face shows at each moment."""
+
+    def __init__(self, segments: list[tuple[dict[str, float], float]]) -> None:
+        self.segments = segments
+        self.period = sum(d for _, d in segments)
+
+    def at(self, t: float) -> dict[str, float]:
+        t %= self.period
+        for blend, duration in self.segments:
+            if t < duration:
+                return blend
+            t -= duration
+        return self.segments[-1][0]
+
+
+class SyntheticFaceSource:
+    """Renders the sticker face live. What it shows comes from `set_expression` (the scripted observer, a
+    calibration prompt) or, when nothing was set, from an `ExpressionScript`. The head sways slowly and the
+    light drifts, scaled by `motion` and `noise` (0 = a still, clean face; 1 = the accuracy benchmark's range)."""
+
+    name = "synthetic"
+
+    def __init__(self, width: int = 640, height: int = 480, fps: float = 30.0, sticker_hue: int = 110,
+                 noise: float = 0.5, motion: float = 0.5, script: ExpressionScript | None = None,
+                 identity: FaceIdentity | None = None, seed: int = 0) -> None:
+        self.width, self.height = width, height
+        self.sticker_hue = sticker_hue
+        self.noise, self.motion = noise, motion
+        self.script = script
+        self.identity = identity or FaceIdentity()
+        self._rng = np.random.default_rng(seed)
+        self._pacer = _Pacer(fps)
+        self._override: dict[str, float] | None = None
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic()
+        self._count = 0
+        self.last_blend: dict[str, float] = {"neutral": 1.0}
+
+    def set_expression(self, blend: Mapping[str, float] | None) -> None:
+        """Show `blend` from the next frame on; None goes back to the script (or neutral)."""
+        with self._lock:
+            self._override = dict(blend) if blend is not None else None
+
+    def current_blend(self, t: float) -> dict[str, float]:
+        with self._lock:
+            if self._override is not None:
+                return self._override
+        return self.script.at(t) if self.script is not None else {"neutral": 1.0}
+
+    def scene_at(self, t: float) -> FaceScene:
+        m, n = self.motion, self.noise
+        two_pi = 2 * np.pi
+        cx, cy = self.width / 2, self.height * 0.52
+        return FaceScene(
+            width=self.width, height=self.height,
+            center=(cx + m * 50 * np.sin(two_pi * 0.13 * t), cy + m * 30 * np.sin(two_pi * 0.07 * t + 1)),
+            scale=(self.height / 480) * float(np.exp(m * 0.15 * np.sin(two_pi * 0.05 * t))),
+            roll_deg=m * 12 * np.sin(two_pi * 0.11 * t + 2),
+            yaw_deg=m * 8 * np.sin(two_pi * 0.09 * t),
+            pitch_deg=m * 6 * np.sin(two_pi * 0.06 * t + 0.5),
+            gain=1.0 - n * 0.25 * (1 + np.sin(two_pi * 0.03 * t)) / 2,
+            gradient=n * 0.4 * np.sin(two_pi * 0.02 * t),
+            blur_sigma=n * 0.8,
+            noise_sigma=1.0 + n * 5.0,
+            sticker_hue=self.sticker_hue,
+            identity=self.identity,
+        )
+
+    def open(self) -> None:
+        self._pacer = _Pacer(1.0 / self._pacer.period)
+
+    def read(self) -> Frame:
+        self._pacer.wait()
+        t = time.monotonic() - self._t0
+        blend = self.current_blend(t)
+        image, _ = render(blend, self.scene_at(t), self._rng)
+        self.last_blend = blend
+        self._count += 1
+        # Stamped when the frame is delivered, as a webcam frame is when read() returns.
+        return Frame(image, time.time(), self._count)
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,270 @@
+"""Session directories of live runs: what a run leaves on disk, and how a restarted agent finds it again.
+
+One live run = one directory under `rig.session_dir`, named `<UTC time>-<setting>-run<k>`:
+
+- `session.json`   what the run is (setting, seed, variant, maze, trials, cap, run index) and its state:
+                   `running` (resumable), `stopped` (ended by the experimenter), `finished`, or `refused`
+                   (its checkpoints could not be read; left as it was for a person to look at).
+- `config.toml`    the whole rig config at the start (a snapshot, so results can be traced to settings).
+- `trials.jsonl`, `trials.csv`   one row per finished trial, appended, flushed and fsync'd at once.
+- `checkpoint.bin` (+ `checkpoint.prev.bin`)   the learner's state with every finished trial's record,
+                   written atomically (temp file, fsync, rename) each trial and on SIGTERM/SIGINT. The file
+                   is a header line with a SHA-256 of the payload, so a torn or edited file is refused.
+
+Resume rule: a restarted agent continues the newest `running` session whose setting, base seed, variant,
+maze, trials and cap match its config (unless `--new`). It loads `checkpoint.bin`; if that is corrupt it
+falls back to `checkpoint.prev.bin` (one trial older, that trial is then run again); if both fail the
+session is marked `refused` and a new session starts beside it. An old directory is never overwritten.
+The trial rows are reconciled with the checkpoint on resume: rows the checkpoint has but the file lacks
+(a crash between the two writes) are appended; rows past the checkpoint (possible only with
+`agent.checkpoint_every_trials` > 1) are moved to `trials.superseded.jsonl`, since those trials run again.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_MAGIC = b"earl-checkpoint/1"
+TRIAL_FIELDS = ["session", "setting", "run", "trial", "steps", "capped", "env_reward", "social_reward",
+                "social_events", "manual_events", "time"]
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file that is missing, truncated, altered or not ours."""
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """What identifies a run for resuming (must all match) plus its run index and seed."""
+
+    setting: str
+    base_seed: int
+    variant: str
+    maze: str
+    trials: int
+    cap: int
+    run: int = 0
+    seed: int = 0
+
+    def same_run_as(self, other: SessionInfo) -> bool:
+        keys = ("setting", "base_seed", "variant", "maze", "trials", "cap")
+        return all(getattr(self, k) == getattr(other, k) for k in keys)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def encode_checkpoint(state: dict[str, Any]) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    payload = buffer.getvalue()
+    return CHECKPOINT_MAGIC + b" " + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+
+
+def decode_checkpoint(data: bytes, source: str = "checkpoint") -> dict[str, Any]:
+    header, sep, payload = data.partition(b"\n")
+    parts = header.split(b" ")
+    if not sep or len(parts) != 2 or parts[0] != CHECKPOINT_MAGIC:
+        raise CheckpointError(f"{source}: not an EARL checkpoint (bad header)")
+    if hashlib.sha256(payload).hexdigest().encode() != parts[1]:
+        raise CheckpointError(f"{source}: checksum mismatch (truncated or altered file)")
+    try:
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
+    except Exception as e:  # torch raises many kinds here; all mean the same to us
+        raise CheckpointError(f"{source}: cannot be loaded: {e}") from e
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{source}: holds {type(state).__name__}, expected a dict")
+    return state
+
+
+class Session:
+    """One session directory: metadata, trial rows and checkpoints."""
+
+    def __init__(self, path: Path, info: SessionInfo, state: str = "running") -> None:
+        self.path = Path(path)
+        self.info = info
+        self.state = state
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    # --- creation and discovery ---------------------------------------------------------------------
+
+    @classmethod
+    def create(cls, root: str | Path, info: SessionInfo, config_toml: str) -> Session:
+        root = Path(root).expanduser()
+        root.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        base = f"{stamp}-{info.setting}-run{info.run}"
+        path, n = root / base, 1
+        while path.exists():  # never reuse a directory
+            n += 1
+            path = root / f"{base}-{n}"
+        path.mkdir()
+        session = cls(path, info)
+        (path / "config.toml").write_text(config_toml)
+        with open(path / "trials.csv", "w", newline="") as f:
+            csv.writer(f).writerow(TRIAL_FIELDS)
+        (path / "trials.jsonl").touch()
+        session.write_meta()
+        return session
+
+    @staticmethod
+    def list(root: str | Path) -> list[Session]:
+        """Every readable session under `root`, oldest first (by directory name, which starts with time)."""
+        root = Path(root).expanduser()
+        found = []
+        if not root.is_dir():
+            return found
+        for meta in sorted(root.glob("*/session.json")):
+            try:
+                data = json.loads(meta.read_text())
+                info = SessionInfo(**data["info"])
+                found.append(Session(meta.parent, info, data.get("state", "running")))
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                log.warning("ignoring session %s: unreadable session.json (%s)", meta.parent, e)
+        return found
+
+    @classmethod
+    def find_resumable(cls, root: str | Path, want: SessionInfo) -> Session | None:
+        candidates = [s for s in cls.list(root) if s.state == "running" and s.info.same_run_as(want)]
+        return candidates[-1] if candidates else None
+
+    @classmethod
+    def next_run_index(cls, root: str | Path, want: SessionInfo) -> int:
+        runs = [s.info.run for s in cls.list(root) if s.info.same_run_as(want)]
+        return max(runs) + 1 if runs else 0
+
+    def write_meta(self, **extra: Any) -> None:
+        data = {"info": asdict(self.info), "state": self.state, "updated": time.time(), **extra}
+        atomic_write(self.path / "session.json", (json.dumps(data, indent=2) + "\n").encode())
+
+    def mark(self, state: str, **extra: Any) -> None:
+        self.state = state
+        self.write_meta(**extra)
+
+    # --- trial rows ---------------------------------------------------------------------------------
+
+    def append_trial(self, row: dict[str, Any]) -> None:
+        """Append one finished trial to both files and force it to disk before returning."""
+        with open(self.path / "trials.jsonl", "a") as f:
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        with open(self.path / "trials.csv", "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in TRIAL_FIELDS])
+            f.flush()
+            os.fsync(f.fileno())
+
+    def read_trials(self) -> list[dict[str, Any]]:
+        rows = []
+        path = self.path / "trials.jsonl"
+        if not path.exists():
+            return rows
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                log.warning("%s: skipping a torn line in trials.jsonl (a crash mid-write)", self.name)
+        return rows
+
+    def reconcile_trials(self, records: list[dict[str, Any]]) -> None:
+        """Make the row files hold exactly `records` (the checkpoint's finished trials), see module doc."""
+        rows = self.read_trials()
+        done = {r["trial"] for r in records}
+        extra = [r for r in rows if r.get("trial") not in done]
+        have = {r.get("trial") for r in rows}
+        missing = [r for r in records if r["trial"] not in have]
+        if extra:
+            log.warning("%s: trials %s are past the checkpoint and will run again; their old rows move to "
+                        "trials.superseded.jsonl", self.name, [r.get("trial") for r in extra])
+            with open(self.path / "trials.superseded.jsonl", "a") as f:
+                f.writelines(json.dumps(r) + "\n" for r in extra)
+        if extra or len(rows) != len(have):
+            self._rewrite_trials([r for r in rows if r.get("trial") in done])
+        for row in missing:
+            log.info("%s: restoring the row of trial %d from the checkpoint", self.name, row["trial"])
+            self.append_trial(row)
+
+    def _rewrite_trials(self, rows: list[dict[str, Any]]) -> None:
+        seen, unique = set(), []
+        for r in rows:
+            if r["trial"] not in seen:
+                seen.add(r["trial"])
+                unique.append(r)
+        atomic_write(self.path / "trials.jsonl", "".join(json.dumps(r) + "\n" for r in unique).encode())
+        buffer = io.StringIO()
+        writer = csv.writer(buffer)
+        writer.writerow(TRIAL_FIELDS)
+        for r in unique:
+            writer.writerow([r.get(k, "") for k in TRIAL_FIELDS])
+        atomic_write(self.path / "trials.csv", buffer.getvalue().encode())
+
+    # --- checkpoints --------------------------------------------------------------------------------
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.path / "checkpoint.bin"
+
+    @property
+    def previous_checkpoint_path(self) -> Path:
+        return self.path / "checkpoint.prev.bin"
+
+    def save_checkpoint(self, state: dict[str, Any]) -> None:
+        """Keep the last good checkpoint as `.prev`, then atomically write the new one."""
+        data = encode_checkpoint(state)
+        if self.checkpoint_path.exists():
+            os.replace(self.checkpoint_path, self.previous_checkpoint_path)
+        atomic_write(self.checkpoint_path, data)
+
+    def load_checkpoint(self) -> dict[str, Any] | None:
+        """The newest readable checkpoint; None if the session has none yet.
+
+        Raises CheckpointError when checkpoints exist but none can be read.
+        """
+        errors = []
+        paths = [self.checkpoint_path, self.previous_checkpoint_path]
+        if not any(p.exists() for p in paths):
+            return None
+        for path in paths:
+            if not path.exists():
+                continue
+            try:
+                state = decode_checkpoint(path.read_bytes(), source=str(path))
+            except (OSError, CheckpointError) as e:
+                log.error("refusing checkpoint %s", e)
+                errors.append(str(e))
+                continue
+            if path == self.previous_checkpoint_path:
+                log.warning("%s: resuming from the previous checkpoint (one trial older)", self.name)
+            return state
+        raise CheckpointError("; ".join(errors))

@@ -1,0 +1,434 @@
+"""The live agent: as real subprocesses behind a real router, and in-process on the test router."""
+
+import json
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+import uuid
+
+import pytest
+
+from processes.agent import AgentService
+from rig import messages
+from rig.bus import Bus
+from rig.config import build_config
+from rig.messages import (AgentStatus, AgentStep, EmotionState, ExperimentCommand, FaceExpression,
+                          FeedbackCommand, LogRecord)
+from rig.session import Session
+from tests.conftest import free_port, rig_overrides
+
+SOCIAL_SETTINGS = """
+[non-social]
+magnitude = 0.0
+
+[early]
+magnitude = 2.0
+window = [1, 1000]
+"""
+
+
+def drain_until(q: "queue.Queue", predicate, timeout: float = 20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            item = q.get(timeout=max(0.01, deadline - time.monotonic()))
+        except queue.Empty:
+            break
+        if predicate(item):
+            return item
+    pytest.fail("the expected message never arrived")
+
+
+def start_router(spawn, rig_id, port, sessions):
+    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, sessions)])
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
+                        log_to_bus=False).close()
+            return proc
+        except Exception:
+            assert proc.poll() is None, proc.log_path.read_text()
+            time.sleep(0.1)
+    pytest.fail("router did not come up")
+
+
+def agent_args(rig_id, port, sessions, *extra):
+    return ["-m", "processes.agent", *rig_overrides(rig_id, port, sessions), "--set", "agent.cap=150",
+            "--set", "agent.trials=400", *extra]
+
+
+@pytest.mark.slow
+def test_steps_trials_and_resume_after_kill9(spawn, tmp_path):
+    rig_id, port, sessions = f"t{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "sessions"
+    start_router(spawn, rig_id, port, sessions)
+    watcher = Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False)
+    try:
+        steps: queue.Queue = queue.Queue()
+        trials: queue.Queue = queue.Queue()
+        watcher.subscribe("agent/step", steps.put)
+        watcher.subscribe("agent/trial", trials.put)
+        agent = spawn.start("agent1", agent_args(rig_id, port, sessions))
+        first = drain_until(steps, lambda s: True)
+        assert isinstance(first, AgentStep) and first.trial >= 1 and 0 <= first.heading < 16
+        seen = {}
+        while len(seen) < 4:
+            t = drain_until(trials, lambda t: True)
+            seen[t.trial] = t
+        agent.send_signal(signal.SIGKILL)
+        agent.wait()
+        (session_dir,) = [p for p in sessions.iterdir() if p.is_dir()]
+        before = [json.loads(line) for line in (session_dir / "trials.jsonl").read_text().splitlines()]
+        assert [r["trial"] for r in before] == list(range(1, len(before) + 1))
+        assert set(seen) <= {r["trial"] for r in before}  # everything published was on disk first
+
+        restarted = time.time()
+        spawn.start("agent2", agent_args(rig_id, port, sessions))
+        resumed = drain_until(steps, lambda s: s.time > restarted)
+        assert resumed.session == session_dir.name
+        assert resumed.trial == len(before) + 1  # continues at the first unfinished trial
+        # a late joiner gets the whole run from the restarted agent's history cache
+        late = Bus.connect(f"tcp/127.0.0.1:{port}", process="late", rig_id=rig_id, log_to_bus=False)
+        try:
+            history: queue.Queue = queue.Queue()
+            late.subscribe("agent/trial", history.put, history=True)
+            got = {}
+            while not set(range(1, len(before) + 3)) <= set(got):
+                t = drain_until(history, lambda t: True)
+                got[t.trial] = t
+        finally:
+            late.close()
+        for row in before:  # the finished trials before the kill are kept, unchanged
+            assert got[row["trial"]].steps == row["steps"] and got[row["trial"]].session == session_dir.name
+        assert len([p for p in sessions.iterdir() if p.is_dir()]) == 1
+    finally:
+        watcher.close()
+    rows = [json.loads(line) for line in (session_dir / "trials.jsonl").read_text().splitlines()]
+    numbers = [r["trial"] for r in rows]
+    assert numbers == list(range(1, len(rows) + 1))  # no trial lost or duplicated
+
+
+@pytest.mark.slow
+def test_malformed_messages_on_every_subscribed_key_are_survived_and_logged(spawn, tmp_path):
+    rig_id, port, sessions = f"t{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "sessions"
+    start_router(spawn, rig_id, port, sessions)
+    bus = Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False)
+    try:
+        logs: queue.Queue = queue.Queue()
+        steps: queue.Queue = queue.Queue()
+        bus.subscribe("log/agent", logs.put)
+        bus.subscribe("agent/step", steps.put)
+        agent = spawn.start("agent", agent_args(rig_id, port, sessions))
+        drain_until(steps, lambda s: True)
+        keys = ["cmd/experiment", "cmd/feedback", "face/expression", "emotion/state"]
+        bad = [b"not json", b"[1, 2]", b"\xff\xfe", b"{}",
+               b'{"schema": "cmd.experiment/1", "action": 7}',
+               b'{"schema": "face.expression/1", "frame": "x", "dominant": "angry"}',
+               b'{"schema": "emotion.state/1", "model": 1, "pleasure": "high"}',
+               b'{"schema": "cmd.feedback/1", "expression": "angry"}']
+        warned = set()
+        deadline = time.monotonic() + 20
+        while warned != set(keys) and time.monotonic() < deadline:
+            for key in keys:
+                for payload in bad:
+                    bus.put_raw(key, payload)
+            try:
+                record = logs.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            assert isinstance(record, LogRecord) and record.level == "WARNING"
+            warned |= {k for k in keys if record.message.startswith(k) and "malformed" in record.message}
+        assert warned == set(keys)
+        # a well-typed but meaningless command is refused with a clear log line, not a crash
+        bus.publish("cmd/experiment", ExperimentCommand(action="start", setting="no-such-setting"))
+        drain_until(logs, lambda r: "no-such-setting" in r.message)
+        while not steps.empty():
+            steps.get_nowait()
+        drain_until(steps, lambda s: True)  # still stepping
+        assert agent.poll() is None
+    finally:
+        bus.close()
+    assert "malformed" in agent.log_path.read_text()
+
+
+# --- in-process: commands, social reward, pacing, sessions --------------------------------------------
+
+
+def make_cfg(router, tmp_path, **agent):
+    settings = tmp_path / "settings.toml"
+    settings.write_text(SOCIAL_SETTINGS)
+    agent_section = {"cap": 200, "trials": 50, "pace_seconds": 0.01, "settings_file": str(settings),
+                     "expression_stale_seconds": 2.0, "autostart": False, **agent}
+    return build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+                         "agent": agent_section})
+
+
+def face(expression: str, age: float = 0.0, found: bool = True) -> FaceExpression:
+    intensities = {e: (1.0 if e == expression else 0.0) for e in messages.EXPRESSIONS}
+    return FaceExpression(frame=1, capture_time=time.time() - age, latency_ms=5.0, face_found=found,
+                          intensities=intensities, dominant=expression)
+
+
+def deliver(sender: Bus, key: str, message, service: AgentService, attribute: str, timeout: float = 5.0):
+    """Publish until the service has stored it (routing a new subscription takes a moment)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        sender.publish(key, message)
+        time.sleep(0.02)
+        with service._lock:
+            stored = getattr(service, attribute)
+        if stored is not None and (stored == message or (isinstance(stored, tuple) and stored[0] == message)):
+            return
+    pytest.fail(f"{key} never reached the agent")
+
+
+def paced_step(service: AgentService, steps: "queue.Queue", max_steps: int = 20000) -> AgentStep:
+    """Step until a complete paced step was published; return it (steps from before the call ignored)."""
+    since = time.time()
+    for _ in range(max_steps):
+        service.step()
+        while not steps.empty():
+            s = steps.get_nowait()
+            if s.paced and not s.provisional and s.time > since:
+                return s
+    pytest.fail("the agent never reached the social cell")
+
+
+class FaceFeed:
+    """A camera stand-in on the real bus: publishes the current reading every 20 ms, freshly stamped."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus, self.reading = bus, ("neutral", 0.0, True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            self.bus.publish("face/expression", face(*self.reading))
+
+    def show(self, service: AgentService, expression: str, age: float = 0.0, found: bool = True) -> None:
+        self.reading = (expression, age, found)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            with service._lock:
+                got = service._face
+            if got is not None and (got.dominant, got.face_found) == (expression, found) and \
+                    abs(time.time() - got.capture_time - age) < 1.0:
+                return
+            time.sleep(0.01)
+        pytest.fail("the face reading never reached the agent")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path):
+    cfg = make_cfg(router, tmp_path, setting="early")
+    service = AgentService(cfg, bus_factory("agent"))
+    watcher = bus_factory("dashboard", log_to_bus=False)
+    steps: queue.Queue = queue.Queue()
+    provisional = []
+    watcher.subscribe("agent/step", steps.put)
+    watcher.subscribe("agent/step", lambda s: provisional.append(s) if s.provisional else None)
+    service.begin(service.setting)
+    camera = FaceFeed(bus_factory("camera"))
+    try:
+        camera.show(service, "happy")
+        step = paced_step(service, steps)
+        assert step.social_source == "face" and step.social_reward == 2.0 and step.in_social_cell
+        # the paced step was announced first (provisional: same pose, no reward yet), then completed
+        deadline = time.monotonic() + 5
+        while not any((p.trial, p.step) == (step.trial, step.step) for p in provisional):
+            assert time.monotonic() < deadline, "no provisional step was published"
+            time.sleep(0.01)
+        match = next(p for p in provisional if (p.trial, p.step) == (step.trial, step.step))
+        assert match.social_reward == 0.0 and (match.x, match.y) == (step.x, step.y)
+
+        camera.show(service, "fear")
+        step = paced_step(service, steps)
+        assert step.social_source == "face" and step.social_reward == -2.0
+
+        camera.show(service, "happy", age=10.0)  # older than agent.expression_stale_seconds: neutral
+        step = paced_step(service, steps)
+        assert step.social_source == "none" and step.social_reward == 0.0
+
+        camera.show(service, "happy", found=False)
+        step = paced_step(service, steps)
+        assert step.social_reward == 0.0
+
+        deliver(bus_factory("dashboard2"), "cmd/feedback", FeedbackCommand(expression="fear", time=time.time()),
+                service, "_manual")
+        step = paced_step(service, steps)
+        assert step.social_source == "manual" and step.social_reward == -2.0
+    finally:
+        camera.close()
+    service.close()
+
+
+def test_unpaced_outside_the_window_and_non_social(bus_factory, router, tmp_path):
+    cfg = make_cfg(router, tmp_path, setting="non-social")
+    service = AgentService(cfg, bus_factory("agent"))
+    watcher = bus_factory("dashboard", log_to_bus=False)
+    steps: queue.Queue = queue.Queue()
+    watcher.subscribe("agent/step", steps.put)
+    service.begin(service.setting)
+    deliver(bus_factory("camera"), "face/expression", face("happy"), service, "_face")
+    for _ in range(1500):
+        service.step()
+    got = []
+    deadline = time.monotonic() + 5
+    while len(got) < 1500 and time.monotonic() < deadline:
+        try:
+            got.append(steps.get(timeout=0.5))
+        except queue.Empty:
+            pass
+    assert len(got) == 1500
+    assert any(s.in_social_cell for s in got)  # it went through `e` ...
+    assert not any(s.paced or s.provisional or s.social_reward for s in got)  # ... and nobody judged it
+
+
+def test_commands_pause_resume_stop_and_setting(bus_factory, router, tmp_path):
+    cfg = make_cfg(router, tmp_path, setting="non-social", autostart=True, status_every_seconds=0.2)
+    service = AgentService(cfg, bus_factory("agent"))
+    control, watcher = bus_factory("dashboard"), bus_factory("watcher", log_to_bus=False)
+    status: queue.Queue = queue.Queue()
+    steps: queue.Queue = queue.Queue()
+    watcher.subscribe("agent/status", status.put)
+    watcher.subscribe("agent/step", steps.put)
+    thread = threading.Thread(target=service.serve, daemon=True)
+    thread.start()
+    try:
+        drain_until(status, lambda s: s.state == "running")
+
+        def command(action, setting=None, expect=None):
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                control.publish("cmd/experiment", ExperimentCommand(action=action, setting=setting))
+                try:
+                    return drain_until(status, expect, timeout=0.5)
+                except pytest.fail.Exception:
+                    continue
+            pytest.fail(f"{action} had no effect")
+
+        command("pause", expect=lambda s: s.state == "paused")
+        while not steps.empty():
+            steps.get_nowait()
+        time.sleep(0.3)  # let in-flight steps drain
+        while not steps.empty():
+            steps.get_nowait()
+        with pytest.raises(queue.Empty):
+            steps.get(timeout=0.5)  # paused: no steps
+        command("resume", expect=lambda s: s.state == "running")
+        steps.get(timeout=5)
+        # choosing a setting while a run is on is refused (it would silently end the run)
+        command("setting", "early", expect=lambda s: s.state == "running")
+        assert service.setting.name == "non-social"
+        first_session = service.session
+        command("stop", expect=lambda s: s.state == "stopped")
+        assert Session.list(cfg.rig.session_dir)[0].state == "stopped"
+        result = command("start", "early", expect=lambda s: s.state == "running" and s.setting == "early")
+        assert result.session != first_session.name
+        sessions = Session.list(cfg.rig.session_dir)
+        assert [s.info.setting for s in sessions] == ["non-social", "early"]
+    finally:
+        service.stop()
+        thread.join(timeout=10)
+        service.close()
+    assert not thread.is_alive()
+
+
+def test_emotion_feedback_reaches_the_learner(bus_factory, router, tmp_path):
+    """With emotion.as_meta_parameter on, a received emotion/state changes the learner's scales."""
+    cfg = build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "s")},
+                        "agent": {"autostart": False, "cap": 100},
+                        "emotion": {"as_meta_parameter": "beta", "meta_parameter_scale": 0.5,
+                                    "as_intrinsic_reward": True}})
+    service = AgentService(cfg, bus_factory("agent"))
+    service.begin(service.setting)
+    state = EmotionState(model="tdrl", pleasure=0.8, arousal=0.0, dominance=0.0)
+    deliver(bus_factory("emotion"), "emotion/state", state, service, "_emotion")
+    service.step()
+    engine = service.live.engine
+    assert float(engine.beta_scale[0]) == pytest.approx(1.4)
+    assert service.emotion_feedback().extra_reward == pytest.approx(0.1 * 0.8)
+
+
+def test_corrupt_checkpoint_falls_back_then_starts_new_session(bus_factory, router, tmp_path, caplog):
+    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50)
+    service = AgentService(cfg, bus_factory("agent"))
+    service.begin(service.setting)
+    while len(service.records) < 3:
+        service.step()
+    session = service.session  # left as after a kill -9 at the end of trial 3
+    # newest checkpoint torn: resume from the previous one (one trial older; that trial runs again)
+    data = session.checkpoint_path.read_bytes()
+    session.checkpoint_path.write_bytes(data[: len(data) // 2])
+    again = AgentService(cfg, bus_factory("agent2"))
+    with caplog.at_level(logging.WARNING):
+        again.begin(again.setting)
+    assert again.session.path == session.path
+    assert len(again.records) == 2
+    assert [r["trial"] for r in again.session.read_trials()] == [1, 2]
+    assert (session.path / "trials.superseded.jsonl").exists()
+    # both checkpoints unreadable: refused, kept as they were, and a new session starts beside it
+    for path in (session.checkpoint_path, session.previous_checkpoint_path):
+        path.write_bytes(b"garbage")
+    third = AgentService(cfg, bus_factory("agent3"))
+    with caplog.at_level(logging.ERROR):
+        third.begin(third.setting)
+    assert third.session.path != session.path
+    assert session.checkpoint_path.read_bytes() == b"garbage"
+    states = {s.path: s.state for s in Session.list(cfg.rig.session_dir)}
+    assert states[session.path] == "refused"
+    assert any("cannot resume" in r.getMessage() for r in caplog.records)
+
+
+def test_new_flag_does_not_resume(bus_factory, router, tmp_path):
+    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50)
+    service = AgentService(cfg, bus_factory("agent"))
+    service.begin(service.setting)
+    while not service.records:
+        service.step()
+    service.close()
+    fresh = AgentService(cfg, bus_factory("agent2"), new_session=True)
+    fresh.begin(fresh.setting)
+    assert fresh.session.path != service.session.path and fresh.session.info.run == 1
+    assert fresh.session.info.seed == cfg.agent.seed + 1
+    assert not fresh.records
+
+
+def test_status_history_for_late_joiners(bus_factory, router, tmp_path):
+    cfg = make_cfg(router, tmp_path)
+    service = AgentService(cfg, bus_factory("agent"))
+    service.begin(service.setting)
+    late = bus_factory("dashboard", log_to_bus=False)
+    got: queue.Queue = queue.Queue()
+    late.subscribe("agent/status", got.put, history=True)
+    status = got.get(timeout=5)
+    assert isinstance(status, AgentStatus) and status.state == "running" and status.session == service.session.name
+
+
+def test_sigterm_checkpoints_mid_trial(spawn, tmp_path):
+    rig_id, port, sessions = f"t{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "sessions"
+    start_router(spawn, rig_id, port, sessions)
+    bus = Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False)
+    try:
+        steps: queue.Queue = queue.Queue()
+        bus.subscribe("agent/step", steps.put)
+        agent = spawn.start("agent", agent_args(rig_id, port, sessions, "--set", "agent.cap=100000"))
+        drain_until(steps, lambda s: s.step > 50)
+        agent.send_signal(signal.SIGTERM)
+        assert agent.wait(timeout=20) == 0
+    finally:
+        bus.close()
+    (session_dir,) = list(sessions.iterdir())
+    session = Session.list(sessions)[0]
+    state = session.load_checkpoint()
+    assert state["live"]["engine"] is not None
+    assert "checkpointed session" in agent.log_path.read_text()
+    assert os.path.getsize(session_dir / "trials.jsonl") == 0  # no trial finished at this cap

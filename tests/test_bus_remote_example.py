@@ -1,0 +1,98 @@
+"""examples/remote_learning_curve.py against a real secured router, and the bus docs being current."""
+
+import ast
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from processes.router import RouterService
+from rig import docgen
+from rig.bus import Bus
+from rig.config import build_config
+from rig.messages import AgentTrial, encode
+from tests.conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "remote_learning_curve.py"
+
+RUNNER = """
+import runpy, sys
+sys.argv = [sys.argv[1], *sys.argv[2:]]
+try:
+    runpy.run_path(sys.argv[0], run_name="__main__")
+except SystemExit as e:
+    code = e.code
+else:
+    code = 0
+ours = sorted(m for m in sys.modules if m.split(".")[0] in ("rig", "processes", "firmware_protocol"))
+print("PROJECT-MODULES", ours, flush=True)
+sys.exit(code)
+"""
+
+
+def trial(n: int) -> AgentTrial:
+    return AgentTrial(session="s1", setting="b", run=0, trial=n, steps=1000 - 10 * n, capped=False,
+                      env_reward=10.0, social_reward=0.0, social_events=0)
+
+
+def test_example_imports_only_zenoh_and_the_standard_library():
+    tree = ast.parse(EXAMPLE.read_text())
+    roots = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
+             for alias in node.names}
+    roots |= {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
+    assert roots - set(sys.stdlib_module_names) == {"zenoh", "matplotlib"}  # matplotlib only for --plot
+
+
+def test_remote_learning_curve_as_a_readonly_user(tmp_path):
+    credentials = tmp_path / "users.txt"
+    credentials.write_text("rig:pw-rig\nanalyst:pw-analyst\n")
+    (tmp_path / "pw.txt").write_text("pw-analyst\n")
+    local, remote = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    cfg = build_config({"rig": {"rig_id": "ex", "connect": local},
+                        "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)}})
+    router = RouterService(cfg)
+    router.start()
+    agent = Bus.connect(local, process="agent", rig_id="ex", user="rig", password="pw-rig", log_to_bus=False)
+    try:
+        publisher = agent.publisher("agent/trial", history=200)
+        for n in range(1, 9):  # finished before the analyst connects: must come from the history cache
+            publisher.put(encode(trial(n)))
+        script = subprocess.Popen(
+            [sys.executable, "-c", RUNNER, str(EXAMPLE), "--connect", remote, "--rig-id", "ex", "--user", "analyst",
+             "--password-file", str(tmp_path / "pw.txt"), "--count", "10", "--timeout", "60",
+             "--plot", str(tmp_path / "curve.png")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+        # two more trials while it runs
+        deadline = time.monotonic() + 60
+        n = 9
+        while script.poll() is None and time.monotonic() < deadline:
+            if n <= 10:
+                publisher.put(encode(trial(n)))
+                n += 1
+            time.sleep(0.5)
+        out, err = script.communicate(timeout=60)
+    finally:
+        agent.close()
+        router.close()
+    assert script.returncode == 0, err
+    rows = [line.split("\t") for line in out.splitlines()[1:] if not line.startswith("PROJECT-MODULES")]
+    assert [int(r[1]) for r in rows] == list(range(1, 11))
+    assert [int(r[2]) for r in rows] == [1000 - 10 * n for n in range(1, 11)]
+    assert float(rows[-1][3]) == sum(1000 - 10 * n for n in range(5, 11)) / 6  # mean of the last 6
+    assert "PROJECT-MODULES []" in out  # nothing of this project was imported
+    assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_generated_docs_are_current():
+    assert (ROOT / "docs" / "bus.md").read_text() == docgen.bus_markdown(), \
+        "docs/bus.md is out of date: run `python -m rig.docgen`"
+    assert (ROOT / "docs" / "config.md").read_text() == docgen.config_markdown(), \
+        "docs/config.md is out of date: run `python -m rig.docgen`"
+
+
+def test_bus_doc_lists_every_key_and_schema():
+    text = (ROOT / "docs" / "bus.md").read_text()
+    from rig import messages
+    for key, kind in messages.KEYS.items():
+        assert f"`{key}`" in text and messages.schema_of(kind) in text

@@ -1,0 +1,144 @@
+"""The dashboard in a real terminal (tmux) against a live rig, read back with `tmux capture-pane -p`.
+
+Each test uses its own tmux server (`-L` socket) so a user's tmux sessions are never touched.
+`earl up --headless` is used when it exists (rig/up.py); the router-plus-publisher test runs always.
+"""
+
+import importlib.util
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rig import messages
+from rig.bus import Bus
+from rig.messages import AgentStatus, AgentStep, AgentTrial
+
+pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (apt-get install tmux)")
+
+REPO = Path(__file__).parents[1]
+TRIAL = re.compile(r"trial (\d+)/\d+")
+
+
+class TmuxPane:
+    """One detached tmux session running one command, on a private server."""
+
+    def __init__(self, name: str, command: list[str], tmp_path: Path, width: int = 150, height: int = 45) -> None:
+        self.socket = f"earl-test-{name}-{os.getpid()}"
+        conf = tmp_path / "tmux.conf"
+        conf.write_text("set -g remain-on-exit on\nset -g default-terminal tmux-256color\n")
+        env_prefix = ["env", "-u", "EARL_CONFIG", f"PYTHONPATH={REPO}"]
+        self.tmux("-f", str(conf), "new-session", "-d", "-s", "dash", "-x", str(width), "-y", str(height),
+                  "-c", str(REPO), subprocess.list2cmdline(env_prefix + command))
+
+    def tmux(self, *args: str) -> str:
+        return subprocess.run(["tmux", "-L", self.socket, *args], check=True, capture_output=True, text=True,
+                              timeout=10).stdout
+
+    def capture(self) -> str:
+        return self.tmux("capture-pane", "-p", "-t", "dash")
+
+    def pane(self, fmt: str) -> str:
+        return self.tmux("display-message", "-p", "-t", "dash", fmt).strip()
+
+    def wait_for(self, condition, timeout: float, what: str) -> str:
+        deadline = time.monotonic() + timeout
+        while True:
+            screen = self.capture()
+            if condition(screen):
+                return screen
+            if self.pane("#{pane_dead}") == "1":
+                pytest.fail(f"the dashboard exited while waiting for {what}:\n{screen}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"timed out waiting for {what}; the screen:\n{screen}")
+            time.sleep(0.2)
+
+    def close(self) -> None:
+        subprocess.run(["tmux", "-L", self.socket, "kill-server"], capture_output=True, timeout=10)
+
+
+def shown_trial(screen: str) -> int | None:
+    match = TRIAL.search(screen)
+    return int(match.group(1)) if match else None
+
+
+def check_live_dashboard(pane: TmuxPane, timeout: float) -> None:
+    """The maze is drawn and the trial counter moves between two captures; SIGTERM ends it cleanly."""
+    first = pane.wait_for(lambda s: "maze reference" in s and "████" in s and shown_trial(s) is not None,
+                          timeout, "the maze and a trial counter")
+    start = shown_trial(first)
+    pane.wait_for(lambda s: (shown_trial(s) or 0) > start, timeout, f"the trial counter to pass {start}")
+    pid = int(pane.pane("#{pane_pid}"))
+    os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 10
+    while pane.pane("#{pane_dead}") != "1":
+        assert time.monotonic() < deadline, "the dashboard did not stop on SIGTERM"
+        time.sleep(0.1)
+    assert pane.pane("#{pane_dead_status}") == "0"
+
+
+def publish_a_run(bus: Bus, stop: threading.Event) -> None:
+    """A stand-in agent: a trial every 0.3 s, a few steps in between."""
+    trials = bus.publisher("agent/trial", history=200)
+    trial = 1
+    while not stop.is_set():
+        bus.publish("agent/status", AgentStatus(session="tmux", setting="non-social", run=0, trial=trial,
+                                                state="running", paced=False, time=time.time()))
+        for n in range(1, 6):
+            bus.publish("agent/step", AgentStep(
+                session="tmux", setting="non-social", run=0, trial=trial, step=n, x=150.0 - 3 * n, y=70.0,
+                heading=8, cell=(7, 3), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
+                td_error=0.0, preferences=[0.0] * 5, in_social_cell=False, paced=False, time=time.time()))
+            stop.wait(0.05)
+        trials.put(messages.encode(AgentTrial(session="tmux", setting="non-social", run=0, trial=trial,
+                                              steps=3000 - 10 * trial, capped=False, env_reward=10.0,
+                                              social_reward=0.0, social_events=0, time=time.time())))
+        trial += 1
+
+
+@pytest.mark.slow
+def test_dashboard_in_tmux_against_a_router_and_publisher(router, tmp_path):
+    stop = threading.Event()
+    agent = Bus.connect(router, process="agent", rig_id="tmuxrig")
+    publisher = threading.Thread(target=publish_a_run, args=(agent, stop), daemon=True)
+    publisher.start()
+    pane = TmuxPane("router", [sys.executable, "-m", "processes.dashboard", "--connect", router,
+                               "--set", "rig.rig_id=tmuxrig"], tmp_path)
+    try:
+        check_live_dashboard(pane, timeout=30)
+    finally:
+        pane.close()
+        stop.set()
+        publisher.join(timeout=5)
+        agent.close()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("rig.up") is None, reason="rig/up.py (`earl up`) is not written yet")
+def test_dashboard_in_tmux_against_earl_up(port, tmp_path):
+    rig_id = f"tmux{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{port}"
+    overrides = ["--set", f"rig.rig_id={rig_id}", "--set", f"rig.connect={endpoint}",
+                 "--set", f"router.listen={endpoint}", "--set", f"rig.session_dir={tmp_path / 'sessions'}"]
+    up = subprocess.Popen([sys.executable, "-m", "rig.cli", "up", "--headless", *overrides], cwd=REPO,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    pane = None
+    try:
+        pane = TmuxPane("up", [sys.executable, "-m", "processes.dashboard", *overrides], tmp_path)
+        check_live_dashboard(pane, timeout=120)
+    finally:
+        if pane is not None:
+            pane.close()
+        up.send_signal(signal.SIGINT)  # `earl up` stops its children on Ctrl-C
+        try:
+            up.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.pid, signal.SIGKILL)
+            up.wait(timeout=5)

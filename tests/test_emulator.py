@@ -1,0 +1,183 @@
+"""The firmware emulator on a real pty, driven by the real host link (pyserial), with fault injection."""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import serial
+
+from firmware_protocol.codec import (
+    FrameSplitter, GetStatus, Hello, HelloReply, SetPose, SetWatchdog, decode, encode,
+)
+from firmware_protocol.emulator import Emulator, Faults
+from rig.head.link import HeadLink, HeadLinkError
+
+N_JOINTS = 6
+
+
+def wait_until(predicate, timeout=5.0, interval=0.01):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return predicate()
+
+
+def random_pose(rng: random.Random) -> tuple[int, ...]:
+    return tuple(rng.randint(-1000, 1000) for _ in range(N_JOINTS))
+
+
+@pytest.fixture
+def link_path(tmp_path) -> Path:
+    return tmp_path / "head"
+
+
+def drive(link: HeadLink, count: int, seed: int = 0):
+    """Send `count` random poses; return (sent, acked) as lists of (positions, duration_ms)."""
+    rng = random.Random(seed)
+    sent, acked = [], []
+    for _ in range(count):
+        command = (random_pose(rng), rng.randint(0, 500))
+        sent.append(command)
+        try:
+            link.request(SetPose(*command))
+            acked.append(command)
+        except HeadLinkError:
+            pass  # counted in link.stats.failed
+    return sent, acked
+
+
+def is_subsequence(part, whole) -> bool:
+    it = iter(whole)
+    return all(any(x == y for y in it) for x in part)
+
+
+def check_no_wrong_pose(emulator: Emulator, sent, acked):
+    applied = [(a.positions, a.duration_ms) for a in emulator.applied_poses() if a.source == "host"]
+    assert is_subsequence(applied, sent), "a pose the host never sent (or out of order, or twice) was applied"
+    assert is_subsequence(acked, applied), "an acknowledged pose was not applied"
+    return applied
+
+
+def test_clean_link_applies_every_pose_once(link_path):
+    with Emulator(link_path) as emulator, HeadLink(str(link_path), reply_timeout=0.2) as link:
+        sent, acked = drive(link, 50)
+        assert acked == sent
+        assert check_no_wrong_pose(emulator, sent, acked) == sent
+        assert link.stats.retries == 0 and link.stats.bad_frames == 0
+
+
+@pytest.mark.parametrize("faults, count", [
+    (Faults(corrupt=0.01, seed=1), 200),
+    (Faults(drop=0.01, seed=2), 200),
+    (Faults(corrupt=0.005, drop=0.005, delay_ms=20, seed=3), 80),
+], ids=["corrupt-1%", "drop-1%", "mixed+delay"])
+def test_faulty_link_never_applies_a_wrong_pose(link_path, faults, count):
+    with Emulator(link_path, faults) as emulator, HeadLink(str(link_path), reply_timeout=0.06, tries=3) as link:
+        sent, acked = drive(link, count, seed=faults.seed)
+        check_no_wrong_pose(emulator, sent, acked)
+        injected = emulator.inbound.corrupted + emulator.outbound.corrupted + emulator.inbound.dropped \
+            + emulator.outbound.dropped
+        assert injected > 0 and link.stats.retries > 0  # the faults happened and were retried
+        assert len(acked) >= 0.9 * len(sent)  # at 1 % per byte, three tries lose about 1 % of commands
+
+
+def test_delayed_replies_are_retried_and_never_double_applied(link_path):
+    # Replies held back longer than the host waits: every command times out at least once.
+    with Emulator(link_path, Faults(delay_ms=40, seed=5)) as emulator, \
+            HeadLink(str(link_path), reply_timeout=0.03, tries=4) as link:
+        sent, acked = drive(link, 20)
+        applied = check_no_wrong_pose(emulator, sent, acked)
+        assert len(applied) == len(set(applied))
+        assert link.stats.retries > 0
+
+
+def test_unplug_then_replug_is_recovered_by_reopening(link_path):
+    emulator = Emulator(link_path)
+    emulator.start()
+    link = HeadLink(str(link_path), reply_timeout=0.1)
+    link.open()
+    link.request(SetPose((100,) * N_JOINTS, 0))
+    emulator.stop()  # the cable is pulled
+    assert not link_path.exists()
+    with pytest.raises(HeadLinkError, match="lost the head|no reply"):
+        link.request(GetStatus())
+    with pytest.raises(HeadLinkError, match="cannot open"):
+        link.open()
+    with Emulator(link_path) as replugged:
+        assert link.open().firmware == replugged.firmware.firmware
+        link.request(SetPose((200,) * N_JOINTS, 0))
+        assert replugged.applied_poses()[-1].positions == (200,) * N_JOINTS
+    link.close()
+
+
+def test_watchdog_over_the_pty(link_path):
+    with Emulator(link_path) as emulator, HeadLink(str(link_path)) as link:
+        link.request(SetWatchdog(200))
+        link.request(SetPose((700,) * N_JOINTS, 0))
+        # the host stays silent now
+        assert wait_until(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=3)
+        assert wait_until(lambda: emulator.positions() == (0,) * N_JOINTS, timeout=3)
+
+
+def test_no_reply_names_the_port_and_the_tries(link_path):
+    with Emulator(link_path, Faults(drop=1.0, seed=0)):
+        link = HeadLink(str(link_path), reply_timeout=0.02, tries=3)
+        with pytest.raises(HeadLinkError, match=f"no reply on {link_path} after 3 tries; is the head powered"):
+            link.open()
+        assert not link.is_open
+
+
+def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path):
+    link = tmp_path / "earl-x-head"
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_protocol.emulator", "--link", str(link)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        assert path.startswith("/dev/pts/")
+        assert os.readlink(link) == path
+        with serial.Serial(str(link), 115200, timeout=2) as port:
+            port.write(encode(9, Hello()))
+            splitter = FrameSplitter()
+            packets = []
+            deadline = time.monotonic() + 5
+            while not packets and time.monotonic() < deadline:
+                packets = splitter.feed(port.read(port.in_waiting or 1))
+            reply = decode(packets[0])
+            assert reply.seq == 9 and isinstance(reply.message, HelloReply)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+        assert not link.exists() and not link.is_symlink()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_command_line_rejects_bad_fault_rates():
+    proc = subprocess.run([sys.executable, "-m", "firmware_protocol.emulator", "--corrupt", "2"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "corrupt must be in [0, 1]" in proc.stderr
+
+
+def test_a_firmware_reboot_is_met_with_a_new_handshake(link_path):
+    with Emulator(link_path) as emulator, HeadLink(str(link_path)) as link:
+        link.request(SetPose((300,) * N_JOINTS, 0))
+        emulator.reset()  # brown-out: the device forgets the handshake, the port stays
+        assert not emulator.firmware.ready
+        link.request(SetPose((400,) * N_JOINTS, 0))  # NOT_READY -> Hello -> the pose again
+        assert emulator.firmware.ready
+        assert emulator.applied_poses()[-1].positions == (400,) * N_JOINTS
+        assert link.stats.failed == 0
+
+
+def test_command_line_rejects_a_bad_watchdog():
+    proc = subprocess.run([sys.executable, "-m", "firmware_protocol.emulator", "--watchdog-ms", "5"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "--watchdog-ms must be in [100, 10000]" in proc.stderr

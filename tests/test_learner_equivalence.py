@@ -1,0 +1,94 @@
+"""The batched engine holds to the plain reference learner: same seed, same actions, same weights."""
+
+import numpy as np
+import pytest
+import torch
+
+from rig.agent import core
+from rig.agent.batched import BatchedLearner
+from rig.agent.reference import ReferenceLearner
+from rig.experiment.settings import Setting, get_setting
+from rig.world.maze import load_maze
+
+MAZE = load_maze("reference")
+SOCIAL_C = Setting("c-early", magnitude=2.0, window=(2, 3), learns_social_model=True)
+
+
+def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
+    """Step the reference and slot `slot` of an R-run engine together; returns both plus the action lists."""
+    seed = 11
+    reference = ReferenceLearner(MAZE, setting, variant=variant, seed=seed, trials=trials, cap=cap)
+    engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
+    for k in range(runs):
+        engine.load_run(k, 100 + k, setting)
+    engine.load_run(slot, seed, setting)
+    rng = np.random.default_rng(5)
+    humans = rng.choice([-1.0, 0.0, 1.0], size=(steps, runs))
+    extras = rng.normal(0, 0.05, size=(steps, runs)) if hooks else np.zeros((steps, runs))
+    if hooks:
+        engine.beta_scale[slot], engine.lr_scale[slot] = 0.7, 1.3
+    ref_actions, engine_actions, records = [], [], []
+    for n in range(steps):
+        kw = dict(beta_scale=0.7, lr_scale=1.3) if hooks else {}
+        record = reference.step(human=humans[n, slot], extra_reward=extras[n, slot], **kw)
+        if record:
+            records.append(record)
+        ref_actions.append(reference.last_action)
+        pending = engine.act()
+        engine.learn(torch.tensor(humans[n]), torch.tensor(extras[n]))
+        engine_actions.append(int(pending.action[slot]))
+    return reference, engine, ref_actions, engine_actions, records
+
+
+def assert_same_weights(reference, engine, slot, atol):
+    mine, theirs = reference.weights(), engine.weights(slot)
+    for name in mine:
+        np.testing.assert_allclose(theirs[name], mine[name], atol=atol, rtol=0, err_msg=name)
+
+
+@pytest.mark.parametrize("variant", ["paper", "default"])
+@pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
+def test_same_actions_and_weights(variant, runs, slot):
+    reference, engine, ref_actions, engine_actions, _ = run_both(
+        variant, get_setting("non-social"), runs=runs, slot=slot, steps=400)
+    assert engine_actions == ref_actions
+    assert len(set(ref_actions)) == 5  # the test exercised every action
+    assert_same_weights(reference, engine, slot, atol=1e-10)
+    before = core.initial_weights(11)["w1"]
+    assert np.abs(reference.weights()["w1"] - before).max() > 1e-3  # and learning happened
+
+
+def test_same_through_social_window_and_social_model():
+    # Trials of 150 steps, window on trials 2-3: in-window social reward and R_social training, then the
+    # learned social reward after the window.
+    reference, engine, ref_actions, engine_actions, records = run_both(
+        "paper", SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 2, atol=1e-10)
+    assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
+    assert any(r.trial > 3 and r.social_reward != 0 for r in records)  # R_social used after the window
+    assert np.abs(reference.weights()["w1"][core.SOCIAL] - core.initial_weights(11)["w1"][core.SOCIAL]).max() > 0
+
+
+def test_same_with_emotion_hooks():
+    reference, engine, ref_actions, engine_actions, _ = run_both(
+        "default", get_setting("non-social"), runs=3, slot=1, steps=300, hooks=True)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-10)
+
+
+def test_float32_engine_follows_reference():
+    reference, engine, ref_actions, engine_actions, _ = run_both(
+        "default", get_setting("non-social"), runs=8, slot=3, steps=300, dtype=torch.float32)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 3, atol=1e-4)
+
+
+def test_action_uniforms_agree_between_numpy_and_torch():
+    keys = [core.seed_key(s) for s in (0, 1, 2**31 + 5)]
+    counters = [0, 1, 10**6]
+    batched = core.action_uniforms(torch.tensor(keys), torch.tensor(counters)).tolist()
+    assert batched == [core.action_uniform(k, c) for k, c in zip(keys, counters)]
+    u = core.action_uniforms(torch.full((20000,), keys[0]), torch.arange(20000))
+    assert 0.0 <= float(u.min()) and float(u.max()) < 1.0
+    assert abs(float(u.mean()) - 0.5) < 0.01  # uniform enough to pick actions by

@@ -1,0 +1,86 @@
+"""LiveRun: one run, act then learn, the same numbers as that seed's run in a BatchRunner."""
+
+import numpy as np
+import pytest
+
+from rig.agent.live import LiveRun
+from rig.agent.runner import BatchRunner, RunSpec
+from rig.experiment.settings import Setting, get_setting
+from rig.world.maze import load_maze
+
+MAZE = load_maze("reference")
+EARLY = Setting("early", magnitude=2.0, window=(1, 2))
+
+
+def play(run, human_in_cell=0.0):
+    records, steps = [], []
+    while not run.finished:
+        pending = run.act()
+        result = run.learn(human=human_in_cell if pending.in_social_cell else 0.0)
+        steps.append((pending, result))
+        if result.trial_record:
+            records.append(result.trial_record)
+    return records, steps
+
+
+def test_matches_the_batch_runner_for_the_same_seed():
+    setting = get_setting("non-social")
+    runner = BatchRunner(MAZE, [RunSpec(setting, 0, 21), RunSpec(setting, 1, 22), RunSpec(setting, 2, 23)],
+                         slots=2, trials=3, cap=120)
+    batch = []
+    while not runner.finished:
+        batch += runner.advance(500)
+    live_records, _ = play(LiveRun(MAZE, setting, trials=3, cap=120, seed=23, run=2))
+    assert live_records == sorted((r for r in batch if r.run == 2), key=lambda r: r.trial)
+
+
+def test_social_reward_only_in_cell_inside_window():
+    records, steps = play(LiveRun(MAZE, EARLY, trials=4, cap=150, seed=3), human_in_cell=1.0)
+    applied = [(p, r) for p, r in steps if r.social_reward != 0]
+    assert applied, "never reached the social cell: test too weak"
+    assert all(p.in_social_cell and p.in_window and p.cell in MAZE.social for p, _ in applied)
+    assert all(r.social_reward == 2.0 for _, r in applied)
+    assert [r.social_events for r in records[2:]] == [0, 0]
+    assert sum(r.social_events for r in records) == len(applied)
+    assert records[0].social_reward == 2.0 * records[0].social_events
+
+
+def test_pending_step_describes_the_move():
+    run = LiveRun(MAZE, get_setting("non-social"), seed=1)
+    pending = run.act()
+    assert (pending.trial, pending.step) == (1, 1)
+    assert (pending.x, pending.y, pending.heading) == run.pose
+    assert len(pending.preferences) == 5 and np.isfinite(pending.value)
+    result = run.learn()
+    assert result.td_error == pytest.approx(result.target - result.value, abs=1e-6)
+    assert run.step == 1
+
+
+def test_learning_rate_hook_scales_updates():
+    frozen = LiveRun(MAZE, get_setting("non-social"), seed=5)
+    frozen.set_meta(lr_scale=0.0)
+    before = frozen.weights()
+    for _ in range(20):
+        frozen.act()
+        frozen.learn(extra_reward=1.0)
+    assert all(np.array_equal(before[k], frozen.weights()[k]) for k in before)
+    learning = LiveRun(MAZE, get_setting("non-social"), seed=5)
+    for _ in range(20):
+        learning.act()
+        learning.learn(extra_reward=1.0)
+    assert not np.array_equal(before["w2"], learning.weights()["w2"])
+
+
+def test_call_order_is_enforced():
+    run = LiveRun(MAZE, get_setting("non-social"), trials=1, cap=3)
+    with pytest.raises(RuntimeError, match="without act"):
+        run.learn()
+    run.act()
+    with pytest.raises(RuntimeError, match="twice"):
+        run.act()
+    run.learn()
+    run.act(), run.learn(), run.act()
+    assert run.learn().trial_record.capped
+    assert run.finished
+    with pytest.raises(RuntimeError, match="finished"):
+        run.act()

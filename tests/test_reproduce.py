@@ -1,0 +1,194 @@
+"""`earl reproduce` end to end at a tiny size: outputs, refusals, and resuming after a crash or Ctrl-C."""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from rig.experiment.reproduce import INTERRUPTED, Reproduction, build_parser, main, protocol_from_args
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Windows early enough for a 6-trial run: every window (before, during, after) exists in each setting.
+TINY_SETTINGS = """
+[non-social]
+[a]
+magnitude = 0.5
+window = [2, 3]
+[b]
+magnitude = 2.0
+window = [3, 3]
+[c]
+magnitude = 2.0
+window = [2, 4]
+learns_social_model = true
+"""
+
+
+@pytest.fixture(scope="module")
+def settings_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("settings") / "tiny.toml"
+    path.write_text(TINY_SETTINGS)
+    return path
+
+
+def tiny_args(out: Path, settings_file: Path, *extra: str) -> list[str]:
+    return ["--out", str(out), "--runs", "3", "--social-runs", "2", "--trials", "6", "--cap", "150",
+            "--slots", "4", "--seed", "5", "--settings", str(settings_file), "--no-progress", *extra]
+
+
+def rows(out: Path) -> list[tuple]:
+    with open(out / "trials.csv") as f:
+        return [tuple(r.values()) for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, settings_file) -> Path:
+    """An uninterrupted run: the rows every resumed run must reproduce."""
+    out = tmp_path_factory.mktemp("reference") / "out"
+    assert main(tiny_args(out, settings_file)) == 0
+    return out
+
+
+def test_uninterrupted_run_writes_every_row_once_and_all_outputs(reference):
+    got = rows(reference)
+    keys = [(r[0], r[1], r[2]) for r in got]
+    assert len(keys) == len(set(keys)) == (3 + 3 * 2) * 6
+    assert {k[0] for k in keys} == {"non-social", "a", "b", "c"}
+    table = pq.read_table(reference / "trials.parquet")
+    assert table.num_rows == len(got)
+    assert sorted(table.column("steps").to_pylist()) == sorted(int(r[3]) for r in got)
+    assert all(1 <= int(r[3]) <= 150 for r in got)
+    assert all((r[4] == "true") == (int(r[3]) == 150 and float(r[5]) == 0.0) for r in got)
+    summary = json.loads((reference / "summary.json").read_text())
+    assert summary["observer"].startswith("scripted")
+    assert (summary["seed"], summary["runs"], summary["social_runs"], summary["trials"]) == (5, 3, 2, 6)
+    assert summary["settings"]["c"]["windows"]["after"]["trials"] == [5, 6]
+    assert summary["timing"]["agent_steps"] == sum(int(r[3]) for r in got)
+    assert "scripted" in (reference / "summary.md").read_text()
+    assert (reference / "figure2.png").stat().st_size > 10_000
+
+
+def test_social_runs_share_the_non_social_runs_until_their_window(reference):
+    # Common random numbers: run k of setting a equals non-social run k before a's window (trial 2).
+    by_key = {(r[0], r[1], r[2]): r[3:] for r in rows(reference)}
+    for run in ("0", "1"):
+        assert by_key[("a", run, "1")][:1] == by_key[("non-social", run, "1")][:1]
+
+
+def test_social_events_happen_only_inside_the_window(reference):
+    windows = {"non-social": (0, -1), "a": (2, 3), "b": (3, 3), "c": (2, 4)}
+    for setting, run, trial, *_, events in rows(reference):
+        first, last = windows[setting]
+        if not first <= int(trial) <= last:
+            assert int(events) == 0
+
+
+def test_resume_after_a_crash_reproduces_the_same_rows(tmp_path, settings_file, reference):
+    out = tmp_path / "crashed"
+    args = build_parser().parse_args(tiny_args(out, settings_file))
+    protocol, maze, settings = protocol_from_args(args)
+
+    def crash(rows_written: int) -> None:
+        if rows_written >= 12:  # rows are on disk, the checkpoint after them is not
+            raise RuntimeError("injected crash")
+
+    first = Reproduction(out, protocol, maze, settings, checkpoint_seconds=0.01, progress=False, on_rows=crash)
+    with pytest.raises(RuntimeError, match="injected crash"):
+        first.run()
+    assert 12 <= len(rows(out)) < len(rows(reference))
+    assert not (out / "summary.json").exists()
+    assert main(tiny_args(out, settings_file)) == 0
+    assert sorted(rows(out)) == sorted(rows(reference))
+    assert len(set(rows(out))) == len(rows(out))
+
+
+@pytest.mark.slow
+def test_sigint_stops_cleanly_and_the_same_command_continues(tmp_path, settings_file, reference):
+    out = tmp_path / "interrupted"
+    command = [sys.executable, "-m", "rig.cli", "reproduce", *tiny_args(out, settings_file)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and process.poll() is None:
+            if (out / "trials.csv").exists() and len(rows(out)) >= 1:
+                break
+            time.sleep(0.02)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    if process.returncode == 0:
+        pytest.skip("the run finished before SIGINT arrived; nothing to resume")  # a very fast engine
+    assert process.returncode == INTERRUPTED, stderr
+    assert "Rerun the same command to continue" in stderr
+    assert (out / "checkpoint.pt").exists() and not (out / "summary.json").exists()
+    assert subprocess.run(command, cwd=ROOT, env=env, capture_output=True, timeout=120).returncode == 0
+    assert sorted(rows(out)) == sorted(rows(reference))
+    assert len(set(rows(out))) == len(rows(out))
+
+
+def test_rerunning_a_finished_directory_recomputes_nothing(tmp_path, settings_file, reference):
+    out = tmp_path / "again"
+    shutil.copytree(reference, out)
+    before = (out / "trials.csv").read_bytes()
+    checkpoint = (out / "checkpoint.pt").stat().st_mtime_ns
+    assert main(tiny_args(out, settings_file)) == 0
+    assert (out / "trials.csv").read_bytes() == before
+    assert (out / "checkpoint.pt").stat().st_mtime_ns == checkpoint
+
+
+def test_a_directory_made_with_other_arguments_is_refused(reference, settings_file, capsys):
+    args = tiny_args(reference, settings_file)
+    args[args.index("--trials") + 1] = "7"
+    args[args.index("--seed") + 1] = "6"
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "--trials: DIR has 6, this command 7" in err and "--seed: DIR has 5, this command 6" in err
+
+
+def test_a_foreign_non_empty_directory_is_refused(tmp_path, settings_file, capsys):
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(tiny_args(tmp_path, settings_file)) == 2
+    assert "was not made by earl reproduce" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--variant", "nope"], "unknown learner variant 'nope'"),
+    (["--maze", "nowhere"], "no maze named 'nowhere'"),
+    (["--checkpoint-seconds", "0"], "--checkpoint-seconds must be > 0"),
+])
+def test_bad_values_are_named(tmp_path, settings_file, capsys, flags, message):
+    assert main(tiny_args(tmp_path / "x", settings_file, *flags)) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bad_numbers_are_refused_by_the_parser(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--out", str(tmp_path), "--runs", "0"])
+    assert exit_info.value.code == 2
+    assert "--runs: expected an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_a_settings_file_without_a_baseline_is_refused(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text("[a]\nmagnitude = 1.0\nwindow = [1, 2]\n")
+    assert main(["--out", str(tmp_path / "x"), "--settings", str(path)]) == 2
+    assert "no non-social setting" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cuda_without_a_gpu_is_a_clear_error(tmp_path, settings_file, capsys):
+    assert main(tiny_args(tmp_path / "x", settings_file, "--device", "cuda")) == 2
+    assert "--device cuda: no CUDA device" in capsys.readouterr().err
