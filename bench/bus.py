@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import socket
 import statistics
 import subprocess
@@ -134,13 +135,28 @@ def latency(endpoint: str, count: int, rate: float) -> None:
     receiver.close()
 
 
-def timed(step, seconds: float) -> tuple[int, float, float]:
-    """Run `step()` for `seconds`; (steps, wall seconds, CPU seconds of this whole process)."""
-    wall0, cpu0, n = time.perf_counter(), time.process_time(), 0
+COUNTER = """
+import signal, sys, threading
+from rig.bus import Bus
+count = [0]
+done = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: done.set())
+bus = Bus.connect(sys.argv[1], process="counter", rig_id="bench", log_to_bus=False)
+bus.subscribe_raw("agent/step", lambda k, p: count.__setitem__(0, count[0] + 1))
+print("ready", flush=True)
+done.wait()
+print(count[0], flush=True)
+bus.close()
+"""
+
+
+def timed(step, seconds: float) -> tuple[int, float, float, float]:
+    """Run `step()` for `seconds`: (steps, wall s, CPU s of the whole process, CPU s of this thread)."""
+    wall0, cpu0, thread0, n = time.perf_counter(), time.process_time(), time.thread_time(), 0
     while time.perf_counter() - wall0 < seconds:
         step()
         n += 1
-    return n, time.perf_counter() - wall0, time.process_time() - cpu0
+    return n, time.perf_counter() - wall0, time.process_time() - cpu0, time.thread_time() - thread0
 
 
 def learner_vs_agent(endpoint: str, seconds: float, rounds: int) -> None:
@@ -157,34 +173,36 @@ def learner_vs_agent(endpoint: str, seconds: float, rounds: int) -> None:
         cfg = build_config({"rig": {"connect": endpoint, "rig_id": "bench", "session_dir": tmp},
                             "agent": {"cap": 5000, "autostart": False, "seed": 0}})
         bus = Bus.connect(cfg, process="agent", log_to_bus=False)
-        watcher = Bus.connect(endpoint, process="watcher", rig_id="bench", log_to_bus=False)
-        received = {"n": 0}
-        watcher.subscribe_raw("agent/step", lambda k, p: received.__setitem__("n", received["n"] + 1))
+        # the subscriber that receives every step runs in its own process, so that its decoding is not
+        # billed to the agent's CPU time
+        watcher = subprocess.Popen([sys.executable, "-c", COUNTER, endpoint], stdout=subprocess.PIPE, text=True)
+        assert watcher.stdout.readline().strip() == "ready"
         service = AgentService(cfg, bus)
         service.begin(service.setting)
-        time.sleep(0.3)
+        time.sleep(0.5)
         timed(core_step, 0.5)  # warm up both
         timed(service.step, 0.5)
-        totals = {"core": [0, 0.0, 0.0], "agent": [0, 0.0, 0.0]}
-        sent0, received0 = 0, received["n"]
+        totals = {"core": [0, 0.0, 0.0, 0.0], "agent": [0, 0.0, 0.0, 0.0]}
         for _ in range(rounds):
             for name, step in (("core", core_step), ("agent", service.step)):
-                n, wall, cpu = timed(step, seconds)
-                totals[name][0] += n
-                totals[name][1] += wall
-                totals[name][2] += cpu
-        sent = totals["agent"][0] + sent0
+                for i, value in enumerate(timed(step, seconds)):
+                    totals[name][i] += value
         time.sleep(0.5)
-        got = received["n"] - received0
+        watcher.send_signal(signal.SIGTERM)
+        got = int(watcher.stdout.readline())
+        watcher.wait()
+        sent = sum(r["steps"] for r in service.records) + service.live.step  # every step it took
         trials = len(service.records)
-        watcher.close()
         bus.close()
-    (cn, cw, cc), (an, aw, ac) = totals["core"], totals["agent"]
-    print(f"learning core alone (LiveRun act+learn): {cn / cw:,.0f} steps/s wall, {cn / cc:,.0f} steps per CPU s")
-    print(f"live agent unpaced, publishing every step: {an / aw:,.0f} steps/s wall, {an / ac:,.0f} steps per CPU s "
-          f"({got}/{sent} steps received by a subscriber after warm-up, {trials} trials finished)")
-    print(f"live agent / learning core: {100 * (an / aw) / (cn / cw):.1f}% (wall), "
-          f"{100 * (an / ac) / (cn / cc):.1f}% (CPU); {rounds} alternating rounds of {seconds:.1f} s each")
+    (cn, cw, cc, ct), (an, aw, ac, at) = totals["core"], totals["agent"]
+    print(f"learning core alone (LiveRun act+learn): {cn / cw:,.0f} steps/s wall, {cn / ct:,.0f} steps per CPU s "
+          f"of the stepping thread, {cn / cc:,.0f} per CPU s of the process")
+    print(f"live agent unpaced, publishing every step: {an / aw:,.0f} steps/s wall, {an / at:,.0f} steps per CPU s "
+          f"of the stepping thread, {an / ac:,.0f} per CPU s of the process (Zenoh's I/O threads included); "
+          f"{got}/{sent} steps received by a subscriber process, {trials} trials finished")
+    print(f"live agent / learning core: {100 * (an / aw) / (cn / cw):.1f}% wall, "
+          f"{100 * (an / at) / (cn / ct):.1f}% stepping-thread CPU, {100 * (an / ac) / (cn / cc):.1f}% process CPU; "
+          f"{rounds} alternating rounds of {seconds:.1f} s each")
 
 
 def main() -> int:

@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     parser.add_argument("--base-seed", type=int, default=1000)
     parser.add_argument("--slots", type=int, default=240)
     parser.add_argument("--csv", default=None)
+    parser.add_argument("--progress", type=float, default=60.0, help="seconds between progress reports")
     args = parser.parse_args(argv)
 
     variants = [parse_variant(v) for v in args.variants]
@@ -68,10 +69,17 @@ def main(argv=None) -> int:
             steps[r.run][r.trial] = r.steps
             capped[r.run][r.trial] = r.capped
             total_steps += r.steps
-        if time.perf_counter() - last > 30:
+        if time.perf_counter() - last > args.progress:
             last = time.perf_counter()
             print(f"  ... {runner.runs_done}/{runner.runs_total} runs, {runner.trials_done} trials, "
                   f"{total_steps / (last - start):,.0f} agent-steps/s", file=sys.stderr, flush=True)
+            for i, v in enumerate(variants):
+                runs = range(i * args.runs, (i + 1) * args.runs)
+                recent = [np.mean([steps[r][t] for t in sorted(steps[r])[-10:]]) for r in runs if steps[r]]
+                looping = sum(all(capped[r].get(t) for t in sorted(capped[r])[-3:]) for r in runs if capped[r])
+                done = int(np.median([len(steps[r]) for r in runs]))
+                print(f"      {v.name:<58} trial ~{done:3d}: last-10 mean {np.mean(recent):6.0f}, "
+                      f"last 3 capped in {looping} runs", file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - start
     windows = [w for w in WINDOWS if w[1] <= args.trials] or [(1, args.trials)]
     head = " ".join(f"{f'{a}-{b}':>9}" for a, b in windows)

@@ -43,6 +43,7 @@ PREVIEW_KEY = "camera/preview"
 NO_FRAME_REPORT_S = 0.25  # while the source is lost, publish "no face" this often
 PREVIEW_WIDTH = 320
 FAILURE_LOG_INTERVAL_S = 5.0
+CONNECT_TRIES = 20  # about 30 s for the router to come up
 
 
 class CameraService:
@@ -201,6 +202,21 @@ def preview_jpeg(image: np.ndarray, constellation: Constellation, reading: Readi
     return jpeg.tobytes() if ok else b""
 
 
+def connect(cfg: RigConfig, stop: threading.Event) -> Bus:
+    """Connect to the router, retrying while it starts (systemd ordering, `earl up`)."""
+    delay = 0.1
+    for attempt in range(CONNECT_TRIES):
+        try:
+            return Bus.connect(cfg, process="camera")
+        except BusError as e:
+            if attempt == CONNECT_TRIES - 1 or stop.is_set():
+                raise
+            log.info("router not reachable yet (%s); retrying in %.1f s", e, delay)
+            stop.wait(delay)
+            delay = min(delay * 2, 2.0)
+    raise AssertionError("unreachable")
+
+
 def check_camera_config(cfg: RigConfig) -> None:
     """The checks that need the recognition package (the config module cannot import it)."""
     check_settings_file(cfg.agent.settings_file)  # the observer face needs the agent's windows
@@ -229,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        bus = Bus.connect(cfg, process="camera")
+        bus = connect(cfg, stop)
     except BusError as e:
         log.error("%s", e)
         return 1

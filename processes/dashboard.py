@@ -49,8 +49,9 @@ def read_credentials(path: str) -> tuple[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # No stderr log handler: Textual draws on the terminal, a log line would tear the screen. Warnings go
+    # to the log panel (below); errors before the app starts are printed.
+    logging.getLogger().setLevel(logging.WARNING)
     try:
         config = load_config(args.config, args.set)
         settings = load_settings()
@@ -69,7 +70,6 @@ def main(argv: list[str] | None = None) -> int:
     except BusError as e:
         print(f"earl dashboard: {e}", file=sys.stderr)
         return 1
-    # Textual owns the terminal while it runs: our own warnings go to the log panel instead of stderr
     state = LiveState()
     panel_log = StateLogHandler(state)
     logging.getLogger().addHandler(panel_log)
@@ -79,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
                            user=args.observer or config.camera.user,
                            reference=load_reference(config.dashboard.reference_results), handle_signals=True)
         app.run()
+        for record in state.snapshot().logs:  # what the panel showed last, for the shell's scrollback
+            if record.process == "dashboard":
+                print(f"{record.level} {record.logger}: {record.message}", file=sys.stderr)
     finally:
         logging.getLogger().removeHandler(panel_log)
         bus.close()

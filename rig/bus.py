@@ -290,14 +290,24 @@ class Bus:
 
     # --- presence -----------------------------------------------------------------------------------
 
-    def alive(self, timeout: float = 1.0) -> set[str]:
-        """Names of the processes of this rig whose liveliness token is present now."""
+    def alive(self, timeout: float = 3.0) -> set[str]:
+        """Names of the processes of this rig whose liveliness token is present now.
+
+        A liveliness query sometimes completes at once with no replies at all, even with tokens present
+        (seen with zenoh 1.10 clients shortly after other sessions came and went); an empty answer is
+        therefore asked again until `timeout`, so an empty set means "none seen for `timeout` seconds".
+        """
         self._check_open()
-        names = set()
-        for reply in self.session.liveliness().get(self.key("alive/*"), timeout=timeout):
-            if reply.ok is not None:
-                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
-        return names
+        deadline = time.monotonic() + timeout
+        while True:
+            names = set()
+            left = max(0.05, deadline - time.monotonic())
+            for reply in self.session.liveliness().get(self.key("alive/*"), timeout=left):
+                if reply.ok is not None:
+                    names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+            if names or time.monotonic() >= deadline:
+                return names
+            time.sleep(0.05)
 
     def watch_alive(self, handler: Callable[[str, bool], None]):
         """`handler(process, alive)` on every arrival and departure, starting with those present."""

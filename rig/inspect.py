@@ -45,7 +45,7 @@ def _open(args: argparse.Namespace, process: str) -> Bus:
 def status_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl status", description="list the rig's live processes")
     _connection_arguments(parser)
-    parser.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for answers (default 1)")
+    parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for answers at most (default 3)")
     parser.add_argument("--json", action="store_true", help="print a JSON list instead of lines")
     args = parser.parse_args(argv)
     try:

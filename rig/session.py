@@ -110,12 +110,9 @@ class Session:
 
     def __init__(self, path: Path, info: SessionInfo, state: str = "running") -> None:
         self.path = Path(path)
+        self.name = self.path.name  # cached: it goes into every agent/step
         self.info = info
         self.state = state
-
-    @property
-    def name(self) -> str:
-        return self.path.name
 
     # --- creation and discovery ---------------------------------------------------------------------
 
@@ -209,8 +206,11 @@ class Session:
                         "trials.superseded.jsonl", self.name, [r.get("trial") for r in extra])
             with open(self.path / "trials.superseded.jsonl", "a") as f:
                 f.writelines(json.dumps(r) + "\n" for r in extra)
-        if extra or len(rows) != len(have):
-            self._rewrite_trials([r for r in rows if r.get("trial") in done])
+        kept = [r for r in rows if r.get("trial") in done]
+        canonical = "".join(json.dumps(r) + "\n" for r in kept)
+        jsonl = self.path / "trials.jsonl"
+        if extra or len(rows) != len(have) or (jsonl.read_text() if jsonl.exists() else "") != canonical:
+            self._rewrite_trials(kept)  # also drops a line torn by a crash mid-write
         for row in missing:
             log.info("%s: restoring the row of trial %d from the checkpoint", self.name, row["trial"])
             self.append_trial(row)

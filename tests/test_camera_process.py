@@ -14,6 +14,7 @@ import pytest
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression
 from processes.camera import CameraService
 from processes.camera import main as camera_main
+from rig.bus import Bus, open_router
 from rig.config import build_config
 from rig.experiment.observer import ScriptedObserver
 from rig.recognition.grabber import LatestFrameGrabber
@@ -21,6 +22,7 @@ from rig.recognition.prototypes import CalibrationStore
 from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource
 from rig.recognition.synthetic import FaceScene, render
 from rig.world.maze import CELL_SIZE, load_maze
+from tests.conftest import free_port
 
 
 class Inbox:
@@ -261,27 +263,26 @@ def test_bad_config_fails_at_start_naming_the_key(override, key, capsys):
 
 
 def test_grabber_keeps_only_the_newest_frame():
-    source = SyntheticFaceSource(fps=100, noise=0, motion=0)
+    source = SyntheticFaceSource(fps=200, noise=0, motion=0)
     with LatestFrameGrabber(source) as grabber:
-        sequence, taken = 0, []
-        for _ in range(6):
+        sequence = 0
+        for _ in range(4):
+            # A consumer slower than the camera: three more frames come in before it asks again.
+            deadline = time.monotonic() + 10
+            while grabber.frames_captured < sequence + 3 and time.monotonic() < deadline:
+                time.sleep(0.005)
+            newest = grabber.frames_captured
             got = grabber.next_frame(sequence, timeout=5)
             assert got is not None
-            sequence, frame = got
-            taken.append((sequence, frame.index, time.time() - frame.capture_time))
-            busy_until = time.monotonic() + 0.08  # a consumer slower than the camera
-            while time.monotonic() < busy_until:
-                pass
-    sequences = [s for s, _, _ in taken]
-    assert sequences == sorted(set(sequences))
-    assert any(b - a > 1 for a, b in zip(sequences, sequences[1:]))  # frames were skipped, not queued
-    assert grabber.frames_dropped > 0
-    assert max(age for _, _, age in taken[1:]) < 0.05  # always a fresh frame, never a backlog
+            assert got[0] >= newest >= sequence + 3  # the newest frame, not the next one in a queue
+            assert got[1].index == got[0]
+            sequence = got[0]
+    assert grabber.frames_dropped >= 4 * 2
 
 
 class OddFrames:
-    """A frame source (the FrameSource interface) delivering frames a broken driver might: wrong depth,
-    wrong channel count, then good ones."""
+    """A frame source (the FrameSource interface) delivering, in turn, frames a broken driver might (wrong
+    depth, wrong channel count, grey) and a good one."""
 
     name = "webcam"
 
@@ -294,7 +295,7 @@ class OddFrames:
         pass
 
     def read(self):
-        image = self.images[min(self.count, len(self.images) - 1)]
+        image = self.images[self.count % len(self.images)]
         self.count += 1
         time.sleep(0.02)  # a 50 fps camera
         return Frame(image, time.time(), self.count)
@@ -314,10 +315,35 @@ def test_odd_frames_are_reported_as_no_face_and_the_loop_carries_on(bus_factory,
     loop = threading.Thread(target=service.run, args=(stop,))
     loop.start()
     try:
+        expressions.wait(lambda m: not m.face_found, what="an odd frame reported as no face")
         expressions.wait(lambda m: m.face_found and m.dominant == "fear", what="a good frame after odd ones")
     finally:
         stop.set()
         loop.join(10)
         service.stop()
     assert not loop.is_alive()
-    assert any(not m.face_found for m in expressions.items)
+
+
+@pytest.mark.slow
+def test_camera_waits_for_a_router_that_starts_later(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log_path = tmp_path / "camera.log"
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{endpoint}'",
+                                 "--set", "camera.synthetic_driver=script",
+                                 "--set", f"camera.calibration_dir='{tmp_path}'"], stdout=log, stderr=log)
+    try:
+        deadline = time.monotonic() + 60
+        while "router not reachable yet" not in log_path.read_text():
+            assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
+            time.sleep(0.05)
+        router = open_router([endpoint])
+        try:
+            with Bus.connect(endpoint, process="test", log_to_bus=False) as bus:
+                expressions = Inbox(bus, "face/expression")
+                expressions.wait(lambda m: m.face_found, timeout=60, what="frames once the router is up")
+        finally:
+            router.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)

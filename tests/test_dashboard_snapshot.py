@@ -16,6 +16,7 @@ import pytest
 from rig.config import DashboardSection
 from rig.dashboard.app import DashboardApp
 from rig.dashboard.export import screen_text
+from rig.dashboard.reference import load_reference
 from rig.dashboard.screens import CalibrationScreen, HeadOverrideScreen, SettingScreen
 from rig.dashboard.state import LiveState
 from rig.experiment.settings import load_settings
@@ -135,3 +136,29 @@ async def test_head_override_screen():
         await pilot.press("o", "right", "up", "up")
         assert isinstance(app.screen, HeadOverrideScreen)
         check("head_override", await settled_text(pilot), app)
+
+
+async def test_a_small_terminal_still_shows_the_essentials():
+    app = make_app()
+    async with app.run_test(size=(80, 24)) as pilot:
+        text = await settled_text(pilot)
+        assert "RUNNING" in text and "maze reference" in text
+        await pilot.resize_terminal(200, 60)
+        assert "Warnings and errors" in await settled_text(pilot)
+
+
+async def test_reference_curve_is_drawn_behind_the_run(tmp_path):
+    rows = [f"non-social,{run},{t},{3000 - 10 * t + run}" for run in range(3) for t in range(1, 41)]
+    (tmp_path / "trials.csv").write_text("setting,run,trial,steps\n" + "\n".join(rows) + "\n")
+    app = make_app()
+    app.reference = load_reference(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        assert "non-social mean (3 runs)" in await settled_text(pilot)
+
+
+async def test_a_broken_reference_is_a_note_on_screen(tmp_path):
+    (tmp_path / "trials.csv").write_text("this is not,the expected\nheader,at all\n")
+    app = make_app()
+    app.reference = load_reference(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        assert "reference unavailable" in await settled_text(pilot)

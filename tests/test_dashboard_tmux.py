@@ -1,12 +1,13 @@
 """The dashboard in a real terminal (tmux) against a live rig, read back with `tmux capture-pane -p`.
 
-Each test uses its own tmux server (`-L` socket) so a user's tmux sessions are never touched.
+Each test uses its own tmux server (`-S` socket in its tmp_path) so a user's tmux sessions are never touched.
 `earl up --headless` is used when it exists (rig/up.py); the router-plus-publisher test runs always.
 """
 
 import importlib.util
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -18,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from rig import messages
-from rig.bus import Bus
+from rig.bus import Bus, BusError, open_router
 from rig.messages import AgentStatus, AgentStep, AgentTrial
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (apt-get install tmux)")
@@ -31,15 +32,33 @@ class TmuxPane:
     """One detached tmux session running one command, on a private server."""
 
     def __init__(self, name: str, command: list[str], tmp_path: Path, width: int = 150, height: int = 45) -> None:
-        self.socket = f"earl-test-{name}-{os.getpid()}"
+        self.socket = str(tmp_path / f"{name}.tmux")  # a private server, its socket gone with tmp_path
+        self.rc_file = tmp_path / f"{name}.rc"
         conf = tmp_path / "tmux.conf"
         conf.write_text("set -g remain-on-exit on\nset -g default-terminal tmux-256color\n")
-        env_prefix = ["env", "-u", "EARL_CONFIG", f"PYTHONPATH={REPO}"]
+        # the shell records the exit status itself: tmux does not always learn it (it may not reap the child)
+        inner = shlex.join(["env", "-u", "EARL_CONFIG", f"PYTHONPATH={REPO}", *command])
+        shell = f"{inner}; echo $? > {self.rc_file}"
         self.tmux("-f", str(conf), "new-session", "-d", "-s", "dash", "-x", str(width), "-y", str(height),
-                  "-c", str(REPO), subprocess.list2cmdline(env_prefix + command))
+                  "-c", str(REPO), shlex.join(["sh", "-c", shell]))
+
+    def command_pid(self) -> int:
+        """The dashboard's pid: the only child of the pane's shell."""
+        shell = int(self.pane("#{pane_pid}"))
+        children = Path(f"/proc/{shell}/task/{shell}/children").read_text().split()
+        assert len(children) == 1, f"expected one child of the pane's shell, found {children}"
+        return int(children[0])
+
+    def exit_status(self, timeout: float) -> int | None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.rc_file.is_file() and self.rc_file.read_text().strip():
+                return int(self.rc_file.read_text())
+            time.sleep(0.1)
+        return None
 
     def tmux(self, *args: str) -> str:
-        return subprocess.run(["tmux", "-L", self.socket, *args], check=True, capture_output=True, text=True,
+        return subprocess.run(["tmux", "-S", self.socket, *args], check=True, capture_output=True, text=True,
                               timeout=10).stdout
 
     def capture(self) -> str:
@@ -61,7 +80,7 @@ class TmuxPane:
             time.sleep(0.2)
 
     def close(self) -> None:
-        subprocess.run(["tmux", "-L", self.socket, "kill-server"], capture_output=True, timeout=10)
+        subprocess.run(["tmux", "-S", self.socket, "kill-server"], capture_output=True, timeout=10)
 
 
 def shown_trial(screen: str) -> int | None:
@@ -75,13 +94,9 @@ def check_live_dashboard(pane: TmuxPane, timeout: float) -> None:
                           timeout, "the maze and a trial counter")
     start = shown_trial(first)
     pane.wait_for(lambda s: (shown_trial(s) or 0) > start, timeout, f"the trial counter to pass {start}")
-    pid = int(pane.pane("#{pane_pid}"))
-    os.kill(pid, signal.SIGTERM)
-    deadline = time.monotonic() + 10
-    while pane.pane("#{pane_dead}") != "1":
-        assert time.monotonic() < deadline, "the dashboard did not stop on SIGTERM"
-        time.sleep(0.1)
-    assert pane.pane("#{pane_dead_status}") == "0"
+    os.kill(pane.command_pid(), signal.SIGTERM)
+    status = pane.exit_status(timeout=30)
+    assert status == 0, f"the dashboard ended with {status} (None: still running) after SIGTERM:\n{pane.capture()}"
 
 
 def publish_a_run(bus: Bus, stop: threading.Event) -> None:
@@ -103,6 +118,21 @@ def publish_a_run(bus: Bus, stop: threading.Event) -> None:
         trial += 1
 
 
+def wait_for_agent(endpoint: str, rig_id: str, up: subprocess.Popen, timeout: float) -> None:
+    """Until `earl up`'s router accepts clients and its agent is alive (the dashboard needs a router)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert up.poll() is None, f"earl up exited with {up.returncode}"
+        try:
+            with Bus.connect(endpoint, process="probe", rig_id=rig_id, announce=False, log_to_bus=False) as probe:
+                if "agent" in probe.alive():
+                    return
+        except BusError:
+            pass
+        time.sleep(0.5)
+    pytest.fail(f"earl up did not bring up a router and an agent on {endpoint} in {timeout} s")
+
+
 @pytest.mark.slow
 def test_dashboard_in_tmux_against_a_router_and_publisher(router, tmp_path):
     stop = threading.Event()
@@ -121,6 +151,29 @@ def test_dashboard_in_tmux_against_a_router_and_publisher(router, tmp_path):
 
 
 @pytest.mark.slow
+def test_dashboard_in_tmux_with_usrpwd_credentials(port, tmp_path):
+    """As from another machine: the router demands usrpwd; the dashboard reads a credentials file."""
+    (tmp_path / "users").write_text("experimenter:correct-horse\n")
+    (tmp_path / "credentials").write_text("experimenter:correct-horse\n")
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = open_router([endpoint], {"transport": {"auth": {"usrpwd": {"dictionary_file": str(tmp_path / "users")}}}})
+    stop = threading.Event()
+    agent = Bus.connect(endpoint, process="agent", rig_id="authrig", user="experimenter", password="correct-horse")
+    publisher = threading.Thread(target=publish_a_run, args=(agent, stop), daemon=True)
+    publisher.start()
+    pane = TmuxPane("auth", [sys.executable, "-m", "processes.dashboard", "--connect", endpoint,
+                             "--credentials", str(tmp_path / "credentials"), "--set", "rig.rig_id=authrig"], tmp_path)
+    try:
+        check_live_dashboard(pane, timeout=30)
+    finally:
+        pane.close()
+        stop.set()
+        publisher.join(timeout=5)
+        agent.close()
+        router.close()
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rig.up") is None, reason="rig/up.py (`earl up`) is not written yet")
 def test_dashboard_in_tmux_against_earl_up(port, tmp_path):
     rig_id = f"tmux{os.getpid()}"
@@ -131,6 +184,7 @@ def test_dashboard_in_tmux_against_earl_up(port, tmp_path):
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     pane = None
     try:
+        wait_for_agent(endpoint, rig_id, up, timeout=60)
         pane = TmuxPane("up", [sys.executable, "-m", "processes.dashboard", *overrides], tmp_path)
         check_live_dashboard(pane, timeout=120)
     finally:

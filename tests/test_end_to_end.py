@@ -8,15 +8,15 @@ the observer expressed for that pose.
 """
 
 import queue
+import time
 import uuid
 
 import pytest
 
-from rig.bus import Bus
+from rig.bus import Bus, BusError
 from rig.experiment.observer import ScriptedObserver
 from rig.world.maze import load_maze
 from tests.conftest import free_port, rig_overrides
-from tests.test_agent_process import drain_until, start_router
 
 SETTINGS = """
 [non-social]
@@ -28,6 +28,32 @@ window = [1, 1000]
 """
 PACED_STEPS = 40
 REWARD_EXPRESSION = {2.0: "happy", -2.0: "fear", 0.0: "neutral"}
+
+
+def drain_until(q: "queue.Queue", predicate, timeout: float):
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            item = q.get(timeout=left)
+        except queue.Empty:
+            break
+        if predicate(item):
+            return item
+    pytest.fail(f"no matching message within {timeout} s")
+
+
+def start_router(spawn, rig_id, port, sessions):
+    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, sessions)])
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.log_path.read_text()
+        try:
+            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
+                        log_to_bus=False).close()
+            return proc
+        except BusError:
+            time.sleep(0.1)
+    pytest.fail("the router did not come up")
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ import torch
 from rig.agent import core
 from rig.agent.batched import BatchedLearner
 from rig.agent.reference import ReferenceLearner
+from rig.agent.variants import Variant
 from rig.experiment.settings import Setting, get_setting
 from rig.world.maze import load_maze
 
@@ -14,9 +15,14 @@ MAZE = load_maze("reference")
 SOCIAL_C = Setting("c-early", magnitude=2.0, window=(2, 3), learns_social_model=True)
 
 
+ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, value_lr_scale=2.0,
+                       untrained_decay=0.2, beta_gain=1.5, actor_critic=True)
+
+
 def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
     """Step the reference and slot `slot` of an R-run engine together; returns both plus the action lists."""
     seed = 11
+    variant = {"all-switches": ALL_SWITCHES, "traced": TRACED}.get(variant, variant)
     reference = ReferenceLearner(MAZE, setting, variant=variant, seed=seed, trials=trials, cap=cap)
     engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
     for k in range(runs):
@@ -46,7 +52,10 @@ def assert_same_weights(reference, engine, slot, atol):
         np.testing.assert_allclose(theirs[name], mine[name], atol=atol, rtol=0, err_msg=name)
 
 
-@pytest.mark.parametrize("variant", ["paper", "default"])
+TRACED = Variant("traced", compensation=False, preference_clip=0.5, value_lr_scale=1.5, value_trace=0.8)
+
+
+@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_same_actions_and_weights(variant, runs, slot):
     reference, engine, ref_actions, engine_actions, _ = run_both(
@@ -58,11 +67,12 @@ def test_same_actions_and_weights(variant, runs, slot):
     assert np.abs(reference.weights()["w1"] - before).max() > 1e-3  # and learning happened
 
 
-def test_same_through_social_window_and_social_model():
+@pytest.mark.parametrize("variant", ["paper", "traced"])
+def test_same_through_social_window_and_social_model(variant):
     # Trials of 150 steps, window on trials 2-3: in-window social reward and R_social training, then the
-    # learned social reward after the window.
+    # learned social reward after the window; trial ends also reset the value trace.
     reference, engine, ref_actions, engine_actions, records = run_both(
-        "paper", SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
+        variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 2, atol=1e-10)
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"

@@ -65,6 +65,19 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
                 assert time.monotonic() < deadline, f"alive: {bus.alive()}, expected {on_bus}\n{out.read_text()}"
                 time.sleep(0.2)
         assert len(processes_with_token(token)) > len(started)  # earl up itself, plus each child
+        # a crashed process is restarted (after a backoff) and comes back on the bus
+        agent_pid = int(re.search(r"started agent \(pid (\d+)\)", text).group(1))
+        os.kill(agent_pid, signal.SIGKILL)
+        text = wait_for_line(out, r"agent exited with code -9; restarting in 1 s", up, timeout=30)
+        text = wait_for_line(out, r"started agent \(pid (?!%d\))\d+\)" % agent_pid, up, timeout=30)
+        with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
+                         log_to_bus=False) as bus:
+            steps = []
+            bus.subscribe("agent/step", steps.append)
+            deadline = time.monotonic() + 60
+            while not steps:
+                assert time.monotonic() < deadline, "the restarted agent never stepped"
+                time.sleep(0.1)
         up.send_signal(signal.SIGINT)  # Ctrl-C
         assert up.wait(timeout=60) == 0
     finally:

@@ -103,9 +103,17 @@ class BatchedLearner:
         # Variant switches per slot, so that one batch can compare variants (`load_run(..., variant=)`).
         self.rate_table = torch.zeros(R, core.ACTIONS, core.NETS, **fl)
         self.goal_table = torch.zeros(R, core.ACTIONS, core.NETS, **fl)
+        self.keep_table = torch.zeros(R, core.ACTIONS, core.NETS, **fl)  # actor-critic nets: goal = X(s) + G*delta
         self.clip = torch.full((R,), float("inf"), **fl)
         self.compensation = torch.zeros(R, **fl)
         self.beta_gain = torch.ones(R, **fl)
+        # TD(lambda) for V (variant.value_trace): per-slot gamma*lambda, V's step scale (0 = off), traces.
+        self.trace_decay = torch.zeros(R, **fl)
+        self.trace_scale = torch.zeros(R, **fl)
+        self.trace_w1 = torch.zeros(R, core.INPUTS, core.HIDDEN, **fl)  # input-major, as w1t
+        self.trace_b1 = torch.zeros(R, core.HIDDEN, **fl)
+        self.trace_w2 = torch.zeros(R, core.HIDDEN, **fl)
+        self.trace_b2 = torch.zeros(R, **fl)
         self.slot_variant: list[Variant] = [self.variant] * R
         for slot in range(R):
             self._set_variant(slot, self.variant)
@@ -123,20 +131,27 @@ class BatchedLearner:
         the preference clip (inf = off) and whether compensation runs."""
         rate = np.zeros((core.ACTIONS, core.NETS))
         goal = np.zeros((core.ACTIONS, core.NETS))
+        keep = np.zeros((core.ACTIONS, core.NETS))
         decay = variant.untrained_decay
         for a in range(core.ACTIONS):
             taken = np.eye(core.ACTIONS)[a]
-            rate[a, core.V] = variant.value_lr_scale
+            rate[a, core.V] = variant.value_lr_scale if variant.value_trace == 0 else 0.0  # else via the trace
             rate[a, core.Q] = taken + decay * (1 - taken)
             rate[a, core.N] = (1 - taken) + decay * taken
             goal[a, core.V] = 1.0
             goal[a, core.Q] = taken
             goal[a, core.N] = -(1 - taken)
+            if variant.actor_critic:
+                keep[a, core.Q] = taken
+                keep[a, core.N] = 1 - taken
         self.rate_table[slot] = torch.tensor(rate, dtype=self.dtype)
         self.goal_table[slot] = torch.tensor(goal, dtype=self.dtype)
+        self.keep_table[slot] = torch.tensor(keep, dtype=self.dtype)
         self.clip[slot] = variant.preference_clip if variant.preference_clip > 0 else float("inf")
         self.compensation[slot] = float(variant.compensation)
         self.beta_gain[slot] = variant.beta_gain
+        self.trace_decay[slot] = core.GAMMA * variant.value_trace
+        self.trace_scale[slot] = variant.value_lr_scale if variant.value_trace > 0 else 0.0
         self.slot_variant[slot] = variant
         self._refresh_flags()
 
@@ -158,6 +173,8 @@ class BatchedLearner:
         # Skip whole blocks of work when no slot needs them.
         self.any_compensation = any(v.compensation for v in self.slot_variant)
         self.clip_any = any(v.preference_clip > 0 for v in self.slot_variant)
+        self.actor_critic_any = any(v.actor_critic for v in self.slot_variant)
+        self.trace_any = any(v.value_trace > 0 for v in self.slot_variant)
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
         """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:
@@ -184,6 +201,7 @@ class BatchedLearner:
         self.social_events[slot] = 0
         mask = torch.zeros(self.runs, dtype=torch.bool, device=self.device)
         mask[slot] = True
+        self._clear_traces(slot)
         self.world.reset(mask)
         self.s[slot] = self.start_percept
         self.z[slot] = self.start_percept @ self.w1t[slot] + self.b1[slot]
@@ -256,7 +274,12 @@ class BatchedLearner:
         # Which nets learn, toward what, at which rate (R, 12).
         lr = self.lr_schedule * self.lr_scale
         rate = lr[:, None] * self.rate_table[self.slots, p.action]
-        goal = target[:, None] * self.goal_table[self.slots, p.action]
+        sign = self.goal_table[self.slots, p.action]
+        goal = target[:, None] * sign
+        if self.actor_critic_any:
+            keep = self.keep_table[self.slots, p.action]
+            delta = (target - out[:, core.V])[:, None]
+            goal = goal + keep * (out + sign * delta - goal)
 
         # First SGD step, on s (gradients with the weights before the step).
         e1 = rate * (out - goal)
@@ -284,6 +307,9 @@ class BatchedLearner:
             self.b1 -= d1
             self.w1t.addcmul_(self.s.unsqueeze(2), d1.unsqueeze(1), value=-1.0)
 
+        if self.trace_any:
+            z_next = self._trace_value_update(hidden, out, target, lr, s_next, z_next)
+
         # Counters, totals, and the trials that end here.
         self.counter += 1
         self.uniform_column += 1
@@ -298,6 +324,29 @@ class BatchedLearner:
             records = self._end_trials(ended, p.food)
         return Learned(target, target - out[:, core.V], social_reward, ended, records)
 
+    def _trace_value_update(self, hidden, out, target, lr, s_next, z_next) -> torch.Tensor:
+        # V's gradient at s with the weights before this step (its stacked update had rate 0 in trace slots).
+        v_hidden = hidden[:, core.V]
+        v_hidden_grad = self.w2[:, core.V] * v_hidden * (1.0 - v_hidden)
+        decay = self.trace_decay
+        self.trace_w1.mul_(decay[:, None, None]).add_(self.s[:, :, None] * v_hidden_grad[:, None, :])
+        self.trace_b1.mul_(decay[:, None]).add_(v_hidden_grad)
+        self.trace_w2.mul_(decay[:, None]).add_(v_hidden)
+        self.trace_b2.mul_(decay).add_(1.0)
+        step = lr * self.trace_scale * (target - out[:, core.V])
+        v = slice(0, core.HIDDEN)  # V's hidden units are the first block of the stack
+        self.w1t[:, :, v] += step[:, None, None] * self.trace_w1
+        self.b1[:, v] += step[:, None] * self.trace_b1
+        self.w2[:, core.V] += step[:, None] * self.trace_w2
+        self.b2[:, core.V] += step * self.trace_b2
+        z_next = z_next.clone()
+        z_next[:, v] += step[:, None] * (torch.bmm(s_next.unsqueeze(1), self.trace_w1).squeeze(1) + self.trace_b1)
+        return z_next
+
+    def _clear_traces(self, slots) -> None:
+        for trace in (self.trace_w1, self.trace_b1, self.trace_w2, self.trace_b2):
+            trace[slots] = 0.0
+
     def _end_trials(self, ended: torch.Tensor, food: torch.Tensor) -> list:
         slots = ended.nonzero().squeeze(1)
         rows = zip(slots.tolist(), self.trial[slots].tolist(), self.step_in_trial[slots].tolist(),
@@ -311,6 +360,7 @@ class BatchedLearner:
         self.social_total[slots] = 0.0
         self.social_events[slots] = 0
         self.world.reset(ended)
+        self._clear_traces(slots)
         self.s[slots] = self.start_percept
         self.z[slots] = self.start_percept @ self.w1t[slots] + self.b1[slots]
         return records
@@ -325,7 +375,8 @@ class BatchedLearner:
 
     TENSORS = ("w1t", "b1", "w2", "b2", "key", "counter", "trial", "step_in_trial", "magnitude", "window_first",
                "window_last", "learns_social", "active", "beta_scale", "lr_scale", "env_total", "social_total",
-               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain")
+               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain", "keep_table", "trace_decay", "trace_scale", "trace_w1",
+               "trace_b1", "trace_w2", "trace_b2")
 
     def _config(self) -> dict:
         return dict(runs=self.runs, trials=self.trials, cap=self.cap, variant=dataclasses.asdict(self.variant),

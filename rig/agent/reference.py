@@ -43,6 +43,18 @@ class MLP:
     def __call__(self, s: np.ndarray) -> float:
         return float(self.w2 @ sigmoid(self.w1 @ s + self.b1) + self.b2)
 
+    def gradient(self, s: np.ndarray) -> dict[str, np.ndarray]:
+        """d output / d weights at s."""
+        hidden = sigmoid(self.w1 @ s + self.b1)
+        hidden_grad = self.w2 * hidden * (1.0 - hidden)
+        return {"w1": np.outer(hidden_grad, s), "b1": hidden_grad, "w2": hidden, "b2": np.array(1.0)}
+
+    def add(self, step: dict[str, np.ndarray]) -> None:
+        self.w1 += step["w1"]
+        self.b1 += step["b1"]
+        self.w2 += step["w2"]
+        self.b2 += float(step["b2"])
+
     def train(self, s: np.ndarray, target: float, learning_rate: float) -> None:
         hidden = sigmoid(self.w1 @ s + self.b1)
         error = float(self.w2 @ hidden + self.b2) - target
@@ -68,6 +80,7 @@ class ReferenceLearner:
         self.social = nets[core.SOCIAL]
         self.key = core.seed_key(seed)
         self.world = World(maze)
+        self.value_trace = self._zero_trace()
         self.trial = 1  # numbered from 1, as the settings' windows are
         self.step_in_trial = 0
         self.counter = 0  # steps over the whole run: picks this step's action uniform
@@ -119,9 +132,25 @@ class ReferenceLearner:
         target = r + core.GAMMA * v_next
         target = min(max(target, min(r, v_next)), max(r, v_next))
 
-        trained = [(self.value, target, learning_rate * self.variant.value_lr_scale),
-                   (self.q[action], target, learning_rate)]
-        trained += [(self.n[b], -target, learning_rate) for b in range(core.ACTIONS) if b != action]
+        value_rate = learning_rate * self.variant.value_lr_scale
+        if self.variant.value_trace > 0:
+            # TD(lambda) for V: decay the trace, add this gradient, step along the trace by the TD error.
+            delta = target - self.value(s)
+            decay = core.GAMMA * self.variant.value_trace
+            gradient = self.value.gradient(s)
+            for k in self.value_trace:
+                self.value_trace[k] = decay * self.value_trace[k] + gradient[k]
+            trained = []
+        else:
+            trained = [(self.value, target, value_rate)]
+        if self.variant.actor_critic:
+            # Preferences accumulate the TD error instead of regressing onto T (all read before training).
+            delta = target - self.value(s)
+            trained += [(self.q[action], self.q[action](s) + delta, learning_rate)]
+            trained += [(self.n[b], self.n[b](s) - delta, learning_rate) for b in range(core.ACTIONS) if b != action]
+        else:
+            trained += [(self.q[action], target, learning_rate)]
+            trained += [(self.n[b], -target, learning_rate) for b in range(core.ACTIONS) if b != action]
         if self.variant.untrained_decay > 0:
             decay_rate = learning_rate * self.variant.untrained_decay
             trained += [(self.n[action], 0.0, decay_rate)]
@@ -133,6 +162,8 @@ class ReferenceLearner:
                 net.train(s_next, recorded, rate)
             else:
                 net.train(s, net_target, rate)
+        if self.variant.value_trace > 0:
+            self.value.add({k: value_rate * delta * e for k, e in self.value_trace.items()})
 
         self.env_reward += env_reward
         self.social_reward += social_reward
@@ -147,7 +178,12 @@ class ReferenceLearner:
         self.step_in_trial = 0
         self._new_trial_totals()
         self.world.reset()
+        self.value_trace = self._zero_trace()
         return record
+
+    def _zero_trace(self) -> dict[str, np.ndarray]:
+        return {"w1": np.zeros_like(self.value.w1), "b1": np.zeros_like(self.value.b1),
+                "w2": np.zeros_like(self.value.w2), "b2": np.array(0.0)}
 
     def weights(self) -> dict[str, np.ndarray]:
         """All 12 nets' weights in `core.initial_weights` layout (for comparing with the batched engine)."""

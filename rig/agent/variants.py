@@ -31,12 +31,18 @@ class Variant:
     value_lr_scale: float = 1.0
     untrained_decay: float = 0.0
     beta_gain: float = 1.0
+    actor_critic: bool = False
+    value_trace: float = 0.0
 
     def __post_init__(self) -> None:
         if self.preference_clip < 0:
             raise ConfigError(f"variant {self.name}: preference_clip must be >= 0 (0 = off), got {self.preference_clip}")
         if self.value_lr_scale <= 0:
             raise ConfigError(f"variant {self.name}: value_lr_scale must be > 0, got {self.value_lr_scale}")
+        if not 0 <= self.value_trace < 1:
+            raise ConfigError(f"variant {self.name}: value_trace (lambda) must be in [0, 1), got {self.value_trace}")
+        if self.value_trace > 0 and self.compensation:
+            raise ConfigError(f"variant {self.name}: value_trace needs compensation = False")
         if self.beta_gain <= 0:
             raise ConfigError(f"variant {self.name}: beta_gain must be > 0, got {self.beta_gain}")
         if not 0 <= self.untrained_decay <= 1:

@@ -41,7 +41,9 @@ CSS = """
 #maze { height: auto; border: round $primary; padding: 0 1; }
 #maze-note { color: $text-muted; height: auto; }
 #health { height: 1fr; border: round $primary; padding: 0 1; }
-#curve { width: 1fr; border: round $primary; }
+#middle { width: 1fr; }
+#curve { height: 1fr; border: round $primary; }
+#curve-note { height: auto; max-height: 3; color: $text-muted; padding: 0 1; }
 #right { width: 46; }
 #face { height: auto; border: round $primary; padding: 0 1; }
 #preview { height: 1fr; border: round $primary; }
@@ -58,6 +60,15 @@ def show(widget: Static, text: Text) -> None:
     if getattr(widget, "_shown_text", None) != text:
         widget._shown_text = text
         widget.update(text)
+
+
+def reference_note(reference: ReferenceCurve | None) -> Text:
+    if reference is None:
+        return Text("no reference curve (set dashboard.reference_results to a finished `earl reproduce`)")
+    if not reference.ok:
+        return Text(reference.note or "reference unavailable", "yellow")
+    extra = f"; {reference.note}" if reference.note else ""
+    return Text(f"grey: non-social mean of {reference.runs} runs from {reference.source}{extra}")
 
 
 class MainScreen(Screen):
@@ -83,7 +94,9 @@ class MainScreen(Screen):
             with Vertical(id="left"):
                 yield Static(id="maze")
                 yield Static(id="health")
-            yield LearningCurve(self.app.reference, id="curve")
+            with Vertical(id="middle"):
+                yield LearningCurve(self.app.reference, id="curve")
+                yield Static(reference_note(self.app.reference), id="curve-note")
             with Vertical(id="right"):
                 yield Static(id="face")
                 yield Static(id="preview")

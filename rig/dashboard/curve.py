@@ -33,8 +33,6 @@ class LearningCurve(PlotextPlot):
         if self.reference is not None and self.reference.ok:
             xs, ys = zip(*self.reference.points)
             plt.plot(list(xs), list(ys), label=f"non-social mean ({self.reference.runs} runs)", color="gray")
-        elif self.reference is not None:
-            title += " — " + (self.reference.note or "no reference")
         if curve:
             xs, ys = zip(*curve)
             plt.plot(list(xs), list(ys), label="this run", color="cyan", marker="braille")

@@ -126,12 +126,12 @@ def render_head(snap: Snapshot, now: float, stale_s: float) -> Text:
     link_style = {"up": "green", "connecting": "yellow", "down": "bold red"}[head.link]
     text.append("link ")
     text.append(head.link, STALE if style == STALE else link_style)
-    text.append(f"  fw {head.firmware or '?'}")
     if head.override:
         text.append("  OVERRIDE", "bold magenta")
+    text.append(f"  fw {head.firmware or '?'}\n")
     r, g, b = (max(0, min(255, int(c))) for c in head.eye_rgb)
-    text.append("  eyes ")
-    text.append("    ", Style(bgcolor=f"#{r:02x}{g:02x}{b:02x}"))
+    text.append("eyes ")
+    text.append("████", Style(color=f"#{r:02x}{g:02x}{b:02x}"))  # a swatch of the eyes' colour
     text.append(f" ({r},{g},{b})\n")
     for name in sorted(set(head.commanded) | set(head.measured)):
         cmd, meas = head.commanded.get(name), head.measured.get(name)

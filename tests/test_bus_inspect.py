@@ -1,0 +1,58 @@
+"""`earl status` and `earl tail` against a real router."""
+
+import json
+import threading
+
+from rig.inspect import status_main, tail_main
+from rig.messages import AgentTrial, FeedbackCommand, encode
+
+
+def trial(n: int) -> AgentTrial:
+    return AgentTrial(session="s", setting="a", run=0, trial=n, steps=50 + n, capped=False, env_reward=10.0,
+                      social_reward=0.0, social_events=0)
+
+
+def test_status_lists_live_processes(bus_factory, router, capsys):
+    bus_factory("camera")
+    bus_factory("agent")
+    assert status_main(["--connect", router, "--json"]) == 0
+    assert {"camera", "agent"} <= set(json.loads(capsys.readouterr().out))
+    assert status_main(["--connect", router, "--rig-id", "elsewhere", "--timeout", "0.5"]) == 0
+    assert "no live processes" in capsys.readouterr().out
+
+
+def test_tail_prints_json_lines_with_history(bus_factory, router, capsys):
+    agent = bus_factory("agent")
+    pub = agent.publisher("agent/trial", history=20)
+    for n in range(1, 4):
+        pub.put(encode(trial(n)))
+    assert tail_main(["agent/trial", "--connect", router, "--history", "--count", "3", "--timeout", "10"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert sorted(line["message"]["trial"] for line in lines) == [1, 2, 3]
+    assert all(line["key"] == "agent/trial" for line in lines)
+
+
+def test_tail_wildcards_raw_payloads_and_timeout(bus_factory, router, capsys):
+    sender = bus_factory("dashboard")
+    stop = threading.Event()
+
+    def publish():
+        while not stop.wait(0.05):
+            sender.publish("cmd/feedback", FeedbackCommand(expression="happy"))
+            sender.put_raw("cmd/experiment", b"not json")
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        assert tail_main(["cmd/*", "--connect", router, "--count", "6", "--timeout", "10"]) == 0
+    finally:
+        stop.set()
+        thread.join()
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    keys = {line["key"] for line in lines}
+    assert keys <= {"cmd/feedback", "cmd/experiment"}
+    assert any(line.get("raw") == "not json" for line in lines) or keys == {"cmd/feedback"}
+    assert any(line.get("message", {}).get("expression") == "happy" for line in lines)
+    # nothing arrives: it gives up after the timeout and says so
+    assert tail_main(["head/state", "--connect", router, "--count", "1", "--timeout", "0.5"]) == 1
+    assert "got 0 of 1" in capsys.readouterr().err

@@ -1,0 +1,93 @@
+"""Session directories: atomic checkpoints with checksums, trial rows reconciled on resume."""
+
+import json
+
+import pytest
+import torch
+
+from rig.session import CheckpointError, Session, SessionInfo, decode_checkpoint, encode_checkpoint
+
+INFO = SessionInfo(setting="a", base_seed=0, variant="default", maze="reference", trials=200, cap=5000)
+
+
+def row(n: int) -> dict:
+    return {"session": "s", "setting": "a", "run": 0, "trial": n, "steps": 100 + n, "capped": False,
+            "env_reward": 10.0, "social_reward": 0.0, "social_events": 0, "manual_events": 0, "time": 0.0}
+
+
+def test_checkpoint_round_trip_and_every_kind_of_damage():
+    state = {"w": torch.arange(6.0), "records": [row(1)], "n": 3}
+    data = encode_checkpoint(state)
+    back = decode_checkpoint(data)
+    assert torch.equal(back["w"], state["w"]) and back["records"] == state["records"]
+    with pytest.raises(CheckpointError, match="checksum"):
+        decode_checkpoint(data[:-10])  # torn
+    flipped = bytearray(data)
+    flipped[-5] ^= 0xFF
+    with pytest.raises(CheckpointError, match="checksum"):
+        decode_checkpoint(bytes(flipped))  # altered
+    with pytest.raises(CheckpointError, match="header"):
+        decode_checkpoint(b"PK\x03\x04 something else entirely")
+    with pytest.raises(CheckpointError, match="header"):
+        decode_checkpoint(b"")
+
+
+def test_crash_between_checkpoint_and_row_restores_the_row(tmp_path):
+    session = Session.create(tmp_path, INFO, "[rig]\n")
+    for n in (1, 2):
+        session.append_trial(row(n))
+    # the checkpoint already holds trial 3 but the process died before its row was written
+    session.save_checkpoint({"records": [row(1), row(2), row(3)]})
+    again = Session.list(tmp_path)[0]
+    state = again.load_checkpoint()
+    again.reconcile_trials(state["records"])
+    assert [r["trial"] for r in again.read_trials()] == [1, 2, 3]
+    csv_lines = (session.path / "trials.csv").read_text().splitlines()
+    assert len(csv_lines) == 4 and csv_lines[-1].split(",")[3] == "3"
+
+
+def test_rows_past_the_checkpoint_are_set_aside_not_lost(tmp_path):
+    session = Session.create(tmp_path, INFO, "")
+    for n in (1, 2, 3):
+        session.append_trial(row(n))
+    session.reconcile_trials([row(1)])  # e.g. checkpoint_every_trials = 3: trials 2-3 run again
+    assert [r["trial"] for r in session.read_trials()] == [1]
+    aside = [json.loads(line) for line in (session.path / "trials.superseded.jsonl").read_text().splitlines()]
+    assert [r["trial"] for r in aside] == [2, 3]
+
+
+def test_torn_last_row_is_skipped(tmp_path):
+    session = Session.create(tmp_path, INFO, "")
+    session.append_trial(row(1))
+    with open(session.path / "trials.jsonl", "a") as f:
+        f.write('{"trial": 2, "ste')  # the power went out mid-line
+    assert [r["trial"] for r in session.read_trials()] == [1]
+    session.reconcile_trials([row(1)])
+    assert (session.path / "trials.jsonl").read_text() == json.dumps(row(1)) + "\n"
+
+
+def test_previous_checkpoint_is_kept_and_used(tmp_path):
+    session = Session.create(tmp_path, INFO, "")
+    session.save_checkpoint({"n": 1})
+    session.save_checkpoint({"n": 2})
+    assert session.load_checkpoint() == {"n": 2}
+    session.checkpoint_path.write_bytes(b"junk")
+    assert session.load_checkpoint() == {"n": 1}
+    session.previous_checkpoint_path.write_bytes(b"junk")
+    with pytest.raises(CheckpointError):
+        session.load_checkpoint()
+
+
+def test_discovery_matches_the_run_and_never_reuses_a_directory(tmp_path):
+    first = Session.create(tmp_path, INFO, "")
+    second = Session.create(tmp_path, INFO, "")
+    assert first.path != second.path
+    other = Session.create(tmp_path, SessionInfo(**{**INFO.__dict__, "setting": "b"}), "")
+    assert Session.find_resumable(tmp_path, INFO).path == second.path
+    second.mark("finished")
+    assert Session.find_resumable(tmp_path, INFO).path == first.path
+    assert Session.next_run_index(tmp_path, INFO) == 1  # all three have run 0: the next one is 1
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "session.json").write_text("{not json")
+    assert len(Session.list(tmp_path)) == 3  # the unreadable one is skipped (and logged)
+    assert other.info.setting == "b"
