@@ -9,8 +9,11 @@ given during this step's wait, else the dominant expression of the newest `face/
 older than `agent.expression_stale_seconds`, or one without a face, counts as neutral. The learner applies
 the social reward only in `e` inside the window; outside it the reaction is not read at all.
 
-`cmd/experiment` (start, pause, resume, stop, setting) arrives on Zenoh threads and is queued; the loop
-handles it between steps. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
+`cmd/experiment` arrives on Zenoh threads and is queued; the loop handles it between steps:
+`start [setting]` starts (or resumes) a run, or resumes a paused one; `pause` / `resume`; `stop` ends the
+run (checkpointed, its session marked `stopped`, never resumed automatically); `setting X` chooses the
+setting of the next start. Changing the setting while a run is on is refused (logged): stop it first,
+so that a stray command cannot end an experiment. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
 reward and beta / learning-rate scales (all neutral unless switched on in `[emotion]`).
 
 Every run lives in a session directory (`rig.session`): trials are on disk before they are published,
@@ -139,13 +142,13 @@ class AgentService:
         want = self._wanted(setting)
         session = Session.find_resumable(root, want) if self._allow_resume else None
         self._allow_resume = True  # --new applies to the first run only
-        state = None
+        state, live = None, None
         if session is not None:
             try:
                 state = session.load_checkpoint()
-                if state is not None and state.get("format") != CHECKPOINT_FORMAT:
-                    raise CheckpointError(f"{session.checkpoint_path}: format {state.get('format')!r}, "
-                                          f"expected {CHECKPOINT_FORMAT!r}")
+                live = self._learner(setting, session.info)
+                if state is not None:
+                    self._restore(live, state, session)
             except CheckpointError as e:
                 log.error("cannot resume session %s (%s); it is kept as it is, marked 'refused', and a new "
                           "session starts", session.path, e)
@@ -155,26 +158,37 @@ class AgentService:
             run = Session.next_run_index(root, want)
             info = dataclasses.replace(want, run=run, seed=a.seed + run)
             session = Session.create(root, info, toml_dumps(self.cfg.to_toml_dict()))
+            live = self._learner(setting, info)
             log.info("new session %s (setting %s, run %d, seed %d)", session.path, setting.name, run, info.seed)
-        self.session = session
-        self.setting = setting
-        self.live = LiveRun(self.maze, setting, variant=a.variant, trials=a.trials, cap=a.cap,
-                            seed=session.info.seed, device=a.device, run=session.info.run)
-        self.records = []
-        self.manual_events = 0
+        self.session, self.setting, self.live = session, setting, live
+        self.records = list(state["records"]) if state is not None else []
+        self.manual_events = int(state.get("manual_events", 0)) if state is not None else 0
+        session.reconcile_trials(self.records)
         if state is not None:
-            self.live.load_state_dict(state["live"])
-            self.records = list(state["records"])
-            self.manual_events = int(state.get("manual_events", 0))
-            session.reconcile_trials(self.records)
-            log.info("resumed session %s at trial %d (%d trials done)", session.path, self.live.trial,
-                     len(self.records))
-        else:
-            session.reconcile_trials([])
+            log.info("resumed session %s at trial %d (%d trials done)", session.path, live.trial, len(self.records))
         for row in self.records:  # refill the history cache for late joiners
             self._trial_pub.put(encode(AgentTrial(**row)))
         self.state = "finished" if self.live.finished else "running"
         self.publish_status()
+
+    def _learner(self, setting: Setting, info: SessionInfo) -> LiveRun:
+        a = self.cfg.agent
+        return LiveRun(self.maze, setting, variant=a.variant, trials=a.trials, cap=a.cap, seed=info.seed,
+                       device=a.device, run=info.run)
+
+    @staticmethod
+    def _restore(live: LiveRun, state: dict[str, Any], session: Session) -> None:
+        """Load a checkpoint into `live`; anything that does not fit is a CheckpointError, not a crash."""
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{session.checkpoint_path}: format {state.get('format')!r}, "
+                                  f"expected {CHECKPOINT_FORMAT!r}")
+        try:
+            live.load_state_dict(state["live"])
+            records = state["records"]
+            if [r["trial"] for r in records] != list(range(1, len(records) + 1)):
+                raise ValueError("its trial records are not 1..n")
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
+            raise CheckpointError(f"{session.path}: the checkpoint does not fit this learner: {e!r}") from e
 
     def checkpoint(self) -> None:
         if self.live is None or self.session is None:

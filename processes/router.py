@@ -164,7 +164,10 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signum, lambda *_: service.stop())
     try:
         service.start()
-    except (ConfigError, BusError) as e:
+    except ConfigError as e:
+        log.error("%s", e)
+        return 2
+    except BusError as e:
         log.error("%s", e)
         return 1
     try:

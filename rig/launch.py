@@ -158,6 +158,7 @@ def unit_text(spec: ProcessSpec) -> str:
         f"ExecStart={' '.join(systemd_command(spec))}",
         "Restart=on-failure",
         "RestartSec=2",
+        "RestartPreventExitStatus=2",  # exit status 2 = bad configuration: restarting cannot help
         "TimeoutStopSec=20",
         "KillSignal=SIGTERM",
         # hardening: nothing here needs privileges, the system tree or other users' files

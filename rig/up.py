@@ -3,7 +3,8 @@
 Starts the router, waits until it answers, then every other process of `rig.launch.PROCESSES` whose
 module is in this checkout and imports (the others are reported and skipped), each with the user's
 `--config` / `--set`. A process that dies is restarted with exponential backoff (1 s doubling to 30 s,
-back to 1 s after a minute of good behaviour). The dashboard runs in the foreground on this terminal
+back to 1 s after a minute of good behaviour); one that exits with status 2 (bad configuration) is
+reported and left stopped, as systemd does with `RestartPreventExitStatus=2`. The dashboard runs in the foreground on this terminal
 unless `--headless`; quitting it, Ctrl-C or SIGTERM stops the rig: SIGTERM to every process (the router
 last), SIGKILL to whatever is still there after `--stop-timeout` seconds. Each process's stdout and
 stderr go to `<log dir>/<name>.log` (printed at start).
@@ -33,6 +34,7 @@ from rig.launch import PROCESSES, ProcessSpec, importable, local_command
 BACKOFF_FIRST_S = 1.0
 BACKOFF_MAX_S = 30.0
 STABLE_AFTER_S = 60.0  # a process that ran this long gets its backoff reset
+CONFIG_ERROR_EXIT = 2  # every process exits 2 on a bad configuration: restarting it cannot help
 PR_SET_PDEATHSIG = 1
 
 
@@ -114,6 +116,12 @@ class Supervisor:
             if child.spec.foreground or child.proc is None or self.stopping.is_set():
                 continue
             if child.proc.poll() is None:
+                continue
+            if child.proc.returncode == CONFIG_ERROR_EXIT:
+                if child.restart_at is None:
+                    say(f"{child.spec.name} refused its configuration (exit {CONFIG_ERROR_EXIT}); not restarting "
+                        f"it, see {child.log_path}")
+                    child.restart_at = float("inf")
                 continue
             if child.restart_at is None:
                 if now - child.started >= STABLE_AFTER_S:

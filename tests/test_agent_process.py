@@ -432,3 +432,17 @@ def test_sigterm_checkpoints_mid_trial(spawn, tmp_path):
     assert state["live"]["engine"] is not None
     assert "checkpointed session" in agent.log_path.read_text()
     assert os.path.getsize(session_dir / "trials.jsonl") == 0  # no trial finished at this cap
+
+
+def test_a_readable_checkpoint_that_does_not_fit_is_refused(bus_factory, router, tmp_path):
+    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50)
+    service = AgentService(cfg, bus_factory("agent"))
+    service.begin(service.setting)
+    while not service.records:
+        service.step()
+    old = service.session
+    old.save_checkpoint({"format": "earl.agent.checkpoint/1", "live": {"engine": "not a learner"}, "records": []})
+    again = AgentService(cfg, bus_factory("agent2"))
+    again.begin(again.setting)
+    assert again.session.path != old.path and not again.records
+    assert {s.path: s.state for s in Session.list(cfg.rig.session_dir)}[old.path] == "refused"

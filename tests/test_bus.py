@@ -138,4 +138,4 @@ def test_closed_bus_refuses_use(bus_factory):
 def test_unreachable_router_gives_clear_error():
     from tests.conftest import free_port
     with pytest.raises(BusError, match="cannot reach"):
-        Bus.connect(f"tcp/127.0.0.1:{free_port()}", process="x")
+        Bus.connect(f"tcp/127.0.0.1:{free_port()}", process="x", timeout=0.5)

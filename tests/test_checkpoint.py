@@ -6,16 +6,21 @@ import torch
 from rig.agent.checkpoint import CheckpointError, save_checkpoint
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
+from rig.agent.variants import Variant
 from rig.experiment.settings import get_setting
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")
 
 
-def make_runner():
+ALL_STATE = Variant("all-state", compensation=False, preference_clip=0.5, untrained_decay=0.1, beta_gain=1.2,
+                    value_trace=0.8, centre_inputs=True)  # every switch that keeps per-slot state
+
+
+def make_runner(variant="default"):
     # 5 runs through 3 slots: the checkpoint falls while some runs are mid-trial and slots are refilled.
     specs = [RunSpec(get_setting("non-social"), run, seed=40 + run) for run in range(5)]
-    return BatchRunner(MAZE, specs, slots=3, trials=3, cap=150, variant="default")
+    return BatchRunner(MAZE, specs, slots=3, trials=3, cap=150, variant=variant)
 
 
 def run_to_end(runner, chunk=250):
@@ -25,20 +30,21 @@ def run_to_end(runner, chunk=250):
     return records
 
 
-def test_runner_resumes_exactly(tmp_path):
-    straight = make_runner()
+@pytest.mark.parametrize("variant", ["default", "paper", ALL_STATE])
+def test_runner_resumes_exactly(tmp_path, variant):
+    straight = make_runner(variant)
     expected = run_to_end(straight)
     assert straight.runs_done == 5 and straight.trials_done == 15
 
-    first = make_runner()
+    first = make_runner(variant)
     records = first.advance(600)  # runs 0-2 need at most 450 steps
     assert 0 < first.runs_done < 5  # runs in flight and refilled slots at the checkpoint
     first.save(tmp_path / "runner.pt")
-    resumed = make_runner()
+    resumed = make_runner(variant)
     resumed.load(tmp_path / "runner.pt")
     records += run_to_end(resumed)
     assert records == expected
-    for name in ("w1t", "b1", "w2", "b2"):
+    for name in ("w1t", "b1", "w2", "b2", "trace_w1"):
         assert torch.equal(getattr(resumed.engine, name), getattr(straight.engine, name))
 
 

@@ -12,7 +12,7 @@ from rig.experiment.settings import Setting, get_setting
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")
-SOCIAL_C = Setting("c-early", magnitude=2.0, window=(2, 3), learns_social_model=True)
+SOCIAL_C = Setting("c-early", magnitude=2.0, window=(2, 5), learns_social_model=True)
 
 
 ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, value_lr_scale=2.0,
@@ -22,7 +22,7 @@ ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, v
 def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
     """Step the reference and slot `slot` of an R-run engine together; returns both plus the action lists."""
     seed = 11
-    variant = {"all-switches": ALL_SWITCHES, "traced": TRACED}.get(variant, variant)
+    variant = {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED}.get(variant, variant)
     reference = ReferenceLearner(MAZE, setting, variant=variant, seed=seed, trials=trials, cap=cap)
     engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
     for k in range(runs):
@@ -53,9 +53,10 @@ def assert_same_weights(reference, engine, slot, atol):
 
 
 TRACED = Variant("traced", compensation=False, preference_clip=0.5, value_lr_scale=1.5, value_trace=0.8)
+CENTRED = Variant("centred", compensation=False, preference_clip=0.5, centre_inputs=True, value_trace=0.5)
 
 
-@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced"])
+@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_same_actions_and_weights(variant, runs, slot):
     reference, engine, ref_actions, engine_actions, _ = run_both(
@@ -69,14 +70,16 @@ def test_same_actions_and_weights(variant, runs, slot):
 
 @pytest.mark.parametrize("variant", ["paper", "traced"])
 def test_same_through_social_window_and_social_model(variant):
-    # Trials of 150 steps, window on trials 2-3: in-window social reward and R_social training, then the
+    # Trials of 150 steps, window on trials 2-5: in-window social reward and R_social training, then the
     # learned social reward after the window; trial ends also reset the value trace.
     reference, engine, ref_actions, engine_actions, records = run_both(
         variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
     assert engine_actions == ref_actions
-    assert_same_weights(reference, engine, 2, atol=1e-10)
+    # Over 900 steps rounding differences (summation order) grow, about 1e-16 -> 1e-12 -> 1e-9 at steps
+    # 300 / 600 / 900 for "traced"; a real difference would be of the size of a learning step (1e-3).
+    assert_same_weights(reference, engine, 2, atol=1e-7)
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
-    assert any(r.trial > 3 and r.social_reward != 0 for r in records)  # R_social used after the window
+    assert any(r.trial > 5 and r.social_reward != 0 for r in records)  # R_social used after the window
     assert np.abs(reference.weights()["w1"][core.SOCIAL] - core.initial_weights(11)["w1"][core.SOCIAL]).max() > 0
 
 

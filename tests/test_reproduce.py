@@ -14,7 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from rig.experiment.reproduce import INTERRUPTED, Reproduction, build_parser, main, protocol_from_args
+from rig.agent.checkpoint import load_checkpoint
+from rig.experiment.reproduce import (CHECKPOINT_KIND, INTERRUPTED, Reproduction, build_parser, main,
+                                      protocol_from_args)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -107,6 +109,10 @@ def test_resume_after_a_crash_reproduces_the_same_rows(tmp_path, settings_file, 
         first.run()
     assert 12 <= len(rows(out)) < len(rows(reference))
     assert not (out / "summary.json").exists()
+    # The crash came after rows were written but before the checkpoint that would cover them: the rerun
+    # must cut those rows and compute them again, not keep them twice.
+    covered = load_checkpoint(out / "checkpoint.pt", CHECKPOINT_KIND)["csv_bytes"]
+    assert (out / "trials.csv").stat().st_size > covered
     assert main(tiny_args(out, settings_file)) == 0
     assert sorted(rows(out)) == sorted(rows(reference))
     assert len(set(rows(out))) == len(rows(out))
@@ -192,3 +198,21 @@ def test_a_settings_file_without_a_baseline_is_refused(tmp_path, capsys):
 def test_cuda_without_a_gpu_is_a_clear_error(tmp_path, settings_file, capsys):
     assert main(tiny_args(tmp_path / "x", settings_file, "--device", "cuda")) == 2
     assert "--device cuda: no CUDA device" in capsys.readouterr().err
+
+
+def test_stop_after_trial_records_the_first_trials_of_the_full_schedule(tmp_path, settings_file, reference):
+    # All 9 runs in one batch of 9 slots (the reference used 4): the per-run seed alone fixes the rows.
+    out = tmp_path / "first3"
+    args = tiny_args(out, settings_file, "--stop-after-trial", "3")
+    args[args.index("--slots"):args.index("--slots") + 2] = []
+    assert main(args) == 0
+    expected = [r for r in rows(reference) if int(r[2]) <= 3]
+    assert sorted(rows(out)) == sorted(expected)
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["trials"], summary["recorded_trials"], summary["slots"]) == (6, 3, 9)
+    assert summary["settings"]["a"]["windows"]["after"] is None  # a's window is trials 2-3
+
+
+def test_stop_after_trial_needs_every_run_in_one_batch(tmp_path, settings_file, capsys):
+    assert main(tiny_args(tmp_path / "x", settings_file, "--stop-after-trial", "3")) == 2  # --slots 4 < 9 runs
+    assert "--slots must be >= 9" in capsys.readouterr().err

@@ -90,3 +90,39 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
         assert time.monotonic() < deadline, f"left running: {processes_with_token(token)}"
         time.sleep(0.1)
     assert (tmp_path / "logs" / "agent.log").exists()
+
+
+def child(tmp_path, name: str, code: str):
+    from rig.launch import ProcessSpec
+    from rig.up import Child
+    spec = ProcessSpec(name, f"earl-{name}", f"x.{name}:main")
+    return Child(spec, [sys.executable, "-c", code], tmp_path / f"{name}.log")
+
+
+def test_supervisor_restarts_crashes_with_backoff_but_not_config_errors(tmp_path, capsys):
+    from rig.config import build_config
+    from rig.up import BACKOFF_FIRST_S, Supervisor
+    crashing = child(tmp_path, "crasher", "import sys; print('up'); sys.exit(1)")
+    misconfigured = child(tmp_path, "misconfigured", "import sys; sys.exit(2)")
+    steady = child(tmp_path, "steady", "import time; time.sleep(60)")
+    supervisor = Supervisor([crashing, misconfigured, steady], build_config({}), stop_timeout=5)
+    for c in supervisor.children:
+        supervisor.spawn(c)
+    try:
+        first_pid = crashing.proc.pid
+        deadline = time.monotonic() + 30
+        while crashing.restarts < 2:
+            assert time.monotonic() < deadline, capsys.readouterr().err
+            supervisor.poll()
+            time.sleep(0.05)
+        assert crashing.proc.pid != first_pid
+        assert crashing.backoff == 4 * BACKOFF_FIRST_S  # 1 s, then 2 s, doubling
+        assert misconfigured.restarts == 0 and misconfigured.proc.returncode == 2
+        assert steady.restarts == 0 and steady.proc.poll() is None
+    finally:
+        supervisor.stop()
+    err = capsys.readouterr().err
+    assert "crasher exited with code 1; restarting in 1 s" in err and "restarting in 2 s" in err
+    assert "misconfigured refused its configuration" in err
+    assert steady.proc.returncode == -signal.SIGTERM  # stopped by SIGTERM, no SIGKILL needed
+    assert (tmp_path / "crasher.log").read_text().count("up") >= 3  # every run logged to the same file

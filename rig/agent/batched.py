@@ -107,6 +107,8 @@ class BatchedLearner:
         self.clip = torch.full((R,), float("inf"), **fl)
         self.compensation = torch.zeros(R, **fl)
         self.beta_gain = torch.ones(R, **fl)
+        self.input_scale = torch.ones(R, **fl)  # variant.centre_inputs: percept p -> 2p - 1
+        self.input_shift = torch.zeros(R, **fl)
         # TD(lambda) for V (variant.value_trace): per-slot gamma*lambda, V's step scale (0 = off), traces.
         self.trace_decay = torch.zeros(R, **fl)
         self.trace_scale = torch.zeros(R, **fl)
@@ -150,6 +152,8 @@ class BatchedLearner:
         self.clip[slot] = variant.preference_clip if variant.preference_clip > 0 else float("inf")
         self.compensation[slot] = float(variant.compensation)
         self.beta_gain[slot] = variant.beta_gain
+        self.input_scale[slot] = 2.0 if variant.centre_inputs else 1.0
+        self.input_shift[slot] = -1.0 if variant.centre_inputs else 0.0
         self.trace_decay[slot] = core.GAMMA * variant.value_trace
         self.trace_scale[slot] = variant.value_lr_scale if variant.value_trace > 0 else 0.0
         self.slot_variant[slot] = variant
@@ -175,6 +179,7 @@ class BatchedLearner:
         self.clip_any = any(v.preference_clip > 0 for v in self.slot_variant)
         self.actor_critic_any = any(v.actor_critic for v in self.slot_variant)
         self.trace_any = any(v.value_trace > 0 for v in self.slot_variant)
+        self.centre_any = any(v.centre_inputs for v in self.slot_variant)
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
         """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:
@@ -203,8 +208,8 @@ class BatchedLearner:
         mask[slot] = True
         self._clear_traces(slot)
         self.world.reset(mask)
-        self.s[slot] = self.start_percept
-        self.z[slot] = self.start_percept @ self.w1t[slot] + self.b1[slot]
+        self.s[slot] = self.start_percept * self.input_scale[slot] + self.input_shift[slot]
+        self.z[slot] = self.s[slot] @ self.w1t[slot] + self.b1[slot]
         self._update_schedules()
         if self.uniform_column < UNIFORM_BLOCK:
             ahead = torch.arange(UNIFORM_BLOCK - self.uniform_column, device=self.device)
@@ -239,6 +244,8 @@ class BatchedLearner:
         action = (cumulative[:, :-1] <= (u * cumulative[:, -1])[:, None]).sum(dim=1).clamp(max=core.ACTIONS - 1)
         env_reward, food = self.world.step(action)
         s_next = self.world.percept(self.dtype)
+        if self.centre_any:
+            s_next = s_next * self.input_scale[:, None] + self.input_shift[:, None]
         z_next = torch.baddbmm(self.b1.unsqueeze(1), s_next.unsqueeze(1), self.w1t).squeeze(1)
         hidden_next, out_next = self.outputs(z_next)
         in_social = self.social_table[self.world.padded_cell_index()]
@@ -361,8 +368,8 @@ class BatchedLearner:
         self.social_events[slots] = 0
         self.world.reset(ended)
         self._clear_traces(slots)
-        self.s[slots] = self.start_percept
-        self.z[slots] = self.start_percept @ self.w1t[slots] + self.b1[slots]
+        self.s[slots] = self.start_percept * self.input_scale[slots, None] + self.input_shift[slots, None]
+        self.z[slots] = torch.bmm(self.s[slots].unsqueeze(1), self.w1t[slots]).squeeze(1) + self.b1[slots]
         return records
 
     def weights(self, slot: int) -> dict[str, np.ndarray]:
@@ -375,7 +382,7 @@ class BatchedLearner:
 
     TENSORS = ("w1t", "b1", "w2", "b2", "key", "counter", "trial", "step_in_trial", "magnitude", "window_first",
                "window_last", "learns_social", "active", "beta_scale", "lr_scale", "env_total", "social_total",
-               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain", "keep_table", "trace_decay", "trace_scale", "trace_w1",
+               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain", "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1",
                "trace_b1", "trace_w2", "trace_b2")
 
     def _config(self) -> dict:

@@ -94,6 +94,11 @@ class ReferenceLearner:
     def finished(self) -> bool:
         return self.trial > self.trials
 
+    def state(self) -> np.ndarray:
+        """The nets' input: the percept, or 2 * percept - 1 with centre_inputs."""
+        percept = self.world.percept()
+        return 2.0 * percept - 1.0 if self.variant.centre_inputs else percept
+
     def preferences(self, s: np.ndarray) -> np.ndarray:
         p = np.array([self.q[a](s) + self.n[a](s) for a in range(core.ACTIONS)])
         if self.variant.preference_clip > 0:
@@ -107,13 +112,13 @@ class ReferenceLearner:
         beta = core.beta_at(t, self.trials) * self.variant.beta_gain * beta_scale
         learning_rate = core.learning_rate_at(t, self.trials) * lr_scale
 
-        s = self.world.percept()
+        s = self.state()
         preferences = self.preferences(s)
         probabilities = np.exp(beta * (preferences - preferences.max()))
         probabilities /= probabilities.sum()
         action = core.pick_action(probabilities, core.action_uniform(self.key, self.counter))
         env_reward, reached_food = self.world.step(action)
-        s_next = self.world.percept()
+        s_next = self.state()
         self.counter += 1
         self.step_in_trial += 1
 

@@ -33,6 +33,7 @@ class Variant:
     beta_gain: float = 1.0
     actor_critic: bool = False
     value_trace: float = 0.0
+    centre_inputs: bool = False
 
     def __post_init__(self) -> None:
         if self.preference_clip < 0:

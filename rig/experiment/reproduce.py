@@ -46,10 +46,12 @@ from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger("earl.reproduce")
 
-# --quick: a small protocol (about two minutes on the 2-core development machine) that still shows the
-# shape of figure 2: enough trials to pass every window (c's ends at 45) and see the curves settle.
-QUICK = {"runs": 40, "social_runs": 10, "trials": 60, "cap": 1500}
-FULL = {"runs": 200, "social_runs": 15, "trials": 200, "cap": 5000}
+# --quick: the first 60 trials of the full 200-trial protocol (same schedules, same cap) for fewer runs,
+# all in one batch: about two minutes on the 2-core development machine. Shorter runs (--trials 60) would
+# compress the learning schedules and a smaller cap would starve learning: neither shows figure 2's shape.
+QUICK = {"runs": 24, "social_runs": 8, "trials": 200, "cap": 5000, "stop_after_trial": 60}
+FULL = {"runs": 200, "social_runs": 15, "trials": 200, "cap": 5000, "stop_after_trial": None}
+DEFAULT_SLOTS = 200
 
 COLUMNS = ("setting", "run", "trial", "steps", "capped", "env_reward", "social_reward", "social_events")
 SCHEMA = pa.schema([("setting", pa.string()), ("run", pa.int64()), ("trial", pa.int64()), ("steps", pa.int64()),
@@ -70,12 +72,13 @@ class Protocol:
 
     runs: int
     social_runs: int
-    trials: int
+    trials: int  # the length of each run's schedules (beta, learning rate)
     cap: int
     seed: int
     variant: str
     device: str
     slots: int
+    stop_after_trial: int | None  # record only trials 1..N of each run (None: all of them)
     maze: str  # as given (name or path), for the reader
     maze_layout: tuple[str, ...]  # the maze itself: two files with one layout are the same maze
     settings_file: str
@@ -84,7 +87,12 @@ class Protocol:
     # Flag that sets each field, for the refusal message.
     FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
              "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
+             "stop_after_trial": "--stop-after-trial",
              "maze_layout": "--maze", "settings": "--settings"}
+
+    @property
+    def recorded_trials(self) -> int:
+        return self.trials if self.stop_after_trial is None else min(self.stop_after_trial, self.trials)
 
     def to_json(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -207,8 +215,9 @@ class Reproduction:
         self.compute_seconds = float(checkpoint.get("compute_seconds", 0.0))
         self.sessions = int(checkpoint.get("sessions", 0)) + (0 if checkpoint.get("finished") else 1)
         rows_done = self._rows_written()
-        total = runner.runs_total * self.protocol.trials
-        if not runner.finished:
+        self.runs_at_horizon = self._rows_at_horizon()
+        total = runner.runs_total * self.protocol.recorded_trials
+        if not self._done(runner):
             log.info("%s %s: %d of %d trials done", "resuming" if checkpoint else "starting", self.out,
                      rows_done, total)
             status = self._loop(runner, rows_done, total)
@@ -225,14 +234,16 @@ class Reproduction:
         max_steps = 50
         try:
             with open(self.csv_path, "a", newline="") as f:
-                while not runner.finished and self._stop_signal is None:
+                while not self._done(runner) and self._stop_signal is None:
                     started = time.monotonic()
                     records = runner.advance(max_steps=max_steps)
                     elapsed = time.monotonic() - started
                     # Aim each call at ADVANCE_SECONDS so signals and the progress bar are served promptly.
                     max_steps = int(np.clip(max_steps * ADVANCE_SECONDS / max(elapsed, 1e-3), 10, 20_000))
+                    records = [r for r in records if r.trial <= self.protocol.recorded_trials]
                     if records:
                         rows_done += self._append(f, records)
+                        self.runs_at_horizon += sum(r.trial == self.protocol.recorded_trials for r in records)
                         bar.update(len(records))
                         bar.set_postfix(runs=f"{runner.runs_done}/{runner.runs_total}", refresh=False)
                         if self.on_rows is not None:
@@ -241,7 +252,7 @@ class Reproduction:
                     self.compute_seconds += now - mark  # stepping, writing rows and checkpoints alike
                     mark = now
                     due = now - last_checkpoint >= self.checkpoint_seconds
-                    if due or runner.finished or self._stop_signal is not None:
+                    if due or self._done(runner) or self._stop_signal is not None:
                         self._checkpoint(runner, os.fstat(f.fileno()).st_size)
                         last_checkpoint = now
         finally:
@@ -263,6 +274,9 @@ class Reproduction:
         os.fsync(f.fileno())
         return len(records)
 
+    def _done(self, runner: BatchRunner) -> bool:
+        return runner.finished or self.runs_at_horizon == runner.runs_total
+
     def _on_signal(self, signum, frame) -> None:
         if self._stop_signal is not None:  # a second Ctrl-C: stop now; the last checkpoint still holds
             raise KeyboardInterrupt
@@ -270,7 +284,7 @@ class Reproduction:
 
     def _checkpoint(self, runner: BatchRunner, csv_bytes: int) -> None:
         state = {"runner": runner.state_dict(), "csv_bytes": csv_bytes, "compute_seconds": self.compute_seconds,
-                 "sessions": self.sessions, "finished": runner.finished, "protocol": self.protocol.to_json()}
+                 "sessions": self.sessions, "finished": self._done(runner), "protocol": self.protocol.to_json()}
         tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
         with open(tmp, "wb") as f:  # the engine's checkpoint format, plus an fsync before the rename
             torch.save({"format": CHECKPOINT_FORMAT, "kind": CHECKPOINT_KIND, "state": state}, f)
@@ -283,6 +297,11 @@ class Reproduction:
         with open(self.csv_path, "rb") as f:
             return max(sum(1 for _ in f) - 1, 0)
 
+    def _rows_at_horizon(self) -> int:
+        """Runs whose last recorded trial is already in trials.csv."""
+        with open(self.csv_path, newline="") as f:
+            return sum(int(row["trial"]) == self.protocol.recorded_trials for row in csv.DictReader(f))
+
     # --- outputs ------------------------------------------------------------------------------------
 
     def read_rows(self) -> pa.Table:
@@ -292,14 +311,14 @@ class Reproduction:
         table = self.read_rows()
         pq.write_table(table, self.out / "trials.parquet.tmp")
         os.replace(self.out / "trials.parquet.tmp", self.out / "trials.parquet")
+        p = self.protocol
         columns = {name: table.column(name).to_pylist() for name in ("setting", "run", "trial", "steps", "capped")}
         matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"],
-                                       name, self.protocol.trials) for name in self.settings}
-        analyses = analyse(matrices, self.settings, self.baseline, self.protocol.trials)
+                                       name, p.recorded_trials) for name in self.settings}
+        analyses = analyse(matrices, self.settings, self.baseline, p.recorded_trials)
         steps = int(np.sum(columns["steps"]))
-        p = self.protocol
         meta = {"variant": p.variant, "seed": p.seed, "runs": p.runs, "social_runs": p.social_runs,
-                "trials": p.trials, "cap": p.cap, "maze": p.maze, "settings_file": p.settings_file,
+                "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap, "slots": p.slots, "maze": p.maze, "settings_file": p.settings_file,
                 "device": p.device, "baseline": self.baseline, "command": self.command,
                 "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
                            "steps_per_second": steps / self.compute_seconds if self.compute_seconds else 0.0,
@@ -310,8 +329,9 @@ class Reproduction:
             chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
             capped[name] = {"capped": int(sum(chosen)), "trials": len(chosen)}
         write_summary(self.out, build_summary(analyses, meta, capped))
+        trials = f"{p.trials} trials" if p.recorded_trials == p.trials else f"trials 1-{p.recorded_trials} of {p.trials}"
         title = (f"variant {p.variant}, seed {p.seed}, {p.runs} non-social / {p.social_runs} social runs, "
-                 f"{p.trials} trials, cap {p.cap}, maze {p.maze}; observer: scripted (not human data)")
+                 f"{trials}, cap {p.cap}, maze {p.maze}; observer: scripted (not human data)")
         plot_figure2(self.out / "figure2.png", matrices, self.settings, self.baseline, title)
         log.info("wrote %s (%d trials, %.1f s of compute, %.0f steps/s)", self.out, table.num_rows,
                  self.compute_seconds, meta["timing"]["steps_per_second"])
@@ -356,7 +376,7 @@ def _count(minimum: int):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    quick = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in QUICK.items())
+    quick = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in QUICK.items())
     parser = argparse.ArgumentParser(
         prog="earl reproduce",
         description="Run the paper's protocol with the scripted observer and write trials, figure 2 and "
@@ -372,12 +392,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device (default cpu)")
     parser.add_argument("--maze", default="reference", help="maze name or file (default reference)")
     parser.add_argument("--settings", default=None, help="settings file (default: the shipped settings.toml)")
-    parser.add_argument("--slots", type=_count(1), default=200, help="runs in lockstep per batch (default 200)")
+    parser.add_argument("--stop-after-trial", type=_count(1),
+                        help="record only each run's trials 1..N, with the schedules of the full --trials "
+                             "(every run then shares one batch)")
+    parser.add_argument("--slots", type=_count(1),
+                        help=f"runs in lockstep per batch (default {DEFAULT_SLOTS}, or every run with "
+                             "--stop-after-trial)")
     parser.add_argument("--checkpoint-seconds", type=float, default=5.0,
                         help="seconds between checkpoints (default 5; also on SIGINT/SIGTERM)")
     parser.add_argument("--quick", action="store_true",
-                        help=f"a small protocol, about two minutes on 2 CPU cores ({quick}); "
-                             "explicit flags still win")
+                        help=f"the first 60 trials of the protocol for fewer runs, about two minutes on "
+                             f"2 CPU cores ({quick}); explicit flags still win")
     parser.add_argument("--threads", type=_count(1), default=1,
                         help="torch CPU threads (default 1: the lockstep ops are small, and on a busy 2-core "
                              "machine more threads made each step slower; see docs/experiments.md)")
@@ -399,8 +424,17 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     settings = load_settings(settings_file)
     baseline_name(settings, settings_file)
     table = tuple((s.name, s.magnitude, s.window, s.learns_social_model) for s in settings.values())
+    runs_total = sum(values["social_runs"] if s.social else values["runs"] for s in settings.values())
+    stop = values["stop_after_trial"]
+    if stop is not None and stop >= values["trials"]:
+        stop = None  # every trial is recorded anyway
+    slots = args.slots if args.slots is not None else (runs_total if stop is not None else DEFAULT_SLOTS)
+    if stop is not None and slots < runs_total:
+        raise ConfigError(f"--stop-after-trial {stop}: every run must share one batch (runs only start when "
+                          f"others finish all {values['trials']} trials), so --slots must be >= {runs_total}, "
+                          f"got {slots}")
     protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed, variant,
-                        args.device, args.slots, str(args.maze), tuple(maze.render()),
+                        args.device, slots, stop, str(args.maze), tuple(maze.render()),
                         "shipped settings.toml" if args.settings is None else settings_file, table)
     return protocol, maze, settings
 
