@@ -5,7 +5,8 @@
 
 A variant is a name from rig.agent.variants.VARIANTS, optionally followed by ':key=value,...' changes
 (an ad hoc variant for research). All variants run together in one batch (per-slot variants), run k of
-every variant uses seed base_seed + k. A run is "stuck" when its last trial hit the cap. `--csv` writes
+every variant uses seed base_seed + k. A run is "stuck" when its last 5 trials all hit the cap (locked in);
+"last capped" counts runs whose final trial hit it. `--csv` writes
 every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
 """
 
@@ -41,9 +42,39 @@ def parse_variant(text: str) -> Variant:
     return variant.with_changes(name=text, **values)
 
 
+def summarise(curves: dict[str, tuple[list[list[int]], list[list[bool]]]]) -> None:
+    """Print, per variant, trial-window means, stuck runs (last 5 trials all capped: locked in), runs whose
+    final trial was capped, and runs whose last 20 trials average under 150 steps."""
+    trials = len(next(iter(curves.values()))[0][0])
+    windows = [w for w in WINDOWS if w[1] <= trials] or [(1, trials)]
+    head = " ".join(f"{f'{a}-{b}':>9}" for a, b in windows)
+    print(f"{'variant':<60} {head} {'stuck':>6} {'last capped':>12} {'<150':>5} {'median last 20':>15}")
+    for name, (steps, capped) in curves.items():
+        table = np.array(steps)
+        caps = np.array(capped, dtype=bool)
+        means = " ".join(f"{table[:, a - 1:b].mean():9.0f}" for a, b in windows)
+        stuck = int(caps[:, -5:].all(axis=1).sum())
+        good = int((table[:, -20:].mean(axis=1) < 150).sum())
+        median = float(np.median(table[:, -20:]))
+        print(f"{name:<60} {means} {stuck:>6} {int(caps[:, -1].sum()):>12} {good:>5} {median:>15.0f}")
+
+
+def summarise_csv(paths: list[str]) -> None:
+    steps = defaultdict(lambda: defaultdict(dict))
+    capped = defaultdict(lambda: defaultdict(dict))
+    for path in paths:
+        with open(path) as f:
+            for row in csv.DictReader(f):
+                steps[row["variant"]][int(row["run"])][int(row["trial"])] = int(row["steps"])
+                capped[row["variant"]][int(row["run"])][int(row["trial"])] = row["capped"] == "1"
+    summarise({name: ([[r[t] for t in sorted(r)] for r in runs.values()],
+                      [[capped[name][k][t] for t in sorted(r)] for k, r in runs.items()])
+               for name, runs in steps.items()})
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("variants", nargs="+")
+    parser.add_argument("variants", nargs="*")
     parser.add_argument("--runs", type=int, default=30)
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--cap", type=int, default=5000)
@@ -53,7 +84,11 @@ def main(argv=None) -> int:
     parser.add_argument("--slots", type=int, default=240)
     parser.add_argument("--csv", default=None)
     parser.add_argument("--progress", type=float, default=60.0, help="seconds between progress reports")
+    parser.add_argument("--from-csv", nargs="+", default=None, help="only summarise these earlier --csv files")
     args = parser.parse_args(argv)
+    if args.from_csv:
+        summarise_csv(args.from_csv)
+        return 0
 
     variants = [parse_variant(v) for v in args.variants]
     setting = get_setting(args.setting)
@@ -81,16 +116,9 @@ def main(argv=None) -> int:
                 print(f"      {v.name:<58} trial ~{done:3d}: last-10 mean {np.mean(recent):6.0f}, "
                       f"last 3 capped in {looping} runs", file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - start
-    windows = [w for w in WINDOWS if w[1] <= args.trials] or [(1, args.trials)]
-    head = " ".join(f"{f'{a}-{b}':>9}" for a, b in windows)
-    print(f"{'variant':<60} {head} {'stuck':>6} {'<150':>5}")
-    for i, v in enumerate(variants):
-        runs = range(i * args.runs, (i + 1) * args.runs)
-        table = np.array([[steps[r][t] for t in range(1, args.trials + 1)] for r in runs])
-        means = " ".join(f"{table[:, a - 1:b].mean():9.0f}" for a, b in windows)
-        stuck = sum(capped[r][args.trials] for r in runs)
-        good = int((table[:, -20:].mean(axis=1) < 150).sum())
-        print(f"{v.name:<60} {means} {stuck:>6} {good:>5}")
+    summarise({v.name: ([[steps[r][t] for t in range(1, args.trials + 1)] for r in range(i * args.runs, (i + 1) * args.runs)],
+                        [[capped[r][t] for t in range(1, args.trials + 1)] for r in range(i * args.runs, (i + 1) * args.runs)])
+               for i, v in enumerate(variants)})
     print(f"{args.runs} runs x {len(variants)} variants, {args.trials} trials, cap {args.cap}: "
           f"{elapsed:.0f} s, {total_steps / elapsed:,.0f} agent-steps/s, "
           f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")

@@ -84,3 +84,21 @@ def test_call_order_is_enforced():
     assert run.finished
     with pytest.raises(RuntimeError, match="finished"):
         run.act()
+
+
+def test_records_do_not_depend_on_slots_or_shrinking():
+    setting = get_setting("non-social")
+    specs = [RunSpec(setting, run, seed=60 + run) for run in range(5)]
+
+    def records(slots):
+        # With 4 slots, run 4 starts when runs 0-3 end, leaving 3 of 4 slots idle: the batch shrinks.
+        runner = BatchRunner(MAZE, specs, slots=slots, trials=2, cap=150)
+        out = []
+        while not runner.finished:
+            out += runner.advance(300)
+        return sorted(out, key=lambda r: (r.run, r.trial)), runner.engine.runs
+
+    wide, wide_slots_at_end = records(4)
+    narrow, _ = records(1)
+    assert wide == narrow
+    assert wide_slots_at_end < 4  # the batch shrank once most slots were idle

@@ -382,8 +382,26 @@ class BatchedLearner:
 
     TENSORS = ("w1t", "b1", "w2", "b2", "key", "counter", "trial", "step_in_trial", "magnitude", "window_first",
                "window_last", "learns_social", "active", "beta_scale", "lr_scale", "env_total", "social_total",
-               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain", "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1",
-               "trace_b1", "trace_w2", "trace_b2")
+               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain",
+               "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1", "trace_b1",
+               "trace_w2", "trace_b2")  # every per-slot tensor (leading dimension R)
+
+    def keep_slots(self, slots: list[int]) -> None:
+        """Shrink the batch to `slots` (in this order; slot slots[k] becomes k). A run's numbers do not
+        depend on its slot or the batch size, so this only makes the remaining runs cheaper to step."""
+        if self.pending is not None:
+            raise RuntimeError("keep_slots() between act() and learn()")
+        index = torch.tensor(slots, dtype=torch.long, device=self.device)
+        for name in self.TENSORS:
+            setattr(self, name, getattr(self, name)[index].clone())
+        self.world.position = self.world.position[index].clone()
+        self.world.heading = self.world.heading[index].clone()
+        self.world.runs = self.runs = len(slots)
+        self.slot_variant = [self.slot_variant[k] for k in slots]
+        self.slots = torch.arange(self.runs, device=self.device)
+        self._refresh_flags()
+        self._update_schedules()
+        self.uniform_column = UNIFORM_BLOCK
 
     def _config(self) -> dict:
         return dict(runs=self.runs, trials=self.trials, cap=self.cap, variant=dataclasses.asdict(self.variant),

@@ -112,7 +112,17 @@ class BatchRunner:
                 if trial >= self.trials:
                     self.runs_done += 1
                     self._fill(slot)
+            if learned.ended_records and self.next_spec == len(self.specs):
+                self._shrink_when_mostly_idle()
         return records
+
+    def _shrink_when_mostly_idle(self) -> None:
+        # With no runs left to start, a batch that is mostly idle slots would still pay for all of them:
+        # the last, slowest runs (often ones locked in at the cap) then step at full-batch cost.
+        busy = [slot for slot, spec in enumerate(self.slot_spec) if spec is not None]
+        if busy and len(busy) <= len(self.slot_spec) // 2:
+            self.engine.keep_slots(busy)
+            self.slot_spec = [self.slot_spec[slot] for slot in busy]
 
     def state_dict(self) -> dict:
         return {"engine": self.engine.state_dict(), "slot_spec": [-1 if i is None else i for i in self.slot_spec],
@@ -122,6 +132,9 @@ class BatchRunner:
     def load_state_dict(self, state: dict) -> None:
         if state["specs"] != [_spec_key(s) for s in self.specs]:
             raise ValueError("checkpoint was made for a different list of runs (settings, run numbers or seeds)")
+        saved_slots = len(state["slot_spec"])
+        if saved_slots != self.engine.runs:  # the saved runner had shrunk its batch
+            self.engine.keep_slots(list(range(saved_slots)))
         self.engine.load_state_dict(state["engine"])
         self.slot_spec = [None if i < 0 else i for i in state["slot_spec"]]
         self.next_spec = state["next_spec"]

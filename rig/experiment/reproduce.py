@@ -98,7 +98,8 @@ class Protocol:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
     def differences(self, stored: dict) -> list[str]:
-        """Human-readable differences from a manifest's protocol (fields that change the results only)."""
+        """Human-readable differences from a manifest's protocol: the fields that change the rows, and
+        --slots, which changes nothing in them but fixes the layout of the checkpoint."""
         mine = self.to_json()
         out = []
         for field, flag in self.FLAGS.items():
@@ -376,34 +377,34 @@ def _count(minimum: int):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    quick = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in QUICK.items())
+    quick = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in QUICK.items())
     parser = argparse.ArgumentParser(
         prog="earl reproduce",
         description="Run the paper's protocol with the scripted observer and write trials, figure 2 and "
                     "statistics into --out. Interrupt it at any time; rerun the same command to continue.")
-    parser.add_argument("--out", required=True, type=Path, help="output directory (created; reused to resume)")
-    parser.add_argument("--runs", type=_count(1), help=f"runs of each non-social setting (default {FULL['runs']})")
-    parser.add_argument("--social-runs", type=_count(0),
+    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created; reused to resume)")
+    parser.add_argument("--runs", metavar="N", type=_count(1), help=f"runs of each non-social setting (default {FULL['runs']})")
+    parser.add_argument("--social-runs", metavar="N", type=_count(0),
                         help=f"runs of each social setting; 0 runs only non-social (default {FULL['social_runs']})")
-    parser.add_argument("--trials", type=_count(1), help=f"trials per run (default {FULL['trials']})")
-    parser.add_argument("--cap", type=_count(1), help=f"step cap per trial (default {FULL['cap']})")
-    parser.add_argument("--seed", type=_count(0), default=0, help="base seed; run k gets its own (default 0)")
-    parser.add_argument("--variant", default="default", help=f"learner variant: {', '.join(VARIANTS)}")
+    parser.add_argument("--trials", metavar="N", type=_count(1), help=f"trials per run (default {FULL['trials']})")
+    parser.add_argument("--cap", metavar="N", type=_count(1), help=f"step cap per trial (default {FULL['cap']})")
+    parser.add_argument("--seed", metavar="N", type=_count(0), default=0, help="base seed; run k gets its own (default 0)")
+    parser.add_argument("--variant", default="default", metavar="NAME", help=f"learner variant: {', '.join(VARIANTS)}")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device (default cpu)")
-    parser.add_argument("--maze", default="reference", help="maze name or file (default reference)")
-    parser.add_argument("--settings", default=None, help="settings file (default: the shipped settings.toml)")
-    parser.add_argument("--stop-after-trial", type=_count(1),
+    parser.add_argument("--maze", default="reference", metavar="NAME|FILE", help="maze name or file (default reference)")
+    parser.add_argument("--settings", default=None, metavar="FILE", help="settings file (default: the shipped settings.toml)")
+    parser.add_argument("--stop-after-trial", metavar="N", type=_count(1),
                         help="record only each run's trials 1..N, with the schedules of the full --trials "
                              "(every run then shares one batch)")
-    parser.add_argument("--slots", type=_count(1),
+    parser.add_argument("--slots", metavar="N", type=_count(1),
                         help=f"runs in lockstep per batch (default {DEFAULT_SLOTS}, or every run with "
                              "--stop-after-trial)")
-    parser.add_argument("--checkpoint-seconds", type=float, default=5.0,
+    parser.add_argument("--checkpoint-seconds", type=float, metavar="S", default=5.0,
                         help="seconds between checkpoints (default 5; also on SIGINT/SIGTERM)")
     parser.add_argument("--quick", action="store_true",
                         help=f"the first 60 trials of the protocol for fewer runs, about two minutes on "
                              f"2 CPU cores ({quick}); explicit flags still win")
-    parser.add_argument("--threads", type=_count(1), default=1,
+    parser.add_argument("--threads", metavar="N", type=_count(1), default=1,
                         help="torch CPU threads (default 1: the lockstep ops are small, and on a busy 2-core "
                              "machine more threads made each step slower; see docs/experiments.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
