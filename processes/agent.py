@@ -27,7 +27,6 @@ import argparse
 import dataclasses
 import logging
 import queue
-import signal
 import sys
 import threading
 import time
@@ -36,6 +35,7 @@ from typing import Any
 from rig.agent.live import LiveRun
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.process import on_stop_signals, setup_logging
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
 from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
@@ -372,8 +372,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, MazeError) as e:
         print(f"earl-agent: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(cfg.rig.log_level)
     try:
         bus = connect(cfg, "agent")
     except BusError as e:
@@ -381,8 +380,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         service = AgentService(cfg, bus, new_session=args.new)
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(signum, lambda *_: service.stop())
+        on_stop_signals(service.stop)
         try:
             service.serve()
         finally:

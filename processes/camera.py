@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
@@ -23,6 +22,7 @@ import numpy as np
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.process import setup_logging, stop_event
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
 from rig.recognition.calibration import CalibrationSession
 from rig.recognition.face_geometry import POINT_NAMES
@@ -238,12 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"earl-camera: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(cfg.rig.log_level)
     cv2.setNumThreads(1)  # one core for recognition; the agent and the router need the others
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_event()
     try:
         bus = connect(cfg, stop)
     except BusError as e:

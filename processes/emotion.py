@@ -15,13 +15,13 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import sys
 import threading
 import time
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, add_config_arguments, load_config
+from rig.process import setup_logging, stop_event
 from rig.emotion import Emotion, EmotionModel, Transition, create_model
 from rig.messages import AgentStep, now
 
@@ -109,11 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"earl-emotion: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    setup_logging(cfg.rig.log_level)
+    stop = stop_event()
     try:
         bus = Bus.connect(cfg, process="emotion")
     except BusError as e:

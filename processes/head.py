@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -21,6 +20,7 @@ from dataclasses import replace
 from firmware_protocol.emulator import default_link
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.process import setup_logging, stop_event
 from rig.head.interface import Head, SerialHead
 from rig.head.link import HeadLinkError, HeadRefused, HeadTimeout
 from rig.head.pad import NEUTRAL_POSE, HeadPose, pad_to_pose
@@ -239,11 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"earl-head: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=config.rig.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    setup_logging(config.rig.log_level)
+    stop = stop_event()
     try:
         bus = Bus.connect(config, process="head")
     except BusError as e:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import threading
 from pathlib import Path
@@ -27,6 +26,7 @@ import zenoh
 
 from rig.bus import BusError, read_credentials
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.process import on_stop_signals, setup_logging
 
 log = logging.getLogger("earl.router")
 
@@ -149,8 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"earl-router: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=cfg.rig.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(cfg.rig.log_level)
     if args.print_config or args.write_config:
         text = json.dumps(zenoh_config(cfg), indent=2) + "\n"
         if args.write_config:
@@ -160,8 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.write(text)
         return 0
     service = RouterService(cfg)
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(signum, lambda *_: service.stop())
+    on_stop_signals(service.stop)
     try:
         service.start()
     except ConfigError as e:

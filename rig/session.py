@@ -35,6 +35,8 @@ from typing import Any
 
 import torch
 
+from rig.files import atomic_write
+
 log = logging.getLogger(__name__)
 
 CHECKPOINT_MAGIC = b"earl-checkpoint/1"
@@ -62,24 +64,6 @@ class SessionInfo:
     def same_run_as(self, other: SessionInfo) -> bool:
         keys = ("setting", "base_seed", "variant", "maze", "trials", "cap")
         return all(getattr(self, k) == getattr(other, k) for k in keys)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
 
 
 def encode_checkpoint(state: dict[str, Any]) -> bytes:

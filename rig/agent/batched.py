@@ -28,7 +28,7 @@ from rig.agent import core
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
 from rig.world.gridworld import PAD, BatchedWorld
-from rig.world.maze import CELL_SIZE, Maze
+from rig.world.maze import Maze
 
 NH = core.NETS * core.HIDDEN
 UNIFORM_BLOCK = 256  # action uniforms are hashed this many steps ahead at once
@@ -336,16 +336,16 @@ class BatchedLearner:
         v_hidden = hidden[:, core.V]
         v_hidden_grad = self.w2[:, core.V] * v_hidden * (1.0 - v_hidden)
         decay = self.trace_decay
-        self.trace_w1.mul_(decay[:, None, None]).add_(self.s[:, :, None] * v_hidden_grad[:, None, :])
+        self.trace_w1.mul_(decay[:, None, None]).addcmul_(self.s[:, :, None], v_hidden_grad[:, None, :])
         self.trace_b1.mul_(decay[:, None]).add_(v_hidden_grad)
         self.trace_w2.mul_(decay[:, None]).add_(v_hidden)
         self.trace_b2.mul_(decay).add_(1.0)
         step = lr * self.trace_scale * (target - out[:, core.V])
         v = slice(0, core.HIDDEN)  # V's hidden units are the first block of the stack
-        self.w1t[:, :, v] += step[:, None, None] * self.trace_w1
-        self.b1[:, v] += step[:, None] * self.trace_b1
-        self.w2[:, core.V] += step[:, None] * self.trace_w2
-        self.b2[:, core.V] += step * self.trace_b2
+        self.w1t[:, :, v].addcmul_(step[:, None, None], self.trace_w1)
+        self.b1[:, v].addcmul_(step[:, None], self.trace_b1)
+        self.w2[:, core.V].addcmul_(step[:, None], self.trace_w2)
+        self.b2[:, core.V].addcmul_(step, self.trace_b2)
         z_next = z_next.clone()
         z_next[:, v] += step[:, None] * (torch.bmm(s_next.unsqueeze(1), self.trace_w1).squeeze(1) + self.trace_b1)
         return z_next

@@ -4,7 +4,7 @@
 (`rig.agent.batched`) read; `VARIANTS` names the combinations that were measured (docs/learner.md gives
 each switch's evidence and the command that produced it). `get_variant(name)` looks one up.
 
-Switches:
+Switches (docs/learner.md has the measurements behind each):
 - `compensation`: the forward-propagation compensation step of the paper (train X on (s', X_old(s'))
   after training it on (s, target)). Successive percepts are nearly identical (a step is 3 units, a cell
   20), so this second step undoes most of each update.
@@ -13,6 +13,17 @@ Switches:
 - `value_lr_scale`: multiplies the learning rate of V (the net whose targets everything else bootstraps on).
 - `untrained_decay`: when > 0, the nets that a step does not train (N_a for the action taken, Q_b for the
   others) are trained toward 0 on s with this fraction of the learning rate, so stale preferences fade.
+- `beta_gain`: multiplies the Boltzmann beta schedule (3 -> 6). The preferences are differences of
+  values between neighbouring steps, so their gaps are small next to beta's scale.
+- `actor_critic`: Q_a is trained toward Q_a(s) + delta and each N_b (b != a) toward N_b(s) - delta,
+  delta = T - V(s), instead of toward T and -T: preferences accumulate the TD error.
+- `value_trace`: when > 0, V learns by TD(lambda) with this lambda (accumulating eligibility trace, reset
+  at each trial start) instead of one-step TD, so the reward at the food reaches the states of the whole
+  approach within one trial. Needs compensation off.
+- `centre_inputs`: the nets see 2 * percept - 1 (in [-1, 1]) instead of the percept in [0, 1].
+
+"default" is the best measured combination (compensation off, preferences clipped, TD(lambda) for V at a
+reduced V learning rate); it does not reach the issue's learning target, it comes closest.
 """
 
 from __future__ import annotations
@@ -54,12 +65,13 @@ class Variant:
 
 
 PAPER = Variant("paper")
-VARIANTS: dict[str, Variant] = {
-    "paper": PAPER,
-    "no-compensation+clip": PAPER.with_changes(name="no-compensation+clip", compensation=False,
-                                                preference_clip=0.5),
-}
-VARIANTS["default"] = VARIANTS["no-compensation+clip"].with_changes(name="default")
+_NO_COMPENSATION = PAPER.with_changes(name="no-compensation", compensation=False)
+_CLIPPED = _NO_COMPENSATION.with_changes(name="no-compensation+clip", preference_clip=0.5)
+_TRACED = _CLIPPED.with_changes(name="no-compensation+clip+trace", value_trace=0.95, value_lr_scale=0.1)
+VARIANTS: dict[str, Variant] = {v.name: v for v in (PAPER, _NO_COMPENSATION, _CLIPPED, _TRACED)}
+# The best measured (docs/learner.md): it does not reach the learning target (mean <= 150 steps in
+# trials 181-200), it gets closest.
+VARIANTS["default"] = _TRACED.with_changes(name="default")
 
 
 def get_variant(name: str | Variant) -> Variant:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import asdict
 from pathlib import Path
 
 from rig.experiment.analysis import ALPHA, WINDOW_NAMES, SettingAnalysis, overall
+from rig.files import atomic_write
 
 FINDINGS = {
     1: "in a and b the social curve drops below the non-social one during the window",
@@ -87,17 +87,8 @@ def render_markdown(summary: dict) -> str:
 
 def write_summary(out: Path, summary: dict) -> None:
     text = json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False)
-    _atomic_write(out / "summary.json", text + "\n")
-    _atomic_write(out / "summary.md", render_markdown(summary))
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(out / "summary.json", text + "\n")
+    atomic_write(out / "summary.md", render_markdown(summary))
 
 
 def _finite(value):

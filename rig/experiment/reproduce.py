@@ -42,6 +42,7 @@ from rig.experiment.figure import plot_figure2
 from rig.experiment.observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
 from rig.experiment.settings import DEFAULT_FILE, Setting, load_settings
+from rig.files import atomic_write, fsync_dir
 from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger("earl.reproduce")
@@ -171,7 +172,7 @@ class Reproduction:
                 raise ReproduceError(f"{self.out} exists, is not empty and has no manifest.json: it was not made "
                                      "by earl reproduce; choose a new or empty --out")
             self.out.mkdir(parents=True, exist_ok=True)
-            _atomic_write_bytes(self.manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
+            atomic_write(self.manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
         checkpoint = {}
         if self.checkpoint_path.exists():
             try:
@@ -189,7 +190,7 @@ class Reproduction:
             if committed > len(header):
                 raise ReproduceError(f"{self.csv_path} is missing or empty but the checkpoint covers "
                                      f"{committed} bytes of it; the directory is damaged, start a new --out")
-            _atomic_write_bytes(self.csv_path, header)
+            atomic_write(self.csv_path, header)
             return
         size = self.csv_path.stat().st_size
         committed = max(committed, len(header))
@@ -292,7 +293,7 @@ class Reproduction:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.checkpoint_path)
-        _fsync_dir(self.out)
+        fsync_dir(self.out)
 
     def _rows_written(self) -> int:
         with open(self.csv_path, "rb") as f:
@@ -341,24 +342,6 @@ class Reproduction:
 def _row(record: TrialRecord) -> list:
     return [record.setting, record.run, record.trial, record.steps, "true" if record.capped else "false",
             repr(float(record.env_reward)), repr(float(record.social_reward)), record.social_events]
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 # --- command line -------------------------------------------------------------------------------------
