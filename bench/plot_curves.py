@@ -23,7 +23,13 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="docs/learner_curves.png")
     parser.add_argument("--variants", nargs="*", default=None, help="only these variant names")
     parser.add_argument("--smooth", type=int, default=6)
+    parser.add_argument("--label", action="append", default=[], metavar="NAME=LABEL",
+                        help="legend label for a variant name (repeatable)")
     args = parser.parse_args(argv)
+    labels = {}
+    for item in args.label:
+        name, _, label = item.rpartition("=")
+        labels[name] = label
     steps = defaultdict(lambda: defaultdict(dict))
     for path in args.csv:
         with open(path) as f:
@@ -38,7 +44,7 @@ def main(argv=None) -> int:
         kernel = np.ones(args.smooth) / args.smooth
         smooth = np.convolve(mean, kernel, mode="valid")
         trials = np.arange(args.smooth, len(mean) + 1)
-        ax.plot(trials, smooth, label=f"{name} ({len(runs)} runs)")
+        ax.plot(trials, smooth, label=f"{labels.get(name, name)} ({len(runs)} runs)")
     ax.set_yscale("log")
     ax.set_xlabel("trial")
     ax.set_ylabel(f"mean steps per trial (moving average of {args.smooth})")

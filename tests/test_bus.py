@@ -2,7 +2,6 @@
 
 import logging
 import queue
-import threading
 
 import pytest
 
