@@ -22,7 +22,8 @@ ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, v
 def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
     """Step the reference and slot `slot` of an R-run engine together; returns both plus the action lists."""
     seed = 11
-    variant = {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED}.get(variant, variant)
+    variant = {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED,
+               "preference-traced": PREFERENCE_TRACED}.get(variant, variant)
     reference = ReferenceLearner(MAZE, setting, variant=variant, seed=seed, trials=trials, cap=cap)
     engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
     for k in range(runs):
@@ -54,9 +55,14 @@ def assert_same_weights(reference, engine, slot, atol):
 
 TRACED = Variant("traced", compensation=False, preference_clip=0.5, value_lr_scale=1.5, value_trace=0.8)
 CENTRED = Variant("centred", compensation=False, preference_clip=0.5, centre_inputs=True, value_trace=0.5)
+# Every switch that can go with preference_trace (which excludes compensation and actor_critic).
+PREFERENCE_TRACED = Variant("preference-traced", compensation=False, preference_clip=0.5, value_lr_scale=0.5,
+                            value_trace=0.8, untrained_decay=0.2, beta_gain=1.5, centre_inputs=True,
+                            preference_trace=0.9, preference_trace_scale=2.0)
 
 
-@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred"])
+@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred",
+                                     "preference-traced"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_same_actions_and_weights(variant, runs, slot):
     reference, engine, ref_actions, engine_actions, _ = run_both(

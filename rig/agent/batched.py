@@ -116,6 +116,16 @@ class BatchedLearner:
         self.trace_b1 = torch.zeros(R, core.HIDDEN, **fl)
         self.trace_w2 = torch.zeros(R, core.HIDDEN, **fl)
         self.trace_b2 = torch.zeros(R, **fl)
+        # Lambda-returns for Q and N (variant.preference_trace): per-slot gamma*lambda, trace-step scale, and
+        # the traces of the 10 nets Q_0..4, N_0..4 (stack columns HIDDEN .. 11*HIDDEN).
+        PH = 2 * core.ACTIONS * core.HIDDEN
+        self.ptrace_decay = torch.zeros(R, **fl)
+        self.ptrace_scale = torch.zeros(R, **fl)
+        self.ptrace_w1 = torch.zeros(R, core.INPUTS, PH, **fl)
+        self.ptrace_b1 = torch.zeros(R, PH, **fl)
+        self.ptrace_w2 = torch.zeros(R, 2 * core.ACTIONS, core.HIDDEN, **fl)
+        self.ptrace_b2 = torch.zeros(R, 2 * core.ACTIONS, **fl)
+        self.ptrace_sign = torch.tensor([1.0] * core.ACTIONS + [-1.0] * core.ACTIONS, **fl)
         self.slot_variant: list[Variant] = [self.variant] * R
         for slot in range(R):
             self._set_variant(slot, self.variant)
@@ -156,6 +166,8 @@ class BatchedLearner:
         self.input_shift[slot] = -1.0 if variant.centre_inputs else 0.0
         self.trace_decay[slot] = core.GAMMA * variant.value_trace
         self.trace_scale[slot] = variant.value_lr_scale if variant.value_trace > 0 else 0.0
+        self.ptrace_decay[slot] = core.GAMMA * variant.preference_trace
+        self.ptrace_scale[slot] = variant.preference_trace_scale if variant.preference_trace > 0 else 0.0
         self.slot_variant[slot] = variant
         self._refresh_flags()
 
@@ -180,6 +192,7 @@ class BatchedLearner:
         self.actor_critic_any = any(v.actor_critic for v in self.slot_variant)
         self.trace_any = any(v.value_trace > 0 for v in self.slot_variant)
         self.centre_any = any(v.centre_inputs for v in self.slot_variant)
+        self.ptrace_any = any(v.preference_trace > 0 for v in self.slot_variant)
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
         """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:
@@ -289,6 +302,9 @@ class BatchedLearner:
             goal = goal + keep * (out + sign * delta - goal)
 
         # First SGD step, on s (gradients with the weights before the step).
+        if self.ptrace_any:
+            pnets = slice(core.Q.start, core.N.stop)
+            p_hidden_grad = self.w2[:, pnets] * hidden[:, pnets] * (1.0 - hidden[:, pnets])
         e1 = rate * (out - goal)
         d1 = (e1[:, :, None] * self.w2 * hidden * (1.0 - hidden)).reshape(R, NH)
         self.w2 -= e1[:, :, None] * hidden
@@ -316,6 +332,8 @@ class BatchedLearner:
 
         if self.trace_any:
             z_next = self._trace_value_update(hidden, out, target, lr, s_next, z_next)
+        if self.ptrace_any:
+            z_next = self._trace_preference_update(hidden, out, target, lr, sign, p_hidden_grad, s_next, z_next)
 
         # Counters, totals, and the trials that end here.
         self.counter += 1
@@ -350,8 +368,36 @@ class BatchedLearner:
         z_next[:, v] += step[:, None] * (torch.bmm(s_next.unsqueeze(1), self.trace_w1).squeeze(1) + self.trace_b1)
         return z_next
 
+    def _trace_preference_update(self, hidden, out, target, lr, sign, p_hidden_grad, s_next, z_next):
+        # Q_a / N_b move along their decayed traces by +-lr*scale*delta, then add this step's gradient (taken
+        # with the weights before the step) when trained toward T / -T now (goal sign != 0).
+        R, P, H = self.runs, 2 * core.ACTIONS, core.HIDDEN
+        pnets = slice(core.Q.start, core.N.stop)
+        cols = slice(core.Q.start * H, core.N.stop * H)
+        decay = self.ptrace_decay
+        self.ptrace_w1.mul_(decay[:, None, None])
+        self.ptrace_b1.mul_(decay[:, None])
+        self.ptrace_w2.mul_(decay[:, None, None])
+        self.ptrace_b2.mul_(decay[:, None])
+        step = (lr * self.ptrace_scale * (target - out[:, core.V]))[:, None] * self.ptrace_sign  # (R, 10)
+        step_cols = step[:, :, None].expand(R, P, H).reshape(R, P * H)
+        self.w1t[:, :, cols].addcmul_(step_cols[:, None, :], self.ptrace_w1)
+        self.b1[:, cols].addcmul_(step_cols, self.ptrace_b1)
+        self.w2[:, pnets].addcmul_(step[:, :, None], self.ptrace_w2)
+        self.b2[:, pnets].addcmul_(step, self.ptrace_b2)
+        z_next = z_next.clone()
+        z_next[:, cols] += step_cols * (torch.bmm(s_next.unsqueeze(1), self.ptrace_w1).squeeze(1) + self.ptrace_b1)
+        trained = sign[:, pnets].abs()  # (R, 10): 1 where trained toward +-T
+        grad = (trained[:, :, None] * p_hidden_grad).reshape(R, P * H)
+        self.ptrace_w1.addcmul_(self.s[:, :, None], grad[:, None, :])
+        self.ptrace_b1.add_(grad)
+        self.ptrace_w2.addcmul_(trained[:, :, None], hidden[:, pnets])
+        self.ptrace_b2.add_(trained)
+        return z_next
+
     def _clear_traces(self, slots) -> None:
-        for trace in (self.trace_w1, self.trace_b1, self.trace_w2, self.trace_b2):
+        for trace in (self.trace_w1, self.trace_b1, self.trace_w2, self.trace_b2,
+                      self.ptrace_w1, self.ptrace_b1, self.ptrace_w2, self.ptrace_b2):
             trace[slots] = 0.0
 
     def _end_trials(self, ended: torch.Tensor, food: torch.Tensor) -> list:
@@ -384,7 +430,8 @@ class BatchedLearner:
                "window_last", "learns_social", "active", "beta_scale", "lr_scale", "env_total", "social_total",
                "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain",
                "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1", "trace_b1",
-               "trace_w2", "trace_b2")  # every per-slot tensor (leading dimension R)
+               "trace_w2", "trace_b2", "ptrace_decay", "ptrace_scale", "ptrace_w1", "ptrace_b1", "ptrace_w2",
+               "ptrace_b2")  # every per-slot tensor (leading dimension R)
 
     def keep_slots(self, slots: list[int]) -> None:
         """Shrink the batch to `slots` (in this order; slot slots[k] becomes k). A run's numbers do not

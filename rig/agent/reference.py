@@ -81,6 +81,7 @@ class ReferenceLearner:
         self.key = core.seed_key(seed)
         self.world = World(maze)
         self.value_trace = self._zero_trace()
+        self.preference_traces = self._zero_preference_traces()
         self.trial = 1  # numbered from 1, as the settings' windows are
         self.step_in_trial = 0
         self.counter = 0  # steps over the whole run: picks this step's action uniform
@@ -148,6 +149,15 @@ class ReferenceLearner:
             trained = []
         else:
             trained = [(self.value, target, value_rate)]
+        if self.variant.preference_trace > 0:
+            # Lambda-return for Q and N: gradients and V's TD error with the weights before this step.
+            preference_delta = target - self.value(s)
+            preference_nets = [*self.q, *self.n]
+            preference_gradients = [net.gradient(s) for net in preference_nets]
+            preference_decay = core.GAMMA * self.variant.preference_trace
+            for trace in self.preference_traces:
+                for k in trace:
+                    trace[k] = preference_decay * trace[k]
         if self.variant.actor_critic:
             # Preferences accumulate the TD error instead of regressing onto T (all read before training).
             delta = target - self.value(s)
@@ -169,6 +179,18 @@ class ReferenceLearner:
                 net.train(s, net_target, rate)
         if self.variant.value_trace > 0:
             self.value.add({k: value_rate * delta * e for k, e in self.value_trace.items()})
+        if self.variant.preference_trace > 0:
+            # Each Q_a / N_b moves along its (decayed) trace by +delta / -delta, then adds this step's gradient
+            # to its trace if it was trained toward T / -T now.
+            trace_rate = learning_rate * self.variant.preference_trace_scale
+            for j, (net, trace, gradient) in enumerate(zip(preference_nets, self.preference_traces,
+                                                           preference_gradients)):
+                sign = 1.0 if j < core.ACTIONS else -1.0
+                net.add({k: trace_rate * sign * preference_delta * e for k, e in trace.items()})
+                trained_now = (j == action) if j < core.ACTIONS else (j - core.ACTIONS != action)
+                if trained_now:
+                    for k in trace:
+                        trace[k] = trace[k] + gradient[k]
 
         self.env_reward += env_reward
         self.social_reward += social_reward
@@ -184,11 +206,15 @@ class ReferenceLearner:
         self._new_trial_totals()
         self.world.reset()
         self.value_trace = self._zero_trace()
+        self.preference_traces = self._zero_preference_traces()
         return record
 
     def _zero_trace(self) -> dict[str, np.ndarray]:
         return {"w1": np.zeros_like(self.value.w1), "b1": np.zeros_like(self.value.b1),
                 "w2": np.zeros_like(self.value.w2), "b2": np.array(0.0)}
+
+    def _zero_preference_traces(self) -> list[dict[str, np.ndarray]]:
+        return [self._zero_trace() for _ in range(2 * core.ACTIONS)]
 
     def weights(self) -> dict[str, np.ndarray]:
         """All 12 nets' weights in `core.initial_weights` layout (for comparing with the batched engine)."""

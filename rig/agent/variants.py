@@ -21,6 +21,13 @@ Switches (docs/learner.md has the measurements behind each):
   at each trial start) instead of one-step TD, so the reward at the food reaches the states of the whole
   approach within one trial. Needs compensation off.
 - `centre_inputs`: the nets see 2 * percept - 1 (in [-1, 1]) instead of the percept in [0, 1].
+- `preference_trace`: when > 0, the preference nets (Q_a, N_b) learn toward the lambda-return with this
+  lambda instead of the one-step T: each keeps an accumulating trace of its gradients (added on the steps
+  it is trained toward T or -T, reset at each trial start), and besides its one-step update every step
+  moves it along that trace by +-V's TD error (the lambda-return minus T of a past step is the
+  (gamma lambda)-discounted sum of the later TD errors of V). Needs compensation off, no actor_critic.
+- `preference_trace_scale`: multiplies the learning rate of that trace part (the one-step part keeps the
+  schedule's rate).
 
 "default" is the best measured combination (compensation off, preferences clipped, TD(lambda) for V at a
 reduced V learning rate); it does not reach the issue's learning target, it comes closest.
@@ -45,6 +52,8 @@ class Variant:
     actor_critic: bool = False
     value_trace: float = 0.0
     centre_inputs: bool = False
+    preference_trace: float = 0.0
+    preference_trace_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.preference_clip < 0:
@@ -55,6 +64,12 @@ class Variant:
             raise ConfigError(f"variant {self.name}: value_trace (lambda) must be in [0, 1), got {self.value_trace}")
         if self.value_trace > 0 and self.compensation:
             raise ConfigError(f"variant {self.name}: value_trace needs compensation = False")
+        if not 0 <= self.preference_trace < 1:
+            raise ConfigError(f"variant {self.name}: preference_trace (lambda) must be in [0, 1), got {self.preference_trace}")
+        if self.preference_trace > 0 and (self.compensation or self.actor_critic):
+            raise ConfigError(f"variant {self.name}: preference_trace needs compensation = False and actor_critic = False")
+        if self.preference_trace_scale <= 0:
+            raise ConfigError(f"variant {self.name}: preference_trace_scale must be > 0, got {self.preference_trace_scale}")
         if self.beta_gain <= 0:
             raise ConfigError(f"variant {self.name}: beta_gain must be > 0, got {self.beta_gain}")
         if not 0 <= self.untrained_decay <= 1:
