@@ -104,7 +104,8 @@ class Session:
     def create(cls, root: str | Path, info: SessionInfo, config_toml: str) -> Session:
         root = Path(root).expanduser()
         root.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        now = time.time()  # microseconds in the name: two sessions begun in one second still sort by age
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(now)) + f".{int(now % 1 * 1e6):06d}Z"
         base = f"{stamp}-{info.setting}-run{info.run}"
         path, n = root / base, 1
         while path.exists():  # never reuse a directory
