@@ -47,10 +47,11 @@ from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger("earl.reproduce")
 
-# --quick: the first 60 trials of the full 200-trial protocol (same schedules, same cap) for fewer runs,
-# all in one batch: about two minutes on the 2-core development machine. Shorter runs (--trials 60) would
+# --quick: the first 50 trials of the full 200-trial protocol (same schedules, same cap) for fewer runs,
+# all in one batch: about two and a half minutes on the 2-core development machine (all three critical
+# windows end by trial 45). Shorter runs (--trials 60) would
 # compress the learning schedules and a smaller cap would starve learning: neither shows figure 2's shape.
-QUICK = {"runs": 24, "social_runs": 8, "trials": 200, "cap": 5000, "stop_after_trial": 60}
+QUICK = {"runs": 16, "social_runs": 8, "trials": 200, "cap": 5000, "stop_after_trial": 50}
 FULL = {"runs": 200, "social_runs": 15, "trials": 200, "cap": 5000, "stop_after_trial": None}
 DEFAULT_SLOTS = 200
 
@@ -385,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-seconds", type=float, metavar="S", default=5.0,
                         help="seconds between checkpoints (default 5; also on SIGINT/SIGTERM)")
     parser.add_argument("--quick", action="store_true",
-                        help=f"the first 60 trials of the protocol for fewer runs, about two minutes on "
+                        help=f"the first 50 trials of the protocol for fewer runs, about two minutes on "
                              f"2 CPU cores ({quick}); explicit flags still win")
     parser.add_argument("--threads", metavar="N", type=_count(1), default=1,
                         help="torch CPU threads (default 1: the lockstep ops are small, and on a busy 2-core "
