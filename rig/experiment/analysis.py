@@ -120,6 +120,11 @@ class Comparison:
     def testable(self) -> bool:
         return self.p_two_sided is not None
 
+    @property
+    def significantly_fewer(self) -> bool:
+        """Social runs needed fewer steps, one-sided p below ALPHA: what findings 1 and 3 ask for."""
+        return self.social_below and self.p_social_fewer < ALPHA
+
     def as_dict(self) -> dict:
         return {**asdict(self), "trials": list(self.trials)}
 
@@ -157,10 +162,8 @@ def finding_drop(setting: str, during: Comparison | None) -> Finding:
     claim = "the social curve drops below the non-social one during the critical window"
     if during is None or not during.testable:
         return Finding(1, setting, claim, "not testable", "too few runs or trials in the window")
-    holds = during.social_below and during.p_social_fewer < ALPHA
-    return Finding(1, setting, claim, "holds" if holds else "does not hold",
-                   f"during trials {_range(during)}: {during.mean_social:.0f} vs {during.mean_non_social:.0f} "
-                   f"steps, one-sided p = {during.p_social_fewer:.3g} (needs < {ALPHA})")
+    return Finding(1, setting, claim, "holds" if during.significantly_fewer else "does not hold",
+                   _fewer_reason("during", during))
 
 
 def finding_drift_back(setting: str, during: Comparison | None, after: Comparison | None) -> Finding:
@@ -168,7 +171,7 @@ def finding_drift_back(setting: str, during: Comparison | None, after: Compariso
     claim = "after the critical window the social curve drifts back to the non-social one"
     if after is None or not after.testable or during is None or not during.testable:
         return Finding(2, setting, claim, "not testable", "too few runs or trials around the window")
-    if not (during.social_below and during.p_social_fewer < ALPHA):
+    if not during.significantly_fewer:
         return Finding(2, setting, claim, "not testable",
                        "there was no significant drop during the window to drift back from")
     gap_during = during.mean_social - during.mean_non_social
@@ -184,10 +187,13 @@ def finding_kept(setting: str, after: Comparison | None) -> Finding:
     claim = "the benefit is kept after the critical window"
     if after is None or not after.testable:
         return Finding(3, setting, claim, "not testable", "too few runs or trials after the window")
-    holds = after.social_below and after.p_social_fewer < ALPHA
-    return Finding(3, setting, claim, "holds" if holds else "does not hold",
-                   f"after trials {_range(after)}: {after.mean_social:.0f} vs {after.mean_non_social:.0f} "
-                   f"steps, one-sided p = {after.p_social_fewer:.3g} (needs < {ALPHA})")
+    return Finding(3, setting, claim, "holds" if after.significantly_fewer else "does not hold",
+                   _fewer_reason("after", after))
+
+
+def _fewer_reason(window: str, c: Comparison) -> str:
+    return (f"{window} trials {_range(c)}: {c.mean_social:.0f} vs {c.mean_non_social:.0f} steps, "
+            f"one-sided p = {c.p_social_fewer:.3g} (needs < {ALPHA})")
 
 
 def _range(c: Comparison) -> str:
