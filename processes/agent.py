@@ -40,14 +40,14 @@ from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
 from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
                           FeedbackCommand, encode, now)
-from rig.session import CheckpointError, Session, SessionInfo
+from rig.checkpoint import CheckpointError
+from rig.session import Session, SessionInfo
 from rig.tomlwrite import dumps as toml_dumps
 from rig.world.maze import MazeError, load_maze
 
 log = logging.getLogger("earl.agent")
 
 HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
-CHECKPOINT_FORMAT = "earl.agent.checkpoint/1"
 CONNECT_TRIES = 20  # the router may still be starting (systemd ordering, `earl up`)
 
 
@@ -179,9 +179,6 @@ class AgentService:
     @staticmethod
     def _restore(live: LiveRun, state: dict[str, Any], session: Session) -> None:
         """Load a checkpoint into `live`; anything that does not fit is a CheckpointError, not a crash."""
-        if state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{session.checkpoint_path}: format {state.get('format')!r}, "
-                                  f"expected {CHECKPOINT_FORMAT!r}")
         try:
             live.load_state_dict(state["live"])
             records = state["records"]
@@ -193,7 +190,7 @@ class AgentService:
     def checkpoint(self) -> None:
         if self.live is None or self.session is None:
             return
-        self.session.save_checkpoint({"format": CHECKPOINT_FORMAT, "live": self.live.state_dict(),
+        self.session.save_checkpoint({"live": self.live.state_dict(),
                                       "records": self.records, "manual_events": self.manual_events,
                                       "time": now()})
 

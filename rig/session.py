@@ -8,8 +8,8 @@ One live run = one directory under `rig.session_dir`, named `<UTC time>-<setting
 - `config.toml`    the whole rig config at the start (a snapshot, so results can be traced to settings).
 - `trials.jsonl`, `trials.csv`   one row per finished trial, appended, flushed and fsync'd at once.
 - `checkpoint.bin` (+ `checkpoint.prev.bin`)   the learner's state with every finished trial's record,
-                   written atomically (temp file, fsync, rename) each trial and on SIGTERM/SIGINT. The file
-                   is a header line with a SHA-256 of the payload, so a torn or edited file is refused.
+                   written atomically (temp file, fsync, rename) each trial and on SIGTERM/SIGINT, in the
+                   rig's one checkpoint format (`rig.checkpoint`: hashed, holds no code).
 
 Resume rule: a restarted agent continues the newest `running` session whose setting, base seed, variant,
 maze, trials and cap match its config (unless `--new`). It loads `checkpoint.bin`; if that is corrupt it
@@ -23,7 +23,6 @@ The trial rows are reconciled with the checkpoint on resume: rows the checkpoint
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import logging
@@ -33,19 +32,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from rig import checkpoint
+from rig.checkpoint import CheckpointError
 from rig.files import atomic_write
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_MAGIC = b"earl-checkpoint/1"
+CHECKPOINT_KIND = "agent session"
 TRIAL_FIELDS = ["session", "setting", "run", "trial", "steps", "capped", "env_reward", "social_reward",
                 "social_events", "manual_events", "time"]
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint file that is missing, truncated, altered or not ours."""
 
 
 @dataclass(frozen=True)
@@ -64,29 +59,6 @@ class SessionInfo:
     def same_run_as(self, other: SessionInfo) -> bool:
         keys = ("setting", "base_seed", "variant", "maze", "trials", "cap")
         return all(getattr(self, k) == getattr(other, k) for k in keys)
-
-
-def encode_checkpoint(state: dict[str, Any]) -> bytes:
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    payload = buffer.getvalue()
-    return CHECKPOINT_MAGIC + b" " + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
-
-
-def decode_checkpoint(data: bytes, source: str = "checkpoint") -> dict[str, Any]:
-    header, sep, payload = data.partition(b"\n")
-    parts = header.split(b" ")
-    if not sep or len(parts) != 2 or parts[0] != CHECKPOINT_MAGIC:
-        raise CheckpointError(f"{source}: not an EARL checkpoint (bad header)")
-    if hashlib.sha256(payload).hexdigest().encode() != parts[1]:
-        raise CheckpointError(f"{source}: checksum mismatch (truncated or altered file)")
-    try:
-        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
-    except Exception as e:  # torch raises many kinds here; all mean the same to us
-        raise CheckpointError(f"{source}: cannot be loaded: {e}") from e
-    if not isinstance(state, dict):
-        raise CheckpointError(f"{source}: holds {type(state).__name__}, expected a dict")
-    return state
 
 
 class Session:
@@ -222,34 +194,25 @@ class Session:
 
     @property
     def previous_checkpoint_path(self) -> Path:
-        return self.path / "checkpoint.prev.bin"
+        return checkpoint.previous_path(self.checkpoint_path)
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """Keep the last good checkpoint as `.prev`, then atomically write the new one."""
-        data = encode_checkpoint(state)
-        if self.checkpoint_path.exists():
-            os.replace(self.checkpoint_path, self.previous_checkpoint_path)
-        atomic_write(self.checkpoint_path, data)
+        checkpoint.save(self.checkpoint_path, CHECKPOINT_KIND, state)
 
     def load_checkpoint(self) -> dict[str, Any] | None:
         """The newest readable checkpoint; None if the session has none yet.
 
         Raises CheckpointError when checkpoints exist but none can be read.
         """
-        errors = []
-        paths = [self.checkpoint_path, self.previous_checkpoint_path]
-        if not any(p.exists() for p in paths):
+        try:
+            found = checkpoint.load_latest(self.checkpoint_path, CHECKPOINT_KIND)
+        except CheckpointError as e:
+            log.error("refusing the checkpoints of %s: %s", self.name, e)
+            raise
+        if found is None:
             return None
-        for path in paths:
-            if not path.exists():
-                continue
-            try:
-                state = decode_checkpoint(path.read_bytes(), source=str(path))
-            except (OSError, CheckpointError) as e:
-                log.error("refusing checkpoint %s", e)
-                errors.append(str(e))
-                continue
-            if path == self.previous_checkpoint_path:
-                log.warning("%s: resuming from the previous checkpoint (one trial older)", self.name)
-            return state
-        raise CheckpointError("; ".join(errors))
+        state, skipped = found
+        if skipped is not None:
+            log.warning("%s: resuming from the previous checkpoint (one trial older): %s", self.name, skipped)
+        return state

@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from rig.agent.checkpoint import CheckpointError, save_checkpoint
+from rig import checkpoint
+from rig.checkpoint import CheckpointError
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import Variant
@@ -89,7 +90,7 @@ def test_corrupt_checkpoints_raise_typed_errors(tmp_path):
     with pytest.raises(CheckpointError, match="format"):
         LiveRun.load(other, MAZE)
     broken = tmp_path / "broken.pt"
-    save_checkpoint(broken, "LiveRun", {"engine": {}})
+    checkpoint.save(broken, "LiveRun", {"engine": {}})
     with pytest.raises(CheckpointError, match="usable LiveRun"):
         LiveRun.load(broken, MAZE)
 

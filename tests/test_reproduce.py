@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from rig.agent.checkpoint import load_checkpoint
+from rig import checkpoint
 from rig.experiment.reproduce import (CHECKPOINT_KIND, INTERRUPTED, Reproduction, build_parser, main,
                                       protocol_from_args)
 
@@ -111,7 +111,7 @@ def test_resume_after_a_crash_reproduces_the_same_rows(tmp_path, settings_file, 
     assert not (out / "summary.json").exists()
     # The crash came after rows were written but before the checkpoint that would cover them: the rerun
     # must cut those rows and compute them again, not keep them twice.
-    covered = load_checkpoint(out / "checkpoint.pt", CHECKPOINT_KIND)["csv_bytes"]
+    covered = checkpoint.load(out / "checkpoint.pt", CHECKPOINT_KIND)["csv_bytes"]
     assert (out / "trials.csv").stat().st_size > covered
     assert main(tiny_args(out, settings_file)) == 0
     assert sorted(rows(out)) == sorted(rows(reference))

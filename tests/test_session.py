@@ -5,7 +5,8 @@ import json
 import pytest
 import torch
 
-from rig.session import CheckpointError, Session, SessionInfo, decode_checkpoint, encode_checkpoint
+from rig.checkpoint import CheckpointError, decode, encode
+from rig.session import CHECKPOINT_KIND, Session, SessionInfo
 
 INFO = SessionInfo(setting="a", base_seed=0, variant="default", maze="reference", trials=200, cap=5000)
 
@@ -17,19 +18,19 @@ def row(n: int) -> dict:
 
 def test_checkpoint_round_trip_and_every_kind_of_damage():
     state = {"w": torch.arange(6.0), "records": [row(1)], "n": 3}
-    data = encode_checkpoint(state)
-    back = decode_checkpoint(data)
+    data = encode(CHECKPOINT_KIND, state)
+    back = decode(data, CHECKPOINT_KIND)
     assert torch.equal(back["w"], state["w"]) and back["records"] == state["records"]
     with pytest.raises(CheckpointError, match="checksum"):
-        decode_checkpoint(data[:-10])  # torn
+        decode(data[:-10], CHECKPOINT_KIND)  # torn
     flipped = bytearray(data)
     flipped[-5] ^= 0xFF
     with pytest.raises(CheckpointError, match="checksum"):
-        decode_checkpoint(bytes(flipped))  # altered
+        decode(bytes(flipped), CHECKPOINT_KIND)  # altered
+    with pytest.raises(CheckpointError, match="cannot be loaded"):
+        decode(b"PK\x03\x04 something else entirely", CHECKPOINT_KIND)
     with pytest.raises(CheckpointError, match="header"):
-        decode_checkpoint(b"PK\x03\x04 something else entirely")
-    with pytest.raises(CheckpointError, match="header"):
-        decode_checkpoint(b"")
+        decode(b"", CHECKPOINT_KIND)
 
 
 def test_crash_between_checkpoint_and_row_restores_the_row(tmp_path):

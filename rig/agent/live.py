@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import torch
 
 from rig.agent.batched import BatchedLearner
-from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rig import checkpoint
+from rig.checkpoint import CheckpointError
 from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
@@ -154,12 +155,12 @@ class LiveRun:
         self._pending = None
 
     def save(self, path: str | os.PathLike) -> None:
-        save_checkpoint(path, "LiveRun", self.state_dict())
+        checkpoint.save(path, "LiveRun", self.state_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike, maze: Maze, device: str | None = None) -> LiveRun:
         """A LiveRun restored from `save(path)`: it continues exactly where the saved one stopped."""
-        d = load_checkpoint(path, "LiveRun")
+        d = checkpoint.load(path, "LiveRun")
         try:
             s = d["setting"]
             setting = Setting(s["name"], s["magnitude"], tuple(s["window"]) if s["window"] else None,

@@ -24,7 +24,8 @@ import torch
 from torch import Tensor
 
 from rig.agent.batched import BatchedLearner
-from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rig import checkpoint
+from rig.checkpoint import CheckpointError
 from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant
 from rig.experiment.settings import Setting
@@ -142,11 +143,11 @@ class BatchRunner:
         self.trials_done = state["trials_done"]
 
     def save(self, path: str | os.PathLike) -> None:
-        save_checkpoint(path, "BatchRunner", self.state_dict())
+        checkpoint.save(path, "BatchRunner", self.state_dict())
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume from a checkpoint made by `save`; `CheckpointError` when the file is unusable or foreign."""
         try:
-            self.load_state_dict(load_checkpoint(path, "BatchRunner"))
+            self.load_state_dict(checkpoint.load(path, "BatchRunner"))
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"checkpoint {path} does not fit this runner: {e}") from e

@@ -32,17 +32,17 @@ import pyarrow.parquet as pq
 import torch
 from tqdm import tqdm
 
-from rig.agent.checkpoint import FORMAT as CHECKPOINT_FORMAT
-from rig.agent.checkpoint import CheckpointError, load_checkpoint
+from rig import checkpoint as checkpoints
 from rig.agent.runner import BatchRunner, RunSpec, TrialRecord
 from rig.agent.variants import VARIANTS, get_variant
+from rig.checkpoint import CheckpointError
 from rig.config import ConfigError
 from rig.experiment.analysis import analyse, steps_matrix
 from rig.experiment.figure import plot_figure2
 from rig.experiment.observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
 from rig.experiment.settings import DEFAULT_FILE, Setting, load_settings
-from rig.files import atomic_write, fsync_dir
+from rig.files import atomic_write
 from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger("earl.reproduce")
@@ -177,7 +177,7 @@ class Reproduction:
         checkpoint = {}
         if self.checkpoint_path.exists():
             try:
-                checkpoint = load_checkpoint(self.checkpoint_path, CHECKPOINT_KIND)
+                checkpoint = checkpoints.load(self.checkpoint_path, CHECKPOINT_KIND)
             except CheckpointError as e:
                 raise ReproduceError(f"{e}; without it the runs in flight cannot be continued: start a new "
                                      "--out (or delete checkpoint.pt and trials.csv to start this one over)") from e
@@ -288,13 +288,7 @@ class Reproduction:
     def _checkpoint(self, runner: BatchRunner, csv_bytes: int) -> None:
         state = {"runner": runner.state_dict(), "csv_bytes": csv_bytes, "compute_seconds": self.compute_seconds,
                  "sessions": self.sessions, "finished": self._done(runner), "protocol": self.protocol.to_json()}
-        tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
-        with open(tmp, "wb") as f:  # the engine's checkpoint format, plus an fsync before the rename
-            torch.save({"format": CHECKPOINT_FORMAT, "kind": CHECKPOINT_KIND, "state": state}, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.checkpoint_path)
-        fsync_dir(self.out)
+        checkpoints.save(self.checkpoint_path, CHECKPOINT_KIND, state)
 
     def _rows_written(self) -> int:
         with open(self.csv_path, "rb") as f:

@@ -1,0 +1,210 @@
+"""Checkpoint files, one format for every writer (the live agent's sessions, batch runs, `earl reproduce`).
+
+A checkpoint can hold no code. The file is
+
+    earl-checkpoint/2 <sha256 of the rest, hex>\\n
+    <safetensors bytes>
+
+Tensors (torch or numpy) live in the safetensors part, which is raw numbers plus a JSON index; everything
+else of the state (nested dicts, lists, tuples, numbers, strings, None) is JSON in its metadata, with
+tensors replaced by references. Loading runs no unpickler. The hash refuses a torn or altered file.
+
+`save` writes through `rig.files.atomic_write` and first moves the previous file to `<name>.prev<suffix>`;
+`load_latest` falls back to it when the newest one is unreadable. Every problem is a `CheckpointError`
+naming the file: a run never silently restarts from scratch.
+
+The two formats that came before, both tagged `earl-checkpoint/1` (a header line with a SHA-256 over a
+torch pickle; a bare torch zip of {"format", "kind", "state"}), are still read, with
+`torch.load(weights_only=True)`, which allows tensors and plain containers and refuses anything that
+would import or call code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors.torch
+import torch
+
+from rig.files import atomic_write
+
+MAGIC = b"earl-checkpoint/2"
+LEGACY_MAGIC = b"earl-checkpoint/1"  # the session header format and the torch-zip format both used it
+# The live agent's checkpoints had no kind in the container, only this inner tag.
+LEGACY_INNER_KINDS = {"earl.agent.checkpoint/1": "agent session"}
+_TENSOR, _ARRAY, _TUPLE = "__tensor__", "__ndarray__", "__tuple__"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file that is missing, truncated, altered, of another kind, or would run code."""
+
+
+# --- the state tree <-> (tensors, JSON skeleton) --------------------------------------------------------
+
+
+def _split(value: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
+    if isinstance(value, torch.Tensor):
+        tensors[path] = value.detach().cpu().contiguous().clone()  # clone: safetensors refuses shared storage
+        return {_TENSOR: path}
+    if isinstance(value, np.ndarray):
+        if value.dtype == object:
+            raise CheckpointError(f"{path}: numpy arrays of Python objects cannot be checkpointed")
+        tensors[path] = torch.from_numpy(np.ascontiguousarray(value)).clone()
+        return {_ARRAY: path}
+    if isinstance(value, dict):
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str) or key in (_TENSOR, _ARRAY, _TUPLE):
+                raise CheckpointError(f"{path}: key {key!r} cannot be checkpointed (keys are strings, not "
+                                      f"{_TENSOR}/{_ARRAY}/{_TUPLE})")
+            out[key] = _split(item, f"{path}/{key}" if path else key, tensors)
+        return out
+    if isinstance(value, tuple):
+        return {_TUPLE: [_split(v, f"{path}/{i}", tensors) for i, v in enumerate(value)]}
+    if isinstance(value, list):
+        return [_split(v, f"{path}/{i}", tensors) for i, v in enumerate(value)]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, (np.integer, np.floating, np.bool_)):
+        return value.item()
+    raise CheckpointError(f"{path}: a {type(value).__name__} cannot be checkpointed (tensors, arrays, dicts, "
+                          "lists, tuples, numbers, strings and None can)")
+
+
+def _join(value: Any, tensors: dict[str, torch.Tensor]) -> Any:
+    if isinstance(value, dict):
+        if len(value) == 1 and _TENSOR in value:
+            return tensors[value[_TENSOR]]
+        if len(value) == 1 and _ARRAY in value:
+            return tensors[value[_ARRAY]].numpy()
+        if len(value) == 1 and _TUPLE in value:
+            return tuple(_join(v, tensors) for v in value[_TUPLE])
+        return {k: _join(v, tensors) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_join(v, tensors) for v in value]
+    return value
+
+
+# --- bytes ----------------------------------------------------------------------------------------------
+
+
+def encode(kind: str, state: dict[str, Any]) -> bytes:
+    """The file's bytes for `state` of an object of `kind` (see the module doc)."""
+    tensors: dict[str, torch.Tensor] = {}
+    skeleton = _split(state, "", tensors)
+    meta = json.dumps({"kind": kind, "state": skeleton}, allow_nan=True)
+    body = safetensors.torch.save(tensors, metadata={"earl": meta})
+    return MAGIC + b" " + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
+
+
+def decode(data: bytes, kind: str, source: str = "checkpoint") -> dict[str, Any]:
+    """The state in `data` if it is a checkpoint of `kind`; CheckpointError otherwise."""
+    found, state = _decode_any(data, source)
+    if found != kind:
+        raise CheckpointError(f"{source} holds a {found!r} checkpoint, not a {kind!r} one")
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{source} has no state")
+    return state
+
+
+def _decode_any(data: bytes, source: str) -> tuple[str | None, Any]:
+    header, sep, body = data.partition(b"\n")
+    parts = header.split(b" ")
+    if sep and len(parts) == 2 and parts[0] == MAGIC:
+        _check_hash(body, parts[1], source)
+        return _decode_safetensors(body, source)
+    if sep and len(parts) == 2 and parts[0] == LEGACY_MAGIC:
+        _check_hash(body, parts[1], source)
+        state = _legacy_torch(body, source)
+        inner = state.pop("format", None) if isinstance(state, dict) else None
+        return LEGACY_INNER_KINDS.get(inner), state
+    if data.startswith(b"PK\x03\x04"):  # torch's zip container: the batch runners' and reproduce's old format
+        blob = _legacy_torch(data, source)
+        if not isinstance(blob, dict) or blob.get("format") != LEGACY_MAGIC.decode():
+            found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+            raise CheckpointError(f"{source} has format {found!r}; expected {MAGIC.decode()!r}")
+        return blob.get("kind"), blob.get("state")
+    raise CheckpointError(f"{source} is corrupt or not an EARL checkpoint (bad header)")
+
+
+def _check_hash(body: bytes, expected: bytes, source: str) -> None:
+    if hashlib.sha256(body).hexdigest().encode() != expected:
+        raise CheckpointError(f"{source}: checksum mismatch (truncated or altered file)")
+
+
+def _decode_safetensors(body: bytes, source: str) -> tuple[str | None, Any]:
+    try:
+        (length,) = struct.unpack("<Q", body[:8])
+        index = json.loads(body[8:8 + length])
+        meta = json.loads(index["__metadata__"]["earl"])
+        tensors = safetensors.torch.load(body)
+        return meta["kind"], _join(meta["state"], tensors)
+    except (struct.error, ValueError, KeyError, TypeError, RecursionError,
+            safetensors.SafetensorError) as e:
+        raise CheckpointError(f"{source} is corrupt: {e}") from e
+
+
+def _legacy_torch(payload: bytes, source: str) -> Any:
+    try:
+        return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except Exception as e:  # the weights-only unpickler raises many kinds; all mean "not usable"
+        raise CheckpointError(f"{source} (an earl-checkpoint/1 file) cannot be loaded safely: {e}") from e
+
+
+# --- files ----------------------------------------------------------------------------------------------
+
+
+def previous_path(path: str | os.PathLike) -> Path:
+    """Where `save` keeps the file it replaces: checkpoint.bin -> checkpoint.prev.bin."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+def save(path: str | os.PathLike, kind: str, state: dict[str, Any]) -> None:
+    """Write `state` atomically to `path`, keeping the file it replaces as `previous_path(path)`."""
+    path = Path(path)
+    data = encode(kind, state)  # before touching the files: a state that cannot be saved changes nothing
+    if path.exists():
+        os.replace(path, previous_path(path))
+    atomic_write(path, data)
+
+
+def load(path: str | os.PathLike, kind: str) -> dict[str, Any]:
+    """The state saved by `save(path, kind, ...)`; CheckpointError for anything else."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as e:
+        raise CheckpointError(f"checkpoint {path} does not exist") from e
+    except OSError as e:
+        raise CheckpointError(f"checkpoint {path} cannot be read: {e}") from e
+    return decode(data, kind, source=f"checkpoint {path}")
+
+
+def load_latest(path: str | os.PathLike, kind: str) -> tuple[dict[str, Any], str | None] | None:
+    """(state, None) from `path`; or (state, why `path` was skipped) from its previous file when `path` is
+    missing or unusable; None when neither exists; CheckpointError naming both problems when neither can
+    be used."""
+    path = Path(path)
+    skipped = None if path.exists() else f"checkpoint {path} does not exist"
+    if skipped is None:
+        try:
+            return load(path, kind), None
+        except CheckpointError as e:
+            skipped = str(e)
+    previous = previous_path(path)
+    if not previous.exists():
+        if not path.exists():
+            return None
+        raise CheckpointError(skipped)
+    try:
+        return load(previous, kind), skipped
+    except CheckpointError as e:
+        raise CheckpointError(f"{skipped}; {e}") from e
