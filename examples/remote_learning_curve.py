@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     def on_trial(sample: zenoh.Sample) -> None:
         try:
             message = json.loads(sample.payload.to_bytes())
-        except ValueError:
+        except (ValueError, RecursionError):
             return
         if isinstance(message, dict) and str(message.get("schema", "")).split("/")[0] == "agent.trial":
             trials.put(message)

@@ -71,7 +71,7 @@ def render(key: str, payload: bytes) -> str:
         return json.dumps({"key": key, "jpeg_bytes": len(payload)})
     try:
         return json.dumps({"key": key, "message": json.loads(payload)})
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):  # RecursionError: absurdly nested JSON
         return json.dumps({"key": key, "raw": payload.decode("utf-8", "replace")})
 
 

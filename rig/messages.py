@@ -6,18 +6,23 @@ Each payload is a msgspec Struct encoded as a JSON object with a `schema` field 
 (`camera/preview`) are raw JPEG bytes and have no struct.
 
 Decoding is strict about types: a payload that does not match its schema raises `MessageError`,
-which the bus logs and drops (it never reaches a handler).
+which the bus logs and drops (it never reaches a handler). Before the full decode a payload is refused
+when it is over MAX_PAYLOAD_BYTES, nested deeper than MAX_DEPTH, or names another schema or another
+major version than its key's (`cmd.experiment/2` is not `cmd.experiment/1`).
 """
 
 from __future__ import annotations
 
 import functools
+import re
 import time
 from typing import Literal
 
 import msgspec
 
 EXPRESSIONS = ("neutral", "happy", "fear")
+MAX_PAYLOAD_BYTES = 256 * 1024  # the largest message of the rig is a few kB (a log line, a face reading)
+MAX_DEPTH = 16  # the deepest message nests 3 levels (points: a list of pairs)
 Expression = Literal["neutral", "happy", "fear"]
 
 
@@ -221,19 +226,63 @@ def encode(message: Message) -> bytes:
     return _encoder.encode(message)
 
 
+class _Envelope(msgspec.Struct):
+    schema: str
+
+
+_envelope = msgspec.json.Decoder(_Envelope)
+_JSON_NESTING = re.compile(rb'\\.|["\[\]{}]', re.DOTALL)  # an escaped pair, a quote, a bracket
+
+
+def nesting_depth(payload: bytes) -> int:
+    """How deeply JSON `payload` nests arrays and objects (brackets inside strings do not count)."""
+    depth = deepest = 0
+    in_string = False
+    for match in _JSON_NESTING.finditer(payload):
+        token = match.group()
+        if token == b'"':
+            in_string = not in_string
+        elif in_string or len(token) == 2:
+            continue
+        elif token in (b"[", b"{"):
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
+
+
+def check_envelope(payload: bytes, kind: type[Message]) -> None:
+    """Refuse, before decoding it, a payload too large, too deep, or of another schema or major version."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageError(f"{kind.__name__}: {len(payload)} bytes, more than the limit of {MAX_PAYLOAD_BYTES}")
+    # Counting brackets is cheap and bounds the depth from above; only a payload with many is scanned.
+    if payload.count(b"[") + payload.count(b"{") > MAX_DEPTH and nesting_depth(payload) > MAX_DEPTH:
+        raise MessageError(f"{kind.__name__}: nested deeper than the limit of {MAX_DEPTH}")
+    try:
+        schema = _envelope.decode(payload).schema
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise MessageError(f"{kind.__name__}: not a JSON object with a schema string: {e}") from e
+    expected = schema_of(kind)
+    if _name_and_major(schema) != _name_and_major(expected):
+        raise MessageError(f"{kind.__name__}: unknown schema {schema!r}, expected {expected!r}")
+
+
+def _name_and_major(schema: str) -> tuple[str, str]:
+    name, _, version = schema.partition("/")
+    return name, version.split(".")[0]
+
+
 def decode(payload: bytes, kind: type[Message]) -> Message:
-    """Decode `payload` as `kind`, checking its schema name; raise MessageError otherwise."""
+    """Decode `payload` as `kind` after `check_envelope`; raise MessageError for anything else."""
+    check_envelope(payload, kind)
     decoder = _decoders.get(kind)
     if decoder is None:
         decoder = _decoders[kind] = msgspec.json.Decoder(kind)
     try:
-        message = decoder.decode(payload)
+        return decoder.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise MessageError(f"{kind.__name__}: {e}") from e
-    expected = schema_of(kind)
-    if message.schema.split("/")[0] != expected.split("/")[0]:
-        raise MessageError(f"{kind.__name__}: schema {message.schema!r}, expected {expected!r}")
-    return message
 
 
 @functools.cache
