@@ -5,7 +5,8 @@ credentials), asks the agent's history cache for every finished trial of the cur
 new trials as they finish. Prints one line a trial (steps, and a moving average over 6 trials, as in
 the paper's figures); `--plot FILE.png` also draws the curve (needs matplotlib).
 
-    python remote_learning_curve.py --connect tcp/rig-host:7448 --user analyst --password-file pw.txt
+    python remote_learning_curve.py --connect tls/rig-host:7448 --user analyst --password-file pw.txt \
+        --tls-ca rig-ca.pem [--tls-cert me.pem --tls-key me.key]
 
 Key and schema (docs/bus.md): `earl/<rig_id>/agent/trial`, JSON objects with schema "agent.trial/1" and the
 fields session, setting, run, trial, steps, capped, env_reward, social_reward, social_events.
@@ -25,11 +26,22 @@ import zenoh.ext
 WINDOW = 6  # moving average, as in the paper
 
 
-def client_config(endpoint: str, user: str | None, password: str | None) -> zenoh.Config:
+def client_config(endpoint: str, user: str | None, password: str | None, tls_ca: str | None = None,
+                  tls_cert: str | None = None, tls_key: str | None = None) -> zenoh.Config:
     conf = {"mode": "client", "connect": {"endpoints": [endpoint], "timeout_ms": 5000, "exit_on_failure": True},
             "scouting": {"multicast": {"enabled": False}}}
+    transport = {}
     if user:
-        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password or ""}}}
+        transport["auth"] = {"usrpwd": {"user": user, "password": password or ""}}
+    tls = {}
+    if tls_ca:  # the CA that signed the router's certificate (else the system's web roots)
+        tls["root_ca_certificate"] = tls_ca
+    if tls_cert:  # mTLS: this machine's certificate, signed by the CA the router trusts
+        tls.update(connect_certificate=tls_cert, connect_private_key=tls_key, enable_mtls=True)
+    if tls:
+        transport["link"] = {"tls": tls}
+    if transport:
+        conf["transport"] = transport
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
@@ -45,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--user", help="usrpwd user (a read-only analyst)")
     parser.add_argument("--password", help="usrpwd password (prefer --password-file)")
     parser.add_argument("--password-file", help="a file whose first line is the password")
+    parser.add_argument("--tls-ca", help="CA certificate (PEM) that signed the router's, for a tls/ endpoint")
+    parser.add_argument("--tls-cert", help="this machine's certificate (PEM), if the router asks for one (mTLS)")
+    parser.add_argument("--tls-key", help="the private key (PEM) of --tls-cert")
     parser.add_argument("--count", type=int, default=0, help="stop after this many trials (default: follow)")
     parser.add_argument("--timeout", type=float, default=0.0, help="stop after this many seconds (default: never)")
     parser.add_argument("--plot", metavar="PNG", help="also save the curve as an image (needs matplotlib)")
@@ -54,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.password_file) as f:
             password = f.readline().strip()
     try:
-        session = zenoh.open(client_config(args.connect, args.user, password))
+        session = zenoh.open(client_config(args.connect, args.user, password, args.tls_ca, args.tls_cert,
+                                           args.tls_key))
     except zenoh.ZError as e:
         print(f"cannot connect to {args.connect}: {e} (right endpoint and credentials?)", file=sys.stderr)
         return 1

@@ -1,7 +1,8 @@
 """`earl dashboard` / `earl-dashboard`: the experimenter's terminal UI, a Zenoh client like any process.
 
 Locally it connects to `rig.connect`; from another machine give the router's remote endpoint and
-usrpwd credentials: `earl dashboard --connect tcp/HOST:7448 --credentials ~/.config/earl/credentials`.
+usrpwd credentials, and for a `tls/` endpoint its CA (and this machine's certificate where the router asks
+for one): `earl dashboard --connect tls/HOST:7448 --credentials ~/.config/earl/credentials --tls-ca ca.pem`.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
-from rig.bus import Bus, BusError
+from rig.bus import Bus, BusError, add_tls_arguments, tls_from_arguments
 from rig.config import ConfigError, add_config_arguments, load_config
 from rig.dashboard.app import DashboardApp
 from rig.dashboard.link import RigLink
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--password", help="usrpwd password (prefer --credentials: argv is visible)")
     parser.add_argument("--credentials", metavar="FILE",
                         help="a file whose first line is user:password (default: dashboard.credentials_file)")
+    add_tls_arguments(parser)
     parser.add_argument("--observer", help="user name offered in the calibration wizard (default: camera.user)")
     return parser
 
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     setting = config.agent.setting if config.agent.setting in settings else next(iter(settings))
     try:
         bus = Bus.connect(endpoint, process="dashboard", rig_id=config.rig.rig_id, user=user,
-                          password=password, log_to_bus=False)
+                          password=password, tls=tls_from_arguments(args), log_to_bus=False)
     except BusError as e:
         print(f"earl dashboard: {e}", file=sys.stderr)
         return 1

@@ -1,12 +1,15 @@
 """`earl-router`: the rig's Zenoh router; every other process connects to it as a client.
 
 The router listens on loopback (`router.listen`) for the rig's own processes. An optional
-`router.remote_listen` endpoint serves analysis machines; as soon as it is set the router asks every
-client to log in (Zenoh usrpwd applies to all listeners, it cannot be set per endpoint), and
-`access_control` gives `router.local_users` full access while `router.readonly_users` may only
-subscribe, query history and watch liveliness: their puts, deletes, queryables and liveliness tokens are
-dropped at the router, so nothing they send reaches `cmd/**`, `face/**`, `agent/**`, `emotion/**` or
-`head/**`. Everything else is denied.
+`router.remote_listen` endpoint (`tls/` with a certificate, optionally mTLS; or plain `tcp/`) serves
+analysis machines. With a remote endpoint, or `router.require_credentials`, the router asks every client
+to log in (Zenoh usrpwd applies to all listeners, it cannot be set per endpoint) and `access_control`
+binds each kind of user to where it comes from: `router.local_users` get full access only through the
+loopback interface over the loopback endpoint's protocol; `router.readonly_users` (over the TLS endpoint
+only, when it is TLS; with `router.readonly_common_names`, only with those certificates) may only
+subscribe, query history and watch liveliness: their puts, deletes, queryables and liveliness tokens
+are dropped at the router. Everything else is denied. High-rate streams to remote links are
+downsampled per session (`router.remote_max_rate_hz`). docs/security.md has the threat model.
 
 The effective Zenoh configuration is plain JSON (valid JSON5): `--print-config` / `--write-config PATH`
 emit it so that `zenohd -c PATH` can stand in for this process (docs/security.md).
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import socket
 import sys
 import threading
 from pathlib import Path
@@ -43,8 +47,45 @@ def rig_key_exprs(rig_id: str) -> list[str]:
     return [f"earl/{rig_id}/**", f"earl/{rig_id}/**/@adv/**"]
 
 
+# Streams published at up to the agent's step rate; remote sessions get at most remote_max_rate_hz of each.
+DOWNSAMPLED_KEYS = ["agent/step", "face/expression", "emotion/state", "head/state", "camera/preview"]
+
+
+def protocol(endpoint: str) -> str:
+    return endpoint.split("/", 1)[0]
+
+
+def requires_login(cfg: RigConfig) -> bool:
+    return cfg.router.remote_listen is not None or cfg.router.require_credentials
+
+
+def remote_links(cfg: RigConfig) -> dict[str, list[str]]:
+    """A Zenoh filter selecting the links of remote clients: the TLS protocol when the remote endpoint is
+    TLS, else (plain tcp, as the loopback endpoint) every interface of this machine but the loopback ones."""
+    remote = cfg.router.remote_listen
+    if remote is not None and protocol(remote) != protocol(cfg.router.listen):
+        return {"link_protocols": [protocol(remote)]}
+    interfaces = sorted(name for _, name in socket.if_nameindex() if name not in cfg.router.loopback_interfaces)
+    return {"interfaces": interfaces}
+
+
 def access_control(cfg: RigConfig) -> dict[str, Any]:
+    router = cfg.router
     keys = rig_key_exprs(cfg.rig.rig_id)
+    # Local users only through a loopback interface over the loopback endpoint's protocol: their password
+    # is worth nothing from another machine, nor over the TLS endpoint.
+    local = {"id": "local-users", "usernames": list(router.local_users),
+             "interfaces": list(router.loopback_interfaces), "link_protocols": [protocol(router.listen)]}
+    subjects, policies = [local], [{"id": "rig-processes", "rules": ["rig-full"], "subjects": ["local-users"]}]
+    if router.remote_listen is not None:
+        readonly: dict[str, Any] = {"id": "readonly-users", "usernames": list(router.readonly_users)}
+        if protocol(router.remote_listen) != protocol(router.listen):
+            readonly["link_protocols"] = [protocol(router.remote_listen)]  # never over the loopback endpoint
+        if router.readonly_common_names:
+            readonly["cert_common_names"] = list(router.readonly_common_names)
+        subjects.append(readonly)
+        policies.append({"id": "analysis", "rules": ["read-only-ingress", "read-only-egress"],
+                         "subjects": ["readonly-users"]})
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -56,15 +97,34 @@ def access_control(cfg: RigConfig) -> dict[str, Any]:
             {"id": "read-only-egress", "messages": READ_EGRESS, "flows": ["egress"],
              "permission": "allow", "key_exprs": keys},
         ],
-        "subjects": [
-            {"id": "local-users", "usernames": list(cfg.router.local_users)},
-            {"id": "readonly-users", "usernames": list(cfg.router.readonly_users)},
-        ],
-        "policies": [
-            {"id": "rig-processes", "rules": ["rig-full"], "subjects": ["local-users"]},
-            {"id": "analysis", "rules": ["read-only-ingress", "read-only-egress"], "subjects": ["readonly-users"]},
-        ],
+        "subjects": subjects,
+        "policies": policies,
     }
+
+
+def downsampling(cfg: RigConfig) -> list[dict[str, Any]]:
+    """Per-session caps on what remote links receive of the high-rate streams (none without a remote endpoint)."""
+    hz = cfg.router.remote_max_rate_hz
+    if cfg.router.remote_listen is None or hz <= 0:
+        return []
+    links = remote_links(cfg)
+    if not any(links.values()):  # plain tcp on a machine with no other interface: nothing is remote
+        return []
+    rules = [{"key_expr": f"earl/{cfg.rig.rig_id}/{key}", "freq": float(hz)} for key in DOWNSAMPLED_KEYS]
+    return [{"id": "remote-streams", **links, "messages": ["put"], "flows": ["egress"], "rules": rules}]
+
+
+def tls_config(cfg: RigConfig) -> dict[str, Any]:
+    router = cfg.router
+    tls: dict[str, Any] = {"listen_certificate": _absolute(router.tls_certificate),
+                           "listen_private_key": _absolute(router.tls_private_key)}
+    if router.tls_client_ca is not None:
+        tls.update(root_ca_certificate=_absolute(router.tls_client_ca), enable_mtls=True)
+    return tls
+
+
+def _absolute(path: str) -> str:
+    return str(Path(path).expanduser().resolve())
 
 
 def zenoh_config(cfg: RigConfig) -> dict[str, Any]:
@@ -78,17 +138,29 @@ def zenoh_config(cfg: RigConfig) -> dict[str, Any]:
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
         "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
     }
-    if router.remote_listen:
-        credentials = Path(router.credentials_file).expanduser().resolve()
-        conf["transport"] = {"auth": {"usrpwd": {"dictionary_file": str(credentials)}}}
+    transport: dict[str, Any] = {}
+    if requires_login(cfg):
+        transport["auth"] = {"usrpwd": {"dictionary_file": _absolute(router.credentials_file)}}
         conf["access_control"] = access_control(cfg)
+    if router.remote_listen is not None and protocol(router.remote_listen) == "tls":
+        transport["link"] = {"tls": tls_config(cfg)}
+    if transport:
+        conf["transport"] = transport
+    limits = downsampling(cfg)
+    if limits:
+        conf["downsampling"] = limits
     return conf
 
 
 def check_credentials(cfg: RigConfig) -> None:
     """Fail at start, naming the key, if the usrpwd file cannot serve the configured users."""
     router = cfg.router
-    if not router.remote_listen:
+    if router.remote_listen is not None and protocol(router.remote_listen) == "tls":
+        for key in ("tls_certificate", "tls_private_key", "tls_client_ca"):
+            path = getattr(router, key)
+            if path is not None and not Path(path).expanduser().is_file():
+                raise ConfigError(f"config key router.{key}: {path} is not a readable file")
+    if not requires_login(cfg):
         return
     try:
         users = read_credentials(router.credentials_file)
@@ -122,6 +194,9 @@ class RouterService:
         if self.cfg.router.remote_listen:
             log.info("remote endpoint %s: usrpwd login required; read-only users %s",
                      self.cfg.router.remote_listen, ", ".join(self.cfg.router.readonly_users))
+        elif self.cfg.router.require_credentials:
+            log.info("usrpwd login required on the loopback endpoint for users %s",
+                     ", ".join(self.cfg.router.local_users))
 
     def wait(self) -> None:
         self._stopped.wait()

@@ -18,6 +18,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,13 +48,59 @@ def _base_config(mode: str) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class ClientTLS:
+    """How a client reaches a `tls/` endpoint: the CA that signed the router's certificate (None: the
+    system's web roots), and for mTLS this client's own certificate and private key (PEM files)."""
+
+    ca: str | None = None
+    certificate: str | None = None
+    private_key: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.certificate is None) != (self.private_key is None):
+            raise BusError("a TLS client certificate needs its private key and the other way round "
+                           "(--tls-cert and --tls-key together)")
+        for path in (self.ca, self.certificate, self.private_key):
+            if path is not None and not Path(path).expanduser().is_file():
+                raise BusError(f"TLS file {path} does not exist")
+
+    def zenoh(self) -> dict[str, Any]:
+        conf: dict[str, Any] = {}
+        if self.ca is not None:
+            conf["root_ca_certificate"] = str(Path(self.ca).expanduser())
+        if self.certificate is not None:
+            conf.update(connect_certificate=str(Path(self.certificate).expanduser()),
+                        connect_private_key=str(Path(self.private_key).expanduser()), enable_mtls=True)
+        return conf
+
+
+def add_tls_arguments(parser) -> None:
+    """The TLS flags of every client tool (`earl status`, `earl tail`, `earl dashboard`)."""
+    parser.add_argument("--tls-ca", metavar="PEM", help="CA certificate that signed the router's (tls/ endpoints)")
+    parser.add_argument("--tls-cert", metavar="PEM", help="this client's certificate, for a router that asks "
+                        "for one (mTLS)")
+    parser.add_argument("--tls-key", metavar="PEM", help="the private key of --tls-cert")
+
+
+def tls_from_arguments(args) -> ClientTLS | None:
+    if args.tls_ca is None and args.tls_cert is None and args.tls_key is None:
+        return None
+    return ClientTLS(ca=args.tls_ca, certificate=args.tls_cert, private_key=args.tls_key)
+
+
 def client_config(endpoint: str, *, user: str | None = None, password: str | None = None,
-                  timeout_ms: int = 3000) -> zenoh.Config:
-    """A client session to one router endpoint; usrpwd credentials when given."""
+                  timeout_ms: int = 3000, tls: ClientTLS | None = None) -> zenoh.Config:
+    """A client session to one router endpoint; usrpwd credentials and TLS settings when given."""
     conf = _base_config("client")
     conf["connect"] = {"endpoints": [endpoint], "timeout_ms": timeout_ms, "exit_on_failure": True}
+    transport: dict[str, Any] = {}
     if user is not None:
-        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password or ""}}}
+        transport["auth"] = {"usrpwd": {"user": user, "password": password or ""}}
+    if tls is not None:
+        transport["link"] = {"tls": tls.zenoh()}
+    if transport:
+        conf["transport"] = transport
     return _to_zenoh(conf)
 
 
@@ -169,8 +216,8 @@ class Bus:
 
     @classmethod
     def connect(cls, target: str | RigConfig, process: str, rig_id: str | None = None, *,
-                user: str | None = None, password: str | None = None, announce: bool = True,
-                log_to_bus: bool = True, timeout: float = 3.0) -> Bus:
+                user: str | None = None, password: str | None = None, tls: ClientTLS | None = None,
+                announce: bool = True, log_to_bus: bool = True, timeout: float = 3.0) -> Bus:
         """Open a client session to the router at `target` (an endpoint or a RigConfig)."""
         if isinstance(target, RigConfig):
             endpoint, rig_id = target.rig.connect, rig_id or target.rig.rig_id
@@ -181,10 +228,11 @@ class Bus:
             endpoint = target
         try:
             session = zenoh.open(client_config(endpoint, user=user, password=password,
-                                                       timeout_ms=int(timeout * 1000)))
+                                               timeout_ms=int(timeout * 1000), tls=tls))
         except zenoh.ZError as e:
+            hint = " and the TLS certificates" if endpoint.startswith("tls/") else ""
             raise BusError(f"cannot reach the rig's router at {endpoint}: {e}; is `earl-router` running "
-                           "(or `earl up`), and are the credentials right?") from e
+                           f"(or `earl up`), and are the credentials{hint} right?") from e
         return cls(session, process=process, rig_id=rig_id or "rig0", announce=announce,
                    log_to_bus=log_to_bus)
 

@@ -39,8 +39,9 @@ class RigSection:
     connect: str = "tcp/127.0.0.1:7447"
     session_dir: str = "sessions"  # per-run session directories (config snapshot, trials, checkpoints)
     log_level: str = "INFO"  # DEBUG, INFO, WARNING or ERROR (stderr; journald under systemd)
-    # usrpwd login of this rig's own processes; needed only when router.remote_listen is set (then the
-    # router asks every client, local ones included, to authenticate). None: no authentication.
+    # usrpwd login of this rig's own processes; needed only when router.remote_listen is set or
+    # router.require_credentials is true (then the router asks every client, local ones included, to
+    # authenticate). None: no authentication.
     user: str | None = None
     credentials_file: str | None = None  # a usrpwd file ("user:password" lines) holding rig.user's password
 
@@ -62,19 +63,57 @@ class RouterSection:
     remote_listen: str | None = None
     credentials_file: str | None = None  # "user:password" lines for usrpwd
     readonly_users: list[str] = field(default_factory=lambda: ["analyst"])  # may subscribe, never put
-    # Users with full access (the rig's own processes log in as one of these, see rig.user). Users of the
-    # credentials file in neither list can connect but are denied everything.
+    # Users with full access (the rig's own processes log in as one of these, see rig.user), and only
+    # through router.listen (a loopback interface). Users of the credentials file in neither list can
+    # connect but are denied everything.
     local_users: list[str] = field(default_factory=lambda: ["rig"])
+    # Network interfaces through which local users are let in: the loopback interface ("lo0" on macOS).
+    loopback_interfaces: list[str] = field(default_factory=lambda: ["lo"])
+    # Ask for usrpwd credentials on the loopback endpoint even without a remote endpoint, so that other
+    # OS users of the robot computer cannot command the rig (needs router.credentials_file and rig.user).
+    require_credentials: bool = False
+    # TLS for a `tls/` remote endpoint (docs/security.md): the router's certificate chain (PEM), with
+    # router.tls_private_key. Both required when router.remote_listen starts with tls/.
+    tls_certificate: str | None = None
+    tls_private_key: str | None = None  # the private key of router.tls_certificate (PEM; keep it 0600)
+    # mTLS: a CA certificate (PEM); when set, remote clients must present a certificate it signed.
+    tls_client_ca: str | None = None
+    # With mTLS, the certificate common names read-only users may connect with; empty: any the CA signed.
+    readonly_common_names: list[str] = field(default_factory=list)
+    # Per-session cap on the high-rate streams (agent/step, face/expression, emotion/state, head/state,
+    # camera/preview) sent to remote clients, in messages per second per key; 0: no cap.
+    remote_max_rate_hz: float = 20.0
 
     def __post_init__(self) -> None:
         require(self.listen.startswith("tcp/127.") or self.listen.startswith("tcp/[::1]")
                 or self.listen.startswith("tcp/localhost"),
                 "router.listen", "a loopback endpoint (use router.remote_listen for others)", self.listen)
         if self.remote_listen is not None:
-            require("/" in self.remote_listen, "router.remote_listen", "a Zenoh endpoint like tcp/0.0.0.0:7448",
-                    self.remote_listen)
+            require(self.remote_listen.startswith(("tcp/", "tls/")), "router.remote_listen",
+                    "a Zenoh endpoint like tls/0.0.0.0:7448 or tcp/0.0.0.0:7448", self.remote_listen)
             require(self.credentials_file is not None, "router.credentials_file",
                     "a usrpwd file whenever router.remote_listen is set", self.credentials_file)
+        if self.require_credentials:
+            require(self.credentials_file is not None, "router.credentials_file",
+                    "a usrpwd file whenever router.require_credentials is true", self.credentials_file)
+        tls = self.remote_listen is not None and self.remote_listen.startswith("tls/")
+        for key in ("tls_certificate", "tls_private_key"):
+            if tls:
+                require(getattr(self, key) is not None, f"router.{key}",
+                        "a PEM file whenever router.remote_listen is a tls/ endpoint", getattr(self, key))
+        for key in ("tls_certificate", "tls_private_key", "tls_client_ca"):
+            if getattr(self, key) is not None:
+                require(tls, f"router.{key}", "unset unless router.remote_listen is a tls/ endpoint",
+                        getattr(self, key))
+        if self.readonly_common_names:
+            require(self.tls_client_ca is not None, "router.readonly_common_names",
+                    "empty unless router.tls_client_ca is set (common names come from client certificates)",
+                    self.readonly_common_names)
+        require(bool(self.loopback_interfaces) and all(isinstance(i, str) and i for i in self.loopback_interfaces),
+                "router.loopback_interfaces", "a non-empty list of interface names such as [\"lo\"]",
+                self.loopback_interfaces)
+        require(0 <= self.remote_max_rate_hz <= 10_000, "router.remote_max_rate_hz", "a number in [0, 10000]",
+                self.remote_max_rate_hz)
         both = set(self.readonly_users) & set(self.local_users)
         require(not both, "router.readonly_users", "names that are not also in router.local_users", sorted(both))
         for user in [*self.readonly_users, *self.local_users]:

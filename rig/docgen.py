@@ -38,7 +38,7 @@ def _comments(section_type: type) -> dict[str, str]:
             above.append(stripped.lstrip("#").strip())
             continue
         match = FIELD_LINE.match(line)
-        if match and not stripped.startswith(("def ", "return", "require", "if ", "@")):
+        if match and not stripped.startswith(("def ", "return", "require(", "if ", "@")):
             trailing = match.group(3) or ""
             out[match.group(1)] = " ".join([*above, trailing]).strip()
         above = []

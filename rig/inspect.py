@@ -1,7 +1,8 @@
 """`earl status` (which processes are live) and `earl tail KEY` (messages on a key as JSON lines).
 
 Both are plain Zenoh clients: they declare no liveliness token and send nothing, so they also work as a
-read-only user on a rig's remote endpoint (`--connect tcp/HOST:7448 --user analyst --password ...`).
+read-only user on a rig's remote endpoint (`--connect tls/HOST:7448 --user analyst --credentials FILE`, with
+`--tls-ca`, and `--tls-cert`/`--tls-key` where the router asks for client certificates).
 `earl tail` prints one JSON object a line: `{"key": "agent/step", "message": {...}}`; images are shown as
 `{"key": "camera/preview", "jpeg_bytes": N}`, undecodable payloads as `{"key": ..., "raw": "..."}`.
 """
@@ -15,7 +16,7 @@ import sys
 import time
 
 from rig import messages
-from rig.bus import Bus, BusError, read_password
+from rig.bus import Bus, BusError, add_tls_arguments, read_password, tls_from_arguments
 from rig.config import ConfigError, add_config_arguments, load_config
 
 
@@ -26,6 +27,7 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--user", help="usrpwd user (remote endpoint)")
     parser.add_argument("--password", help="usrpwd password (prefer --credentials: argv is visible)")
     parser.add_argument("--credentials", metavar="FILE", help="usrpwd file holding --user's password")
+    add_tls_arguments(parser)
 
 
 def _open(args: argparse.Namespace, process: str) -> Bus:
@@ -39,7 +41,7 @@ def _open(args: argparse.Namespace, process: str) -> Bus:
     elif user is not None and password is None:
         password = read_password(args.credentials, user, key="--credentials")
     return Bus.connect(endpoint, process=process, rig_id=rig_id, user=user, password=password,
-                       announce=False, log_to_bus=False)
+                       tls=tls_from_arguments(args), announce=False, log_to_bus=False)
 
 
 def status_main(argv: list[str] | None = None) -> int:
