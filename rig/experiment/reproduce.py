@@ -175,12 +175,15 @@ class Reproduction:
             self.out.mkdir(parents=True, exist_ok=True)
             atomic_write(self.manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
         checkpoint = {}
-        if self.checkpoint_path.exists():
-            try:
-                checkpoint = checkpoints.load(self.checkpoint_path, CHECKPOINT_KIND)
-            except CheckpointError as e:
-                raise ReproduceError(f"{e}; without it the runs in flight cannot be continued: start a new "
-                                     "--out (or delete checkpoint.pt and trials.csv to start this one over)") from e
+        try:
+            found = checkpoints.load_latest(self.checkpoint_path, CHECKPOINT_KIND)
+        except CheckpointError as e:
+            raise ReproduceError(f"{e}; without it the runs in flight cannot be continued: start a new --out (or "
+                                 "delete checkpoint*.pt and trials.csv to start this one over)") from e
+        if found is not None:
+            checkpoint, skipped = found
+            if skipped is not None:  # the rows past the older checkpoint are cut and computed again
+                log.warning("continuing from the previous checkpoint: %s", skipped)
         self._align_rows(checkpoint.get("csv_bytes", 0))
         return checkpoint
 
