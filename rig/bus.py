@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 JPEG = zenoh.Encoding.IMAGE_JPEG
 LOG_INTERVAL_S = 5.0  # rate limit for repeated decode / handler errors on one key
+LOG_CHARS = 8000  # a log line on the bus is cut here, well inside messages.MAX_PAYLOAD_BYTES
 
 
 class BusError(RuntimeError):
@@ -187,7 +188,7 @@ class BusLogHandler(logging.Handler):
         self._local.busy = True
         try:
             self._bus.publish(f"log/{self._bus.process}", LogRecord(
-                process=self._bus.process, level=record.levelname, message=record.getMessage(),
+                process=self._bus.process, level=record.levelname, message=record.getMessage()[:LOG_CHARS],
                 logger=record.name, time=record.created))
         except Exception:  # logging must never raise into the caller
             pass

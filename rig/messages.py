@@ -21,7 +21,7 @@ from typing import Literal
 import msgspec
 
 EXPRESSIONS = ("neutral", "happy", "fear")
-MAX_PAYLOAD_BYTES = 256 * 1024  # the largest message of the rig is a few kB (a log line, a face reading)
+MAX_PAYLOAD_BYTES = 64 * 1024  # the largest message of the rig is a few kB (a log line with a traceback)
 MAX_DEPTH = 16  # the deepest message nests 3 levels (points: a list of pairs)
 Expression = Literal["neutral", "happy", "fear"]
 
@@ -231,25 +231,21 @@ class _Envelope(msgspec.Struct):
 
 
 _envelope = msgspec.json.Decoder(_Envelope)
-_JSON_NESTING = re.compile(rb'\\.|["\[\]{}]', re.DOTALL)  # an escaped pair, a quote, a bracket
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)  # unrolled: no per-byte alternation
+_NOT_A_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
 
 
 def nesting_depth(payload: bytes) -> int:
-    """How deeply JSON `payload` nests arrays and objects (brackets inside strings do not count)."""
-    depth = deepest = 0
-    in_string = False
-    for match in _JSON_NESTING.finditer(payload):
-        token = match.group()
-        if token == b'"':
-            in_string = not in_string
-        elif in_string or len(token) == 2:
-            continue
-        elif token in (b"[", b"{"):
-            depth += 1
-            deepest = max(deepest, depth)
-        else:
-            depth -= 1
-    return deepest
+    """How deeply JSON `payload` nests arrays and objects (brackets inside strings do not count), at C
+    speed: strings out, everything but brackets out, then the running sum of +1 per opening bracket and
+    -1 per closing one."""
+    import numpy as np  # here, not at the top: only payloads with many brackets get this far
+
+    brackets = np.frombuffer(_JSON_STRING.sub(b"", payload).translate(None, _NOT_A_BRACKET), dtype=np.uint8)
+    if brackets.size == 0:
+        return 0
+    steps = np.where((brackets == ord("[")) | (brackets == ord("{")), 1, -1)
+    return int(np.cumsum(steps).max())
 
 
 def check_envelope(payload: bytes, kind: type[Message]) -> None:
@@ -263,11 +259,11 @@ def check_envelope(payload: bytes, kind: type[Message]) -> None:
         schema = _envelope.decode(payload).schema
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise MessageError(f"{kind.__name__}: not a JSON object with a schema string: {e}") from e
-    expected = schema_of(kind)
-    if _name_and_major(schema) != _name_and_major(expected):
-        raise MessageError(f"{kind.__name__}: unknown schema {schema!r}, expected {expected!r}")
+    if schema != schema_of(kind) and _name_and_major(schema) != _name_and_major(schema_of(kind)):
+        raise MessageError(f"{kind.__name__}: unknown schema {schema!r}, expected {schema_of(kind)!r}")
 
 
+@functools.lru_cache(maxsize=256)
 def _name_and_major(schema: str) -> tuple[str, str]:
     name, _, version = schema.partition("/")
     return name, version.split(".")[0]
