@@ -50,7 +50,8 @@ def main() -> None:
               f"{per_call_us(lambda: messages.decode(payload, kind), n):.2f} us")
     deep = b'{"schema":"cmd.experiment/1","action":"pause","x":' + b"[" * 2000 + b"]" * 2000 + b"}"
     future = b'{"schema":"cmd.experiment/99","action":"pause"}'
-    print(f"refusing a 2,000-deep payload ({len(deep)} bytes): {per_call_us(lambda: refuse(deep, ExperimentCommand), n // 100):.1f} us")
+    deep_us = per_call_us(lambda: refuse(deep, ExperimentCommand), max(1, n // 100))
+    print(f"refusing a 2,000-deep payload ({len(deep)} bytes): {deep_us:.1f} us")
     print(f"refusing cmd.experiment/99: {per_call_us(lambda: refuse(future, ExperimentCommand), n):.2f} us")
 
 

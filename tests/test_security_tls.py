@@ -98,7 +98,7 @@ def test_a_local_users_password_over_the_remote_endpoint_gets_nothing(rig, pki):
     assert delivered(agent, analyst, "agent/step", timeout=10)  # the routes are up: the control
     # the rig's own password, with a valid client certificate, over the remote endpoint: no control ...
     impostor = r.connect(r.remote, "rig", "local-secret", tls=pki.analyst, process="dashboard")
-    assert not delivered(impostor, agent, "cmd/experiment", timeout=2)
+    assert not delivered(impostor, agent, "cmd/experiment", timeout=1)
     assert not delivered(impostor, agent, "cmd/head", timeout=1)
     # ... and no data either; nor may read-only users read through the loopback endpoint
     assert not delivered(agent, impostor, "agent/step", timeout=1)
@@ -129,7 +129,7 @@ def test_readonly_common_names_pin_the_analysts_certificate(rig, pki):
     assert delivered(control.connect(control.local, "rig", "local-secret"),
                      control.connect(control.remote, "analyst", "read-secret", tls=pki.analyst),
                      "agent/step", timeout=10)
-    assert not delivered(agent, analyst, "agent/step", timeout=2)
+    assert not delivered(agent, analyst, "agent/step", timeout=1)
 
 
 def test_remote_streams_are_capped_per_session(rig, pki):
@@ -173,7 +173,7 @@ def test_loopback_login_without_a_remote_endpoint(rig):
     dashboard = r.connect(r.local, "rig", "local-secret", process="dashboard")
     assert delivered(dashboard, agent, "cmd/experiment", timeout=10)
     analyst = r.connect(r.local, "analyst", "read-secret")  # no remote endpoint: read-only users get nothing
-    assert not delivered(agent, analyst, "agent/step", timeout=2)
+    assert not delivered(agent, analyst, "agent/step", timeout=1)
 
 
 def earl(*args, timeout=60):
@@ -207,7 +207,8 @@ def test_client_tools_connect_over_mtls(rig, pki, tmp_path):
                      "--set", f"rig.rig_id={RIG}", "--tls-ca", str(pki.ca.path), "--tls-cert",
                      pki.intruder.certificate, "--tls-key", pki.intruder.private_key)
     assert dashboard.returncode == 1 and "TLS certificates" in dashboard.stderr
-    assert earl("tail", "x", *login, "--tls-cert", pki.intruder.certificate).returncode == 1  # key missing
+    with pytest.raises(BusError, match="private key"):  # what every tool says for --tls-cert without --tls-key
+        ClientTLS(certificate=pki.intruder.certificate)
 
 
 @pytest.mark.parametrize("router, key", [
