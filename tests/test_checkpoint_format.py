@@ -96,6 +96,9 @@ def test_state_round_trips_exactly_and_the_previous_file_is_kept(tmp_path):
     assert state_back["name"] == "x" and "checksum" in skipped
     with pytest.raises(CheckpointError, match="'other'"):
         checkpoint.load(checkpoint.previous_path(path), "other")
+    body = b"\x08" + b"\x00" * 7 + b'{"a": 1}'  # a right hash around something that is not safetensors
+    with pytest.raises(CheckpointError, match="corrupt"):
+        checkpoint.decode(checkpoint.MAGIC + b" " + hashlib.sha256(body).hexdigest().encode() + b"\n" + body, "test")
     with pytest.raises(CheckpointError, match="cannot be checkpointed"):
         checkpoint.save(tmp_path / "bad.ckpt", "test", {"f": open})
     assert not (tmp_path / "bad.ckpt").exists()
