@@ -18,11 +18,11 @@ from cobs import cobs
 from firmware_protocol.crc import crc16_ccitt_false
 from firmware_protocol.joints import JOINTS
 
-PROTOCOL_MAJOR = 1
+PROTOCOL_MAJOR = 2  # 2.0: Status layout changed (counters, boot count, reset reason); see SPEC.md
 PROTOCOL_MINOR = 0
 DELIMITER = b"\x00"
 MAX_FRAME = 64  # decoded bytes, CRC included; a longer packet is refused
-MAX_PACKET = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead
+MAX_PACKET = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead; delimiters not counted
 MAX_DURATION_MS = 10_000
 MAX_FIRMWARE_NAME = 32
 N_JOINTS = len(JOINTS)
@@ -111,10 +111,20 @@ class HelloReply:
 
 class StatusFlag(enum.IntFlag):
     MOVING = 0x01
-    WATCHDOG = 0x02  # the watchdog fired; neutral until the next pose
+    WATCHDOG = 0x02  # the watchdog fired; neutral until the next applied pose
     READY = 0x04  # handshake done
-    LIMIT_REFUSED = 0x08  # a pose was refused for limits since the last status
-    RX_ERRORS = 0x10  # bad frames were seen since the last status
+    APPLIED = 0x08  # a SetPose or SetEyes was applied since boot, so `last_seq` means something
+
+
+class ResetReason(enum.IntEnum):
+    """Why the device last booted, as its reset-cause register says."""
+
+    UNKNOWN = 0
+    POWER_ON = 1
+    BROWN_OUT = 2
+    HARDWARE_WATCHDOG = 3  # the microcontroller's own watchdog, not the protocol's
+    SOFTWARE = 4
+    RESET_PIN = 5
 
 
 @dataclass(frozen=True)
@@ -123,8 +133,11 @@ class Status:
     positions: tuple[int, ...]  # measured, thousandths
     rgb: tuple[int, int, int]
     flags: int  # StatusFlag bits
-    rx_errors: int  # bad frames since boot, u16 wrapping
-    last_seq: int  # sequence number of the last command applied
+    rx_errors: int  # bad frames since boot, u16 wrapping: the host diffs, so a lost Status loses nothing
+    limit_refused: int  # SetPose refused with JOINT_LIMIT since boot, u16 wrapping
+    last_seq: int  # seq of the last SetPose or SetEyes applied (meaningful once APPLIED is set)
+    boot_count: int  # u16, kept across resets by the device (a change means it rebooted)
+    reset_reason: int  # a ResetReason value; kept an int so that unknown future reasons decode
     uptime_ms: int  # u32 wrapping
 
 
@@ -133,7 +146,7 @@ HOST_MESSAGES = (Hello, SetPose, SetEyes, GetStatus, SetWatchdog)
 DEVICE_MESSAGES = (Ack, Nack, HelloReply, Status)
 
 _POSE = struct.Struct(f">{N_JOINTS}hH")
-_STATUS = struct.Struct(f">{N_JOINTS}h3BBHBI")
+_STATUS = struct.Struct(f">{N_JOINTS}h3BBHHBHBI")
 _U8x2 = struct.Struct(">BB")
 _U8x3 = struct.Struct(">3B")
 _U16 = struct.Struct(">H")
@@ -174,12 +187,14 @@ def _pack_fields(message: Message) -> bytes:
             if len(message.positions) != N_JOINTS:
                 raise EncodeError(f"Status needs {N_JOINTS} positions, got {len(message.positions)}")
             return _STATUS.pack(*message.positions, *message.rgb, message.flags, message.rx_errors,
-                                message.last_seq, message.uptime_ms)
+                                message.limit_refused, message.last_seq, message.boot_count,
+                                message.reset_reason, message.uptime_ms)
     raise EncodeError(f"not a protocol message: {message!r}")
 
 
 def encode(seq: int, message: Message) -> bytes:
-    """One frame on the wire, delimiter included."""
+    """One frame: COBS(body) and its trailing delimiter. Senders also put a DELIMITER before it
+    (SPEC.md section 1); that leading byte is theirs to add, not part of the frame."""
     if not 0 <= seq <= 255:
         raise EncodeError(f"seq must be 0..255, got {seq}")
     body = bytes((message.TYPE, seq)) + _pack_payload(message)
@@ -193,7 +208,10 @@ class Packet:
     message: Message
 
 
-def _unpack_payload(kind: int, payload: bytes, seq: int) -> Message:
+def _unpack_payload(kind: int, payload: bytes, seq: int, accept: frozenset[int]) -> Message:
+    if kind not in accept:  # before the length check: a device message sent to the device is unknown there
+        raise DecodeError(ErrorCode.UNKNOWN_TYPE, f"message type 0x{kind:02x} not accepted here", seq)
+
     def need(size: int) -> None:
         if len(payload) != size:
             raise DecodeError(ErrorCode.BAD_LENGTH, f"type 0x{kind:02x} needs {size} payload bytes, "
@@ -235,8 +253,13 @@ def _unpack_payload(kind: int, payload: bytes, seq: int) -> Message:
     raise DecodeError(ErrorCode.UNKNOWN_TYPE, f"unknown message type 0x{kind:02x}", seq)
 
 
-def decode(packet: bytes) -> Packet:
-    """Decode one packet (the bytes between two delimiters, delimiter excluded)."""
+ALL_TYPES = frozenset(m.TYPE for m in HOST_MESSAGES + DEVICE_MESSAGES)
+HOST_TYPES = frozenset(m.TYPE for m in HOST_MESSAGES)  # what a device accepts
+
+
+def decode(packet: bytes, accept: frozenset[int] = ALL_TYPES) -> Packet:
+    """Decode one packet (the bytes between two delimiters, delimiter excluded). Checks run in the
+    order of SPEC.md's precedence table: framing, CRC, type (`accept`), length, field values."""
     if not packet:
         raise DecodeError(ErrorCode.BAD_FRAME, "empty packet")
     if len(packet) > MAX_PACKET:
@@ -254,7 +277,7 @@ def decode(packet: bytes) -> Packet:
     received = int.from_bytes(body[-2:], "big")
     if expected != received:
         raise DecodeError(ErrorCode.BAD_CRC, f"crc 0x{received:04x}, computed 0x{expected:04x}", seq)
-    return Packet(seq, _unpack_payload(body[0], body[2:-2], seq))
+    return Packet(seq, _unpack_payload(body[0], body[2:-2], seq, accept))
 
 
 class FrameSplitter:

@@ -1,8 +1,9 @@
-"""The head's firmware as a pure state machine: bytes and the time in, reply bytes out.
+"""The head's firmware as a pure state machine: bytes and the time (integer ms) in, reply bytes out.
 
-This is what the microcontroller runs (the C port follows it line by line) and what the emulator wraps
-in a pseudo-terminal. Time is passed in, so tests drive it without sleeping. Every pose it applies is
-appended to `applied`, which is how tests prove that no corrupted command ever moved the head.
+This is SPEC.md sections 3-7 as code: the C reference (`firmware_protocol/c/head.c`) implements the
+same rules and both pass `firmware_protocol/vectors/device.json`. Time is passed in, so tests drive it
+without sleeping. Every pose it applies is appended to `applied`, which is how tests prove that no
+corrupted command ever moved the head.
 """
 
 from __future__ import annotations
@@ -10,21 +11,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_protocol.codec import (
-    DELIMITER, MAX_DURATION_MS, PROTOCOL_MAJOR, PROTOCOL_MINOR, Ack, DecodeError, ErrorCode, FrameSplitter,
-    GetStatus, Hello, HelloReply, Message, Nack, SetEyes, SetPose, SetWatchdog, Status, StatusFlag,
-    decode, encode,
+    DELIMITER, HOST_TYPES, MAX_DURATION_MS, PROTOCOL_MAJOR, PROTOCOL_MINOR, Ack, DecodeError, ErrorCode,
+    FrameSplitter, GetStatus, Hello, HelloReply, Message, Nack, ResetReason, SetEyes, SetPose, SetWatchdog,
+    Status, StatusFlag, decode, encode,
 )
 from firmware_protocol.joints import JOINTS, NEUTRAL_MILLI, NEUTRAL_RGB, within_limits
 
-FIRMWARE_NAME = "earl-head-emu 1.0.0"
+FIRMWARE_NAME = "earl-head-emu 2.0.0"
 DEFAULT_WATCHDOG_MS = 1000
 WATCHDOG_RANGE_MS = (100, 10_000)
 WATCHDOG_RETURN_MS = 500  # how long the move back to neutral takes when the host goes quiet
+NACK_BURST = 4  # bad-frame Nacks the device may send back to back ...
+NACK_REFILL_MS = 10  # ... and one more per this many ms after that (SPEC.md section 4)
+COMMANDS = (SetPose, SetEyes, SetWatchdog)  # the requests that change the head; duplicates are caught
 
 
 @dataclass(frozen=True)
 class AppliedPose:
-    time: float
+    time_ms: int
     seq: int | None  # None when the firmware itself moved the head (watchdog)
     positions: tuple[int, ...]
     duration_ms: int
@@ -33,141 +37,170 @@ class AppliedPose:
 
 @dataclass(frozen=True)
 class AppliedEyes:
-    time: float
+    time_ms: int
     seq: int | None
     rgb: tuple[int, int, int]
     source: str
 
 
-class _Servo:
-    """A joint moving linearly from `start` to `target`, no faster than its slew limit."""
+def _div_toward_zero(a: int, b: int) -> int:
+    """C's integer division, so that Python and C positions agree to the unit."""
+    q = abs(a) // abs(b)
+    return q if (a >= 0) == (b > 0) else -q
 
-    def __init__(self, position: int, max_speed: int):
-        self.start = self.target = position
-        self.t0 = 0.0
-        self.speed = float(max_speed)
-        self.max_speed = max_speed
 
-    def position(self, now: float) -> int:
-        distance = self.target - self.start
-        travelled = self.speed * max(0.0, now - self.t0)
-        if travelled >= abs(distance):
+class Motion:
+    """All joints move linearly from `start` to `target` and arrive together after `move_ms`, which is
+    the requested duration or longer where a joint's speed limit needs more (SPEC.md section 2)."""
+
+    def __init__(self) -> None:
+        self.start = self.target = NEUTRAL_MILLI
+        self.t0_ms = 0
+        self.move_ms = 0
+
+    def positions(self, now_ms: int) -> tuple[int, ...]:
+        elapsed = now_ms - self.t0_ms
+        if elapsed >= self.move_ms:
             return self.target
-        return round(self.start + (travelled if distance > 0 else -travelled))
+        return tuple(s + _div_toward_zero((t - s) * elapsed, self.move_ms) for s, t in zip(self.start, self.target))
 
-    def move(self, target: int, duration_s: float, now: float) -> None:
-        self.start = self.position(now)
-        self.target = target
-        self.t0 = now
-        distance = abs(target - self.start)
-        wanted = distance / duration_s if duration_s > 0 else float("inf")
-        self.speed = min(wanted, float(self.max_speed)) if distance else float(self.max_speed)
+    def move(self, target: tuple[int, ...], duration_ms: int, now_ms: int) -> None:
+        start = self.positions(now_ms)
+        slowest = max(-(-abs(t - s) * 1000 // j.max_speed) for s, t, j in zip(start, target, JOINTS))
+        self.start, self.target, self.t0_ms, self.move_ms = start, tuple(target), now_ms, max(duration_ms, slowest)
+
+    def moving(self, now_ms: int) -> bool:
+        return self.positions(now_ms) != self.target
 
 
 class HeadFirmware:
-    def __init__(self, firmware: str = FIRMWARE_NAME, watchdog_ms: int = DEFAULT_WATCHDOG_MS, now: float = 0.0):
+    def __init__(self, firmware: str = FIRMWARE_NAME, watchdog_ms: int = DEFAULT_WATCHDOG_MS, now_ms: int = 0,
+                 boot_count: int = 1, reset_reason: int = ResetReason.POWER_ON):
         self.firmware = firmware
+        self.boot_watchdog_ms = watchdog_ms  # an accepted Hello restores it
         self.watchdog_ms = watchdog_ms
-        self.boot_time = now
-        self.servos = [_Servo(n, j.max_speed) for n, j in zip(NEUTRAL_MILLI, JOINTS)]
+        self.boot_ms = now_ms
+        self.boot_count = boot_count & 0xFFFF
+        self.reset_reason = reset_reason
+        self.motion = Motion()
         self.rgb: tuple[int, int, int] = NEUTRAL_RGB
         self.ready = False
         self.watchdog_tripped = False
-        self.last_rx = now
+        self.watchdog_armed = False  # armed by every fed frame, disarmed when it fires
+        self.last_feed_ms = now_ms
         self.last_seq = 0
-        self._last_command: tuple[int, Message] | None = None  # (seq, message) for duplicate detection
-        self._last_reply = b""
+        self.applied_any = False
         self.rx_errors = 0
-        self._flags_since_status = StatusFlag(0)
+        self.limit_refused = 0
+        self._remembered: tuple[int, Message, Message] | None = None  # (seq, command, reply) for duplicates
+        self._nack_tokens = NACK_BURST
+        self._nack_refill_ms = now_ms
         self._splitter = FrameSplitter()
         self.applied: list[AppliedPose] = []
         self.eyes: list[AppliedEyes] = []
 
     # --- input --------------------------------------------------------------------------------------
 
-    def receive(self, data: bytes, now: float) -> bytes:
-        """Feed bytes from the host; returns the bytes to send back (possibly empty)."""
-        self.tick(now)
+    def receive(self, data: bytes, now_ms: int) -> bytes:
+        """Feed bytes that arrived at `now_ms`; returns the bytes to send back (possibly empty)."""
+        self.tick(now_ms)
         out = bytearray()
         for packet in self._splitter.feed(data):
-            out += self._handle_packet(packet, now)
+            reply = self._handle_packet(packet, now_ms)
+            if reply is not None:
+                out += DELIMITER + encode(*reply)  # leading 0x00: see SPEC section 1
         return bytes(out)
 
-    def _handle_packet(self, packet: bytes, now: float) -> bytes:
+    def _handle_packet(self, packet: bytes, now_ms: int) -> tuple[int, Message] | None:
         try:
-            frame = decode(packet)
-        except DecodeError as e:
+            frame = decode(packet, accept=HOST_TYPES)
+        except DecodeError as e:  # a bad frame: counted, never fed to the watchdog, Nacked if the budget allows
             self.rx_errors = (self.rx_errors + 1) & 0xFFFF
-            self._flags_since_status |= StatusFlag.RX_ERRORS
-            return DELIMITER + encode(e.seq or 0, Nack(int(e.code)))
-        self.last_rx = now  # only a valid frame feeds the watchdog
-        if self._last_command == (frame.seq, frame.message) and not isinstance(frame.message, (Hello, GetStatus)):
-            return self._last_reply  # a retry whose ACK was lost: answer again, do not apply twice
-        reply = self._handle(frame.seq, frame.message, now)
-        wire = DELIMITER + encode(frame.seq, reply)  # leading 0x00: see SPEC section 1
-        self._last_command = (frame.seq, frame.message)
-        self._last_reply = wire
-        return wire
+            if not self._take_nack_token(now_ms):
+                return None
+            return (0 if e.seq is None else e.seq), Nack(int(e.code))  # BAD_FRAME has no seq: 0
+        reply = self._handle(frame.seq, frame.message, now_ms)
+        if not isinstance(reply, Nack):  # only a frame the device accepted feeds the watchdog
+            self.last_feed_ms = now_ms
+            self.watchdog_armed = True
+        return frame.seq, reply
 
-    def _handle(self, seq: int, message: Message, now: float) -> Message:
+    def _take_nack_token(self, now_ms: int) -> bool:
+        refills = (now_ms - self._nack_refill_ms) // NACK_REFILL_MS
+        if refills > 0:
+            self._nack_tokens = min(NACK_BURST, self._nack_tokens + refills)
+            self._nack_refill_ms += refills * NACK_REFILL_MS
+        if self._nack_tokens == 0:
+            return False
+        self._nack_tokens -= 1
+        return True
+
+    def _handle(self, seq: int, message: Message, now_ms: int) -> Message:
         if isinstance(message, Hello):
+            self._remembered = None  # a new session: a restarted host's seq 0 is never taken for a retry
             if message.major != PROTOCOL_MAJOR:
+                self.ready = False
                 return Nack(ErrorCode.VERSION_MISMATCH)
             self.ready = True
+            self.watchdog_ms = self.boot_watchdog_ms
             return HelloReply(PROTOCOL_MAJOR, PROTOCOL_MINOR, len(JOINTS), self.firmware)
         if not self.ready:
             return Nack(ErrorCode.NOT_READY)
         if isinstance(message, GetStatus):
-            return self.status(now)
+            return self.status(now_ms)
+        if self._remembered is not None and self._remembered[:2] == (seq, message):
+            return self._remembered[2]  # a retry whose reply was lost: answer again, do not apply twice
+        reply = self._command(seq, message, now_ms)
+        self._remembered = (seq, message, reply)
+        return reply
+
+    def _command(self, seq: int, message: Message, now_ms: int) -> Message:
         if isinstance(message, SetPose):
             if message.duration_ms > MAX_DURATION_MS:
                 return Nack(ErrorCode.BAD_VALUE)
             if not within_limits(message.positions):
-                self._flags_since_status |= StatusFlag.LIMIT_REFUSED
+                self.limit_refused = (self.limit_refused + 1) & 0xFFFF
                 return Nack(ErrorCode.JOINT_LIMIT)
-            self._move(message.positions, message.duration_ms, now)
+            self.motion.move(message.positions, message.duration_ms, now_ms)
             self.watchdog_tripped = False
-            self.last_seq = seq
-            self.applied.append(AppliedPose(now, seq, message.positions, message.duration_ms, "host"))
+            self._applied(seq)
+            self.applied.append(AppliedPose(now_ms, seq, message.positions, message.duration_ms, "host"))
             return Ack()
         if isinstance(message, SetEyes):
             self.rgb = message.rgb
-            self.last_seq = seq
-            self.eyes.append(AppliedEyes(now, seq, message.rgb, "host"))
+            self._applied(seq)
+            self.eyes.append(AppliedEyes(now_ms, seq, message.rgb, "host"))
             return Ack()
-        if isinstance(message, SetWatchdog):
-            low, high = WATCHDOG_RANGE_MS
-            if not low <= message.timeout_ms <= high:
-                return Nack(ErrorCode.BAD_VALUE)
-            self.watchdog_ms = message.timeout_ms
-            return Ack()
-        return Nack(ErrorCode.UNKNOWN_TYPE)  # a device message sent to the device
+        assert isinstance(message, SetWatchdog)  # decode(accept=HOST_TYPES) let nothing else through
+        low, high = WATCHDOG_RANGE_MS
+        if not low <= message.timeout_ms <= high:
+            return Nack(ErrorCode.BAD_VALUE)
+        self.watchdog_ms = message.timeout_ms
+        return Ack()
+
+    def _applied(self, seq: int) -> None:
+        self.last_seq = seq
+        self.applied_any = True
 
     # --- time ---------------------------------------------------------------------------------------
 
-    def tick(self, now: float) -> None:
-        """Run the watchdog: a host silent for `watchdog_ms` gets the head back to neutral."""
-        if self.ready and not self.watchdog_tripped and (now - self.last_rx) * 1000 > self.watchdog_ms:
+    def tick(self, now_ms: int) -> None:
+        """Run the watchdog: a host silent for more than `watchdog_ms` gets the head back to neutral."""
+        if self.watchdog_armed and now_ms - self.last_feed_ms > self.watchdog_ms:
+            self.watchdog_armed = False  # once per silence
             self.watchdog_tripped = True
-            self._move(NEUTRAL_MILLI, WATCHDOG_RETURN_MS, now)
+            self._remembered = None  # a resent pose after this must move the head again
+            self.motion.move(NEUTRAL_MILLI, WATCHDOG_RETURN_MS, now_ms)
             self.rgb = NEUTRAL_RGB
-            self.applied.append(AppliedPose(now, None, NEUTRAL_MILLI, WATCHDOG_RETURN_MS, "watchdog"))
-            self.eyes.append(AppliedEyes(now, None, NEUTRAL_RGB, "watchdog"))
+            self.applied.append(AppliedPose(now_ms, None, NEUTRAL_MILLI, WATCHDOG_RETURN_MS, "watchdog"))
+            self.eyes.append(AppliedEyes(now_ms, None, NEUTRAL_RGB, "watchdog"))
 
-    def _move(self, positions: tuple[int, ...], duration_ms: int, now: float) -> None:
-        for servo, target in zip(self.servos, positions):
-            servo.move(target, duration_ms / 1000, now)
+    def positions(self, now_ms: int) -> tuple[int, ...]:
+        return self.motion.positions(now_ms)
 
-    def positions(self, now: float) -> tuple[int, ...]:
-        return tuple(s.position(now) for s in self.servos)
-
-    def status(self, now: float) -> Status:
-        current = self.positions(now)
-        flags = self._flags_since_status | StatusFlag.READY * self.ready
-        if any(p != s.target for p, s in zip(current, self.servos)):
-            flags |= StatusFlag.MOVING
-        if self.watchdog_tripped:
-            flags |= StatusFlag.WATCHDOG
-        self._flags_since_status = StatusFlag(0)
-        uptime = int((now - self.boot_time) * 1000) & 0xFFFFFFFF
-        return Status(current, self.rgb, int(flags), self.rx_errors, self.last_seq, uptime)
+    def status(self, now_ms: int) -> Status:
+        flags = (StatusFlag.MOVING * self.motion.moving(now_ms) | StatusFlag.WATCHDOG * self.watchdog_tripped
+                 | StatusFlag.READY * self.ready | StatusFlag.APPLIED * self.applied_any)
+        uptime = (now_ms - self.boot_ms) & 0xFFFFFFFF
+        return Status(self.positions(now_ms), self.rgb, int(flags), self.rx_errors, self.limit_refused,
+                      self.last_seq, self.boot_count, int(self.reset_reason), uptime)
