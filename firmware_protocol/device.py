@@ -198,6 +198,13 @@ class HeadFirmware:
     def positions(self, now_ms: int) -> tuple[int, ...]:
         return self.motion.positions(now_ms)
 
+    def snapshot(self, now_ms: int) -> dict:
+        """The state the vectors check (the C core prints the same fields)."""
+        return {"ready": self.ready, "watchdog_tripped": self.watchdog_tripped, "watchdog_armed": self.watchdog_armed,
+                "watchdog_ms": self.watchdog_ms, "rx_errors": self.rx_errors, "limit_refused": self.limit_refused,
+                "last_seq": self.last_seq, "applied_any": self.applied_any, "rgb": list(self.rgb),
+                "positions": list(self.positions(now_ms))}
+
     def status(self, now_ms: int) -> Status:
         flags = (StatusFlag.MOVING * self.motion.moving(now_ms) | StatusFlag.WATCHDOG * self.watchdog_tripped
                  | StatusFlag.READY * self.ready | StatusFlag.APPLIED * self.applied_any)

@@ -3,7 +3,8 @@
 `earl-head-emulator --rig-id rig0` opens a pty, prints its path, links `/tmp/earl-rig0-head` to it and
 behaves like the microcontroller (HeadFirmware: slew rates, limits, watchdog). Fault injection drops,
 corrupts or delays bytes in both directions, so tests see what a noisy cable does. SIGTERM/SIGINT stop
-it and remove the link.
+it and remove the link. `--impl c` serves the same pty from the C reference core instead
+(`firmware_protocol/c`, built with make on first use); `CEmulator` is that one for tests.
 """
 
 from __future__ import annotations
@@ -11,9 +12,12 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import queue
 import random
 import select
+import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -22,13 +26,22 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
+from firmware_protocol.codec import ResetReason
 from firmware_protocol.device import (
     DEFAULT_WATCHDOG_MS, FIRMWARE_NAME, WATCHDOG_RANGE_MS, AppliedEyes, AppliedPose, HeadFirmware,
 )
+from firmware_protocol.vectors.run import parse_event, parse_state
 
 log = logging.getLogger("earl.head.emulator")
 
 TICK_SECONDS = 0.005  # how often the firmware loop runs when no byte arrives
+C_DIR = Path(__file__).resolve().parent / "c"
+C_BINARY = C_DIR / "build" / "earl-head-c"
+C_FIRMWARE_NAME = "earl-head-c 2.0.0"  # what the C core's HelloReply says (host_main.c)
+
+
+def now_ms() -> int:
+    return int(time.monotonic() * 1000)
 
 
 def default_link(rig_id: str) -> Path:
@@ -87,7 +100,7 @@ class Emulator:
         self.faults = faults
         self.watchdog_ms = watchdog_ms
         self.firmware_name = firmware
-        self.firmware = HeadFirmware(firmware, watchdog_ms, now=time.monotonic())
+        self.firmware = HeadFirmware(firmware, watchdog_ms, now_ms())
         self.inbound = FaultInjector(faults)
         self.outbound = FaultInjector(Faults(faults.drop, faults.corrupt, faults.delay_ms,
                                              None if faults.seed is None else faults.seed + 1))
@@ -135,12 +148,12 @@ class Emulator:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def reset(self) -> None:
-        """A brown-out: the firmware reboots (neutral, no handshake) while the port stays open."""
+    def reset(self, reason: ResetReason = ResetReason.BROWN_OUT) -> None:
+        """A reboot (brown-out by default): neutral, no handshake, boot count + 1; the port stays open."""
         with self.lock:
-            applied, eyes = self.firmware.applied, self.firmware.eyes
-            self.firmware = HeadFirmware(self.firmware_name, self.watchdog_ms, now=time.monotonic())
-            self.firmware.applied, self.firmware.eyes = applied, eyes  # one log across the reboot
+            old = self.firmware
+            self.firmware = HeadFirmware(self.firmware_name, self.watchdog_ms, now_ms(), old.boot_count + 1, reason)
+            self.firmware.applied, self.firmware.eyes = old.applied, old.eyes  # one log across the reboot
 
     def applied_poses(self) -> list[AppliedPose]:
         with self.lock:
@@ -152,7 +165,14 @@ class Emulator:
 
     def positions(self) -> tuple[int, ...]:
         with self.lock:
-            return self.firmware.positions(time.monotonic())
+            return self.firmware.positions(now_ms())
+
+    def state(self) -> dict:
+        with self.lock:
+            return self.firmware.snapshot(now_ms())
+
+    def faults_injected(self) -> int:
+        return self.inbound.corrupted + self.outbound.corrupted + self.inbound.dropped + self.outbound.dropped
 
     def _loop(self) -> None:
         assert self._master is not None
@@ -162,6 +182,7 @@ class Emulator:
             timeout = TICK_SECONDS if not pending else max(0.0, min(TICK_SECONDS, pending[0][0] - now))
             readable, _, _ = select.select([self._master], [], [], timeout)
             now = time.monotonic()
+            ms = int(now * 1000)
             if readable:
                 try:
                     data = os.read(self._master, 4096)
@@ -171,13 +192,13 @@ class Emulator:
                     data = b""
                 if data:
                     with self.lock:
-                        reply = self.firmware.receive(self.inbound.apply(data), now)
+                        reply = self.firmware.receive(self.inbound.apply(data), ms)
                     if reply:
                         # a serial line never reorders: a reply leaves no earlier than the one before it
                         due = max(now + self.outbound.delay(), pending[-1][0] if pending else now)
                         pending.append((due, reply))
             with self.lock:
-                self.firmware.tick(now)
+                self.firmware.tick(ms)
             while pending and pending[0][0] <= now:
                 _, reply = pending.popleft()
                 self._write(self.outbound.apply(reply))
@@ -195,6 +216,131 @@ class Emulator:
                 return
 
 
+def build_c_emulator() -> Path:
+    """Build `earl-head-c` (make, or gcc directly where make is missing); returns its path."""
+    if shutil.which("make"):
+        command = ["make", "-s", "-C", str(C_DIR), "build/earl-head-c"]
+    else:
+        compiler = shutil.which("cc") or shutil.which("gcc")
+        if compiler is None:
+            raise RuntimeError("the C emulator needs a C compiler (cc or gcc) and ideally make")
+        C_BINARY.parent.mkdir(exist_ok=True)
+        command = [compiler, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(C_BINARY),
+                   *(str(C_DIR / name) for name in ("host_main.c", "proto.c", "head.c"))]
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"building the C emulator failed: {' '.join(command)}\n{done.stderr}")
+    return C_BINARY
+
+
+class CEmulator:
+    """`earl-head-c` (the C reference core) behind a pty, with the same test-facing calls as `Emulator`.
+    The process prints each applied pose and colour; stdin asks it for its state or to reboot."""
+
+    def __init__(self, link: Path | str | None = None, faults: Faults = Faults(),
+                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, binary: Path | None = None):
+        if faults.delay_ms:
+            raise ValueError("the C emulator injects drops and corruption, not delays")
+        self.link = Path(link) if link is not None else None
+        self.faults = faults
+        self.watchdog_ms = watchdog_ms
+        self.binary = binary or C_BINARY
+        self.firmware_name = C_FIRMWARE_NAME
+        self.path: str | None = None
+        self._proc: subprocess.Popen | None = None
+        self._poses: list[AppliedPose] = []
+        self._eyes: list[AppliedEyes] = []
+        self._answers: queue.Queue = queue.Queue()
+        self._lock = threading.Lock()
+        self._reader: threading.Thread | None = None
+
+    def start(self) -> str:
+        command = [str(self.binary), "--watchdog-ms", str(self.watchdog_ms), "--corrupt", str(self.faults.corrupt),
+                   "--drop", str(self.faults.drop), "--seed", str(self.faults.seed or 0)]
+        command += ["--link", str(self.link)] if self.link is not None else ["--no-link"]
+        self._proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        assert self._proc.stdout is not None
+        self.path = self._proc.stdout.readline().strip()
+        if not self.path:
+            raise OSError(f"earl-head-c did not start (status {self._proc.wait(timeout=5)})")
+        self._reader = threading.Thread(target=self._read, name="c-emulator-reader", daemon=True)
+        self._reader.start()
+        return self.path
+
+    def _read(self) -> None:
+        assert self._proc is not None and self._proc.stdout is not None
+        for line in self._proc.stdout:
+            words = line.split()
+            if not words:
+                continue
+            if words[0] in ("pose", "eyes"):
+                e = parse_event(words)
+                with self._lock:
+                    if e["kind"] == "pose":
+                        self._poses.append(AppliedPose(int(words[1]), e["seq"], tuple(e["positions"]),
+                                                       e["duration_ms"], e["source"]))
+                    else:
+                        self._eyes.append(AppliedEyes(int(words[1]), e["seq"], tuple(e["rgb"]), e["source"]))
+            else:
+                self._answers.put(words)
+
+    def _ask(self, command: str, answer: str) -> list[str]:
+        assert self._proc is not None and self._proc.stdin is not None
+        self._proc.stdin.write(command + "\n")
+        self._proc.stdin.flush()
+        while True:
+            words = self._answers.get(timeout=10)
+            if words[0] == answer:
+                return words
+
+    def stop(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGTERM)
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        if self._reader is not None:
+            self._reader.join(timeout=2)
+        if self._proc is not None and self._proc.stdin is not None:
+            self._proc.stdin.close()
+        self._proc = None
+
+    def __enter__(self) -> "CEmulator":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def reset(self, reason: ResetReason = ResetReason.BROWN_OUT) -> None:
+        self._ask(f"reset {int(reason)}", "reset")
+
+    def _sync(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self.state()  # a round trip: every event printed before it has been read
+
+    def applied_poses(self) -> list[AppliedPose]:
+        self._sync()
+        with self._lock:
+            return list(self._poses)
+
+    def applied_eyes(self) -> list[AppliedEyes]:
+        self._sync()
+        with self._lock:
+            return list(self._eyes)
+
+    def state(self) -> dict:
+        return parse_state(self._ask("state", "state"))
+
+    def positions(self) -> tuple[int, ...]:
+        return tuple(self.state()["positions"])
+
+    def faults_injected(self) -> int:
+        return sum(int(w) for w in self._ask("faults", "faults")[1:])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl-head-emulator", description=__doc__.splitlines()[0])
     parser.add_argument("--rig-id", default="rig0", help="names the default link /tmp/earl-<rig_id>-head")
@@ -206,6 +352,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=None, help="seed for the fault injection")
     parser.add_argument("--watchdog-ms", type=int, default=DEFAULT_WATCHDOG_MS,
                         help="neutral after this much host silence (the host may change it)")
+    parser.add_argument("--impl", choices=("python", "c"), default="python",
+                        help="which device core serves the pty: firmware_protocol/device.py or the C reference")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -217,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     if not low <= args.watchdog_ms <= high:
         parser.error(f"--watchdog-ms must be in [{low}, {high}], got {args.watchdog_ms}")
     link = None if args.no_link else Path(args.link) if args.link else default_link(args.rig_id)
+    if args.impl == "c":
+        return _exec_c(args, link, parser)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -234,6 +384,23 @@ def main(argv: list[str] | None = None) -> int:
         emulator.stop()
         log.info("head emulator stopped (%d poses applied)", len(emulator.firmware.applied))
     return 0
+
+
+def _exec_c(args: argparse.Namespace, link: Path | None, parser: argparse.ArgumentParser) -> int:
+    """Replace this process by earl-head-c: same pty, link, signals and exit status."""
+    if args.delay_ms:
+        parser.error("--delay-ms is not supported with --impl c")
+    try:
+        binary = build_c_emulator()
+    except RuntimeError as e:
+        log.error("%s", e)
+        return 1
+    command = [str(binary), "--watchdog-ms", str(args.watchdog_ms), "--corrupt", str(args.corrupt),
+               "--drop", str(args.drop), "--seed", str(args.seed or 0)]
+    command += ["--link", str(link)] if link is not None else ["--no-link"]
+    sys.stdout.flush()
+    os.execv(command[0], command)
+    return 1  # not reached
 
 
 if __name__ == "__main__":

@@ -87,3 +87,14 @@ def rig_overrides(rig_id: str, port: int, session_dir) -> list[str]:
     flags = [f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}", f"router.listen=tcp/127.0.0.1:{port}",
              f"rig.session_dir={session_dir}"]
     return [a for flag in flags for a in ("--set", flag)]
+
+
+# --- the head's C reference core ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def c_head_binary():
+    """firmware_protocol/c built once per run (make, or gcc where make is missing): `earl-head-c`."""
+    from firmware_protocol.emulator import build_c_emulator
+
+    return build_c_emulator()

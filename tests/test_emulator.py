@@ -1,4 +1,5 @@
-"""The firmware emulator on a real pty, driven by the real host link (pyserial), with fault injection."""
+"""The firmware emulators on a real pty, driven by the real host link (pyserial), with fault injection.
+Every test that can runs against both device cores: device.py (`Emulator`) and the C one (`CEmulator`)."""
 
 import os
 import random
@@ -12,9 +13,9 @@ import pytest
 import serial
 
 from firmware_protocol.codec import (
-    FrameSplitter, GetStatus, Hello, HelloReply, SetPose, SetWatchdog, decode, encode,
+    FrameSplitter, GetStatus, Hello, HelloReply, ResetReason, SetPose, SetWatchdog, Status, decode, encode,
 )
-from firmware_protocol.emulator import Emulator, Faults
+from firmware_protocol.emulator import CEmulator, Emulator, Faults
 from rig.head.link import HeadLink, HeadLinkError
 
 N_JOINTS = 6
@@ -38,6 +39,15 @@ def link_path(tmp_path) -> Path:
     return tmp_path / "head"
 
 
+@pytest.fixture(params=["python", "c"])
+def make_emulator(request):
+    """`make_emulator(link, faults)`: an unstarted emulator of the parametrised core."""
+    if request.param == "python":
+        return Emulator
+    binary = request.getfixturevalue("c_head_binary")
+    return lambda *args, **kwargs: CEmulator(*args, **kwargs, binary=binary)
+
+
 def drive(link: HeadLink, count: int, seed: int = 0):
     """Send `count` random poses; return (sent, acked) as lists of (positions, duration_ms)."""
     rng = random.Random(seed)
@@ -58,34 +68,42 @@ def is_subsequence(part, whole) -> bool:
     return all(any(x == y for y in it) for x in part)
 
 
-def check_no_wrong_pose(emulator: Emulator, sent, acked):
+def check_no_wrong_pose(emulator, sent, acked):
     applied = [(a.positions, a.duration_ms) for a in emulator.applied_poses() if a.source == "host"]
     assert is_subsequence(applied, sent), "a pose the host never sent (or out of order, or twice) was applied"
     assert is_subsequence(acked, applied), "an acknowledged pose was not applied"
     return applied
 
 
-def test_clean_link_applies_every_pose_once(link_path):
-    with Emulator(link_path) as emulator, HeadLink(str(link_path), reply_timeout=0.2) as link:
+def test_clean_link_applies_every_pose_once(link_path, make_emulator):
+    with make_emulator(link_path) as emulator, HeadLink(str(link_path), reply_timeout=0.2) as link:
         sent, acked = drive(link, 50)
         assert acked == sent
         assert check_no_wrong_pose(emulator, sent, acked) == sent
         assert link.stats.retries == 0 and link.stats.bad_frames == 0
 
 
-@pytest.mark.parametrize("faults, count", [
-    (Faults(corrupt=0.01, seed=1), 200),
-    (Faults(drop=0.01, seed=2), 200),
-    (Faults(corrupt=0.005, drop=0.005, delay_ms=20, seed=3), 80),
-], ids=["corrupt-1%", "drop-1%", "mixed+delay"])
-def test_faulty_link_never_applies_a_wrong_pose(link_path, faults, count):
+FAULTY = [(Faults(corrupt=0.01, seed=1), 200), (Faults(drop=0.01, seed=2), 200)]
+
+
+@pytest.mark.parametrize("faults, count", FAULTY, ids=["corrupt-1%", "drop-1%"])
+def test_faulty_link_never_applies_a_wrong_pose(link_path, make_emulator, faults, count):
+    with make_emulator(link_path, faults) as emulator, \
+            HeadLink(str(link_path), reply_timeout=0.06, tries=3) as link:
+        check_faulty_run(emulator, link, faults, count)
+
+
+def test_faulty_link_with_delays_never_applies_a_wrong_pose(link_path):
+    faults = Faults(corrupt=0.005, drop=0.005, delay_ms=20, seed=3)  # delays: the Python emulator only
     with Emulator(link_path, faults) as emulator, HeadLink(str(link_path), reply_timeout=0.06, tries=3) as link:
-        sent, acked = drive(link, count, seed=faults.seed)
-        check_no_wrong_pose(emulator, sent, acked)
-        injected = emulator.inbound.corrupted + emulator.outbound.corrupted + emulator.inbound.dropped \
-            + emulator.outbound.dropped
-        assert injected > 0 and link.stats.retries > 0  # the faults happened and were retried
-        assert len(acked) >= 0.9 * len(sent)  # at 1 % per byte, three tries lose about 1 % of commands
+        check_faulty_run(emulator, link, faults, 80)
+
+
+def check_faulty_run(emulator, link: HeadLink, faults: Faults, count: int) -> None:
+    sent, acked = drive(link, count, seed=faults.seed)
+    check_no_wrong_pose(emulator, sent, acked)
+    assert emulator.faults_injected() > 0 and link.stats.retries > 0  # the faults happened and were retried
+    assert len(acked) >= 0.9 * len(sent)  # at 1 % per byte, three tries lose about 1 % of commands
 
 
 def test_delayed_replies_are_retried_and_never_double_applied(link_path):
@@ -98,8 +116,8 @@ def test_delayed_replies_are_retried_and_never_double_applied(link_path):
         assert link.stats.retries > 0
 
 
-def test_unplug_then_replug_is_recovered_by_reopening(link_path):
-    emulator = Emulator(link_path)
+def test_unplug_then_replug_is_recovered_by_reopening(link_path, make_emulator):
+    emulator = make_emulator(link_path)
     emulator.start()
     link = HeadLink(str(link_path), reply_timeout=0.1)
     link.open()
@@ -110,15 +128,15 @@ def test_unplug_then_replug_is_recovered_by_reopening(link_path):
         link.request(GetStatus())
     with pytest.raises(HeadLinkError, match="cannot open"):
         link.open()
-    with Emulator(link_path) as replugged:
-        assert link.open().firmware == replugged.firmware.firmware
+    with make_emulator(link_path) as replugged:
+        assert link.open().firmware == replugged.firmware_name
         link.request(SetPose((200,) * N_JOINTS, 0))
         assert replugged.applied_poses()[-1].positions == (200,) * N_JOINTS
     link.close()
 
 
-def test_watchdog_over_the_pty(link_path):
-    with Emulator(link_path) as emulator, HeadLink(str(link_path)) as link:
+def test_watchdog_over_the_pty(link_path, make_emulator):
+    with make_emulator(link_path) as emulator, HeadLink(str(link_path)) as link:
         link.request(SetWatchdog(200))
         link.request(SetPose((700,) * N_JOINTS, 0))
         # the host stays silent now
@@ -126,17 +144,20 @@ def test_watchdog_over_the_pty(link_path):
         assert wait_until(lambda: emulator.positions() == (0,) * N_JOINTS, timeout=3)
 
 
-def test_no_reply_names_the_port_and_the_tries(link_path):
-    with Emulator(link_path, Faults(drop=1.0, seed=0)):
+def test_no_reply_names_the_port_and_the_tries(link_path, make_emulator):
+    with make_emulator(link_path, Faults(drop=1.0, seed=0)):
         link = HeadLink(str(link_path), reply_timeout=0.02, tries=3)
         with pytest.raises(HeadLinkError, match=f"no reply on {link_path} after 3 tries; is the head powered"):
             link.open()
         assert not link.is_open
 
 
-def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path):
+@pytest.mark.parametrize("impl", ["python", "c"])
+def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path, impl, request):
+    if impl == "c":
+        request.getfixturevalue("c_head_binary")  # built before the clock of this test starts
     link = tmp_path / "earl-x-head"
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_protocol.emulator", "--link", str(link)],
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_protocol.emulator", "--link", str(link), "--impl", impl],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         path = proc.stdout.readline().strip()
@@ -166,15 +187,19 @@ def test_command_line_rejects_bad_fault_rates():
     assert proc.returncode == 2 and "corrupt must be in [0, 1]" in proc.stderr
 
 
-def test_a_firmware_reboot_is_met_with_a_new_handshake(link_path):
-    with Emulator(link_path) as emulator, HeadLink(str(link_path)) as link:
+def test_a_firmware_reboot_is_met_with_a_new_handshake(link_path, make_emulator):
+    with make_emulator(link_path) as emulator, HeadLink(str(link_path)) as link:
+        link.request(SetWatchdog(300))
         link.request(SetPose((300,) * N_JOINTS, 0))
         emulator.reset()  # brown-out: the device forgets the handshake, the port stays
-        assert not emulator.firmware.ready
-        link.request(SetPose((400,) * N_JOINTS, 0))  # NOT_READY -> Hello -> the pose again
-        assert emulator.firmware.ready
+        assert not emulator.state()["ready"] and emulator.state()["watchdog_ms"] == 1000
+        link.request(SetPose((400,) * N_JOINTS, 0))  # NOT_READY -> Hello -> SetWatchdog -> the pose again
+        assert emulator.state()["ready"] and emulator.state()["watchdog_ms"] == 300  # the session is back
         assert emulator.applied_poses()[-1].positions == (400,) * N_JOINTS
-        assert link.stats.failed == 0
+        assert link.stats.failed == 0 and link.stats.rehandshakes == 1
+        status = link.request(GetStatus())
+        assert isinstance(status, Status)
+        assert status.boot_count == 2 and status.reset_reason == ResetReason.BROWN_OUT
 
 
 def test_command_line_rejects_a_bad_watchdog():

@@ -297,3 +297,21 @@ def test_override_ignores_non_finite_and_unknown_joints():
     pose = pose_for_override(HeadCommand(action="override", joints={"lips": float("nan"), "tail": 1.0, "eyes": 9}))
     assert pose.joints["lips"] == pad_to_pose(0, 0, 0).joints["lips"]
     assert pose.joints["eyes"] == 1.0 and "tail" not in pose.joints
+
+
+def test_faults_come_from_counters_so_a_lost_status_loses_nothing():
+    from firmware_protocol.codec import Status, StatusFlag
+    from rig.head.interface import FaultTracker
+
+    def status(rx_errors=0, limit_refused=0, boot_count=1, flags=StatusFlag.READY):
+        return Status(NEUTRAL_MILLI, NEUTRAL_RGB, int(flags), rx_errors, limit_refused, 0, boot_count, 1, 0)
+
+    tracker = FaultTracker()
+    assert tracker.faults(status()) == []
+    assert tracker.faults(status(rx_errors=2)) == ["rx_errors"]
+    # the Status that would have said "limit refused" was lost; the next one still shows the count grew
+    assert tracker.faults(status(rx_errors=2, limit_refused=1)) == ["limit_refused"]
+    assert tracker.faults(status(rx_errors=2, limit_refused=1)) == []
+    assert tracker.faults(status(rx_errors=0xFFFF + 3 - 0x10000 + 0xFFFF, limit_refused=1)) == ["rx_errors"]
+    rebooted = tracker.faults(status(rx_errors=1, boot_count=2, flags=StatusFlag.READY | StatusFlag.WATCHDOG))
+    assert rebooted == ["watchdog_neutral", "rebooted", "rx_errors"]  # a new boot's counters start from 0

@@ -1,12 +1,15 @@
 """The head's wire protocol (firmware_protocol.codec): vectors, must-fail frames, round trips, fuzz."""
 
+import json
+from pathlib import Path
+
 import pytest
-from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import firmware_protocol
 from firmware_protocol.codec import (
-    MAX_PACKET, Ack, DecodeError, EncodeError, ErrorCode, FrameSplitter, GetStatus, Hello, HelloReply,
+    HOST_TYPES, MAX_PACKET, Ack, DecodeError, EncodeError, ErrorCode, FrameSplitter, GetStatus, Hello, HelloReply,
     Nack, Packet, SetEyes, SetPose, SetWatchdog, Status, decode, encode,
 )
 from firmware_protocol.crc import crc16_ccitt_false
@@ -30,22 +33,24 @@ def test_crc_is_incremental():
     assert crc16_ccitt_false(b"56789", crc16_ccitt_false(b"1234")) == 0x29B1
 
 
-# --- frames: known-good vectors ------------------------------------------------------------------------
+# --- frames: known-good vectors and must-fail frames, from firmware_protocol/vectors/frames.json -----------
 # Ack seq 5 checked by hand: body 80 05 | crc 56 32, no zero inside -> COBS 05 80 05 56 32, then 00.
 # GetStatus seq 0: body 04 00 | d1 cb -> COBS splits at the zero: 02 04 | 03 d1 cb, then 00.
 
-FRAME_VECTORS = [
-    (5, Ack(), "058005563200"),
-    (0, GetStatus(), "020403d1cb00"),
-    (1, Hello(1, 0), "0401010103f67500"),
-    (2, SetPose((1000, -1000, 0, 500, -500, 1), 300), "07020203e8fc18010501f4fe0c0601012c3ed300"),
-    (3, SetEyes((255, 0, 16)), "040303ff0410b95000"),
-    (4, SetWatchdog(1000), "07050403e8cd3000"),
-    (9, Nack(ErrorCode.BAD_CRC), "068109025a2c00"),
-    (7, HelloReply(1, 0, 6, "emu"), "048207010706656d751bbb00"),
-    (8, Status((0, 10, -10, 0, 0, 0), (40, 40, 40), 5, 3, 2, 123456),
-     "0383080101040afff6010101010105282828050303020601e24064ac00"),
-]
+FRAMES = json.loads((Path(firmware_protocol.__file__).parent / "vectors" / "frames.json").read_text())
+MESSAGES = {m.__name__: m for m in (Ack, GetStatus, Hello, HelloReply, Nack, SetEyes, SetPose, SetWatchdog, Status)}
+
+
+def _message(name: str, fields: dict):
+    return MESSAGES[name](**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+
+
+FRAME_VECTORS = [(v["seq"], _message(v["message"], v["fields"]), v["wire"]) for v in FRAMES["good"]]
+MUST_FAIL = [(v["name"], bytes.fromhex(v["packet"]), ErrorCode(v["code"])) for v in FRAMES["bad"]]
+
+
+def test_the_hand_checked_frames_are_in_the_table():
+    assert (5, Ack(), "058005563200") in FRAME_VECTORS and (0, GetStatus(), "020403d1cb00") in FRAME_VECTORS
 
 
 @pytest.mark.parametrize("seq, message, wire", FRAME_VECTORS)
@@ -58,33 +63,7 @@ def test_known_frames_decode(seq, message, wire):
     assert decode(bytes.fromhex(wire)[:-1]) == Packet(seq, message)
 
 
-# --- must-fail frames ----------------------------------------------------------------------------------
-
-def _cobs_frame(body: bytes) -> bytes:
-    """A validly framed body with a correct CRC (to reach the checks after the CRC)."""
-    return cobs.encode(body + crc16_ccitt_false(body).to_bytes(2, "big"))
-
-
 GOOD_POSE = encode(2, SetPose((1000, -1000, 0, 500, -500, 1), 300))[:-1]
-
-MUST_FAIL = [
-    ("empty", b"", ErrorCode.BAD_FRAME),
-    ("COBS length code past the end", bytes.fromhex("0580"), ErrorCode.BAD_FRAME),
-    ("decodes to nothing", b"\x01", ErrorCode.BAD_FRAME),
-    ("shorter than type+seq+crc", bytes.fromhex("04800556"), ErrorCode.BAD_FRAME),
-    ("one payload bit flipped", GOOD_POSE[:5] + bytes([GOOD_POSE[5] ^ 0x01]) + GOOD_POSE[6:], ErrorCode.BAD_CRC),
-    ("crc byte changed", GOOD_POSE[:-1] + bytes([GOOD_POSE[-1] ^ 0xFF]), ErrorCode.BAD_CRC),
-    ("last byte dropped: COBS block cut short", GOOD_POSE[:-1], ErrorCode.BAD_FRAME),
-    ("a data byte dropped", GOOD_POSE[:5] + GOOD_POSE[6:], ErrorCode.BAD_CRC),
-    ("a COBS code byte dropped", GOOD_POSE[:8] + GOOD_POSE[9:], ErrorCode.BAD_FRAME),
-    ("unknown type 0x42", _cobs_frame(b"\x42\x01"), ErrorCode.UNKNOWN_TYPE),
-    ("SetPose with 3 payload bytes", _cobs_frame(b"\x02\x01\x00\x01\x02"), ErrorCode.BAD_LENGTH),
-    ("Ack with a payload", _cobs_frame(b"\x80\x01\x07"), ErrorCode.BAD_LENGTH),
-    ("Status one byte short", _cobs_frame(b"\x83\x01" + bytes(22)), ErrorCode.BAD_LENGTH),
-    ("HelloReply name not printable", _cobs_frame(b"\x82\x01\x01\x00\x06\x07abc"), ErrorCode.BAD_VALUE),
-    ("longer than MAX_PACKET", b"\x01" * (MAX_PACKET + 1), ErrorCode.BAD_FRAME),
-    ("frame over MAX_FRAME", _cobs_frame(b"\x82\x01" + b"a" * 70), ErrorCode.BAD_FRAME),
-]
 
 
 @pytest.mark.parametrize("name, packet, code", MUST_FAIL, ids=[m[0] for m in MUST_FAIL])
@@ -92,6 +71,13 @@ def test_must_fail(name, packet, code):
     with pytest.raises(DecodeError) as info:
         decode(packet)
     assert info.value.code == code
+
+
+def test_a_device_refuses_device_messages_as_unknown_before_checking_their_length():
+    ack_with_payload = next(p for n, p, _ in MUST_FAIL if n == "Ack with a payload")
+    with pytest.raises(DecodeError) as info:
+        decode(ack_with_payload, accept=HOST_TYPES)
+    assert info.value.code == ErrorCode.UNKNOWN_TYPE and info.value.seq == 1
 
 
 def test_crc_error_carries_the_unverified_seq_for_the_nack():
@@ -134,7 +120,8 @@ messages = st.one_of(
     st.just(Ack()),
     st.builds(Nack, u8),
     st.builds(HelloReply, u8, u8, u8, printable),
-    st.builds(Status, positions, rgb, u8, st.integers(0, 65535), u8, st.integers(0, 2**32 - 1)),
+    st.builds(Status, positions, rgb, u8, st.integers(0, 65535), st.integers(0, 65535), u8, st.integers(0, 65535),
+              u8, st.integers(0, 2**32 - 1)),
 )
 
 

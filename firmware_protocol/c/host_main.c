@@ -235,7 +235,8 @@ static int run_pty(const char *link, unsigned watchdog_ms, struct faults *in, st
     head_init(&device, now_ms(), (uint16_t)watchdog_ms, boots, RESET_POWER_ON, firmware_name, on_event, 0);
     printf("%s\n", path);
     fflush(stdout);
-    fprintf(stderr, "earl-head-c: head emulator on %s%s%s\n", path, link ? " (link " : "", link ? ")" : "");
+    fprintf(stderr, "earl-head-c: head emulator on %s%s%s%s\n", path, link ? " (link " : "", link ? link : "",
+            link ? ")" : "");
     int stdin_open = 1;
     char command[256];
     size_t command_len = 0;
@@ -253,6 +254,7 @@ static int run_pty(const char *link, unsigned watchdog_ms, struct faults *in, st
                     uint8_t wire[PROTO_MAX_WIRE];
                     uint8_t w = head_rx_byte(&device, data[i], t, wire);
                     if (r + w > sizeof reply) {
+                        fflush(stdout);
                         write_all(master, reply, inject(out_faults, reply, r));
                         r = 0;
                     }
@@ -260,6 +262,7 @@ static int run_pty(const char *link, unsigned watchdog_ms, struct faults *in, st
                     r += w;
                 }
             }
+            fflush(stdout); /* the events before the reply: a host that saw an Ack finds its pose logged */
             if (r)
                 write_all(master, reply, inject(out_faults, reply, r));
         }

@@ -109,11 +109,7 @@ class PyDevice:
         return self._events_since(*before)
 
     def state(self, at_ms: int) -> dict:
-        fw = self.fw
-        return {"ready": fw.ready, "watchdog_tripped": fw.watchdog_tripped, "watchdog_armed": fw.watchdog_armed,
-                "watchdog_ms": fw.watchdog_ms, "rx_errors": fw.rx_errors, "limit_refused": fw.limit_refused,
-                "last_seq": fw.last_seq, "applied_any": fw.applied_any, "rgb": list(fw.rgb),
-                "positions": list(fw.positions(at_ms))}
+        return self.fw.snapshot(at_ms)
 
     def close(self) -> None:
         pass

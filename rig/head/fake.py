@@ -6,15 +6,14 @@ machine (limits, slew, watchdog), only the bytes skip the serial line. Timing us
 
 from __future__ import annotations
 
-import time
-
 from firmware_protocol.codec import (
     MAX_DURATION_MS, FrameSplitter, GetStatus, Hello, HelloReply, Message, Nack, SetEyes, SetPose,
-    SetWatchdog, Status, StatusFlag, decode, encode,
+    SetWatchdog, Status, decode, encode,
 )
 from firmware_protocol.device import HeadFirmware
-from firmware_protocol.joints import NEUTRAL_MILLI, NEUTRAL_RGB, from_milli, to_milli
-from rig.head.interface import HeadReading, faults_of
+from firmware_protocol.emulator import now_ms
+from firmware_protocol.joints import NEUTRAL_MILLI, NEUTRAL_RGB, to_milli
+from rig.head.interface import FaultTracker, reading_of
 from rig.head.link import HeadLinkError, HeadRefused
 
 
@@ -22,13 +21,14 @@ class InMemoryHead:
     port = "memory"
 
     def __init__(self, watchdog_s: float = 1.0, neutral_seconds: float = 0.5):
-        self.firmware_state = HeadFirmware(now=time.monotonic())
+        self.firmware_state = HeadFirmware(now_ms=now_ms())
         self.watchdog_s = watchdog_s
         self.neutral_seconds = neutral_seconds
         self.firmware: str | None = None
         self._open = False
         self._seq = 0
         self._splitter = FrameSplitter()
+        self._faults = FaultTracker()
 
     @property
     def connected(self) -> bool:
@@ -38,7 +38,7 @@ class InMemoryHead:
         if not self._open and not isinstance(message, Hello):
             raise HeadLinkError("in-memory head is closed")
         seq, self._seq = self._seq, (self._seq + 1) & 0xFF
-        out = self.firmware_state.receive(encode(seq, message), time.monotonic())
+        out = self.firmware_state.receive(encode(seq, message), now_ms())
         reply = decode(self._splitter.feed(out)[0])
         if isinstance(reply.message, Nack):
             raise HeadRefused(f"in-memory head refused {type(message).__name__}: code {reply.message.code}",
@@ -60,11 +60,10 @@ class InMemoryHead:
         self._request(SetEyes(tuple(min(max(int(c), 0), 255) for c in rgb)))
 
     def read(self) -> HeadReading:
-        self.firmware_state.tick(time.monotonic())
+        self.firmware_state.tick(now_ms())
         status = self._request(GetStatus())
         assert isinstance(status, Status)
-        return HeadReading(from_milli(status.positions), status.rgb, bool(status.flags & StatusFlag.MOVING),
-                           faults_of(status), status.rx_errors)
+        return reading_of(status, self._faults)
 
     def close(self, neutral: bool = True) -> None:
         if neutral and self._open:

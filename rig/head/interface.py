@@ -50,16 +50,32 @@ class Head(Protocol):
         """Send the head to neutral (best effort) and release the port."""
 
 
-def faults_of(status: Status) -> list[str]:
-    flags = StatusFlag(status.flags)
-    faults = []
-    if StatusFlag.WATCHDOG in flags:
-        faults.append("watchdog_neutral")
-    if StatusFlag.LIMIT_REFUSED in flags:
-        faults.append("limit_refused")
-    if StatusFlag.RX_ERRORS in flags:
-        faults.append("rx_errors")
-    return faults
+class FaultTracker:
+    """Status carries counters since boot (SPEC.md section 2), so a lost Status loses nothing: a counter
+    that grew since the last Status seen (or since boot, for a boot's first Status) is a fault."""
+
+    def __init__(self) -> None:
+        self._seen: tuple[int, int, int] | None = None  # boot_count, rx_errors, limit_refused
+
+    def faults(self, status: Status) -> list[str]:
+        faults = []
+        if status.flags & StatusFlag.WATCHDOG:
+            faults.append("watchdog_neutral")
+        if self._seen is not None and self._seen[0] != status.boot_count:
+            faults.append("rebooted")
+        same_boot = self._seen is not None and self._seen[0] == status.boot_count
+        rx_before, limits_before = self._seen[1:] if same_boot else (0, 0)
+        if (status.limit_refused - limits_before) & 0xFFFF:
+            faults.append("limit_refused")
+        if (status.rx_errors - rx_before) & 0xFFFF:
+            faults.append("rx_errors")
+        self._seen = (status.boot_count, status.rx_errors, status.limit_refused)
+        return faults
+
+
+def reading_of(status: Status, tracker: FaultTracker) -> HeadReading:
+    return HeadReading(from_milli(status.positions), status.rgb, bool(status.flags & StatusFlag.MOVING),
+                       tracker.faults(status), status.rx_errors)
 
 
 class SerialHead:
@@ -71,6 +87,7 @@ class SerialHead:
         self.watchdog_s = watchdog_s
         self.neutral_seconds = neutral_seconds
         self.firmware: str | None = None
+        self._faults = FaultTracker()
 
     @property
     def port(self) -> str:
@@ -101,8 +118,7 @@ class SerialHead:
         status = self.link.request(GetStatus())
         if not isinstance(status, Status):
             raise HeadLinkError(f"{self.port}: expected a status reply, got {status!r}")
-        return HeadReading(from_milli(status.positions), status.rgb, bool(status.flags & StatusFlag.MOVING),
-                           faults_of(status), status.rx_errors)
+        return reading_of(status, self._faults)
 
     def close(self, neutral: bool = True) -> None:
         if neutral and self.link.is_open:

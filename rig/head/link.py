@@ -2,8 +2,10 @@
 
 A request is written, then its reply awaited for `reply_timeout` seconds; a lost or corrupted frame
 (either way) is retried with the same sequence number, so the firmware can tell a retry from a new
-command and never applies one twice. A port that vanishes (USB unplugged, emulator stopped) turns into
-`HeadLinkError`; the owner closes and reopens the link when it wants to try again.
+command and never applies one twice. A device that rebooted (NOT_READY) gets a new handshake, its
+watchdog period back, and the request again under a new seq. These are SPEC.md's host rules (section 8).
+A port that vanishes (USB unplugged, emulator stopped) turns into `HeadLinkError`; the owner closes and
+reopens the link when it wants to try again.
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ from dataclasses import dataclass
 import serial
 
 from firmware_protocol.codec import (
-    DELIMITER, PROTOCOL_MAJOR, DecodeError, ErrorCode, FrameSplitter, Hello, HelloReply, Message, Nack, Packet,
-    decode, encode,
+    DELIMITER, PROTOCOL_MAJOR, Ack, DecodeError, ErrorCode, FrameSplitter, Hello, HelloReply, Message, Nack,
+    Packet, SetWatchdog, decode, encode,
 )
 
 log = logging.getLogger("earl.head.link")
@@ -51,6 +53,7 @@ class LinkStats:
     refused: int = 0
     bad_frames: int = 0  # corrupted frames received from the device
     stale_replies: int = 0  # replies to an earlier try or request, dropped
+    rehandshakes: int = 0  # NOT_READY answered with a new handshake (the device rebooted)
 
 
 def _code_name(code: int) -> str:
@@ -77,6 +80,7 @@ class HeadLink:
         self._lost: BaseException | None = None
         self._request_lock = threading.Lock()
         self._seq = 0
+        self._watchdog: SetWatchdog | None = None  # the session's period, restored after a device reboot
 
     @property
     def is_open(self) -> bool:
@@ -94,6 +98,7 @@ class HeadLink:
             raise HeadLinkError(f"cannot open {self.port}: {e}; is the head plugged in "
                                 f"(or the emulator running)?") from e
         self._lost = None
+        self._watchdog = None
         self._replies = queue.Queue()
         try:
             self._serial.reset_input_buffer()  # replies left over from a previous host are not ours
@@ -111,13 +116,24 @@ class HeadLink:
         return self.firmware
 
     def handshake(self) -> HelloReply:
-        reply = self.request(Hello())
+        with self._request_lock:
+            self._check_open()
+            return self._handshake_locked()
+
+    def _handshake_locked(self) -> HelloReply:
+        reply = self._exchange(Hello())
+        if isinstance(reply, Nack):
+            self._refused(Hello(), reply)
         if not isinstance(reply, HelloReply):
             raise HeadLinkError(f"{self.port}: expected a hello reply, got {reply!r}")
         if reply.major != PROTOCOL_MAJOR:
             raise HeadRefused(f"{self.port}: firmware speaks protocol {reply.major}.{reply.minor}, "
                               f"this host speaks {PROTOCOL_MAJOR}.x", ErrorCode.VERSION_MISMATCH)
         self.firmware = reply
+        if self._watchdog is not None:  # a Hello restores the boot period: give the device ours again
+            restored = self._exchange(self._watchdog)
+            if isinstance(restored, Nack):
+                self._refused(self._watchdog, restored)
         return reply
 
     def close(self) -> None:
@@ -142,41 +158,47 @@ class HeadLink:
 
     def request(self, message: Message) -> Message:
         """Send `message`, return the device's reply (never a Nack: those raise)."""
+        if isinstance(message, Hello):
+            return self.handshake()
         with self._request_lock:
             self._check_open()
-            self.stats.requests += 1
-            seq = self._seq
-            self._seq = (self._seq + 1) & 0xFF
-            # A leading delimiter too: if the previous frame's trailing 0x00 was corrupted, the device
-            # would otherwise glue this frame onto that one and lose both (costing two tries, not one).
-            frame = DELIMITER + encode(seq, message)
-            for attempt in range(self.tries):
-                if attempt:
-                    self.stats.retries += 1
-                self._write(frame)
-                reply = self._await_reply(seq)
-                if reply is None:
-                    continue
-                if isinstance(reply, Nack):
-                    if reply.code == ErrorCode.NOT_READY and not isinstance(message, Hello):
-                        # The device rebooted under us (brown-out, reset): handshake, then resend.
-                        log.warning("head on %s lost its handshake; redoing it", self.port)
-                        self._handshake_locked()
-                        continue
-                    self.stats.refused += 1
-                    what = f"{type(message).__name__}: {_code_name(reply.code)}"
-                    raise HeadRefused(f"head on {self.port} refused {what}", reply.code)
-                return reply
-            self.stats.failed += 1
-            raise HeadTimeout(f"no reply on {self.port} after {self.tries} tries; is the head powered?")
+            reply = self._exchange(message)
+            if isinstance(reply, Nack) and reply.code == ErrorCode.NOT_READY:
+                # The device rebooted under us (brown-out, reset): handshake, then the request again as
+                # a new one (new seq, all its tries). Once: a device that refuses again is refused.
+                log.warning("head on %s lost its handshake; redoing it", self.port)
+                self.stats.rehandshakes += 1
+                self._handshake_locked()
+                reply = self._exchange(message)
+            if isinstance(reply, Nack):
+                self._refused(message, reply)
+            if isinstance(message, SetWatchdog) and isinstance(reply, Ack):
+                self._watchdog = message
+            return reply
 
-    def _handshake_locked(self) -> None:
+    def _refused(self, message: Message, reply: Nack) -> None:
+        self.stats.refused += 1
+        raise HeadRefused(f"head on {self.port} refused {type(message).__name__}: {_code_name(reply.code)}",
+                          reply.code)
+
+    def _exchange(self, message: Message) -> Message:
+        """One request, stop-and-wait: its reply (a Nack included), or HeadTimeout after every try.
+        A timeout or a BAD_FRAME/BAD_CRC Nack uses one try; the retry repeats the seq and the bytes."""
+        self.stats.requests += 1
         seq = self._seq
         self._seq = (self._seq + 1) & 0xFF
-        self._write(DELIMITER + encode(seq, Hello()))
-        reply = self._await_reply(seq)
-        if isinstance(reply, HelloReply):
-            self.firmware = reply
+        # A leading delimiter too: if the previous frame's trailing 0x00 was corrupted, the device
+        # would otherwise glue this frame onto that one and lose both (costing two tries, not one).
+        frame = DELIMITER + encode(seq, message)
+        for attempt in range(self.tries):
+            if attempt:
+                self.stats.retries += 1
+            self._write(frame)
+            reply = self._await_reply(seq)
+            if reply is not None:
+                return reply
+        self.stats.failed += 1
+        raise HeadTimeout(f"no reply on {self.port} after {self.tries} tries; is the head powered?")
 
     def _await_reply(self, seq: int) -> Message | None:
         """The reply to `seq`, or None when the try is over (timeout or transmission NACK)."""
