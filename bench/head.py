@@ -1,6 +1,6 @@
 """Head benchmarks and fault counts; prints numbers, asserts nothing.
 
-    .venv/bin/python bench/head.py [--commands 1000] [--corrupt 0.01] [--seeds 3]
+    .venv/bin/python bench/head.py [--commands 1000] [--corrupt 0.01] [--seeds 3] [--impl python c]
 
 1. round-trip latency of a command over the emulator's pty (SetPose -> Ack), p50 / p99;
 2. emotion-to-pose mappings per second (rig.head.pad.pad_to_pose);
@@ -8,6 +8,8 @@
    host never sent (must be 0);
 4. an unplug (emulator stopped) and replug mid-stream: commands lost, time until the same host-side
    object is talking again.
+1, 3 and 4 run for each device core named by --impl: the Python one (firmware_protocol/device.py) and the
+C reference (firmware_protocol/c, built with make first).
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from __future__ import annotations
 import argparse
 import logging
 import random
+import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from firmware_protocol.codec import SetPose  # noqa: E402
-from firmware_protocol.emulator import Emulator, Faults  # noqa: E402
+from firmware_protocol.emulator import CEmulator, Emulator, Faults, build_c_emulator  # noqa: E402
 from rig.head.link import HeadLink, HeadLinkError  # noqa: E402
 from rig.head.pad import pad_to_pose  # noqa: E402
 
@@ -34,8 +38,11 @@ def random_pose(rng: random.Random) -> tuple[int, ...]:
     return tuple(rng.randint(-1000, 1000) for _ in range(6))
 
 
-def latency(link_path: Path, count: int) -> None:
-    with Emulator(link_path), HeadLink(str(link_path), reply_timeout=0.5) as link:
+EMULATORS = {"python": Emulator, "c": partial(CEmulator, stderr=subprocess.DEVNULL)}
+
+
+def latency(make, link_path: Path, count: int) -> None:
+    with make(link_path), HeadLink(str(link_path), reply_timeout=0.5) as link:
         rng = random.Random(0)
         for _ in range(20):  # warm-up
             link.request(SetPose(random_pose(rng), 100))
@@ -63,9 +70,9 @@ def mapping_rate(seconds: float = 2.0) -> None:
     print(f"emotion-to-pose mapping: {rate:,.0f} mappings/s (one call per PAD, single thread)")
 
 
-def faults(link_path: Path, count: int, corrupt: float, seed: int) -> None:
+def faults(make, link_path: Path, count: int, corrupt: float, seed: int) -> None:
     rng = random.Random(seed)
-    with Emulator(link_path, Faults(corrupt=corrupt, seed=seed)) as emulator, \
+    with make(link_path, Faults(corrupt=corrupt, seed=seed)) as emulator, \
             HeadLink(str(link_path), reply_timeout=0.05, tries=3) as link:
         sent, acked = [], []
         for _ in range(count):
@@ -81,7 +88,7 @@ def faults(link_path: Path, count: int, corrupt: float, seed: int) -> None:
         wrong = sum(1 for a in applied if a not in sent_set)
         applied_set = set(applied)
         unacked_but_applied = sum(1 for c in sent if c not in set(acked) and c in applied_set)
-        corrupted = emulator.inbound.corrupted + emulator.outbound.corrupted
+        corrupted = emulator.faults_injected()
         stats = link.stats
     print(f"fault injection (seed {seed}), {corrupt:.1%} of bytes corrupted both ways ({corrupted} bytes hit): "
           f"{count} commands, {stats.retries} retries, {len(sent) - len(acked)} lost after 3 tries "
@@ -90,9 +97,9 @@ def faults(link_path: Path, count: int, corrupt: float, seed: int) -> None:
           f"{stats.bad_frames} corrupt replies seen, {stats.stale_replies} stale replies dropped")
 
 
-def unplug(link_path: Path, count: int) -> None:
+def unplug(make, link_path: Path, count: int) -> None:
     rng = random.Random(2)
-    emulator = Emulator(link_path)
+    emulator = make(link_path)
     emulator.start()
     link = HeadLink(str(link_path), reply_timeout=0.05, tries=3)
     link.open()
@@ -103,7 +110,7 @@ def unplug(link_path: Path, count: int) -> None:
             emulator.stop()
             unplugged_at = time.monotonic()
         if i == count // 3 + 20:  # 20 commands into the outage, plug it back
-            emulator = Emulator(link_path)
+            emulator = make(link_path)
             emulator.start()
             replugged_at = time.monotonic()
         try:
@@ -127,15 +134,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--commands", type=int, default=1000)
     parser.add_argument("--corrupt", type=float, default=0.01)
     parser.add_argument("--seeds", type=int, default=3, help="fault-injection runs, seeds 1..N")
+    parser.add_argument("--impl", nargs="+", choices=sorted(EMULATORS), default=["python", "c"])
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)  # the unplug's "vanished" warning is expected here
+    if "c" in args.impl:
+        build_c_emulator()
+    mapping_rate()
     with tempfile.TemporaryDirectory() as tmp:
         link_path = Path(tmp) / "head"
-        latency(link_path, args.commands)
-        mapping_rate()
-        for seed in range(1, args.seeds + 1):
-            faults(link_path, args.commands, args.corrupt, seed)
-        unplug(link_path, 300)
+        for impl in args.impl:
+            print(f"--- device core: {impl}")
+            make = EMULATORS[impl]
+            latency(make, link_path, args.commands)
+            for seed in range(1, args.seeds + 1):
+                faults(make, link_path, args.commands, args.corrupt, seed)
+            unplug(make, link_path, 300)
     return 0
 
 

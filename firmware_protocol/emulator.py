@@ -238,13 +238,14 @@ class CEmulator:
     The process prints each applied pose and colour; stdin asks it for its state or to reboot."""
 
     def __init__(self, link: Path | str | None = None, faults: Faults = Faults(),
-                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, binary: Path | None = None):
+                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, binary: Path | None = None, stderr=None):
         if faults.delay_ms:
             raise ValueError("the C emulator injects drops and corruption, not delays")
         self.link = Path(link) if link is not None else None
         self.faults = faults
         self.watchdog_ms = watchdog_ms
         self.binary = binary or C_BINARY
+        self.stderr = stderr  # where its log lines go (None: this process's stderr)
         self.firmware_name = C_FIRMWARE_NAME
         self.path: str | None = None
         self._proc: subprocess.Popen | None = None
@@ -258,7 +259,8 @@ class CEmulator:
         command = [str(self.binary), "--watchdog-ms", str(self.watchdog_ms), "--corrupt", str(self.faults.corrupt),
                    "--drop", str(self.faults.drop), "--seed", str(self.faults.seed or 0)]
         command += ["--link", str(self.link)] if self.link is not None else ["--no-link"]
-        self._proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        self._proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=self.stderr, text=True, bufsize=1)
         assert self._proc.stdout is not None
         self.path = self._proc.stdout.readline().strip()
         if not self.path:

@@ -312,6 +312,7 @@ def test_faults_come_from_counters_so_a_lost_status_loses_nothing():
     # the Status that would have said "limit refused" was lost; the next one still shows the count grew
     assert tracker.faults(status(rx_errors=2, limit_refused=1)) == ["limit_refused"]
     assert tracker.faults(status(rx_errors=2, limit_refused=1)) == []
-    assert tracker.faults(status(rx_errors=0xFFFF + 3 - 0x10000 + 0xFFFF, limit_refused=1)) == ["rx_errors"]
+    assert tracker.faults(status(rx_errors=0xFFFF, limit_refused=1)) == ["rx_errors"]
+    assert tracker.faults(status(rx_errors=1, limit_refused=1)) == ["rx_errors"]  # the u16 wrapped
     rebooted = tracker.faults(status(rx_errors=1, boot_count=2, flags=StatusFlag.READY | StatusFlag.WATCHDOG))
     assert rebooted == ["watchdog_neutral", "rebooted", "rx_errors"]  # a new boot's counters start from 0
