@@ -246,6 +246,11 @@ static uint8_t handle_packet(struct head *h, uint32_t now_ms, uint8_t *out)
     return n;
 }
 
+void head_rx_overrun(struct head *h)
+{
+    h->rx_overflow = 1;
+}
+
 uint8_t head_rx_byte(struct head *h, uint8_t byte, uint32_t now_ms, uint8_t out[PROTO_MAX_WIRE])
 {
     head_tick(h, now_ms);

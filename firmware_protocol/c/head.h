@@ -82,6 +82,9 @@ void head_init(struct head *h, uint32_t now_ms, uint16_t watchdog_ms, uint16_t b
 /* One received byte; writes a reply (at most PROTO_MAX_WIRE bytes) to `out` and returns its length. */
 uint8_t head_rx_byte(struct head *h, uint8_t byte, uint32_t now_ms, uint8_t out[PROTO_MAX_WIRE]);
 
+/* The UART lost bytes (overrun, ring full): the packet in progress is refused at its 0x00 (BAD_FRAME). */
+void head_rx_overrun(struct head *h);
+
 /* Runs the watchdog. */
 void head_tick(struct head *h, uint32_t now_ms);
 

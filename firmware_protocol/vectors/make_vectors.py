@@ -105,6 +105,7 @@ CASES = [
         send(10, wire(1, Hello(3, 0)), nack(1, E.VERSION_MISMATCH), ""),
         send(20, wire(2, SetEyes((9, 9, 9))), nack(2, E.NOT_READY), "the device left READY"),
         state(20, ready=False, rgb=DIM),
+        tick(1001, "still armed from the Hello at 0: nothing it gets now feeds it", WATCHDOG),
     ]),
     case("Status reports boot count, reset reason and uptime", "2", [
         send(100, wire(0, Hello(2, 0)), hello_reply(0), "booted at 100 ms"),
