@@ -23,7 +23,6 @@ WATCHDOG_RANGE_MS = (100, 10_000)
 WATCHDOG_RETURN_MS = 500  # how long the move back to neutral takes when the host goes quiet
 NACK_BURST = 4  # bad-frame Nacks the device may send back to back ...
 NACK_REFILL_MS = 10  # ... and one more per this many ms after that (SPEC.md section 4)
-COMMANDS = (SetPose, SetEyes, SetWatchdog)  # the requests that change the head; duplicates are caught
 
 
 @dataclass(frozen=True)

@@ -88,7 +88,7 @@ int main(int argc, char **argv)
         head_tick(&h, t);
     }
     CHECK(out_of_limits == 0);
-    printf("fuzz: %lu bytes, %lu replies, %lu poses applied, %lu outside the limits, %u rx errors; %d failures\n",
+    printf("fuzz: %lu bytes, %lu replies, %lu poses applied, %lu outside the limits, rx_errors (u16) %u; %d failures\n",
            rounds, replies, poses_applied, out_of_limits, h.rx_errors, failures);
     return failures ? 1 : 0;
 }
