@@ -233,6 +233,12 @@ def build_c_emulator() -> Path:
     return C_BINARY
 
 
+def c_command(binary: Path, link: Path | None, faults: Faults, watchdog_ms: int) -> list[str]:
+    command = [str(binary), "--watchdog-ms", str(watchdog_ms), "--corrupt", str(faults.corrupt),
+               "--drop", str(faults.drop), "--seed", str(faults.seed or 0)]
+    return command + (["--link", str(link)] if link is not None else ["--no-link"])
+
+
 class CEmulator:
     """`earl-head-c` (the C reference core) behind a pty, with the same test-facing calls as `Emulator`.
     The process prints each applied pose and colour; stdin asks it for its state or to reboot."""
@@ -256,9 +262,7 @@ class CEmulator:
         self._reader: threading.Thread | None = None
 
     def start(self) -> str:
-        command = [str(self.binary), "--watchdog-ms", str(self.watchdog_ms), "--corrupt", str(self.faults.corrupt),
-                   "--drop", str(self.faults.drop), "--seed", str(self.faults.seed or 0)]
-        command += ["--link", str(self.link)] if self.link is not None else ["--no-link"]
+        command = c_command(self.binary, self.link, self.faults, self.watchdog_ms)
         self._proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self.stderr, text=True, bufsize=1)
         assert self._proc.stdout is not None
@@ -397,9 +401,7 @@ def _exec_c(args: argparse.Namespace, link: Path | None, parser: argparse.Argume
     except RuntimeError as e:
         log.error("%s", e)
         return 1
-    command = [str(binary), "--watchdog-ms", str(args.watchdog_ms), "--corrupt", str(args.corrupt),
-               "--drop", str(args.drop), "--seed", str(args.seed or 0)]
-    command += ["--link", str(link)] if link is not None else ["--no-link"]
+    command = c_command(binary, link, Faults(args.drop, args.corrupt, 0.0, args.seed), args.watchdog_ms)
     sys.stdout.flush()
     os.execv(command[0], command)
     return 1  # not reached
