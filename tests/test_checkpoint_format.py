@@ -14,7 +14,7 @@ from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.checkpoint import CheckpointError
 from rig.experiment.settings import get_setting
-from rig.session import CHECKPOINT_KIND, Session, SessionInfo
+from rig.session import Session, SessionInfo
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")
