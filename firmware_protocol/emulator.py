@@ -91,12 +91,12 @@ class FaultInjector:
         return self.rng.uniform(0, self.faults.delay_ms / 1000) if self.faults.delay_ms else 0.0
 
 
-class Emulator:
-    """A HeadFirmware behind a pty. `start()` returns the pty path; `stop()` closes it (the 'unplug')."""
+class EmulatedHead:
+    """The firmware model with fault injection and the logs that tests read, behind no port yet:
+    `Emulator` serves it on a pty, `earlhead://` (firmware_protocol/urlhandler) as a pyserial URL."""
 
-    def __init__(self, link: Path | str | None = None, faults: Faults = Faults(),
-                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, firmware: str = FIRMWARE_NAME):
-        self.link = Path(link) if link is not None else None
+    def __init__(self, faults: Faults = Faults(), watchdog_ms: int = DEFAULT_WATCHDOG_MS,
+                 firmware: str = FIRMWARE_NAME):
         self.faults = faults
         self.watchdog_ms = watchdog_ms
         self.firmware_name = firmware
@@ -104,7 +104,55 @@ class Emulator:
         self.inbound = FaultInjector(faults)
         self.outbound = FaultInjector(Faults(faults.drop, faults.corrupt, faults.delay_ms,
                                              None if faults.seed is None else faults.seed + 1))
-        self.lock = threading.Lock()  # guards `firmware` between the loop and readers of its logs
+        self.lock = threading.Lock()  # guards `firmware` between the port's thread and readers of its logs
+
+    def receive(self, data: bytes, ms: int) -> bytes:
+        """Bytes from the host (inbound faults applied here) -> the reply, before outbound faults."""
+        with self.lock:
+            return self.firmware.receive(self.inbound.apply(data), ms)
+
+    def reset(self, reason: ResetReason = ResetReason.BROWN_OUT) -> None:
+        """A reboot (brown-out by default): neutral, no handshake, boot count + 1; the port stays open."""
+        with self.lock:
+            old = self.firmware
+            self.firmware = HeadFirmware(self.firmware_name, self.watchdog_ms, now_ms(), old.boot_count + 1, reason)
+            self.firmware.applied, self.firmware.eyes = old.applied, old.eyes  # one log across the reboot
+
+    def _now(self) -> int:
+        """The time, with the watchdog run up to it (a port without a loop ticks only when bytes come)."""
+        ms = now_ms()
+        self.firmware.tick(ms)
+        return ms
+
+    def applied_poses(self) -> list[AppliedPose]:
+        with self.lock:
+            self._now()
+            return list(self.firmware.applied)
+
+    def applied_eyes(self) -> list[AppliedEyes]:
+        with self.lock:
+            self._now()
+            return list(self.firmware.eyes)
+
+    def positions(self) -> tuple[int, ...]:
+        with self.lock:
+            return self.firmware.positions(self._now())
+
+    def state(self) -> dict:
+        with self.lock:
+            return self.firmware.snapshot(self._now())
+
+    def faults_injected(self) -> int:
+        return self.inbound.corrupted + self.outbound.corrupted + self.inbound.dropped + self.outbound.dropped
+
+
+class Emulator(EmulatedHead):
+    """An EmulatedHead behind a pty. `start()` returns the pty path; `stop()` closes it (the 'unplug')."""
+
+    def __init__(self, link: Path | str | None = None, faults: Faults = Faults(),
+                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, firmware: str = FIRMWARE_NAME):
+        super().__init__(faults, watchdog_ms, firmware)
+        self.link = Path(link) if link is not None else None
         self.path: str | None = None
         self._master: int | None = None
         self._slave: int | None = None
@@ -148,32 +196,6 @@ class Emulator:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def reset(self, reason: ResetReason = ResetReason.BROWN_OUT) -> None:
-        """A reboot (brown-out by default): neutral, no handshake, boot count + 1; the port stays open."""
-        with self.lock:
-            old = self.firmware
-            self.firmware = HeadFirmware(self.firmware_name, self.watchdog_ms, now_ms(), old.boot_count + 1, reason)
-            self.firmware.applied, self.firmware.eyes = old.applied, old.eyes  # one log across the reboot
-
-    def applied_poses(self) -> list[AppliedPose]:
-        with self.lock:
-            return list(self.firmware.applied)
-
-    def applied_eyes(self) -> list[AppliedEyes]:
-        with self.lock:
-            return list(self.firmware.eyes)
-
-    def positions(self) -> tuple[int, ...]:
-        with self.lock:
-            return self.firmware.positions(now_ms())
-
-    def state(self) -> dict:
-        with self.lock:
-            return self.firmware.snapshot(now_ms())
-
-    def faults_injected(self) -> int:
-        return self.inbound.corrupted + self.outbound.corrupted + self.inbound.dropped + self.outbound.dropped
-
     def _loop(self) -> None:
         assert self._master is not None
         pending: deque[tuple[float, bytes]] = deque()  # replies waiting for their injected delay
@@ -191,8 +213,7 @@ class Emulator:
                 except OSError:  # EIO: no process has the slave open right now; ours keeps it alive
                     data = b""
                 if data:
-                    with self.lock:
-                        reply = self.firmware.receive(self.inbound.apply(data), ms)
+                    reply = self.receive(data, ms)
                     if reply:
                         # a serial line never reorders: a reply leaves no earlier than the one before it
                         due = max(now + self.outbound.delay(), pending[-1][0] if pending else now)

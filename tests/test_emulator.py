@@ -2,7 +2,6 @@
 Every test that can runs against both device cores: device.py (`Emulator`) and the C one (`CEmulator`)."""
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -17,8 +16,7 @@ from firmware_protocol.codec import (
 )
 from firmware_protocol.emulator import CEmulator, Emulator, Faults
 from rig.head.link import HeadLink, HeadLinkError
-
-N_JOINTS = 6
+from tests.head_checks import N_JOINTS, check_no_wrong_pose, drive
 
 
 def wait_until(predicate, timeout=5.0, interval=0.01):
@@ -28,10 +26,6 @@ def wait_until(predicate, timeout=5.0, interval=0.01):
             return True
         time.sleep(interval)
     return predicate()
-
-
-def random_pose(rng: random.Random) -> tuple[int, ...]:
-    return tuple(rng.randint(-1000, 1000) for _ in range(N_JOINTS))
 
 
 @pytest.fixture
@@ -46,33 +40,6 @@ def make_emulator(request):
         return Emulator
     binary = request.getfixturevalue("c_head_binary")
     return lambda *args, **kwargs: CEmulator(*args, **kwargs, binary=binary)
-
-
-def drive(link: HeadLink, count: int, seed: int = 0):
-    """Send `count` random poses; return (sent, acked) as lists of (positions, duration_ms)."""
-    rng = random.Random(seed)
-    sent, acked = [], []
-    for _ in range(count):
-        command = (random_pose(rng), rng.randint(0, 500))
-        sent.append(command)
-        try:
-            link.request(SetPose(*command))
-            acked.append(command)
-        except HeadLinkError:
-            pass  # counted in link.stats.failed
-    return sent, acked
-
-
-def is_subsequence(part, whole) -> bool:
-    it = iter(whole)
-    return all(any(x == y for y in it) for x in part)
-
-
-def check_no_wrong_pose(emulator, sent, acked):
-    applied = [(a.positions, a.duration_ms) for a in emulator.applied_poses() if a.source == "host"]
-    assert is_subsequence(applied, sent), "a pose the host never sent (or out of order, or twice) was applied"
-    assert is_subsequence(acked, applied), "an acknowledged pose was not applied"
-    return applied
 
 
 def test_clean_link_applies_every_pose_once(link_path, make_emulator):

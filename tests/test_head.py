@@ -10,11 +10,11 @@ import time
 
 import pytest
 
-from firmware_protocol.emulator import Emulator, Faults
+from firmware_protocol.emulator import EmulatedHead, Emulator, Faults
+from firmware_protocol.urlhandler.protocol_earlhead import serve
 from firmware_protocol.joints import NEUTRAL_MILLI, NEUTRAL_RGB, to_milli
 from processes.head import HeadService, pose_for_override
 from rig.config import ConfigError, build_config
-from rig.head.fake import InMemoryHead
 from rig.head.interface import Head, SerialHead
 from rig.head.link import HeadLinkError
 from rig.head.pad import EMOTIONS, pad_to_pose
@@ -240,8 +240,8 @@ def test_process_sigterm_sends_neutral_and_a_crash_is_caught_by_the_watchdog(rou
                 if ending == "sigterm":
                     proc.send_signal(signal.SIGTERM)
                     assert proc.wait(timeout=15) == 0
-                    assert emulator.applied_poses()[-1].source == "host"
-                    assert emulator.applied_poses()[-1].positions == NEUTRAL_MILLI
+                    # the process's own neutral (the watchdog may fire after it exits: its poses are "watchdog")
+                    assert last_host_pose(emulator).positions == NEUTRAL_MILLI
                 else:
                     proc.kill()  # the host side crashes: nobody sends neutral but the firmware
                     proc.wait(timeout=15)
@@ -259,18 +259,19 @@ def test_process_refuses_bad_config_with_the_key():
     assert proc.returncode == 2 and "head.tries" in proc.stderr
 
 
-def test_in_memory_head_satisfies_the_interface_and_runs_the_firmware():
-    head = InMemoryHead(watchdog_s=0.2)
-    assert isinstance(head, Head)
-    with pytest.raises(HeadLinkError):
+def test_serial_head_over_the_in_process_url_runs_the_firmware():
+    emulated = EmulatedHead()
+    head = SerialHead(serve(emulated), watchdog_s=0.2)
+    with pytest.raises(HeadLinkError, match="closed"):
         head.move({"eyes": 1.0}, 0)
     assert "earl-head-emu" in head.connect()
+    assert emulated.state()["watchdog_ms"] == 200
     head.move({"eyes": 2.0, "lips": -0.5}, 0)  # clamped on the host side
     assert wait_until(lambda: not head.read().moving, timeout=3)
     reading = head.read()
     assert reading.joints["eyes"] == 1.0 and reading.joints["lips"] == -0.5
     head.close()
-    assert head.firmware_state.applied[-1].positions == NEUTRAL_MILLI and not head.connected
+    assert emulated.applied_poses()[-1].positions == NEUTRAL_MILLI and not head.connected
 
 
 def test_a_stalled_host_resends_the_pose_after_the_watchdog_fired(router, tmp_path, bus_factory):

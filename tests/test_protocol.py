@@ -12,7 +12,7 @@ from firmware_protocol.codec import (
     HOST_TYPES, MAX_PACKET, Ack, DecodeError, EncodeError, ErrorCode, FrameSplitter, GetStatus, Hello, HelloReply,
     Nack, Packet, SetEyes, SetPose, SetWatchdog, Status, decode, encode,
 )
-from firmware_protocol.crc import crc16_ccitt_false
+from firmware_protocol.crc import crc16_ccitt_false, crc16_reference
 from firmware_protocol.joints import JOINTS, clamp_milli, from_milli, to_milli, within_limits
 
 # --- CRC: the catalogued check values of CRC-16/CCITT-FALSE -------------------------------------------
@@ -24,13 +24,20 @@ CRC_VECTORS = [
 ]
 
 
+@pytest.mark.parametrize("crc16", [crc16_ccitt_false, crc16_reference], ids=["binascii", "table"])
 @pytest.mark.parametrize("data, crc", CRC_VECTORS)
-def test_crc_known_values(data, crc):
-    assert crc16_ccitt_false(data) == crc
+def test_crc_known_values(crc16, data, crc):
+    assert crc16(data) == crc
 
 
-def test_crc_is_incremental():
-    assert crc16_ccitt_false(b"56789", crc16_ccitt_false(b"1234")) == 0x29B1
+@pytest.mark.parametrize("crc16", [crc16_ccitt_false, crc16_reference], ids=["binascii", "table"])
+def test_crc_is_incremental(crc16):
+    assert crc16(b"56789", crc16(b"1234")) == 0x29B1
+
+
+@given(st.binary(max_size=80), st.integers(0, 0xFFFF))
+def test_binascii_crc_agrees_with_the_spec_table(data, init):
+    assert crc16_ccitt_false(data, init) == crc16_reference(data, init)
 
 
 # --- frames: known-good vectors and must-fail frames, from firmware_protocol/vectors/frames.json -----------

@@ -1,4 +1,4 @@
-"""The host end of the head's serial link: one reader thread, stop-and-wait requests, typed errors.
+"""The host end of the head's serial link: pyserial's reader thread, stop-and-wait requests, typed errors.
 
 A request is written, then its reply awaited for `reply_timeout` seconds; a lost or corrupted frame
 (either way) is retried with the same sequence number, so the firmware can tell a retry from a new
@@ -6,6 +6,9 @@ command and never applies one twice. A device that rebooted (NOT_READY) gets a n
 watchdog period back, and the request again under a new seq. These are SPEC.md's host rules (section 8).
 A port that vanishes (USB unplugged, emulator stopped) turns into `HeadLinkError`; the owner closes and
 reopens the link when it wants to try again.
+
+`port` is anything `serial.serial_for_url` opens: a device path, or `earlhead://NAME` for the firmware
+model in this process (firmware_protocol/urlhandler/protocol_earlhead.py), which tests use instead of a pty.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import threading
 from dataclasses import dataclass
 
 import serial
+from serial.threaded import Packetizer, ReaderThread
 
 from firmware_protocol.codec import (
     DELIMITER, PROTOCOL_MAJOR, Ack, DecodeError, ErrorCode, FrameSplitter, Hello, HelloReply, Message, Nack,
@@ -23,6 +27,10 @@ from firmware_protocol.codec import (
 )
 
 log = logging.getLogger("earl.head.link")
+
+URL_HANDLERS = "firmware_protocol.urlhandler"  # earlhead://
+if URL_HANDLERS not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append(URL_HANDLERS)
 
 # NACKs that mean "the frame did not arrive intact": the sequence byte itself may be garbled, so any of
 # them, whatever seq it carries, makes the outstanding request go out again at once.
@@ -63,7 +71,36 @@ def _code_name(code: int) -> str:
         return f"error code {code}"
 
 
-_LOST = object()  # put on the reply queue by the reader thread when the port dies
+_LOST = object()  # put on the reply queue when the reader thread ends (the port died, or close())
+
+
+class ReplyPacketizer(Packetizer):
+    """Device frames, decoded, onto the link's reply queue. Packetizer's own buffer would grow without
+    bound on a stream with no delimiter; FrameSplitter cuts such a run at MAX_PACKET and resyncs."""
+
+    def __init__(self, link: "HeadLink", replies: queue.Queue):
+        super().__init__()
+        self._link = link
+        self._replies = replies
+        self._splitter = FrameSplitter()
+
+    def data_received(self, data: bytes) -> None:
+        for packet in self._splitter.feed(data):
+            self.handle_packet(packet)
+
+    def handle_packet(self, packet: bytes) -> None:
+        try:
+            self._replies.put(decode(packet))
+        except DecodeError as e:
+            self._replies.put(e)
+
+    def connection_lost(self, exc: BaseException | None) -> None:
+        # Not Protocol.connection_lost, which re-raises `exc` in the reader thread.
+        self.transport = None
+        if exc is not None:  # a read failed: the device went away (a close of ours ends with None)
+            self._link._lost = exc
+            log.warning("head on %s vanished: %s", self._link.port, exc)
+        self._replies.put(_LOST)
 
 
 class HeadLink:
@@ -74,8 +111,8 @@ class HeadLink:
         self.tries = tries
         self.stats = LinkStats()
         self.firmware: HelloReply | None = None
-        self._serial: serial.Serial | None = None
-        self._reader: threading.Thread | None = None
+        self._serial: serial.SerialBase | None = None
+        self._reader: ReaderThread | None = None
         self._replies: queue.Queue = queue.Queue()
         self._lost: BaseException | None = None
         self._request_lock = threading.Lock()
@@ -92,7 +129,8 @@ class HeadLink:
         """Open the port, start the reader and do the version handshake."""
         self.close()
         try:
-            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.05, write_timeout=1.0)
+            # no read timeout: the reader thread blocks in read() until stop() cancels it
+            self._serial = serial.serial_for_url(self.port, self.baudrate, timeout=None, write_timeout=1.0)
         except (serial.SerialException, OSError) as e:
             self._serial = None
             raise HeadLinkError(f"cannot open {self.port}: {e}; is the head plugged in "
@@ -105,8 +143,9 @@ class HeadLink:
         except (serial.SerialException, OSError) as e:
             self.close()
             raise HeadLinkError(f"cannot use {self.port}: {e}") from e
-        self._reader = threading.Thread(target=self._read_loop, args=(self._serial, self._replies),
-                                        name=f"head-reader {self.port}", daemon=True)
+        replies = self._replies
+        self._reader = ReaderThread(self._serial, lambda: ReplyPacketizer(self, replies))
+        self._reader.name = f"head-reader {self.port}"
         self._reader.start()
         try:
             self.firmware = self.handshake()  # its leading 0x00 ends any half frame the device holds
@@ -138,14 +177,14 @@ class HeadLink:
 
     def close(self) -> None:
         port, self._serial = self._serial, None
-        if port is not None:
-            try:
-                port.close()  # makes the reader's read() fail or return; it then exits
-            except (serial.SerialException, OSError):
-                pass
-        if self._reader is not None and self._reader is not threading.current_thread():
-            self._reader.join(timeout=1.0)
-        self._reader = None
+        reader, self._reader = self._reader, None
+        try:
+            if reader is not None:
+                reader.close()  # cancels its read, joins it, closes the port
+            elif port is not None:
+                port.close()
+        except (serial.SerialException, OSError):
+            pass
 
     def __enter__(self) -> "HeadLink":
         self.open()
@@ -235,24 +274,3 @@ class HeadLink:
         except (serial.SerialException, OSError) as e:
             self._lost = e
             raise HeadLinkError(f"lost the head on {self.port}: write failed: {e}") from e
-
-    def _read_loop(self, port: serial.Serial, replies: queue.Queue) -> None:
-        splitter = FrameSplitter()
-        while True:
-            try:
-                data = port.read(port.in_waiting or 1)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
-                # TypeError/AttributeError: pyserial's read on a port closed by another thread
-                if self._serial is port:  # not our own close(): the device went away
-                    self._lost = e
-                    log.warning("head on %s vanished: %s", self.port, e)
-                replies.put(_LOST)
-                return
-            if not port.is_open:
-                replies.put(_LOST)
-                return
-            for raw in splitter.feed(data):
-                try:
-                    replies.put(decode(raw))
-                except DecodeError as e:
-                    replies.put(e)
