@@ -26,12 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from firmware_protocol.codec import SetPose  # noqa: E402
-from firmware_protocol.emulator import CEmulator, Emulator, Faults, build_c_emulator  # noqa: E402
-from rig.head.link import HeadLink, HeadLinkError  # noqa: E402
-from rig.head.pad import pad_to_pose  # noqa: E402
+from firmware_protocol.codec import SetPose
+from firmware_protocol.emulator import CEmulator, Emulator, Faults, build_c_emulator
+from rig.head.link import HeadLink, HeadLinkError
+from rig.head.pad import pad_to_pose
 
 
 def random_pose(rng: random.Random) -> tuple[int, ...]:

@@ -1,7 +1,7 @@
 """Learner speed: agent-steps per second of the reference learner and of the batched engine, plus peak RSS.
 
-    PYTHONPATH=. .venv/bin/python bench/learner.py                 # reference, batched R = 1, 15, 200
-    PYTHONPATH=. .venv/bin/python bench/learner.py --sizes 200 --dtype float64 --threads 2
+    .venv/bin/python bench/learner.py                 # reference, batched R = 1, 15, 200
+    .venv/bin/python bench/learner.py --sizes 200 --dtype float64 --threads 2
 
 The batched engine runs through a BatchRunner (200 trials, cap 5000, slots refilled) with the default
 variant on the reference maze, for `--seconds` of wall time per size after a short warm-up. The machine's

@@ -1,6 +1,6 @@
 """Plot mean steps per trial (over runs, moving average of 6 trials) from bench/variants.py --csv files.
 
-    PYTHONPATH=. .venv/bin/python bench/plot_curves.py /tmp/final.csv --out docs/learner_curves.png
+    .venv/bin/python bench/plot_curves.py /tmp/final.csv --out docs/learner_curves.png
 """
 
 from __future__ import annotations

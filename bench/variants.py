@@ -1,7 +1,7 @@
 """Learning curves of learner variants: N runs each on a maze, trial-window means and stuck counts.
 
-    PYTHONPATH=. .venv/bin/python bench/variants.py --runs 30 paper default
-    PYTHONPATH=. .venv/bin/python bench/variants.py --runs 30 "default:value_lr_scale=3,untrained_decay=0.1"
+    .venv/bin/python bench/variants.py --runs 30 paper default
+    .venv/bin/python bench/variants.py --runs 30 "default:value_lr_scale=3,untrained_decay=0.1"
 
 A variant is a name from rig.agent.variants.VARIANTS, optionally followed by ':key=value,...' changes
 (an ad hoc variant for research). All variants run together in one batch (per-slot variants), run k of

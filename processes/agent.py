@@ -42,7 +42,6 @@ from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, Expe
                           FeedbackCommand, encode, now)
 from rig.checkpoint import CheckpointError
 from rig.session import Session, SessionInfo
-from rig.tomlwrite import dumps as toml_dumps
 from rig.world.maze import MazeError, load_maze
 
 log = logging.getLogger("earl.agent")
@@ -157,7 +156,7 @@ class AgentService:
         if session is None:
             run = Session.next_run_index(root, want)
             info = dataclasses.replace(want, run=run, seed=a.seed + run)
-            session = Session.create(root, info, toml_dumps(self.cfg.to_toml_dict()))
+            session = Session.create(root, info, self.cfg.to_toml())
             live = self._learner(setting, info)
             log.info("new session %s (setting %s, run %d, seed %d)", session.path, setting.name, run, info.seed)
         self.session, self.setting, self.live = session, setting, live

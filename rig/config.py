@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
 
 class ConfigError(ValueError):
     """A configuration value that is missing, of the wrong type, or out of range."""
@@ -302,6 +304,12 @@ class RigConfig:
         """Plain dict of every section, suitable for a config snapshot."""
         return {f.name: dataclasses.asdict(getattr(self, f.name))
                 for f in dataclasses.fields(self) if f.name != "source"}
+
+    def to_toml(self) -> str:
+        """The config snapshot as TOML (tomli-w). A key that is None has no TOML form and is left out,
+        which reads back as the same None."""
+        return tomli_w.dumps({section: {k: v for k, v in table.items() if v is not None}
+                              for section, table in self.to_toml_dict().items()})
 
 
 # --- loading ----------------------------------------------------------------------------------------

@@ -9,7 +9,6 @@ import pytest
 
 from rig.bus import BusError, read_credentials, read_password
 from rig.config import ConfigError, build_config, load_config
-from rig.tomlwrite import dumps
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +47,7 @@ def test_overrides_and_snapshot_round_trip(tmp_path):
     cfg = load_config(None, ["agent.setting=b", "agent.pace_seconds=0.25", 'rig.rig_id="lab2"'])
     assert (cfg.agent.setting, cfg.agent.pace_seconds, cfg.rig.rig_id) == ("b", 0.25, "lab2")
     snapshot = tmp_path / "config.toml"
-    snapshot.write_text(dumps(cfg.to_toml_dict()))
+    snapshot.write_text(cfg.to_toml())
     again = load_config(snapshot)
     for section in ("rig", "router", "agent", "camera", "emotion", "head", "dashboard"):
         assert getattr(again, section) == getattr(cfg, section)

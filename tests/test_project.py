@@ -1,5 +1,6 @@
 """Project-level promises: the README's two commands, CI calling the test one, the `earl` dispatcher."""
 
+import os
 import re
 import subprocess
 import sys
@@ -54,15 +55,26 @@ def test_unknown_earl_command_is_refused(capsys):
     assert "unknown command 'frobnicate'" in capsys.readouterr().err
 
 
-def test_constraints_pin_the_cpu_torch():
+def normalised(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def test_dependencies_are_ranges_and_constraints_pin_each_one():
     lines = (ROOT / "constraints.txt").read_text().splitlines()
-    assert "torch==2.13.0" in lines
-    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
-    assert "torch==2.13.0" in deps
-    pinned = {line.split("==")[0].lower() for line in lines if "==" in line}
-    for dep in deps:
-        name = re.split(r"[<>=!~ \[]", dep, 1)[0].lower()
+    assert "torch==2.13.0" in lines  # the CPU build the suite is run with
+    pinned = {normalised(line.split("==")[0]) for line in lines if "==" in line}
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    for dep in project["dependencies"] + [d for extra in project["optional-dependencies"].values() for d in extra]:
+        name = normalised(re.split(r"[<>=!~ \[]", dep, 1)[0])
+        assert "==" not in dep, f"{dep}: pyproject takes a range, the exact pin belongs in constraints.txt"
         assert name in pinned, f"{name} is a dependency but not pinned in constraints.txt"
+
+
+def test_package_data_names_only_files_that_exist():
+    globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    for package, patterns in globs.items():
+        for pattern in patterns:
+            assert list((ROOT / package).glob(pattern)), f"package data {package}/{pattern} matches nothing"
 
 
 @pytest.mark.parametrize("override, message", [
@@ -75,3 +87,19 @@ def test_bad_config_names_the_key(override, message):
     from rig.config import ConfigError, load_config
     with pytest.raises(ConfigError, match=re.escape(message)):
         load_config(overrides=[override])
+
+
+def test_bench_scripts_import_the_installed_package_from_any_directory(tmp_path):
+    # One interpreter loads every script as a module (its main() not run), from a directory that is not
+    # the repository and without PYTHONPATH: what `.venv/bin/python bench/<name>.py` needs.
+    scripts = sorted(str(p) for p in (ROOT / "bench").glob("*.py"))
+    load = ("import importlib.util, sys\n"
+            "sys.path.insert(0, sys.argv[1].rsplit('/', 1)[0])\n"  # as for a script: its own folder first
+            "for path in sys.argv[1:]:\n"
+            "    spec = importlib.util.spec_from_file_location('bench_script', path)\n"
+            "    spec.loader.exec_module(importlib.util.module_from_spec(spec))\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    done = subprocess.run([sys.executable, "-c", load, *scripts], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+

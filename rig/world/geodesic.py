@@ -51,12 +51,6 @@ class GeodesicField:
         """Angle (radians, in (-pi, pi]) of the shortest path's first leg at each (x, y); NaN where undefined."""
         return self._lookup(1, x, y, math.nan)
 
-    def distance_at(self, x: float, y: float) -> float:
-        return float(self.distance(torch.tensor([x]), torch.tensor([y]))[0])
-
-    def direction_at(self, x: float, y: float) -> float:
-        return float(self.direction(torch.tensor([x]), torch.tensor([y]))[0])
-
     def exact(self, x: float, y: float) -> tuple[float, float]:
         """(distance, direction) computed at exactly (x, y), without the raster (for checks and one-offs)."""
         d, a = self.solve(np.array([[x, y]], dtype=np.float64))
