@@ -96,8 +96,10 @@ class ReplyPacketizer(Packetizer):
 
     def connection_lost(self, exc: BaseException | None) -> None:
         # Not Protocol.connection_lost, which re-raises `exc` in the reader thread.
+        port = self.transport.serial if self.transport is not None else None
         self.transport = None
-        if exc is not None:  # a read failed: the device went away (a close of ours ends with None)
+        # a read failed on the link's current port: the device went away (a close of ours ends with None)
+        if exc is not None and port is not None and self._link._serial is port:
             self._link._lost = exc
             log.warning("head on %s vanished: %s", self._link.port, exc)
         self._replies.put(_LOST)
