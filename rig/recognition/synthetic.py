@@ -154,6 +154,11 @@ def render(blend: Mapping[str, float], scene: FaceScene | None = None,
         cv2.circle(image, (int(cx), int(cy)), radius, tuple(int(v) for v in sticker_bgr), -1, cv2.LINE_AA,
                    SUBPIXEL_BITS)
 
+    return film(image, scene, rng), centres
+
+
+def film(image: np.ndarray, scene: FaceScene, rng: np.random.Generator) -> np.ndarray:
+    """What the camera adds to a lit scene: the scene's light, blur and pixel noise (in place when it can)."""
     _light(image, scene)
     if scene.blur_sigma > 0.05:
         cv2.GaussianBlur(image, (0, 0), scene.blur_sigma, dst=image)
@@ -163,7 +168,7 @@ def render(blend: Mapping[str, float], scene: FaceScene | None = None,
         noise = np.empty(image.shape, np.int16)
         cv2.randn(noise, 0, scene.noise_sigma)
         image = np.clip(image.astype(np.int16) + noise, 0, 255).astype(np.uint8)
-    return image, centres
+    return image
 
 
 def _light(image: np.ndarray, scene: FaceScene) -> None:
