@@ -82,12 +82,46 @@ def test_missing_stickers_without_a_recent_full_frame_mean_no_face():
     assert not reading.found and reading.intensities == NO_FACE and reading.dominant == "neutral"
 
 
-def test_partial_tracking_expires_after_track_frames():
+def test_tracking_ends_after_track_frames_without_a_face():
     tracker = StickerTracker(TrackerSettings(track_frames=3))
     tracker.track(render({"neutral": 1.0}, FaceScene())[0])
     image, true = render({"neutral": 1.0}, FaceScene())
     cover(image, true[2])
-    assert [tracker.track(image).found for _ in range(4)] == [True, True, True, False]
+    blank = np.zeros_like(image)
+    assert [tracker.track(blank).found for _ in range(3)] == [False] * 3
+    assert not tracker.track(image).found  # nothing recent to match the 8 stickers to
+
+
+def test_a_covered_sticker_is_survived_for_seconds_while_the_head_moves():
+    """90 frames (3 s at 30 fps) with the left brow's inner sticker covered, the head swaying and turning."""
+    rng = np.random.default_rng(5)
+    tracker = StickerTracker()
+    recognizer = Recognizer(Prototypes.built_in())
+    assert tracker.track(render({"neutral": 1.0}, FaceScene(), rng)[0]).complete
+    correct = 0
+    for n in range(90):
+        t = n / 30
+        expression = EXPRESSIONS[(n // 30) % 3]
+        scene = FaceScene(center=(320 + 40 * np.sin(t), 250 + 20 * np.sin(1.3 * t)), roll_deg=10 * np.sin(0.8 * t),
+                          scale=1 + 0.1 * np.sin(0.5 * t), noise_sigma=3)
+        image, true = render({expression: 1.0}, scene, rng)
+        cover(image, true[2])
+        c = tracker.track(image)
+        assert c.found and c.missing == ["brow_left_inner"] and c.confidence == pytest.approx(8 / 9)
+        np.testing.assert_allclose(c.image_points[c.present], true[c.present], atol=0.8)
+        correct += recognizer.recognise(c).dominant == expression
+    assert correct >= 81  # 90 %
+
+
+def test_a_large_jump_with_a_sticker_sized_distractor_falls_back_to_the_most_sticker_like_blobs():
+    tracker = StickerTracker()
+    assert tracker.track(render({"neutral": 1.0}, FaceScene(center=(200, 200)))[0]).complete
+    image, true = render({"happy": 1.0}, FaceScene(center=(430, 300)))  # jumped beyond the matching gate
+    cv2.circle(image, (600, 60), int(STICKER_RADIUS), (255, 60, 20), -1, cv2.LINE_AA)  # a 10th "sticker"
+    cv2.rectangle(image, (40, 420), (48, 460), (255, 60, 20), -1)  # a blue pen: sticker-sized, not round
+    c = tracker.track(image)
+    assert c.complete
+    np.testing.assert_allclose(c.image_points, true, atol=0.6)
 
 
 def test_too_few_stickers_are_no_face_even_with_history():

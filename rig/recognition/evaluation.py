@@ -8,6 +8,7 @@ so no test frame was seen during calibration. Used by bench/recognition_accuracy
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,42 +43,64 @@ class AccuracyResult:
         return "\n".join(lines)
 
 
-def calibrate_synthetic(identity: FaceIdentity, rng: np.random.Generator, frames: int = 10,
-                        motion: float = 0.3, noise: float = 0.5,
-                        tracker: StickerTracker | None = None) -> Prototypes:
-    """Prototypes for a simulated user, averaged from `frames` tracked renders of each expression."""
-    tracker = tracker or StickerTracker()
+Renderer = Callable[[str, np.random.Generator], np.ndarray]  # (expression, rng) -> a fresh BGR frame
+
+
+def calibrate_renders(render_expression: Renderer, tracker, rng: np.random.Generator,
+                      frames: int = 10) -> Prototypes:
+    """Prototypes averaged from `frames` completely tracked renders of each expression (each tracked cold)."""
     points = {}
     for expression in EXPRESSIONS:
         samples = []
         while len(samples) < frames:
-            image, _ = render({expression: 1.0}, random_scene(rng, motion=motion, noise=noise).with_(
-                identity=identity), rng)
             tracker.reset()
-            constellation = tracker.track(image)
+            constellation = tracker.track(render_expression(expression, rng))
             if constellation.complete:
                 samples.append(constellation.points)
         points[expression] = np.mean(samples, axis=0)
-    return Prototypes(points=points, user="synthetic", source="calibrate_synthetic",
+    return Prototypes(points=points, user="synthetic", source="calibrate_renders",
                       frames={e: frames for e in EXPRESSIONS})
 
 
-def evaluate(prototypes: Prototypes, identity: FaceIdentity, rng: np.random.Generator, per_expression: int = 50,
-             motion: float = 1.0, noise: float = 1.0, weights=DEFAULT_WEIGHTS, temperature: float = 0.03,
-             tracker_settings: TrackerSettings | None = None, scene: FaceScene | None = None) -> AccuracyResult:
-    """Balanced test: `per_expression` fresh renders of each pure expression, each frame tracked cold."""
-    tracker = StickerTracker(tracker_settings)
+def evaluate_renders(prototypes: Prototypes, render_expression: Renderer, tracker, rng: np.random.Generator,
+                     per_expression: int = 50, weights=DEFAULT_WEIGHTS, temperature: float = 0.03,
+                     cold: bool = True) -> AccuracyResult:
+    """Balanced test: `per_expression` fresh renders of each pure expression (`cold`: each tracked on its own,
+    no help from the previous frame)."""
     recognizer = Recognizer(prototypes, weights, temperature)
     confusion = np.zeros((len(EXPRESSIONS), len(EXPRESSIONS)), int)
     no_face = 0
     for n in range(per_expression * len(EXPRESSIONS)):
         shown = n % len(EXPRESSIONS)
-        image, _ = render({EXPRESSIONS[shown]: 1.0},
-                          random_scene(rng, base=scene, motion=motion, noise=noise).with_(identity=identity), rng)
-        tracker.reset()  # every frame on its own: no help from the previous one
+        image = render_expression(EXPRESSIONS[shown], rng)
+        if cold:
+            tracker.reset()
         reading = recognizer.recognise(tracker.track(image))
         if not reading.found:
             no_face += 1
             continue
         confusion[shown, EXPRESSIONS.index(reading.dominant)] += 1
     return AccuracyResult(confusion, no_face)
+
+
+def sticker_renderer(identity: FaceIdentity, motion: float, noise: float,
+                     scene: FaceScene | None = None) -> Renderer:
+    def render_expression(expression: str, rng: np.random.Generator) -> np.ndarray:
+        scene_ = random_scene(rng, base=scene, motion=motion, noise=noise).with_(identity=identity)
+        return render({expression: 1.0}, scene_, rng)[0]
+    return render_expression
+
+
+def calibrate_synthetic(identity: FaceIdentity, rng: np.random.Generator, frames: int = 10,
+                        motion: float = 0.3, noise: float = 0.5,
+                        tracker: StickerTracker | None = None) -> Prototypes:
+    """Prototypes for a simulated user, averaged from `frames` tracked renders of each expression."""
+    return calibrate_renders(sticker_renderer(identity, motion, noise), tracker or StickerTracker(), rng, frames)
+
+
+def evaluate(prototypes: Prototypes, identity: FaceIdentity, rng: np.random.Generator, per_expression: int = 50,
+             motion: float = 1.0, noise: float = 1.0, weights=DEFAULT_WEIGHTS, temperature: float = 0.03,
+             tracker_settings: TrackerSettings | None = None, scene: FaceScene | None = None) -> AccuracyResult:
+    """Balanced test on the rendered sticker face, every frame tracked cold."""
+    return evaluate_renders(prototypes, sticker_renderer(identity, motion, noise, scene),
+                            StickerTracker(tracker_settings), rng, per_expression, weights, temperature)
