@@ -24,9 +24,9 @@ from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.process import setup_logging, stop_event
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
-from rig.recognition.calibration import CalibrationSession
 from rig.recognition.face_geometry import POINT_NAMES
-from rig.recognition.from_config import load_prototypes, make_recognizer, make_source, make_tracker
+from rig.recognition.from_config import (check_tracker, load_prototypes, make_calibration, make_recognizer,
+                                         make_source, make_tracker)
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.observer_face import ObserverFace, check_settings_file
 from rig.recognition.prototypes import CalibrationStore, check_user
@@ -52,11 +52,11 @@ class CameraService:
         self.camera = config.camera
         self.bus = bus
         self.source = source or make_source(self.camera)
-        self.tracker = make_tracker(self.camera)
         self.store = CalibrationStore(self.camera.calibration_dir)
         prototypes, self.prototype_error = load_prototypes(self.camera, self.camera.user)
+        self.tracker = make_tracker(self.camera, prototypes)
         self.recognizer = make_recognizer(self.camera, prototypes)
-        self.calibration: CalibrationSession | None = None
+        self.calibration = None  # a CalibrationSession while the wizard runs
         self.observer_face: ObserverFace | None = None
         if isinstance(self.source, SyntheticFaceSource) and self.camera.synthetic_driver == "observer":
             self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze), config.agent.settings_file)
@@ -91,7 +91,7 @@ class CameraService:
                     log.warning("calibration refused: %s", e)
                     self.bus.publish(CALIBRATION_KEY, FaceCalibration(user=command.user, file=None, error=str(e)))
                     return
-                self.calibration = CalibrationSession(user, self.store, self.camera.calibration_frames)
+                self.calibration = make_calibration(self.camera, user, self.store)
                 log.info("calibration started for %s", user)
             elif self.calibration is None:
                 log.warning("cmd/calibrate %s without a calibration in progress; send start first", command.action)
@@ -155,10 +155,13 @@ class CameraService:
         with self._lock:
             reading = self.recognizer.recognise(constellation)
             session = self.calibration
-            calibration_changed = session is not None and session.feed(constellation, frame.capture_time)
+            calibration_changed = session is not None and session.feed(constellation, frame.capture_time,
+                                                                        frame.image)
             if calibration_changed and session.result is not None:
                 self.recognizer = make_recognizer(self.camera, session.result)
                 self.prototype_error = None
+                if session.result.sticker_hue is not None:  # look for this user's sticker colour from now on
+                    self.tracker = make_tracker(self.camera, session.result)
         message = self.expression_message(frame, constellation, reading)
         self.bus.publish(EXPRESSION_KEY, message)
         self.frames_processed += 1
@@ -178,7 +181,7 @@ class CameraService:
             face_found=reading.found, intensities=reading.intensities, dominant=reading.dominant,
             confidence=reading.confidence,
             points=[(round(float(x), 4), round(float(y), 4)) for x, y in constellation.points[present]],
-            point_names=[name for name, p in zip(POINT_NAMES, present) if p],
+            point_names=[name for name, p in zip(POINT_NAMES, present) if p], missing=constellation.missing,
             user=self.recognizer.prototypes.user, source=self.source.name)
 
     def publish_no_frame(self) -> None:
@@ -220,6 +223,7 @@ def connect(cfg: RigConfig, stop: threading.Event) -> Bus:
 def check_camera_config(cfg: RigConfig) -> None:
     """The checks that need the recognition package (the config module cannot import it)."""
     check_settings_file(cfg.agent.settings_file)  # the observer face needs the agent's windows
+    check_tracker(cfg.camera)
     for key, check in (("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
                        ("camera.user", lambda: check_user(cfg.camera.user))):
         try:

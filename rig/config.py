@@ -115,9 +115,16 @@ class AgentSection:
 @dataclass(frozen=True)
 class CameraSection:
     source: str = "synthetic"  # synthetic | webcam | file
+    # What finds the face: "stickers" (9 blue stickers) or "landmarks" (no markers: dlib's 68 facial
+    # landmarks, the nine sticker positions read off them; docs/recognition.md).
+    tracker: str = "stickers"
+    landmark_detect_every: int = 10  # landmarks tracker: run the face detector every N frames, track in between
     device: str = "0"  # webcam index or path
     file: str | None = None
     loop: bool = True
+    # Video file pace: "file" (the file's own frame rate), "fps" (camera.fps), "every_frame" (as fast as
+    # recognition goes, no frame dropped: a recorded session processed deterministically).
+    file_pace: str = "file"
     width: int = 640
     height: int = 480
     fps: float = 30.0
@@ -134,6 +141,14 @@ class CameraSection:
     min_blob_area: int = 6  # pixels at camera.width x camera.height
     max_blob_area: int = 2500
     calibration_frames: int = 10  # frames averaged into each prototype
+    # A capture is refused (never saved) when fewer than calibration_min_tracked of its frames were fully
+    # tracked, its frames spread more than calibration_max_spread around their mean, its two halves differ
+    # by more than calibration_max_drift (it straddles two expressions), or two prototypes lie closer
+    # than calibration_min_separation (brow spans; rig/recognition/capture_quality.py).
+    calibration_min_tracked: float = 0.5
+    calibration_max_spread: float = 0.06
+    calibration_max_drift: float = 0.05
+    calibration_min_separation: float = 0.04
     # Synthetic face: "observer" follows agent/step through the scripted observer (end-to-end mode),
     # "script" plays camera.synthetic_script ("expression:seconds,..." looped; blends as happy=0.5+fear=0.5).
     synthetic_driver: str = "observer"
@@ -147,6 +162,16 @@ class CameraSection:
     def __post_init__(self) -> None:
         require(self.source in ("synthetic", "webcam", "file"), "camera.source",
                 "synthetic, webcam or file", self.source)
+        require(self.tracker in ("stickers", "landmarks"), "camera.tracker", "stickers or landmarks", self.tracker)
+        require(1 <= self.landmark_detect_every <= 300, "camera.landmark_detect_every", "an integer in [1, 300]",
+                self.landmark_detect_every)
+        require(self.file_pace in ("file", "fps", "every_frame"), "camera.file_pace", "file, fps or every_frame",
+                self.file_pace)
+        require(0 <= self.calibration_min_tracked <= 1, "camera.calibration_min_tracked", "a fraction in [0, 1]",
+                self.calibration_min_tracked)
+        for key in ("calibration_max_spread", "calibration_max_drift", "calibration_min_separation"):
+            require(0 < getattr(self, key) <= 1, f"camera.{key}", "a number in (0, 1] (brow spans)",
+                    getattr(self, key))
         require(len(self.point_weights) == 9 and all(isinstance(w, (int, float)) and w >= 0
                                                       for w in self.point_weights)
                 and sum(self.point_weights) > 0, "camera.point_weights",

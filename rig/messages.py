@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 
@@ -39,8 +39,14 @@ class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=False):
 
 class FaceExpression(Message, kw_only=True):
     schema: str = "face.expression/1"
-    frame: int
-    capture_time: float
+    frame: Annotated[int, msgspec.Meta(description=(
+        "Which camera frame this is: counts the frames the source delivered since the camera process "
+        "started (1 = the first; a looping video file keeps counting; frames skipped as stale leave gaps); "
+        "-1 when no frame came (the source is lost or ended) and face_found is false."))]
+    capture_time: Annotated[float, msgspec.Meta(description=(
+        "Wall clock (Unix seconds, the camera computer's clock) when the frame was taken: when the webcam or "
+        "video file delivered it, when the synthetic face rendered it, or when a lost source was reported. "
+        "latency_ms is publication minus this."))]
     latency_ms: float
     face_found: bool
     intensities: dict[str, float]  # keys: neutral, happy, fear; values sum to 1
@@ -48,6 +54,7 @@ class FaceExpression(Message, kw_only=True):
     confidence: float = 1.0  # fraction of the 9 stickers tracked
     points: list[tuple[float, float]] = []  # tracked stickers, nose-relative, scale-normalised
     point_names: list[str] = []  # which sticker each of `points` is (partial tracking leaves some out)
+    missing: list[str] = []  # points not tracked in this frame while the face is (a covered sticker)
     user: str | None = None
     source: str = "synthetic"
 

@@ -285,6 +285,7 @@ class OddFrames:
     depth, wrong channel count, grey) and a good one."""
 
     name = "webcam"
+    every_frame = False
 
     def __init__(self):
         good = render({"fear": 1.0}, FaceScene())[0]

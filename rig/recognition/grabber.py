@@ -1,7 +1,9 @@
 """The capture thread: keeps only the newest frame, reopens a lost source with backoff.
 
 Recognition asks for "the newest frame after the one I processed"; frames it was too slow for are
-overwritten, never queued, so latency cannot build up behind a slow consumer. Problems (a camera that
+overwritten, never queued, so latency cannot build up behind a slow consumer. A source that must not
+lose frames (`every_frame`, a video processed as fast as recognition goes) is instead held back until
+its previous frame was taken. Problems (a camera that
 vanished, a file that ended) are logged and reported through `on_problem`, and the thread keeps trying:
 the process never dies because a camera went away.
 """
@@ -59,10 +61,13 @@ class LatestFrameGrabber:
             if self._sequence <= after:
                 return None
             self._taken = self._sequence
+            self._condition.notify_all()  # an every-frame source waits for this
             return self._sequence, self._latest
 
     def _publish(self, frame: Frame) -> None:
         with self._condition:
+            if getattr(self.source, "every_frame", False):
+                self._condition.wait_for(lambda: self._taken >= self._sequence or self._stop.is_set())
             if self._sequence > self._taken:
                 self.frames_dropped += 1
             self._latest = frame

@@ -4,7 +4,11 @@ A calibration file is versioned JSON, one per user, in `camera.calibration_dir`:
 
     {"schema": "earl.calibration/1", "user": "alice", "created": "2026-12-14T02:00:00Z",
      "points": ["nose", "brow_left_outer", ...], "frames": {"neutral": 10, ...},
-     "prototypes": {"neutral": [[x, y] x 9], "happy": [...], "fear": [...]}}
+     "prototypes": {"neutral": [[x, y] x 9], "happy": [...], "fear": [...]},
+     "sticker_hue": 112.5}
+
+`sticker_hue` (optional) is the stickers' hue measured on this user's calibration frames: the sticker
+tracker looks for it instead of `camera.sticker_hue` (a camera or compression shifts the colour).
 
 Coordinates are normalised constellations (see face_geometry.normalise). A file that is not valid JSON,
 has another schema, belongs to another user or has malformed prototypes is refused with a
@@ -43,6 +47,7 @@ class Prototypes:
     user: str | None = None
     source: str = "built-in"  # "built-in" or the file they came from
     frames: dict[str, int] = field(default_factory=dict)
+    sticker_hue: float | None = None  # measured on the calibration frames (sticker tracker only)
 
     @classmethod
     def built_in(cls) -> Prototypes:
@@ -96,6 +101,8 @@ class CalibrationStore:
             "frames": {e: int(prototypes.frames.get(e, 0)) for e in EXPRESSIONS},
             "prototypes": {e: np.round(prototypes.points[e], 6).tolist() for e in EXPRESSIONS},
         }
+        if prototypes.sticker_hue is not None:
+            payload["sticker_hue"] = float(prototypes.sticker_hue)
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(payload, indent=1))
         os.replace(tmp, path)
@@ -131,6 +138,10 @@ def parse_calibration(data: object, user: str, where: str) -> Prototypes:
             raise refuse(f"has a {expression!r} prototype of shape {array.shape}, expected ({N_POINTS}, 2) "
                          "finite numbers")
         points[expression] = array
+    hue = data.get("sticker_hue")
+    if hue is not None and (isinstance(hue, bool) or not isinstance(hue, (int, float)) or not 0 <= hue < 180):
+        raise refuse(f"has sticker_hue {hue!r}, expected an OpenCV hue in [0, 180)")
     frames = data.get("frames") if isinstance(data.get("frames"), dict) else {}
     return Prototypes(points=points, user=user, source=where,
-                      frames={e: int(frames.get(e, 0)) for e in EXPRESSIONS if isinstance(frames.get(e, 0), int)})
+                      frames={e: int(frames.get(e, 0)) for e in EXPRESSIONS if isinstance(frames.get(e, 0), int)},
+                      sticker_hue=None if hue is None else float(hue))

@@ -25,6 +25,15 @@ NO_FACE = {"neutral": 1.0, "happy": 0.0, "fear": 0.0}
 DEFAULT_WEIGHTS = (0.0, 1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.0, 1.0)
 
 
+def weighted_distance(a: np.ndarray, b: np.ndarray, weights) -> float:
+    """d between two constellations over the points present in both (the formula above)."""
+    both = ~(np.isnan(a[:, 0]) | np.isnan(b[:, 0]))
+    w = np.asarray(weights, dtype=float)[both]
+    if w.sum() <= 0:
+        return float("nan")
+    return float(np.sqrt((((a[both] - b[both]) ** 2).sum(axis=1) * w).sum() / w.sum()))
+
+
 @dataclass(frozen=True)
 class Reading:
     found: bool

@@ -2,6 +2,8 @@
 
 A source is opened, read frame by frame, and closed. `read()` raises `SourceLost` when the device or
 file goes away (the grabber reopens it with backoff) and `SourceEnded` when a non-looping file is done.
+A source with `every_frame = True` (a video file with `camera.file_pace = "every_frame"`) must not lose
+frames: the grabber hands each one over instead of keeping only the newest.
 The synthetic face is a real source, not a fake: it renders frames at the configured rate.
 """
 
@@ -34,11 +36,14 @@ class Frame:
     image: np.ndarray  # BGR, uint8
     capture_time: float  # wall clock (Unix seconds) when the frame was taken
     index: int  # counts frames delivered by this source since it was created
+    video_time: float | None = None  # a video file's position of this frame, seconds from its start
+    video_frame: int | None = None  # a video file's frame number, from 0
 
 
 @runtime_checkable
 class FrameSource(Protocol):
     name: str  # "webcam", "file" or "synthetic": what face/expression reports as its source
+    every_frame: bool  # True: no frame may be dropped (recognition waits for none, capture waits for it)
 
     def open(self) -> None: ...
 
@@ -63,6 +68,7 @@ class _Pacer:
 
 class WebcamSource:
     name = "webcam"
+    every_frame = False
 
     def __init__(self, device: str = "0", width: int = 640, height: int = 480, fps: float = 30.0) -> None:
         self.device = int(device) if device.isdigit() else device
@@ -97,17 +103,21 @@ class WebcamSource:
 
 
 class VideoFileSource:
-    """A recorded video played in real time (at the file's frame rate), looping or ending."""
+    """A recorded video, looping or ending. `pace` is "file" (its own frame rate, as it was filmed), a
+    number of frames per second, or None: as fast as it is read, every frame (`every_frame`)."""
 
     name = "file"
 
-    def __init__(self, path: str, loop: bool = True, fps: float | None = None) -> None:
+    def __init__(self, path: str, loop: bool = True, pace: str | float | None = "file") -> None:
         self.path = Path(path).expanduser()
         self.loop = loop
-        self.fps = fps
+        self.pace = pace
+        self.every_frame = pace is None
+        self.fps = 30.0  # the file's frame rate once opened (30 when it does not say)
         self._capture: cv2.VideoCapture | None = None
         self._pacer: _Pacer | None = None
         self._count = 0
+        self._position = 0
 
     def open(self) -> None:
         self.close()
@@ -118,8 +128,11 @@ class VideoFileSource:
             capture.release()
             raise SourceLost(f"cannot open video file {self.path} (not a video OpenCV can decode?)")
         self._capture = capture
+        self._position = 0
         file_fps = capture.get(cv2.CAP_PROP_FPS)
-        self._pacer = _Pacer(self.fps or (file_fps if 0 < file_fps <= 240 else 30.0))
+        self.fps = file_fps if 0 < file_fps <= 240 else 30.0
+        rate = self.fps if self.pace == "file" else self.pace
+        self._pacer = _Pacer(float(rate)) if rate is not None else None
 
     def read(self) -> Frame:
         if self._capture is None:
@@ -132,9 +145,12 @@ class VideoFileSource:
             ok, image = self._capture.read()
             if not ok:
                 raise SourceLost(f"video file {self.path} yields no frames (truncated or not a video?)")
-        self._pacer.wait()
+        if self._pacer is not None:
+            self._pacer.wait()
         self._count += 1
-        return Frame(image, time.time(), self._count)
+        # The frame number counts decoded frames (exact, unlike seeking); time = number / frame rate.
+        position, self._position = self._position, self._position + 1
+        return Frame(image, time.time(), self._count, video_time=position / self.fps, video_frame=position)
 
     def close(self) -> None:
         if self._capture is not None:
@@ -187,6 +203,7 @@ class SyntheticFaceSource:
     light drifts, scaled by `motion` and `noise` (0 = a still, clean face; 1 = the accuracy benchmark's range)."""
 
     name = "synthetic"
+    every_frame = False
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30.0, sticker_hue: int = 110,
                  noise: float = 0.5, motion: float = 0.5, script: ExpressionScript | None = None,
