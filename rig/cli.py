@@ -13,6 +13,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "status": ("rig.inspect:status_main", "list live processes (Zenoh liveliness)"),
     "tail": ("rig.inspect:tail_main", "print messages on a key as JSON lines"),
     "calibrate": ("rig.recognition.calibrate_cli:main", "calibrate a user's expression prototypes"),
+    "recognise": ("rig.recognition.recognise_cli:main", "recognise every frame of a video into a CSV/Parquet table"),
     "dashboard": ("processes.dashboard:main", "open the experimenter's dashboard"),
 }
 

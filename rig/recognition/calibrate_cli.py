@@ -1,10 +1,17 @@
 """`earl calibrate --user NAME`: calibrate a user's expression prototypes from the terminal.
 
 For each expression (neutral, happy, fear) the prompt says what to do; hold the expression and press
-space (or enter); `camera.calibration_frames` tracked frames are averaged into the prototype. `q`, escape
-or Ctrl-C cancels and keeps the previous file. The camera is opened directly (stop `earl-camera` first,
-or calibrate from the dashboard, which goes through the running camera process). With the synthetic
-source the rendered face does what each prompt asks, and `--auto` captures without waiting for keys.
+space (or enter; from a pipe, each line counts as one press); `camera.calibration_frames` tracked frames
+are averaged into the prototype. A capture that fails the checks (rig/recognition/capture_quality.py) is
+refused with the reason and prompted again; nothing is saved until all three pass. `q`, escape or
+Ctrl-C cancels and keeps the previous file. The camera is opened directly (stop `earl-camera` first, or
+calibrate from the dashboard, which goes through the running camera process). With the synthetic source
+the rendered face does what each prompt asks, and `--auto` captures without waiting for keys.
+
+`earl calibrate --user NAME --from-video FILE --neutral A-B --happy C-D --fear E-F` calibrates from a
+recorded video instead: each range (frame numbers from 0 as `earl recognise` prints them, or seconds
+such as 4-6s) holds one expression; every frame is tracked, the same checks apply, and a refused range
+is named with the command to run again.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import select
+import shlex
 import sys
 import termios
 import time
@@ -21,12 +29,16 @@ from contextlib import contextmanager
 import cv2
 
 from rig.config import ConfigError, add_config_arguments, load_config
-from rig.recognition.calibration import CalibrationSession
-from rig.recognition.from_config import make_source, make_tracker
+from rig.messages import EXPRESSIONS
+from rig.recognition.calibration import PROMPTS, CalibrationSession
+from rig.recognition.from_config import (capture_limits, check_tracker, make_calibration, make_source, make_tracker,
+                                         tracker_settings)
+from rig.recognition.offline import VideoError, calibrate_from_video
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.prototypes import CalibrationFileError, CalibrationStore, check_user
 from rig.recognition.sources import SyntheticFaceSource
 
+AUTO_TRIES = 3  # --auto gives up after this many refused captures
 CANCEL_KEYS = {"q", "Q", "\x1b", "\x03"}
 CAPTURE_KEYS = {" ", "\n", "\r"}
 
@@ -63,7 +75,7 @@ def read_key(stream, timeout: float) -> str | None:
     return line[0] if line.strip() else "\n"
 
 
-def run(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracker, *, auto: bool,
+def run_live(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracker, *, auto: bool,
         keys, out, timeout: float) -> int:
     sequence = 0
     while session.active:
@@ -75,7 +87,17 @@ def run(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracke
         deadline = time.monotonic() + timeout
         if auto:
             session.capture()
+        refusals = session.refusals
         while session.active and session.expression == expression:
+            if session.refusals > refusals:  # the capture was refused: say why, then wait for a new press
+                refusals = session.refusals
+                print(f"  {session.error}", file=out, flush=True)
+                if auto and refusals >= AUTO_TRIES:
+                    return 1
+                print(f"  {PROMPTS[expression]} to capture {expression} again", file=out, flush=True)
+                waiting = not auto
+                if auto:
+                    session.capture()
             if waiting:
                 key = read_key(keys, 0.0)
                 if key in CANCEL_KEYS:
@@ -92,7 +114,7 @@ def run(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracke
             else:
                 sequence, frame = got
                 constellation = tracker.track(frame.image)
-                session.feed(constellation, frame.capture_time)
+                session.feed(constellation, frame.capture_time, frame.image)
                 found = constellation.confidence
             if not waiting and time.monotonic() > deadline:
                 print(f"  no complete face for {timeout:.0f} s (stickers tracked: {found or 0:.0%}); check the "
@@ -108,17 +130,55 @@ def run(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracke
     return 0
 
 
+def run_video(args, cfg, user: str, store: CalibrationStore) -> int:
+    ranges = {e: getattr(args, e) for e in EXPRESSIONS}
+    if None in ranges.values():
+        print("earl calibrate: --from-video needs --neutral, --happy and --fear ranges (e.g. --neutral 0-90 or "
+              "--neutral 0-3s)", file=sys.stderr)
+        return 2
+    stickers = tracker_settings(cfg.camera) if cfg.camera.tracker == "stickers" else None
+    try:
+        result = calibrate_from_video(args.from_video, ranges, make_tracker(cfg.camera), user,
+                                      capture_limits(cfg.camera), cfg.camera.point_weights, stickers)
+    except VideoError as e:
+        print(f"earl calibrate: {e}", file=sys.stderr)
+        return 2
+    for expression, capture in result.captures.items():
+        print(f"  {expression:8} frames {ranges[expression]}: {capture.frames} tracked ({capture.tracked:.0%}), "
+              f"spread {capture.spread:.3f}, drift {capture.drift:.3f}", flush=True)
+    if result.problems:
+        for expression, problem in result.problems.items():
+            print(f"refused: --{expression} {ranges[expression]}: {problem}", flush=True)
+        redo = {e: ("A-B" if e in result.problems else ranges[e]) for e in EXPRESSIONS}
+        print("Nothing was saved. Choose a range where each refused expression is held (replace A-B) and run:\n"
+              f"  earl calibrate --user {user} --from-video {shlex.quote(str(args.from_video))} "
+              + " ".join(f"--{e} {r}" for e, r in redo.items()), flush=True)
+        return 1
+    try:
+        path = store.save(result.prototypes)
+    except OSError as e:
+        print(f"earl calibrate: could not save the calibration to {store.path_for(user)}: {e}", file=sys.stderr)
+        return 1
+    print(f"Calibration for {user} saved to {path}", flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl calibrate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--user", help="whose prototypes (default: camera.user)")
     parser.add_argument("--auto", action="store_true", help="capture without key presses (for the synthetic face)")
     parser.add_argument("--timeout", type=float, default=20.0,
                         help="seconds without a complete face before complaining (--auto: giving up)")
+    parser.add_argument("--from-video", metavar="FILE", help="calibrate from a recorded video, not the camera")
+    for expression in EXPRESSIONS:
+        parser.add_argument(f"--{expression}", metavar="RANGE",
+                            help=f"with --from-video: the frames showing {expression} (120-180 or 4-6s)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     try:
         cfg = load_config(args.config, args.set)
         user = check_user(args.user or cfg.camera.user)
+        check_tracker(cfg.camera)
     except (ConfigError, ValueError) as e:
         print(f"earl calibrate: {e}", file=sys.stderr)
         return 2
@@ -129,19 +189,21 @@ def main(argv: list[str] | None = None) -> int:
     except CalibrationFileError as e:
         print(f"warning: {e}\n  It will be moved aside (timestamped) when the new calibration is saved.",
               file=sys.stderr)
+    if args.from_video:
+        return run_video(args, cfg, user, store)
     source = make_source(cfg.camera)
     if args.auto and not isinstance(source, SyntheticFaceSource):
         print("earl calibrate: --auto needs camera.source = 'synthetic' (a person has to hold each expression)",
               file=sys.stderr)
         return 2
-    session = CalibrationSession(user, store, cfg.camera.calibration_frames)
+    session = make_calibration(cfg.camera, user, store)
     print(f"Calibrating {user} with the {source.name} camera; {cfg.camera.calibration_frames} frames per "
           f"expression, saved to {store.path_for(user)}", flush=True)
     with LatestFrameGrabber(source, retry_max_s=cfg.camera.retry_max_seconds) as grabber:
         try:
             with keys_mode(sys.stdin):
-                return run(session, grabber, source, make_tracker(cfg.camera), auto=args.auto, keys=sys.stdin,
-                           out=sys.stdout, timeout=args.timeout)
+                return run_live(session, grabber, source, make_tracker(cfg.camera), auto=args.auto, keys=sys.stdin,
+                                out=sys.stdout, timeout=args.timeout)
         except (Cancelled, KeyboardInterrupt) as e:
             session.cancel()
             print(f"\nCalibration cancelled ({e or 'Ctrl-C'}); nothing was saved.", flush=True)

@@ -1,0 +1,121 @@
+"""Recognition on a recorded video: `earl recognise` (every frame, deterministic) and
+`earl calibrate --from-video` (ranges checked like the live wizard's captures)."""
+
+import csv
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from rig.messages import EXPRESSIONS
+from rig.recognition.offline import FrameRange, VideoError, parse_range
+from rig.recognition.prototypes import CalibrationStore
+from rig.recognition.synthetic import FaceIdentity, FaceScene, random_scene, render
+
+FRAMES_PER_EXPRESSION = 200  # the video: neutral 0-199, happy 200-399, fear 400-599 (30 fps, MJPG)
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    """600 frames of simulated user 3, 320x240: 20 renders per expression (head motion, noise), each held
+    10 frames, written as Motion-JPEG as a webcam recorder would."""
+    path = tmp_path_factory.mktemp("video") / "session.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (320, 240))
+    rng = np.random.default_rng(7)
+    base = FaceScene(width=320, height=240, center=(160, 125), scale=0.5, identity=FaceIdentity.random(3))
+    for expression in EXPRESSIONS:
+        for _ in range(FRAMES_PER_EXPRESSION // 10):
+            image, _ = render({expression: 1.0}, random_scene(rng, base, motion=0.15, noise=0.3), rng)
+            for _ in range(10):
+                writer.write(image)
+    writer.release()
+    return path
+
+
+def earl(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=120,
+                          cwd=cwd)
+
+
+def test_recognise_processes_every_frame_and_twice_gives_identical_output(video, tmp_path):
+    outputs = []
+    for n in range(2):
+        out = tmp_path / f"run{n}.csv"
+        proc = earl("recognise", str(video), "--out", str(out), "--set", f"camera.calibration_dir='{tmp_path}'")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1]
+    rows = list(csv.DictReader(outputs[0].decode().splitlines()))
+    assert [int(r["frame"]) for r in rows] == list(range(600))
+    assert float(rows[300]["time_s"]) == pytest.approx(10.0)
+    found = [r for r in rows if r["face_found"] == "True"]
+    assert len(found) >= 590
+    dominant = [r["dominant"] for r in found]
+    truth = [EXPRESSIONS[int(r["frame"]) // FRAMES_PER_EXPRESSION] for r in found]
+    assert np.mean(np.array(dominant) == np.array(truth)) > 0.9  # built-in prototypes, a simulated user
+    first = rows[0]
+    assert float(first["nose_nx"]) == 0.0 and float(first["nose_x"]) > 0 and first["missing"] == ""
+    assert abs(sum(float(first[e]) for e in EXPRESSIONS) - 1) < 1e-5
+
+
+def test_recognise_writes_parquet(video, tmp_path):
+    out = tmp_path / "table.parquet"
+    proc = earl("recognise", str(video), "--out", str(out), "--set", f"camera.calibration_dir='{tmp_path}'")
+    assert proc.returncode == 0, proc.stderr
+    table = pq.read_table(out)
+    assert table.num_rows == 600 and table.column("frame").to_pylist() == list(range(600))
+    assert set(table.column("dominant").to_pylist()) == set(EXPRESSIONS)
+
+
+def test_recognise_refuses_a_missing_video_and_an_odd_output(tmp_path):
+    proc = earl("recognise", str(tmp_path / "nope.avi"), "--out", str(tmp_path / "x.csv"))
+    assert proc.returncode == 1 and "does not exist" in proc.stderr
+    proc = earl("recognise", str(tmp_path / "nope.avi"), "--out", str(tmp_path / "x.xlsx"))
+    assert proc.returncode == 2 and ".csv or .parquet" in proc.stderr
+
+
+def calibrate(video, tmp_path, neutral, happy, fear):
+    return earl("calibrate", "--user", "vera", "--from-video", str(video), "--neutral", neutral, "--happy", happy,
+                "--fear", fear, "--set", f"camera.calibration_dir='{tmp_path}'")
+
+
+def test_calibration_from_video_ranges_is_saved(video, tmp_path):
+    proc = calibrate(video, tmp_path, "10-190", "7s-13s", "410-590")  # 7 s to 13 s = frames 210-390
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "saved to" in proc.stdout
+    prototypes = CalibrationStore(tmp_path).load("vera")
+    assert prototypes.frames == {"neutral": 181, "happy": 181, "fear": 181}
+    assert prototypes.sticker_hue is not None and abs(prototypes.sticker_hue - 110) < 25
+
+
+def test_a_calibration_range_straddling_two_expressions_is_refused_with_the_command_to_redo_it(video, tmp_path):
+    proc = calibrate(video, tmp_path, "10-190", "300-500", "410-590")  # "happy" is half happy, half fear
+    assert proc.returncode == 1, proc.stdout
+    assert "refused: --happy 300-500" in proc.stdout and "straddles" in proc.stdout
+    assert "Nothing was saved" in proc.stdout
+    assert f"earl calibrate --user vera --from-video {video} --neutral 10-190 --happy A-B --fear 410-590" in proc.stdout
+    assert not (tmp_path / "vera.json").exists()
+
+
+def test_a_range_past_the_end_of_the_video_is_an_error(video, tmp_path):
+    proc = calibrate(video, tmp_path, "10-190", "210-390", "410-700")
+    assert proc.returncode == 2 and "only 600 frames" in proc.stderr
+
+
+@pytest.mark.parametrize("text, fps, expected", [
+    ("120-180", 30, FrameRange(120, 180)),
+    ("4-6s", 30, FrameRange(120, 180)),
+    ("4s-6s", 25, FrameRange(100, 150)),
+    ("0.5-1.25s", 30, FrameRange(15, 37)),
+])
+def test_ranges_are_frames_or_seconds(text, fps, expected):
+    assert parse_range(text, fps) == expected
+
+
+@pytest.mark.parametrize("text", ["12", "a-b", "5-3", "1.5-3"])
+def test_bad_ranges_are_refused(text):
+    with pytest.raises(VideoError):
+        parse_range(text, 30)
