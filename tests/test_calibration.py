@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import cv2
 import numpy as np
 import pytest
 
@@ -17,7 +18,7 @@ from rig.recognition.calibration import CalibrationSession
 from rig.recognition.face_geometry import blend_points, canonical_prototypes, normalise
 from rig.recognition.prototypes import SCHEMA, CalibrationFileError, CalibrationStore, Prototypes
 from rig.recognition.synthetic import FaceIdentity, FaceScene, render
-from rig.recognition.tracking import StickerTracker
+from rig.recognition.tracking import StickerTracker, TrackerSettings
 
 
 def some_prototypes(user="alice", shift=0.0) -> Prototypes:
@@ -129,6 +130,67 @@ def test_wizard_ignores_incomplete_and_settling_frames_and_can_be_cancelled(tmp_
     session.cancel()
     assert not session.active and "cancelled" in session.status().prompt.lower()
     assert not (tmp_path / "dave.json").exists()
+
+
+def capture_frames(session, tracker, identity, rng, expressions, blank_every=0):
+    """Press capture, then feed one render per entry of `expressions` (a blank frame after every
+    `blank_every` of them, when set)."""
+    session.capture()
+    for n, expression in enumerate(expressions):
+        if blank_every and n % blank_every == 0:
+            session.feed(tracker.track(np.zeros((480, 640, 3), np.uint8)), time.time())
+        image, _ = render({expression: 1.0}, FaceScene(identity=identity, noise_sigma=3), rng)
+        session.feed(tracker.track(image), time.time(), image)
+
+
+def test_wizard_refuses_a_straddling_capture_and_prompts_it_again(tmp_path):
+    identity, rng, tracker = FaceIdentity.random(6), np.random.default_rng(1), StickerTracker()
+    session = CalibrationSession("ines", CalibrationStore(tmp_path), frames_per_expression=10, settle_seconds=0.0)
+    capture_frames(session, tracker, identity, rng, ["neutral"] * 5 + ["happy"] * 5)
+    status = session.status()
+    assert status.expression == "neutral" and status.stored == [] and status.active
+    assert "neutral capture refused" in status.error and "straddles" in status.error
+    assert "capture it again" in status.prompt
+    capture_frames(session, tracker, identity, rng, ["neutral"] * 10)
+    assert session.status().stored == ["neutral"] and session.status().error is None
+    capture_frames(session, tracker, identity, rng, ["neutral"] * 10)  # asked to smile, did not
+    status = session.status()
+    assert status.expression == "happy" and "not different enough" in status.error
+    capture_frames(session, tracker, identity, rng, ["happy"] * 10)
+    capture_frames(session, tracker, identity, rng, ["fear"] * 10)
+    assert session.saved == tmp_path / "ines.json" and session.refusals == 2
+
+
+def test_wizard_refuses_a_capture_where_the_face_was_mostly_lost(tmp_path):
+    identity, rng, tracker = FaceIdentity.random(6), np.random.default_rng(2), StickerTracker()
+    session = CalibrationSession("joel", CalibrationStore(tmp_path), frames_per_expression=4, settle_seconds=0.0)
+    session.capture()
+    for _ in range(3):  # 3 blank frames for every tracked one: 25 % tracked
+        for _ in range(3):
+            session.feed(tracker.track(np.zeros((480, 640, 3), np.uint8)), time.time())
+        image, _ = render({"neutral": 1.0}, FaceScene(identity=identity), rng)
+        session.feed(tracker.track(image), time.time())
+    image, _ = render({"neutral": 1.0}, FaceScene(identity=identity), rng)
+    session.feed(tracker.track(image), time.time())
+    assert session.status().stored == [] and "every point tracked" in session.status().error
+    assert not (tmp_path / "joel.json").exists()
+
+
+def test_wizard_learns_the_sticker_colour_after_jpeg_compression(tmp_path):
+    """Stickers rendered at hue 122 and JPEG-compressed: the saved calibration holds their measured hue."""
+    identity, rng = FaceIdentity.random(2), np.random.default_rng(3)
+    settings = TrackerSettings()
+    session = CalibrationSession("kim", CalibrationStore(tmp_path), frames_per_expression=5, settle_seconds=0.0,
+                                 stickers=settings)
+    tracker = StickerTracker(settings)
+    for expression in EXPRESSIONS:
+        session.capture()
+        for _ in range(5):
+            image, _ = render({expression: 1.0}, FaceScene(identity=identity, sticker_hue=122, noise_sigma=2), rng)
+            image = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 60])[1], cv2.IMREAD_COLOR)
+            session.feed(tracker.track(image), time.time(), image)
+    saved = CalibrationStore(tmp_path).load("kim")
+    assert saved is not None and 116 <= saved.sticker_hue <= 132
 
 
 def run_cli(args, **kwargs):

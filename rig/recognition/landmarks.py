@@ -13,6 +13,7 @@ dlib is imported here only: the camera imports this module only when `camera.tra
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 from pathlib import Path
 
@@ -46,6 +47,12 @@ def predictor_path() -> Path:
     return path
 
 
+@functools.cache
+def _models():
+    """The detector and the 100 MB predictor, loaded once per process (seconds) and shared by trackers."""
+    return dlib.get_frontal_face_detector(), dlib.shape_predictor(str(predictor_path()))
+
+
 class LandmarkTracker:
     """Stateful: remembers the last landmarks and how the detector's box sat around them."""
 
@@ -53,8 +60,7 @@ class LandmarkTracker:
         if detect_every < 1:
             raise ValueError(f"detect_every must be >= 1, got {detect_every}")
         self.detect_every = detect_every
-        self._detector = dlib.get_frontal_face_detector()
-        self._predictor = dlib.shape_predictor(str(predictor_path()))
+        self._detector, self._predictor = _models()
         self._landmarks: np.ndarray | None = None  # (68, 2) of the last tracked frame
         self._box_in_landmarks: tuple[float, float, float] = (0.0, 0.0, 1.0)  # centre offset x, y; size
         self._frames_since_detection = 0
