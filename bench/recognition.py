@@ -3,6 +3,13 @@ latency through the bus.
 
     .venv/bin/python bench/recognition.py --fps-seconds 5          # fps only
     .venv/bin/python bench/recognition.py --latency-seconds 10     # also latency through a router
+    .venv/bin/python bench/recognition.py --tracker landmarks --latency-seconds 20   # markerless
+
+With `--tracker landmarks` the frames are the astronaut photograph (rig/recognition/photo_face.py) in
+a slowly swaying head sequence, the detector runs every --detect-every frames (the camera's
+`camera.landmark_detect_every`), and the latency run plays a recorded video of it (MJPG, 30 fps,
+`camera.source = "file"`, `camera.file_pace = "fps"`) through the camera process with
+`camera.tracker = "landmarks"`.
 
 fps: 60 pre-rendered 640x480 faces (head motion, noise) are tracked and recognised in a loop, with
 `cv2.setNumThreads(1)` and the process pinned to one CPU; rendering is not timed, torch is not involved.
@@ -26,22 +33,43 @@ import numpy as np
 
 from rig.bus import Bus, open_router
 from rig.messages import FaceExpression
+from rig.recognition.landmarks import LandmarkTracker
+from rig.recognition.photo_face import render_photo
 from rig.recognition.prototypes import Prototypes
 from rig.recognition.recognizer import Recognizer
-from rig.recognition.synthetic import FaceIdentity, random_scene, render
+from rig.recognition.synthetic import FaceIdentity, FaceScene, random_scene, render
 from rig.recognition.tracking import StickerTracker
 
 
-def frames_per_second(seconds: float, width: int, height: int) -> None:
+def sticker_frames(rng, width: int, height: int, count: int = 60) -> list[np.ndarray]:
+    identity = FaceIdentity.random(1)
+    base = random_scene(rng, motion=0).with_(width=width, height=height, center=(width / 2, height / 2))
+    return [render({("neutral", "happy", "fear")[i % 3]: 1.0},
+                   random_scene(rng, base=base).with_(identity=identity), rng)[0] for i in range(count)]
+
+
+def photo_frames(rng, width: int, height: int, count: int = 90) -> list[np.ndarray]:
+    """A head that sways and changes expression every second, as a participant would (the landmarks are
+    carried from frame to frame, so the frames must follow each other)."""
+    frames = []
+    for i in range(count):
+        t = i / 30
+        scene = FaceScene(width=width, height=height, center=(width / 2 + 30 * np.sin(t), height / 2 + 10 * np.sin(2 * t)),
+                          roll_deg=6 * np.sin(0.7 * t), scale=1 + 0.05 * np.sin(t), noise_sigma=3)
+        frames.append(render_photo({("neutral", "happy", "fear")[(i // 30) % 3]: 1.0}, scene, rng))
+    return frames
+
+
+def frames_per_second(seconds: float, width: int, height: int, tracker_name: str, detect_every: int) -> None:
     cv2.setNumThreads(1)
     cpu = sorted(os.sched_getaffinity(0))[-1]
     os.sched_setaffinity(0, {cpu})
     rng = np.random.default_rng(0)
-    identity = FaceIdentity.random(1)
-    base = random_scene(rng, motion=0).with_(width=width, height=height, center=(width / 2, height / 2))
-    images = [render({("neutral", "happy", "fear")[i % 3]: 1.0},
-                     random_scene(rng, base=base).with_(identity=identity), rng)[0] for i in range(60)]
-    tracker, recognizer = StickerTracker(), Recognizer(Prototypes.built_in())
+    if tracker_name == "landmarks":
+        images, tracker = photo_frames(rng, width, height), LandmarkTracker(detect_every)
+    else:
+        images, tracker = sticker_frames(rng, width, height), StickerTracker()
+    recognizer = Recognizer(Prototypes.built_in())
     for image in images:  # warm-up
         recognizer.recognise(tracker.track(image))
     times = []
@@ -53,9 +81,10 @@ def frames_per_second(seconds: float, width: int, height: int) -> None:
             times.append(time.perf_counter() - t0)
     elapsed = time.perf_counter() - start
     ms = np.array(times) * 1000
-    print(f"tracking + recognition at {width}x{height}, one core (cpu {cpu}), cv2 threads 1: "
+    what = f"{tracker_name} tracker" + (f" (detector every {detect_every} frames)" if tracker_name == "landmarks" else "")
+    print(f"{what} + recognition at {width}x{height}, one core (cpu {cpu}), cv2 threads 1: "
           f"{len(times) / elapsed:.0f} fps over {len(times)} frames; per frame mean {ms.mean():.2f} ms, "
-          f"p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms")
+          f"p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms, max {ms.max():.2f} ms")
 
 
 def free_port() -> int:
@@ -64,12 +93,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def bus_latency(seconds: float, calibration_dir: str) -> None:
+def bus_latency(seconds: float, calibration_dir: str, tracker_name: str, detect_every: int) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    if tracker_name == "landmarks":
+        video = os.path.join(calibration_dir, "landmarks-bench.avi")
+        os.makedirs(calibration_dir, exist_ok=True)
+        writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+        for image in photo_frames(np.random.default_rng(1), 640, 480, count=180):
+            writer.write(image)
+        writer.release()
+        source = ["--set", 'camera.source="file"', "--set", f'camera.file="{video}"', "--set", 'camera.file_pace="fps"',
+                  "--set", "camera.fps=30", "--set", 'camera.tracker="landmarks"',
+                  "--set", f"camera.landmark_detect_every={detect_every}"]
+    else:
+        source = ["--set", 'camera.synthetic_driver="script"',
+                  "--set", 'camera.synthetic_script="neutral:1,happy:1,fear:1"']
     router = open_router([endpoint])
     camera = subprocess.Popen(
-        [sys.executable, "-m", "processes.camera", "--set", f'rig.connect="{endpoint}"',
-         "--set", 'camera.synthetic_driver="script"', "--set", 'camera.synthetic_script="neutral:1,happy:1,fear:1"',
+        [sys.executable, "-m", "processes.camera", "--set", f'rig.connect="{endpoint}"', *source,
          "--set", f'camera.calibration_dir="{calibration_dir}"', "--set", 'rig.log_level="WARNING"'])
     arrivals: queue.Queue = queue.Queue()
     try:
@@ -91,7 +132,7 @@ def bus_latency(seconds: float, calibration_dir: str) -> None:
     total = np.array([(arrived - m.capture_time) * 1000 for arrived, m in samples])
     own = np.array([m.latency_ms for _, m in samples])
     found = sum(m.face_found for _, m in samples)
-    print(f"capture -> camera -> router -> subscriber over {len(samples)} frames "
+    print(f"{tracker_name}: capture -> camera -> router -> subscriber over {len(samples)} frames "
           f"({len(samples) / seconds:.1f} per second, face found in {found}): "
           f"p50 {np.percentile(total, 50):.1f} ms, p99 {np.percentile(total, 99):.1f} ms, max {total.max():.1f} ms")
     print(f"  of which in the camera process (capture -> publish): p50 {np.percentile(own, 50):.1f} ms, "
@@ -106,11 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--latency-seconds", type=float, default=0.0, help="0 skips the bus measurement")
     parser.add_argument("--calibration-dir", default="/tmp/earl-bench-calibration",
                         help="an empty directory, so the built-in prototypes are used")
+    parser.add_argument("--tracker", choices=("stickers", "landmarks"), default="stickers")
+    parser.add_argument("--detect-every", type=int, default=10, help="landmarks: detector every N frames")
     args = parser.parse_args(argv)
     if args.fps_seconds > 0:
-        frames_per_second(args.fps_seconds, args.width, args.height)
+        frames_per_second(args.fps_seconds, args.width, args.height, args.tracker, args.detect_every)
     if args.latency_seconds > 0:
-        bus_latency(args.latency_seconds, args.calibration_dir)
+        bus_latency(args.latency_seconds, args.calibration_dir, args.tracker, args.detect_every)
     return 0
 
 

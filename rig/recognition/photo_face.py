@@ -90,20 +90,21 @@ def warp(image: np.ndarray, landmarks: np.ndarray, offsets: np.ndarray, step: in
 
 
 @functools.cache
-def expression_photograph(expression: str) -> np.ndarray:
+def expression_photograph(expression: str, amplitude: float = 1.0) -> np.ndarray:
     image, landmarks = photograph()
     if expression == "neutral":
         return image
-    return warp(image, landmarks, expression_offsets(landmarks, expression))
+    return warp(image, landmarks, expression_offsets(landmarks, expression, amplitude))
 
 
 def render_photo(blend: Mapping[str, float], scene: FaceScene | None = None,
-                 rng: np.random.Generator | None = None) -> np.ndarray:
-    """One BGR frame of the photographed face showing the blend's dominant expression, filmed in `scene`."""
+                 rng: np.random.Generator | None = None, amplitude: float = 1.0) -> np.ndarray:
+    """One BGR frame of the photographed face showing the blend's dominant expression (at `amplitude`
+    times the full offsets), filmed in `scene`."""
     scene = scene or FaceScene()
     rng = rng or np.random.default_rng()
     expression = max(EXPRESSIONS, key=lambda e: blend.get(e, 0.0))
-    source = expression_photograph(expression)
+    source = expression_photograph(expression, amplitude)
     _, landmarks = photograph()
     face_centre = (landmarks.min(axis=0) + landmarks.max(axis=0)) / 2
     zoom = FACE_ZOOM * scene.scale * scene.height / 480
