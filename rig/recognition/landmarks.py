@@ -3,9 +3,11 @@
 The predictor file ships inside the `face-recognition-models` package (no download at run time). The nine
 sticker positions are read off the landmarks (`STICKER_LANDMARKS`), so `LandmarkTracker.track(image)`
 returns the same `Constellation` as the sticker tracker and calibration, prototypes and the recognizer are
-shared. The face detector (tens of milliseconds) runs every `detect_every` frames; in between the
-landmarks are predicted (a few milliseconds) in a box carried over from the previous frame's landmarks,
-placed the way the detector placed its box around them, so the full-rate path stays cheap. A detection
+shared. The face detector (tens of milliseconds on a whole frame) runs every `detect_every` frames, first
+in a region around the last face (a few times cheaper) and on the whole frame only when the face is not
+there; in between the landmarks are predicted (a few milliseconds) in a box carried over from the
+previous frame's landmarks, placed the way the detector placed its box around them, so the full-rate
+path stays cheap. A detection
 that finds no face ends the tracking: no face is reported until a detection finds one again.
 
 dlib is imported here only: the camera imports this module only when `camera.tracker = "landmarks"`.
@@ -100,7 +102,21 @@ class LandmarkTracker:
     def _detect(self, gray: np.ndarray):
         self.detections += 1
         self._frames_since_detection = 0
-        boxes = self._detector(gray, 0)
+        if self._landmarks is not None:
+            # Look around the face first (a region twice the carried box: a few times cheaper than the
+            # whole frame); the whole frame only when it is not there.
+            box = self._carried_box(gray.shape)
+            if box is not None:
+                margin = box.width()
+                x0, y0 = max(0, box.left() - margin // 2), max(0, box.top() - margin // 2)
+                region = gray[y0:box.bottom() + margin // 2 + 1, x0:box.right() + margin // 2 + 1]
+                found = self._largest(region)
+                if found is not None:
+                    return dlib.translate_rect(found, dlib.point(x0, y0))
+        return self._largest(gray)
+
+    def _largest(self, gray: np.ndarray):
+        boxes = self._detector(np.ascontiguousarray(gray), 0)
         if len(boxes) == 0:
             return None
         return max(boxes, key=lambda b: b.area())  # the participant is the nearest (largest) face
