@@ -10,10 +10,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from rig.config import build_config
 from rig.messages import EXPRESSIONS
+from rig.recognition.from_config import make_source
+from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.offline import FrameRange, VideoError, parse_range
 from rig.recognition.prototypes import CalibrationStore
+from rig.recognition.sources import VideoFileSource
 from rig.recognition.synthetic import FaceIdentity, FaceScene, random_scene, render
+from rig.recognition.tracking import StickerTracker
 
 FRAMES_PER_EXPRESSION = 200  # the video: neutral 0-199, happy 200-399, fear 400-599 (30 fps, MJPG)
 
@@ -119,3 +124,30 @@ def test_ranges_are_frames_or_seconds(text, fps, expected):
 def test_bad_ranges_are_refused(text):
     with pytest.raises(VideoError):
         parse_range(text, 30)
+
+
+def test_an_every_frame_file_source_loses_no_frame_behind_a_slow_consumer(video):
+    source = VideoFileSource(str(video), loop=False, pace=None)
+    tracker = StickerTracker()
+    seen = []
+    with LatestFrameGrabber(source) as grabber:
+        sequence = 0
+        while len(seen) < 150:
+            got = grabber.next_frame(sequence, timeout=30.0)
+            assert got is not None, grabber.problem
+            sequence, frame = got
+            tracker.track(frame.image)  # slower than decoding: a dropping grabber would skip frames here
+            seen.append(frame.video_frame)
+    assert seen == list(range(150)) and grabber.frames_dropped == 0
+
+
+def test_a_file_source_paced_at_camera_fps_reports_the_file_position(video):
+    source = make_source(build_config({"camera": {"source": "file", "file": str(video), "file_pace": "fps",
+                                                  "fps": 240.0}}).camera)
+    source.open()
+    try:
+        frames = [source.read() for _ in range(3)]
+    finally:
+        source.close()
+    assert [f.video_frame for f in frames] == [0, 1, 2] and frames[2].video_time == pytest.approx(2 / 30)
+    assert not source.every_frame and source.pace == 240.0
