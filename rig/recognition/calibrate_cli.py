@@ -28,14 +28,14 @@ from contextlib import contextmanager
 
 import cv2
 
-from rig.config import ConfigError, add_config_arguments, load_config
+from rig.config import ConfigError, add_config_arguments
 from rig.messages import EXPRESSIONS
 from rig.recognition.calibration import PROMPTS, CalibrationSession
-from rig.recognition.from_config import (capture_limits, check_tracker, make_calibration, make_source, make_tracker,
+from rig.recognition.from_config import (capture_limits, config_for_user, make_calibration, make_source, make_tracker,
                                          tracker_settings)
 from rig.recognition.offline import VideoError, calibrate_from_video
 from rig.recognition.grabber import LatestFrameGrabber
-from rig.recognition.prototypes import CalibrationFileError, CalibrationStore, check_user
+from rig.recognition.prototypes import CalibrationFileError, CalibrationStore
 from rig.recognition.sources import SyntheticFaceSource
 
 AUTO_TRIES = 3  # --auto gives up after this many refused captures
@@ -176,9 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        cfg = load_config(args.config, args.set)
-        user = check_user(args.user or cfg.camera.user)
-        check_tracker(cfg.camera)
+        cfg, user = config_for_user(args)
     except (ConfigError, ValueError) as e:
         print(f"earl calibrate: {e}", file=sys.stderr)
         return 2

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import logging
 
-from rig.config import CameraSection, ConfigError
+from rig.config import CameraSection, ConfigError, RigConfig, load_config
 from rig.recognition.calibration import CalibrationSession
 from rig.recognition.capture_quality import CaptureLimits
-from rig.recognition.prototypes import CalibrationFileError, CalibrationStore, Prototypes
+from rig.recognition.prototypes import CalibrationFileError, CalibrationStore, Prototypes, check_user
 from rig.recognition.recognizer import Recognizer
 from rig.recognition.sources import (ExpressionScript, FrameSource, SyntheticFaceSource, VideoFileSource,
                                      WebcamSource, parse_script)
@@ -46,6 +46,15 @@ def check_tracker(camera: CameraSection) -> None:
         predictor_path()
     except (ImportError, RuntimeError) as e:
         raise ConfigError(f"config key camera.tracker: 'landmarks' cannot run here: {e}") from e
+
+
+def config_for_user(args) -> tuple[RigConfig, str]:
+    """A recognition CLI's config (--config, --set) and user (--user, else camera.user), checked;
+    ConfigError or ValueError naming the problem."""
+    cfg = load_config(args.config, args.set)
+    user = check_user(args.user or cfg.camera.user)
+    check_tracker(cfg.camera)
+    return cfg, user
 
 
 def capture_limits(camera: CameraSection) -> CaptureLimits:

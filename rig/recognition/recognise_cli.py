@@ -18,10 +18,9 @@ from pathlib import Path
 
 import cv2
 
-from rig.config import ConfigError, add_config_arguments, load_config
-from rig.recognition.from_config import check_tracker, load_prototypes, make_recognizer, make_tracker
+from rig.config import ConfigError, add_config_arguments
+from rig.recognition.from_config import config_for_user, load_prototypes, make_recognizer, make_tracker
 from rig.recognition.offline import VideoError, recognise_video, write_table
-from rig.recognition.prototypes import check_user
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,9 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        cfg = load_config(args.config, args.set)
-        user = check_user(args.user or cfg.camera.user)
-        check_tracker(cfg.camera)
+        cfg, user = config_for_user(args)
     except (ConfigError, ValueError) as e:
         print(f"earl recognise: {e}", file=sys.stderr)
         return 2
