@@ -3,9 +3,9 @@
 Recognition asks for "the newest frame after the one I processed"; frames it was too slow for are
 overwritten, never queued, so latency cannot build up behind a slow consumer. A source that must not
 lose frames (`every_frame`, a video processed as fast as recognition goes) is instead held back until
-its previous frame was taken. Problems (a camera that
-vanished, a file that ended) are logged and reported through `on_problem`, and the thread keeps trying:
-the process never dies because a camera went away.
+its previous frame was taken. Problems (a camera that vanished, a file that ended) are logged and
+reported through `on_problem`, and the thread keeps trying: the process never dies because a camera
+went away.
 """
 
 from __future__ import annotations
