@@ -68,6 +68,8 @@ class LatestFrameGrabber:
         with self._condition:
             if getattr(self.source, "every_frame", False):
                 self._condition.wait_for(lambda: self._taken >= self._sequence or self._stop.is_set())
+                if self._stop.is_set():
+                    return  # stopping: the frame is not lost to a slow consumer, nobody wants it
             if self._sequence > self._taken:
                 self.frames_dropped += 1
             self._latest = frame
