@@ -6,8 +6,8 @@ covered: for each simulated user and each of the 9 stickers, a 30 fps sequence: 
   (+-40/+-20 px, roll +-10 deg, scale +-10 %) and the expression changes every second (neutral, happy,
   fear). Counted: covered frames whose dominant expression is the one shown (no face = wrong).
 distractor: every frame a fresh random head pose (the accuracy benchmark's range: jumps of up to
-  120 px between frames) plus one sticker-sized blue disc at a random place off the face; the tracker
-  keeps its history (as live). Counted: frames correct.
+  120 px between frames) plus one sticker-sized blue disc at a random place more than 200 px from every
+  sticker; the tracker keeps its history (as live). Counted: frames correct.
 jpeg: the accuracy benchmark's test (fresh random scenes) with every frame JPEG-compressed at --quality,
   for stickers printed at hue --jpeg-hue; calibration frames are compressed the same way. Compared:
   the configured hue (110 +- 15) and the hue measured at calibration (saved with the prototypes).
