@@ -12,10 +12,12 @@ import pytest
 
 from rig.config import build_config
 from rig.messages import EXPRESSIONS
+from rig.recognition.calibrate_cli import main as calibrate_main
 from rig.recognition.from_config import make_source
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.offline import FrameRange, VideoError, parse_range
 from rig.recognition.prototypes import CalibrationStore
+from rig.recognition.recognise_cli import main as recognise_main
 from rig.recognition.sources import VideoFileSource
 from rig.recognition.synthetic import FaceIdentity, FaceScene, random_scene, render
 from rig.recognition.tracking import StickerTracker
@@ -68,27 +70,32 @@ def test_recognise_processes_every_frame_and_twice_gives_identical_output(video,
 
 def test_recognise_writes_parquet(video, tmp_path):
     out = tmp_path / "table.parquet"
-    proc = earl("recognise", str(video), "--out", str(out), "--set", f"camera.calibration_dir='{tmp_path}'")
-    assert proc.returncode == 0, proc.stderr
+    assert recognise_main([str(video), "--out", str(out), "--set", f"camera.calibration_dir='{tmp_path}'"]) == 0
     table = pq.read_table(out)
     assert table.num_rows == 600 and table.column("frame").to_pylist() == list(range(600))
     assert set(table.column("dominant").to_pylist()) == set(EXPRESSIONS)
 
 
-def test_recognise_refuses_a_missing_video_and_an_odd_output(tmp_path):
-    proc = earl("recognise", str(tmp_path / "nope.avi"), "--out", str(tmp_path / "x.csv"))
-    assert proc.returncode == 1 and "does not exist" in proc.stderr
-    proc = earl("recognise", str(tmp_path / "nope.avi"), "--out", str(tmp_path / "x.xlsx"))
-    assert proc.returncode == 2 and ".csv or .parquet" in proc.stderr
+def test_recognise_refuses_a_missing_video_and_an_odd_output(tmp_path, capsys):
+    assert recognise_main([str(tmp_path / "nope.avi"), "--out", str(tmp_path / "x.csv")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    assert recognise_main([str(tmp_path / "nope.avi"), "--out", str(tmp_path / "x.xlsx")]) == 2
+    assert ".csv or .parquet" in capsys.readouterr().err
 
 
-def calibrate(video, tmp_path, neutral, happy, fear):
-    return earl("calibrate", "--user", "vera", "--from-video", str(video), "--neutral", neutral, "--happy", happy,
-                "--fear", fear, "--set", f"camera.calibration_dir='{tmp_path}'")
+class Result:
+    def __init__(self, returncode, captured):
+        self.returncode, self.stdout, self.stderr = returncode, captured.out, captured.err
 
 
-def test_calibration_from_video_ranges_is_saved(video, tmp_path):
-    proc = calibrate(video, tmp_path, "10-190", "7s-13s", "410-590")  # 7 s to 13 s = frames 210-390
+def calibrate(video, tmp_path, neutral, happy, fear, capsys):
+    code = calibrate_main(["--user", "vera", "--from-video", str(video), "--neutral", neutral, "--happy", happy,
+                           "--fear", fear, "--set", f"camera.calibration_dir='{tmp_path}'"])
+    return Result(code, capsys.readouterr())
+
+
+def test_calibration_from_video_ranges_is_saved(video, tmp_path, capsys):
+    proc = calibrate(video, tmp_path, "10-190", "7s-13s", "410-590", capsys)  # 7 s to 13 s = frames 210-390
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "saved to" in proc.stdout
     prototypes = CalibrationStore(tmp_path).load("vera")
@@ -96,8 +103,9 @@ def test_calibration_from_video_ranges_is_saved(video, tmp_path):
     assert prototypes.sticker_hue is not None and abs(prototypes.sticker_hue - 110) < 25
 
 
-def test_a_calibration_range_straddling_two_expressions_is_refused_with_the_command_to_redo_it(video, tmp_path):
-    proc = calibrate(video, tmp_path, "10-190", "300-500", "410-590")  # "happy" is half happy, half fear
+def test_a_calibration_range_straddling_two_expressions_is_refused_with_the_command_to_redo_it(video, tmp_path,
+                                                                                             capsys):
+    proc = calibrate(video, tmp_path, "10-190", "300-500", "410-590", capsys)  # "happy" is half happy, half fear
     assert proc.returncode == 1, proc.stdout
     assert "refused: --happy 300-500" in proc.stdout and "straddles" in proc.stdout
     assert "Nothing was saved" in proc.stdout
@@ -105,8 +113,8 @@ def test_a_calibration_range_straddling_two_expressions_is_refused_with_the_comm
     assert not (tmp_path / "vera.json").exists()
 
 
-def test_a_range_past_the_end_of_the_video_is_an_error(video, tmp_path):
-    proc = calibrate(video, tmp_path, "10-190", "210-390", "410-700")
+def test_a_range_past_the_end_of_the_video_is_an_error(video, tmp_path, capsys):
+    proc = calibrate(video, tmp_path, "10-190", "210-390", "410-700", capsys)
     assert proc.returncode == 2 and "only 600 frames" in proc.stderr
 
 
