@@ -47,10 +47,10 @@ def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials
     return reference, engine, ref_actions, engine_actions, records
 
 
-def assert_same_weights(reference, engine, slot, atol):
+def assert_same_weights(reference, engine, slot, atol, rtol=0.0):
     mine, theirs = reference.weights(), engine.weights(slot)
     for name in mine:
-        np.testing.assert_allclose(theirs[name], mine[name], atol=atol, rtol=0, err_msg=name)
+        np.testing.assert_allclose(theirs[name], mine[name], atol=atol, rtol=rtol, err_msg=name)
 
 
 TRACED = Variant("traced", compensation=False, preference_clip=0.5, value_lr_scale=1.5, value_trace=0.8)
@@ -111,3 +111,77 @@ def test_action_uniforms_agree_between_numpy_and_torch():
     u = core.action_uniforms(torch.full((20000,), keys[0]), torch.arange(20000))
     assert 0.0 <= float(u.min()) and float(u.max()) < 1.0
     assert abs(float(u.mean()) - 0.5) < 0.01  # uniform enough to pick actions by
+
+
+# --- social channels (rig/experiment/settings.toml, rig/agent/reference.py) --------------------------------
+# Each arm's channel in a short window (trials 2-5 of 150-step trials) so that 900 steps cover the window
+# and the use of the learned model after it.
+CHANNELS = {
+    "policy": Setting("policy", magnitude=2.0, window=(2, 5), feedback="policy"),
+    "policy-bias": Setting("policy-bias", magnitude=2.0, window=(2, 5), feedback="policy",
+                           learns_social_model=True, model_use="bias", bias_gain=0.25),
+    "shaping": Setting("shaping", magnitude=2.0, window=(2, 5), learns_social_model=True, model_use="shaping"),
+    "policy-reward-cell": Setting("policy-reward-cell", magnitude=2.0, window=(2, 5), feedback="policy",
+                                  learns_social_model=True, model_training="social-cell"),
+    "none": Setting("none", magnitude=2.0, window=(2, 5), learns_social_model=True, model_use="none"),
+}
+
+
+@pytest.mark.parametrize("variant", ["paper", "default", "preference-traced"])
+@pytest.mark.parametrize("channel", list(CHANNELS))
+def test_same_through_every_social_channel(variant, channel):
+    setting = CHANNELS[channel]
+    reference, engine, ref_actions, engine_actions, records = run_both(
+        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-7)
+    assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
+    assert any(r.trial > 5 for r in records), "the test never left the window"
+    if setting.model_use == "shaping":
+        assert any(r.trial > 5 and r.social_reward != 0 for r in records)  # the shaping term was applied
+
+
+def test_policy_channel_with_actor_critic_and_compensation():
+    # Q_a <- Q_a(s) + delta + r_human under actor_critic (all-switches itself never reaches `e` in 900 steps).
+    variant = Variant("actor-critic", compensation=True, preference_clip=0.5, actor_critic=True,
+                      untrained_decay=0.2)
+    setting = Setting("policy-first", magnitude=2.0, window=(1, 5), feedback="policy")
+    reference, engine, ref_actions, engine_actions, records = run_both(
+        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-7)
+    assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
+
+
+def test_the_channels_change_learning_where_they_should():
+    # Same seed, same human: the policy channel leaves V untouched until the choice differs, the bias
+    # changes only the choice after the window, and every channel differs from the paper's.
+    results = {}
+    for name, setting in {"reward": SOCIAL_C, **CHANNELS}.items():
+        reference, _, actions, _, records = run_both("default", setting, runs=1, slot=0, steps=900, trials=10,
+                                                     cap=150)
+        results[name] = (actions, reference.weights(), records)
+    paper_actions = results["reward"][0]
+    for name in CHANNELS:
+        assert results[name][0] != paper_actions, f"channel {name} behaved like the paper's"
+    # policy-bias and policy share the window (same training); only after it do their choices part.
+    bias_records, policy_records = results["policy-bias"][2], results["policy"][2]
+    first_after = sum(r.steps for r in policy_records if r.trial <= 5)
+    assert results["policy-bias"][0][:first_after] == results["policy"][0][:first_after]
+    assert results["policy-bias"][0][first_after:] != results["policy"][0][first_after:]
+    assert all(r.social_reward == 0.0 for r in bias_records if r.trial > 5)  # bias is no reward
+
+
+def test_look_ahead_matches_stepping_each_action():
+    from rig.world.gridworld import BatchedWorld, World
+    world, batched = World(MAZE), BatchedWorld(MAZE, 2)
+    rng = np.random.default_rng(3)
+    for _ in range(60):  # wander, so that some look-aheads run into walls
+        a = int(rng.integers(5))
+        world.step(a)
+        batched.step(torch.tensor([a, a]))
+        ahead = batched.look_ahead()
+        reference = ReferenceLearner(MAZE, SOCIAL_C, variant="paper")
+        reference.world = world
+        for k, s_a in enumerate(reference.look_ahead()):
+            np.testing.assert_array_equal(ahead[0, k].numpy(), s_a)

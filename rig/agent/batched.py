@@ -14,6 +14,10 @@ Per-run state (each run at its own trial, with its own schedules, setting, seed 
 (R,) tensors; `load_run(slot, seed, setting)` puts a fresh run into a slot, so a runner can keep the batch
 full. The caller supplies `human` in {-1, 0, +1} per run between `act()` and `learn()`.
 Hooks for the emotion model: `extra_reward` per run in `learn`, and `beta_scale` / `lr_scale` tensors.
+
+The social channels of each slot's setting (feedback "reward" / "policy"; a learned model used as
+"reward", "shaping", "bias" or "none"; see `rig.agent.reference` for the equations) are per-slot tensors,
+so one batch can hold every arm of an experiment.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
 
 NH = core.NETS * core.HIDDEN
+SOCIAL_COLUMNS = slice(core.SOCIAL * core.HIDDEN, (core.SOCIAL + 1) * core.HIDDEN)  # R_social's hidden units
+MODEL_USE = {"reward": 0, "shaping": 1, "bias": 2, "none": 3}  # Setting.model_use as a per-slot code
 UNIFORM_BLOCK = 256  # action uniforms are hashed this many steps ahead at once
 
 
@@ -91,6 +97,11 @@ class BatchedLearner:
         self.window_first = torch.zeros(R, **long)
         self.window_last = torch.full((R,), -1, **long)  # an empty window
         self.learns_social = torch.zeros(R, dtype=torch.bool, device=dev)
+        # Channels of each slot's setting (`Setting.feedback`, `model_use`, `bias_gain`, `model_training`).
+        self.policy_feedback = torch.zeros(R, dtype=torch.bool, device=dev)
+        self.model_use = torch.zeros(R, **long)
+        self.bias_gain = torch.zeros(R, **fl)
+        self.train_everywhere = torch.ones(R, dtype=torch.bool, device=dev)
         self.active = torch.zeros(R, dtype=torch.bool, device=dev)
         self.beta_scale = torch.ones(R, **fl)
         self.lr_scale = torch.ones(R, **fl)
@@ -193,6 +204,10 @@ class BatchedLearner:
         self.trace_any = any(v.value_trace > 0 for v in self.slot_variant)
         self.centre_any = any(v.centre_inputs for v in self.slot_variant)
         self.ptrace_any = any(v.preference_trace > 0 for v in self.slot_variant)
+        uses = self.learns_social & self.active
+        self.policy_any = bool(self.policy_feedback.any())
+        self.shaping_any = bool((uses & (self.model_use == MODEL_USE["shaping"])).any())
+        self.bias_any = bool((uses & (self.model_use == MODEL_USE["bias"])).any())
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
         """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:
@@ -212,6 +227,10 @@ class BatchedLearner:
         first, last = setting.window if setting.window is not None else (0, -1)
         self.window_first[slot], self.window_last[slot] = first, last
         self.learns_social[slot] = setting.learns_social_model
+        self.policy_feedback[slot] = setting.feedback == "policy"
+        self.model_use[slot] = MODEL_USE[setting.model_use]
+        self.bias_gain[slot] = setting.bias_gain
+        self.train_everywhere[slot] = setting.model_training == "window"
         self.active[slot] = True
         self.beta_scale[slot] = 1.0
         self.lr_scale[slot] = 1.0
@@ -220,6 +239,7 @@ class BatchedLearner:
         mask = torch.zeros(self.runs, dtype=torch.bool, device=self.device)
         mask[slot] = True
         self._clear_traces(slot)
+        self._refresh_flags()
         self.world.reset(mask)
         self.s[slot] = self.start_percept * self.input_scale[slot] + self.input_shift[slot]
         self.z[slot] = self.s[slot] @ self.w1t[slot] + self.b1[slot]
@@ -232,6 +252,7 @@ class BatchedLearner:
     def deactivate(self, slot: int) -> None:
         """A slot with no run: it keeps stepping (the batch stays one shape) but learns nothing."""
         self.active[slot] = False
+        self._refresh_flags()
         self._update_schedules()
 
     def outputs(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -248,7 +269,19 @@ class BatchedLearner:
         preferences = out[:, core.Q] + out[:, core.N]
         if self.clip_any:
             preferences = torch.maximum(torch.minimum(preferences, self.clip[:, None]), -self.clip[:, None])
-        logits = beta[:, None] * preferences
+        choice = preferences
+        if self.bias_any:
+            # model_use "bias" after the window: P_a + k * R_social(s'_a), s'_a one step ahead.
+            biased = self.learns_social & (self.model_use == MODEL_USE["bias"]) & (self.trial > self.window_last)
+            if bool(biased.any()):
+                ahead = self.world.look_ahead(self.dtype)
+                if self.centre_any:
+                    ahead = ahead * self.input_scale[:, None, None] + self.input_shift[:, None, None]
+                z_ahead = torch.baddbmm(self.b1[:, None, SOCIAL_COLUMNS], ahead, self.w1t[:, :, SOCIAL_COLUMNS])
+                social_ahead = (torch.sigmoid(z_ahead) * self.w2[:, None, core.SOCIAL]).sum(dim=2) \
+                    + self.b2[:, core.SOCIAL, None]
+                choice = preferences + torch.where(biased[:, None], self.bias_gain[:, None] * social_ahead, 0.0)
+        logits = beta[:, None] * choice
         weights = torch.exp(logits - logits.max(dim=1, keepdim=True).values)
         cumulative = torch.cumsum(weights, dim=1)
         if self.uniform_column == UNIFORM_BLOCK:
@@ -277,19 +310,27 @@ class BatchedLearner:
         self.pending = self._pending_next = None
         dt, R = self.dtype, self.runs
 
-        # Rewards: social only in `e` inside the window; setting c after its window uses R_social(s').
+        # Social feedback only in `e` inside the window, through the slot's channels (rig.agent.reference).
         if human is None:
             r_human = torch.zeros(R, dtype=dt, device=self.device)
         else:
             r_human = torch.where(p.in_social_cell & p.in_window, self.magnitude * human.to(dt), 0.0)
         after_window = self.learns_social & (self.trial > self.window_last)
-        social_reward = torch.where(after_window, out_next[:, core.SOCIAL], r_human)
-        r = p.env_reward.to(dt) + social_reward
+        model_reward = after_window & (self.model_use == MODEL_USE["reward"])
+        social_reward = torch.where(model_reward, out_next[:, core.SOCIAL], r_human)  # as recorded
+        into_r = torch.where(self.policy_feedback & ~model_reward, 0.0, social_reward)
+        r = p.env_reward.to(dt) + into_r
         if extra_reward is not None:
             r = r + extra_reward.to(dt)
         v_next = torch.where(p.food, 0.0, out_next[:, core.V])
         target = torch.minimum(torch.maximum(r + core.GAMMA * v_next, torch.minimum(r, v_next)),
                                torch.maximum(r, v_next))
+        if self.shaping_any:
+            shaping = after_window & (self.model_use == MODEL_USE["shaping"])
+            phi_next = torch.where(p.food, 0.0, out_next[:, core.SOCIAL])
+            shaped = core.GAMMA * phi_next - out[:, core.SOCIAL]
+            target = torch.where(shaping, target + shaped, target)
+            social_reward = torch.where(shaping, shaped, social_reward)
 
         # Which nets learn, toward what, at which rate (R, 12).
         lr = self.lr_schedule * self.lr_scale
@@ -300,6 +341,8 @@ class BatchedLearner:
             keep = self.keep_table[self.slots, p.action]
             delta = (target - out[:, core.V])[:, None]
             goal = goal + keep * (out + sign * delta - goal)
+        if self.policy_any:  # feedback "policy": Q_a <- (its target) + r_human, for the taken action only
+            goal[self.slots, core.Q.start + p.action] += torch.where(self.policy_feedback, r_human, 0.0)
 
         # First SGD step, on s (gradients with the weights before the step).
         if self.ptrace_any:
@@ -312,7 +355,7 @@ class BatchedLearner:
         z_next = z_next - d1 * ((self.s * s_next).sum(dim=1, keepdim=True) + 1.0)
 
         # Second SGD step, on s': compensation toward the recorded X(s'), and R_social toward r_human.
-        learns_now = self.learns_social & p.in_window
+        learns_now = self.learns_social & p.in_window & (self.train_everywhere | p.in_social_cell)
         if self.any_compensation or bool(learns_now.any()):
             rate2 = rate * self.compensation[:, None]
             rate2[:, core.SOCIAL] = torch.where(learns_now, lr, 0.0)
@@ -427,7 +470,8 @@ class BatchedLearner:
     # --- checkpoints ----------------------------------------------------------------------------------
 
     TENSORS = ("w1t", "b1", "w2", "b2", "key", "counter", "trial", "step_in_trial", "magnitude", "window_first",
-               "window_last", "learns_social", "active", "beta_scale", "lr_scale", "env_total", "social_total",
+               "window_last", "learns_social", "policy_feedback", "model_use", "bias_gain", "train_everywhere",
+               "active", "beta_scale", "lr_scale", "env_total", "social_total",
                "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain",
                "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1", "trace_b1",
                "trace_w2", "trace_b2", "ptrace_decay", "ptrace_scale", "ptrace_w1", "ptrace_b1", "ptrace_w2",

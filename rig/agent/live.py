@@ -142,9 +142,7 @@ class LiveRun:
             raise RuntimeError("state_dict() between act() and learn(); checkpoint after learn()")
         s = self.setting
         return {"engine": self.engine.state_dict(), "seed": self.seed, "run": self.run,
-                "setting": {"name": s.name, "magnitude": s.magnitude,
-                            "window": list(s.window) if s.window else None,
-                            "learns_social_model": s.learns_social_model},
+                "setting": s.as_dict(),
                 "variant": dataclasses.asdict(self.variant), "device": str(self.engine.device),
                 "dtype": str(self.engine.dtype)}
 
@@ -161,9 +159,7 @@ class LiveRun:
         """A LiveRun restored from `save(path)`: it continues exactly where the saved one stopped."""
         d = load_checkpoint(path, "LiveRun")
         try:
-            s = d["setting"]
-            setting = Setting(s["name"], s["magnitude"], tuple(s["window"]) if s["window"] else None,
-                              s["learns_social_model"])
+            setting = Setting.from_dict(d["setting"])
             config = d["engine"]["config"]
             dtype = {"torch.float32": torch.float32, "torch.float64": torch.float64}[d["dtype"]]
             run = cls(maze, setting, variant=Variant(**d["variant"]), trials=config["trials"], cap=config["cap"],

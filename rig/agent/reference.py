@@ -9,9 +9,24 @@ per-sample SGD on squared error. Each step, with transition (s, a, r, s'):
     compensation: for each trained X, record X(s'), train X on (s, target), then on (s', recorded)
     P_a(s) = Q_a(s) + N_a(s);   p(a) ~ exp(beta * P_a(s))
 
-Social reward (DESIGN section 4): r_human = magnitude * human when s' is in a social cell `e` and the
-trial is inside the setting's window. Setting c also trains R_social(s') toward r_human at every step of
-the window, and after it learns from r_env + R_social(s').
+Social feedback: r_human = m * human when s' is in a social cell `e` and the trial is inside the
+setting's window (m = the setting's magnitude). The setting's channels decide where it goes:
+
+    feedback "reward" (the paper's):  r = r_env + r_human, before topping
+    feedback "policy":                r = r_env;  Q_a <- T + r_human for the taken action a only
+                                      (V and N_b keep their targets T and -T)
+
+With `learns_social_model`, R_social is trained toward r_human on s' during the window (every window step,
+or with model_training "social-cell" only on steps whose s' is in `e`), and after the window is used as
+    model_use "reward" (the paper's): r = r_env + R_social(s'), before topping
+    model_use "shaping":              T <- topped(T) + gamma * Phi(s') - Phi(s),  Phi = R_social, Phi = 0
+                                      when s' ends the trial (potential-based, added after topping)
+    model_use "bias":                 p(a) ~ exp(beta * (P_a(s) + k * R_social(s'_a))), s'_a the percept
+                                      after taking a from s (a one-step look-ahead), k = bias_gain;
+                                      learning is untouched
+    model_use "none":                 not used
+Why these channels (the topped target passes a fear face in full but a happy one only while
+V(s') < r_human) is measured in docs/experiments.md.
 
 The batched engine (`rig.agent.batched`) must produce the same actions and weights as this file; the
 numbers it shares with it (initial weights, action uniforms, schedules) come from `rig.agent.core`.
@@ -19,6 +34,8 @@ Switches from `rig.agent.variants.Variant` appear here as plain `if`s.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 
@@ -115,6 +132,9 @@ class ReferenceLearner:
 
         s = self.state()
         preferences = self.preferences(s)
+        if self.setting.uses_model("bias", self.trial):
+            preferences = preferences + self.setting.bias_gain * np.array(
+                [self.social(s_a) for s_a in self.look_ahead()])
         probabilities = np.exp(beta * (preferences - preferences.max()))
         probabilities /= probabilities.sum()
         action = core.pick_action(probabilities, core.action_uniform(self.key, self.counter))
@@ -123,20 +143,27 @@ class ReferenceLearner:
         self.counter += 1
         self.step_in_trial += 1
 
-        # Social reward: only in `e`, only inside the window; setting c learns it and then uses its model.
+        # Social feedback: only in `e`, only inside the window; then the setting's channels (docstring).
         in_window = self.setting.in_window(self.trial)
         in_social_cell = self.world.cell in self.maze.social
         r_human = self.setting.magnitude * human if (in_social_cell and in_window) else 0.0
-        social_reward = r_human
+        policy_feedback = r_human if self.setting.feedback == "policy" else 0.0
+        social_reward = r_human  # what the trial records report: the social signal applied this step
+        reward_social = r_human if self.setting.feedback == "reward" else 0.0  # the part that goes into r
         if self.setting.learns_social_model and in_window:
-            self.social.train(s_next, r_human, learning_rate)
-        elif self.setting.learns_social_model and self.setting.after_window(self.trial):
-            social_reward = self.social(s_next)
-        r = env_reward + social_reward + extra_reward
+            if self.setting.model_training == "window" or in_social_cell:
+                self.social.train(s_next, r_human, learning_rate)
+        elif self.setting.uses_model("reward", self.trial):
+            social_reward = reward_social = self.social(s_next)
+        r = env_reward + reward_social + extra_reward
 
         v_next = 0.0 if reached_food else self.value(s_next)
         target = r + core.GAMMA * v_next
         target = min(max(target, min(r, v_next)), max(r, v_next))
+        if self.setting.uses_model("shaping", self.trial):
+            phi_next = 0.0 if reached_food else self.social(s_next)
+            social_reward = core.GAMMA * phi_next - self.social(s)
+            target += social_reward
 
         value_rate = learning_rate * self.variant.value_lr_scale
         if self.variant.value_trace > 0:
@@ -161,10 +188,10 @@ class ReferenceLearner:
         if self.variant.actor_critic:
             # Preferences accumulate the TD error instead of regressing onto T (all read before training).
             delta = target - self.value(s)
-            trained += [(self.q[action], self.q[action](s) + delta, learning_rate)]
+            trained += [(self.q[action], self.q[action](s) + delta + policy_feedback, learning_rate)]
             trained += [(self.n[b], self.n[b](s) - delta, learning_rate) for b in range(core.ACTIONS) if b != action]
         else:
-            trained += [(self.q[action], target, learning_rate)]
+            trained += [(self.q[action], target + policy_feedback, learning_rate)]
             trained += [(self.n[b], -target, learning_rate) for b in range(core.ACTIONS) if b != action]
         if self.variant.untrained_decay > 0:
             decay_rate = learning_rate * self.variant.untrained_decay
@@ -208,6 +235,16 @@ class ReferenceLearner:
         self.value_trace = self._zero_trace()
         self.preference_traces = self._zero_preference_traces()
         return record
+
+    def look_ahead(self) -> list[np.ndarray]:
+        """The nets' input after each action from the current pose (the world is left as it is)."""
+        states = []
+        for a in range(core.ACTIONS):
+            world = copy.copy(self.world)
+            world.step(a)
+            percept = world.percept()
+            states.append(2.0 * percept - 1.0 if self.variant.centre_inputs else percept)
+        return states
 
     def _zero_trace(self) -> dict[str, np.ndarray]:
         return {"w1": np.zeros_like(self.value.w1), "b1": np.zeros_like(self.value.b1),

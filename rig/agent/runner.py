@@ -47,10 +47,8 @@ class RunSpec:
 
 
 def _spec_key(spec: RunSpec) -> list:
-    s = spec.setting
     variant = dataclasses.asdict(spec.variant) if spec.variant is not None else None
-    return [s.name, s.magnitude, list(s.window) if s.window else None, s.learns_social_model, spec.run, spec.seed,
-            variant]
+    return [spec.setting.as_dict(), spec.run, spec.seed, variant]
 
 
 class BatchRunner:

@@ -43,7 +43,9 @@ def describe_setting(setting: Setting) -> str:
     if not setting.social:
         return f"{setting.name}: no social reward"
     first, last = setting.window
-    extra = ", then learned social model" if setting.learns_social_model else ""
+    extra = ", policy channel" if setting.feedback == "policy" else ""
+    if setting.learns_social_model:
+        extra += ", then learned social model" + ("" if setting.model_use == "reward" else f" as {setting.model_use}")
     return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{extra}"
 
 

@@ -1,4 +1,21 @@
-"""Experimental settings as data: `settings.toml` beside this file (or a researcher's own file)."""
+"""Experimental settings as data: `settings.toml` beside this file (or a researcher's own file).
+
+A setting says how much social signal there is (magnitude, window) and which channel carries it; the
+channels' equations are in `rig.agent.reference` and docs/experiments.md:
+
+- `feedback`: how r_human = m * human (only in `e`, only inside the window) enters learning.
+  "reward" (the paper's): added to r before the topped target.
+  "policy": added to the taken action's Q target only (Q_a <- T + r_human), not to r and not to V.
+- `learns_social_model`: train R_social(s') toward r_human during the window.
+- `model_use`: how R_social is used after the window (only with a model).
+  "reward" (the paper's): r = r_env + R_social(s') before topping.
+  "shaping": potential-based, after topping: T <- T + gamma * Phi(s') - Phi(s), Phi = R_social, Phi = 0 at
+  the food.
+  "bias": action bias from a one-step look-ahead: logits_a += beta * bias_gain * R_social(s'_a).
+  "none": the model is trained but not used.
+- `model_training`: which window steps train R_social: "window" (the paper's: every step of the window)
+  or "social-cell" (only the steps whose s' lies in `e`, where r_human can be non-zero).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +26,10 @@ from pathlib import Path
 from rig.config import ConfigError
 
 DEFAULT_FILE = Path(__file__).with_name("settings.toml")
+FEEDBACK = ("reward", "policy")
+MODEL_USE = ("reward", "shaping", "bias", "none")
+MODEL_TRAINING = ("window", "social-cell")
+KEYS = ("magnitude", "window", "learns_social_model", "feedback", "model_use", "bias_gain", "model_training")
 
 
 @dataclass(frozen=True)
@@ -17,6 +38,16 @@ class Setting:
     magnitude: float = 0.0
     window: tuple[int, int] | None = None  # first and last trial (from 1, inclusive) of the critical window
     learns_social_model: bool = False
+    feedback: str = "reward"
+    model_use: str = "reward"
+    bias_gain: float = 0.25
+    model_training: str = "window"
+
+    def __post_init__(self) -> None:
+        for key, allowed in (("feedback", FEEDBACK), ("model_use", MODEL_USE), ("model_training", MODEL_TRAINING)):
+            if getattr(self, key) not in allowed:
+                raise ConfigError(f"setting {self.name!r}: {key} must be one of {', '.join(allowed)}; "
+                                  f"got {getattr(self, key)!r}")
 
     @property
     def social(self) -> bool:
@@ -29,6 +60,22 @@ class Setting:
     def after_window(self, trial: int) -> bool:
         return self.window is not None and trial > self.window[1]
 
+    def uses_model(self, use: str, trial: int) -> bool:
+        """Whether R_social is used as `use` ("reward", "shaping", "bias") in `trial`."""
+        return self.learns_social_model and self.model_use == use and self.after_window(trial)
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "magnitude": self.magnitude, "window": list(self.window) if self.window else None,
+                "learns_social_model": self.learns_social_model, "feedback": self.feedback,
+                "model_use": self.model_use, "bias_gain": self.bias_gain, "model_training": self.model_training}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Setting:
+        """The inverse of `as_dict` (keys added later default to the paper's behaviour)."""
+        d = dict(d)
+        d["window"] = tuple(d["window"]) if d.get("window") else None
+        return cls(**d)
+
 
 def load_settings(path: str | Path | None = None) -> dict[str, Setting]:
     p = Path(path) if path is not None else DEFAULT_FILE
@@ -38,10 +85,10 @@ def load_settings(path: str | Path | None = None) -> dict[str, Setting]:
         raise ConfigError(f"settings file {p}: {e}") from e
     settings = {}
     for name, values in table.items():
-        unknown = set(values) - {"magnitude", "window", "learns_social_model"}
+        unknown = set(values) - set(KEYS)
         if unknown:
             raise ConfigError(f"settings file {p}: setting {name!r} has unknown keys {sorted(unknown)}; "
-                              "allowed: magnitude, window, learns_social_model")
+                              f"allowed: {', '.join(KEYS)}")
         window = values.get("window")
         if window is not None:
             if not (isinstance(window, list) and len(window) == 2 and all(isinstance(t, int) for t in window)
@@ -52,7 +99,19 @@ def load_settings(path: str | Path | None = None) -> dict[str, Setting]:
         magnitude = values.get("magnitude", 0.0)
         if not isinstance(magnitude, (int, float)) or magnitude < 0:
             raise ConfigError(f"settings file {p}: {name}.magnitude must be a number >= 0; got {magnitude!r}")
-        settings[name] = Setting(name, float(magnitude), window, bool(values.get("learns_social_model", False)))
+        gain = values.get("bias_gain", 0.25)
+        if not isinstance(gain, (int, float)) or gain < 0:
+            raise ConfigError(f"settings file {p}: {name}.bias_gain must be a number >= 0; got {gain!r}")
+        choices = {}
+        for key, allowed, default in (("feedback", FEEDBACK, "reward"), ("model_use", MODEL_USE, "reward"),
+                                      ("model_training", MODEL_TRAINING, "window")):
+            value = values.get(key, default)
+            if value not in allowed:
+                raise ConfigError(f"settings file {p}: {name}.{key} must be one of {', '.join(allowed)}; "
+                                  f"got {value!r}")
+            choices[key] = value
+        settings[name] = Setting(name, float(magnitude), window, bool(values.get("learns_social_model", False)),
+                                 bias_gain=float(gain), **choices)
     return settings
 
 

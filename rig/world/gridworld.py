@@ -183,11 +183,23 @@ class BatchedWorld:
 
     def percept(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
         """(R, 24) path, wall, food at the 8 sensor points of each agent."""
-        points = self.position[:, :, None] + self.sensor_offsets[self.heading]  # (R, 2, 8)
+        return self._percept_at(self.position, self.heading).to(dtype)
+
+    def look_ahead(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        """(R, 5, 24): each agent's percept after each action from its current pose (nobody moves)."""
+        heading = (self.heading[:, None] + self.turn[None, :]) % HEADINGS  # (R, 5)
+        target = self.position[:, None, :] + self.step_offsets[heading]  # (R, 5, 2)
+        moved = self.moves[None, :] & (self.kind[self._padded_index(target)] != WALL)
+        position = torch.where(moved[..., None], target, self.position[:, None, :])
+        percept = self._percept_at(position.reshape(-1, 2), heading.reshape(-1))
+        return percept.reshape(self.runs, len(TURN), PERCEPT_SIZE).to(dtype)
+
+    def _percept_at(self, position: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        points = position[:, :, None] + self.sensor_offsets[heading]  # (N, 2, 8)
         uv = points / CELL_SIZE + (PAD - 0.5)
         node = torch.floor(uv)
-        a, b = (uv - node).unbind(1)  # (R, 8) each: the fractions along x and y
+        a, b = (uv - node).unbind(1)  # (N, 8) each: the fractions along x and y
         node = node.long()
-        patch = self.patches[node[:, 1] * self.grid_w + node[:, 0]]  # (R, 8, 4, 3)
-        weights = torch.stack(((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b), dim=2)  # (R, 8, 4)
-        return torch.einsum("rkc,rkcf->rfk", weights, patch).reshape(self.runs, PERCEPT_SIZE).to(dtype)
+        patch = self.patches[node[:, 1] * self.grid_w + node[:, 0]]  # (N, 8, 4, 3)
+        weights = torch.stack(((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b), dim=2)  # (N, 8, 4)
+        return torch.einsum("rkc,rkcf->rfk", weights, patch).reshape(len(position), PERCEPT_SIZE)
