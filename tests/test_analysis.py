@@ -4,10 +4,11 @@ import json
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from rig.experiment import analysis
-from rig.experiment.analysis import (analyse, compare, learning_curve, moving_average, overall, steps_matrix,
-                                     trial_windows)
+from rig.experiment.analysis import (analyse, compare, finding_verdicts, learning_curve, moving_average,
+                                     paired_log_ratios, paired_window, steps_matrix, trial_windows)
 from rig.experiment.figure import plot_figure2
 from rig.experiment.report import build_summary, render_markdown, write_summary
 from rig.experiment.settings import Setting, load_settings
@@ -62,10 +63,11 @@ def test_steps_matrix_places_rows_and_leaves_missing_trials_nan():
 
 def test_trial_windows_split_the_run_and_clip_to_its_length():
     a = SETTINGS["a"]
-    assert trial_windows(a, 200) == {"before": (1, 19), "during": (20, 30), "after": (31, 200)}
-    assert trial_windows(a, 25) == {"before": (1, 19), "during": (20, 25), "after": None}
-    assert trial_windows(a, 10) == {"before": (1, 10), "during": None, "after": None}
-    assert trial_windows(Setting("x", 1.0, (1, 5)), 8) == {"before": None, "during": (1, 5), "after": (6, 8)}
+    assert trial_windows(a, 200) == {"before": (1, 19), "during": (20, 30), "post": (31, 45), "after": (31, 200)}
+    assert trial_windows(a, 25) == {"before": (1, 19), "during": (20, 25), "post": None, "after": None}
+    assert trial_windows(a, 10) == {"before": (1, 10), "during": None, "post": None, "after": None}
+    assert trial_windows(Setting("x", 1.0, (1, 5)), 8) == {"before": None, "during": (1, 5), "post": (6, 8),
+                                                          "after": (6, 8)}
 
 
 def test_compare_gives_cliffs_delta_and_one_sided_p():
@@ -79,72 +81,120 @@ def test_compare_gives_cliffs_delta_and_one_sided_p():
     assert not compare(social[:1], non_social, (1, 1)).testable
 
 
-def make_matrices(rng, drop_ab: float, kept_c: float) -> dict[str, np.ndarray]:
-    matrices = {"non-social": learning(rng, 200)}
-    for name in ("a", "b"):
+def make_matrices(rng, drop_ab: float, kept_c: float, pairs: int = 30) -> dict[str, np.ndarray]:
+    """Arms paired with the non-social runs: the same run (same noise) until the window, then scaled by
+    the effect with fresh noise (as a social signal changes the run from the window on)."""
+    non_social = learning(rng, pairs)
+    matrices = {"non-social": non_social}
+    for name, factor, until in (("a", drop_ab, None), ("b", drop_ab, None), ("c", kept_c, TRIALS)):
         first, last = SETTINGS[name].window
-        matrices[name] = with_effect(learning(rng, 15), first, last, drop_ab)
-    first, last = SETTINGS["c"].window
-    matrices["c"] = with_effect(learning(rng, 15), first, TRIALS, kept_c)
+        arm = non_social.copy()
+        arm[:, first - 1:] = learning(rng, pairs)[:, first - 1:]
+        matrices[name] = with_effect(arm, first, until or last, factor)
     return matrices
 
 
 def verdicts(matrices):
-    results = analyse(matrices, SETTINGS, "non-social", TRIALS)
-    return {(f.number, f.setting): f.status for r in results for f in r.findings}, results
+    results = analyse(matrices, {k: SETTINGS[k] for k in ("non-social", "a", "b", "c")}, "non-social", TRIALS)
+    return {(a.setting.name, w): c.verdict for a in results for w, c in a.windows.items() if c is not None}, results
 
 
 def test_a_drop_during_the_window_and_recovery_after_it_make_findings_1_and_2_hold(rng):
-    found, results = verdicts(make_matrices(rng, drop_ab=0.4, kept_c=0.4))
-    assert found == {(1, "a"): "holds", (2, "a"): "holds", (1, "b"): "holds", (2, "b"): "holds",
-                     (3, "c"): "holds"}
-    assert overall([f for r in results for f in r.findings], 1) == "holds"
+    found, results = verdicts(make_matrices(rng, drop_ab=0.5, kept_c=0.5))
+    assert found[("a", "during")] == found[("b", "during")] == "holds"
+    assert found[("a", "post")] == found[("b", "post")] == "equivalent"
+    assert found[("c", "after")] == "holds"
+    assert found[("a", "before")] == "identical"  # the same runs until the window opens
+    assert finding_verdicts(results) == {1: {"a": "holds", "b": "holds"}, 2: {"a": "equivalent", "b": "equivalent"},
+                                         3: {"c": "holds"}}
 
 
-def test_flat_social_curves_make_no_finding_hold(rng):
-    found, results = verdicts(make_matrices(rng, drop_ab=1.0, kept_c=1.0))
-    assert found[(1, "a")] == "does not hold" and found[(1, "b")] == "does not hold"
-    assert found[(2, "a")] == "not testable"  # nothing to drift back from
-    assert found[(3, "c")] == "does not hold"
-    assert overall([f for r in results for f in r.findings], 1).startswith("does not hold")
+def test_no_effect_does_not_hold_and_harm_is_reversed(rng):
+    found, results = verdicts(make_matrices(rng, drop_ab=1.0, kept_c=1.6))
+    assert found[("a", "during")] == "does not hold"
+    assert found[("c", "after")] == "reversed"
+    assert finding_verdicts(results)[2]["a"].startswith("not testable (finding 1 does not hold)")
 
 
-def test_a_benefit_that_persists_breaks_finding_2(rng):
+def test_a_benefit_that_persists_is_not_equivalent_after_the_window(rng):
     matrices = make_matrices(rng, drop_ab=1.0, kept_c=1.0)
     first, _ = SETTINGS["a"].window
-    matrices["a"] = with_effect(matrices["a"], first, TRIALS, 0.4)  # stays low for ever
+    matrices["a"] = with_effect(matrices["a"], first, TRIALS, 0.5)  # stays low for ever
     found, _ = verdicts(matrices)
-    assert found[(1, "a")] == "holds" and found[(2, "a")] == "does not hold"
+    assert found[("a", "during")] == "holds" and found[("a", "post")] == "not shown equivalent"
 
 
-def test_before_the_window_identical_processes_are_not_told_apart(rng):
-    _, results = verdicts(make_matrices(rng, drop_ab=0.4, kept_c=0.4))
-    for r in results:
-        assert r.windows["before"].p_two_sided > 0.001
-
-
-def test_too_few_runs_is_not_testable(rng):
-    matrices = make_matrices(rng, drop_ab=0.4, kept_c=0.4)
-    matrices = {k: v[:1] for k, v in matrices.items()}
-    found, results = verdicts(matrices)
+def test_too_few_pairs_is_not_testable(rng):
+    matrices = {k: v[:1] for k, v in make_matrices(rng, drop_ab=0.5, kept_c=0.5).items()}
+    found, _ = verdicts(matrices)
     assert set(found.values()) == {"not testable"}
-    assert overall([f for r in results for f in r.findings], 3) == "not testable"
+
+
+def test_pairs_are_run_k_with_run_k():
+    non_social = np.arange(1.0, 41.0).reshape(4, 10) * 100
+    arm = non_social * np.array([[0.5], [0.5], [2.0], [0.5]])  # rows differ a lot; ratios do not
+    d = paired_log_ratios(arm, non_social, (1, 10))
+    np.testing.assert_allclose(d, np.log([0.5, 0.5, 2.0, 0.5]))
+    w = paired_window("during", arm, non_social, (1, 10), 1)
+    assert w.pairs == 4 and w.better == 3 and w.ratio == pytest.approx(np.exp(np.log([0.5, 0.5, 2, 0.5]).mean()))
+
+
+def test_wilcoxon_matches_the_exact_answer_and_scipy():
+    d = np.arange(1.0, 11.0) / 10  # 10 positive differences, no ties: two-sided exact p = 2 / 2**10
+    assert analysis.wilcoxon_p(d) == pytest.approx(2 / 1024)
+    mixed = np.array([0.12, -0.31, 0.25, 0.4, 0.52, -0.05, 0.61, 0.33, -0.18, 0.07])
+    assert analysis.wilcoxon_p(mixed) == pytest.approx(stats.wilcoxon(mixed).pvalue)
+    # The negative differences have ranks 6 (0.31), 1 (0.05) and 4 (0.18): W- = 11 = min(W+, W-).
+    assert stats.wilcoxon(mixed).statistic == pytest.approx(11.0)
+    assert analysis.wilcoxon_p(np.zeros(5)) is None and analysis.wilcoxon_p(d[:1]) is None
+
+
+def test_bootstrap_ci_of_the_ratio():
+    assert analysis.bootstrap_ratio_ci(np.full(12, np.log(0.5))) == pytest.approx((0.5, 0.5))
+    rng = np.random.default_rng(1)
+    covered = 0
+    for _ in range(40):
+        d = rng.normal(np.log(0.8), 0.3, size=30)
+        low, high = analysis.bootstrap_ratio_ci(d, resamples=2000)
+        covered += low <= 0.8 <= high
+    assert 33 <= covered <= 40  # a 95% interval of the geometric mean
+
+
+def test_holm_adjusts_step_down_and_keeps_order():
+    assert analysis.holm([0.01, 0.04, 0.03, None]) == pytest.approx([0.03, 0.06, 0.06, None])
+    assert analysis.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+    assert analysis.holm([]) == []
+
+
+def test_equivalence_test_within_twenty_percent():
+    near_one = np.log(np.array([0.97, 1.02, 1.05, 0.95, 1.0, 1.03, 0.98, 1.01, 0.99, 1.04]))
+    assert analysis.equivalence_p(near_one) == pytest.approx(1 / 1024)  # every d inside, n = 10: exact
+    far = np.log(np.full(10, 1.5)) + np.linspace(-0.01, 0.01, 10)
+    assert analysis.equivalence_p(far) > 0.5
+    # Against scipy's one-sided tests directly.
+    d = np.log(np.array([0.9, 1.1, 1.25, 0.85, 1.0, 1.15, 0.7, 1.05]))
+    expected = max(stats.wilcoxon(d - np.log(0.8), alternative="greater").pvalue,
+                   stats.wilcoxon(d - np.log(1.2), alternative="less").pvalue)
+    assert analysis.equivalence_p(d) == pytest.approx(expected)
 
 
 def test_summary_files_and_figure_are_written(tmp_path, rng):
-    matrices = make_matrices(rng, drop_ab=0.4, kept_c=1.0)
+    matrices = make_matrices(rng, drop_ab=0.5, kept_c=1.0)
     _, results = verdicts(matrices)
-    meta = {"variant": "default", "seed": 3, "runs": 200, "social_runs": 15, "trials": TRIALS, "cap": 5000,
+    meta = {"variant": "default", "seed": 3, "runs": 30, "social_runs": 30, "trials": TRIALS, "cap": 5000,
             "maze": "reference", "timing": {"compute_seconds": 12.5, "sessions": 2, "agent_steps": 1000,
                                             "steps_per_second": 80.0}}
     summary = build_summary(results, meta, {"a": {"capped": 1, "trials": 3000}})
     write_summary(tmp_path, summary)
     loaded = json.loads((tmp_path / "summary.json").read_text())
-    assert loaded["findings"]["1"]["verdict"] == "holds"
-    assert loaded["findings"]["3"]["verdict"].startswith("does not hold")
-    assert loaded["settings"]["b"]["windows"]["during"]["trials"] == [20, 25]
+    assert loaded["findings"]["1"]["verdicts"] == {"a": "holds", "b": "holds"}
+    assert loaded["findings"]["3"]["verdicts"] == {"c": "does not hold"}
+    during = loaded["arms"]["b"]["windows"]["during"]
+    assert during["trials"] == [20, 25] and during["pairs"] == 30 and during["verdict"] == "holds"
+    assert during["ci_low"] < during["ratio"] < during["ci_high"] and during["p_holm"] >= during["p_paired"]
     text = (tmp_path / "summary.md").read_text()
     assert "scripted" in text and "| variant | `default` |" in text and "| seed | `3` |" in text
+    assert "| b | during | 20-25 | 1 | 30 |" in text
     assert text == render_markdown(loaded)
     plot_figure2(tmp_path / "figure2.png", matrices, SETTINGS, "non-social", "synthetic")
     assert (tmp_path / "figure2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -74,7 +74,7 @@ def test_uninterrupted_run_writes_every_row_once_and_all_outputs(reference):
     summary = json.loads((reference / "summary.json").read_text())
     assert summary["observer"].startswith("scripted")
     assert (summary["seed"], summary["runs"], summary["social_runs"], summary["trials"]) == (5, 3, 2, 6)
-    assert summary["settings"]["c"]["windows"]["after"]["trials"] == [5, 6]
+    assert summary["arms"]["c"]["windows"]["after"]["trials"] == [5, 6]
     assert summary["timing"]["agent_steps"] == sum(int(r[3]) for r in got)
     assert "scripted" in (reference / "summary.md").read_text()
     assert (reference / "figure2.png").stat().st_size > 10_000
@@ -174,6 +174,8 @@ def test_a_foreign_non_empty_directory_is_refused(tmp_path, settings_file, capsy
     (["--variant", "nope"], "unknown learner variant 'nope'"),
     (["--maze", "nowhere"], "no maze named 'nowhere'"),
     (["--checkpoint-seconds", "0"], "--checkpoint-seconds must be > 0"),
+    (["--arms", "a,zz"], "--arms: unknown arm(s) zz; allowed: non-social, a, b, c"),
+    (["--pairs", "3"], "--pairs N sets --runs and --social-runs to N"),
 ])
 def test_bad_values_are_named(tmp_path, settings_file, capsys, flags, message):
     assert main(tiny_args(tmp_path / "x", settings_file, *flags)) == 2
@@ -210,9 +212,29 @@ def test_stop_after_trial_records_the_first_trials_of_the_full_schedule(tmp_path
     assert sorted(rows(out)) == sorted(expected)
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["trials"], summary["recorded_trials"], summary["slots"]) == (6, 3, 9)
-    assert summary["settings"]["a"]["windows"]["after"] is None  # a's window is trials 2-3
+    assert summary["arms"]["a"]["windows"]["after"] is None  # a's window is trials 2-3
 
 
 def test_stop_after_trial_needs_every_run_in_one_batch(tmp_path, settings_file, capsys):
     assert main(tiny_args(tmp_path / "x", settings_file, "--stop-after-trial", "3")) == 2  # --slots 4 < 9 runs
     assert "--slots must be >= 9" in capsys.readouterr().err
+
+
+def test_arms_and_pairs_choose_the_runs_and_the_summary_holds_the_paired_table(tmp_path, settings_file, reference):
+    out = tmp_path / "arms"
+    args = ["--out", str(out), "--arms", "c,a", "--pairs", "2", "--trials", "6", "--cap", "150", "--slots", "4",
+            "--seed", "5", "--settings", str(settings_file), "--no-progress"]
+    assert main(args) == 0
+    got = rows(out)
+    assert {r[0] for r in got} == {"non-social", "a", "c"}  # the baseline is added
+    # The same seeds give the same rows whichever other arms run beside them.
+    assert sorted(got) == sorted(r for r in rows(reference) if r[0] in ("non-social", "a", "c") and int(r[1]) < 2)
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["arms"]) == ["c", "a"]
+    during = summary["arms"]["a"]["windows"]["during"]
+    assert {"ratio", "ci_low", "ci_high", "p_paired", "p_holm", "verdict", "pairs"} <= set(during)
+    assert during["pairs"] == 2 and during["finding"] == 1
+    assert summary["arms"]["a"]["windows"]["before"]["verdict"] == "identical"  # same run until the window
+    assert summary["social_models"]["c"]["runs"] == 2
+    text = (out / "summary.md").read_text()
+    assert "| a | during | 2-3 | 1 | 2 |" in text and "R_social" in text

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from rig.agent import core
 from rig.agent.batched import BatchedLearner
 from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rig.agent.records import TrialRecord
@@ -54,13 +55,16 @@ def _spec_key(spec: RunSpec) -> list:
 class BatchRunner:
     def __init__(self, maze: Maze, specs: list[RunSpec], *, slots: int = 200, trials: int = 200, cap: int = 5000,
                  variant: str | Variant = "default", device: str = "cpu", observer: Observer | None = None,
-                 dtype: torch.dtype = torch.float32):
+                 dtype: torch.dtype = torch.float32, horizon: int | None = None):
+        """`horizon`: a run ends after its trial `horizon` (its schedules still span `trials`), so its slot
+        goes to the next run or idles instead of stepping trials nobody records."""
         if not specs:
             raise ValueError("BatchRunner needs at least one RunSpec")
         if slots < 1:
             raise ValueError(f"slots must be >= 1, got {slots}")
         self.specs = list(specs)
         self.trials = trials
+        self.horizon = trials if horizon is None else min(horizon, trials)
         self.observer = observer
         self.engine = BatchedLearner(maze, min(slots, len(self.specs)), variant=variant, trials=trials, cap=cap,
                                      device=device, dtype=dtype)
@@ -68,6 +72,7 @@ class BatchRunner:
         self.next_spec = 0
         self.runs_done = 0
         self.trials_done = 0
+        self.finished_models: dict[int, dict[str, torch.Tensor]] = {}  # spec index -> R_social weights
         for slot in range(self.engine.runs):
             self._fill(slot)
 
@@ -107,12 +112,28 @@ class BatchRunner:
                 spec = self.specs[self.slot_spec[slot]]
                 records.append(TrialRecord(spec.setting.name, spec.run, trial, steps, capped, env, social, events))
                 self.trials_done += 1
-                if trial >= self.trials:
+                if trial >= self.horizon:
                     self.runs_done += 1
+                    if spec.setting.learns_social_model:
+                        self.finished_models[self.slot_spec[slot]] = self._social_weights(slot)
                     self._fill(slot)
             if learned.ended_records and self.next_spec == len(self.specs):
                 self._shrink_when_mostly_idle()
         return records
+
+    def _social_weights(self, slot: int) -> dict[str, torch.Tensor]:
+        w = self.engine.weights(slot)
+        return {name: torch.tensor(w[name][core.SOCIAL]) for name in ("w1", "b1", "w2", "b2")}
+
+    def social_models(self) -> dict[int, dict[str, torch.Tensor]]:
+        """R_social weights (w1 (24, 24), b1, w2, b2) of every run that learns one and is past its window
+        (R_social is frozen then): spec index -> weights, for finished runs and runs still in slots."""
+        models = dict(self.finished_models)
+        for slot, index in enumerate(self.slot_spec):
+            if index is not None and self.specs[index].setting.learns_social_model \
+                    and self.specs[index].setting.after_window(int(self.engine.trial[slot])):
+                models[index] = self._social_weights(slot)
+        return models
 
     def _shrink_when_mostly_idle(self) -> None:
         # With no runs left to start, a batch that is mostly idle slots would still pay for all of them:
@@ -125,6 +146,7 @@ class BatchRunner:
     def state_dict(self) -> dict:
         return {"engine": self.engine.state_dict(), "slot_spec": [-1 if i is None else i for i in self.slot_spec],
                 "next_spec": self.next_spec, "runs_done": self.runs_done, "trials_done": self.trials_done,
+                "finished_models": {str(k): v for k, v in self.finished_models.items()},
                 "specs": [_spec_key(s) for s in self.specs]}
 
     def load_state_dict(self, state: dict) -> None:
@@ -138,6 +160,7 @@ class BatchRunner:
         self.next_spec = state["next_spec"]
         self.runs_done = state["runs_done"]
         self.trials_done = state["trials_done"]
+        self.finished_models = {int(k): v for k, v in state.get("finished_models", {}).items()}
 
     def save(self, path: str | os.PathLike) -> None:
         save_checkpoint(path, "BatchRunner", self.state_dict())

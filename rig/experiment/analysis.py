@@ -1,20 +1,25 @@
-"""Statistics for the paper's protocol: learning curves, window comparisons, and the three findings.
+"""Statistics for the paper's protocol: learning curves, paired window comparisons, and the three findings.
 
 Everything here works on per-trial rows (setting, run, trial, steps, ...) as written by `earl reproduce`
 and is defined precisely in docs/experiments.md. In short:
 
 - A setting's curve is, per run, the moving average of steps over 6 trials (centred: trials t-3..t+2,
   fewer at the ends), then the mean over runs with a 95% t-interval of that mean.
-- A window (before, during, after the critical window) is compared by each run's mean steps over the
-  window's trials: social runs against non-social runs, with Mann-Whitney U (one-sided "social fewer
-  steps" and two-sided) and Cliff's delta (P(social > non-social) - P(social < non-social); negative means
-  the social runs needed fewer steps).
-- Finding 1 (a, b: drop during the window), finding 2 (a, b: back to the non-social curve after it) and
-  finding 3 (c: benefit kept after the window) are decided from those comparisons at ALPHA.
+- Run k of every arm shares its seed with non-social run k and is the same run until its window opens,
+  so a window (before, during, post = the 15 trials after it, after = the rest of the run) is compared
+  pair by pair: d_k = log(mean steps of arm run k / mean steps of non-social run k) over the window's
+  trials. Ratio = exp(mean d) (a geometric mean) with a percentile bootstrap CI; paired Wilcoxon
+  signed-rank test on d (two-sided); Holm's correction over the primary tests.
+- Finding 1 (an arm without a learned model: fewer steps during the window) and finding 3 (an arm with
+  one: fewer steps after it) hold when the ratio is below 1 with Holm-adjusted p < ALPHA, and are
+  "reversed" when it is above 1 with Holm-adjusted p < ALPHA. Finding 2 (drift back) is an equivalence
+  test: two one-sided Wilcoxon tests (TOST) that the post-window ratio lies within [0.8, 1.2].
+- The unpaired Mann-Whitney U comparison of the runs' window means stays as a secondary figure.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -25,7 +30,11 @@ from rig.experiment.settings import Setting
 ALPHA = 0.05
 SMOOTHING = 6  # trials in the moving average, as in the paper
 CONFIDENCE = 0.95
-WINDOW_NAMES = ("before", "during", "after")
+WINDOW_NAMES = ("before", "during", "post", "after")
+POST_TRIALS = 15  # finding 2's window: the 15 trials after the critical window
+EQUIVALENCE = (0.8, 1.2)  # finding 2's margin on the ratio (+-20%)
+BOOTSTRAP = 10_000  # resamples of the pairs for the ratio's CI
+BOOTSTRAP_SEED = 0
 
 
 def steps_matrix(settings: list[str], runs: list[int], trials: list[int], steps: list[float],
@@ -84,12 +93,14 @@ def learning_curve(matrix: np.ndarray, width: int = SMOOTHING) -> Curve:
 
 
 def trial_windows(setting: Setting, n_trials: int) -> dict[str, tuple[int, int] | None]:
-    """Inclusive trial ranges (from 1) before, during and after the critical window, clipped to the run;
-    None where a range is empty (a window past the last trial, or one starting at trial 1)."""
+    """Inclusive trial ranges (from 1) before, during, just after (post: POST_TRIALS trials) and after the
+    critical window, clipped to the run; None where a range is empty (a window past the last trial, or one
+    starting at trial 1)."""
     if setting.window is None:
         return {name: None for name in WINDOW_NAMES}
     first, last = setting.window
-    ranges = {"before": (1, first - 1), "during": (first, last), "after": (last + 1, n_trials)}
+    ranges = {"before": (1, first - 1), "during": (first, last), "post": (last + 1, last + POST_TRIALS),
+              "after": (last + 1, n_trials)}
     return {name: (lo, min(hi, n_trials)) if lo <= min(hi, n_trials) else None for name, (lo, hi) in ranges.items()}
 
 
@@ -148,91 +159,165 @@ def _p(value: float) -> float | None:
     return None if np.isnan(value) else float(value)
 
 
+# --- paired statistics ---------------------------------------------------------------------------------
+
+
+def paired_log_ratios(arm: np.ndarray, non_social: np.ndarray, trials: tuple[int, int]) -> np.ndarray:
+    """d_k = log(window mean of arm run k / window mean of non-social run k), for the runs both have.
+    Rows are runs in run-id order (`steps_matrix`); the arm's run k is paired with non-social run k."""
+    n = min(len(arm), len(non_social))
+    a = arm[:n, trials[0] - 1:trials[1]]
+    b = non_social[:n, trials[0] - 1:trials[1]]
+    keep = ~(np.isnan(a).all(axis=1) | np.isnan(b).all(axis=1))
+    with np.errstate(invalid="ignore"):
+        return np.log(np.nanmean(a[keep], axis=1) / np.nanmean(b[keep], axis=1)) if keep.any() else np.zeros(0)
+
+
+def wilcoxon_p(d: np.ndarray, alternative: str = "two-sided") -> float | None:
+    """Paired Wilcoxon signed-rank test of d against 0 (scipy's defaults: zero differences dropped);
+    None when it cannot be computed (fewer than 2 pairs, or every difference 0)."""
+    d = np.asarray(d, dtype=np.float64)
+    if len(d) < 2 or not np.any(d != 0):
+        return None
+    return _p(stats.wilcoxon(d, alternative=alternative).pvalue)
+
+
+def bootstrap_ratio_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
+                       confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Percentile bootstrap CI of exp(mean d), resampling pairs (fixed seed: the summary is reproducible)."""
+    d = np.asarray(d, dtype=np.float64)
+    if len(d) < 2:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), size=(resamples, len(d)))].mean(axis=1)
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(means, [tail, 100 - tail])
+    return float(np.exp(low)), float(np.exp(high))
+
+
+def equivalence_p(d: np.ndarray, bounds: tuple[float, float] = EQUIVALENCE) -> float | None:
+    """TOST with Wilcoxon signed-rank tests: the larger of p(d > log low) and p(d < log high). Small
+    means the ratio lies inside the bounds."""
+    d = np.asarray(d, dtype=np.float64)
+    if len(d) < 2:
+        return None
+    low, high = np.log(bounds[0]), np.log(bounds[1])
+    p_low = stats.wilcoxon(d - low, alternative="greater").pvalue
+    p_high = stats.wilcoxon(d - high, alternative="less").pvalue
+    return _p(max(p_low, p_high))
+
+
+def holm(p_values: list[float | None]) -> list[float | None]:
+    """Holm's step-down adjustment (None entries are not tests and stay None)."""
+    index = [k for k, p in enumerate(p_values) if p is not None]
+    adjusted: list[float | None] = [None] * len(p_values)
+    running = 0.0
+    m = len(index)
+    for rank, k in enumerate(sorted(index, key=lambda k: p_values[k])):
+        running = max(running, min(1.0, (m - rank) * p_values[k]))
+        adjusted[k] = running
+    return adjusted
+
+
+# What each arm's windows test: findings 1 and 2 for arms without a learned model, 3 for arms with one.
+ROLES = {False: {"during": 1, "post": 2}, True: {"after": 3}}
+
+
 @dataclass(frozen=True)
-class Finding:
-    number: int
-    setting: str
-    claim: str
-    status: str  # "holds", "does not hold", "not testable"
-    reason: str
+class PairedWindow:
+    window: str
+    trials: tuple[int, int]
+    pairs: int
+    ratio: float  # exp(mean log ratio): geometric mean of arm / paired non-social window means
+    ci_low: float
+    ci_high: float
+    better: int  # pairs in which the arm needed fewer steps
+    p_paired: float | None  # two-sided paired Wilcoxon signed-rank
+    p_equivalence: float | None  # TOST within EQUIVALENCE (finding 2's test)
+    mean_arm: float
+    mean_non_social: float
+    p_unpaired: float | None  # two-sided Mann-Whitney U of the window means (secondary)
+    finding: int | None  # which finding this window tests (None: descriptive)
+    p_holm: float | None = None  # Holm-adjusted p of this window's primary test
+    verdict: str = ""
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "trials": list(self.trials)}
 
 
-def finding_drop(setting: str, during: Comparison | None) -> Finding:
-    """(1) The social curve drops below the non-social one during the window."""
-    claim = "the social curve drops below the non-social one during the critical window"
-    if during is None or not during.testable:
-        return Finding(1, setting, claim, "not testable", "too few runs or trials in the window")
-    return Finding(1, setting, claim, "holds" if during.significantly_fewer else "does not hold",
-                   _fewer_reason("during", during))
+def paired_window(name: str, arm: np.ndarray, non_social: np.ndarray, trials: tuple[int, int],
+                  finding: int | None) -> PairedWindow:
+    d = paired_log_ratios(arm, non_social, trials)
+    ratio = float(np.exp(d.mean())) if len(d) else float("nan")
+    low, high = bootstrap_ratio_ci(d)
+    unpaired = compare(arm, non_social, trials)
+    return PairedWindow(name, trials, len(d), ratio, low, high, int(np.sum(d < 0)), wilcoxon_p(d),
+                        equivalence_p(d) if finding == 2 else None, unpaired.mean_social,
+                        unpaired.mean_non_social, unpaired.p_two_sided, finding)
 
 
-def finding_drift_back(setting: str, during: Comparison | None, after: Comparison | None) -> Finding:
-    """(2) After the window the social curve drifts back to the non-social one."""
-    claim = "after the critical window the social curve drifts back to the non-social one"
-    if after is None or not after.testable or during is None or not during.testable:
-        return Finding(2, setting, claim, "not testable", "too few runs or trials around the window")
-    if not during.significantly_fewer:
-        return Finding(2, setting, claim, "not testable",
-                       "there was no significant drop during the window to drift back from")
-    gap_during = during.mean_social - during.mean_non_social
-    gap_after = after.mean_social - after.mean_non_social
-    holds = after.p_social_fewer >= ALPHA and abs(gap_after) < abs(gap_during)
-    return Finding(2, setting, claim, "holds" if holds else "does not hold",
-                   f"after trials {_range(after)}: gap {gap_after:+.0f} steps (during: {gap_during:+.0f}), "
-                   f"one-sided p = {after.p_social_fewer:.3g} (needs >= {ALPHA})")
+def primary_p(w: PairedWindow) -> float | None:
+    return w.p_equivalence if w.finding == 2 else w.p_paired
 
 
-def finding_kept(setting: str, after: Comparison | None) -> Finding:
-    """(3) With a learned social-reward model the benefit is kept after the window."""
-    claim = "the benefit is kept after the critical window"
-    if after is None or not after.testable:
-        return Finding(3, setting, claim, "not testable", "too few runs or trials after the window")
-    return Finding(3, setting, claim, "holds" if after.significantly_fewer else "does not hold",
-                   _fewer_reason("after", after))
-
-
-def _fewer_reason(window: str, c: Comparison) -> str:
-    return (f"{window} trials {_range(c)}: {c.mean_social:.0f} vs {c.mean_non_social:.0f} steps, "
-            f"one-sided p = {c.p_social_fewer:.3g} (needs < {ALPHA})")
-
-
-def _range(c: Comparison) -> str:
-    return f"{c.trials[0]}-{c.trials[1]}"
+def verdict(w: PairedWindow) -> str:
+    """The rules of docs/experiments.md. Primary windows use the Holm-adjusted p, others the plain one."""
+    if w.pairs < 2:
+        return "not testable"
+    if w.finding == 2:
+        return "equivalent" if w.p_holm is not None and w.p_holm < ALPHA else "not shown equivalent"
+    if w.p_paired is None:  # every pair had the same mean: the arm's runs did what the non-social ones did
+        return "identical" if w.finding is None else "does not hold"
+    if w.finding is None:
+        if w.p_paired >= ALPHA:
+            return "no difference"
+        return "fewer steps" if w.ratio < 1 else "more steps"
+    if w.p_holm < ALPHA:
+        return "holds" if w.ratio < 1 else "reversed"
+    return "does not hold"
 
 
 @dataclass(frozen=True)
-class SettingAnalysis:
+class ArmAnalysis:
     setting: Setting
-    windows: dict[str, Comparison | None]
-    findings: list[Finding]
+    windows: dict[str, PairedWindow | None]
 
 
 def analyse(matrices: dict[str, np.ndarray], settings: dict[str, Setting], baseline: str,
-            n_trials: int) -> list[SettingAnalysis]:
-    """Compare every social setting with the baseline and decide the findings that apply to it:
-    1 and 2 for settings that only use the human's reward, 3 for those that learn a social model."""
-    results = []
+            n_trials: int) -> list[ArmAnalysis]:
+    """Every social arm against the baseline, window by window, paired; Holm over all primary tests."""
+    arms = []
     for name, setting in settings.items():
         if not setting.social or name not in matrices:
             continue
-        windows = {w: (compare(matrices[name], matrices[baseline], r) if r is not None else None)
-                   for w, r in trial_windows(setting, n_trials).items()}
-        if setting.learns_social_model:
-            findings = [finding_kept(name, windows["after"])]
-        else:
-            findings = [finding_drop(name, windows["during"]),
-                        finding_drift_back(name, windows["during"], windows["after"])]
-        results.append(SettingAnalysis(setting, windows, findings))
-    return results
+        roles = ROLES[setting.learns_social_model]
+        windows = {w: (paired_window(w, matrices[name], matrices[baseline], r, roles.get(w)) if r is not None
+                       else None) for w, r in trial_windows(setting, n_trials).items()}
+        arms.append(ArmAnalysis(setting, windows))
+    primary = [(a, w) for a in arms for w, c in a.windows.items() if c is not None and c.finding is not None]
+    adjusted = holm([primary_p(a.windows[w]) for a, w in primary])
+    for (a, w), p in zip(primary, adjusted):
+        a.windows[w] = dataclasses.replace(a.windows[w], p_holm=p)
+    for a in arms:
+        for w, c in a.windows.items():
+            if c is not None:
+                a.windows[w] = dataclasses.replace(c, verdict=verdict(c))
+    return arms
 
 
-def overall(findings: list[Finding], number: int) -> str:
-    """One verdict for finding `number` across the settings it applies to."""
-    relevant = [f for f in findings if f.number == number]
-    testable = [f for f in relevant if f.status != "not testable"]
-    if not testable:
-        return "not testable"
-    if len(testable) == len(relevant) and all(f.status == "holds" for f in testable):
-        return "holds"
-    parts = [f"{f.status} in {f.setting}" for f in relevant]
-    return ("partly holds: " if any(f.status == "holds" for f in testable) else "does not hold: ") + "; ".join(parts)
+def finding_verdicts(arms: list[ArmAnalysis]) -> dict[int, dict[str, str]]:
+    """Per finding, per arm it applies to, the verdict of its primary window (finding 2 is only asked
+    where finding 1 holds: without a drop there is nothing to drift back from)."""
+    out: dict[int, dict[str, str]] = {1: {}, 2: {}, 3: {}}
+    for a in arms:
+        name = a.setting.name
+        for w in a.windows.values():
+            if w is None or w.finding is None:
+                continue
+            out[w.finding][name] = w.verdict
+        for number, window in ((1, "during"), (2, "post"), (3, "after")):
+            if a.windows.get(window) is None and number in ROLES[a.setting.learns_social_model].values():
+                out[number][name] = "not testable"
+        if 2 in out and name in out[2] and out[1].get(name) != "holds":
+            out[2][name] = f"not testable (finding 1 {out[1].get(name, 'not testable')}); post window " + out[2][name]
+    return out

@@ -4,39 +4,41 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict
 from pathlib import Path
 
-from rig.experiment.analysis import ALPHA, WINDOW_NAMES, SettingAnalysis, overall
+from rig.experiment.analysis import (ALPHA, EQUIVALENCE, POST_TRIALS, WINDOW_NAMES, ArmAnalysis,
+                                     finding_verdicts)
 from rig.files import atomic_write
 
 FINDINGS = {
-    1: "in a and b the social curve drops below the non-social one during the window",
-    2: "after the window a and b drift back to the non-social curve",
-    3: "in c the benefit is kept after the window (trial 45)",
+    1: "an arm without a learned model needs fewer steps during its window (the paper: a and b)",
+    2: "after the window it drifts back to the non-social curve (equivalent within +-20%, 15 trials)",
+    3: "an arm with a learned social model keeps a benefit after its window (the paper: c, after trial 45)",
 }
 
 
-def build_summary(analyses: list[SettingAnalysis], meta: dict, capped: dict[str, dict]) -> dict:
-    """Everything summary.md shows, as JSON-able data. `meta` holds the run's arguments and timing."""
-    findings = [f for a in analyses for f in a.findings]
+def build_summary(arms: list[ArmAnalysis], meta: dict, capped: dict[str, dict],
+                  social_models: dict | None = None) -> dict:
+    """Everything summary.md shows, as JSON-able data. `meta` holds the run's arguments and timing;
+    `social_models` the quality of the learned R_social per arm (`rig.experiment.social_model`)."""
+    verdicts = finding_verdicts(arms)
     return {
-        "schema": 1,
+        "schema": 2,
         "observer": "scripted (a program standing in for the human; not human data)",
         **meta,
         "alpha": ALPHA,
+        "equivalence": list(EQUIVALENCE),
+        "post_trials": POST_TRIALS,
         "capped_trials": capped,
-        "settings": {
+        "arms": {
             a.setting.name: {
-                "magnitude": a.setting.magnitude,
-                "window": list(a.setting.window),
-                "learns_social_model": a.setting.learns_social_model,
+                "setting": a.setting.as_dict(),
                 "windows": {w: (c.as_dict() if c is not None else None) for w, c in a.windows.items()},
-                "findings": [asdict(f) for f in a.findings],
             }
-            for a in analyses
+            for a in arms
         },
-        "findings": {str(n): {"claim": claim, "verdict": overall(findings, n)} for n, claim in FINDINGS.items()},
+        "findings": {str(n): {"claim": claim, "verdicts": verdicts[n]} for n, claim in FINDINGS.items()},
+        "social_models": social_models or {},
     }
 
 
@@ -44,8 +46,8 @@ def render_markdown(summary: dict) -> str:
     lines = ["# Reproduction of the paper's protocol", ""]
     lines += [f"Observer: **{summary['observer']}**.", ""]
     lines += ["| | |", "|---|---|"]
-    for key in ("variant", "seed", "runs", "social_runs", "trials", "cap", "maze", "settings_file", "device",
-                "command"):
+    for key in ("variant", "seed", "runs", "social_runs", "trials", "recorded_trials", "cap", "maze",
+                "settings_file", "device", "command"):
         if key in summary:
             lines.append(f"| {key.replace('_', ' ')} | `{summary[key]}` |")
     timing = summary.get("timing", {})
@@ -55,33 +57,46 @@ def render_markdown(summary: dict) -> str:
             lines.append(f"| wall time of the last session | {timing['session_wall_seconds']:.1f} s "
                          f"({timing.get('threads', '?')} torch thread(s)) |")
         lines.append(f"| agent steps | {timing['agent_steps']:,} ({timing['steps_per_second']:,.0f} steps/s) |")
+    lines += ["", "## Arms x windows (paired with the non-social run of the same seed)", ""]
+    lines += ["Ratio: geometric mean over pairs of (arm's mean steps / paired non-social run's) in the window; "
+              "< 1 means the arm needed fewer steps. CI: 95% bootstrap. p paired: two-sided Wilcoxon "
+              "signed-rank on the log ratios (for the post window of arms without a model: the TOST p of "
+              f"equivalence within {summary['equivalence'][0]:g}-{summary['equivalence'][1]:g}). p Holm: "
+              "adjusted over all primary tests (the windows marked with a finding). p unpaired: Mann-Whitney "
+              "U of the window means (secondary).", ""]
+    lines += ["| arm | window | trials | finding | pairs | ratio | 95% CI | arm better | p paired | p Holm "
+              "| verdict | mean steps arm / non-social | p unpaired |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, arm in summary["arms"].items():
+        for w in WINDOW_NAMES:
+            c = arm["windows"].get(w)
+            if c is None:
+                continue
+            p = c["p_equivalence"] if c["finding"] == 2 else c["p_paired"]
+            lines.append(f"| {name} | {w} | {c['trials'][0]}-{c['trials'][1]} | {c['finding'] or ''} "
+                         f"| {c['pairs']} | {_ratio(c['ratio'])} | {_ratio(c['ci_low'])}-{_ratio(c['ci_high'])} "
+                         f"| {c['better']}/{c['pairs']} | {_p(p)} | {_p(c['p_holm'])} | **{c['verdict']}** "
+                         f"| {_num(c['mean_arm'])} / {_num(c['mean_non_social'])} | {_p(c['p_unpaired'])} |")
     lines += ["", "## Findings", ""]
     for number, finding in summary["findings"].items():
-        lines.append(f"{number}. {finding['claim']}: **{finding['verdict']}**")
-    for name, s in summary["settings"].items():
-        first, last = s["window"]
-        lines += ["", f"## Setting {name} (m = {s['magnitude']:g}, window {first}-{last}"
-                      f"{', learned social model' if s['learns_social_model'] else ''})", ""]
-        lines += ["| window | trials | runs (social / non-social) | mean steps social | mean steps non-social "
-                  "| p (social fewer) | p (two-sided) | Cliff's delta |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for w in WINDOW_NAMES:
-            c = s["windows"][w]
-            if c is None:
-                lines.append(f"| {w} | none | | | | | | |")
-                continue
-            lines.append(f"| {w} | {c['trials'][0]}-{c['trials'][1]} | {c['n_social']} / {c['n_non_social']} "
-                         f"| {_num(c['mean_social'])} | {_num(c['mean_non_social'])} | {_p(c['p_social_fewer'])} "
-                         f"| {_p(c['p_two_sided'])} | {_delta(c['cliffs_delta'])} |")
-        lines.append("")
-        for f in s["findings"]:
-            lines.append(f"- finding {f['number']} ({f['claim']}): **{f['status']}**; {f['reason']}")
+        parts = ", ".join(f"{arm}: **{v}**" for arm, v in finding["verdicts"].items()) or "no arm"
+        lines.append(f"{number}. {finding['claim']}: {parts}")
+    models = summary.get("social_models") or {}
+    if models:
+        lines += ["", "## The learned social reward R_social (at the end of each run's window)", ""]
+        lines += ["| arm | runs | maze mean | at e: happy headings (target +m) | fear headings (target -m) "
+                  "| neutral headings (0) | RMSE at e |", "|---|---|---|---|---|---|---|"]
+        for name, m in models.items():
+            lines.append(f"| {name} | {m['runs']} | {m['maze_mean']:+.3f} | {m['e_happy']:+.3f} | {m['e_fear']:+.3f} "
+                         f"| {m['e_neutral']:+.3f} | {m['e_rmse']:.3f} |")
+        for name, m in models.items():
+            lines += ["", f"Mean R_social over headings and runs, per cell ({name}; `#` wall, values x 100):", "",
+                      "```", *m["map_text"], "```"]
     lines += ["", "## Capped trials", "", "| setting | capped | of trials |", "|---|---|---|"]
     for name, c in summary["capped_trials"].items():
         lines.append(f"| {name} | {c['capped']} | {c['trials']} |")
     lines += ["", "Tests and thresholds are defined in docs/experiments.md. "
-              f"Significance level {summary['alpha']}; Cliff's delta < 0 means the social runs needed fewer steps.",
-              ""]
+              f"Significance level {summary['alpha']}.", ""]
     return "\n".join(lines)
 
 
@@ -116,5 +131,5 @@ def _p(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.3g}"
 
 
-def _delta(x: float | None) -> str:
-    return "n/a" if x is None else f"{x:+.2f}"
+def _ratio(x: float | None) -> str:
+    return "n/a" if x is None or math.isnan(x) else f"{x:.2f}"

@@ -1,6 +1,7 @@
 """`earl reproduce --out DIR`: the paper's batch protocol, resumable, with figure and statistics.
 
-Runs every setting of the settings file (non-social ones `--runs` times, social ones `--social-runs` times)
+Runs every setting of the settings file, or the arms named by `--arms` (non-social ones `--runs` times,
+social ones `--social-runs` times; `--pairs N` for N of each)
 in lockstep batches with the scripted observer standing in for the human, then writes into DIR:
 trials.csv (appended and fsynced as trials finish) and trials.parquet, figure2.png, summary.md and
 summary.json. The runner's state is checkpointed atomically every few seconds and on SIGINT/SIGTERM;
@@ -39,6 +40,7 @@ from rig.agent.variants import VARIANTS, get_variant
 from rig.config import ConfigError
 from rig.experiment.analysis import analyse, steps_matrix
 from rig.experiment.figure import plot_figure2
+from rig.experiment import social_model
 from rig.experiment.observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
 from rig.experiment.settings import DEFAULT_FILE, Setting, load_settings
@@ -84,13 +86,13 @@ class Protocol:
     maze: str  # as given (name or path), for the reader
     maze_layout: tuple[str, ...]  # the maze itself: two files with one layout are the same maze
     settings_file: str
-    settings: tuple[tuple[str, float, tuple[int, int] | None, bool], ...]
+    settings: tuple[str, ...]  # each arm's Setting.as_dict() as canonical JSON
 
     # Flag that sets each field, for the refusal message.
     FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
              "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
              "stop_after_trial": "--stop-after-trial",
-             "maze_layout": "--maze", "settings": "--settings"}
+             "maze_layout": "--maze", "settings": "--settings / --arms"}
 
     @property
     def recorded_trials(self) -> int:
@@ -110,8 +112,8 @@ class Protocol:
                     out.append(f"--maze: DIR has maze {stored.get('maze')!r}, this command {self.maze!r} "
                                "(a different layout)")
                 elif field == "settings":
-                    out.append(f"--settings: DIR was made with the settings in {stored.get('settings_file')!r}, "
-                               f"this command's {self.settings_file!r} differ")
+                    out.append(f"--settings / --arms: DIR was made with other arms or settings (from "
+                               f"{stored.get('settings_file')!r}) than this command's (from {self.settings_file!r})")
                 else:
                     out.append(f"{flag}: DIR has {stored.get(field)!r}, this command {mine[field]!r}")
         return out
@@ -212,7 +214,8 @@ class Reproduction:
         checkpoint = self.prepare()
         runner = BatchRunner(self.maze, protocol_specs(self.protocol, self.settings), slots=self.protocol.slots,
                              trials=self.protocol.trials, cap=self.protocol.cap, variant=self.protocol.variant,
-                             device=self.protocol.device, observer=ScriptedObserver(self.maze))
+                             device=self.protocol.device, observer=ScriptedObserver(self.maze),
+                             horizon=self.protocol.recorded_trials)
         if checkpoint:
             runner.load_state_dict(checkpoint["runner"])
         self.compute_seconds = float(checkpoint.get("compute_seconds", 0.0))
@@ -226,7 +229,7 @@ class Reproduction:
             status = self._loop(runner, rows_done, total)
             if status != 0:
                 return status
-        self.finish()
+        self.finish(runner)
         return 0
 
     def _loop(self, runner: BatchRunner, rows_done: int, total: int) -> int:
@@ -310,7 +313,7 @@ class Reproduction:
     def read_rows(self) -> pa.Table:
         return pa_csv.read_csv(self.csv_path, convert_options=pa_csv.ConvertOptions(column_types=SCHEMA))
 
-    def finish(self) -> None:
+    def finish(self, runner: BatchRunner) -> None:
         table = self.read_rows()
         pq.write_table(table, self.out / "trials.parquet.tmp")
         os.replace(self.out / "trials.parquet.tmp", self.out / "trials.parquet")
@@ -331,13 +334,26 @@ class Reproduction:
         for name in self.settings:
             chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
             capped[name] = {"capped": int(sum(chosen)), "trials": len(chosen)}
-        write_summary(self.out, build_summary(analyses, meta, capped))
+        write_summary(self.out, build_summary(analyses, meta, capped, self._social_models(runner)))
         trials = f"{p.trials} trials" if p.recorded_trials == p.trials else f"trials 1-{p.recorded_trials} of {p.trials}"
         title = (f"variant {p.variant}, seed {p.seed}, {p.runs} non-social / {p.social_runs} social runs, "
                  f"{trials}, cap {p.cap}, maze {p.maze}; observer: scripted (not human data)")
         plot_figure2(self.out / "figure2.png", matrices, self.settings, self.baseline, title)
         log.info("wrote %s (%d trials, %.1f s of compute, %.0f steps/s)", self.out, table.num_rows,
                  self.compute_seconds, meta["timing"]["steps_per_second"])
+
+
+    def _social_models(self, runner: BatchRunner) -> dict:
+        """R_social's quality per arm that learns one (`rig.experiment.social_model`)."""
+        weights = runner.social_models()
+        centre = get_variant(self.protocol.variant).centre_inputs
+        out = {}
+        for name, setting in self.settings.items():
+            runs = [{k: v.numpy() for k, v in w.items()} for i, w in sorted(weights.items())
+                    if runner.specs[i].setting.name == name]
+            if runs:
+                out[name] = social_model.quality(self.maze, runs, setting.magnitude, centre)
+        return out
 
 
 def _row(record: TrialRecord) -> list:
@@ -367,6 +383,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's protocol with the scripted observer and write trials, figure 2 and "
                     "statistics into --out. Interrupt it at any time; rerun the same command to continue.")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created; reused to resume)")
+    parser.add_argument("--arms", metavar="A,B,...",
+                        help="the settings to run, by name (default: every setting in the settings file); the "
+                             "non-social baseline is added when missing")
+    parser.add_argument("--pairs", metavar="N", type=_count(2),
+                        help="N runs of every arm (the same as --runs N --social-runs N): N seed-paired comparisons")
     parser.add_argument("--runs", metavar="N", type=_count(1), help=f"runs of each non-social setting (default {FULL['runs']})")
     parser.add_argument("--social-runs", metavar="N", type=_count(0),
                         help=f"runs of each social setting; 0 runs only non-social (default {FULL['social_runs']})")
@@ -397,6 +418,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[str, Setting]]:
     sizes = QUICK if args.quick else FULL
+    if args.pairs is not None:
+        if args.runs is not None or args.social_runs is not None:
+            raise ConfigError("--pairs N sets --runs and --social-runs to N: give either --pairs or those two")
+        args.runs = args.social_runs = args.pairs
     values = {key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()}
     variant = get_variant(args.variant).name
     if args.device == "cuda" and not torch.cuda.is_available():
@@ -407,8 +432,17 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     maze = load_maze(args.maze)
     settings_file = str(args.settings) if args.settings is not None else str(DEFAULT_FILE)
     settings = load_settings(settings_file)
-    baseline_name(settings, settings_file)
-    table = tuple((s.name, s.magnitude, s.window, s.learns_social_model) for s in settings.values())
+    baseline = baseline_name(settings, settings_file)
+    if args.arms is not None:
+        names = [name.strip() for name in args.arms.split(",") if name.strip()]
+        unknown = [name for name in names if name not in settings]
+        if unknown or not names:
+            raise ConfigError(f"--arms: unknown arm(s) {', '.join(unknown) or '(none given)'}; allowed: "
+                              f"{', '.join(settings)}")
+        if not any(not settings[name].social for name in names):
+            names.insert(0, baseline)
+        settings = {name: settings[name] for name in dict.fromkeys(names)}
+    table = tuple(json.dumps(s.as_dict(), sort_keys=True) for s in settings.values())
     runs_total = sum(values["social_runs"] if s.social else values["runs"] for s in settings.values())
     stop = values["stop_after_trial"]
     if stop is not None and stop >= values["trials"]:
