@@ -202,3 +202,15 @@ def test_summary_files_and_figure_are_written(tmp_path, rng):
 
 def test_alpha_is_the_documented_level():
     assert analysis.ALPHA == 0.05
+
+
+def test_social_model_quality_on_a_constant_model():
+    from rig.experiment.social_model import quality
+    from rig.world.maze import load_maze
+    weights = {"w1": np.zeros((24, 24)), "b1": np.zeros(24), "w2": np.zeros(24), "b2": np.array(0.5)}
+    q = quality(load_maze("reference"), [weights, weights], magnitude=2.0, centre_inputs=False)
+    assert q["runs"] == 2 and q["maze_mean"] == pytest.approx(0.5)
+    assert q["e_happy"] == q["e_fear"] == q["e_neutral"] == pytest.approx(0.5)
+    # At `e`: headings 10-13 happy (+2), 0-7 fear (-2), the other 4 neutral (docs/experiments.md).
+    assert q["e_rmse"] == pytest.approx(np.sqrt((4 * 1.5 ** 2 + 8 * 2.5 ** 2 + 4 * 0.5 ** 2) / 16))
+    assert "  #" in q["map_text"][0] and "+50" in "".join(q["map_text"])

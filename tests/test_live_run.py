@@ -102,3 +102,22 @@ def test_records_do_not_depend_on_slots_or_shrinking():
     narrow, _ = records(1)
     assert wide == narrow
     assert wide_slots_at_end < 4  # the batch shrank once most slots were idle
+
+
+def test_a_face_drives_the_policy_bias_channel_and_it_resumes_exactly(tmp_path):
+    # The live agent runs the batched engine, so every channel is there; its checkpoint keeps the setting.
+    setting = Setting("early-policy-bias", magnitude=2.0, window=(1, 1), feedback="policy",
+                      learns_social_model=True, model_use="bias")
+    whole, _ = play(LiveRun(MAZE, setting, trials=4, cap=150, seed=3), human_in_cell=1.0)
+    first = LiveRun(MAZE, setting, trials=4, cap=150, seed=3)
+    records = []
+    while first.trial <= 2:
+        pending = first.act()
+        result = first.learn(human=1.0 if pending.in_social_cell else 0.0)
+        records += [result.trial_record] if result.trial_record else []
+    first.save(tmp_path / "live.pt")
+    resumed = LiveRun.load(tmp_path / "live.pt", MAZE)
+    assert resumed.setting == setting
+    rest, _ = play(resumed, human_in_cell=1.0)
+    assert records + rest == whole
+    assert whole[0].social_events > 0  # the face counted in the window

@@ -223,17 +223,23 @@ class Reproduction:
         rows_done = self._rows_written()
         self.runs_at_horizon = self._rows_at_horizon()
         total = runner.runs_total * self.protocol.recorded_trials
-        if not self._done(runner):
-            log.info("%s %s: %d of %d trials done", "resuming" if checkpoint else "starting", self.out,
-                     rows_done, total)
-            status = self._loop(runner, rows_done, total)
-            if status != 0:
-                return status
-        self.finish(runner)
+        # The handlers stay until the outputs are written: a signal that arrives once the last rows are in
+        # lets the summary finish (exit 0) instead of interrupting it half-written.
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            if not self._done(runner):
+                log.info("%s %s: %d of %d trials done", "resuming" if checkpoint else "starting", self.out,
+                         rows_done, total)
+                status = self._loop(runner, rows_done, total)
+                if status != 0:
+                    return status
+            self.finish(runner)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         return 0
 
     def _loop(self, runner: BatchRunner, rows_done: int, total: int) -> int:
-        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         bar = tqdm(total=total, initial=rows_done, unit="trial", desc="reproduce", disable=not self.progress,
                    file=sys.stderr, dynamic_ncols=True)
         last_checkpoint = mark = time.monotonic()
@@ -263,8 +269,6 @@ class Reproduction:
                         last_checkpoint = now
         finally:
             bar.close()
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
         if self._stop_signal is not None:
             name = signal.Signals(self._stop_signal).name
             print(f"earl reproduce: stopped by {name} after {rows_done} of {total} trials; everything is saved. "

@@ -16,7 +16,6 @@ import numpy as np
 import torch
 
 from rig.agent import core
-from rig.agent.reference import MLP
 from rig.experiment.observer import ScriptedObserver
 from rig.world.gridworld import HEADINGS, BatchedWorld
 from rig.world.maze import CELL_SIZE, WALL, Maze
@@ -37,10 +36,9 @@ def percepts_at(maze: Maze, cells: list[tuple[int, int]], centre_inputs: bool) -
 
 
 def evaluate(weights: dict[str, np.ndarray], inputs: np.ndarray) -> np.ndarray:
-    """R_social (one run's net: w1 (24, 24), b1, w2, b2) on inputs (..., 24)."""
-    net = MLP(weights["w1"], weights["b1"], weights["w2"], weights["b2"])
-    flat = inputs.reshape(-1, inputs.shape[-1])
-    return np.array([net(s) for s in flat]).reshape(inputs.shape[:-1])
+    """R_social (one run's net: w1 (24, 24), b1, w2, b2) on inputs (..., 24), as `MLP.__call__` computes it."""
+    hidden = 1.0 / (1.0 + np.exp(-(inputs @ weights["w1"].T + weights["b1"])))
+    return hidden @ weights["w2"] + float(weights["b2"])
 
 
 def quality(maze: Maze, runs: list[dict[str, np.ndarray]], magnitude: float, centre_inputs: bool) -> dict:
