@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from rig.agent.checkpoint import CheckpointError, save_checkpoint
+from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import Variant
@@ -109,3 +109,18 @@ def test_checkpoint_between_act_and_learn_is_refused():
     live.act()
     with pytest.raises(RuntimeError, match="between act"):
         live.state_dict()
+
+
+def test_a_live_checkpoint_from_before_the_channels_still_loads(tmp_path):
+    live = LiveRun(MAZE, get_setting("c"), trials=3, cap=60, seed=4)
+    for _ in range(30):
+        live.act()
+        live.learn(0.0)
+    live.save(tmp_path / "new.pt")
+    old = load_checkpoint(tmp_path / "new.pt", "LiveRun")
+    for name in ("policy_feedback", "model_use", "bias_gain", "train_everywhere"):
+        del old["engine"][name]
+    old["setting"] = {k: old["setting"][k] for k in ("name", "magnitude", "window", "learns_social_model")}
+    save_checkpoint(tmp_path / "old.pt", "LiveRun", old)
+    resumed = LiveRun.load(tmp_path / "old.pt", MAZE)
+    assert resumed.setting == get_setting("c") and resumed.step == live.step

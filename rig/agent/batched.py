@@ -477,6 +477,8 @@ class BatchedLearner:
                "trace_w2", "trace_b2", "ptrace_decay", "ptrace_scale", "ptrace_w1", "ptrace_b1", "ptrace_w2",
                "ptrace_b2")  # every per-slot tensor (leading dimension R)
 
+    CHANNEL_TENSORS = ("policy_feedback", "model_use", "bias_gain", "train_everywhere")
+
     def keep_slots(self, slots: list[int]) -> None:
         """Shrink the batch to `slots` (in this order; slot slots[k] becomes k). A run's numbers do not
         depend on its slot or the batch size, so this only makes the remaining runs cheaper to step."""
@@ -515,6 +517,10 @@ class BatchedLearner:
                 raise ValueError(f"checkpoint was made with {name}={config.get(name)!r}, this engine has {value!r}")
         for name in self.TENSORS:
             current = getattr(self, name)
+            if name in self.CHANNEL_TENSORS and name not in state:
+                # A checkpoint from before the channels: keep what load_run() set from the run's setting
+                # (right for LiveRun, whose one slot holds the checkpoint's own setting).
+                continue
             value = state[name]
             if not isinstance(value, torch.Tensor) or value.shape != current.shape or value.dtype != current.dtype:
                 raise ValueError(f"checkpoint tensor {name} is {tuple(value.shape)} {value.dtype}, "
