@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pyarrow.csv as pa_csv
 
+from rig import checkpoint
 from rig.agent import core
-from rig.agent.checkpoint import load_checkpoint
 from rig.agent.variants import get_variant
 from rig.experiment import social_model
 from rig.experiment.analysis import analyse, steps_matrix
@@ -32,7 +32,7 @@ from rig.world.maze import load_maze
 
 def social_models(out: Path, settings: dict[str, Setting], protocol: dict) -> dict:
     """R_social's quality per arm, from the checkpoint's runs that are past their window."""
-    runner = load_checkpoint(out / "checkpoint.pt", CHECKPOINT_KIND)["runner"]
+    runner = checkpoint.load(out / "checkpoint.pt", CHECKPOINT_KIND)["runner"]
     engine, specs = runner["engine"], runner["specs"]
     columns = slice(core.SOCIAL * core.HIDDEN, (core.SOCIAL + 1) * core.HIDDEN)
     weights = {int(k): {n: v.numpy() for n, v in w.items()} for k, w in runner.get("finished_models", {}).items()}

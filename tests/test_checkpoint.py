@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rig import checkpoint
+from rig.checkpoint import CheckpointError
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import Variant
@@ -89,7 +90,7 @@ def test_corrupt_checkpoints_raise_typed_errors(tmp_path):
     with pytest.raises(CheckpointError, match="format"):
         LiveRun.load(other, MAZE)
     broken = tmp_path / "broken.pt"
-    save_checkpoint(broken, "LiveRun", {"engine": {}})
+    checkpoint.save(broken, "LiveRun", {"engine": {}})
     with pytest.raises(CheckpointError, match="usable LiveRun"):
         LiveRun.load(broken, MAZE)
 
@@ -117,10 +118,10 @@ def test_a_live_checkpoint_from_before_the_channels_still_loads(tmp_path):
         live.act()
         live.learn(0.0)
     live.save(tmp_path / "new.pt")
-    old = load_checkpoint(tmp_path / "new.pt", "LiveRun")
+    old = checkpoint.load(tmp_path / "new.pt", "LiveRun")
     for name in ("policy_feedback", "model_use", "bias_gain", "train_everywhere"):
         del old["engine"][name]
     old["setting"] = {k: old["setting"][k] for k in ("name", "magnitude", "window", "learns_social_model")}
-    save_checkpoint(tmp_path / "old.pt", "LiveRun", old)
+    checkpoint.save(tmp_path / "old.pt", "LiveRun", old)
     resumed = LiveRun.load(tmp_path / "old.pt", MAZE)
     assert resumed.setting == get_setting("c") and resumed.step == live.step
