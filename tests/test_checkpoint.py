@@ -110,3 +110,18 @@ def test_checkpoint_between_act_and_learn_is_refused():
     live.act()
     with pytest.raises(RuntimeError, match="between act"):
         live.state_dict()
+
+
+def test_a_live_checkpoint_from_before_the_channels_still_loads(tmp_path):
+    live = LiveRun(MAZE, get_setting("c"), trials=3, cap=60, seed=4)
+    for _ in range(30):
+        live.act()
+        live.learn(0.0)
+    live.save(tmp_path / "new.pt")
+    old = checkpoint.load(tmp_path / "new.pt", "LiveRun")
+    for name in ("policy_feedback", "model_use", "bias_gain", "train_everywhere"):
+        del old["engine"][name]
+    old["setting"] = {k: old["setting"][k] for k in ("name", "magnitude", "window", "learns_social_model")}
+    checkpoint.save(tmp_path / "old.pt", "LiveRun", old)
+    resumed = LiveRun.load(tmp_path / "old.pt", MAZE)
+    assert resumed.setting == get_setting("c") and resumed.step == live.step
