@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from rig.world.geodesic import geodesic_field
@@ -41,12 +42,33 @@ class ScriptedObserver:
         x = torch.as_tensor(x, dtype=torch.float32)
         y = torch.as_tensor(y, dtype=torch.float32)
         heading = torch.as_tensor(heading)
-        off = self.angle_off_path(x, y, heading)
-        defined = ~torch.isnan(off) & self.in_social_cell(x, y)
-        human = torch.zeros(heading.shape, dtype=torch.long, device=heading.device)
+        return self._reaction(self.angle_off_path(x, y, heading), self.in_social_cell(x, y))
+
+    @staticmethod
+    def _reaction(off: torch.Tensor, social: torch.Tensor) -> torch.Tensor:
+        defined = ~torch.isnan(off) & social
+        human = torch.zeros(off.shape, dtype=torch.long, device=off.device)
         human = torch.where(defined & (off <= HAPPY_WITHIN + _TOLERANCE), torch.ones_like(human), human)
         human = torch.where(defined & (off > FEAR_BEYOND + _TOLERANCE), -torch.ones_like(human), human)
         return human
+
+    def reaction_table(self) -> np.ndarray:
+        """(rows, cols, 16) int8: the reaction at each cell of the field's raster and each heading, as if
+        every point were in a social cell (the CPU engine checks the cell itself, as `__call__` does). The
+        field's direction is constant over a raster cell, so the table answers exactly as `__call__`."""
+        rows, cols = self._raster_shape()
+        res = self.field.resolution
+        row, col, heading = torch.meshgrid(torch.arange(rows), torch.arange(cols), torch.arange(HEADINGS),
+                                           indexing="ij")
+        x = (col.to(torch.float32) + 0.5) * res
+        y = (row.to(torch.float32) + 0.5) * res
+        off = self.angle_off_path(x.reshape(-1), y.reshape(-1), heading.reshape(-1))
+        human = self._reaction(off, torch.ones(off.shape, dtype=torch.bool))
+        return human.reshape(rows, cols, HEADINGS).numpy().astype(np.int8)
+
+    def _raster_shape(self) -> tuple[int, int]:
+        per_cell = int(round(CELL_SIZE / self.field.resolution))
+        return self.maze.height * per_cell, self.maze.width * per_cell
 
     def expression(self, x: float, y: float, heading: int) -> str:
         """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode)."""

@@ -1,0 +1,240 @@
+"""The CPU engine: many runs of the reference learner, each advancing on its own with its weights in cache.
+
+    runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run, seed), ...], observer=ScriptedObserver(maze))
+    while not runner.finished:
+        for record in runner.advance(1000):   # up to 1000 steps of every unfinished run; finished trials
+            ...
+
+The interface is `rig.agent.runner.BatchRunner`'s, so `earl reproduce` drives either. Unlike the torch
+engine there is no lockstep batch: every run is resident (about 60 kB of float64 weights, 110 kB with the
+preference traces), each call advances each unfinished run by up to `max_steps` steps inside the numba
+kernel (`rig.agent.cpu_kernel`), and the runs are spread over `threads` cores. A run's seed alone fixes
+its numbers (float64, the reference learner's to rounding), whatever the thread count, the order runs
+are scheduled in, or how the steps are split into calls. The scripted observer runs inside the kernel as
+a precomputed table (`ScriptedObserver.reaction_table`); another observer cannot, and is refused.
+
+`state_dict()` / `load_state_dict()` resume exactly; `save(path)` / `load(path)` wrap them in a checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numba
+import numpy as np
+import torch
+
+from rig.agent import core
+from rig.agent import cpu_kernel as K
+from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rig.agent.records import TrialRecord
+from rig.agent.runner import RunSpec, _spec_key
+from rig.agent.variants import Variant, get_variant
+from rig.experiment.observer import ScriptedObserver
+from rig.world import gridworld
+from rig.world.maze import Maze
+
+RECORDS_PER_CALL = 32  # finished trials a run may report per call; a run whose buffer is full waits
+STATE = ("w1", "b1", "w2", "b2", "tw1", "tb1", "tw2", "tb2", "ptw1", "ptb1", "ptw2", "ptb2", "fstate", "istate",
+         "params")  # every per-run array (leading dimension: runs)
+
+
+def default_threads() -> int:
+    """All the cores numba may use (NUMBA_NUM_THREADS, by default the machine's)."""
+    return numba.config.NUMBA_NUM_THREADS
+
+
+def variant_params(variant: Variant, setting) -> np.ndarray:
+    """One run's row of the kernel's `params`: the variant's switches and the setting."""
+    p = np.zeros(K.PARAMS)
+    p[K.P_COMPENSATION] = float(variant.compensation)
+    p[K.P_CLIP] = variant.preference_clip
+    p[K.P_VALUE_LR] = variant.value_lr_scale
+    p[K.P_DECAY] = variant.untrained_decay
+    p[K.P_BETA_GAIN] = variant.beta_gain
+    p[K.P_ACTOR_CRITIC] = float(variant.actor_critic)
+    p[K.P_TRACE] = variant.value_trace
+    p[K.P_CENTRE] = float(variant.centre_inputs)
+    p[K.P_PTRACE] = variant.preference_trace
+    p[K.P_PTRACE_SCALE] = variant.preference_trace_scale
+    p[K.P_MAGNITUDE] = setting.magnitude
+    first, last = setting.window if setting.window is not None else (0, -1)
+    p[K.P_WINDOW_FIRST], p[K.P_WINDOW_LAST] = first, last
+    p[K.P_LEARNS_SOCIAL] = float(setting.learns_social_model)
+    p[K.P_BETA_SCALE] = p[K.P_LR_SCALE] = 1.0
+    return p
+
+
+class _MazeTables:
+    """The world as the kernel reads it: padded grids and the trigonometry tables of `rig.world.gridworld`."""
+
+    def __init__(self, maze: Maze, observer: ScriptedObserver | None):
+        pad = gridworld.PAD
+        self.grid = gridworld.feature_grid(maze)
+        self.kind = np.pad(maze.kind, pad, constant_values=0).astype(np.int64)  # 0 = WALL
+        social = np.zeros((maze.height, maze.width), dtype=np.bool_)
+        for i, j in maze.social:
+            social[j, i] = True
+        self.social_cells = social
+        self.social_padded = np.pad(social, pad)
+        self.step_dx, self.step_dy = gridworld.STEP_DX.copy(), gridworld.STEP_DY.copy()
+        self.sensor_dx, self.sensor_dy = gridworld.SENSOR_DX.copy(), gridworld.SENSOR_DY.copy()
+        self.turn = gridworld.TURN.astype(np.int64)
+        self.moves = gridworld.MOVES.copy()
+        self.start_x, self.start_y = (float(v) for v in maze.start_pose())
+        self.start_heading = gridworld.START_HEADING
+        if observer is None:
+            self.human_table, self.resolution = np.zeros((1, 1, 16), dtype=np.int8), 1.0
+        else:
+            self.human_table, self.resolution = observer.reaction_table(), observer.field.resolution
+
+
+class CpuRunner:
+    def __init__(self, maze: Maze, specs: list[RunSpec], *, trials: int = 200, cap: int = 5000,
+                 variant: str | Variant = "default", observer: ScriptedObserver | None = None,
+                 threads: int | None = None, stop_after_trial: int | None = None,
+                 humans: np.ndarray | None = None):
+        """`stop_after_trial`: a run counts as finished after that trial (schedules still span `trials`).
+        `humans` (runs, steps) replaces the observer: human[run, step counter] (the equivalence tests
+        drive the reference learner with the same sequence)."""
+        if not specs:
+            raise ValueError("CpuRunner needs at least one RunSpec")
+        if observer is not None and not isinstance(observer, ScriptedObserver):
+            raise TypeError("the CPU engine runs the scripted observer inside its kernel; another observer "
+                            "needs the torch engine (BatchRunner)")
+        self.specs, self.trials, self.cap = list(specs), trials, cap
+        self.last_trial = trials if stop_after_trial is None else min(stop_after_trial, trials)
+        self.variant = get_variant(variant)
+        self.threads = default_threads() if threads is None else threads
+        self.maze = maze
+        self.tables = _MazeTables(maze, observer)
+        if humans is not None:
+            self.human_mode, self.humans = K.HUMAN_SEQUENCE, np.ascontiguousarray(humans, dtype=np.float64)
+        else:
+            self.human_mode = K.HUMAN_TABLE if observer is not None else K.HUMAN_NONE
+            self.humans = np.zeros((1, 1))
+        self.run_variants = [get_variant(s.variant) if s.variant is not None else self.variant for s in self.specs]
+        runs = len(self.specs)
+        traced = any(v.preference_trace > 0 for v in self.run_variants)
+        ptrace_runs = runs if traced else 1  # the kernel reads them only in runs that use them
+        P = 2 * core.ACTIONS
+        self.w1 = np.zeros((runs, core.INPUTS, K.NH))
+        self.b1 = np.zeros((runs, K.NH))
+        self.w2 = np.zeros((runs, core.NETS, core.HIDDEN))
+        self.b2 = np.zeros((runs, core.NETS))
+        self.tw1 = np.zeros((runs, core.INPUTS, core.HIDDEN))
+        self.tb1 = np.zeros((runs, core.HIDDEN))
+        self.tw2 = np.zeros((runs, core.HIDDEN))
+        self.tb2 = np.zeros(runs)
+        self.ptw1 = np.zeros((ptrace_runs, core.INPUTS, P * core.HIDDEN))
+        self.ptb1 = np.zeros((ptrace_runs, P * core.HIDDEN))
+        self.ptw2 = np.zeros((ptrace_runs, P, core.HIDDEN))
+        self.ptb2 = np.zeros((ptrace_runs, P))
+        self.fstate = np.zeros((runs, K.FSTATE))
+        self.istate = np.zeros((runs, K.ISTATE), dtype=np.int64)
+        self.params = np.zeros((runs, K.PARAMS))
+        for r, (spec, variant) in enumerate(zip(self.specs, self.run_variants)):
+            w = core.initial_weights(spec.seed)
+            self.w1[r] = w["w1"].reshape(K.NH, core.INPUTS).T
+            self.b1[r] = w["b1"].reshape(K.NH)
+            self.w2[r], self.b2[r] = w["w2"], w["b2"]
+            self.istate[r, K.I_KEY] = core.seed_key(spec.seed)
+            self.istate[r, K.I_TRIAL] = 1
+            self.istate[r, K.I_HEADING] = self.tables.start_heading
+            self.fstate[r, K.F_X], self.fstate[r, K.F_Y] = self.tables.start_x, self.tables.start_y
+            self.params[r] = variant_params(variant, spec.setting)
+        self._rec_i = np.zeros((runs, RECORDS_PER_CALL, 4), dtype=np.int64)
+        self._rec_f = np.zeros((runs, RECORDS_PER_CALL, 2))
+        self._rec_n = np.zeros(runs, dtype=np.int64)
+        self.trials_done = 0
+
+    @property
+    def runs_total(self) -> int:
+        return len(self.specs)
+
+    @property
+    def runs_done(self) -> int:
+        return int(np.sum(self.istate[:, K.I_TRIAL] > self.last_trial))
+
+    @property
+    def finished(self) -> bool:
+        return self.runs_done == len(self.specs)
+
+    def set_meta(self, run: int, beta_scale: float = 1.0, lr_scale: float = 1.0) -> None:
+        """Multipliers on run `run`'s Boltzmann beta and learning rate (the emotion model's hooks)."""
+        self.params[run, K.P_BETA_SCALE], self.params[run, K.P_LR_SCALE] = beta_scale, lr_scale
+
+    def advance(self, max_steps: int = 1000) -> list[TrialRecord]:
+        """Up to `max_steps` steps of every unfinished run; the trials finished meanwhile, run by run."""
+        active = np.flatnonzero(self.istate[:, K.I_TRIAL] <= self.last_trial).astype(np.int64)
+        if len(active) == 0:
+            return []
+        t = self.tables
+        previous = numba.get_num_threads()
+        numba.set_num_threads(min(self.threads, default_threads()))
+        try:
+            K.advance(active, self.w1, self.b1, self.w2, self.b2, self.tw1, self.tb1, self.tw2, self.tb2,
+                      self.ptw1, self.ptb1, self.ptw2, self.ptb2, self.fstate, self.istate, self.params,
+                      t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
+                      t.moves, t.start_x, t.start_y, t.start_heading, self.human_mode, t.human_table,
+                      t.social_cells, t.resolution, self.humans, self.trials, self.last_trial, self.cap,
+                      int(max_steps), self._rec_i, self._rec_f, self._rec_n)
+        finally:
+            numba.set_num_threads(previous)
+        records = []
+        for r in active[self._rec_n[active] > 0]:
+            spec = self.specs[r]
+            for k in range(self._rec_n[r]):
+                trial, steps, capped, events = (int(v) for v in self._rec_i[r, k])
+                env, social = (float(v) for v in self._rec_f[r, k])
+                records.append(TrialRecord(spec.setting.name, spec.run, trial, steps, bool(capped), env, social,
+                                           events))
+        self.trials_done += len(records)
+        return records
+
+    def weights(self, run: int) -> dict[str, np.ndarray]:
+        """Run `run`'s weights in `core.initial_weights` layout."""
+        return {"w1": self.w1[run].T.reshape(core.NETS, core.HIDDEN, core.INPUTS).copy(),
+                "b1": self.b1[run].reshape(core.NETS, core.HIDDEN).copy(),
+                "w2": self.w2[run].copy(), "b2": self.b2[run].copy()}
+
+    # --- checkpoints ----------------------------------------------------------------------------------
+
+    def _config(self) -> dict:
+        return dict(trials=self.trials, cap=self.cap, last_trial=self.last_trial,
+                    variant=dataclasses.asdict(self.variant), maze=self.maze.render(), human_mode=self.human_mode)
+
+    def state_dict(self) -> dict:
+        """Every run's state (tensors sharing nothing with the engine) and what it was built with."""
+        state = {name: torch.from_numpy(getattr(self, name).copy()) for name in STATE}
+        state.update(engine="cpu", trials_done=self.trials_done, config=self._config(),
+                     specs=[_spec_key(s) for s in self.specs])
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict()` output exactly; `ValueError` when it belongs to another engine or run list."""
+        if state.get("engine") != "cpu":
+            raise ValueError("checkpoint was not made by the CPU engine")
+        if state["specs"] != [_spec_key(s) for s in self.specs]:
+            raise ValueError("checkpoint was made for a different list of runs (settings, run numbers or seeds)")
+        for name, value in self._config().items():
+            if state["config"].get(name) != value:
+                raise ValueError(f"checkpoint was made with {name}={state['config'].get(name)!r}, "
+                                 f"this engine has {value!r}")
+        for name in STATE:
+            current, value = getattr(self, name), state[name]
+            if not isinstance(value, torch.Tensor) or tuple(value.shape) != current.shape:
+                raise ValueError(f"checkpoint array {name} does not have shape {current.shape}")
+            setattr(self, name, np.ascontiguousarray(value.numpy(), dtype=current.dtype).copy())
+        self.trials_done = int(state["trials_done"])
+
+    def save(self, path: str | os.PathLike) -> None:
+        save_checkpoint(path, "CpuRunner", self.state_dict())
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Resume from a checkpoint made by `save`; `CheckpointError` when the file is unusable or foreign."""
+        try:
+            self.load_state_dict(load_checkpoint(path, "CpuRunner"))
+        except (KeyError, ValueError, TypeError) as e:
+            raise CheckpointError(f"checkpoint {path} does not fit this runner: {e}") from e

@@ -1,0 +1,535 @@
+"""The numba kernel of the CPU engine (`rig.agent.cpu_engine`): the learner of `rig.agent.reference`, one run
+at a time, each run for up to `max_steps` steps per call, runs spread over the cores with `prange`.
+
+A run touches only its own rows of the state arrays, so its numbers depend on nothing but its seed and
+inputs: not on the thread count, the order runs are scheduled in, or how its steps are split into calls.
+Weights are kept input-major per run (w1 (24, 12*24): column block k is net k), so that every forward
+pass and every SGD update is a loop over 288 contiguous hidden units that the compiler vectorizes
+without reordering any sum: z[h] accumulates s[0] w[0, h] + s[1] w[1, h] + ... in the same order on
+every path.
+
+Compiled code is cached on disk (`cache=True`): in `rig/agent/__pycache__/` beside this file, or under
+$NUMBA_CACHE_DIR when that is set. The first call after an install or an edit compiles (about half a
+minute); later processes load it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from rig.agent import core
+
+INPUTS = core.INPUTS
+H = core.HIDDEN
+NETS = core.NETS
+NH = NETS * H
+A = core.ACTIONS
+V = core.V
+Q0 = core.Q.start  # Q_a is net Q0 + a
+N0 = core.N.start  # N_a is net N0 + a
+SOCIAL = core.SOCIAL
+GAMMA = core.GAMMA
+HEADINGS = 16
+CELL = 20.0
+PAD = 2
+
+# Per-run parameters (float64 row of `params`): the variant's switches, the setting, the emotion hooks.
+P_COMPENSATION, P_CLIP, P_VALUE_LR, P_DECAY, P_BETA_GAIN, P_ACTOR_CRITIC, P_TRACE, P_CENTRE = range(8)
+P_PTRACE, P_PTRACE_SCALE, P_MAGNITUDE, P_WINDOW_FIRST, P_WINDOW_LAST, P_LEARNS_SOCIAL = range(8, 14)
+P_BETA_SCALE, P_LR_SCALE = 14, 15
+PARAMS = 16
+# Per-run integer state (`istate`) and float state (`fstate`).
+I_HEADING, I_COUNTER, I_TRIAL, I_STEP, I_EVENTS, I_KEY = range(6)
+ISTATE = 6
+F_X, F_Y, F_ENV, F_SOCIAL = range(4)
+FSTATE = 4
+# A finished trial in the record buffers: ints (trial, steps, capped, events), floats (env, social).
+R_TRIAL, R_STEPS, R_CAPPED, R_EVENTS = range(4)
+R_ENV, R_SOCIAL_REWARD = range(2)
+# Where `human` comes from: none (0 everywhere), the scripted observer's table, or a given sequence
+# human_seq[run, counter] (tests drive the reference learner with the same sequence).
+HUMAN_NONE, HUMAN_TABLE, HUMAN_SEQUENCE = 0, 1, 2
+
+MASK32 = np.uint64(0xFFFFFFFF)
+
+
+@njit(cache=True, inline="always")
+def _hash32(x):
+    # lowbias32, as core._hash32_np.
+    x = x & MASK32
+    x = x ^ (x >> np.uint64(16))
+    x = (x * np.uint64(0x7FEB352D)) & MASK32
+    x = x ^ (x >> np.uint64(15))
+    x = (x * np.uint64(0x846CA68B)) & MASK32
+    return x ^ (x >> np.uint64(16))
+
+
+@njit(cache=True)
+def action_uniform(key, counter):
+    """core.action_uniform, compiled."""
+    h = _hash32(_hash32(np.uint64(counter) & MASK32) ^ np.uint64(key))
+    return float(h >> np.uint64(8)) * 2.0 ** -24
+
+
+@njit(cache=True)
+def _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, out):
+    # World.percept: bilinear (path, wall, food) at 8 sensor points, the same operations in the same order.
+    for k in range(8):
+        u = (x + sensor_dx[heading, k]) / CELL - 0.5 + PAD
+        v = (y + sensor_dy[heading, k]) / CELL - 0.5 + PAD
+        i0 = math.floor(u)
+        j0 = math.floor(v)
+        a = u - i0
+        b = v - j0
+        for f in range(3):
+            value = ((1 - a) * (1 - b) * grid[f, j0, i0] + a * (1 - b) * grid[f, j0, i0 + 1]
+                     + (1 - a) * b * grid[f, j0 + 1, i0] + a * b * grid[f, j0 + 1, i0 + 1])
+            out[f * 8 + k] = 2.0 * value - 1.0 if centre else value
+
+
+# exp(x) = 2**k * e**r, |r| <= ln 2 / 2: Cody-Waite reduction and a degree-13 Taylor polynomial, in a
+# form the compiler vectorizes (math.exp stays scalar, and was half of a step's time). Within 1.5 ulp
+# of numpy's exp; the equivalence tests hold it to the reference learner.
+LOG2E = 1.4426950408889634
+LN2_HI = 6.93147180369123816490e-01
+LN2_LO = 1.90821492927058770002e-10
+FAST = dict(cache=True, error_model="numpy", fastmath={"contract"})
+
+
+@njit(**FAST)
+def _sigmoid(z, lo, hi, out, scale_bits, poly):
+    scale = scale_bits.view(np.float64)
+    for h in range(lo, hi):
+        x = min(max(-z[h], -700.0), 700.0)
+        k = math.floor(x * LOG2E + 0.5)
+        r = (x - k * LN2_HI) - k * LN2_LO
+        q = 1.0 / 6227020800.0
+        q = q * r + 1.0 / 479001600.0
+        q = q * r + 1.0 / 39916800.0
+        q = q * r + 1.0 / 3628800.0
+        q = q * r + 1.0 / 362880.0
+        q = q * r + 1.0 / 40320.0
+        q = q * r + 1.0 / 5040.0
+        q = q * r + 1.0 / 720.0
+        q = q * r + 1.0 / 120.0
+        q = q * r + 1.0 / 24.0
+        q = q * r + 1.0 / 6.0
+        q = q * r + 0.5
+        q = q * r + 1.0
+        poly[h] = q * r + 1.0
+        scale_bits[h] = (np.int64(k) + 1023) << 52  # 2**k as the bits of a float64
+    for h in range(lo, hi):
+        out[h] = 1.0 / (1.0 + poly[h] * scale[h])
+
+
+@njit(**FAST)
+def _forward(w1, b1, s, first, last, z, hidden, scratch_bits, scratch):
+    # Pre-activations and hidden units of nets first..last-1 on input s (columns first*H .. last*H).
+    lo, hi = first * H, last * H
+    for h in range(lo, hi):
+        z[h] = 0.0
+    for i in range(INPUTS):  # the order of `_update_and_forward`, so both give the same bits
+        si = s[i]
+        for h in range(lo, hi):
+            z[h] += si * w1[i, h]
+    for h in range(lo, hi):
+        z[h] += b1[h]
+    _sigmoid(z, lo, hi, hidden, scratch_bits, scratch)
+
+
+@njit(**FAST)
+def _output(w2, b2, hidden, k):
+    total = 0.0
+    for j in range(H):
+        total += w2[k, j] * hidden[k * H + j]
+    return total + b2[k]
+
+
+@njit(**FAST)
+def _sgd_outputs(w2, b2, hidden, out, goals, rates, first, last, d):
+    """The output layer's part of MLP.train for nets first..last-1 at once, given their hidden units and
+    outputs on the input with the current weights: net k steps toward goals[k] at rates[k] (0: untouched).
+    Leaves in d the hidden-layer step (rate times hidden error) for `_sgd_inputs`."""
+    for k in range(first, last):
+        e = rates[k] * (out[k] - goals[k])
+        base = k * H
+        for j in range(H):
+            hj = hidden[base + j]
+            d[base + j] = e * w2[k, j] * hj * (1.0 - hj)  # with the output weights before this step
+        for j in range(H):
+            w2[k, j] -= e * hidden[base + j]
+        b2[k] -= e
+
+
+@njit(**FAST)
+def _sgd_inputs(w1, b1, s, d, first, last):
+    lo, hi = first * H, last * H
+    for i in range(INPUTS):
+        si = s[i]
+        for h in range(lo, hi):
+            w1[i, h] -= si * d[h]
+    for h in range(lo, hi):
+        b1[h] -= d[h]
+
+
+@njit(**FAST)
+def _sgd(w1, b1, w2, b2, s, hidden, out, goals, rates, first, last, d):
+    """MLP.train for nets first..last-1 at once on input s: one pass over w1 for all of them."""
+    _sgd_outputs(w2, b2, hidden, out, goals, rates, first, last, d)
+    _sgd_inputs(w1, b1, s, d, first, last)
+
+
+@njit(**FAST)
+def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_steps, ptw1, ptb1, traced,
+                        preference_traced, z):
+    """The hidden layers of nets V, Q, N in one pass: the SGD step on s (-d s^T), then V's trace step and
+    the preference traces' steps, in the reference's order; and, from the new weights as they are
+    written, the pre-activations on s' that the next step starts from (one read of w1 instead of two)."""
+    hi = SOCIAL * H
+    for h in range(hi):
+        z[h] = 0.0
+    for i in range(INPUTS):
+        si, ni = s[i], s_next[i]
+        if traced:
+            for j in range(H):
+                w = (w1[i, j] - si * d[j]) + value_step * tw1[i, j]
+                w1[i, j] = w
+                z[j] += ni * w
+        else:
+            for j in range(H):
+                w = w1[i, j] - si * d[j]
+                w1[i, j] = w
+                z[j] += ni * w
+        if preference_traced:
+            for m in range(2 * A):
+                step, base, pbase = preference_steps[m], (Q0 + m) * H, m * H
+                for j in range(H):
+                    w = (w1[i, base + j] - si * d[base + j]) + step * ptw1[i, pbase + j]
+                    w1[i, base + j] = w
+                    z[base + j] += ni * w
+        else:
+            for h in range(H, hi):
+                w = w1[i, h] - si * d[h]
+                w1[i, h] = w
+                z[h] += ni * w
+    for h in range(hi):
+        b = b1[h] - d[h]
+        if h < H:
+            b += value_step * tb1[h] if traced else 0.0
+        elif preference_traced:
+            b += preference_steps[h // H - Q0] * ptb1[h - H]
+        b1[h] = b
+        z[h] += b
+
+
+@njit(cache=True)
+def _zero_traces(tw1, tb1, tw2, ptw1, ptb1, ptw2, ptb2):
+    tw1[:, :] = 0.0
+    tb1[:] = 0.0
+    tw2[:] = 0.0
+    ptw1[:, :] = 0.0
+    ptb1[:] = 0.0
+    ptw2[:, :] = 0.0
+    ptb2[:] = 0.0
+
+
+@njit(cache=True)
+def _human_at(x, y, heading, table, social, resolution):
+    # ScriptedObserver.__call__ for one agent: it reads (x, y) in float32; the table holds its reaction per
+    # raster cell and heading, ignoring the social cell, which is checked here as the observer does.
+    xf, yf = np.float32(x), np.float32(y)
+    col = math.floor(xf / np.float32(resolution))
+    row = math.floor(yf / np.float32(resolution))
+    if col < 0 or row < 0 or row >= table.shape[0] or col >= table.shape[1]:
+        return 0.0
+    i = math.floor(xf / np.float32(CELL))
+    j = math.floor(yf / np.float32(CELL))
+    if i < 0 or j < 0 or j >= social.shape[0] or i >= social.shape[1] or not social[j, i]:
+        return 0.0
+    return float(table[row, col, heading])
+
+
+@njit(**FAST)
+def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
+         grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
+         start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
+         trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n):
+    """Advance run r (its rows of every array) by up to max_steps steps, or until its record buffer fills."""
+    p = params[r]
+    compensation = p[P_COMPENSATION] != 0.0
+    clip = p[P_CLIP]
+    value_lr_scale = p[P_VALUE_LR]
+    decay_share = p[P_DECAY]
+    actor_critic = p[P_ACTOR_CRITIC] != 0.0
+    value_trace = p[P_TRACE]
+    centre = p[P_CENTRE] != 0.0
+    ptrace = p[P_PTRACE]
+    magnitude = p[P_MAGNITUDE]
+    window_first = int(p[P_WINDOW_FIRST])
+    window_last = int(p[P_WINDOW_LAST])
+    has_window = window_last >= window_first
+    learns_social = p[P_LEARNS_SOCIAL] != 0.0
+    key = istate[r, I_KEY]
+
+    s = np.empty(INPUTS)
+    s_next = np.empty(INPUTS)
+    z = np.empty(NH)
+    hidden = np.empty(NH)
+    z_next = np.empty(NH)
+    hidden_next = np.empty(NH)
+    out = np.empty(NETS)
+    out_next = np.empty(NETS)
+    d = np.empty(NH)
+    bits = np.empty(NH, dtype=np.int64)
+    poly = np.empty(NH)
+    probabilities = np.empty(A)
+    preferences = np.empty(A)
+    goals = np.empty(NETS)
+    rates = np.empty(NETS)
+    grad = np.empty(H)
+    pgrad = np.empty(2 * A * H)
+    psteps = np.empty(2 * A)
+    z_ready = False
+    wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
+    trace_w1, trace_b1, trace_w2 = tw1[r], tb1[r], tw2[r]
+    use_ptrace = ptrace > 0.0
+    pr = r if use_ptrace else 0
+    ptrace_w1, ptrace_b1, ptrace_w2, ptrace_b2 = ptw1[pr], ptb1[pr], ptw2[pr], ptb2[pr]
+
+    x, y = fstate[r, F_X], fstate[r, F_Y]
+    heading = istate[r, I_HEADING]
+    _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s)
+    n_records = 0
+    buffer = rec_i.shape[1]
+    for _ in range(max_steps):
+        trial = istate[r, I_TRIAL]
+        if trial > last_trial or n_records == buffer:
+            break
+        counter = istate[r, I_COUNTER]
+        t = trial - 1
+        beta = (3.0 + (t / trials) * (6.0 - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
+        lr = (0.1 - (t / trials) * (0.1 - 0.001)) * p[P_LR_SCALE]
+
+        # All nets but R_social on s; the Boltzmann choice by the counter's uniform.
+        if z_ready:  # the last step's update left the pre-activations on s
+            _sigmoid(z, 0, SOCIAL * H, hidden, bits, poly)
+        else:
+            _forward(wr1, br1, s, 0, SOCIAL, z, hidden, bits, poly)
+        for k in range(SOCIAL):
+            out[k] = _output(wr2, br2, hidden, k)
+        for a in range(A):
+            pa = out[Q0 + a] + out[N0 + a]
+            if clip > 0.0:
+                pa = min(max(pa, -clip), clip)
+            preferences[a] = pa
+        top = preferences[0]
+        for a in range(1, A):
+            top = max(top, preferences[a])
+        total = 0.0
+        for a in range(A):
+            probabilities[a] = math.exp(beta * (preferences[a] - top))
+            total += probabilities[a]
+        for a in range(A):
+            probabilities[a] /= total
+        for a in range(1, A):
+            probabilities[a] += probabilities[a - 1]  # now cumulative
+        threshold = action_uniform(key, counter) * probabilities[A - 1]
+        action = 0
+        for a in range(A - 1):
+            if probabilities[a] <= threshold:
+                action += 1
+        action = min(action, A - 1)
+
+        # The world: turn, then move unless the end point lies in a wall cell.
+        heading = (heading + turn[action]) % HEADINGS
+        env_reward = 0.0
+        food = False
+        if moves[action]:
+            nx = x + step_dx[heading]
+            ny = y + step_dy[heading]
+            cell_kind = kind[math.floor(ny / CELL) + PAD, math.floor(nx / CELL) + PAD]
+            if cell_kind != 0:  # 0 = WALL
+                x, y = nx, ny
+                if cell_kind == 2:  # FOOD
+                    env_reward = 10.0
+                    food = True
+        _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
+        istate[r, I_COUNTER] = counter + 1
+        istate[r, I_STEP] += 1
+
+        # Social reward: only in `e`, only inside the window; setting c learns it and then uses its model.
+        in_window = has_window and window_first <= trial <= window_last
+        r_human = 0.0
+        if in_window and social_padded[math.floor(y / CELL) + PAD, math.floor(x / CELL) + PAD]:
+            human = 0.0
+            if human_mode == HUMAN_TABLE:
+                human = _human_at(x, y, heading, human_table, social_cells, resolution)
+            elif human_mode == HUMAN_SEQUENCE:
+                human = human_seq[r, counter]
+            r_human = magnitude * human
+        social_reward = r_human
+        if learns_social and (in_window or (has_window and trial > window_last)):
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
+            if in_window:
+                goals[SOCIAL], rates[SOCIAL] = r_human, lr
+                _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out_next, goals, rates, SOCIAL, SOCIAL + 1, d)
+            else:
+                social_reward = out_next[SOCIAL]
+        reward = env_reward + social_reward
+
+        v_next = 0.0
+        if compensation:  # every net's output on s' before learning: the compensation step's targets
+            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next, bits, poly)
+            for k in range(SOCIAL):
+                out_next[k] = _output(wr2, br2, hidden_next, k)
+            v_next = 0.0 if food else out_next[V]
+        elif not food:
+            _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next, bits, poly)
+            v_next = _output(wr2, br2, hidden_next, V)
+        target = reward + GAMMA * v_next
+        target = min(max(target, min(reward, v_next)), max(reward, v_next))
+        delta = target - out[V]
+
+        # Which nets learn this step, toward what, at which rate (0 = not trained).
+        for k in range(SOCIAL):
+            rates[k] = 0.0
+            goals[k] = 0.0
+        value_rate = lr * value_lr_scale
+        if value_trace > 0.0:
+            # TD(lambda) for V: decay the trace and add this gradient (V's weights before this step).
+            decay = GAMMA * value_trace
+            for j in range(H):
+                hj = hidden[j]
+                grad[j] = wr2[V, j] * hj * (1.0 - hj)
+            for i in range(INPUTS):
+                si = s[i]
+                for j in range(H):
+                    trace_w1[i, j] = decay * trace_w1[i, j] + grad[j] * si
+            for j in range(H):
+                trace_b1[j] = decay * trace_b1[j] + grad[j]
+                trace_w2[j] = decay * trace_w2[j] + hidden[j]
+            tb2[r] = decay * tb2[r] + 1.0
+        else:
+            rates[V] = value_rate
+            goals[V] = target
+        if use_ptrace:
+            # Lambda-return for Q and N: gradients with the weights before this step; traces decay.
+            pdecay = GAMMA * ptrace
+            for m in range(2 * A):
+                k = Q0 + m
+                for j in range(H):
+                    hj = hidden[k * H + j]
+                    pgrad[m * H + j] = wr2[k, j] * hj * (1.0 - hj)
+            for i in range(INPUTS):
+                for c in range(2 * A * H):
+                    ptrace_w1[i, c] = pdecay * ptrace_w1[i, c]
+            for c in range(2 * A * H):
+                ptrace_b1[c] = pdecay * ptrace_b1[c]
+            for m in range(2 * A):
+                for j in range(H):
+                    ptrace_w2[m, j] = pdecay * ptrace_w2[m, j]
+                ptrace_b2[m] = pdecay * ptrace_b2[m]
+        for b in range(A):
+            if actor_critic:
+                # Preferences accumulate the TD error instead of regressing onto T.
+                if b == action:
+                    rates[Q0 + b], goals[Q0 + b] = lr, out[Q0 + b] + delta
+                else:
+                    rates[N0 + b], goals[N0 + b] = lr, out[N0 + b] - delta
+            elif b == action:
+                rates[Q0 + b], goals[Q0 + b] = lr, target
+            else:
+                rates[N0 + b], goals[N0 + b] = lr, -target
+        if decay_share > 0.0:
+            for b in range(A):
+                k = N0 + b if b == action else Q0 + b
+                rates[k], goals[k] = lr * decay_share, 0.0
+        if compensation:  # each trained net on (s, goal), then on (s', its output on s' before this step)
+            _sgd(wr1, br1, wr2, br2, s, hidden, out, goals, rates, 0, SOCIAL, d)
+            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next, bits, poly)
+            for k in range(SOCIAL):
+                out[k] = _output(wr2, br2, hidden_next, k)
+            _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out, out_next, rates, 0, SOCIAL, d)
+            z_ready = False
+        else:
+            _sgd_outputs(wr2, br2, hidden, out, goals, rates, 0, SOCIAL, d)
+            # TD(lambda) for V and the lambda-returns for Q and N step along their traces by +-delta.
+            value_step = value_rate * delta if value_trace > 0.0 else 0.0
+            trace_rate = lr * p[P_PTRACE_SCALE]
+            for m in range(2 * A):
+                psteps[m] = trace_rate * (1.0 if m < A else -1.0) * delta
+            _update_and_forward(wr1, br1, s, s_next, d, value_step, trace_w1, trace_b1, psteps, ptrace_w1,
+                                ptrace_b1, value_trace > 0.0, use_ptrace, z)
+            z_ready = True
+        if value_trace > 0.0:
+            for j in range(H):
+                wr2[V, j] += value_step * trace_w2[j]
+            br2[V] += value_step * tb2[r]
+        if use_ptrace:
+            # Each Q_a / N_b has moved along its decayed trace; it adds this step's gradient to its trace if
+            # it was trained toward T / -T now.
+            for m in range(2 * A):
+                k = Q0 + m
+                step = psteps[m]
+                base, pbase = k * H, m * H
+                for j in range(H):
+                    wr2[k, j] += step * ptrace_w2[m, j]
+                br2[k] += step * ptrace_b2[m]
+                trained_now = (m == action) if m < A else (m - A != action)
+                if trained_now:
+                    for i in range(INPUTS):
+                        si = s[i]
+                        for j in range(H):
+                            ptrace_w1[i, pbase + j] = ptrace_w1[i, pbase + j] + pgrad[pbase + j] * si
+                    for j in range(H):
+                        ptrace_b1[pbase + j] = ptrace_b1[pbase + j] + pgrad[pbase + j]
+                        ptrace_w2[m, j] = ptrace_w2[m, j] + hidden[base + j]
+                    ptrace_b2[m] = ptrace_b2[m] + 1.0
+
+        fstate[r, F_ENV] += env_reward
+        fstate[r, F_SOCIAL] += social_reward
+        if r_human != 0.0:
+            istate[r, I_EVENTS] += 1
+        steps = istate[r, I_STEP]
+        capped = (not food) and steps >= cap
+        if food or capped:
+            rec_i[r, n_records, R_TRIAL] = trial
+            rec_i[r, n_records, R_STEPS] = steps
+            rec_i[r, n_records, R_CAPPED] = 1 if capped else 0
+            rec_i[r, n_records, R_EVENTS] = istate[r, I_EVENTS]
+            rec_f[r, n_records, R_ENV] = fstate[r, F_ENV]
+            rec_f[r, n_records, R_SOCIAL_REWARD] = fstate[r, F_SOCIAL]
+            n_records += 1
+            istate[r, I_TRIAL] = trial + 1
+            istate[r, I_STEP] = 0
+            istate[r, I_EVENTS] = 0
+            fstate[r, F_ENV] = 0.0
+            fstate[r, F_SOCIAL] = 0.0
+            x, y, heading = start_x, start_y, start_heading
+            _zero_traces(trace_w1, trace_b1, trace_w2, ptrace_w1, ptrace_b1, ptrace_w2, ptrace_b2)
+            tb2[r] = 0.0
+            _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
+            z_ready = False
+        for i in range(INPUTS):
+            s[i] = s_next[i]
+    fstate[r, F_X], fstate[r, F_Y] = x, y
+    istate[r, I_HEADING] = heading
+    rec_n[r] = n_records
+
+
+@njit(parallel=True, **FAST)
+def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
+            grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
+            start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
+            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n):
+    """Runs `active` (indices into the arrays' rows), up to max_steps steps each, each stopping after trial
+    `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]]."""
+    for q in prange(active.shape[0]):
+        _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
+             grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
+             start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
+             trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n)
