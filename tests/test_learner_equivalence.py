@@ -1,4 +1,8 @@
-"""The batched engine holds to the plain reference learner: same seed, same actions, same weights."""
+"""The batched engine and the CPU engine hold to the plain reference learner: same seed, same actions, same
+weights."""
+
+import functools
+import itertools
 
 import numpy as np
 import pytest
@@ -6,7 +10,9 @@ import torch
 
 from rig.agent import core
 from rig.agent.batched import BatchedLearner
+from rig.agent.cpu_engine import CpuRunner
 from rig.agent.reference import ReferenceLearner
+from rig.agent.runner import RunSpec
 from rig.agent.variants import Variant
 from rig.experiment.settings import Setting, get_setting
 from rig.world.maze import load_maze
@@ -19,28 +25,50 @@ ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, v
                        untrained_decay=0.2, beta_gain=1.5, actor_critic=True)
 
 
-def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
-    """Step the reference and slot `slot` of an R-run engine together; returns both plus the action lists."""
-    seed = 11
-    variant = {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED,
-               "preference-traced": PREFERENCE_TRACED}.get(variant, variant)
-    reference = ReferenceLearner(MAZE, setting, variant=variant, seed=seed, trials=trials, cap=cap)
-    engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
-    for k in range(runs):
-        engine.load_run(k, 100 + k, setting)
-    engine.load_run(slot, seed, setting)
+def _variant(variant):
+    return {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED,
+            "preference-traced": PREFERENCE_TRACED}.get(variant, variant)
+
+
+def inputs(steps, runs, hooks):
+    """The human reactions and extra rewards (steps, runs) that every engine and the reference see."""
     rng = np.random.default_rng(5)
     humans = rng.choice([-1.0, 0.0, 1.0], size=(steps, runs))
     extras = rng.normal(0, 0.05, size=(steps, runs)) if hooks else np.zeros((steps, runs))
-    if hooks:
-        engine.beta_scale[slot], engine.lr_scale[slot] = 0.7, 1.3
-    ref_actions, engine_actions, records = [], [], []
+    return humans, extras
+
+
+@functools.cache
+def reference_run(variant, setting, *, runs, slot, steps, trials, cap, hooks):
+    """The reference learner (seed 11) driven by column `slot` of `inputs`: (learner, actions, records).
+    Cached: the engines' tests compare with the same run (treat the result as read-only)."""
+    reference = ReferenceLearner(MAZE, setting, variant=_variant(variant), seed=11, trials=trials, cap=cap)
+    humans, extras = inputs(steps, runs, hooks)
+    actions, records = [], []
+    kw = dict(beta_scale=0.7, lr_scale=1.3) if hooks else {}
     for n in range(steps):
-        kw = dict(beta_scale=0.7, lr_scale=1.3) if hooks else {}
         record = reference.step(human=humans[n, slot], extra_reward=extras[n, slot], **kw)
         if record:
             records.append(record)
-        ref_actions.append(reference.last_action)
+        actions.append(reference.last_action)
+    return reference, actions, records
+
+
+def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
+    """Step the reference and slot `slot` of an R-run engine with the same inputs; returns both plus the
+    action lists and the reference's trial records."""
+    reference, ref_actions, records = reference_run(variant, setting, runs=runs, slot=slot, steps=steps,
+                                                    trials=trials, cap=cap, hooks=hooks)
+    variant = _variant(variant)
+    engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
+    for k in range(runs):
+        engine.load_run(k, 100 + k, setting)
+    engine.load_run(slot, 11, setting)
+    humans, extras = inputs(steps, runs, hooks)
+    if hooks:
+        engine.beta_scale[slot], engine.lr_scale[slot] = 0.7, 1.3
+    engine_actions = []
+    for n in range(steps):
         pending = engine.act()
         engine.learn(torch.tensor(humans[n]), torch.tensor(extras[n]))
         engine_actions.append(int(pending.action[slot]))
@@ -185,3 +213,77 @@ def test_look_ahead_matches_stepping_each_action():
         reference.world = world
         for k, s_a in enumerate(reference.look_ahead()):
             np.testing.assert_array_equal(ahead[0, k].numpy(), s_a)
+
+
+# --- the CPU engine (rig.agent.cpu_engine) ------------------------------------------------------------------
+# The same reference runs (cached), compared with run `slot` of a CpuRunner whose other runs have their own
+# seeds; the engine advances in uneven chunks on 2 threads, so neither changes a run's numbers.
+
+
+def run_cpu(variant, setting, *, runs, slot, steps, trials=200, cap=5000):
+    reference, ref_actions, records = reference_run(variant, setting, runs=runs, slot=slot, steps=steps,
+                                                    trials=trials, cap=cap, hooks=False)
+    humans, _ = inputs(steps, runs, False)
+    specs = [RunSpec(setting, k, 11 if k == slot else 100 + k) for k in range(runs)]
+    engine = CpuRunner(MAZE, specs, variant=_variant(variant), trials=trials, cap=cap, humans=humans.T,
+                       threads=2, log_actions=steps)
+    engine_records, done = [], 0
+    for chunk in itertools.cycle((1, 37, 150)):
+        if done == steps:
+            break
+        chunk = min(chunk, steps - done)
+        engine_records += [r for r in engine.advance(chunk) if r.run == slot]
+        done += chunk
+    return reference, engine, ref_actions, engine.actions[slot].tolist(), records, engine_records
+
+
+def assert_same_records(engine_records, records):
+    assert [(r.trial, r.steps, r.capped, r.social_events) for r in engine_records] == \
+        [(r.trial, r.steps, r.capped, r.social_events) for r in records]
+    for mine, theirs in zip(engine_records, records):
+        assert mine.env_reward == theirs.env_reward
+        assert mine.social_reward == pytest.approx(theirs.social_reward, abs=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred",
+                                     "preference-traced"])
+@pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
+def test_cpu_engine_same_actions_and_weights(variant, runs, slot):
+    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
+        variant, get_setting("non-social"), runs=runs, slot=slot, steps=400)
+    assert engine_actions == ref_actions
+    assert len(set(ref_actions)) == 5
+    assert_same_weights(reference, engine, slot, atol=1e-10)
+    assert_same_records(engine_records, records)
+
+
+@pytest.mark.parametrize("variant", ["paper", "traced"])
+def test_cpu_engine_same_through_social_window_and_social_model(variant):
+    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
+        variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 2, atol=1e-10)
+    assert_same_records(engine_records, records)
+    assert any(r.trial > 5 and r.social_reward != 0 for r in records)
+
+
+@pytest.mark.parametrize("variant", ["paper", "default", "preference-traced"])
+@pytest.mark.parametrize("channel", list(CHANNELS))
+def test_cpu_engine_same_through_every_social_channel(variant, channel):
+    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
+        variant, CHANNELS[channel], runs=3, slot=1, steps=900, trials=10, cap=150)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-10)
+    assert_same_records(engine_records, records)
+    assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
+
+
+def test_cpu_engine_policy_channel_with_actor_critic_and_compensation():
+    variant = Variant("actor-critic", compensation=True, preference_clip=0.5, actor_critic=True,
+                      untrained_decay=0.2)
+    setting = Setting("policy-first", magnitude=2.0, window=(1, 5), feedback="policy")
+    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
+        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-10)
+    assert_same_records(engine_records, records)

@@ -32,6 +32,7 @@ from rig.agent.records import TrialRecord
 from rig.agent.runner import RunSpec, _spec_key
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.observer import ScriptedObserver
+from rig.experiment.settings import MODEL_USE
 from rig.world import gridworld
 from rig.world.maze import Maze
 
@@ -63,6 +64,10 @@ def variant_params(variant: Variant, setting) -> np.ndarray:
     p[K.P_WINDOW_FIRST], p[K.P_WINDOW_LAST] = first, last
     p[K.P_LEARNS_SOCIAL] = float(setting.learns_social_model)
     p[K.P_BETA_SCALE] = p[K.P_LR_SCALE] = 1.0
+    p[K.P_POLICY] = float(setting.feedback == "policy")
+    p[K.P_MODEL_USE] = MODEL_USE.index(setting.model_use)
+    p[K.P_BIAS_GAIN] = setting.bias_gain
+    p[K.P_CELL_ONLY] = float(setting.model_training == "social-cell")
     return p
 
 
@@ -94,10 +99,11 @@ class CpuRunner:
     def __init__(self, maze: Maze, specs: list[RunSpec], *, trials: int = 200, cap: int = 5000,
                  variant: str | Variant = "default", observer: ScriptedObserver | None = None,
                  threads: int | None = None, stop_after_trial: int | None = None,
-                 humans: np.ndarray | None = None):
+                 humans: np.ndarray | None = None, log_actions: int = 0):
         """`stop_after_trial`: a run counts as finished after that trial (schedules still span `trials`).
         `humans` (runs, steps) replaces the observer: human[run, step counter] (the equivalence tests
-        drive the reference learner with the same sequence)."""
+        drive the reference learner with the same sequence). `log_actions` > 0 keeps the first that many
+        actions of each run in `actions` (runs, log_actions)."""
         if not specs:
             raise ValueError("CpuRunner needs at least one RunSpec")
         if observer is not None and not isinstance(observer, ScriptedObserver):
@@ -147,6 +153,7 @@ class CpuRunner:
         self._rec_i = np.zeros((runs, RECORDS_PER_CALL, 4), dtype=np.int64)
         self._rec_f = np.zeros((runs, RECORDS_PER_CALL, 2))
         self._rec_n = np.zeros(runs, dtype=np.int64)
+        self.actions = np.full((runs, log_actions), -1, dtype=np.int64) if log_actions else np.zeros((1, 0), np.int64)
         self.trials_done = 0
 
     @property
@@ -160,10 +167,6 @@ class CpuRunner:
     @property
     def finished(self) -> bool:
         return self.runs_done == len(self.specs)
-
-    def set_meta(self, run: int, beta_scale: float = 1.0, lr_scale: float = 1.0) -> None:
-        """Multipliers on run `run`'s Boltzmann beta and learning rate (the emotion model's hooks)."""
-        self.params[run, K.P_BETA_SCALE], self.params[run, K.P_LR_SCALE] = beta_scale, lr_scale
 
     def advance(self, max_steps: int = 1000) -> list[TrialRecord]:
         """Up to `max_steps` steps of every unfinished run; the trials finished meanwhile, run by run."""
@@ -179,7 +182,7 @@ class CpuRunner:
                       t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
                       t.moves, t.start_x, t.start_y, t.start_heading, self.human_mode, t.human_table,
                       t.social_cells, t.resolution, self.humans, self.trials, self.last_trial, self.cap,
-                      int(max_steps), self._rec_i, self._rec_f, self._rec_n)
+                      int(max_steps), self._rec_i, self._rec_f, self._rec_n, self.actions)
         finally:
             numba.set_num_threads(previous)
         records = []

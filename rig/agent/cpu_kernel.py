@@ -40,7 +40,11 @@ PAD = 2
 P_COMPENSATION, P_CLIP, P_VALUE_LR, P_DECAY, P_BETA_GAIN, P_ACTOR_CRITIC, P_TRACE, P_CENTRE = range(8)
 P_PTRACE, P_PTRACE_SCALE, P_MAGNITUDE, P_WINDOW_FIRST, P_WINDOW_LAST, P_LEARNS_SOCIAL = range(8, 14)
 P_BETA_SCALE, P_LR_SCALE = 14, 15
-PARAMS = 16
+# The setting's feedback channels (rig.experiment.settings): feedback "policy" (else "reward"), how the
+# learned model is used after the window, the bias gain, model_training "social-cell" (else "window").
+P_POLICY, P_MODEL_USE, P_BIAS_GAIN, P_CELL_ONLY = 16, 17, 18, 19
+PARAMS = 20
+USE_REWARD, USE_SHAPING, USE_BIAS, USE_NONE = 0, 1, 2, 3  # P_MODEL_USE values (MODEL_USE's order)
 # Per-run integer state (`istate`) and float state (`fstate`).
 I_HEADING, I_COUNTER, I_TRIAL, I_STEP, I_EVENTS, I_KEY = range(6)
 ISTATE = 6
@@ -256,7 +260,7 @@ def _human_at(x, y, heading, table, social, resolution):
 def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
          grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
          start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-         trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n):
+         trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log):
     """Advance run r (its rows of every array) by up to max_steps steps, or until its record buffer fills."""
     p = params[r]
     compensation = p[P_COMPENSATION] != 0.0
@@ -272,6 +276,10 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
     window_last = int(p[P_WINDOW_LAST])
     has_window = window_last >= window_first
     learns_social = p[P_LEARNS_SOCIAL] != 0.0
+    policy_channel = p[P_POLICY] != 0.0
+    model_use = int(p[P_MODEL_USE]) if learns_social else USE_NONE
+    bias_gain = p[P_BIAS_GAIN]
+    cell_only = p[P_CELL_ONLY] != 0.0
     key = istate[r, I_KEY]
 
     s = np.empty(INPUTS)
@@ -325,6 +333,20 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             if clip > 0.0:
                 pa = min(max(pa, -clip), clip)
             preferences[a] = pa
+        after_window = has_window and trial > window_last
+        if after_window and model_use == USE_BIAS:
+            # Action bias from R_social of each action's one-step look-ahead (nobody moves).
+            for a in range(A):
+                ahead_heading = (heading + turn[a]) % HEADINGS
+                ax, ay = x, y
+                if moves[a]:
+                    nx = x + step_dx[ahead_heading]
+                    ny = y + step_dy[ahead_heading]
+                    if kind[math.floor(ny / CELL) + PAD, math.floor(nx / CELL) + PAD] != 0:
+                        ax, ay = nx, ny
+                _percept(ax, ay, ahead_heading, centre, grid, sensor_dx, sensor_dy, s_next)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                preferences[a] = preferences[a] + bias_gain * _output(wr2, br2, hidden_next, SOCIAL)
         top = preferences[0]
         for a in range(1, A):
             top = max(top, preferences[a])
@@ -342,6 +364,8 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             if probabilities[a] <= threshold:
                 action += 1
         action = min(action, A - 1)
+        if counter < action_log.shape[1]:
+            action_log[r, counter] = action
 
         # The world: turn, then move unless the end point lies in a wall cell.
         heading = (heading + turn[action]) % HEADINGS
@@ -361,25 +385,30 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
         istate[r, I_STEP] += 1
 
         # Social reward: only in `e`, only inside the window; setting c learns it and then uses its model.
+        # Social feedback: only in `e`, only inside the window; then the setting's channels.
         in_window = has_window and window_first <= trial <= window_last
+        in_social_cell = social_padded[math.floor(y / CELL) + PAD, math.floor(x / CELL) + PAD]
         r_human = 0.0
-        if in_window and social_padded[math.floor(y / CELL) + PAD, math.floor(x / CELL) + PAD]:
+        if in_window and in_social_cell:
             human = 0.0
             if human_mode == HUMAN_TABLE:
                 human = _human_at(x, y, heading, human_table, social_cells, resolution)
             elif human_mode == HUMAN_SEQUENCE:
                 human = human_seq[r, counter]
             r_human = magnitude * human
-        social_reward = r_human
-        if learns_social and (in_window or (has_window and trial > window_last)):
-            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
-            out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
-            if in_window:
+        policy_feedback = r_human if policy_channel else 0.0
+        reward_social = 0.0 if policy_channel else r_human  # the part that goes into r
+        social_reward = r_human  # what the trial records report: the social signal applied this step
+        if learns_social and in_window:
+            if not cell_only or in_social_cell:
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
                 goals[SOCIAL], rates[SOCIAL] = r_human, lr
                 _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out_next, goals, rates, SOCIAL, SOCIAL + 1, d)
-            else:
-                social_reward = out_next[SOCIAL]
-        reward = env_reward + social_reward
+        elif after_window and model_use == USE_REWARD:
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            social_reward = reward_social = _output(wr2, br2, hidden_next, SOCIAL)
+        reward = env_reward + reward_social
 
         v_next = 0.0
         if compensation:  # every net's output on s' before learning: the compensation step's targets
@@ -392,6 +421,14 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             v_next = _output(wr2, br2, hidden_next, V)
         target = reward + GAMMA * v_next
         target = min(max(target, min(reward, v_next)), max(reward, v_next))
+        if after_window and model_use == USE_SHAPING:  # potential-based, after topping; Phi = 0 at the food
+            phi_next = 0.0
+            if not food:
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                phi_next = _output(wr2, br2, hidden_next, SOCIAL)
+            _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            social_reward = GAMMA * phi_next - _output(wr2, br2, hidden_next, SOCIAL)
+            target += social_reward
         delta = target - out[V]
 
         # Which nets learn this step, toward what, at which rate (0 = not trained).
@@ -437,11 +474,11 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             if actor_critic:
                 # Preferences accumulate the TD error instead of regressing onto T.
                 if b == action:
-                    rates[Q0 + b], goals[Q0 + b] = lr, out[Q0 + b] + delta
+                    rates[Q0 + b], goals[Q0 + b] = lr, out[Q0 + b] + delta + policy_feedback
                 else:
                     rates[N0 + b], goals[N0 + b] = lr, out[N0 + b] - delta
             elif b == action:
-                rates[Q0 + b], goals[Q0 + b] = lr, target
+                rates[Q0 + b], goals[Q0 + b] = lr, target + policy_feedback
             else:
                 rates[N0 + b], goals[N0 + b] = lr, -target
         if decay_share > 0.0:
@@ -525,11 +562,12 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
 def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
             grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
             start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n):
+            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log):
     """Runs `active` (indices into the arrays' rows), up to max_steps steps each, each stopping after trial
-    `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]]."""
+    `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]].
+    action_log[r, counter] gets the action of step `counter` where the log is that long (tests)."""
     for q in prange(active.shape[0]):
         _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
              grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
              start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-             trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n)
+             trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log)
