@@ -213,6 +213,22 @@ def test_stop_after_trial_records_the_first_trials_of_the_full_schedule(tmp_path
     assert summary["settings"]["a"]["windows"]["after"] is None  # a's window is trials 2-3
 
 
-def test_stop_after_trial_needs_every_run_in_one_batch(tmp_path, settings_file, capsys):
-    assert main(tiny_args(tmp_path / "x", settings_file, "--stop-after-trial", "3")) == 2  # --slots 4 < 9 runs
+def test_stop_after_trial_needs_every_run_in_one_torch_batch(tmp_path, settings_file, capsys):
+    args = tiny_args(tmp_path / "x", settings_file, "--stop-after-trial", "3", "--engine", "torch")
+    assert main(args) == 2  # --slots 4 < 9 runs
     assert "--slots must be >= 9" in capsys.readouterr().err
+
+
+def test_the_torch_engine_runs_and_its_directory_is_its_own(tmp_path, settings_file, capsys):
+    out = tmp_path / "torch"
+    assert main(tiny_args(out, settings_file, "--engine", "torch")) == 0
+    assert json.loads((out / "summary.json").read_text())["engine"] == "torch"
+    assert len(rows(out)) == 9 * 6
+    capsys.readouterr()
+    assert main(tiny_args(out, settings_file)) == 2  # the default engine is cpu: other rows (float64)
+    assert "--engine: DIR has 'torch', this command 'cpu'" in capsys.readouterr().err
+    # A directory from before --engine existed was made by the torch engine.
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["protocol"]["engine"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(tiny_args(out, settings_file, "--engine", "torch")) == 0

@@ -45,7 +45,7 @@ def render_markdown(summary: dict) -> str:
     lines += [f"Observer: **{summary['observer']}**.", ""]
     lines += ["| | |", "|---|---|"]
     for key in ("variant", "seed", "runs", "social_runs", "trials", "cap", "maze", "settings_file", "device",
-                "command"):
+                "engine", "command"):
         if key in summary:
             lines.append(f"| {key.replace('_', ' ')} | `{summary[key]}` |")
     timing = summary.get("timing", {})

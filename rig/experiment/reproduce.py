@@ -1,7 +1,9 @@
 """`earl reproduce --out DIR`: the paper's batch protocol, resumable, with figure and statistics.
 
 Runs every setting of the settings file (non-social ones `--runs` times, social ones `--social-runs` times)
-in lockstep batches with the scripted observer standing in for the human, then writes into DIR:
+with the scripted observer standing in for the human, on the CPU engine (`--engine cpu`, the default on
+CPU: every run on its own, float64) or the torch engine (`--engine torch`: lockstep batches, float32; the
+engine for `--device cuda`), then writes into DIR:
 trials.csv (appended and fsynced as trials finish) and trials.parquet, figure2.png, summary.md and
 summary.json. The runner's state is checkpointed atomically every few seconds and on SIGINT/SIGTERM;
 rerunning the same command continues where it stopped. A DIR made with other arguments is refused.
@@ -34,6 +36,7 @@ from tqdm import tqdm
 
 from rig.agent.checkpoint import FORMAT as CHECKPOINT_FORMAT
 from rig.agent.checkpoint import CheckpointError, load_checkpoint
+from rig.agent.cpu_engine import CpuRunner, default_threads
 from rig.agent.runner import BatchRunner, RunSpec, TrialRecord
 from rig.agent.variants import VARIANTS, get_variant
 from rig.config import ConfigError
@@ -85,11 +88,12 @@ class Protocol:
     maze_layout: tuple[str, ...]  # the maze itself: two files with one layout are the same maze
     settings_file: str
     settings: tuple[tuple[str, float, tuple[int, int] | None, bool], ...]
+    engine: str = "cpu"  # "cpu" (float64, rig.agent.cpu_engine) or "torch" (float32 lockstep batches)
 
     # Flag that sets each field, for the refusal message.
     FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
              "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
-             "stop_after_trial": "--stop-after-trial",
+             "stop_after_trial": "--stop-after-trial", "engine": "--engine",
              "maze_layout": "--maze", "settings": "--settings"}
 
     @property
@@ -103,6 +107,7 @@ class Protocol:
         """Human-readable differences from a manifest's protocol: the fields that change the rows, and
         --slots, which changes nothing in them but fixes the layout of the checkpoint."""
         mine = self.to_json()
+        stored = {"engine": "torch", **stored}  # directories from before --engine were made by the torch engine
         out = []
         for field, flag in self.FLAGS.items():
             if stored.get(field) != mine[field]:
@@ -143,7 +148,7 @@ class Reproduction:
 
     def __init__(self, out: Path, protocol: Protocol, maze: Maze, settings: dict[str, Setting], *,
                  checkpoint_seconds: float = 5.0, progress: bool = True, command: str = "",
-                 on_rows=None) -> None:
+                 on_rows=None, threads: int | None = None) -> None:
         self.out = Path(out)
         self.protocol, self.maze, self.settings = protocol, maze, settings
         self.baseline = baseline_name(settings, protocol.settings_file)
@@ -151,6 +156,7 @@ class Reproduction:
         self.progress = progress
         self.command = command
         self.on_rows = on_rows  # called with the number of rows written so far (tests inject failures here)
+        self.threads = threads  # the CPU engine's threads (None: every core); torch's are set by main()
         self.csv_path = self.out / "trials.csv"
         self.checkpoint_path = self.out / "checkpoint.pt"
         self.manifest_path = self.out / "manifest.json"
@@ -210,9 +216,7 @@ class Reproduction:
         """Run (or finish) the protocol; 0 when complete, INTERRUPTED when stopped by a signal."""
         self.session_started = time.monotonic()
         checkpoint = self.prepare()
-        runner = BatchRunner(self.maze, protocol_specs(self.protocol, self.settings), slots=self.protocol.slots,
-                             trials=self.protocol.trials, cap=self.protocol.cap, variant=self.protocol.variant,
-                             device=self.protocol.device, observer=ScriptedObserver(self.maze))
+        runner = self.make_runner()
         if checkpoint:
             runner.load_state_dict(checkpoint["runner"])
         self.compute_seconds = float(checkpoint.get("compute_seconds", 0.0))
@@ -229,7 +233,16 @@ class Reproduction:
         self.finish()
         return 0
 
-    def _loop(self, runner: BatchRunner, rows_done: int, total: int) -> int:
+    def make_runner(self) -> BatchRunner | CpuRunner:
+        p = self.protocol
+        specs, observer = protocol_specs(p, self.settings), ScriptedObserver(self.maze)
+        if p.engine == "cpu":
+            return CpuRunner(self.maze, specs, trials=p.trials, cap=p.cap, variant=p.variant, observer=observer,
+                             threads=self.threads, stop_after_trial=p.stop_after_trial)
+        return BatchRunner(self.maze, specs, slots=p.slots, trials=p.trials, cap=p.cap, variant=p.variant,
+                           device=p.device, observer=observer)
+
+    def _loop(self, runner: BatchRunner | CpuRunner, rows_done: int, total: int) -> int:
         previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         bar = tqdm(total=total, initial=rows_done, unit="trial", desc="reproduce", disable=not self.progress,
                    file=sys.stderr, dynamic_ncols=True)
@@ -241,8 +254,10 @@ class Reproduction:
                     started = time.monotonic()
                     records = runner.advance(max_steps=max_steps)
                     elapsed = time.monotonic() - started
-                    # Aim each call at ADVANCE_SECONDS so signals and the progress bar are served promptly.
-                    max_steps = int(np.clip(max_steps * ADVANCE_SECONDS / max(elapsed, 1e-3), 10, 20_000))
+                    # Aim each call at ADVANCE_SECONDS so signals and the progress bar are served promptly;
+                    # grow at most twofold a call, so a first fast call (a cache load) cannot overshoot.
+                    grown = min(2 * max_steps, max_steps * ADVANCE_SECONDS / max(elapsed, 1e-3))
+                    max_steps = int(np.clip(grown, 10, 20_000))
                     records = [r for r in records if r.trial <= self.protocol.recorded_trials]
                     if records:
                         rows_done += self._append(f, records)
@@ -269,6 +284,11 @@ class Reproduction:
             return INTERRUPTED
         return 0
 
+    def _threads_used(self) -> int:
+        if self.protocol.engine == "cpu":
+            return self.threads if self.threads is not None else default_threads()
+        return torch.get_num_threads()
+
     @staticmethod
     def _append(f, records: list[TrialRecord]) -> int:
         """Append rows and make them durable before any checkpoint can claim them."""
@@ -277,7 +297,7 @@ class Reproduction:
         os.fsync(f.fileno())
         return len(records)
 
-    def _done(self, runner: BatchRunner) -> bool:
+    def _done(self, runner: BatchRunner | CpuRunner) -> bool:
         return runner.finished or self.runs_at_horizon == runner.runs_total
 
     def _on_signal(self, signum, frame) -> None:
@@ -285,7 +305,7 @@ class Reproduction:
             raise KeyboardInterrupt
         self._stop_signal = signum
 
-    def _checkpoint(self, runner: BatchRunner, csv_bytes: int) -> None:
+    def _checkpoint(self, runner: BatchRunner | CpuRunner, csv_bytes: int) -> None:
         state = {"runner": runner.state_dict(), "csv_bytes": csv_bytes, "compute_seconds": self.compute_seconds,
                  "sessions": self.sessions, "finished": self._done(runner), "protocol": self.protocol.to_json()}
         tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
@@ -322,11 +342,11 @@ class Reproduction:
         steps = int(np.sum(columns["steps"]))
         meta = {"variant": p.variant, "seed": p.seed, "runs": p.runs, "social_runs": p.social_runs,
                 "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap, "slots": p.slots, "maze": p.maze, "settings_file": p.settings_file,
-                "device": p.device, "baseline": self.baseline, "command": self.command,
+                "device": p.device, "engine": p.engine, "baseline": self.baseline, "command": self.command,
                 "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
                            "steps_per_second": steps / self.compute_seconds if self.compute_seconds else 0.0,
                            "session_wall_seconds": time.monotonic() - self.session_started,
-                           "threads": torch.get_num_threads()}}
+                           "threads": self._threads_used()}}
         capped = {}
         for name in self.settings:
             chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
@@ -374,6 +394,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cap", metavar="N", type=_count(1), help=f"step cap per trial (default {FULL['cap']})")
     parser.add_argument("--seed", metavar="N", type=_count(0), default=0, help="base seed; run k gets its own (default 0)")
     parser.add_argument("--variant", default="default", metavar="NAME", help=f"learner variant: {', '.join(VARIANTS)}")
+    parser.add_argument("--engine", choices=("cpu", "torch"), default=None,
+                        help="cpu: each run on its own in a numba kernel, float64, runs spread over the cores "
+                             "(default on CPU); torch: runs in float32 lockstep batches (default, and the only "
+                             "choice, with --device cuda)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device (default cpu)")
     parser.add_argument("--maze", default="reference", metavar="NAME|FILE", help="maze name or file (default reference)")
     parser.add_argument("--settings", default=None, metavar="FILE", help="settings file (default: the shipped settings.toml)")
@@ -388,9 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quick", action="store_true",
                         help=f"the first 50 trials of the protocol for fewer runs, about two minutes on "
                              f"2 CPU cores ({quick}); explicit flags still win")
-    parser.add_argument("--threads", metavar="N", type=_count(1), default=1,
-                        help="torch CPU threads (default 1: the lockstep ops are small, and on a busy 2-core "
-                             "machine more threads made each step slower; see docs/experiments.md)")
+    parser.add_argument("--threads", metavar="N", type=_count(1), default=None,
+                        help="CPU threads: the cpu engine's (default: every core) or torch's (default 1: the "
+                             "lockstep ops are small, and on a busy 2-core machine more torch threads made "
+                             "each step slower; see docs/experiments.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -399,6 +424,9 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     sizes = QUICK if args.quick else FULL
     values = {key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()}
     variant = get_variant(args.variant).name
+    engine = args.engine or ("torch" if args.device == "cuda" else "cpu")
+    if engine == "cpu" and args.device == "cuda":
+        raise ConfigError("--engine cpu runs on the CPU; with --device cuda use --engine torch")
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ConfigError("--device cuda: no CUDA device is available here (torch.cuda.is_available() is False); "
                           "use --device cpu")
@@ -414,13 +442,13 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     if stop is not None and stop >= values["trials"]:
         stop = None  # every trial is recorded anyway
     slots = args.slots if args.slots is not None else (runs_total if stop is not None else DEFAULT_SLOTS)
-    if stop is not None and slots < runs_total:
+    if engine == "torch" and stop is not None and slots < runs_total:
         raise ConfigError(f"--stop-after-trial {stop}: every run must share one batch (runs only start when "
                           f"others finish all {values['trials']} trials), so --slots must be >= {runs_total}, "
                           f"got {slots}")
     protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed, variant,
                         args.device, slots, stop, str(args.maze), tuple(maze.render()),
-                        "shipped settings.toml" if args.settings is None else settings_file, table)
+                        "shipped settings.toml" if args.settings is None else settings_file, table, engine)
     return protocol, maze, settings
 
 
@@ -434,9 +462,9 @@ def main(argv: list[str] | None = None) -> int:
         protocol, maze, settings = protocol_from_args(args)
         reproduction = Reproduction(args.out, protocol, maze, settings, checkpoint_seconds=args.checkpoint_seconds,
                                     progress=not args.no_progress,
-                                    command=shlex.join(["earl", "reproduce", *argv]))
+                                    command=shlex.join(["earl", "reproduce", *argv]), threads=args.threads)
         threads = torch.get_num_threads()
-        torch.set_num_threads(args.threads)
+        torch.set_num_threads(args.threads if args.threads is not None and protocol.engine == "torch" else 1)
         try:
             return reproduction.run()
         finally:
