@@ -1,25 +1,30 @@
-"""Learner speed: agent-steps per second of the reference learner and of the batched engine, plus peak RSS.
+"""Learner speed: agent-steps per second of the reference learner, the torch engine and the CPU engine, with
+peak memory; then how the CPU engine's time grows with runs and with trials.
 
-    PYTHONPATH=. .venv/bin/python bench/learner.py                 # reference, batched R = 1, 15, 200
-    PYTHONPATH=. .venv/bin/python bench/learner.py --sizes 200 --dtype float64 --threads 2
+    PYTHONPATH=. .venv/bin/python bench/learner.py                  # the speed table (about a minute)
+    PYTHONPATH=. .venv/bin/python bench/learner.py --scaling         # plus the runs x trials table
+    PYTHONPATH=. .venv/bin/python bench/learner.py --torch-sizes 1 15 200 --torch-threads 2
 
-The batched engine runs through a BatchRunner (200 trials, cap 5000, slots refilled) with the default
-variant on the reference maze, for `--seconds` of wall time per size after a short warm-up. The machine's
-load average is printed with the figures: other processes on the same cores change them.
+Each figure comes from its own subprocess (so each peak RSS is that engine's alone), one after the other,
+for `--seconds` of wall time after a warm-up: the reference learner on one agent; the torch engine
+through a BatchRunner (slots refilled, float32, as `--engine torch` runs); the CPU engine through a
+CpuRunner (float64) on 1 and on 2 threads. All run the default variant, non-social, 200 trials, cap 5000,
+on the reference maze, with spare runs so that no engine runs out of work. The machine's load average is
+printed with the figures: other processes on the same cores change them.
+
+--scaling times whole CPU-engine protocols (runs x trials, every run to its last trial) on 2 threads.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
+import subprocess
 import sys
 import time
 
-import torch
-
-from rig.agent.reference import ReferenceLearner
-from rig.agent.runner import BatchRunner, RunSpec
 from rig.experiment.settings import get_setting
 from rig.world.maze import load_maze
 
@@ -28,8 +33,9 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def bench_reference(maze, variant: str, seconds: float) -> float:
-    learner = ReferenceLearner(maze, get_setting("non-social"), variant=variant, seed=0)
+def bench_reference(variant: str, seconds: float) -> float:
+    from rig.agent.reference import ReferenceLearner
+    learner = ReferenceLearner(load_maze("reference"), get_setting("non-social"), variant=variant, seed=0)
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
@@ -39,10 +45,13 @@ def bench_reference(maze, variant: str, seconds: float) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def bench_batched(maze, runs: int, variant: str, seconds: float, device: str, dtype, threads: int) -> float:
+def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: str) -> float:
+    import torch
+
+    from rig.agent.runner import BatchRunner, RunSpec
     setting = get_setting("non-social")
     specs = [RunSpec(setting, run=k, seed=k) for k in range(runs * 3)]  # spare runs keep slots full
-    runner = BatchRunner(maze, specs, slots=runs, variant=variant, device=device, dtype=dtype)
+    runner = BatchRunner(load_maze("reference"), specs, slots=runs, variant=variant, device=device)
     torch.set_num_threads(threads)
     runner.advance(50)  # warm-up
     chunk = max(10, 20_000 // runs)
@@ -56,28 +65,94 @@ def bench_batched(maze, runs: int, variant: str, seconds: float, device: str, dt
     return lockstep * runs / (time.perf_counter() - start)
 
 
+def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> float:
+    from rig.agent import cpu_kernel
+    from rig.agent.cpu_engine import CpuRunner
+    from rig.agent.runner import RunSpec
+    setting = get_setting("non-social")
+    runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
+                       variant=variant, threads=threads)
+    runner.advance(10)  # warm-up (and the compiled kernel's load from the cache)
+    steps = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        before = int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
+        runner.advance(200)
+        steps += int(runner.istate[:, cpu_kernel.I_COUNTER].sum()) - before
+    return steps / (time.perf_counter() - start)
+
+
+def protocol_seconds(runs: int, trials: int, threads: int, variant: str) -> tuple[float, int]:
+    """Wall time of `runs` CPU-engine runs of `trials` trials each, to the end; and their agent-steps."""
+    from rig.agent import cpu_kernel
+    from rig.agent.cpu_engine import CpuRunner
+    from rig.agent.runner import RunSpec
+    setting = get_setting("non-social")
+    runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
+                       variant=variant, threads=threads, trials=trials)
+    runner.advance(1)
+    start = time.perf_counter()
+    while not runner.finished:
+        runner.advance(2000)
+    return time.perf_counter() - start, int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
+
+
+def measure(kind: str, args: argparse.Namespace) -> dict:
+    """One figure in this process (called in a subprocess by `main`)."""
+    if kind == "reference":
+        rate = bench_reference(args.variant, args.seconds)
+    elif kind.startswith("torch"):
+        rate = bench_torch(int(kind.split(":")[1]), args.variant, args.seconds, args.torch_threads, args.device)
+    elif kind.startswith("cpu"):
+        rate = bench_cpu(args.cpu_runs, args.variant, args.seconds, int(kind.split(":")[1]))
+    elif kind.startswith("protocol"):
+        _, runs, trials = kind.split(":")
+        seconds, steps = protocol_seconds(int(runs), int(trials), 2, args.variant)
+        return {"seconds": seconds, "steps": steps, "rss": peak_rss_mib()}
+    return {"rate": rate, "rss": peak_rss_mib()}
+
+
+def in_subprocess(kind: str, argv: list[str]) -> dict:
+    out = subprocess.run([sys.executable, __file__, *argv, "--one", kind], capture_output=True, text=True,
+                         check=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 15, 200])
     parser.add_argument("--variant", default="default")
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--torch-sizes", type=int, nargs="+", default=[200])
+    parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--cpu-runs", type=int, default=200)
     parser.add_argument("--no-reference", action="store_true")
+    parser.add_argument("--scaling", action="store_true", help="also time whole protocols: runs x trials")
+    parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure one figure and print it as JSON
     args = parser.parse_args(argv)
-    maze = load_maze("reference")
-    dtype = getattr(torch, args.dtype)
-    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; cpus: {os.cpu_count()}; "
-          f"torch {torch.__version__}, {args.threads} thread(s), {args.dtype}, variant {args.variant}")
-    if not args.no_reference:
-        rate = bench_reference(maze, args.variant, args.seconds)
-        print(f"reference (numpy, one agent):   {rate:>10,.0f} agent-steps/s   peak RSS {peak_rss_mib():.0f} MiB")
-    for runs in args.sizes:
-        rate = bench_batched(maze, runs, args.variant, args.seconds, args.device, dtype, args.threads)
-        print(f"batched R={runs:<4} ({args.device}):    {rate:>10,.0f} agent-steps/s   "
-              f"peak RSS {peak_rss_mib():.0f} MiB")
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    if args.one:
+        print(json.dumps(measure(args.one, args)))
+        return 0
+    argv = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--scaling"]
+    print(f"load average before: {load()}; cpus: {os.cpu_count()}; variant {args.variant}, non-social, "
+          f"200 trials, cap 5000, {args.seconds:g} s per figure")
+    kinds = ([] if args.no_reference else [("reference", "reference (numpy, one agent, float64)")])
+    kinds += [(f"torch:{r}", f"torch R={r}, {args.torch_threads} thread(s), float32") for r in args.torch_sizes]
+    kinds += [(f"cpu:{t}", f"cpu engine R={args.cpu_runs}, {t} thread(s), float64") for t in (1, 2)]
+    for kind, label in kinds:
+        m = in_subprocess(kind, argv)
+        print(f"{label:<42} {m['rate']:>10,.0f} agent-steps/s   peak RSS {m['rss']:5.0f} MiB   (load {load()})")
+    if args.scaling:
+        print("\nCPU engine, 2 threads, whole runs (every run to its last trial): wall seconds (agent-steps/s)")
+        for runs, trials in ((50, 200), (100, 200), (200, 200), (400, 200), (200, 50), (200, 100)):
+            m = in_subprocess(f"protocol:{runs}:{trials}", argv)
+            print(f"  runs {runs:>4} x trials {trials:>3}: {m['seconds']:7.1f} s  ({m['steps'] / m['seconds']:>9,.0f}"
+                  f" agent-steps/s, {m['steps']:,} steps)   peak RSS {m['rss']:.0f} MiB   (load {load()})")
+    print(f"load average after: {load()}")
     return 0
 
 
