@@ -202,6 +202,16 @@ class CpuRunner:
                 "b1": self.b1[run].reshape(core.NETS, core.HIDDEN).copy(),
                 "w2": self.w2[run].copy(), "b2": self.b2[run].copy()}
 
+    def social_models(self) -> dict[int, dict[str, torch.Tensor]]:
+        """R_social weights (w1 (24, 24), b1, w2, b2) of every run that learns one and is past its window
+        (R_social is frozen then): spec index -> weights, as `BatchRunner.social_models`."""
+        models = {}
+        for index, spec in enumerate(self.specs):
+            if spec.setting.learns_social_model and spec.setting.after_window(int(self.istate[index, K.I_TRIAL])):
+                w = self.weights(index)
+                models[index] = {name: torch.tensor(w[name][core.SOCIAL]) for name in ("w1", "b1", "w2", "b2")}
+        return models
+
     # --- checkpoints ----------------------------------------------------------------------------------
 
     def _config(self) -> dict:
