@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from rig.agent.checkpoint import CheckpointError
 from rig.agent.cpu_engine import CpuRunner
 from rig.agent.runner import BatchRunner, RunSpec
+from rig.checkpoint import CheckpointError
 from rig.experiment.observer import ScriptedObserver
 from rig.experiment.settings import Setting, get_setting
 from rig.world.maze import load_maze

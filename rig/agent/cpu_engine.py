@@ -25,12 +25,13 @@ import numba
 import numpy as np
 import torch
 
+from rig import checkpoint
 from rig.agent import core
 from rig.agent import cpu_kernel as K
-from rig.agent.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rig.agent.records import TrialRecord
 from rig.agent.runner import RunSpec, _spec_key
 from rig.agent.variants import Variant, get_variant
+from rig.checkpoint import CheckpointError
 from rig.experiment.observer import ScriptedObserver
 from rig.experiment.settings import MODEL_USE
 from rig.world import gridworld
@@ -243,11 +244,11 @@ class CpuRunner:
         self.trials_done = int(state["trials_done"])
 
     def save(self, path: str | os.PathLike) -> None:
-        save_checkpoint(path, "CpuRunner", self.state_dict())
+        checkpoint.save(path, "CpuRunner", self.state_dict())
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume from a checkpoint made by `save`; `CheckpointError` when the file is unusable or foreign."""
         try:
-            self.load_state_dict(load_checkpoint(path, "CpuRunner"))
+            self.load_state_dict(checkpoint.load(path, "CpuRunner"))
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"checkpoint {path} does not fit this runner: {e}") from e
