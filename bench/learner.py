@@ -148,7 +148,7 @@ def main(argv=None) -> int:
         print(f"{label:<42} {m['rate']:>10,.0f} agent-steps/s   peak RSS {m['rss']:5.0f} MiB   (load {load()})")
     if args.scaling:
         print("\nCPU engine, 2 threads, whole runs (every run to its last trial): wall seconds (agent-steps/s)")
-        for runs, trials in ((50, 200), (100, 200), (200, 200), (400, 200), (200, 50), (200, 100)):
+        for runs, trials in ((25, 200), (50, 200), (100, 200), (50, 50), (50, 100)):
             m = in_subprocess(f"protocol:{runs}:{trials}", argv)
             print(f"  runs {runs:>4} x trials {trials:>3}: {m['seconds']:7.1f} s  ({m['steps'] / m['seconds']:>9,.0f}"
                   f" agent-steps/s, {m['steps']:,} steps)   peak RSS {m['rss']:.0f} MiB   (load {load()})")

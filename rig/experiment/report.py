@@ -55,7 +55,7 @@ def render_markdown(summary: dict) -> str:
         lines.append(f"| compute time | {timing['compute_seconds']:.1f} s over {timing['sessions']} session(s) |")
         if "session_wall_seconds" in timing:
             lines.append(f"| wall time of the last session | {timing['session_wall_seconds']:.1f} s "
-                         f"({timing.get('threads', '?')} torch thread(s)) |")
+                         f"({timing.get('threads', '?')} thread(s)) |")
         lines.append(f"| agent steps | {timing['agent_steps']:,} ({timing['steps_per_second']:,.0f} steps/s) |")
     lines += ["", "## Arms x windows (paired with the non-social run of the same seed)", ""]
     lines += ["Ratio: geometric mean over pairs of (arm's mean steps / paired non-social run's) in the window; "
