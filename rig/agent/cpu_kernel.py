@@ -79,6 +79,20 @@ def action_uniform(key, counter):
 
 
 @njit(cache=True)
+def _move(x, y, heading, action, turn, moves, step_dx, step_dy, kind):
+    """World.step: turn, then move unless the end point lies in a wall cell. (x, y, heading, the kind of
+    the cell entered: 1 path, 2 food; -1 when the agent did not move)."""
+    heading = (heading + turn[action]) % HEADINGS
+    if moves[action]:
+        nx = x + step_dx[heading]
+        ny = y + step_dy[heading]
+        cell_kind = kind[math.floor(ny / CELL) + PAD, math.floor(nx / CELL) + PAD]
+        if cell_kind != 0:  # 0 = WALL
+            return nx, ny, heading, cell_kind
+    return x, y, heading, -1
+
+
+@njit(cache=True)
 def _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, out):
     # World.percept: bilinear (path, wall, food) at 8 sensor points, the same operations in the same order.
     for k in range(8):
@@ -337,13 +351,7 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
         if after_window and model_use == USE_BIAS:
             # Action bias from R_social of each action's one-step look-ahead (nobody moves).
             for a in range(A):
-                ahead_heading = (heading + turn[a]) % HEADINGS
-                ax, ay = x, y
-                if moves[a]:
-                    nx = x + step_dx[ahead_heading]
-                    ny = y + step_dy[ahead_heading]
-                    if kind[math.floor(ny / CELL) + PAD, math.floor(nx / CELL) + PAD] != 0:
-                        ax, ay = nx, ny
+                ax, ay, ahead_heading, _ = _move(x, y, heading, a, turn, moves, step_dx, step_dy, kind)
                 _percept(ax, ay, ahead_heading, centre, grid, sensor_dx, sensor_dy, s_next)
                 _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
                 preferences[a] = preferences[a] + bias_gain * _output(wr2, br2, hidden_next, SOCIAL)
@@ -367,19 +375,9 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
         if counter < action_log.shape[1]:
             action_log[r, counter] = action
 
-        # The world: turn, then move unless the end point lies in a wall cell.
-        heading = (heading + turn[action]) % HEADINGS
-        env_reward = 0.0
-        food = False
-        if moves[action]:
-            nx = x + step_dx[heading]
-            ny = y + step_dy[heading]
-            cell_kind = kind[math.floor(ny / CELL) + PAD, math.floor(nx / CELL) + PAD]
-            if cell_kind != 0:  # 0 = WALL
-                x, y = nx, ny
-                if cell_kind == 2:  # FOOD
-                    env_reward = 10.0
-                    food = True
+        x, y, heading, entered = _move(x, y, heading, action, turn, moves, step_dx, step_dy, kind)
+        food = entered == 2  # FOOD
+        env_reward = 10.0 if food else 0.0
         _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
         istate[r, I_COUNTER] = counter + 1
         istate[r, I_STEP] += 1
