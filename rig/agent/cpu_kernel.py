@@ -16,9 +16,18 @@ minute); later processes load it.
 from __future__ import annotations
 
 import math
+import os
 
+import numba
 import numpy as np
 from numba import njit, prange
+
+# numba's own thread pool, not OpenMP: once numba's OpenMP threads exist, torch's OpenMP ops in the same
+# process ran 15 times slower (measured: 29,000 -> 1,800 agent-steps per CPU-second of the torch engine).
+# One parallel region per call needs nothing more. Set before the first parallel call; the environment's
+# NUMBA_THREADING_LAYER is respected.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
 
 from rig.agent import core
 
