@@ -20,6 +20,7 @@ import csv
 import dataclasses
 import json
 import logging
+import math
 import os
 import shlex
 import signal
@@ -257,7 +258,8 @@ class Reproduction:
     def _loop(self, runner: BatchRunner | CpuRunner, rows_done: int, total: int) -> int:
         bar = tqdm(total=total, initial=rows_done, unit="trial", desc="reproduce", disable=not self.progress,
                    file=sys.stderr, dynamic_ncols=True)
-        last_checkpoint = mark = time.monotonic()
+        mark = time.monotonic()
+        last_checkpoint = -math.inf  # the first call is checkpointed at once, however quick it was
         max_steps = 50
         try:
             with open(self.csv_path, "a", newline="") as f:
