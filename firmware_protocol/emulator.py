@@ -195,8 +195,7 @@ class Emulator:
                 return
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-head-emulator", description=__doc__.splitlines()[0])
+def add_arguments(parser) -> None:
     parser.add_argument("--rig-id", default="rig0", help="names the default link /tmp/earl-<rig_id>-head")
     parser.add_argument("--link", help="symlink to create instead of /tmp/earl-<rig_id>-head")
     parser.add_argument("--no-link", action="store_true", help="create no symlink; only print the pty path")
@@ -206,34 +205,68 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=None, help="seed for the fault injection")
     parser.add_argument("--watchdog-ms", type=int, default=DEFAULT_WATCHDOG_MS,
                         help="neutral after this much host silence (the host may change it)")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def link_of(args) -> Path | None:
+    return None if args.no_link else Path(args.link) if args.link else default_link(args.rig_id)
+
+
+def link_lock(args, cfg) -> Path | None:
+    """One emulator per link: a second one would take the link over and delete it on exit."""
+    link = link_of(args)
+    return link.with_name(link.name + ".lock") if link is not None else None
+
+
+class EmulatorRun:
+    def __init__(self, ctx) -> None:
+        args = ctx.args
+        faults = Faults(args.drop, args.corrupt, args.delay_ms, args.seed)  # ValueError: checked in check_args
+        self.emulator = Emulator(link_of(args), faults, args.watchdog_ms)
+        try:
+            path = self.emulator.start()
+        except OSError as e:
+            raise RuntimeError(f"cannot start the head emulator: {e}") from e
+        self.started = True
+        print(path, flush=True)
+
+    def run(self, stop: threading.Event) -> None:
+        stop.wait()
+
+    def close(self) -> None:
+        self.emulator.stop()
+        log.info("head emulator stopped (%d poses applied)", len(self.emulator.firmware.applied))
+
+
+def check_args(argv: list[str] | None) -> str | None:
+    from rig.service import parse
+    args = parse(SERVICE, argv)
     try:
-        faults = Faults(args.drop, args.corrupt, args.delay_ms, args.seed)
+        Faults(args.drop, args.corrupt, args.delay_ms, args.seed)
     except ValueError as e:
-        parser.error(str(e))
+        return str(e)
     low, high = WATCHDOG_RANGE_MS
     if not low <= args.watchdog_ms <= high:
-        parser.error(f"--watchdog-ms must be in [{low}, {high}], got {args.watchdog_ms}")
-    link = None if args.no_link else Path(args.link) if args.link else default_link(args.rig_id)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    emulator = Emulator(link, faults, args.watchdog_ms)
-    try:
-        path = emulator.start()
-    except OSError as e:
-        log.error("cannot start the head emulator: %s", e)
-        return 1
-    try:
-        print(path, flush=True)
-        while not stop.wait(0.5):
-            pass
-    finally:
-        emulator.stop()
-        log.info("head emulator stopped (%d poses applied)", len(emulator.firmware.applied))
-    return 0
+        return f"--watchdog-ms must be in [{low}, {high}], got {args.watchdog_ms}"
+    return None
+
+
+def _service():
+    from rig.service import ServiceDefinition
+    return ServiceDefinition(name="head-emulator", description=__doc__.splitlines()[0], build=EmulatorRun,
+                             add_arguments=add_arguments, takes_config=False, on_bus=False, stop_bound_s=5.0,
+                             lock=link_lock)
+
+
+SERVICE = _service()
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rig.service import run_service
+    problem = check_args(argv)
+    if problem is not None:
+        print(f"earl-head-emulator: {problem}", file=sys.stderr)
+        return 2
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":

@@ -35,20 +35,22 @@ from typing import Any
 from rig.agent.live import LiveRun
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import on_stop_signals, setup_logging
+from rig.service import Context, ServiceDefinition, run_service
+from rig.agent.variants import VARIANTS, get_variant
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
 from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
                           FeedbackCommand, encode, now)
 from rig.session import CheckpointError, Session, SessionInfo
+from rig.files import free_mb
 from rig.tomlwrite import dumps as toml_dumps
 from rig.world.maze import MazeError, load_maze
 
 log = logging.getLogger("earl.agent")
 
 HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
+DISK_CHECK_SECONDS = 1.0
 CHECKPOINT_FORMAT = "earl.agent.checkpoint/1"
-CONNECT_TRIES = 20  # the router may still be starting (systemd ordering, `earl up`)
 
 
 def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.setting") -> Setting:
@@ -60,7 +62,8 @@ def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.s
 class AgentService:
     """The live agent: session handling, the paced step loop, commands and bus traffic."""
 
-    def __init__(self, cfg: RigConfig, bus: Bus, *, new_session: bool = False) -> None:
+    def __init__(self, cfg: RigConfig, bus: Bus, *, new_session: bool = False,
+                 stop: threading.Event | None = None) -> None:
         self.cfg = cfg
         self.bus = bus
         self.maze = load_maze(cfg.agent.maze)
@@ -72,7 +75,7 @@ class AgentService:
         self.records: list[dict[str, Any]] = []
         self.manual_events = 0  # in the current trial
         self._allow_resume = not new_session
-        self._stop = threading.Event()
+        self._stop = stop if stop is not None else threading.Event()
         self._commands: queue.Queue[ExperimentCommand] = queue.Queue()
         self._lock = threading.Lock()
         self._face: FaceExpression | None = None
@@ -81,8 +84,12 @@ class AgentService:
         self._meta = (1.0, 1.0)
         self._last_status = 0.0
         self._step_pub = bus.publisher("agent/step")
-        # late joiners (dashboard, remote analysis) get every finished trial of the run
+        # late joiners (dashboard, remote analysis) get every finished trial of the run; trials finished
+        # before a restart go into a cache of their own that no plain subscriber hears (docs/bus.md)
         self._trial_pub = bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
+        self._trial_history = bus.history_publisher("agent/trial", history=max(cfg.agent.trials, 1))
+        self._held_from: str | None = None  # the state before disk-full
+        self._last_disk_check = 0.0
         self._status_pub = bus.publisher("agent/status", history=1)
         bus.subscribe("cmd/experiment", self._on_command)
         bus.subscribe("cmd/feedback", self._on_feedback)
@@ -163,11 +170,14 @@ class AgentService:
         self.session, self.setting, self.live = session, setting, live
         self.records = list(state["records"]) if state is not None else []
         self.manual_events = int(state.get("manual_events", 0)) if state is not None else 0
-        session.reconcile_trials(self.records)
+        restored = session.reconcile_trials(self.records)
         if state is not None:
             log.info("resumed session %s at trial %d (%d trials done)", session.path, live.trial, len(self.records))
-        for row in self.records:  # refill the history cache for late joiners
-            self._trial_pub.put(encode(AgentTrial(**row)))
+        for row in self.records:
+            if row["trial"] in restored:  # never on disk, so never published: it goes out live once
+                self._trial_pub.put(encode(AgentTrial(**row)))
+            else:  # refill the history cache for late joiners; live subscribers had it already
+                self._trial_history.put(encode(AgentTrial(**row)))
         self.state = "finished" if self.live.finished else "running"
         self.publish_status()
 
@@ -240,9 +250,13 @@ class AgentService:
         self.manual_events = 0
         # checkpoint first, then the row: a crash between them leaves a checkpoint that holds the row,
         # and resuming restores it (Session.reconcile_trials); the other order could lose the trial
-        if len(self.records) % self.cfg.agent.checkpoint_every_trials == 0:
-            self.checkpoint()
-        self.session.append_trial(row)
+        try:
+            if len(self.records) % self.cfg.agent.checkpoint_every_trials == 0:
+                self.checkpoint()
+            self.session.append_trial(row)
+        except OSError as e:  # ENOSPC and friends: hold the run, keep what is written, no crash loop
+            self.hold_for_disk(f"writing trial {record.trial} failed: {e}")
+            return
         self._trial_pub.put(encode(AgentTrial(**row)))
 
     def _publish_step(self, pending, result, *, paced: bool, source: str, provisional: bool = False) -> None:
@@ -257,10 +271,48 @@ class AgentService:
             provisional=provisional)
         self._step_pub.put(encode(message))
 
+    # --- disk space -------------------------------------------------------------------------------
+
+    def disk_ok(self) -> bool:
+        """False while less than rig.min_free_mb is free under the session directory (the run is held)."""
+        self._last_disk_check = time.monotonic()
+        floor = self.cfg.rig.min_free_mb
+        free = free_mb(self.cfg.rig.session_dir)
+        if free >= floor:
+            if self.state == "disk-full":
+                self.release_disk_hold(free)
+            return True
+        self.hold_for_disk(f"{free:.0f} MB free under {self.cfg.rig.session_dir}, below rig.min_free_mb = {floor}")
+        return False
+
+    def hold_for_disk(self, why: str) -> None:
+        if self.state == "disk-full":
+            return
+        log.error("disk full: %s; the run is held (everything written so far is intact) and goes on by itself "
+                  "once space is freed", why)
+        self._held_from = self.state
+        self.state = "disk-full"
+        self.publish_status()
+
+    def release_disk_hold(self, free: float) -> None:
+        log.warning("disk space is back (%.0f MB free); the run goes on", free)
+        self.state = self._held_from or "idle"
+        self._held_from = None
+        if self.session is not None and self.live is not None:
+            restored = self.session.reconcile_trials(self.records)  # rows a full disk kept out
+            for row in self.records:
+                if row["trial"] in restored:
+                    self._trial_pub.put(encode(AgentTrial(**row)))
+            self.checkpoint()
+        self.publish_status()
+
     # --- commands and status ------------------------------------------------------------------------
 
     def handle(self, command: ExperimentCommand) -> None:
         action = command.action
+        if self.state == "disk-full":
+            log.warning("cmd/experiment %s refused: the disk is full (rig.min_free_mb); free some space", action)
+            return
         wanted = None
         if command.setting is not None:
             if command.setting not in self.settings:
@@ -312,12 +364,16 @@ class AgentService:
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""
-        if self.cfg.agent.autostart and self.state == "idle":
+        if self.cfg.agent.autostart and self.state == "idle" and self.disk_ok():
             self.begin(self.setting)
         else:
             self.publish_status()
         steps = 0
         while not self._stop.is_set() and (max_steps is None or steps < max_steps):
+            if time.monotonic() - self._last_disk_check >= DISK_CHECK_SECONDS:
+                was_held = self.state == "disk-full"
+                if self.disk_ok() and was_held and self.state == "idle" and self.cfg.agent.autostart:
+                    self.begin(self.setting)
             while True:
                 try:
                     self.handle(self._commands.get_nowait())
@@ -338,56 +394,57 @@ class AgentService:
     def stop(self) -> None:
         self._stop.set()
 
+    def run(self, stop: threading.Event) -> None:
+        self._stop = stop
+        self.serve()
+
     def close(self) -> None:
         """Flush: a running or paused run is checkpointed (still resumable) on the way out."""
-        if self.state in ("running", "paused") and self.live is not None:
-            self.checkpoint()
+        if self.state in ("running", "paused", "disk-full") and self.live is not None:
+            try:
+                self.checkpoint()
+            except OSError as e:
+                log.error("cannot checkpoint session %s on the way out: %s; the previous checkpoint stands",
+                          self.session.path, e)
+                return
             log.info("checkpointed session %s at trial %d", self.session.path, self.live.trial)
 
 
-def connect(cfg: RigConfig, process: str) -> Bus:
-    """Connect to the router, retrying while it starts; the last error is raised."""
-    delay = 0.1
-    for attempt in range(CONNECT_TRIES):
-        try:
-            return Bus.connect(cfg, process=process)
-        except BusError as e:
-            if attempt == CONNECT_TRIES - 1:
-                raise
-            log.info("router not reachable yet (%s); retrying in %.1f s", e, delay)
-            time.sleep(delay)
-            delay = min(delay * 2, 2.0)
-    raise AssertionError("unreachable")
+def check(cfg: RigConfig) -> list[str]:
+    """Every problem of the agent's configuration: settings file and setting, maze, variant, disk."""
+    problems = []
+    try:
+        resolve_setting(cfg.agent.setting, load_settings(cfg.agent.settings_file))
+    except ConfigError as e:
+        problems.append(str(e) if "config key" in str(e) else f"config key agent.settings_file: {e}")
+    try:
+        load_maze(cfg.agent.maze)
+    except MazeError as e:
+        problems.append(f"config key agent.maze: {e}")
+    try:
+        get_variant(cfg.agent.variant)
+    except ConfigError as e:
+        problems.append(f"config key agent.variant: {cfg.agent.variant!r} is not allowed; expected one of "
+                        f"{', '.join(VARIANTS)}")
+    return problems
+
+
+def build(ctx: Context) -> AgentService:
+    service = AgentService(ctx.cfg, ctx.bus, new_session=ctx.args.new, stop=ctx.stop)
+    log.info("agent up: setting %s, variant %s, sessions in %s", service.setting.name, ctx.cfg.agent.variant,
+             ctx.cfg.rig.session_dir)
+    return service
+
+
+SERVICE = ServiceDefinition(
+    name="agent", description=__doc__.split("\n")[0], build=build, check=check,
+    add_arguments=lambda p: p.add_argument("--new", action="store_true",
+                                           help="start a new session instead of resuming one"),
+    stop_bound_s=10.0)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-agent", description=__doc__.split("\n")[0])
-    add_config_arguments(parser)
-    parser.add_argument("--new", action="store_true", help="start a new session instead of resuming one")
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.set)
-        resolve_setting(cfg.agent.setting, load_settings(cfg.agent.settings_file))
-        load_maze(cfg.agent.maze)
-    except (ConfigError, MazeError) as e:
-        print(f"earl-agent: {e}", file=sys.stderr)
-        return 2
-    setup_logging(cfg.rig.log_level)
-    try:
-        bus = connect(cfg, "agent")
-    except BusError as e:
-        log.error("%s", e)
-        return 1
-    try:
-        service = AgentService(cfg, bus, new_session=args.new)
-        on_stop_signals(service.stop)
-        try:
-            service.serve()
-        finally:
-            service.close()
-    finally:
-        bus.close()
-    return 0
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":

@@ -16,13 +16,14 @@ import logging
 import sys
 import threading
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import setup_logging, stop_event
+from rig.service import Context, ServiceDefinition, run_service
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
 from rig.recognition.calibration import CalibrationSession
 from rig.recognition.face_geometry import POINT_NAMES
@@ -43,7 +44,6 @@ PREVIEW_KEY = "camera/preview"
 NO_FRAME_REPORT_S = 0.25  # while the source is lost, publish "no face" this often
 PREVIEW_WIDTH = 320
 FAILURE_LOG_INTERVAL_S = 5.0
-CONNECT_TRIES = 20  # about 30 s for the router to come up
 
 
 class CameraService:
@@ -202,65 +202,66 @@ def preview_jpeg(image: np.ndarray, constellation: Constellation, reading: Readi
     return jpeg.tobytes() if ok else b""
 
 
-def connect(cfg: RigConfig, stop: threading.Event) -> Bus:
-    """Connect to the router, retrying while it starts (systemd ordering, `earl up`)."""
-    delay = 0.1
-    for attempt in range(CONNECT_TRIES):
+def check(cfg: RigConfig) -> list[str]:
+    """Every problem of the camera's configuration (the checks that need the recognition package)."""
+    problems = []
+    checks = [("agent.settings_file", lambda: check_settings_file(cfg.agent.settings_file)),  # the observer face
+              ("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
+              ("camera.user", lambda: check_user(cfg.camera.user))]
+    if cfg.camera.source == "file":
+        checks.append(("camera.file", lambda: _must_exist(cfg.camera.file)))
+    for key, run in checks:
         try:
-            return Bus.connect(cfg, process="camera")
-        except BusError as e:
-            if attempt == CONNECT_TRIES - 1 or stop.is_set():
-                raise
-            log.info("router not reachable yet (%s); retrying in %.1f s", e, delay)
-            stop.wait(delay)
-            delay = min(delay * 2, 2.0)
-    raise AssertionError("unreachable")
+            run()
+        except (ValueError, OSError) as e:
+            text = str(e)
+            problems.append(text if text.startswith("config key") else f"config key {key}: {text}")
+    _, error = load_prototypes(cfg.camera, cfg.camera.user)
+    if error is not None:
+        problems.append(f"config key camera.calibration_dir: {error}")
+    return problems
+
+
+def _must_exist(path: str) -> None:
+    if not Path(path).expanduser().is_file():
+        raise ValueError(f"{path} does not exist")
 
 
 def check_camera_config(cfg: RigConfig) -> None:
-    """The checks that need the recognition package (the config module cannot import it)."""
-    check_settings_file(cfg.agent.settings_file)  # the observer face needs the agent's windows
-    for key, check in (("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
-                       ("camera.user", lambda: check_user(cfg.camera.user))):
+    """Raise the first problem `check` finds (kept for callers that want an exception)."""
+    problems = check(cfg)
+    if problems:
+        raise ConfigError(problems[0])
+
+
+class CameraRun:
+    """The camera service as `run_service` drives it."""
+
+    def __init__(self, ctx: Context) -> None:
+        cv2.setNumThreads(1)  # one core for recognition; the agent and the router need the others
         try:
-            check()
-        except ValueError as e:
-            raise ConfigError(f"config key {key}: {e}") from e
+            self.service = CameraService(ctx.cfg, ctx.bus)
+        except MazeError as e:
+            raise ConfigError(f"config key agent.maze: {e}") from e
+        self.service.start()
+        log.info("camera running: source %s, user %s, on %s", self.service.source.name, ctx.cfg.camera.user,
+                 ctx.cfg.rig.connect)
+
+    def run(self, stop: threading.Event) -> None:
+        self.service.run(stop)
+
+    def close(self) -> None:
+        self.service.stop()
+        log.info("stopping after %d frames (%d dropped as stale)", self.service.frames_processed,
+                 self.service.grabber.frames_dropped)
+
+
+SERVICE = ServiceDefinition(name="camera", description=__doc__.split("\n\n")[0], build=CameraRun, check=check,
+                            stop_bound_s=10.0)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-camera", description=__doc__.split("\n\n")[0])
-    add_config_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.set)
-        check_camera_config(cfg)
-    except ConfigError as e:
-        print(f"earl-camera: {e}", file=sys.stderr)
-        return 2
-    setup_logging(cfg.rig.log_level)
-    cv2.setNumThreads(1)  # one core for recognition; the agent and the router need the others
-    stop = stop_event()
-    try:
-        bus = connect(cfg, stop)
-    except BusError as e:
-        log.error("%s", e)
-        return 1
-    with bus:
-        try:
-            service = CameraService(cfg, bus)
-        except MazeError as e:
-            log.error("config key agent.maze: %s", e)
-            return 2
-        service.start()
-        log.info("camera running: source %s, user %s, on %s", service.source.name, cfg.camera.user, cfg.rig.connect)
-        try:
-            service.run(stop)
-        finally:
-            service.stop()
-            log.info("stopping after %d frames (%d dropped as stale)", service.frames_processed,
-                     service.grabber.frames_dropped)
-    return 0
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":

@@ -20,8 +20,8 @@ import threading
 import time
 
 from rig.bus import Bus, BusError
-from rig.config import ConfigError, add_config_arguments, load_config
-from rig.process import setup_logging, stop_event
+from rig.config import ConfigError, RigConfig
+from rig.service import Context, ServiceDefinition, run_service
 from rig.emotion import Emotion, EmotionModel, Transition, create_model
 from rig.messages import AgentStep, now
 
@@ -99,32 +99,34 @@ class EmotionService:
             log.warning("%s (%d failures so far)", text, self.failures)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-emotion", description=__doc__.split("\n\n")[0])
-    add_config_arguments(parser)
-    args = parser.parse_args(argv)
+def check(cfg: RigConfig) -> list[str]:
     try:
-        cfg = load_config(args.config, args.set)
-        model = create_model(cfg.emotion.model, cfg.emotion.params)
+        create_model(cfg.emotion.model, cfg.emotion.params)
     except ConfigError as e:
-        print(f"earl-emotion: {e}", file=sys.stderr)
-        return 2
-    setup_logging(cfg.rig.log_level)
-    stop = stop_event()
-    try:
-        bus = Bus.connect(cfg, process="emotion")
-    except BusError as e:
-        log.error("%s", e)
-        return 1
-    with bus:
-        service = EmotionService(bus, model, cfg.emotion.model)
-        service.start()
-        log.info("emotion model %r running on %s (rig %s)", cfg.emotion.model, cfg.rig.connect,
-                 cfg.rig.rig_id)
-        while not stop.wait(0.5):
-            pass
-        log.info("stopping after %d steps", service.steps)
-    return 0
+        return [str(e)]
+    return []
+
+
+class EmotionRun:
+    def __init__(self, ctx: Context) -> None:
+        cfg = ctx.cfg
+        self.service = EmotionService(ctx.bus, create_model(cfg.emotion.model, cfg.emotion.params), cfg.emotion.model)
+        self.service.start()
+        log.info("emotion model %r running on %s (rig %s)", cfg.emotion.model, cfg.rig.connect, cfg.rig.rig_id)
+
+    def run(self, stop: threading.Event) -> None:
+        stop.wait()
+
+    def close(self) -> None:
+        log.info("stopping after %d steps", self.service.steps)
+
+
+SERVICE = ServiceDefinition(name="emotion", description=__doc__.split("\n\n")[0], build=EmotionRun, check=check,
+                            stop_bound_s=5.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ sent to neutral in a `finally`; if this process dies instead, the firmware's wat
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import sys
@@ -19,8 +18,8 @@ from dataclasses import replace
 
 from firmware_protocol.emulator import default_link
 from rig.bus import Bus, BusError
-from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import setup_logging, stop_event
+from rig.config import RigConfig
+from rig.service import Context, ServiceDefinition, run_service
 from rig.head.interface import Head, SerialHead
 from rig.head.link import HeadLinkError, HeadRefused, HeadTimeout
 from rig.head.pad import NEUTRAL_POSE, HeadPose, pad_to_pose
@@ -230,28 +229,24 @@ class HeadService:
             self.publish_state()
 
 
+class HeadRun:
+    def __init__(self, ctx: Context) -> None:
+        self.service = HeadService(ctx.cfg, ctx.bus)
+        log.info("head process up; port %s", self.service.port)
+        self.service.start()
+
+    def run(self, stop: threading.Event) -> None:
+        self.service.run(stop)  # brings the head to neutral on the way out
+
+    def close(self) -> None:
+        pass
+
+
+SERVICE = ServiceDefinition(name="head", description=__doc__.splitlines()[0], build=HeadRun, stop_bound_s=5.0)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-head", description=__doc__.splitlines()[0])
-    add_config_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        config = load_config(args.config, args.set)
-    except ConfigError as e:
-        print(f"earl-head: {e}", file=sys.stderr)
-        return 2
-    setup_logging(config.rig.log_level)
-    stop = stop_event()
-    try:
-        bus = Bus.connect(config, process="head")
-    except BusError as e:
-        log.error("%s", e)
-        return 1
-    with bus:
-        service = HeadService(config, bus)
-        log.info("head process up; port %s", service.port)
-        service.start()
-        service.run(stop)
-    return 0
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":

@@ -24,9 +24,10 @@ from typing import Any
 
 import zenoh
 
-from rig.bus import BusError, read_credentials
-from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import on_stop_signals, setup_logging
+from rig.bus import Bus, BusError, read_credentials
+from rig.config import ConfigError, RigConfig
+from rig.owner import describe_running, lock_path
+from rig.service import AlreadyRunning, Context, ServiceDefinition, run_service
 
 log = logging.getLogger("earl.router")
 
@@ -138,42 +139,73 @@ class RouterService:
             self.session = None
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-router", description=__doc__.split("\n")[0])
-    add_config_arguments(parser)
+def check(cfg: RigConfig) -> list[str]:
+    problems = []
+    if cfg.router.remote_listen and not cfg.router.readonly_users:
+        problems.append("config key router.readonly_users: [] is not allowed when router.remote_listen is set; "
+                        "expected at least one user name (the analysis machines' login)")
+    try:
+        check_credentials(cfg)
+    except ConfigError as e:
+        problems.append(str(e))
+    return problems
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--print-config", action="store_true", help="print the Zenoh config (JSON5) and exit")
     parser.add_argument("--write-config", metavar="PATH", help="write the Zenoh config (JSON5) to PATH and exit")
-    args = parser.parse_args(argv)
+
+
+class RouterRun:
+    def __init__(self, ctx: Context) -> None:
+        cfg, args = ctx.cfg, ctx.args
+        self.service = None
+        if args.print_config or args.write_config:
+            text = json.dumps(zenoh_config(cfg), indent=2) + "\n"
+            if args.write_config:
+                Path(args.write_config).write_text(text)
+                print(f"wrote {args.write_config}; run it with: zenohd -c {args.write_config}", file=sys.stderr)
+            else:
+                sys.stdout.write(text)
+            return
+        self.service = RouterService(cfg)
+        try:
+            self.service.start()
+        except BusError as e:
+            if port_answers(cfg):
+                raise AlreadyRunning(describe_running(cfg, "router", "its port is taken")) from e
+            raise
+
+    def run(self, stop: threading.Event) -> None:
+        if self.service is not None:
+            stop.wait()
+
+    def close(self) -> None:
+        if self.service is not None:
+            self.service.close()
+            log.info("router stopped")
+
+
+def port_answers(cfg: RigConfig) -> bool:
+    """Whether a Zenoh router already answers on router.listen (then we are a second one)."""
     try:
-        cfg = load_config(args.config, args.set)
-    except ConfigError as e:
-        print(f"earl-router: {e}", file=sys.stderr)
-        return 2
-    setup_logging(cfg.rig.log_level)
-    if args.print_config or args.write_config:
-        text = json.dumps(zenoh_config(cfg), indent=2) + "\n"
-        if args.write_config:
-            Path(args.write_config).write_text(text)
-            print(f"wrote {args.write_config}; run it with: zenohd -c {args.write_config}", file=sys.stderr)
-        else:
-            sys.stdout.write(text)
-        return 0
-    service = RouterService(cfg)
-    on_stop_signals(service.stop)
-    try:
-        service.start()
-    except ConfigError as e:
-        log.error("%s", e)
-        return 2
-    except BusError as e:
-        log.error("%s", e)
-        return 1
-    try:
-        service.wait()
-    finally:
-        service.close()
-        log.info("router stopped")
-    return 0
+        with Bus.connect(cfg.router.listen, process="probe", rig_id=cfg.rig.rig_id, announce=False,
+                         log_to_bus=False, timeout=1.0):
+            return True
+    except BusError:
+        return False
+
+
+def lock(args: argparse.Namespace, cfg: RigConfig):
+    return None if args.print_config or args.write_config else lock_path(cfg, "router")
+
+
+SERVICE = ServiceDefinition(name="router", description=__doc__.split("\n")[0], build=RouterRun, check=check,
+                            add_arguments=add_arguments, on_bus=False, stop_bound_s=5.0, lock=lock)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":

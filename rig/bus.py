@@ -215,6 +215,21 @@ class Bus:
                 self._publishers[suffix] = pub
             return pub
 
+    def history_publisher(self, suffix: str, history: int):
+        """A cache for late joiners only: what it puts reaches advanced subscribers that ask for history,
+        never a plain subscriber (its puts stay in this session). For samples re-sent after a restart."""
+        self._check_open()
+        with self._lock:
+            name = f"{suffix}#history"
+            pub = self._publishers.get(name)
+            if pub is None:
+                pub = zenoh.ext.declare_advanced_publisher(
+                    self.session, self.key(suffix), encoding=JSON,
+                    cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True,
+                    allowed_destination=zenoh.Locality.SESSION_LOCAL)
+                self._publishers[name] = pub
+            return pub
+
     def publish(self, suffix: str, message: Message) -> None:
         self._check_open()
         pub = self._publishers.get(suffix) or self.publisher(suffix)
@@ -289,6 +304,12 @@ class Bus:
         return sub
 
     # --- presence -----------------------------------------------------------------------------------
+
+    def announce(self) -> None:
+        """Declare this process's liveliness token (for a Bus connected with announce=False)."""
+        self._check_open()
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.key(f"alive/{self.process}"))
 
     def alive(self, timeout: float = 3.0) -> set[str]:
         """Names of the processes of this rig whose liveliness token is present now.

@@ -19,7 +19,13 @@ from typing import Any
 
 
 class ConfigError(ValueError):
-    """A configuration value that is missing, of the wrong type, or out of range."""
+    """A configuration value that is missing, of the wrong type, or out of range.
+
+    `problems` lists every problem found (one line each); the message is them joined by newlines."""
+
+    def __init__(self, message: str, problems: list[str] | None = None) -> None:
+        super().__init__(message)
+        self.problems = problems or [message]
 
 
 def require(condition: bool, key: str, allowed: str, value: Any) -> None:
@@ -38,6 +44,9 @@ class RigSection:
     # Where processes reach the router (client mode). Local processes use loopback only.
     connect: str = "tcp/127.0.0.1:7447"
     session_dir: str = "sessions"  # per-run session directories (config snapshot, trials, checkpoints)
+    # Below this much free space (MB) on session_dir's disk the agent holds its run (state "disk-full",
+    # an error on the bus) until space is freed; checked at start and every second. 0 turns it off.
+    min_free_mb: int = 200
     log_level: str = "INFO"  # DEBUG, INFO, WARNING or ERROR (stderr; journald under systemd)
     # usrpwd login of this rig's own processes; needed only when router.remote_listen is set (then the
     # router asks every client, local ones included, to authenticate). None: no authentication.
@@ -48,6 +57,7 @@ class RigSection:
         require(bool(self.rig_id) and self.rig_id.replace("_", "").replace("-", "").isalnum(),
                 "rig.rig_id", "letters, digits, '-' or '_'", self.rig_id)
         require("/" in self.connect, "rig.connect", "a Zenoh endpoint like tcp/127.0.0.1:7447", self.connect)
+        require(self.min_free_mb >= 0, "rig.min_free_mb", "an integer >= 0 (MB)", self.min_free_mb)
         require(self.log_level in ("DEBUG", "INFO", "WARNING", "ERROR"), "rig.log_level",
                 "DEBUG, INFO, WARNING or ERROR", self.log_level)
         if self.user is not None:
@@ -294,15 +304,46 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
     return build_config(data, source=source)
 
 
+def load_config_problems(path: str | os.PathLike | None = None,
+                         overrides: list[str] | None = None) -> tuple[RigConfig | None, list[str]]:
+    """Every problem of the config, and a config to check further with (a section with a problem is
+    replaced by its defaults there; None if the file itself cannot be read): `earl check`."""
+    try:
+        return load_config(path, overrides), []
+    except ConfigError as e:
+        problems = list(e.problems)
+    try:  # again, keeping only the sections that build
+        data = {}
+        for item in overrides or []:
+            _apply_override(data, item)
+        base = load_config(path)
+        merged = {**base.to_toml_dict()}
+        for name, values in data.items():
+            try:
+                section_type = {f.name: f.default_factory for f in dataclasses.fields(RigConfig)}[name]
+                build_section(section_type, {**merged.get(name, {}), **values}, name)
+                merged[name] = {**merged.get(name, {}), **values}
+            except (ConfigError, ValueError, KeyError):
+                pass
+        return build_config(merged, source=base.source), problems
+    except (ConfigError, ValueError):
+        return None, problems
+
+
 def build_config(data: dict[str, Any], source: str = "dict") -> RigConfig:
     sections = {f.name: f for f in dataclasses.fields(RigConfig) if f.name != "source"}
     unknown = set(data) - set(sections)
     if unknown:
         raise ConfigError(f"unknown config section(s) {sorted(unknown)}; allowed: {sorted(sections)}")
-    built = {}
+    built, problems = {}, []
     for name, f in sections.items():
         section_type = f.default_factory  # the section class
-        built[name] = build_section(section_type, data.get(name, {}), name)
+        try:
+            built[name] = build_section(section_type, data.get(name, {}), name)
+        except ConfigError as e:
+            problems += e.problems  # every section is checked, so one run shows every problem
+    if problems:
+        raise ConfigError("\n".join(problems), problems)
     return RigConfig(**built, source=source)
 
 
@@ -311,10 +352,16 @@ def build_section(section_type: type, values: dict[str, Any], name: str):
         raise ConfigError(f"config section [{name}] must be a table, got {values!r}")
     hints = typing.get_type_hints(section_type)
     allowed = {f.name for f in dataclasses.fields(section_type)}
+    problems = []
     for key, value in values.items():
-        if key not in allowed:
-            raise ConfigError(f"unknown config key {name}.{key}; allowed keys: {sorted(allowed)}")
-        _check_type(f"{name}.{key}", value, hints[key])
+        try:
+            if key not in allowed:
+                raise ConfigError(f"unknown config key {name}.{key}; allowed keys: {sorted(allowed)}")
+            _check_type(f"{name}.{key}", value, hints[key])
+        except ConfigError as e:
+            problems.append(str(e))
+    if problems:
+        raise ConfigError("\n".join(problems), problems)
     try:
         return section_type(**values)
     except TypeError as e:

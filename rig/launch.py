@@ -144,7 +144,7 @@ def unit_text(spec: ProcessSpec) -> str:
         "StartLimitBurst=10",
         "",
         "[Service]",
-        "Type=exec",
+        "Type=notify",  # rig.service: READY=1 once connected, checked and serving
         "User=earl",
         "Group=earl",
     ]
@@ -158,8 +158,10 @@ def unit_text(spec: ProcessSpec) -> str:
         f"ExecStart={' '.join(systemd_command(spec))}",
         "Restart=on-failure",
         "RestartSec=2",
-        "RestartPreventExitStatus=2",  # exit status 2 = bad configuration: restarting cannot help
-        "TimeoutStopSec=20",
+        # exit status 2 = bad configuration, 3 = this rig already runs this process: restarting cannot help
+        "RestartPreventExitStatus=2 3",
+        "TimeoutStartSec=60",
+        "TimeoutStopSec=20",  # each process bounds its own stop at 10 s or less (rig.service)
         "KillSignal=SIGTERM",
         # hardening: nothing here needs privileges, the system tree or other users' files
         "NoNewPrivileges=yes",

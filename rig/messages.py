@@ -118,7 +118,8 @@ class AgentStatus(Message, kw_only=True):
     setting: str
     run: int
     trial: int
-    state: Literal["idle", "running", "paused", "stopped", "finished"]
+    # disk-full: held because rig.min_free_mb is not free; it goes on by itself once space is freed
+    state: Literal["idle", "running", "paused", "stopped", "finished", "disk-full"]
     paced: bool
     variant: str = "default"
     trials_total: int = 200

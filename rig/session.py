@@ -179,8 +179,56 @@ class Session:
                 log.warning("%s: skipping a torn line in trials.jsonl (a crash mid-write)", self.name)
         return rows
 
-    def reconcile_trials(self, records: list[dict[str, Any]]) -> None:
-        """Make the row files hold exactly `records` (the checkpoint's finished trials), see module doc."""
+    def read_csv_rows(self) -> tuple[list[list[str]], list[str]]:
+        """The data rows of trials.csv and the problems found in it (header, field counts)."""
+        path = self.path / "trials.csv"
+        if not path.exists():
+            return [], ["trials.csv is missing"]
+        text = path.read_text(errors="replace")
+        problems = []
+        if text and not text.endswith("\n"):
+            problems.append("trials.csv ends in a torn line (no newline)")
+        rows = list(csv.reader(io.StringIO(text)))
+        if not rows or rows[0] != TRIAL_FIELDS:
+            problems.append("trials.csv has no header or the wrong one")
+            return rows, problems
+        for number, row in enumerate(rows[1:], 2):
+            if len(row) != len(TRIAL_FIELDS):
+                problems.append(f"trials.csv line {number} has {len(row)} fields, expected {len(TRIAL_FIELDS)}")
+        return rows[1:], problems
+
+    def verify(self, records: list[dict[str, Any]] | None) -> list[str]:
+        """Every disagreement between trials.jsonl, trials.csv and `records` (the checkpoint's trials;
+        None: no checkpoint). Empty: the session is whole."""
+        problems = []
+        jsonl = self.path / "trials.jsonl"
+        lines = jsonl.read_text(errors="replace").splitlines() if jsonl.exists() else []
+        rows = []
+        for number, line in enumerate(lines, 1):
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                problems.append(f"trials.jsonl line {number} is torn")
+        csv_rows, csv_problems = self.read_csv_rows()
+        problems += csv_problems
+        if [r.get("trial") for r in rows] != list(range(1, len(rows) + 1)):
+            problems.append(f"trials.jsonl holds trials {[r.get('trial') for r in rows]}, not 1..{len(rows)}")
+        if not csv_problems and [self._csv_line(r) for r in rows] != csv_rows:
+            problems.append(f"trials.csv ({len(csv_rows)} rows) differs from trials.jsonl ({len(rows)} rows)")
+        if records is not None and [r["trial"] for r in records] != [r.get("trial") for r in rows]:
+            problems.append(f"the checkpoint holds trials 1..{len(records)}, trials.jsonl "
+                            f"{[r.get('trial') for r in rows][-3:]} at its end ({len(rows)} rows)")
+        return problems
+
+    @staticmethod
+    def _csv_line(row: dict[str, Any]) -> list[str]:
+        buffer = io.StringIO()
+        csv.writer(buffer).writerow([row.get(k, "") for k in TRIAL_FIELDS])
+        return next(csv.reader(io.StringIO(buffer.getvalue())))
+
+    def reconcile_trials(self, records: list[dict[str, Any]]) -> set[int]:
+        """Make the row files hold exactly `records` (the checkpoint's finished trials), see module doc.
+        Returns the trials whose rows were missing and restored from `records`."""
         rows = self.read_trials()
         done = {r["trial"] for r in records}
         extra = [r for r in rows if r.get("trial") not in done]
@@ -194,11 +242,18 @@ class Session:
         kept = [r for r in rows if r.get("trial") in done]
         canonical = "".join(json.dumps(r) + "\n" for r in kept)
         jsonl = self.path / "trials.jsonl"
-        if extra or len(rows) != len(have) or (jsonl.read_text() if jsonl.exists() else "") != canonical:
+        csv_rows, csv_problems = self.read_csv_rows()
+        csv_whole = not csv_problems and csv_rows == [self._csv_line(r) for r in rows]
+        if (extra or len(rows) != len(have) or not csv_whole
+                or (jsonl.read_text() if jsonl.exists() else "") != canonical):
+            if not csv_whole:
+                log.warning("%s: trials.csv disagrees with trials.jsonl (%s); rewriting it", self.name,
+                            "; ".join(csv_problems) or "different rows")
             self._rewrite_trials(kept)  # also drops a line torn by a crash mid-write
         for row in missing:
             log.info("%s: restoring the row of trial %d from the checkpoint", self.name, row["trial"])
             self.append_trial(row)
+        return {r["trial"] for r in missing}
 
     def _rewrite_trials(self, rows: list[dict[str, Any]]) -> None:
         seen, unique = set(), []

@@ -139,4 +139,6 @@ def load_maze(name_or_path: str | Path = "reference") -> Maze:
         text = p.read_text()
     except OSError as e:
         raise MazeError(f"cannot read maze file {p}: {e}") from e
+    except UnicodeDecodeError as e:
+        raise MazeError(f"maze file {p} is not a text file ({e.reason} at byte {e.start})") from e
     return parse_maze(text, name=p.stem if p.parent == MAZE_DIR else str(p))

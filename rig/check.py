@@ -1,0 +1,75 @@
+"""`earl check`: the whole configuration, for every process, with every problem printed at once.
+
+It loads the config (every section, every key, every value), then runs each process's own check
+(`SERVICE.check` in its module: the maze, the settings file and setting, the learner variant, the emotion
+model and its parameters, the camera's script, user and calibration, the router's credentials and users).
+Exit 0: nothing wrong; 2: problems, one line each naming the key. `earl up` runs it first, in a child
+process (so that `earl up` itself does not import torch or OpenCV), and starts nothing on a problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+from rig.config import RigConfig, add_config_arguments, load_config_problems
+from rig.launch import PROCESSES, ProcessSpec, installed
+
+
+def check_processes(cfg: RigConfig | None, specs: list[ProcessSpec]) -> tuple[dict[str, str | None], list[str]]:
+    """name -> why its module does not import (None: it does); and every problem of the config."""
+    imports: dict[str, str | None] = {}
+    problems: list[str] = []
+    for spec in specs:
+        if not installed(spec):
+            imports[spec.name] = "module not found"
+            continue
+        try:
+            module = importlib.import_module(spec.module)
+        except Exception as e:  # report any import failure as text
+            imports[spec.name] = f"{type(e).__name__}: {e}"
+            continue
+        imports[spec.name] = None
+        service = getattr(module, "SERVICE", None)
+        if cfg is None or service is None or not spec.takes_config:
+            continue
+        for problem in service.check(cfg):
+            if problem not in problems:  # the agent and the camera both check the settings file
+                problems.append(problem)
+    return imports, problems
+
+
+def run_checks(config: str | None, overrides: list[str], specs: list[ProcessSpec]):
+    cfg, problems = load_config_problems(config, overrides)
+    imports, more = check_processes(cfg, specs)
+    return imports, problems + [p for p in more if p not in problems]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl check", description=__doc__.split("\n")[0])
+    add_config_arguments(parser)
+    parser.add_argument("--only", metavar="NAMES", help="comma-separated processes to check (default: all)")
+    parser.add_argument("--json", action="store_true", help="one JSON object: imports and problems (earl up)")
+    args = parser.parse_args(argv)
+    names = set(args.only.split(",")) if args.only else None
+    specs = [s for s in PROCESSES if names is None or s.name in names]
+    imports, problems = run_checks(args.config, args.set, specs)
+    if args.json:
+        print(json.dumps({"imports": imports, "problems": problems}))
+        return 2 if problems else 0
+    for name, why in imports.items():
+        if why is not None:
+            print(f"earl check: {name} cannot run here: {why}", file=sys.stderr)
+    for problem in problems:
+        print(f"earl check: {problem}", file=sys.stderr)
+    if problems:
+        print(f"earl check: {len(problems)} problem(s)", file=sys.stderr)
+        return 2
+    print("earl check: the configuration is good for " + ", ".join(n for n, w in imports.items() if w is None))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""One rig, one owner: lock files that say which process of which rig runs, and who started it.
+
+Each process of a rig holds an exclusive `flock` on `<session_dir>/.owners/<rig_id>-<name>.lock` for as
+long as it runs (the head emulator, which has no config, locks `<its link>.lock`); `earl up` holds
+`<rig_id>-up.lock`. The file holds one JSON line: pid, name, rig, endpoint, who started it (`earl up`
+with its pid, systemd, or by hand) and when. The kernel drops a lock when its holder dies, even by
+`kill -9`, so a stale file is never mistaken for a running process. Together with the router's port and
+the liveliness token checked on the bus (rig.service), this is how a second `earl up`, a unit started
+beside `earl up`, or a leftover router is refused before it touches anything (docs/config.md, rig.*).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rig.config import RigConfig
+
+UP_NAME = "up"
+UP_PID_ENV = "EARL_UP_PID"  # set by `earl up` for its children: who started them
+
+
+def owners_dir(cfg: RigConfig) -> Path:
+    return Path(cfg.rig.session_dir).expanduser().resolve() / ".owners"
+
+
+def lock_path(cfg: RigConfig | None, name: str) -> Path | None:
+    return owners_dir(cfg) / f"{cfg.rig.rig_id}-{name}.lock" if cfg is not None else None
+
+
+def started_by() -> str:
+    if os.environ.get(UP_PID_ENV):
+        return f"earl up (pid {os.environ[UP_PID_ENV]})"
+    if os.environ.get("INVOCATION_ID"):
+        return "systemd"
+    return "hand"
+
+
+@dataclass
+class OwnerLock:
+    path: Path
+    fd: int
+
+    def release(self) -> None:
+        try:
+            os.ftruncate(self.fd, 0)  # the file stays (others may have it open); its content goes
+        except OSError:
+            pass
+        os.close(self.fd)
+
+
+def holder(path: Path) -> dict[str, Any] | None:
+    """What holds the lock at `path` now (its JSON line), or None if nobody does."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                return json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+            except ValueError:
+                return {}
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def describe(info: dict[str, Any], name: str) -> str:
+    pid = info.get("pid", "?")
+    by = info.get("started_by", "?")
+    how = ("`earl stop`" if by != "systemd" else "`earl stop` (or `systemctl stop earl-rig.target`)")
+    return f"{name} (pid {pid}, started by {by}, since {info.get('since', '?')}); stop it with {how}"
+
+
+def describe_running(cfg: RigConfig, name: str, where: str) -> str:
+    info = holder(lock_path(cfg, name)) if cfg is not None else None
+    what = describe(info, name) if info else f"{name}; stop it with `earl stop`"
+    return f"rig {cfg.rig.rig_id} already has a running {what} [{where}, {cfg.rig.connect}]"
+
+
+def acquire(path: Path, name: str, cfg: RigConfig | None) -> OwnerLock:
+    """Take the lock or raise AlreadyRunning naming the holder."""
+    from rig.service import AlreadyRunning
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        try:
+            info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+        except ValueError:
+            info = {}
+        os.close(fd)
+        rig = f"rig {cfg.rig.rig_id}" if cfg is not None else "this rig"
+        raise AlreadyRunning(f"{rig} already has a running {describe(info, name)} [lock {path}]") from None
+    info = {"pid": os.getpid(), "name": name, "started_by": started_by(),
+            "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cwd": os.getcwd()}
+    if cfg is not None:
+        info.update(rig=cfg.rig.rig_id, endpoint=cfg.rig.connect)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+    return OwnerLock(path, fd)
+
+
+def running(cfg: RigConfig, names: list[str], extra: dict[str, Path] | None = None) -> dict[str, dict[str, Any]]:
+    """name -> holder info for every process of this rig whose lock is held now."""
+    paths = {name: lock_path(cfg, name) for name in names}
+    paths.update(extra or {})
+    found = {}
+    for name, path in paths.items():
+        info = holder(path) if path is not None else None
+        if info is not None:
+            found[name] = info
+    return found

@@ -1,0 +1,75 @@
+"""`earl sessions`: list the live runs' session directories; `check DIR` / `repair DIR` one of them.
+
+`check` compares trials.csv, trials.jsonl and the checkpoint's trial records (what the agent also does
+when it resumes a session) and prints every disagreement; exit 1 if there is any. `repair` makes both row
+files hold exactly the checkpoint's trials (rows past it move to trials.superseded.jsonl, a torn last
+line is dropped, a missing row is restored), the same repair the agent makes on resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rig.config import ConfigError, add_config_arguments, load_config
+from rig.session import CheckpointError, Session
+
+
+def open_session(path: str) -> Session:
+    found = [s for s in Session.list(Path(path).expanduser().resolve().parent) if s.path.name == Path(path).name]
+    if not found:
+        raise ConfigError(f"{path} is not a session directory (no readable session.json)")
+    return found[0]
+
+
+def checkpoint_records(session: Session) -> tuple[list[dict] | None, str | None]:
+    try:
+        state = session.load_checkpoint()
+    except CheckpointError as e:
+        return None, f"no readable checkpoint: {e}"
+    if state is None:
+        return None, None
+    return list(state.get("records", [])), None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl sessions", description=__doc__.split("\n")[0])
+    add_config_arguments(parser)
+    parser.add_argument("action", nargs="?", choices=["list", "check", "repair"], default="list")
+    parser.add_argument("dir", nargs="?", help="a session directory (check, repair)")
+    args = parser.parse_args(argv)
+    try:
+        if args.action == "list":
+            cfg = load_config(args.config, args.set)
+            sessions = Session.list(cfg.rig.session_dir)
+            if not sessions:
+                print(f"no sessions under {Path(cfg.rig.session_dir).expanduser().resolve()}")
+            for s in sessions:
+                print(f"{s.state:<9} {len(s.read_trials()):>4}/{s.info.trials:<4} trials  {s.path}")
+            return 0
+        if not args.dir:
+            parser.error(f"{args.action} needs a session directory")
+        session = open_session(args.dir)
+    except ConfigError as e:
+        print(f"earl sessions: {e}", file=sys.stderr)
+        return 2
+    records, problem = checkpoint_records(session)
+    problems = ([problem] if problem else []) + session.verify(records)
+    if args.action == "check":
+        for p in problems:
+            print(f"{session.path}: {p}")
+        print(f"{session.path}: {'ok' if not problems else f'{len(problems)} problem(s)'}")
+        return 1 if problems else 0
+    if records is None:
+        records = session.read_trials()  # no checkpoint: the whole JSON lines are the reference
+    session.reconcile_trials(records)
+    left = session.verify(records)
+    for p in left:
+        print(f"{session.path}: still {p}")
+    print(f"{session.path}: {'repaired' if problems and not left else 'ok' if not left else 'not repaired'}")
+    return 1 if left else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
