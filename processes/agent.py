@@ -170,6 +170,9 @@ class AgentService:
         self.session, self.setting, self.live = session, setting, live
         self.records = list(state["records"]) if state is not None else []
         self.manual_events = int(state.get("manual_events", 0)) if state is not None else 0
+        problems = session.verify(self.records)  # what `earl sessions check` reports
+        if problems:
+            log.warning("session %s: %s; repairing it", session.path, "; ".join(problems))
         restored = session.reconcile_trials(self.records)
         if state is not None:
             log.info("resumed session %s at trial %d (%d trials done)", session.path, live.trial, len(self.records))

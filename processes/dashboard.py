@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -18,6 +20,7 @@ from rig.dashboard.link import RigLink
 from rig.dashboard.reference import load_reference
 from rig.dashboard.state import LiveState, StateLogHandler
 from rig.experiment.settings import load_settings
+from rig.service import watch_parent
 
 log = logging.getLogger("processes.dashboard")
 
@@ -52,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     # No stderr log handler: Textual draws on the terminal, a log line would tear the screen. Warnings go
     # to the log panel (below); errors before the app starts are printed.
     logging.getLogger().setLevel(logging.WARNING)
+    watch_parent(lambda: os.kill(os.getpid(), signal.SIGTERM))  # under `earl up`: end with it
     try:
         config = load_config(args.config, args.set)
         settings = load_settings()

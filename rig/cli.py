@@ -10,6 +10,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     # name: (module:function, one-line help)
     "reproduce": ("rig.experiment.reproduce:main", "run the paper's batch protocol and write figures"),
     "up": ("rig.up:main", "start the router and every process (the same commands as the systemd units)"),
+    "check": ("rig.check:main", "check the whole configuration for every process; print every problem"),
+    "stop": ("rig.stop:main", "stop the running rig (started by earl up, by hand or by systemd)"),
+    "sessions": ("rig.sessions_cli:main", "list sessions; check or repair one (sessions check|repair DIR)"),
     "status": ("rig.inspect:status_main", "list live processes (Zenoh liveliness)"),
     "tail": ("rig.inspect:tail_main", "print messages on a key as JSON lines"),
     "calibrate": ("rig.recognition.calibrate_cli:main", "calibrate a user's expression prototypes"),

@@ -74,11 +74,12 @@ def holder(path: Path) -> dict[str, Any] | None:
         os.close(fd)
 
 
-def describe(info: dict[str, Any], name: str) -> str:
-    pid = info.get("pid", "?")
+def describe(info: dict[str, Any], name: str, how: bool = True) -> str:
     by = info.get("started_by", "?")
-    how = ("`earl stop`" if by != "systemd" else "`earl stop` (or `systemctl stop earl-rig.target`)")
-    return f"{name} (pid {pid}, started by {by}, since {info.get('since', '?')}); stop it with {how}"
+    text = f"{name} (pid {info.get('pid', '?')}, started by {by}, since {info.get('since', '?')})"
+    if how:
+        text += "; stop it with `earl stop`" + (" (or `systemctl stop earl-rig.target`)" if by == "systemd" else "")
+    return text
 
 
 def describe_running(cfg: RigConfig, name: str, where: str) -> str:

@@ -26,7 +26,7 @@ class RigLink:
         bus.subscribe("face/expression", state.on_expression)
         bus.subscribe("emotion/state", state.on_emotion)
         bus.subscribe("head/state", state.on_head)
-        bus.subscribe("log/*", state.on_log, kind=LogRecord)
+        bus.subscribe("log/*", state.on_log, kind=LogRecord, history=True)  # earl up's log/up is cached
         bus.subscribe_image("camera/preview", state.on_preview)
         bus.watch_alive(state.on_alive)
 
