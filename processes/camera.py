@@ -216,9 +216,8 @@ def check(cfg: RigConfig) -> list[str]:
         except (ValueError, OSError) as e:
             text = str(e)
             problems.append(text if text.startswith("config key") else f"config key {key}: {text}")
-    _, error = load_prototypes(cfg.camera, cfg.camera.user)
-    if error is not None:
-        problems.append(f"config key camera.calibration_dir: {error}")
+    # An unreadable calibration file is not a problem here: the camera reports it on face/calibration and
+    # uses the built-in prototypes (docs/recognition.md), so the rig still runs.
     return problems
 
 

@@ -1,6 +1,6 @@
 """One rig, one owner: lock files that say which process of which rig runs, and who started it.
 
-Each process of a rig holds an exclusive `flock` on `<session_dir>/.owners/<rig_id>-<name>.lock` for as
+Each process of a rig holds an exclusive `flock` on `<session_dir>/.earl-<rig_id>-<name>.lock` for as
 long as it runs (the head emulator, which has no config, locks `<its link>.lock`); `earl up` holds
 `<rig_id>-up.lock`. The file holds one JSON line: pid, name, rig, endpoint, who started it (`earl up`
 with its pid, systemd, or by hand) and when. The kernel drops a lock when its holder dies, even by
@@ -26,11 +26,12 @@ UP_PID_ENV = "EARL_UP_PID"  # set by `earl up` for its children: who started the
 
 
 def owners_dir(cfg: RigConfig) -> Path:
-    return Path(cfg.rig.session_dir).expanduser().resolve() / ".owners"
+    return Path(cfg.rig.session_dir).expanduser().resolve()
 
 
 def lock_path(cfg: RigConfig | None, name: str) -> Path | None:
-    return owners_dir(cfg) / f"{cfg.rig.rig_id}-{name}.lock" if cfg is not None else None
+    """A hidden file beside the session directories (which are directories: listings skip it)."""
+    return owners_dir(cfg) / f".earl-{cfg.rig.rig_id}-{name}.lock" if cfg is not None else None
 
 
 def started_by() -> str:

@@ -426,7 +426,7 @@ def test_sigterm_checkpoints_mid_trial(spawn, tmp_path):
         assert agent.wait(timeout=20) == 0
     finally:
         bus.close()
-    (session_dir,) = list(sessions.iterdir())
+    (session_dir,) = [p for p in sessions.iterdir() if p.is_dir()]  # lock files (rig.owner) are beside them
     session = Session.list(sessions)[0]
     state = session.load_checkpoint()
     assert state["live"]["engine"] is not None

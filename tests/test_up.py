@@ -119,6 +119,7 @@ def test_supervisor_restarts_crashes_with_backoff_but_not_config_errors(tmp_path
         assert crashing.backoff == 4 * BACKOFF_FIRST_S  # 1 s, then 2 s, doubling
         assert misconfigured.restarts == 0 and misconfigured.proc.returncode == 2
         assert steady.restarts == 0 and steady.proc.poll() is None
+        crashing.proc.wait(timeout=30)  # its third run, so that the log below holds three
     finally:
         supervisor.stop()
     err = capsys.readouterr().err
