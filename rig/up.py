@@ -310,24 +310,24 @@ def main(argv: list[str] | None = None) -> int:
     if why is not None:
         say(why)
         return EXIT_ALREADY_RUNNING
-    try:
-        up_lock = owner.acquire(owner.lock_path(cfg, owner.UP_NAME), owner.UP_NAME, cfg)
-    except AlreadyRunning as e:  # another `earl up` got there between the check and now
-        say(str(e))
-        return EXIT_ALREADY_RUNNING
-    try:
-        return run(cfg, args, specs)
-    finally:
-        up_lock.release()
-
-
-def run(cfg: RigConfig, args: argparse.Namespace, specs: list[ProcessSpec]) -> int:
     imports, problems = check(args, specs)
     if problems:
         for problem in problems:
             say(problem)
         say(f"{len(problems)} configuration problem(s); nothing was started (`earl check` lists them too)")
         return EXIT_CONFIG
+    try:
+        up_lock = owner.acquire(owner.lock_path(cfg, owner.UP_NAME), owner.UP_NAME, cfg)
+    except AlreadyRunning as e:  # another `earl up` got there between the check and now
+        say(str(e))
+        return EXIT_ALREADY_RUNNING
+    try:
+        return run(cfg, args, imports)
+    finally:
+        up_lock.release()
+
+
+def run(cfg: RigConfig, args: argparse.Namespace, imports: dict[str, str | None]) -> int:
     children, notes = plan(cfg, args, imports)
     for note in notes:
         say(note)

@@ -1,0 +1,272 @@
+"""One rig, one owner: the lifecycle faults of issue 10, each reproduced with real processes.
+
+1 a second rig start is refused; 2, 3, 9 bad values stop everything at start with exit 2 and the key;
+4 signal storms and `kill -9` of `earl up`; 5 the head goes neutral before the emulator stops;
+6 a torn trials.csv is repaired; 7 a disk below the floor holds the run; 8 re-sent history is not live.
+"""
+
+import json
+import os
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from rig.bus import Bus
+from rig.messages import AgentStatus, AgentTrial, LogRecord
+from rig.session import Session, SessionInfo
+from tests.conftest import free_port, rig_overrides
+from tests.test_agent_process import agent_args, drain_until, start_router
+from tests.test_up import processes_with_token, wait_for_line
+
+EARL = [sys.executable, "-m", "rig.cli"]
+
+
+def earl(*args, timeout=120, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([*EARL, *args], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def start_up(tmp_path, rig_id, port, token, only, name="up"):
+    out = tmp_path / f"{name}.out"
+    args = [*EARL, "up", "--headless", "--log-dir", str(tmp_path / "logs"), "--only", only,
+            *rig_overrides(rig_id, port, tmp_path / "sessions")]
+    with open(out, "wb") as f:
+        proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, EARL_UP_TEST=token))
+    return proc, out
+
+
+def wait_alive(port, rig_id, names, timeout=90):
+    with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
+                     log_to_bus=False) as bus:
+        deadline = time.monotonic() + timeout
+        while not set(names) <= bus.alive():
+            assert time.monotonic() < deadline, f"alive: {bus.alive()}, expected {names}"
+            time.sleep(0.2)
+
+
+def no_processes_left(token, timeout=20):
+    deadline = time.monotonic() + timeout
+    while processes_with_token(token):
+        assert time.monotonic() < deadline, f"left running: {processes_with_token(token)}"
+        time.sleep(0.1)
+
+
+# --- item 1 (and 5, earl stop): one owner --------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_second_rig_is_refused_and_earl_stop_stops_head_before_emulator(tmp_path):
+    rig_id, port, token = f"own{uuid.uuid4().hex[:6]}", free_port(), uuid.uuid4().hex
+    up, out = start_up(tmp_path, rig_id, port, token, "head-emulator,head,agent")
+    overrides = rig_overrides(rig_id, port, tmp_path / "sessions")
+    try:
+        wait_for_line(out, r"running; Ctrl-C stops the rig", up, timeout=90)
+        wait_alive(port, rig_id, {"router", "head", "agent"})
+        # a second `earl up` in the same folder: refused, naming what runs and how to stop it
+        second = earl("up", "--headless", "--log-dir", str(tmp_path / "logs2"), *overrides)
+        assert second.returncode == 3, second.stderr
+        assert "already up" in second.stderr and "earl stop" in second.stderr
+        assert re.search(r"agent \(pid \d+, started by earl up", second.stderr)
+        assert not (tmp_path / "logs2").exists()  # nothing was started
+        # the processes one by one (what a systemd unit would start beside it): refused too
+        agent = subprocess.run([sys.executable, "-m", "processes.agent", *overrides], capture_output=True,
+                               text=True, timeout=120)
+        assert agent.returncode == 3 and "already has a running agent" in agent.stderr, agent.stderr
+        router = subprocess.run([sys.executable, "-m", "processes.router", *overrides], capture_output=True,
+                                text=True, timeout=60)
+        assert router.returncode == 3, router.stderr
+        assert len([p for p in (tmp_path / "sessions").iterdir() if p.is_dir()]) == 1  # one session only
+        # `earl stop` stops it cleanly, the head reaching neutral while the emulator still runs
+        stopped = earl("stop", *overrides)
+        assert stopped.returncode == 0, stopped.stdout + stopped.stderr
+        assert up.wait(timeout=60) == 0
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    no_processes_left(token)
+    head = (tmp_path / "logs" / "head.log").read_text()
+    emulator = (tmp_path / "logs" / "head-emulator.log").read_text()
+    neutral_at = re.search(r"^(\S+ \S+) INFO earl.head: head to neutral", head, re.M).group(1)
+    emulator_stop_at = re.search(r"^(\S+ \S+) INFO earl.service: stopping", emulator, re.M).group(1)
+    assert neutral_at < emulator_stop_at  # same clock, same format: the strings sort by time
+    assert "did not stop" not in out.read_text()
+
+
+@pytest.mark.slow
+def test_a_leftover_router_is_named_and_earl_up_refuses(spawn, tmp_path):
+    rig_id, port, sessions = f"own{uuid.uuid4().hex[:6]}", free_port(), tmp_path / "sessions"
+    start_router(spawn, rig_id, port, sessions)
+    other = earl("up", "--headless", "--log-dir", str(tmp_path / "logs"), "--only", "emotion",
+                 *rig_overrides(rig_id, port, sessions))
+    assert other.returncode == 3, other.stderr
+    assert "router (pid" in other.stderr and f"alive there for rig {rig_id}: router" in other.stderr
+
+
+# --- items 2, 3, 9: bad values ---------------------------------------------------------------------
+
+
+def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_path):
+    rig_id, port = f"cfg{uuid.uuid4().hex[:6]}", free_port()
+    binary_maze = tmp_path / "maze.bin"
+    binary_maze.write_bytes(bytes(range(256)))
+    credentials = tmp_path / "credentials"
+    credentials.write_text("rig:secret\nanalyst:pw\n")
+    bad = ["agent.setting=z", "emotion.model=foo", "agent.variant=fancy", f"agent.maze={binary_maze}",
+           "router.readonly_users=[]", f'router.remote_listen="tcp/127.0.0.1:{free_port()}"',
+           f"router.credentials_file={credentials}"]
+    flags = [*rig_overrides(rig_id, port, tmp_path / "sessions"), *[a for b in bad for a in ("--set", b)]]
+    up = earl("up", "--headless", "--log-dir", str(tmp_path / "logs"), *flags)
+    assert up.returncode == 2, up.stderr
+    for key in ("agent.setting", "emotion.model", "agent.variant", "agent.maze", "router.readonly_users"):
+        assert f"config key {key}:" in up.stderr, up.stderr
+    assert "Traceback" not in up.stderr and "nothing was started" in up.stderr
+    assert not (tmp_path / "logs").exists() and not (tmp_path / "sessions").exists()  # no session left
+    check = earl("check", *flags)
+    assert check.returncode == 2 and check.stderr.count("config key") == up.stderr.count("config key")
+    # each process alone says the same, exit 2 (systemd's RestartPreventExitStatus), no traceback
+    for module, key in (("processes.agent", "agent.variant"), ("processes.router", "router.readonly_users")):
+        alone = subprocess.run([sys.executable, "-m", module, *flags], capture_output=True, text=True, timeout=120)
+        assert alone.returncode == 2 and f"config key {key}:" in alone.stderr, alone.stderr
+        assert "Traceback" not in alone.stderr
+    assert not (tmp_path / "sessions").exists()
+    assert earl("check", *rig_overrides(rig_id, port, tmp_path / "sessions")).returncode == 0
+
+
+# --- item 4: signal storms, kill -9 of earl up -------------------------------------------------------
+
+
+@pytest.mark.parametrize("module", ["processes.emotion", "processes.head"])
+def test_a_storm_of_sigterm_and_sigint_stops_a_process_cleanly(spawn, router, tmp_path, module):
+    port = int(router.rsplit(":", 1)[1])
+    notify = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(notify))
+    sock.settimeout(60)
+    proc = spawn.start("proc", ["-m", module, *rig_overrides("rig0", port, tmp_path / "sessions")],
+                       env=dict(os.environ, NOTIFY_SOCKET=str(notify)))
+    try:
+        assert sock.recv(64) == b"READY=1"  # systemd readiness (Type=notify), once it serves
+    finally:
+        sock.close()
+    for i in range(40):
+        try:
+            os.kill(proc.pid, signal.SIGTERM if i % 2 == 0 else signal.SIGINT)
+        except ProcessLookupError:
+            break
+    assert proc.wait(timeout=20) == 0, proc.log_path.read_text()
+    assert "Traceback" not in proc.log_path.read_text()
+
+
+@pytest.mark.slow
+def test_kill_9_of_earl_up_leaves_no_process_behind(tmp_path):
+    rig_id, port, token = f"k9{uuid.uuid4().hex[:6]}", free_port(), uuid.uuid4().hex
+    up, out = start_up(tmp_path, rig_id, port, token, "head-emulator,head,emotion")
+    try:
+        wait_for_line(out, r"running; Ctrl-C stops the rig", up, timeout=90)
+        wait_alive(port, rig_id, {"router", "head", "emotion"})
+        assert len(processes_with_token(token)) == 5  # earl up and its four children
+        up.kill()
+        up.wait()
+        no_processes_left(token)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    assert not Path(f"/tmp/earl-{rig_id}-head").exists()  # the emulator removed its own link
+
+
+# --- item 6: a torn trials.csv ---------------------------------------------------------------------
+
+
+def rows(n):
+    return [{"session": "s", "setting": "non-social", "run": 0, "trial": t, "steps": 10 + t, "capped": False,
+             "env_reward": 1.0, "social_reward": 0.0, "social_events": 0, "manual_events": 0, "time": 1.5 + t}
+            for t in range(1, n + 1)]
+
+
+def test_a_torn_csv_is_found_and_repaired_against_the_jsonl(tmp_path):
+    info = SessionInfo(setting="non-social", base_seed=0, variant="default", maze="reference", trials=20, cap=50)
+    session = Session.create(tmp_path / "sessions", info, "")
+    for row in rows(16):
+        session.append_trial(row)
+    csv_path = session.path / "trials.csv"
+    os.truncate(csv_path, csv_path.stat().st_size - 30)  # kill -9 mid-line, as the issue did it
+    check = earl("sessions", "check", str(session.path))
+    assert check.returncode == 1 and "trials.csv" in check.stdout, check.stdout
+    listed = earl("sessions", "--set", f"rig.session_dir={tmp_path / 'sessions'}")
+    assert listed.returncode == 0 and "running" in listed.stdout and "16/20" in listed.stdout
+    repair = earl("sessions", "repair", str(session.path))
+    assert repair.returncode == 0 and "repaired" in repair.stdout, repair.stdout
+    assert earl("sessions", "check", str(session.path)).returncode == 0
+    lines = csv_path.read_text().splitlines()
+    assert len(lines) == 17 and all(line.count(",") == 10 for line in lines)
+    # the agent's resume makes the same repair: a row appended after it is whole
+    os.truncate(csv_path, csv_path.stat().st_size - 30)
+    assert session.reconcile_trials(rows(16)) == set()
+    session.append_trial(rows(17)[-1])
+    assert session.verify(rows(17)) == []
+
+
+# --- item 7: the disk floor ------------------------------------------------------------------------
+
+
+def test_a_disk_below_the_floor_holds_the_agent_with_a_fatal_status_and_no_crash(spawn, tmp_path):
+    rig_id, port, sessions = f"df{uuid.uuid4().hex[:6]}", free_port(), tmp_path / "sessions"
+    start_router(spawn, rig_id, port, sessions)
+    with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False) as bus:
+        statuses: queue.Queue = queue.Queue()
+        logs: queue.Queue = queue.Queue()
+        bus.subscribe("agent/status", statuses.put)
+        bus.subscribe("log/agent", logs.put, kind=LogRecord)
+        agent = spawn.start("agent", agent_args(rig_id, port, sessions, "--set", "rig.min_free_mb=1000000000"))
+        drain_until(statuses, lambda s: isinstance(s, AgentStatus) and s.state == "disk-full", timeout=60)
+        record = drain_until(logs, lambda r: r.level == "ERROR")
+        assert "disk full" in record.message and "rig.min_free_mb" in record.message
+        drain_until(statuses, lambda s: s.state == "disk-full")  # still up, still saying so
+        assert agent.poll() is None
+        agent.send_signal(signal.SIGTERM)
+        assert agent.wait(timeout=20) == 0
+    assert not [p for p in sessions.iterdir() if p.is_dir()]  # nothing half-written
+
+
+# --- item 8: re-sent history is not live -----------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_restarted_agent_resends_no_trial_to_a_plain_subscriber(spawn, tmp_path):
+    rig_id, port, sessions = f"h{uuid.uuid4().hex[:6]}", free_port(), tmp_path / "sessions"
+    start_router(spawn, rig_id, port, sessions)
+    with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False) as bus:
+        live: queue.Queue = queue.Queue()
+        bus.subscribe("agent/trial", live.put)
+        seen = []
+
+        def collect_until(last):
+            while not seen or seen[-1] < last:
+                seen.append(live.get(timeout=60).trial)
+
+        agent = spawn.start("agent1", agent_args(rig_id, port, sessions))
+        collect_until(3)
+        agent.send_signal(signal.SIGTERM)
+        assert agent.wait(timeout=20) == 0
+        before = max(seen)
+        agent = spawn.start("agent2", agent_args(rig_id, port, sessions))
+        collect_until(before + 2)
+        assert seen == list(range(1, len(seen) + 1)), f"trials as a plain subscriber saw them: {seen}"
+        # a late joiner that asks for history gets every trial, the ones before the restart included
+        history: queue.Queue = queue.Queue()
+        bus.subscribe("agent/trial", history.put, history=True)
+        got = set()
+        while not set(seen) <= got:
+            got.add(history.get(timeout=30).trial)
+        agent.send_signal(signal.SIGTERM)
+        assert agent.wait(timeout=20) == 0
