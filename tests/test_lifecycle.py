@@ -20,6 +20,8 @@ from pathlib import Path
 import pytest
 
 from rig.bus import Bus
+from rig.check import main as check_main
+from rig.sessions_cli import main as sessions_main
 from rig.messages import AgentStatus, AgentTrial, LogRecord
 from rig.session import Session, SessionInfo
 from tests.conftest import free_port, rig_overrides
@@ -114,7 +116,7 @@ def test_a_leftover_router_is_named_and_earl_up_refuses(spawn, tmp_path):
 # --- items 2, 3, 9: bad values ---------------------------------------------------------------------
 
 
-def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_path):
+def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_path, capsys):
     rig_id, port = f"cfg{uuid.uuid4().hex[:6]}", free_port()
     binary_maze = tmp_path / "maze.bin"
     binary_maze.write_bytes(bytes(range(256)))
@@ -130,15 +132,15 @@ def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_pat
         assert f"config key {key}:" in up.stderr, up.stderr
     assert "Traceback" not in up.stderr and "nothing was started" in up.stderr
     assert not (tmp_path / "logs").exists() and not (tmp_path / "sessions").exists()  # no session left
-    check = earl("check", *flags)
-    assert check.returncode == 2 and check.stderr.count("config key") == up.stderr.count("config key")
+    assert check_main(flags) == 2  # `earl check` alone: the same lines
+    assert capsys.readouterr().err.count("config key") == up.stderr.count("config key")
     # each process alone says the same, exit 2 (systemd's RestartPreventExitStatus), no traceback
     for module, key in (("processes.agent", "agent.variant"), ("processes.router", "router.readonly_users")):
         alone = subprocess.run([sys.executable, "-m", module, *flags], capture_output=True, text=True, timeout=120)
         assert alone.returncode == 2 and f"config key {key}:" in alone.stderr, alone.stderr
         assert "Traceback" not in alone.stderr
     assert not (tmp_path / "sessions").exists()
-    assert earl("check", *rig_overrides(rig_id, port, tmp_path / "sessions")).returncode == 0
+    assert check_main(rig_overrides(rig_id, port, tmp_path / "sessions")) == 0
 
 
 # --- item 4: signal storms, kill -9 of earl up -------------------------------------------------------
@@ -193,7 +195,7 @@ def rows(n):
             for t in range(1, n + 1)]
 
 
-def test_a_torn_csv_is_found_and_repaired_against_the_jsonl(tmp_path):
+def test_a_torn_csv_is_found_and_repaired_against_the_jsonl(tmp_path, capsys):
     info = SessionInfo(setting="non-social", base_seed=0, variant="default", maze="reference", trials=20, cap=50)
     session = Session.create(tmp_path / "sessions", info, "")
     for row in rows(16):
@@ -202,11 +204,11 @@ def test_a_torn_csv_is_found_and_repaired_against_the_jsonl(tmp_path):
     os.truncate(csv_path, csv_path.stat().st_size - 30)  # kill -9 mid-line, as the issue did it
     check = earl("sessions", "check", str(session.path))
     assert check.returncode == 1 and "trials.csv" in check.stdout, check.stdout
-    listed = earl("sessions", "--set", f"rig.session_dir={tmp_path / 'sessions'}")
-    assert listed.returncode == 0 and "running" in listed.stdout and "16/20" in listed.stdout
+    assert sessions_main(["--set", f"rig.session_dir={tmp_path / 'sessions'}"]) == 0
+    assert re.search(r"running +16/20", capsys.readouterr().out)
     repair = earl("sessions", "repair", str(session.path))
     assert repair.returncode == 0 and "repaired" in repair.stdout, repair.stdout
-    assert earl("sessions", "check", str(session.path)).returncode == 0
+    assert sessions_main(["check", str(session.path)]) == 0
     lines = csv_path.read_text().splitlines()
     assert len(lines) == 17 and all(line.count(",") == 10 for line in lines)
     # the agent's resume makes the same repair: a row appended after it is whole
