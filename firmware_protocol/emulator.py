@@ -31,6 +31,9 @@ from firmware_protocol.device import (
     DEFAULT_WATCHDOG_MS, FIRMWARE_NAME, WATCHDOG_RANGE_MS, AppliedEyes, AppliedPose, HeadFirmware,
 )
 from firmware_protocol.vectors.run import parse_event, parse_state
+from rig import owner
+from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
+from rig.service import ServiceDefinition, parse, run_service
 
 log = logging.getLogger("earl.head.emulator")
 
@@ -405,18 +408,12 @@ def check_args(args) -> str | None:
     return None
 
 
-def _service():
-    from rig.service import ServiceDefinition
-    return ServiceDefinition(name="head-emulator", description=__doc__.splitlines()[0], build=EmulatorRun,
-                             add_arguments=add_arguments, takes_config=False, on_bus=False, stop_bound_s=5.0,
-                             lock=link_lock)
-
-
-SERVICE = _service()
+SERVICE = ServiceDefinition(name="head-emulator", description=__doc__.splitlines()[0], build=EmulatorRun,
+                            add_arguments=add_arguments, takes_config=False, on_bus=False, stop_bound_s=5.0,
+                            lock=link_lock)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rig.service import parse, run_service
     args = parse(SERVICE, argv)
     problem = check_args(args)
     if problem is not None:
@@ -430,8 +427,6 @@ def main(argv: list[str] | None = None) -> int:
 def _exec_c(args: argparse.Namespace, link: Path | None) -> int:
     """Replace this process by earl-head-c: same pty, link, signals and exit status; the link's owner
     lock (rig.owner) is inherited by it, so a second emulator is refused while it runs."""
-    from rig import owner
-    from rig.service import EXIT_ALREADY_RUNNING, AlreadyRunning
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     lock_file = link_lock(args)
     if lock_file is not None:

@@ -23,7 +23,6 @@ session of the same setting and seed (`--new` starts a fresh one).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import queue
@@ -33,8 +32,8 @@ import time
 from typing import Any
 
 from rig.agent.live import LiveRun
-from rig.bus import Bus, BusError
-from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.bus import Bus
+from rig.config import ConfigError, RigConfig
 from rig.service import Context, ServiceDefinition, run_service
 from rig.agent.variants import VARIANTS, get_variant
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
@@ -426,7 +425,7 @@ def check(cfg: RigConfig) -> list[str]:
         problems.append(f"config key agent.maze: {e}")
     try:
         get_variant(cfg.agent.variant)
-    except ConfigError as e:
+    except ConfigError:
         problems.append(f"config key agent.variant: {cfg.agent.variant!r} is not allowed; expected one of "
                         f"{', '.join(VARIANTS)}")
     return problems

@@ -11,7 +11,6 @@ scripted observer (end-to-end mode, the default of `earl up`).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 import threading
@@ -21,8 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rig.bus import Bus, BusError
-from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.bus import Bus
+from rig.config import ConfigError, RigConfig
 from rig.service import Context, ServiceDefinition, run_service
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
 from rig.recognition.calibration import CalibrationSession

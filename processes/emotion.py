@@ -12,14 +12,13 @@ values out of range is logged, reset or clamped, and the process carries on.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import sys
 import threading
 import time
 
-from rig.bus import Bus, BusError
+from rig.bus import Bus
 from rig.config import ConfigError, RigConfig
 from rig.service import Context, ServiceDefinition, run_service
 from rig.emotion import Emotion, EmotionModel, Transition, create_model

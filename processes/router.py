@@ -26,8 +26,8 @@ import zenoh
 
 from rig.bus import Bus, BusError, read_credentials
 from rig.config import ConfigError, RigConfig
-from rig.owner import describe_running, lock_path
-from rig.service import AlreadyRunning, Context, ServiceDefinition, run_service
+from rig.owner import AlreadyRunning, describe_running, lock_path
+from rig.service import Context, ServiceDefinition, run_service
 
 log = logging.getLogger("earl.router")
 

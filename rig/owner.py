@@ -21,6 +21,12 @@ from typing import Any
 
 from rig.config import RigConfig
 
+EXIT_ALREADY_RUNNING = 3  # distinct from a bad configuration (2): `earl up` and systemd restart neither
+
+
+class AlreadyRunning(RuntimeError):
+    """This rig already has a process of this name: the message names it and how to stop it."""
+
 UP_NAME = "up"
 UP_PID_ENV = "EARL_UP_PID"  # set by `earl up` for its children: who started them
 
@@ -91,8 +97,6 @@ def describe_running(cfg: RigConfig, name: str, where: str) -> str:
 
 def acquire(path: Path, name: str, cfg: RigConfig | None) -> OwnerLock:
     """Take the lock or raise AlreadyRunning naming the holder."""
-    from rig.service import AlreadyRunning
-
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:

@@ -35,19 +35,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from rig import owner
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
+from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
 from rig.process import setup_logging
 
 log = logging.getLogger("earl.service")
 
-EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_ALREADY_RUNNING = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2  # and EXIT_ALREADY_RUNNING = 3 (rig.owner)
 CONNECT_SECONDS = 30.0  # how long a process waits for the router before giving up (exit 1, restarted)
 PARENT_FD_ENV = "EARL_PARENT_FD"  # set by `earl up`: read end of a pipe that closes when it dies
-
-
-class AlreadyRunning(RuntimeError):
-    """This rig already has a process of this name: the message names it and how to stop it."""
 
 
 class Service(Protocol):
@@ -239,8 +237,6 @@ def load_checked(definition: ServiceDefinition, args: argparse.Namespace) -> tup
 
 
 def run_service(definition: ServiceDefinition, argv: list[str] | None = None) -> int:
-    from rig import owner  # here: owner imports this module's exit codes
-
     prog = f"earl-{definition.name}"
     args = parse(definition, argv)
     cfg, problems = load_checked(definition, args)

@@ -35,12 +35,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from firmware_protocol.emulator import default_link
 from rig import owner
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.launch import PROCESSES, ProcessSpec, local_command
 from rig.messages import LogRecord, encode
-from rig.service import EXIT_ALREADY_RUNNING, EXIT_CONFIG, PARENT_FD_ENV, AlreadyRunning
+from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
+from rig.service import EXIT_CONFIG, PARENT_FD_ENV
 
 BACKOFF_FIRST_S = 1.0
 BACKOFF_MAX_S = 30.0
@@ -265,7 +267,6 @@ def plan(cfg: RigConfig, args: argparse.Namespace,
 
 
 def emulator_lock(cfg: RigConfig) -> dict[str, Path]:
-    from firmware_protocol.emulator import default_link
     link = default_link(cfg.rig.rig_id)
     return {"head-emulator": link.with_name(link.name + ".lock")}
 

@@ -5,7 +5,6 @@
 6 a torn trials.csv is repaired; 7 a disk below the floor holds the run; 8 re-sent history is not live.
 """
 
-import json
 import os
 import queue
 import re
@@ -22,7 +21,7 @@ import pytest
 from rig.bus import Bus
 from rig.check import main as check_main
 from rig.sessions_cli import main as sessions_main
-from rig.messages import AgentStatus, AgentTrial, LogRecord
+from rig.messages import AgentStatus, LogRecord
 from rig.session import Session, SessionInfo
 from tests.conftest import free_port, rig_overrides
 from tests.test_agent_process import agent_args, drain_until, start_router
