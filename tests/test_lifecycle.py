@@ -25,7 +25,7 @@ from rig.messages import AgentStatus, LogRecord
 from rig.session import Session, SessionInfo
 from tests.conftest import free_port, rig_overrides
 from tests.test_agent_process import agent_args, drain_until, start_router
-from tests.test_up import processes_with_token, wait_for_line
+from tests.test_up import child, processes_with_token, wait_for_line
 
 EARL = [sys.executable, "-m", "rig.cli"]
 
@@ -271,3 +271,27 @@ def test_a_restarted_agent_resends_no_trial_to_a_plain_subscriber(spawn, tmp_pat
             got.add(history.get(timeout=30).trial)
         agent.send_signal(signal.SIGTERM)
         assert agent.wait(timeout=20) == 0
+
+
+# --- earl up's own messages reach the dashboard's warnings -------------------------------------------
+
+
+def test_earl_ups_refusals_and_restarts_go_to_the_dashboards_warnings(bus_factory, tmp_path):
+    from rig.config import build_config
+    from rig.up import Supervisor, UpLog
+    up_bus, dashboard = bus_factory("up", announce=False, log_to_bus=False), bus_factory("dashboard")
+    UpLog.publisher = up_bus.publisher("log/up", history=50)
+    supervisor = Supervisor([child(tmp_path, "misconfigured", "import sys; print('config key x.y: bad'); "
+                                                               "sys.exit(2)")], build_config({}), stop_timeout=5)
+    try:
+        supervisor.spawn(supervisor.children[0])
+        supervisor.children[0].proc.wait(timeout=30)
+        supervisor.poll()
+        records: queue.Queue = queue.Queue()
+        dashboard.subscribe("log/*", records.put, kind=LogRecord, history=True)  # joins after: the cache has it
+        record = drain_until(records, lambda r: r.process == "up")
+        assert record.level == "WARNING" and "misconfigured refused its configuration" in record.message
+        assert "config key x.y: bad" in record.message  # the process's own one-line reason
+    finally:
+        UpLog.publisher = None
+        supervisor.stop()
