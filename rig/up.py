@@ -8,7 +8,7 @@ other process of `rig.launch.PROCESSES` whose module is in this checkout and imp
 reported and skipped), each with the user's `--config` / `--set`. A process that dies is restarted with exponential backoff (1 s doubling to 30 s,
 back to 1 s after a minute of good behaviour); one that exits with status 2 (bad configuration) is
 reported and left stopped, as systemd does with `RestartPreventExitStatus=2 3`, and so is one that exits
-3 (already running) or that crashed `GIVE_UP_AFTER` times within `GIVE_UP_WINDOW_S`. These messages also go
+3 (already running) or that failed (exit >= 1) `GIVE_UP_AFTER` times within `GIVE_UP_WINDOW_S`. These messages also go
 to the dashboard's warnings (`log/up`). The dashboard runs in the foreground on this terminal
 unless `--headless`; quitting it, Ctrl-C, SIGTERM or `earl stop` stops the rig in order: the head first
 (it brings the head to neutral through the emulator), then the agent, camera, emotion and dashboard, then
@@ -49,7 +49,9 @@ BACKOFF_MAX_S = 30.0
 STABLE_AFTER_S = 60.0  # a process that ran this long gets its backoff reset
 UP_LOG_HISTORY = 50  # earl up's own warnings kept on log/up for a dashboard that starts later
 NO_RESTART = {EXIT_CONFIG: "refused its configuration", EXIT_ALREADY_RUNNING: "found itself already running"}
-GIVE_UP_AFTER = 8  # crashes within GIVE_UP_WINDOW_S after which a process is left stopped
+# Failures (exit status >= 1: the process itself gave up) within GIVE_UP_WINDOW_S after which it is left
+# stopped. Deaths by a signal from outside (kill -9, an OOM kill) and clean exits are always restarted.
+GIVE_UP_AFTER = 8
 GIVE_UP_WINDOW_S = 300.0
 # Stop order: the head first (to neutral, through the emulator), the emulator after it, the router last.
 STOP_FIRST, STOP_LATE, STOP_LAST = ("head",), ("head-emulator",), ("router",)
@@ -160,12 +162,14 @@ class Supervisor:
                                           f"it: {last_line(child.log_path)} (log: {child.log_path})")
                 continue
             if child.restart_at is None:
-                child.crashes.append(now)
+                if code > 0:
+                    child.crashes.append(now)
                 while child.crashes and now - child.crashes[0] > GIVE_UP_WINDOW_S:
                     child.crashes.popleft()
                 if len(child.crashes) >= GIVE_UP_AFTER:
-                    self.leave_stopped(child, f"{child.spec.name} exited {len(child.crashes)} times within "
-                                              f"{GIVE_UP_WINDOW_S:.0f} s; gave up on it (log: {child.log_path})")
+                    self.leave_stopped(child, f"{child.spec.name} failed {len(child.crashes)} times within "
+                                              f"{GIVE_UP_WINDOW_S:.0f} s (last exit {code}); gave up on it "
+                                              f"(log: {child.log_path})")
                     continue
                 if now - child.started >= STABLE_AFTER_S:
                     child.backoff = BACKOFF_FIRST_S
