@@ -13,7 +13,8 @@ import sys
 from pathlib import Path
 
 from rig.config import ConfigError, add_config_arguments, load_config
-from rig.session import CheckpointError, Session
+from rig.checkpoint import CheckpointError
+from rig.session import Session
 
 
 def open_session(path: str) -> Session:
