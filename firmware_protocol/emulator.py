@@ -31,6 +31,9 @@ from firmware_protocol.device import (
     DEFAULT_WATCHDOG_MS, FIRMWARE_NAME, WATCHDOG_RANGE_MS, AppliedEyes, AppliedPose, HeadFirmware,
 )
 from firmware_protocol.vectors.run import parse_event, parse_state
+from rig import owner
+from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
+from rig.service import ServiceDefinition, parse, run_service
 
 log = logging.getLogger("earl.head.emulator")
 
@@ -347,8 +350,7 @@ class CEmulator:
         return sum(int(w) for w in self._ask("faults", "faults")[1:])
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-head-emulator", description=__doc__.splitlines()[0])
+def add_arguments(parser) -> None:
     parser.add_argument("--rig-id", default="rig0", help="names the default link /tmp/earl-<rig_id>-head")
     parser.add_argument("--link", help="symlink to create instead of /tmp/earl-<rig_id>-head")
     parser.add_argument("--no-link", action="store_true", help="create no symlink; only print the pty path")
@@ -360,42 +362,80 @@ def main(argv: list[str] | None = None) -> int:
                         help="neutral after this much host silence (the host may change it)")
     parser.add_argument("--impl", choices=("python", "c"), default="python",
                         help="which device core serves the pty: firmware_protocol/device.py or the C reference")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def link_of(args) -> Path | None:
+    return None if args.no_link else Path(args.link) if args.link else default_link(args.rig_id)
+
+
+def link_lock(args, cfg=None) -> Path | None:
+    """One emulator per link: a second one would take the link over and delete it on exit."""
+    link = link_of(args)
+    return link.with_name(link.name + ".lock") if link is not None else None
+
+
+class EmulatorRun:
+    """The Python emulator as `rig.service.run_service` drives it."""
+
+    def __init__(self, ctx) -> None:
+        args = ctx.args
+        self.emulator = Emulator(link_of(args), Faults(args.drop, args.corrupt, args.delay_ms, args.seed),
+                                 args.watchdog_ms)
+        try:
+            path = self.emulator.start()
+        except OSError as e:
+            raise RuntimeError(f"cannot start the head emulator: {e}") from e
+        print(path, flush=True)
+
+    def run(self, stop: threading.Event) -> None:
+        stop.wait()
+
+    def close(self) -> None:
+        self.emulator.stop()
+        log.info("head emulator stopped (%d poses applied)", len(self.emulator.firmware.applied))
+
+
+def check_args(args) -> str | None:
     try:
-        faults = Faults(args.drop, args.corrupt, args.delay_ms, args.seed)
+        Faults(args.drop, args.corrupt, args.delay_ms, args.seed)
     except ValueError as e:
-        parser.error(str(e))
+        return str(e)
     low, high = WATCHDOG_RANGE_MS
     if not low <= args.watchdog_ms <= high:
-        parser.error(f"--watchdog-ms must be in [{low}, {high}], got {args.watchdog_ms}")
-    link = None if args.no_link else Path(args.link) if args.link else default_link(args.rig_id)
+        return f"--watchdog-ms must be in [{low}, {high}], got {args.watchdog_ms}"
+    if args.impl == "c" and args.delay_ms:
+        return "--delay-ms is not supported with --impl c"
+    return None
+
+
+SERVICE = ServiceDefinition(name="head-emulator", description=__doc__.splitlines()[0], build=EmulatorRun,
+                            add_arguments=add_arguments, takes_config=False, on_bus=False, stop_bound_s=5.0,
+                            lock=link_lock)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(SERVICE, argv)
+    problem = check_args(args)
+    if problem is not None:
+        print(f"earl-head-emulator: {problem}", file=sys.stderr)
+        return 2
     if args.impl == "c":
-        return _exec_c(args, link, parser)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    emulator = Emulator(link, faults, args.watchdog_ms)
-    try:
-        path = emulator.start()
-    except OSError as e:
-        log.error("cannot start the head emulator: %s", e)
-        return 1
-    try:
-        print(path, flush=True)
-        while not stop.wait(0.5):
-            pass
-    finally:
-        emulator.stop()
-        log.info("head emulator stopped (%d poses applied)", len(emulator.firmware.applied))
-    return 0
+        return _exec_c(args, link_of(args))
+    return run_service(SERVICE, argv)
 
 
-def _exec_c(args: argparse.Namespace, link: Path | None, parser: argparse.ArgumentParser) -> int:
-    """Replace this process by earl-head-c: same pty, link, signals and exit status."""
-    if args.delay_ms:
-        parser.error("--delay-ms is not supported with --impl c")
+def _exec_c(args: argparse.Namespace, link: Path | None) -> int:
+    """Replace this process by earl-head-c: same pty, link, signals and exit status; the link's owner
+    lock (rig.owner) is inherited by it, so a second emulator is refused while it runs."""
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    lock_file = link_lock(args)
+    if lock_file is not None:
+        try:
+            held = owner.acquire(lock_file, "head-emulator", None)
+        except AlreadyRunning as e:
+            log.error("%s", e)
+            return EXIT_ALREADY_RUNNING
+        os.set_inheritable(held.fd, True)
     try:
         binary = build_c_emulator()
     except RuntimeError as e:
