@@ -5,15 +5,16 @@ publish the move at once (a provisional `agent/step`), wait `agent.pace_seconds`
 and read the reaction; learn; publish the complete `agent/step`. Elsewhere it runs as fast as it can.
 
 The human's reaction is, in order: a manual feedback key (`cmd/feedback`, marked `social_source="manual"`)
-given during this step's wait, else the dominant expression of the newest `face/expression`; a reading
+given during this step's wait (a key at any other time is answered "refused" on `ack/agent`), else the dominant expression of the newest `face/expression`; a reading
 older than `agent.expression_stale_seconds`, or one without a face, counts as neutral. The learner applies
 the social reward only in `e` inside the window; outside it the reaction is not read at all.
 
 `cmd/experiment` arrives on Zenoh threads and is queued; the loop handles it between steps:
 `start [setting]` starts (or resumes) a run, or resumes a paused one; `pause` / `resume`; `stop` ends the
 run (checkpointed, its session marked `stopped`, never resumed automatically); `setting X` chooses the
-setting of the next start. Changing the setting while a run is on is refused (logged): stop it first,
-so that a stray command cannot end an experiment. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
+setting of the next start. Changing the setting while a run is on is refused: stop it first, so that a
+stray command cannot end an experiment. Every command is answered on `ack/agent` (`CommandAck`: applied
+with what was done, or refused with why), so the dashboard can show its outcome. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
 reward and beta / learning-rate scales (all neutral unless switched on in `[emotion]`).
 
 Every run lives in a session directory (`rig.session`): trials are on disk before they are published,
@@ -76,7 +77,8 @@ class AgentService:
         self._commands: queue.Queue[ExperimentCommand] = queue.Queue()
         self._lock = threading.Lock()
         self._face: FaceExpression | None = None
-        self._manual: tuple[FeedbackCommand, float] | None = None  # with its monotonic arrival time
+        self._manual: FeedbackCommand | None = None  # given during the current paced wait
+        self._pacing: tuple[int, int] | None = None  # (trial, step) while a paced step waits for the human
         self._emotion: EmotionState | None = None
         self._meta = (1.0, 1.0)
         self._last_status = 0.0
@@ -96,7 +98,22 @@ class AgentService:
 
     def _on_feedback(self, command: FeedbackCommand) -> None:
         with self._lock:
-            self._manual = (command, time.monotonic())
+            pacing = self._pacing
+            if pacing is not None:
+                self._manual = command
+        if pacing is None:
+            self.bus.acknowledge("cmd/feedback", command.expression, refused=self._not_paced_reason())
+        else:
+            self.bus.acknowledge("cmd/feedback", command.expression,
+                                 detail=f"counts for the paced step {pacing[1]} of trial {pacing[0]}")
+
+    def _not_paced_reason(self) -> str:
+        setting = self.setting
+        if not setting.social:
+            return f"not in a paced step: setting {setting.name} has no social reward"
+        first, last = setting.window
+        return (f"not in a paced step: manual feedback counts only while the agent waits in e "
+                f"during trials {first}-{last}")
 
     def _on_face(self, reading: FaceExpression) -> None:
         with self._lock:
@@ -112,10 +129,10 @@ class AgentService:
         """(human in {-1, 0, 1}, source) for a paced step: manual key first, else a fresh face reading."""
         limit = self.cfg.agent.expression_stale_seconds
         with self._lock:
-            manual, self._manual = self._manual, None
+            manual, self._manual, self._pacing = self._manual, None, None  # later keys are answered "refused"
             face = self._face
-        if manual is not None and time.monotonic() - manual[1] <= self.cfg.agent.pace_seconds + limit:
-            return HUMAN[manual[0].expression], "manual"
+        if manual is not None:
+            return HUMAN[manual.expression], "manual"
         if face is None or not face.face_found:
             return 0.0, "none"
         age = now() - face.capture_time
@@ -135,8 +152,8 @@ class AgentService:
         return SessionInfo(setting=setting.name, base_seed=a.seed, variant=a.variant, maze=a.maze,
                            trials=a.trials, cap=a.cap)
 
-    def begin(self, setting: Setting) -> None:
-        """Resume the newest unfinished session of `setting` (unless --new), else start a new one."""
+    def begin(self, setting: Setting) -> str:
+        """Resume the newest unfinished session of `setting` (unless --new), else start a new one; says which."""
         a = self.cfg.agent
         root = self.cfg.rig.session_dir
         want = self._wanted(setting)
@@ -170,6 +187,9 @@ class AgentService:
             self._trial_pub.put(encode(AgentTrial(**row)))
         self.state = "finished" if self.live.finished else "running"
         self.publish_status()
+        if state is not None:
+            return f"resumed run {session.info.run} of {setting.name} at trial {live.trial} (session {session.name})"
+        return f"started run {session.info.run} of {setting.name} (session {session.name})"
 
     def _learner(self, setting: Setting, info: SessionInfo) -> LiveRun:
         a = self.cfg.agent
@@ -211,6 +231,8 @@ class AgentService:
         paced = bool(pending.in_social_cell and pending.in_window and self.setting.social)
         human, source = 0.0, "none"
         if paced:
+            with self._lock:
+                self._pacing = (pending.trial, pending.step)
             self._publish_step(pending, None, paced=True, source="none", provisional=True)
             if self.cfg.agent.pace_seconds > 0:
                 self._stop.wait(self.cfg.agent.pace_seconds)
@@ -260,44 +282,63 @@ class AgentService:
     # --- commands and status ------------------------------------------------------------------------
 
     def handle(self, command: ExperimentCommand) -> None:
+        """Apply one `cmd/experiment` and answer it on `ack/agent`: what was done, or why not."""
+        refused, detail = self._apply(command)
+        if refused is not None:  # logged at info: the sender sees the reason in the ack
+            log.info("cmd/experiment %s%s refused: %s", command.action,
+                     f" {command.setting}" if command.setting else "", refused)
+        self.bus.acknowledge("cmd/experiment", command.action, refused=refused, detail=detail)
+        self.publish_status()
+
+    def _apply(self, command: ExperimentCommand) -> tuple[str | None, str]:
+        """(why it was refused, or None; what was done)."""
         action = command.action
         wanted = None
         if command.setting is not None:
             if command.setting not in self.settings:
-                log.warning("cmd/experiment %s: unknown setting %r; allowed: %s", action, command.setting,
-                            ", ".join(self.settings))
-                return
+                return f"unknown setting {command.setting!r}; allowed: {', '.join(self.settings)}", ""
             wanted = self.settings[command.setting]
         active = self.state in ("running", "paused")
+        current = (f"a run of {self.setting.name} is {self.state} at trial {self.live.trial}" if active
+                   else f"the agent is {self.state}")
         if action == "setting":
             if wanted is None:
-                log.warning("cmd/experiment setting: no setting given")
-            elif active and wanted.name != self.setting.name:
-                log.warning("cmd/experiment setting %s refused: a run of %s is %s; stop it first",
-                            wanted.name, self.setting.name, self.state)
-            else:
-                self.setting = wanted
-                log.info("setting for the next run: %s", wanted.name)
-        elif action == "start":
+                return "no setting given", ""
+            if active and wanted.name != self.setting.name:
+                return f"{current}; stop it first (a new setting never ends a run by itself)", ""
+            self.setting = wanted
+            log.info("setting for the next run: %s", wanted.name)
+            return None, f"the next start runs setting {wanted.name}"
+        if action == "start":
             if active and wanted is not None and wanted.name != self.setting.name:
-                log.warning("cmd/experiment start %s refused: a run of %s is %s; stop it first",
-                            wanted.name, self.setting.name, self.state)
-            elif self.state == "paused":
+                return f"{current}; stop it first", ""
+            if self.state == "paused":
                 self.state = "running"
-            elif not active:
-                self.begin(wanted or self.setting)
-        elif action == "pause" and self.state == "running":
+                return None, f"resumed the run of {self.setting.name} at trial {self.live.trial}"
+            if active:
+                return f"already running: {current}", ""
+            return None, self.begin(wanted or self.setting)
+        if action == "pause":
+            if self.state != "running":
+                return f"nothing to pause: {current}", ""
             self.checkpoint()
             self.state = "paused"
-        elif action == "resume" and self.state == "paused":
+            return None, f"paused at trial {self.live.trial} (checkpointed)"
+        if action == "resume":
+            if self.state != "paused":
+                extra = "; a stopped run is never resumed, start begins a new one" if self.state == "stopped" else ""
+                return f"nothing to resume: {current}{extra}", ""
             self.state = "running"
-        elif action == "stop" and active:
-            log.info("run stopped by the experimenter at trial %d", self.live.trial)
+            return None, f"resumed at trial {self.live.trial}"
+        if action == "stop":
+            if not active:
+                return f"no run to stop: {current}", ""
+            trial, session = self.live.trial, self.session.name
+            log.info("run stopped by the experimenter at trial %d", trial)
             self.end_session("stopped")
             self.state = "stopped"
-        else:
-            log.info("cmd/experiment %s ignored while %s", action, self.state)
-        self.publish_status()
+            return None, f"run ended at trial {trial}; session {session} is marked stopped"
+        return f"unknown action {action!r}", ""
 
     def publish_status(self) -> None:
         self._last_status = time.monotonic()
@@ -308,7 +349,8 @@ class AgentService:
             session=session.name if session else "", setting=self.setting.name,
             run=session.info.run if session else 0, trial=trial, state=self.state, paced=paced,
             variant=self.cfg.agent.variant, trials_total=self.cfg.agent.trials, maze=self.cfg.agent.maze,
-            time=now())))
+            time=now(), definition=dataclasses.asdict(self.setting), next_setting=self.setting.name,
+            settings={name: dataclasses.asdict(s) for name, s in self.settings.items()})))
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""

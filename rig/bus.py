@@ -220,6 +220,13 @@ class Bus:
         pub = self._publishers.get(suffix) or self.publisher(suffix)
         pub.put(messages.encode(message))
 
+    def acknowledge(self, command: str, action: str, *, refused: str | None = None, detail: str = "") -> None:
+        """Answer one `cmd/*` message on `ack/<process>`: applied (with what was done) or refused (why)."""
+        outcome = "refused" if refused is not None else "applied"
+        self.publish(f"ack/{self.process}", messages.CommandAck(
+            process=self.process, command=command, action=action, outcome=outcome,
+            detail=refused if refused is not None else detail, time=messages.now()))
+
     def publish_image(self, suffix: str, jpeg: bytes) -> None:
         self._check_open()
         self.session.put(self.key(suffix), jpeg, encoding=JPEG, congestion_control=zenoh.CongestionControl.DROP)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import Literal
+from typing import Any, Literal
 
 import msgspec
 
@@ -124,6 +124,12 @@ class AgentStatus(Message, kw_only=True):
     trials_total: int = 200
     maze: str = "reference"
     time: float = 0.0
+    # The running setting's definition and every setting the agent can start, each as the fields of
+    # `rig.experiment.settings.Setting` (name, magnitude, window, ...): the dashboard draws from these,
+    # not from a settings file of its own, so a rig with its own `agent.settings_file` is shown as it runs.
+    definition: dict[str, Any] = {}
+    settings: dict[str, dict[str, Any]] = {}
+    next_setting: str = ""  # what `start` would begin now (the `cmd/experiment setting` choice)
 
 
 # --- emotion/*, head/* ----------------------------------------------------------------------------
@@ -184,6 +190,18 @@ class HeadCommand(Message, kw_only=True):
     joints: dict[str, float] = {}  # optional direct joint targets, normalised [-1, 1]
 
 
+class CommandAck(Message, kw_only=True):
+    """On `ack/<process>`: the answer to one `cmd/*` message, so the sender sees what became of it."""
+
+    schema: str = "cmd.ack/1"
+    process: str  # who answers: agent, camera, head
+    command: str  # the key suffix answered, e.g. "cmd/experiment"
+    action: str  # start, stop, happy, override, ...
+    outcome: Literal["applied", "refused"]
+    detail: str = ""  # what it did, or why it refused (a sentence for the experimenter)
+    time: float = 0.0
+
+
 # --- log/<process> --------------------------------------------------------------------------------
 
 
@@ -209,7 +227,11 @@ KEYS: dict[str, type[Message]] = {
     "cmd/feedback": FeedbackCommand,
     "cmd/head": HeadCommand,
 }
-"""Key suffix -> schema. `log/<process>` uses LogRecord; `camera/preview` is `image/jpeg`."""
+"""Key suffix -> schema. `log/<process>` uses LogRecord, `ack/<process>` CommandAck; `camera/preview` is
+`image/jpeg`."""
+
+PREFIX_KEYS: dict[str, type[Message]] = {"log/": LogRecord, "ack/": CommandAck}
+"""Keys with a process name after the prefix: `log/agent`, `ack/camera`."""
 
 IMAGE_KEYS = ("camera/preview",)
 
@@ -247,9 +269,11 @@ def schema_of(kind: type[Message]) -> str:
 
 def kind_for_key(suffix: str) -> type[Message]:
     """The schema for a key suffix such as 'agent/step' or 'log/camera'."""
-    if suffix.startswith("log/"):
-        return LogRecord
+    for prefix, kind in PREFIX_KEYS.items():
+        if suffix.startswith(prefix):
+            return kind
     try:
         return KEYS[suffix]
     except KeyError:
-        raise KeyError(f"no schema for key {suffix!r}; known: {sorted(KEYS)} and log/<process>") from None
+        raise KeyError(f"no schema for key {suffix!r}; known: {sorted(KEYS)}, log/<process> and "
+                       "ack/<process>") from None

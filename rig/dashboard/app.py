@@ -1,7 +1,9 @@
 """The experimenter's dashboard: a Textual app over a `LiveState` fed by the bus.
 
 Bus callbacks only store the latest values (see `state.py`); a timer at `dashboard.refresh_hz` takes a
-snapshot and redraws. Keys on the main screen send `cmd/**` through `RigLink`.
+snapshot and redraws. Keys on the main screen send `cmd/**` through `RigLink`; the line under the status
+shows each command's answer (`ack/<process>`), or that none came. Ending a run (`x`, or a start of another
+setting over a running one) asks first. Below WIDE the panels are pages behind keys 1-4.
 """
 
 from __future__ import annotations
@@ -9,8 +11,12 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+from collections.abc import Callable
+
+from dataclasses import dataclass
 
 from rich.text import Text
+from textual import events
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
@@ -21,11 +27,14 @@ from rig.config import DashboardSection
 from rig.dashboard import panels
 from rig.dashboard.curve import LearningCurve
 from rig.dashboard.link import RigLink
-from rig.dashboard.maze_view import render_maze
+from rig.dashboard.curve import legend
+from rig.dashboard.maze_view import CELL_COLUMNS, CELL_ROWS, SMALL_CELL, render_maze
 from rig.dashboard.preview import decode_jpeg, half_blocks
 from rig.dashboard.reference import ReferenceCurve
-from rig.dashboard.screens import CalibrationScreen, HeadOverrideScreen, SettingScreen
+from rig.dashboard.screens import (CalibrationScreen, ConfirmScreen, HeadOverrideScreen, SettingScreen,
+                                  setting_from_fields)
 from rig.dashboard.state import LiveState, Snapshot
+from rig.messages import AgentStatus, CommandAck
 from rig.experiment.settings import Setting
 from rig.world.maze import Maze, MazeError, load_maze
 
@@ -36,14 +45,15 @@ DRAW_ERROR_INTERVAL_S = 5.0  # at most one log line per this many seconds for a 
 
 CSS = """
 #status { height: 1; background: $boost; padding: 0 1; }
+#ack { height: 1; padding: 0 1; }
 #top { height: 1fr; }
 #left { width: 44; }
 #maze { height: auto; border: round $primary; padding: 0 1; }
-#maze-note { color: $text-muted; height: auto; }
-#health { height: 1fr; border: round $primary; padding: 0 1; }
+#health { height: 1fr; min-height: 7; border: round $primary; padding: 0 1; }
 #middle { width: 1fr; }
 #curve { height: 1fr; border: round $primary; }
-#curve-note { height: auto; max-height: 3; color: $text-muted; padding: 0 1; }
+#curve-legend { height: 1; padding: 0 1; }
+#curve-note { height: auto; max-height: 2; color: $text-muted; padding: 0 1; }
 #right { width: 46; }
 #face { height: auto; border: round $primary; padding: 0 1; }
 #preview { height: 1fr; border: round $primary; }
@@ -52,7 +62,32 @@ CSS = """
 #head { width: 1fr; border: round $primary; padding: 0 1; }
 #logs { width: 2fr; border: round $primary; padding: 0 1; }
 #bottom > Static { height: 100%; }
+/* paged: a terminal smaller than WIDE shows one page at a time, keys 1-4 (see Layout) */
+MainScreen.paged #right, MainScreen.paged #bottom { display: none; }
+MainScreen.paged.page-2 #left, MainScreen.paged.page-2 #middle { display: none; }
+MainScreen.paged.page-2 #right { display: block; width: 1fr; }
+MainScreen.paged.page-3 #top, MainScreen.paged.page-4 #top { display: none; }
+MainScreen.paged.page-3 #bottom, MainScreen.paged.page-4 #bottom { display: block; height: 1fr; }
+MainScreen.paged.page-3 #logs, MainScreen.paged.page-4 #emotion, MainScreen.paged.page-4 #head { display: none; }
+MainScreen.small-maze #left { width: 24; }
+MainScreen.small-maze #curve-note { display: none; }
 """
+
+WIDE = (150, 42)  # columns, lines from which every panel is on one screen
+SMALL_MAZE_BELOW = 30  # lines: under this the maze is drawn at half size, so the process list fits
+PAGES = {1: "rig", 2: "camera", 3: "emotion/head", 4: "log"}
+
+
+@dataclass(frozen=True)
+class Layout:
+    paged: bool
+    small_maze: bool
+
+
+def layout_for(width: int, height: int) -> Layout:
+    """Every panel at once on a big terminal; pages (maze, curve and processes first) on a smaller one."""
+    paged = width < WIDE[0] or height < WIDE[1]
+    return Layout(paged=paged, small_maze=paged and height < SMALL_MAZE_BELOW)
 
 
 def show(widget: Static, text: Text) -> None:
@@ -74,28 +109,38 @@ def reference_note(reference: ReferenceCurve | None) -> Text:
 class MainScreen(Screen):
     """The overview; its keys control the experiment (modal screens have keys of their own)."""
 
+    # quit first: the footer is cut at the right on a narrow terminal, and quitting must always show
     BINDINGS = [
+        Binding("q", "app.quit", "quit"),
+        *(Binding(str(n), f"page({n})", name) for n, name in PAGES.items()),
         Binding("s", "app.experiment('start')", "start"),
         Binding("p", "app.experiment('pause')", "pause"),
         Binding("r", "app.experiment('resume')", "resume"),
         Binding("x", "app.experiment('stop')", "stop"),
         Binding("t", "app.choose_setting", "setting"),
-        Binding("c", "app.calibrate", "calibrate"),
-        Binding("o", "app.head_override", "head"),
         Binding("h", "app.feedback('happy')", "happy"),
         Binding("f", "app.feedback('fear')", "fear"),
         Binding("n", "app.feedback('neutral')", "neutral"),
-        Binding("q", "app.quit", "quit"),
+        Binding("c", "app.calibrate", "calibrate"),
+        Binding("o", "app.head_override", "head"),
+        Binding("l", "log_scale", "log/linear"),
     ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.page = 1
+        self.layout_now = layout_for(*WIDE)
 
     def compose(self) -> ComposeResult:
         yield Static(id="status")
+        yield Static(id="ack")
         with Horizontal(id="top"):
             with Vertical(id="left"):
                 yield Static(id="maze")
                 yield Static(id="health")
             with Vertical(id="middle"):
                 yield LearningCurve(self.app.reference, id="curve")
+                yield Static(id="curve-legend")
                 yield Static(reference_note(self.app.reference), id="curve-note")
             with Vertical(id="right"):
                 yield Static(id="face")
@@ -106,10 +151,41 @@ class MainScreen(Screen):
             yield Static(id="logs")
         yield Footer()
 
+    def on_mount(self) -> None:
+        self.apply_layout(layout_for(self.app.size.width, self.app.size.height))
+
+    def on_resize(self, event: events.Resize) -> None:
+        self.apply_layout(layout_for(event.size.width, event.size.height))
+
+    def apply_layout(self, layout: Layout) -> None:
+        self.layout_now = layout
+        self.set_class(layout.paged, "paged")
+        self.set_class(layout.small_maze, "small-maze")
+        for n in PAGES:
+            self.set_class(layout.paged and n == self.page, f"page-{n}")
+        self.refresh_bindings()
+        self.app.refresh_from_state()
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action == "page":
+            return self.layout_now.paged  # page keys only where there are pages
+        return True
+
+    def action_page(self, n: int) -> None:
+        self.page = n
+        self.apply_layout(self.layout_now)
+
+    def action_log_scale(self) -> None:
+        self.query_one(LearningCurve).toggle_log()
+        self.app.refresh_from_state()
+
 
 class DashboardApp(App):
     CSS = CSS
     TITLE = "EARL rig"
+    ENABLE_COMMAND_PALETTE = False  # its footer entry took room from `q quit` on narrow terminals
+    # Ctrl-C quits like q (Textual binds it to copy); in a raw-mode terminal it is a key, not SIGINT
+    BINDINGS = [Binding("ctrl+c", "quit", "quit", show=False, priority=True)]
 
     def __init__(self, *, link: RigLink | None, state: LiveState, config: DashboardSection,
                  settings: dict[str, Setting], setting: str, user: str,
@@ -123,7 +199,7 @@ class DashboardApp(App):
         self.user = user
         self.reference = reference
         self.handle_signals = handle_signals
-        self.last_command = "none"
+        self.sent: panels.Sent | None = None
         self.refreshes = 0
         self._mazes: dict[str, Maze | str] = {}  # name -> maze, or the error text for a bad name
         self._preview_version = -1
@@ -169,26 +245,47 @@ class DashboardApp(App):
 
     def _draw_main(self, main: MainScreen, snap: Snapshot, now: float) -> None:
         stale_s = self.config.stale_seconds
-        show(main.query_one("#status", Static), panels.render_status(snap, now, stale_s, self.chosen_setting)
-             .append(f"  │ sent: {self.last_command}", "grey62"))
-        maze_name = snap.status.value.maze if snap.status else "reference"
+        status = snap.status.value if snap.status else None
+        show(main.query_one("#status", Static), panels.render_status(snap, now, stale_s, self.chosen_setting))
+        show(main.query_one("#ack", Static), panels.render_ack(self.sent, snap.ack, now, stale_s))
+        maze_name = status.maze if status else "reference"
         maze = self._maze(maze_name)
         step = snap.step.value if snap.step else None
         maze_box = main.query_one("#maze", Static)
         if isinstance(maze, Maze):
-            maze_box.border_title = f"maze {maze.name}" + (" — PACED" if step and step.paced else "")
-            show(maze_box, render_maze(maze, step, stale=panels.is_stale(snap.step, now, stale_s)))
+            small = main.layout_now.small_maze
+            paced_mark = (" PACED" if small else " — PACED") if step and step.paced else ""
+            maze_box.border_title = (maze.name if small else f"maze {maze.name}") + paced_mark
+            cell = SMALL_CELL if small else (CELL_COLUMNS, CELL_ROWS)
+            show(maze_box, render_maze(maze, step, stale=panels.is_stale(snap.step, now, stale_s), cell=cell))
         else:
             maze_box.border_title = "maze"
             show(maze_box, Text(maze))
         show(main.query_one("#health", Static), panels.render_health(snap, self.config.expected_processes))
-        setting = self.settings.get(snap.status.value.setting if snap.status else self.chosen_setting)
-        main.query_one(LearningCurve).show(snap.curve, snap.capped, setting.window if setting else None)
+        setting = self.running_setting(snap)
+        window = setting.window if setting else None
+        curve = main.query_one(LearningCurve)
+        curve.show(snap.curve, snap.capped, window)
+        show(main.query_one("#curve-legend", Static), legend(self.reference, window, curve.log_scale))
         show(main.query_one("#face", Static), panels.render_face(snap, now, stale_s))
         self._draw_preview(main, snap, now)
         show(main.query_one("#emotion", Static), panels.render_emotion(snap, now, stale_s))
         show(main.query_one("#head", Static), panels.render_head(snap, now, stale_s))
         show(main.query_one("#logs", Static), panels.render_logs(snap, LOG_PANEL_LINES))
+
+    # --- what the agent runs (from agent/status; the local settings file only until it speaks) -------
+
+    def known_settings(self, snap: Snapshot | None = None) -> dict[str, Setting]:
+        snap = snap or self.state.snapshot()
+        fields = snap.status.value.settings if snap.status else {}
+        if not fields:
+            return self.settings
+        return {name: setting_from_fields(f) for name, f in fields.items()}
+
+    def running_setting(self, snap: Snapshot) -> Setting | None:
+        if snap.status is not None and snap.status.value.definition:
+            return setting_from_fields(snap.status.value.definition)
+        return self.known_settings(snap).get(snap.status.value.setting if snap.status else self.chosen_setting)
 
     def _maze(self, name: str) -> Maze | str:
         if name not in self._mazes:
@@ -216,29 +313,67 @@ class DashboardApp(App):
         size = box.content_size
         box.update(half_blocks(rgb, size.width or 40, size.height or 10))
 
-    # --- commands -----------------------------------------------------------------------------------
+    # --- commands ---------------------------------------------------------------------------------------
 
-    def _sent(self, what: str, ok: bool) -> None:
-        self.last_command = what if ok else f"{what} FAILED (see log)"
+    def _send(self, what: str, process: str, ok: bool) -> None:
+        """Remember what was sent, so the line under the status shows its answer (or that none came)."""
+        if ok:
+            self.sent = panels.Sent(what, process, self.state.now())
+        else:
+            self.sent = None
+            self.state.on_ack(CommandAck(process="dashboard", command="cmd", action=what, outcome="refused",
+                                         detail="could not send it: the bus is gone (see log)"))
+        self.refresh_from_state()
+
+    def _active_run(self) -> AgentStatus | None:
+        snap = self.state.snapshot()
+        status = snap.status.value if snap.status else None
+        return status if status is not None and status.state in ("running", "paused") else None
 
     def action_experiment(self, action: str) -> None:
-        setting = self.chosen_setting if action == "start" else None
+        run = self._active_run()
+        if action == "stop" and run is not None:
+            self._confirm(f"End the run of {run.setting} at trial {run.trial}? A stopped run is kept on disk "
+                          "but cannot be resumed: s then starts a new run.", lambda: self._experiment("stop"))
+        elif action == "start" and run is not None and self.chosen_setting != run.setting:
+            self._replace_run(run, self.chosen_setting)
+        else:
+            self._experiment(action, self.chosen_setting if action == "start" else None)
+
+    def _experiment(self, action: str, setting: str | None = None) -> None:
         ok = self.link.experiment(action, setting) if self.link else False
-        self._sent(f"{action}" + (f" {setting}" if setting else ""), ok)
+        self._send(action + (f" {setting}" if setting else ""), "agent", ok)
+
+    def _replace_run(self, run: AgentStatus, setting: str) -> None:
+        def replace() -> None:
+            self._experiment("stop")
+            self._experiment("start", setting)
+
+        self._confirm(f"A run of {run.setting} is {run.state} at trial {run.trial}. End it and start a new run "
+                      f"of {setting}? The ended run cannot be resumed.", replace)
+
+    def _confirm(self, question: str, then: Callable[[], None]) -> None:
+        self.push_screen(ConfirmScreen(question), lambda yes: then() if yes else None)
 
     def action_feedback(self, expression: str) -> None:
         ok = self.link.feedback(expression) if self.link else False
-        self._sent(f"feedback {expression}", ok)
+        self._send(f"feedback {expression}", "agent", ok)
 
     def action_choose_setting(self) -> None:
+        run = self._active_run()
+
         def chosen(name: str | None) -> None:
             if name is None:
                 return
             self.chosen_setting = name
-            ok = self.link.experiment("setting", name) if self.link else False
-            self._sent(f"setting {name}", ok)
+            if run is not None and name != run.setting:
+                self._replace_run(run, name)
+            else:
+                self._experiment("setting", name)
 
-        self.push_screen(SettingScreen(self.settings, self.chosen_setting), chosen)
+        title = ("Setting for the next start" if run is None else
+                 f"Setting for a new run (the run of {run.setting} at trial {run.trial} would end)")
+        self.push_screen(SettingScreen(self.known_settings(), self.chosen_setting, title), chosen)
 
     def action_calibrate(self) -> None:
         self.push_screen(CalibrationScreen(self.link, self.user))

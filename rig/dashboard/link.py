@@ -6,7 +6,7 @@ import logging
 
 from rig.bus import Bus
 from rig.dashboard.state import LiveState
-from rig.messages import (CalibrateCommand, ExperimentCommand, FeedbackCommand, HeadCommand, LogRecord,
+from rig.messages import (CalibrateCommand, CommandAck, ExperimentCommand, FeedbackCommand, HeadCommand, LogRecord,
                           Message, now)
 
 log = logging.getLogger(__name__)
@@ -27,6 +27,7 @@ class RigLink:
         bus.subscribe("emotion/state", state.on_emotion)
         bus.subscribe("head/state", state.on_head)
         bus.subscribe("log/*", state.on_log, kind=LogRecord)
+        bus.subscribe("ack/*", state.on_ack, kind=CommandAck)
         bus.subscribe_image("camera/preview", state.on_preview)
         bus.watch_alive(state.on_alive)
 

@@ -1,7 +1,8 @@
 """The maze as coloured text with the agent drawn as a heading arrow at its position.
 
 Each 20 x 20 cell is CELL_COLUMNS characters wide and CELL_ROWS lines tall, so the arrow moves inside a
-cell as the agent's real-valued position does (4 x 2 sub-positions per cell).
+cell as the agent's real-valued position does (4 x 2 sub-positions per cell). A small terminal draws the
+maze at SMALL_CELL (2 x 1) instead, so that the curve and the process list still fit beside it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from rig.messages import AgentStep
 from rig.world.maze import CELL_SIZE, FOOD, WALL, Maze
 
 CELL_COLUMNS, CELL_ROWS = 4, 2
+SMALL_CELL = (2, 1)
 # heading h points at 2*pi*h/16 counter-clockwise with y growing downwards: h=0 east, h=4 north
 ARROWS = ("→", "↗", "↑", "↖", "←", "↙", "↓", "↘")
 
@@ -29,28 +31,32 @@ def arrow(heading: int) -> str:
     return ARROWS[round((heading % 16) / 2) % 8]
 
 
-def agent_place(step: AgentStep) -> tuple[int, int]:
+def agent_place(step: AgentStep, cell: tuple[int, int] = (CELL_COLUMNS, CELL_ROWS)) -> tuple[int, int]:
     """(column, line) of the agent in the rendered text."""
-    column = int(step.x / CELL_SIZE * CELL_COLUMNS)
-    line = int(step.y / CELL_SIZE * CELL_ROWS)
+    column = int(step.x / CELL_SIZE * cell[0])
+    line = int(step.y / CELL_SIZE * cell[1])
     return column, line
 
 
-def render_maze(maze: Maze, step: AgentStep | None, *, stale: bool = False) -> Text:
-    """The maze, the social cell highlighted (brighter while the agent is paced), the agent if known."""
+def render_maze(maze: Maze, step: AgentStep | None, *, stale: bool = False,
+                cell: tuple[int, int] = (CELL_COLUMNS, CELL_ROWS)) -> Text:
+    """The maze, the social cell highlighted (brighter while the agent is paced), the agent if known.
+
+    `cell` is (characters, lines) per maze cell."""
+    columns, rows = cell
     paced = step is not None and step.paced and not stale
-    place = agent_place(step) if step is not None else None
+    place = agent_place(step, cell) if step is not None else None
     text = Text(no_wrap=True, overflow="crop")
-    for line in range(maze.height * CELL_ROWS):
-        j = line // CELL_ROWS
-        for column in range(maze.width * CELL_COLUMNS):
-            i = column // CELL_COLUMNS
-            char, style = _cell_char(maze, i, j, column % CELL_COLUMNS, line % CELL_ROWS, paced)
+    for line in range(maze.height * rows):
+        j = line // rows
+        for column in range(maze.width * columns):
+            i = column // columns
+            char, style = _cell_char(maze, i, j, column % columns, line % rows, paced)
             if place == (column, line):
                 char = arrow(step.heading)
                 style = style + (AGENT_STYLE if not stale else Style(color="grey50"))
             text.append(char, style)
-        if line + 1 < maze.height * CELL_ROWS:
+        if line + 1 < maze.height * rows:
             text.append("\n")
     return text
 

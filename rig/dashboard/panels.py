@@ -6,11 +6,13 @@ Pure functions (no Textual), so each panel's wording is testable on its own. A v
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from rich.style import Style
 from rich.text import Text
 
 from rig.dashboard.state import Snapshot, Stamped
-from rig.messages import (EXPRESSIONS, AgentStatus, AgentStep, EmotionState, FaceCalibration,
+from rig.messages import (EXPRESSIONS, AgentStatus, AgentStep, CommandAck, EmotionState, FaceCalibration,
                           FaceExpression, HeadState)
 
 STALE = Style(color="grey42")
@@ -66,7 +68,40 @@ def render_status(snap: Snapshot, now: float, stale_s: float, chosen_setting: st
         text.append(f"  │ step {step.step} (trial {step.trial})")
     if step is not None and step.paced and not is_stale(snap.step, now, stale_s):
         text.append("  ◆ PACED: react now ◆", Style(color="black", bgcolor="bright_yellow", bold=True))
-    text.append(f"  │ next start: {chosen_setting}", "grey62")
+    next_start = status.next_setting if status is not None and status.next_setting else chosen_setting
+    text.append(f"  │ next start: {next_start}", "grey62")
+    return text
+
+
+@dataclass(frozen=True)
+class Sent:
+    """A command the dashboard sent, waiting for its `ack/<process>`."""
+
+    what: str  # as the experimenter would say it: "stop", "feedback happy"
+    process: str  # who answers it
+    at: float  # local monotonic time
+
+
+def render_ack(sent: Sent | None, stamped: Stamped | None, now: float, timeout_s: float) -> Text:
+    """One line under the status: the outcome of the last command, or that its answer is missing."""
+    text = Text(no_wrap=True, overflow="ellipsis")
+    ack: CommandAck | None = stamped.value if stamped is not None else None
+    if sent is not None and (ack is None or stamped.received < sent.at):
+        if now - sent.at > timeout_s:
+            return text.append(f"✘ no answer from {sent.process} to {sent.what} after {timeout_s:.0f} s: "
+                               f"is it running? (see Processes)", "bold red")
+        return text.append(f"… sent {sent.what}, waiting for {sent.process}", "yellow")
+    if ack is None:
+        return text.append("commands: s start · p pause · r resume · x stop · t setting · "
+                           "h/f/n feedback in a paced step", STALE)
+    what = f"{ack.action} ({ack.command})"
+    if ack.outcome == "applied":
+        text.append(f"✔ {ack.process}: {what} applied", "bold green")
+    else:
+        text.append(f"✘ {ack.process}: {what} refused", Style(color="black", bgcolor="yellow", bold=True))
+    if ack.detail:
+        text.append(f" — {ack.detail}")
+    text.append(f"  ({age_text(stamped, now)})", "grey50")
     return text
 
 

@@ -1,10 +1,14 @@
-"""Modal screens: choosing the setting, the calibration wizard, the head override.
+"""Modal screens: choosing the setting, confirming what cannot be undone, the calibration wizard, the head
+override.
 
 Screens that show live data implement `update_from(snapshot, now)`; the app's refresh timer calls it on
 whichever screen is on top, so they share the dashboard's one latest-wins state.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import Any
 
 from rich.text import Text
 from textual.app import ComposeResult
@@ -39,12 +43,48 @@ class Dialog(ModalScreen):
         super().__init__(classes="modal")
 
 
+KNOWN_FIELDS = {"name", "magnitude", "window", "learns_social_model"}
+
+
+def setting_from_fields(fields: dict[str, Any]) -> Setting:
+    """A `Setting` from its fields as `agent/status` carries them; fields this version does not know are
+    kept out of the object (a newer agent) and shown by `describe_setting(extra=...)`."""
+    known = {f.name for f in dataclasses.fields(Setting)}
+    values = {k: v for k, v in fields.items() if k in known}
+    if isinstance(values.get("window"), list):
+        values["window"] = tuple(values["window"])
+    return Setting(**values)
+
+
 def describe_setting(setting: Setting) -> str:
+    """The setting's definition in one line, every field of it (so a new field shows without code here)."""
+    fields = dataclasses.asdict(setting)
+    extra = "".join(f", {k.replace('_', ' ')} {v}" for k, v in fields.items()
+                    if k not in KNOWN_FIELDS and v not in (None, "", False))
     if not setting.social:
-        return f"{setting.name}: no social reward"
+        return f"{setting.name}: no social reward{extra}"
     first, last = setting.window
-    extra = ", then learned social model" if setting.learns_social_model else ""
-    return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{extra}"
+    model = ", then learned social model" if setting.learns_social_model else ""
+    return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{extra}{model}"
+
+
+class ConfirmScreen(Dialog):
+    """A yes/no question before something that cannot be undone; the result is True for yes."""
+
+    BINDINGS = [Binding("y", "answer(True)", "yes"), Binding("n,escape", "answer(False)", "no")]
+
+    def __init__(self, question: str) -> None:
+        super().__init__()
+        self.question = question
+
+    def compose(self) -> ComposeResult:
+        with Vertical(classes="dialog"):
+            yield Label("Confirm", classes="title")
+            yield Static(self.question, id="question", markup=False)
+            yield Static("y: yes · n or escape: no", classes="help", markup=False)
+
+    def action_answer(self, yes: bool) -> None:
+        self.dismiss(yes)
 
 
 class SettingScreen(Dialog):
@@ -52,14 +92,15 @@ class SettingScreen(Dialog):
 
     BINDINGS = [Binding("escape", "dismiss_none", "back")]
 
-    def __init__(self, settings: dict[str, Setting], current: str) -> None:
+    def __init__(self, settings: dict[str, Setting], current: str, title: str = "Setting for the next start") -> None:
         super().__init__()
         self.settings = settings
         self.current = current
+        self.heading = title
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
-            yield Label("Setting for the next start", classes="title")
+            yield Label(self.heading, classes="title")
             options = OptionList(*(Option(describe_setting(s), id=name) for name, s in self.settings.items()),
                                  id="settings")
             yield options

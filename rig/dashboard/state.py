@@ -18,7 +18,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, FaceCalibration,
+from rig.messages import (AgentStatus, AgentStep, AgentTrial, CommandAck, EmotionState, FaceCalibration,
                           FaceExpression, HeadState, LogRecord)
 
 LOG_LINES = 50  # warnings/errors kept for the log panel
@@ -44,6 +44,7 @@ class Snapshot:
     emotion: Stamped | None = None
     head: Stamped | None = None
     preview: Stamped | None = None  # JPEG bytes
+    ack: Stamped | None = None  # the newest CommandAck from any process
     curve: tuple[tuple[int, int], ...] = ()  # (trial, steps) of the current run, sorted by trial
     curve_key: tuple[str, int] | None = None  # (session, run) the curve belongs to
     capped: frozenset[int] = frozenset()  # trials of the current run that hit the step cap
@@ -121,6 +122,10 @@ class LiveState:
         with self._lock:
             self._store("preview", jpeg)
 
+    def on_ack(self, ack: CommandAck) -> None:
+        with self._lock:
+            self._store("ack", ack)
+
     def on_log(self, record: LogRecord) -> None:
         with self._lock:
             self._logs.append(record)
@@ -149,7 +154,7 @@ class LiveState:
                 step=self._latest.get("step"), status=self._latest.get("status"),
                 expression=self._latest.get("expression"), calibration=self._latest.get("calibration"),
                 emotion=self._latest.get("emotion"), head=self._latest.get("head"),
-                preview=self._latest.get("preview"),
+                preview=self._latest.get("preview"), ack=self._latest.get("ack"),
                 curve=tuple((n, trials[n].steps) for n in sorted(trials)), curve_key=key,
                 capped=frozenset(n for n, t in trials.items() if t.capped),
                 alive=frozenset(self._alive), gone=frozenset(self._gone), logs=tuple(self._logs),
