@@ -90,17 +90,24 @@ class CameraService:
                 except ValueError as e:
                     log.warning("calibration refused: %s", e)
                     self.bus.publish(CALIBRATION_KEY, FaceCalibration(user=command.user, file=None, error=str(e)))
+                    self.bus.acknowledge("cmd/calibrate", command.action, refused=str(e))
                     return
                 self.calibration = CalibrationSession(user, self.store, self.camera.calibration_frames)
                 log.info("calibration started for %s", user)
+                detail = f"calibrating {user}"
             elif self.calibration is None:
                 log.warning("cmd/calibrate %s without a calibration in progress; send start first", command.action)
+                self.bus.acknowledge("cmd/calibrate", command.action,
+                                     refused="no calibration in progress; send start first")
                 return
             elif command.action == "capture":
                 self.calibration.capture()
+                detail = f"capturing for {self.calibration.user}"
             else:
                 self.calibration.cancel()
+                detail = f"calibration of {self.calibration.user} cancelled"
             self._follow_prompt()
+        self.bus.acknowledge("cmd/calibrate", command.action, detail=detail)
         self.publish_calibration()
 
     def _follow_prompt(self) -> None:

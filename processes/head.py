@@ -105,6 +105,13 @@ class HeadService:
         with self._lock:
             self._override = pose_for_override(command) if command.action == "override" else None
         log.info("head %s", "override" if command.action == "override" else "override released")
+        if command.action == "override":
+            detail = f"holding P {command.pleasure:+.2f} A {command.arousal:+.2f} D {command.dominance:+.2f}"
+        else:
+            detail = "released: the emotion model drives the head again"
+        if unknown:
+            detail += f"; unknown joint(s) {', '.join(sorted(unknown))} ignored"
+        self.bus.acknowledge("cmd/head", command.action, detail=detail)
         self._wake.set()
 
     def target(self) -> HeadPose:

@@ -119,8 +119,10 @@ def test_malformed_messages_on_every_subscribed_key_are_survived_and_logged(spaw
     try:
         logs: queue.Queue = queue.Queue()
         steps: queue.Queue = queue.Queue()
+        acks: queue.Queue = queue.Queue()
         bus.subscribe("log/agent", logs.put)
         bus.subscribe("agent/step", steps.put)
+        bus.subscribe("ack/agent", acks.put)
         agent = spawn.start("agent", agent_args(rig_id, port, sessions))
         drain_until(steps, lambda s: True)
         keys = ["cmd/experiment", "cmd/feedback", "face/expression", "emotion/state"]
@@ -142,9 +144,9 @@ def test_malformed_messages_on_every_subscribed_key_are_survived_and_logged(spaw
             assert isinstance(record, LogRecord) and record.level == "WARNING"
             warned |= {k for k in keys if record.message.startswith(k) and "malformed" in record.message}
         assert warned == set(keys)
-        # a well-typed but meaningless command is refused with a clear log line, not a crash
+        # a well-typed but meaningless command is refused with a clear answer, not a crash
         bus.publish("cmd/experiment", ExperimentCommand(action="start", setting="no-such-setting"))
-        drain_until(logs, lambda r: "no-such-setting" in r.message)
+        drain_until(acks, lambda a: a.outcome == "refused" and "unknown setting 'no-such-setting'" in a.detail)
         while not steps.empty():
             steps.get_nowait()
         drain_until(steps, lambda s: True)  # still stepping
@@ -228,7 +230,7 @@ class FaceFeed:
 
 
 def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="early")
+    cfg = make_cfg(router, tmp_path, setting="early", pace_seconds=0.2)
     service = AgentService(cfg, bus_factory("agent"))
     watcher = bus_factory("dashboard", log_to_bus=False)
     steps: queue.Queue = queue.Queue()
@@ -261,9 +263,23 @@ def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path)
         step = paced_step(service, steps)
         assert step.social_reward == 0.0
 
-        deliver(bus_factory("dashboard2"), "cmd/feedback", FeedbackCommand(expression="fear", time=time.time()),
-                service, "_manual")
-        step = paced_step(service, steps)
+        # a key counts only while a paced step waits (elsewhere it is refused): keep pressing fear
+        feeder, pressing = bus_factory("dashboard2"), threading.Event()
+
+        def press() -> None:
+            while not pressing.wait(0.02):
+                feeder.publish("cmd/feedback", FeedbackCommand(expression="fear", time=time.time()))
+
+        presser = threading.Thread(target=press, daemon=True)
+        presser.start()
+        try:
+            for _ in range(20):  # the first waits may pass before the new subscription is routed
+                step = paced_step(service, steps)
+                if step.social_source == "manual":
+                    break
+        finally:
+            pressing.set()
+            presser.join()
         assert step.social_source == "manual" and step.social_reward == -2.0
     finally:
         camera.close()

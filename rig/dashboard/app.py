@@ -195,7 +195,8 @@ class DashboardApp(App):
         self.state = state
         self.config = config
         self.settings = settings
-        self.chosen_setting = setting
+        self.default_setting = setting  # shown as "next start" until the agent's status says
+        self.picked: str | None = None  # chosen with `t` here; else `s` starts what the agent has chosen
         self.user = user
         self.reference = reference
         self.handle_signals = handle_signals
@@ -246,7 +247,7 @@ class DashboardApp(App):
     def _draw_main(self, main: MainScreen, snap: Snapshot, now: float) -> None:
         stale_s = self.config.stale_seconds
         status = snap.status.value if snap.status else None
-        show(main.query_one("#status", Static), panels.render_status(snap, now, stale_s, self.chosen_setting))
+        show(main.query_one("#status", Static), panels.render_status(snap, now, stale_s, self.default_setting))
         show(main.query_one("#ack", Static), panels.render_ack(self.sent, snap.ack, now, stale_s))
         maze_name = status.maze if status else "reference"
         maze = self._maze(maze_name)
@@ -285,7 +286,7 @@ class DashboardApp(App):
     def running_setting(self, snap: Snapshot) -> Setting | None:
         if snap.status is not None and snap.status.value.definition:
             return setting_from_fields(snap.status.value.definition)
-        return self.known_settings(snap).get(snap.status.value.setting if snap.status else self.chosen_setting)
+        return self.known_settings(snap).get(snap.status.value.setting if snap.status else self.default_setting)
 
     def _maze(self, name: str) -> Maze | str:
         if name not in self._mazes:
@@ -335,10 +336,10 @@ class DashboardApp(App):
         if action == "stop" and run is not None:
             self._confirm(f"End the run of {run.setting} at trial {run.trial}? A stopped run is kept on disk "
                           "but cannot be resumed: s then starts a new run.", lambda: self._experiment("stop"))
-        elif action == "start" and run is not None and self.chosen_setting != run.setting:
-            self._replace_run(run, self.chosen_setting)
+        elif action == "start" and run is not None and self.picked not in (None, run.setting):
+            self._replace_run(run, self.picked)
         else:
-            self._experiment(action, self.chosen_setting if action == "start" else None)
+            self._experiment(action, self.picked if action == "start" else None)
 
     def _experiment(self, action: str, setting: str | None = None) -> None:
         ok = self.link.experiment(action, setting) if self.link else False
@@ -349,11 +350,14 @@ class DashboardApp(App):
             self._experiment("stop")
             self._experiment("start", setting)
 
-        self._confirm(f"A run of {run.setting} is {run.state} at trial {run.trial}. End it and start a new run "
-                      f"of {setting}? The ended run cannot be resumed.", replace)
+        def keep() -> None:
+            self.picked = None  # the run goes on; a later `s` must not ask again
 
-    def _confirm(self, question: str, then: Callable[[], None]) -> None:
-        self.push_screen(ConfirmScreen(question), lambda yes: then() if yes else None)
+        self._confirm(f"A run of {run.setting} is {run.state} at trial {run.trial}. End it and start a new run "
+                      f"of {setting}? The ended run cannot be resumed.", replace, keep)
+
+    def _confirm(self, question: str, then: Callable[[], None], otherwise: Callable[[], None] = lambda: None) -> None:
+        self.push_screen(ConfirmScreen(question), lambda yes: then() if yes else otherwise())
 
     def action_feedback(self, expression: str) -> None:
         ok = self.link.feedback(expression) if self.link else False
@@ -365,15 +369,17 @@ class DashboardApp(App):
         def chosen(name: str | None) -> None:
             if name is None:
                 return
-            self.chosen_setting = name
+            self.picked = name
             if run is not None and name != run.setting:
-                self._replace_run(run, name)
+                self.call_later(self._replace_run, run, name)  # once the picker is gone
             else:
                 self._experiment("setting", name)
 
         title = ("Setting for the next start" if run is None else
                  f"Setting for a new run (the run of {run.setting} at trial {run.trial} would end)")
-        self.push_screen(SettingScreen(self.known_settings(), self.chosen_setting, title), chosen)
+        snap = self.state.snapshot()
+        current = self.picked or (snap.status.value.next_setting if snap.status else "") or self.default_setting
+        self.push_screen(SettingScreen(self.known_settings(snap), current, title), chosen)
 
     def action_calibrate(self) -> None:
         self.push_screen(CalibrationScreen(self.link, self.user))

@@ -49,10 +49,12 @@ def round_ticks(lo: float, hi: float, most: int = 6) -> list[float]:
 
 
 def log_ticks(lo: float, hi: float) -> list[float]:
-    """1, 2, 5 x 10^k inside [lo, hi] (lo > 0), thinned to whole decades when there are many."""
-    lo = max(lo, 1.0)
-    ticks = [m * 10.0 ** k for k in range(math.floor(math.log10(lo)), math.ceil(math.log10(max(hi, lo))) + 1)
-             for m in LOG_TICKS if lo <= m * 10.0 ** k <= hi]
+    """1, 2, 5 x 10^k from the one at or below lo (>= 1) up to hi, thinned to whole decades when many."""
+    lo, hi = max(lo, 1.0), max(hi, lo, 1.0)
+    candidates = [m * 10.0 ** k for k in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+                  for m in LOG_TICKS]
+    floor = max([t for t in candidates if t <= lo], default=lo)
+    ticks = [t for t in candidates if floor <= t <= hi]
     return ticks if len(ticks) <= 7 else [t for t in ticks if math.log10(t).is_integer()] or ticks
 
 
@@ -130,7 +132,7 @@ class LearningCurve(PlotextPlot):
             lo, hi = min(values), max(values)
             ticks = log_ticks(lo, hi) if self.log_scale else round_ticks(0.0, hi)
             plt.yticks([y(t) for t in ticks], [tick_label(t) for t in ticks])
-            plt.ylim(y(lo) if self.log_scale else 0.0, y(hi) * 1.02 if hi > 0 else 1.0)
+            plt.ylim(y(ticks[0]) if self.log_scale else 0.0, y(hi) * 1.02 if hi > 0 else 1.0)
         xticks = [t for t in round_ticks(min(trials), max(trials)) if t >= 1] or [1.0]
         plt.xticks(xticks, [tick_label(t) for t in xticks])
         plt.title(title)

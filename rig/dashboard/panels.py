@@ -52,7 +52,7 @@ def _header(title: str, stamped: Stamped | None, now: float) -> Text:
     return Text.assemble((title, "bold"), "  ", (age_text(stamped, now), "grey50"), "\n")
 
 
-def render_status(snap: Snapshot, now: float, stale_s: float, chosen_setting: str) -> Text:
+def render_status(snap: Snapshot, now: float, stale_s: float, default_setting: str) -> Text:
     """One line: the experiment's state, where the run is, whether the agent is paced."""
     status: AgentStatus | None = snap.status.value if snap.status else None
     step: AgentStep | None = snap.step.value if snap.step else None
@@ -68,7 +68,7 @@ def render_status(snap: Snapshot, now: float, stale_s: float, chosen_setting: st
         text.append(f"  │ step {step.step} (trial {step.trial})")
     if step is not None and step.paced and not is_stale(snap.step, now, stale_s):
         text.append("  ◆ PACED: react now ◆", Style(color="black", bgcolor="bright_yellow", bold=True))
-    next_start = status.next_setting if status is not None and status.next_setting else chosen_setting
+    next_start = status.next_setting if status is not None and status.next_setting else default_setting
     text.append(f"  │ next start: {next_start}", "grey62")
     return text
 

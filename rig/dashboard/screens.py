@@ -19,7 +19,7 @@ from textual.widgets import Input, Label, OptionList, Static
 from textual.widgets.option_list import Option
 
 from rig.dashboard.link import RigLink
-from rig.dashboard.panels import bar
+from rig.dashboard.panels import bar, render_ack
 from rig.dashboard.state import Snapshot
 from rig.experiment.settings import Setting
 from rig.messages import FaceCalibration
@@ -138,6 +138,7 @@ class CalibrationScreen(Dialog):
             yield Label("Calibration wizard", classes="title")
             yield Input(value=self.user, placeholder="user name", id="user")
             yield Static("", id="calibration-state")
+            yield Static("", id="dialog-ack")
             yield Static("enter: start for this user · space: capture (hold the expression) · "
                          "escape: cancel", classes="help", markup=False)
 
@@ -167,6 +168,14 @@ class CalibrationScreen(Dialog):
         self._finished = self.started and cal is not None and not cal.active and cal.user == self.user
         for box in self.query("#calibration-state").results(Static):  # none while the screen closes
             box.update(render_wizard(cal, self.started, self.user))
+        show_ack(self, snap, now)
+
+
+def show_ack(screen: Dialog, snap: Snapshot, now: float) -> None:
+    """The answer to the dialog's last command (`ack/camera`, `ack/head`), inside the dialog."""
+    if snap.ack is not None:
+        for box in screen.query("#dialog-ack").results(Static):
+            box.update(render_ack(None, snap.ack, now, 0.0))
 
 
 def render_wizard(cal: FaceCalibration | None, started: bool, user: str) -> Text:
@@ -212,6 +221,7 @@ class HeadOverrideScreen(Dialog):
         with Vertical(classes="dialog"):
             yield Label("Head override (pleasure / arousal / dominance)", classes="title")
             yield Static(self._pad_text(), id="pad")
+            yield Static("", id="dialog-ack")
             yield Static("←/→ pleasure · ↓/↑ arousal · [/] dominance · r release · escape close "
                          "(the override stays until released)", classes="help", markup=False)
 
@@ -230,6 +240,9 @@ class HeadOverrideScreen(Dialog):
 
     def action_close(self) -> None:
         self.dismiss(None)
+
+    def update_from(self, snap: Snapshot, now: float) -> None:
+        show_ack(self, snap, now)
 
     def _pad_text(self) -> Text:
         text = Text()

@@ -1,0 +1,221 @@
+"""Every command the dashboard sends is answered, and the answer reaches the screen.
+
+A real agent (`AgentService` serving in a thread), a real camera and head service (their command handlers
+only: no frames, an in-memory head) and the real dashboard under `run_test`, all on a loopback router.
+Each test presses one command's key and waits for its `ack/<process>` on screen: applied with what was done,
+or refused with why.
+"""
+
+import threading
+import time
+
+import pytest
+
+from processes.agent import AgentService
+from processes.camera import CameraService
+from processes.head import HeadService
+from rig.config import DashboardSection, build_config
+from rig.dashboard.app import DashboardApp
+from rig.dashboard.export import screen_text
+from rig.dashboard.link import RigLink
+from rig.dashboard.screens import ConfirmScreen
+from rig.dashboard.state import LiveState
+from rig.experiment.settings import load_settings
+from rig.head.fake import InMemoryHead
+
+SETTINGS = """
+[non-social]
+magnitude = 0.0
+
+[early]
+magnitude = 2.0
+window = [1, 1000]
+"""
+SIZE = (150, 45)
+TIMEOUT = 20.0
+
+
+class Rig:
+    """An agent serving on the bus, and the dashboard connected to it."""
+
+    def __init__(self, router, tmp_path, bus_factory, **agent):
+        (tmp_path / "settings.toml").write_text(SETTINGS)
+        self.cfg = build_config({
+            "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+            "agent": {"cap": 5000, "trials": 50, "pace_seconds": 0.01, "settings_file": str(tmp_path / "settings.toml"),
+                      "autostart": False, "status_every_seconds": 0.2, "setting": "non-social", **agent},
+            "camera": {"calibration_dir": str(tmp_path / "calibration")}})
+        self.agent = AgentService(self.cfg, bus_factory("agent"))
+        self.thread = threading.Thread(target=self.agent.serve, daemon=True)
+        self.thread.start()
+        state = LiveState()
+        # the dashboard's own settings are the shipped ones: what it offers must come from agent/status
+        self.app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
+                                config=DashboardSection(refresh_hz=5), settings=load_settings(), setting="non-social",
+                                user="ana")
+
+    def close(self):
+        self.agent.stop()
+        self.thread.join(timeout=10)
+        self.agent.close()
+
+
+@pytest.fixture
+def rig(router, tmp_path, bus_factory):
+    made = []
+
+    def make(**agent):
+        made.append(Rig(router, tmp_path, bus_factory, **agent))
+        return made[-1]
+
+    yield make
+    for r in made:
+        r.close()
+
+
+async def until_shown(pilot, *texts, press=None, timeout=TIMEOUT):
+    """Wait until every text is on screen, pressing `press` (a key, or a function that sends) again each
+    second: a new subscription takes a moment to be routed."""
+    app = pilot.app
+    deadline = time.monotonic() + timeout
+    next_press = 0.0
+    while True:
+        text = screen_text(app)
+        if all(t in text for t in texts):
+            return text
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {texts} on\n{text}")
+        if press is not None and time.monotonic() >= next_press:
+            await pilot.press(press) if isinstance(press, str) else press()
+            next_press = time.monotonic() + 1.0
+        await pilot.pause(0.2)
+
+
+async def ready(pilot):
+    """The agent's status is shown and a command's answer has come back once (both ways routed)."""
+    await until_shown(pilot, "IDLE", "setting non-social")
+    await until_shown(pilot, "neutral (cmd/feedback) refused", press="n")
+
+
+async def started(pilot):
+    await until_shown(pilot, "start (cmd/experiment) applied", "started run 0 of non-social", "RUNNING",
+                      press="s")
+
+
+async def test_start_pause_resume_and_a_second_start_are_answered(rig):
+    app = rig().app
+    async with app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await started(pilot)
+        await pilot.press("s")
+        await until_shown(pilot, "start (cmd/experiment) refused", "already running: a run of non-social")
+        await pilot.press("p")
+        await until_shown(pilot, "pause (cmd/experiment) applied", "paused at trial", "PAUSED")
+        await pilot.press("r")
+        await until_shown(pilot, "resume (cmd/experiment) applied", "resumed at trial", "RUNNING")
+
+
+async def test_stop_asks_first_is_answered_and_a_resume_after_it_is_refused(rig):
+    app = rig().app
+    async with app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await pilot.press("x")  # nothing to end: no question, the agent says why
+        await until_shown(pilot, "stop (cmd/experiment) refused", "no run to stop: the agent is idle")
+        await started(pilot)
+        await pilot.press("x")
+        await until_shown(pilot, "End the run of non-social")
+        await pilot.press("n")  # no: nothing is sent, the run goes on
+        assert not isinstance(app.screen, ConfirmScreen)
+        await pilot.press("x")
+        await until_shown(pilot, "End the run of non-social")
+        await pilot.press("y")
+        await until_shown(pilot, "stop (cmd/experiment) applied", "run ended at trial", "STOPPED")
+        await pilot.press("r")
+        await until_shown(pilot, "resume (cmd/experiment) refused", "a stopped run is never resumed")
+
+
+async def test_choosing_a_setting_is_answered_and_comes_from_the_agent(rig):
+    app = rig().app
+    async with app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await pilot.press("t")
+        picker = await until_shown(pilot, "Setting for the next start", "early: m = 2, trials 1-1000")
+        assert "b: m = 2" not in picker  # the agent's settings file, not the shipped one
+        await pilot.press("down", "enter")
+        await until_shown(pilot, "setting (cmd/experiment) applied", "the next start runs setting early",
+                          "next start: early")
+
+
+async def test_a_new_setting_over_a_running_run_asks_and_replaces_it(rig):
+    r = rig()
+    app = r.app
+    async with app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await started(pilot)
+        await pilot.press("t")
+        await until_shown(pilot, "Setting for a new run")
+        await pilot.press("down", "enter")
+        await until_shown(pilot, "A run of non-social is running", "End it and start a new run")
+        await pilot.press("y")
+        await until_shown(pilot, "start (cmd/experiment) applied", "started run 0 of early", "setting early")
+    assert [s.state for s in r.agent.session.list(r.cfg.rig.session_dir)] == ["stopped", "running"]
+
+
+async def test_feedback_outside_a_paced_step_says_so(rig):
+    app = rig().app
+    async with app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await started(pilot)
+        await pilot.press("h")
+        await until_shown(pilot, "happy (cmd/feedback) refused",
+                          "not in a paced step: setting non-social has no social reward")
+
+
+async def test_feedback_in_a_paced_step_is_applied(rig):
+    r = rig(setting="early", pace_seconds=3.0, cap=200)
+    app = r.app
+    async with app.run_test(size=SIZE) as pilot:
+        await until_shown(pilot, "IDLE", "setting early")
+        await until_shown(pilot, "start (cmd/experiment) applied", press="s")
+        deadline = time.monotonic() + 60
+        while r.agent._pacing is None:  # the agent waits in `e` for the human: now a key counts
+            assert time.monotonic() < deadline, f"the agent never reached a paced step:\n{screen_text(app)}"
+            await pilot.pause(0.05)
+        await pilot.press("h")
+        await until_shown(pilot, "happy (cmd/feedback) applied", "counts for the paced step")
+
+
+async def test_calibration_commands_are_answered_in_the_wizard(rig, bus_factory):
+    r = rig()
+    camera = CameraService(r.cfg, bus_factory("camera"))
+    camera.bus.subscribe("cmd/calibrate", camera.on_calibrate)  # the command side of camera.start()
+    async with r.app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await until_shown(pilot, "cancel (cmd/calibrate) refused", "no calibration in progress",
+                          press=lambda: r.app.link.calibrate("cancel", "ana"))  # routed to the camera
+        await pilot.press("c", "enter")
+        await until_shown(pilot, "start (cmd/calibrate) applied", "calibrating ana")
+        await pilot.press("space")
+        await until_shown(pilot, "capture (cmd/calibrate) applied", "capturing for ana")
+
+
+async def test_head_override_is_answered_in_its_dialog(rig, bus_factory):
+    r = rig()
+    head = HeadService(r.cfg, bus_factory("head"), head=InMemoryHead())
+    head.start()
+    async with r.app.run_test(size=SIZE) as pilot:
+        await ready(pilot)
+        await until_shown(pilot, "release (cmd/head) applied", press=lambda: r.app.link.head("release"))
+        await pilot.press("o", "right")
+        await until_shown(pilot, "override (cmd/head) applied", "holding P +0.25")
+        await pilot.press("r")
+        await until_shown(pilot, "release (cmd/head) applied", "the emotion model drives the head again")
+
+
+async def test_a_command_nobody_answers_is_shown_as_unanswered(bus_factory):
+    state = LiveState()
+    app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
+                       config=DashboardSection(stale_seconds=0.5), settings=load_settings(), setting="a", user="ana")
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("p")
+        await until_shown(pilot, "no answer from agent to pause")

@@ -1,0 +1,68 @@
+"""The dashboard at the terminal sizes people have: 80x24, 120x40, 200x50 (`App.run_test(size=...)`).
+
+At every size the footer (with `q quit`), the maze, the learning curve and the process list must be on the
+first screen; below `WIDE` the other panels are pages behind keys 2-4.
+"""
+
+import pytest
+
+from rig.dashboard.app import DashboardApp, layout_for
+from tests.test_dashboard_snapshot import make_app, settled_text
+
+FIRST_SCREEN = {"footer": "q quit", "maze": "████", "maze title": "reference", "curve": "steps per trial",
+                "curve axis": "trial", "process list": "● agent", "a gone process": "○ head gone",
+                "the run": "RUNNING"}
+
+
+@pytest.mark.parametrize("size", [(80, 24), (120, 40), (200, 50)])
+async def test_the_first_screen_shows_the_footer_maze_curve_and_processes(size):
+    app = make_app()
+    async with app.run_test(size=size) as pilot:
+        text = await settled_text(pilot)
+        missing = [what for what, shown in FIRST_SCREEN.items() if shown not in text]
+        assert not missing, f"at {size} the screen lacks {missing}:\n{text}"
+        footer = text.splitlines()[-1]
+        assert footer.lstrip().startswith("q quit"), f"quit is not first in the footer: {footer!r}"
+
+
+async def test_a_small_terminal_pages_the_other_panels():
+    app = make_app()
+    async with app.run_test(size=(80, 24)) as pilot:
+        first = await settled_text(pilot)
+        assert "Observer's face" not in first and "1 rig" in first
+        for key, shown in [("2", "Observer's face"), ("2", "camera preview"), ("3", "Agent's emotion"),
+                           ("3", "Head"), ("4", "Warnings and errors"), ("1", "steps per trial")]:
+            await pilot.press(key)
+            text = await settled_text(pilot)
+            assert shown in text, f"page {key} lacks {shown!r}:\n{text}"
+            assert "q quit" in text.splitlines()[-1]
+        await pilot.resize_terminal(200, 50)
+        wide = await settled_text(pilot)
+        assert all(p in wide for p in ("Observer's face", "Agent's emotion", "Warnings and errors", "● agent"))
+        assert "1 rig" not in wide  # no page keys where there are no pages
+
+
+def test_layout_thresholds():
+    assert layout_for(80, 24).paged and layout_for(80, 24).small_maze
+    assert layout_for(120, 40).paged and not layout_for(120, 40).small_maze
+    assert not layout_for(200, 50).paged
+
+
+@pytest.mark.parametrize("key", ["q", "ctrl+c"])
+async def test_q_and_ctrl_c_quit(key):
+    app: DashboardApp = make_app()
+    async with app.run_test(size=(80, 24)) as pilot:
+        await settled_text(pilot)
+        await pilot.press(key)
+        await pilot.pause()
+        assert app.return_code is not None or not app.is_running, f"{key} did not quit the dashboard"
+
+
+async def test_l_switches_the_curve_to_a_log_axis():
+    app = make_app()
+    async with app.run_test(size=(120, 40)) as pilot:
+        linear = await settled_text(pilot)
+        assert "linear (l)" in linear and "5,000" in linear
+        await pilot.press("l")
+        log = await settled_text(pilot)
+        assert "log (l)" in log and "1,000" in log and "500" in log
