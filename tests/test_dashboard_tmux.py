@@ -35,7 +35,8 @@ class TmuxPane:
         self.socket = str(tmp_path / f"{name}.tmux")  # a private server, its socket gone with tmp_path
         self.rc_file = tmp_path / f"{name}.rc"
         conf = tmp_path / "tmux.conf"
-        conf.write_text("set -g remain-on-exit on\nset -g default-terminal tmux-256color\n")
+        conf.write_text("set -g remain-on-exit on\nset -g default-terminal tmux-256color\n"
+                        f"set -g default-size {width}x{height}\nset -g status off\n")
         # the shell records the exit status itself: tmux does not always learn it (it may not reap the child)
         inner = shlex.join(["env", "-u", "EARL_CONFIG", f"PYTHONPATH={REPO}", *command])
         shell = f"{inner}; echo $? > {self.rc_file}"
@@ -196,3 +197,49 @@ def test_dashboard_in_tmux_against_earl_up(port, tmp_path):
         except subprocess.TimeoutExpired:
             os.killpg(up.pid, signal.SIGKILL)
             up.wait(timeout=5)
+
+
+def descendants(pid: int) -> set[int]:
+    """Every process below `pid` now (children of children too), from /proc."""
+    found, todo = set(), [pid]
+    while todo:
+        parent = todo.pop()
+        for task in Path(f"/proc/{parent}/task").glob("*"):
+            try:
+                children = {int(c) for c in (task / "children").read_text().split()}
+            except OSError:
+                continue
+            todo += list(children - found)
+            found |= children
+    return found
+
+
+def running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", ["C-c"])
+def test_ctrl_c_or_q_in_the_dashboard_stops_all_of_earl_up(key, port, tmp_path):
+    """`earl up` in a real terminal: the dashboard's Ctrl-C (a key in raw mode, not SIGINT) stops the rig as q does."""
+    rig_id = f"cc{os.getpid()}{key[0]}"
+    endpoint = f"tcp/127.0.0.1:{port}"
+    overrides = ["--set", f"rig.rig_id={rig_id}", "--set", f"rig.connect={endpoint}",
+                 "--set", f"router.listen={endpoint}", "--set", f"rig.session_dir={tmp_path / 'sessions'}"]
+    pane = TmuxPane("up", [sys.executable, "-m", "rig.cli", "up", "--log-dir", str(tmp_path / "logs"), *overrides],
+                    tmp_path, width=120, height=40)
+    try:
+        pane.wait_for(lambda s: "maze reference" in s and "● agent" in s and "q quit" in s, 120,
+                      "the dashboard of earl up with a live agent")
+        rig = descendants(pane.command_pid()) | {pane.command_pid()}
+        assert len(rig) >= 5, f"expected the router, the processes and the dashboard, found {rig}"
+        pane.tmux("send-keys", "-t", "dash", key)
+        status = pane.exit_status(timeout=60)
+        assert status == 0, f"earl up ended with {status} (None: still running) after {key}:\n{pane.capture()}"
+        left = [pid for pid in rig if running(pid)]
+        assert not left, f"still running after {key}: {left}"
+    finally:
+        pane.close()

@@ -256,7 +256,7 @@ class DashboardApp(App):
         if isinstance(maze, Maze):
             small = main.layout_now.small_maze
             paced_mark = (" PACED" if small else " — PACED") if step and step.paced else ""
-            maze_box.border_title = (maze.name if small else f"maze {maze.name}") + paced_mark
+            maze_box.border_title = f"maze {maze.name}" + paced_mark
             cell = SMALL_CELL if small else (CELL_COLUMNS, CELL_ROWS)
             show(maze_box, render_maze(maze, step, stale=panels.is_stale(snap.step, now, stale_s), cell=cell))
         else:
