@@ -161,7 +161,10 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._entities: list[Any] = []
         self._lock = threading.Lock()
-        self._token = session.liveliness().declare_token(self.key(f"alive/{process}")) if announce else None
+        # alive/<process> is what `alive()` and `watch_alive()` see; alive/<process>/<session id> lets
+        # `instances()` count two processes of one name (Zenoh answers one reply per key, not per token)
+        self._tokens = [session.liveliness().declare_token(self.key(f"alive/{process}{suffix}"))
+                        for suffix in ("", f"/{session.zid()}")] if announce else []
         self._log_handler = None
         if log_to_bus:
             self._log_handler = BusLogHandler(self)
@@ -316,6 +319,21 @@ class Bus:
                 return names
             time.sleep(0.05)
 
+    def instances(self, timeout: float = 3.0) -> dict[str, int]:
+        """How many sessions announce each process name now: 2 means a process is running twice."""
+        self._check_open()
+        deadline = time.monotonic() + timeout
+        while True:
+            sessions: dict[str, set[str]] = {}
+            left = max(0.05, deadline - time.monotonic())
+            for reply in self.session.liveliness().get(self.key("alive/*/*"), timeout=left):
+                if reply.ok is not None:
+                    name, zid = str(reply.ok.key_expr).rsplit("/", 2)[-2:]
+                    sessions.setdefault(name, set()).add(zid)
+            if sessions or time.monotonic() >= deadline:
+                return {name: len(zids) for name, zids in sessions.items()}
+            time.sleep(0.05)
+
     def watch_alive(self, handler: Callable[[str, bool], None]):
         """`handler(process, alive)` on every arrival and departure, starting with those present."""
         self._check_open()
@@ -346,8 +364,8 @@ class Bus:
                 entity.undeclare()
             except zenoh.ZError:
                 pass
-        if self._token is not None:
-            self._token.undeclare()
+        for token in self._tokens:
+            token.undeclare()
         self.session.close()
 
     def __enter__(self) -> Bus:

@@ -16,9 +16,9 @@ def test_status_lists_live_processes(bus_factory, router, capsys):
     bus_factory("camera")
     bus_factory("agent")
     assert status_main(["--connect", router, "--json"]) == 0
-    assert {"camera", "agent"} <= set(json.loads(capsys.readouterr().out))
+    assert {"camera", "agent"} <= set(json.loads(capsys.readouterr().out)["live"])
     assert status_main(["--connect", router, "--rig-id", "elsewhere", "--timeout", "0.5"]) == 0
-    assert "no live processes" in capsys.readouterr().out
+    assert "0 of 5 expected process(es) live" in capsys.readouterr().out
 
 
 def test_tail_prints_json_lines_with_history(bus_factory, router, capsys):
@@ -56,3 +56,31 @@ def test_tail_wildcards_raw_payloads_and_timeout(bus_factory, router, capsys):
     # nothing arrives: it gives up after the timeout and says so
     assert tail_main(["head/state", "--connect", router, "--count", "1", "--timeout", "0.5"]) == 1
     assert "got 0 of 1" in capsys.readouterr().err
+
+
+def test_tail_accepts_the_prefix_and_warns_on_an_unknown_key(bus_factory, router, capsys):
+    agent = bus_factory("agent")
+    pub = agent.publisher("agent/trial", history=5)
+    pub.put(encode(trial(1)))
+    assert tail_main(["earl/rig0/agent/trial", "--connect", router, "--history", "--count", "1",
+                      "--timeout", "10"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["key"] == "agent/trial" and out.err == ""
+    assert tail_main(["agent/stpe", "--connect", router, "--timeout", "0.2"]) == 0
+    assert "no schema knows the key 'agent/stpe'; did you mean agent/step" in capsys.readouterr().err
+    for known in ("face/*", "**", "log/camera", "ack/agent", "camera/preview"):
+        assert tail_main([known, "--connect", router, "--timeout", "0.1"]) == 0
+        assert "no schema knows" not in capsys.readouterr().err, known
+
+
+def test_status_shows_missing_and_duplicated_processes(bus_factory, router, capsys):
+    bus_factory("camera")
+    bus_factory("camera")
+    bus_factory("agent")
+    assert status_main(["--connect", router, "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["live"]["camera"] == 2 and got["live"]["agent"] == 1
+    assert got["duplicated"] == ["camera"] and {"router", "emotion", "head"} <= set(got["missing"])
+    assert status_main(["--connect", router]) == 0
+    text = capsys.readouterr().out
+    assert "camera         DUPLICATED: 2 sessions" in text and "head           MISSING" in text
