@@ -210,3 +210,20 @@ def test_earl_calibrate_auto_refuses_a_webcam(tmp_path, capsys):
 def test_earl_calibrate_refuses_a_bad_user_name(capsys):
     assert calibrate_main(["--user", "../x"]) == 2
     assert "user name" in capsys.readouterr().err
+
+
+def test_earl_calibrate_names_the_camera_process_that_holds_the_webcam(tmp_path, capsys):
+    webcam = tmp_path / "video0"  # a stand-in device file, held open by a process named like the rig's camera
+    webcam.write_bytes(b"")
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; f = open(sys.argv[1]); print(flush=True); "
+                               "time.sleep(60)", str(webcam), "processes.camera"], stdout=subprocess.PIPE)
+    try:
+        holder.stdout.readline()  # the file is open
+        assert calibrate_main(["--user", "ivan", "--set", "camera.source=webcam", "--set", f"camera.device='{webcam}'",
+                               "--set", f"camera.calibration_dir='{tmp_path}'"]) == 2
+    finally:
+        holder.kill()
+        holder.wait()
+    err = capsys.readouterr().err
+    assert f"the rig's camera process holds {webcam} (pid {holder.pid}" in err
+    assert "`c` in the dashboard" in err and "systemctl stop earl-camera" in err

@@ -2,8 +2,9 @@
 
 For each expression (neutral, happy, fear) the prompt says what to do; hold the expression and press
 space (or enter); `camera.calibration_frames` tracked frames are averaged into the prototype. `q`, escape
-or Ctrl-C cancels and keeps the previous file. The camera is opened directly (stop `earl-camera` first,
-or calibrate from the dashboard, which goes through the running camera process). With the synthetic
+or Ctrl-C cancels and keeps the previous file. The camera is opened directly; when another process
+holds the webcam (the rig's `earl-camera`) it says so and what to do: calibrate from the dashboard, which
+goes through the running camera process, or stop that process first. With the synthetic
 source the rendered face does what each prompt asks, and `--auto` captures without waiting for keys.
 """
 
@@ -17,6 +18,7 @@ import termios
 import time
 import tty
 from contextlib import contextmanager
+from pathlib import Path
 
 import cv2
 
@@ -61,6 +63,39 @@ def read_key(stream, timeout: float) -> str | None:
     if line == "":
         raise Cancelled("input closed")
     return line[0] if line.strip() else "\n"
+
+
+def webcam_path(device: str) -> Path:
+    """The device file of `camera.device` ("0" is /dev/video0)."""
+    return Path(f"/dev/video{device}") if device.isdigit() else Path(device)
+
+
+def device_holders(path: Path) -> list[tuple[int, str]]:
+    """(pid, command line) of every other process that has `path` open, from /proc (Linux)."""
+    try:
+        target = path.resolve(strict=True)
+    except OSError:
+        return []
+    found = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        if int(proc.name) == os.getpid():
+            continue
+        try:
+            if any(Path(os.readlink(fd)) == target for fd in (proc / "fd").iterdir()):
+                found.append((int(proc.name), (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()))
+        except OSError:  # gone, or another user's process: not ours to see
+            continue
+    return found
+
+
+def holding_message(path: Path, holders: list[tuple[int, str]]) -> str:
+    """What to do when the webcam is held, rather than retrying for ever behind OpenCV's warnings."""
+    who = "; ".join(f"pid {pid}: {cmd or '?'}" for pid, cmd in holders)
+    if any("earl-camera" in cmd or "processes.camera" in cmd for _, cmd in holders):
+        return (f"the rig's camera process holds {path} ({who}). Calibrate through it instead: "
+                "`c` in the dashboard (`earl dashboard`), which runs the same wizard; or stop it first "
+                "(`sudo systemctl stop earl-camera`, or quit `earl up`) and run earl calibrate again.")
+    return f"{path} is in use by another program ({who}); close it and run earl calibrate again."
 
 
 def run(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracker, *, auto: bool,
@@ -129,6 +164,11 @@ def main(argv: list[str] | None = None) -> int:
     except CalibrationFileError as e:
         print(f"warning: {e}\n  It will be moved aside (timestamped) when the new calibration is saved.",
               file=sys.stderr)
+    if cfg.camera.source == "webcam":
+        holders = device_holders(webcam_path(cfg.camera.device))
+        if holders:
+            print(f"earl calibrate: {holding_message(webcam_path(cfg.camera.device), holders)}", file=sys.stderr)
+            return 2
     source = make_source(cfg.camera)
     if args.auto and not isinstance(source, SyntheticFaceSource):
         print("earl calibrate: --auto needs camera.source = 'synthetic' (a person has to hold each expression)",
