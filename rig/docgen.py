@@ -94,7 +94,8 @@ def config_markdown() -> str:
 
 def schemas_markdown() -> str:
     lines = [BUS_MARKER, "", "## Schemas", ""]
-    for key, kind in [*messages.KEYS.items(), ("log/<process>", messages.LogRecord)]:
+    prefixed = [(f"{prefix}<process>", kind) for prefix, kind in messages.PREFIX_KEYS.items()]
+    for key, kind in [*messages.KEYS.items(), *prefixed]:
         schema = msgspec.json.schema(kind)
         lines += [f"### `{key}` ({messages.schema_of(kind)})", "", "```json",
                   json.dumps(schema, indent=2, sort_keys=True), "```", ""]
