@@ -1,4 +1,4 @@
-"""`earl-agent`: one live run of one setting, paced for a human observer (DESIGN sections 1 and 4).
+"""`earl-agent`: one live run of one setting, paced for a human observer (docs/design.md sections 1 and 4).
 
 The loop of a step: act; if the agent is now in the social cell `e` inside the setting's critical window,
 publish the move at once (a provisional `agent/step`), wait `agent.pace_seconds` for the human to react,

@@ -7,7 +7,8 @@ import pytest
 
 from rig.world.maze import FOOD, PATH, WALL, MazeError, load_maze, parse_maze
 
-SHARED_REFERENCE = Path("/work/shared/reference/maze.txt")
+# the reference maze as the design first gave it: a `2` on the path at line 7, column 4 (docs/decisions.md)
+VERBATIM_REFERENCE = (Path(__file__).parents[1] / "rig/world/mazes/reference.txt").read_text().replace("#F....####", "#F.2..####")
 
 
 def test_reference_maze_loads():
@@ -20,10 +21,10 @@ def test_reference_maze_loads():
     assert load_maze(Path("rig/world/mazes/reference.txt")).render() == maze.render()
 
 
-@pytest.mark.skipif(not SHARED_REFERENCE.exists(), reason="needs the shared reference files")
-def test_verbatim_shared_reference_is_refused_at_the_2():
+def test_verbatim_reference_is_refused_at_the_2():
+    assert "2" in VERBATIM_REFERENCE
     with pytest.raises(MazeError, match=r"line 7, column 4: unknown character '2'"):
-        load_maze(SHARED_REFERENCE)
+        parse_maze(VERBATIM_REFERENCE)
 
 
 @pytest.mark.parametrize("text,message", [

@@ -1,4 +1,4 @@
-"""World physics and perception (DESIGN section 2), single-agent and batched."""
+"""World physics and perception (docs/design.md section 2), single-agent and batched."""
 
 import math
 

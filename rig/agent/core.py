@@ -4,7 +4,7 @@
 - initial weights from a run's seed (numpy, independent of which batch slot the run lands in),
 - the action-selection uniforms: a counter-based hash of (seed, step counter), so a run's random stream
   depends on nothing but its seed and how many steps it has taken (and resumes exactly from a counter),
-- the per-trial schedules of DESIGN section 3.
+- the per-trial schedules of docs/design.md section 3.
 """
 
 from __future__ import annotations

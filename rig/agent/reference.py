@@ -1,4 +1,4 @@
-"""The learner of DESIGN section 3, written plainly for one agent: read this one to see the algorithm.
+"""The learner of docs/design.md section 3, written plainly for one agent: read this one to see the algorithm.
 
 Eleven small MLPs (V, Q_a and N_a for the 5 actions), each 24-24-1 with sigmoid hidden units, trained by
 per-sample SGD on squared error. Each step, with transition (s, a, r, s'):
@@ -9,7 +9,7 @@ per-sample SGD on squared error. Each step, with transition (s, a, r, s'):
     compensation: for each trained X, record X(s'), train X on (s, target), then on (s', recorded)
     P_a(s) = Q_a(s) + N_a(s);   p(a) ~ exp(beta * P_a(s))
 
-Social reward (DESIGN section 4): r_human = magnitude * human when s' is in a social cell `e` and the
+Social reward (docs/design.md section 4): r_human = magnitude * human when s' is in a social cell `e` and the
 trial is inside the setting's window. Setting c also trains R_social(s') toward r_human at every step of
 the window, and after it learns from r_env + R_social(s').
 

@@ -1,4 +1,4 @@
-"""Named learner variants: each departure from DESIGN section 3 is one switch, off in "paper".
+"""Named learner variants: each departure from docs/design.md section 3 is one switch, off in "paper".
 
 `Variant` is what the reference learner (`rig.agent.reference`) and the batched engine
 (`rig.agent.batched`) read; `VARIANTS` names the combinations that were measured (docs/learner.md gives

@@ -30,7 +30,7 @@ class Transition:
 
     `reward` is the total reinforcement the learner trained on this step (environment + social);
     `value` is V(s), `next_value` V(s') (models read it as 0 when `done`, whatever was sent),
-    `td_error` the learner's own delta (the topped target minus V(s), DESIGN section 3).
+    `td_error` the learner's own delta (the topped target minus V(s), docs/design.md section 3).
     """
 
     env_reward: float = 0.0

@@ -1,4 +1,4 @@
-"""The scripted observer (DESIGN section 4): a stand-in for the human, for automated runs and tests.
+"""The scripted observer (docs/design.md section 4): a stand-in for the human, for automated runs and tests.
 
 In a social cell `e` it looks happy when the agent heads within 45 degrees of the shortest path to the
 food, fearful when it heads more than 90 degrees away from it, and neutral otherwise; outside `e` it stays

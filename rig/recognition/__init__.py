@@ -1,4 +1,4 @@
-"""Expression recognition from 9 blue stickers (DESIGN section 5; docs/recognition.md).
+"""Expression recognition from 9 blue stickers (docs/design.md section 5; docs/recognition.md).
 
 - `face_geometry`: the 9-point face model, expression offsets, normalisation, built-in prototypes
 - `synthetic`: the rendered sticker face (pose, light, blur, noise, hue, simulated users)

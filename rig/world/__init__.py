@@ -1,4 +1,4 @@
-"""The continuous grid world (DESIGN section 2). Importing it registers the Gymnasium env
+"""The continuous grid world (docs/design.md section 2). Importing it registers the Gymnasium env
 `EARL/ContinuousGridworld-v0`."""
 
 import gymnasium

@@ -1,4 +1,4 @@
-"""The continuous grid world of DESIGN section 2: physics and perception, for one agent and for R at once.
+"""The continuous grid world of docs/design.md section 2: physics and perception, for one agent and for R at once.
 
 Heading h points at angle 2*pi*h/16, counter-clockwise on screen, and y grows downwards, so a step along h
 moves by (cos, -sin) of that angle. Actions: 0 forward, 1 left, 2 right, 3 left+forward, 4 right+forward;

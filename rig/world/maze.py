@@ -1,4 +1,4 @@
-"""Maze files (DESIGN section 2): one character a cell, rows are lines, y grows downwards.
+"""Maze files (docs/design.md section 2): one character a cell, rows are lines, y grows downwards.
 
 `#` wall, `.` path, `F` food, `b` start (a path cell), `e` social cell (a path cell). Outside the grid
 counts as wall. Cell (i, j) is column i, row j. Loading checks everything a run depends on and fails
