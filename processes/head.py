@@ -238,7 +238,7 @@ class HeadService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-head", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="earl-head", description=__doc__.split("\n\n")[0])
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -371,6 +371,8 @@ def _apply_override(data: dict[str, Any], item: str) -> None:
 
 def add_config_arguments(parser) -> None:
     """The `--config` and `--set` flags every process shares."""
-    parser.add_argument("--config", help="TOML config file (default: search earl.toml, ~/.config/earl)")
+    parser.add_argument("--config", metavar="FILE",
+                        help="TOML config file (default: $EARL_CONFIG, else ./earl.toml, else "
+                             "~/.config/earl/earl.toml, else the embedded defaults)")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one config value (repeatable)")
