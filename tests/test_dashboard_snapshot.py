@@ -2,7 +2,8 @@
 
 The dashboard runs offline here (no bus): the state is filled directly, so every run renders the same.
 Regenerate after an intended change with `EARL_UPDATE_SNAPSHOTS=1 .venv/bin/python -m pytest
-tests/test_dashboard_snapshot.py`; that also rewrites the screenshot in docs/ (SVG). Review the diff.
+tests/test_dashboard_snapshot.py` and review the diff. (The screenshot in docs/ comes from the live rig:
+`bench/dashboard_screenshot.py`.)
 """
 
 import os
@@ -24,7 +25,6 @@ from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, Face
                           HeadState, LogRecord)
 
 SNAPSHOTS = Path(__file__).with_name("snapshots")
-DOCS = Path(__file__).parents[1] / "docs"
 UPDATE = os.environ.get("EARL_UPDATE_SNAPSHOTS") == "1"
 SIZE = (150, 45)
 
@@ -97,8 +97,6 @@ def check(name: str, text: str, app: DashboardApp) -> None:
     golden = SNAPSHOTS / f"{name}.txt"
     if UPDATE:
         golden.write_text(text)
-        if name == "main":
-            app.save_screenshot(filename="dashboard.svg", path=str(DOCS))
     if not golden.is_file():
         pytest.fail(f"no golden file {golden}; create it with EARL_UPDATE_SNAPSHOTS=1")
     assert text == golden.read_text(), f"screen differs from {golden} (EARL_UPDATE_SNAPSHOTS=1 to accept)"
@@ -153,7 +151,8 @@ async def test_reference_curve_is_drawn_behind_the_run(tmp_path):
     app = make_app()
     app.reference = load_reference(tmp_path)
     async with app.run_test(size=SIZE) as pilot:
-        assert "non-social mean (3 runs)" in await settled_text(pilot)
+        text = await settled_text(pilot)
+        assert "non-social mean" in text and "3 runs)" in text  # the legend may wrap
 
 
 async def test_a_broken_reference_is_a_note_on_screen(tmp_path):

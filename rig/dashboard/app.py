@@ -52,7 +52,7 @@ CSS = """
 #health { height: 1fr; min-height: 7; border: round $primary; padding: 0 1; }
 #middle { width: 1fr; }
 #curve { height: 1fr; border: round $primary; }
-#curve-legend { height: 1; padding: 0 1; }
+#curve-legend { height: auto; max-height: 2; padding: 0 1; }
 #curve-note { height: auto; max-height: 2; color: $text-muted; padding: 0 1; }
 #right { width: 46; }
 #face { height: auto; border: round $primary; padding: 0 1; }

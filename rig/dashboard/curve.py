@@ -63,7 +63,7 @@ def tick_label(value: float) -> str:
 
 
 def legend(reference: ReferenceCurve | None, window: tuple[int, int] | None, log_scale: bool) -> Text:
-    text = Text(no_wrap=True, overflow="ellipsis")
+    text = Text()
     text.append("· ", LEGEND[RAW]).append("trials  ")
     text.append("━ ", LEGEND[SMOOTH]).append(f"moving average of {SMOOTHING}  ")
     if reference is not None and reference.ok:
