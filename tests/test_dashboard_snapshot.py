@@ -152,7 +152,7 @@ async def test_reference_curve_is_drawn_behind_the_run(tmp_path):
     app.reference = load_reference(tmp_path)
     async with app.run_test(size=SIZE) as pilot:
         text = await settled_text(pilot)
-        assert "non-social mean" in text and "3 runs)" in text  # the legend may wrap
+        assert "non-social mean of 3 runs from" in text
 
 
 async def test_a_broken_reference_is_a_note_on_screen(tmp_path):

@@ -103,7 +103,7 @@ def reference_note(reference: ReferenceCurve | None) -> Text:
     if not reference.ok:
         return Text(reference.note or "reference unavailable", "yellow")
     extra = f"; {reference.note}" if reference.note else ""
-    return Text(f"grey: non-social mean of {reference.runs} runs from {reference.source}{extra}")
+    return Text(f"reference (orange): non-social mean of {reference.runs} runs from {reference.source}{extra}")
 
 
 class MainScreen(Screen):
