@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger().setLevel(logging.WARNING)
     try:
         config = load_config(args.config, args.set)
-        settings = load_settings()
+        settings = load_settings(config.agent.settings_file)  # until agent/status brings the agent's own
         user, password = args.user, args.password
         credentials = args.credentials or config.dashboard.credentials_file
         if credentials and user is None:

@@ -22,15 +22,8 @@ from rig.dashboard.screens import ConfirmScreen
 from rig.dashboard.state import LiveState
 from rig.experiment.settings import load_settings
 from rig.head.fake import InMemoryHead
+from tests.test_agent_process import SOCIAL_SETTINGS as SETTINGS  # non-social, and early: window 1-1000
 
-SETTINGS = """
-[non-social]
-magnitude = 0.0
-
-[early]
-magnitude = 2.0
-window = [1, 1000]
-"""
 SIZE = (150, 45)
 TIMEOUT = 20.0
 
