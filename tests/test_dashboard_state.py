@@ -255,3 +255,14 @@ def test_dashboard_config_validation():
         load_config(None, ["dashboard.stale_seconds=0"])
     with pytest.raises(ConfigError, match="dashboard.refresh_hz"):
         load_config(None, ["dashboard.refresh_hz=100"])
+
+
+def test_a_setting_is_described_from_its_fields_including_ones_this_version_does_not_know():
+    from rig.dashboard.screens import describe_setting, setting_from_fields
+
+    fields = {"name": "d", "magnitude": 2.0, "window": [29, 45], "learns_social_model": True,
+              "channel": "policy"}  # e.g. from a newer agent
+    setting = setting_from_fields(fields)
+    assert setting.window == (29, 45)
+    assert describe_setting(setting, fields) == "d: m = 2, trials 29-45, then learned social model, channel policy"
+    assert describe_setting(setting_from_fields({"name": "non-social"})) == "non-social: no social reward"

@@ -379,7 +379,8 @@ class DashboardApp(App):
                  f"Setting for a new run (the run of {run.setting} at trial {run.trial} would end)")
         snap = self.state.snapshot()
         current = self.picked or (snap.status.value.next_setting if snap.status else "") or self.default_setting
-        self.push_screen(SettingScreen(self.known_settings(snap), current, title), chosen)
+        definitions = snap.status.value.settings if snap.status else {}
+        self.push_screen(SettingScreen(self.known_settings(snap), current, title, definitions), chosen)
 
     def action_calibrate(self) -> None:
         self.push_screen(CalibrationScreen(self.link, self.user))

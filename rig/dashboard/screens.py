@@ -43,12 +43,12 @@ class Dialog(ModalScreen):
         super().__init__(classes="modal")
 
 
-KNOWN_FIELDS = {"name", "magnitude", "window", "learns_social_model"}
+KNOWN_FIELDS = {"name", "magnitude", "window", "learns_social_model"}  # worded by describe_setting itself
 
 
 def setting_from_fields(fields: dict[str, Any]) -> Setting:
-    """A `Setting` from its fields as `agent/status` carries them; fields this version does not know are
-    kept out of the object (a newer agent) and shown by `describe_setting(extra=...)`."""
+    """A `Setting` from its fields as `agent/status` carries them; a field this version does not know (a
+    newer agent) is left out of the object: `describe_setting(setting, fields)` still shows it."""
     known = {f.name for f in dataclasses.fields(Setting)}
     values = {k: v for k, v in fields.items() if k in known}
     if isinstance(values.get("window"), list):
@@ -56,16 +56,18 @@ def setting_from_fields(fields: dict[str, Any]) -> Setting:
     return Setting(**values)
 
 
-def describe_setting(setting: Setting) -> str:
-    """The setting's definition in one line, every field of it (so a new field shows without code here)."""
-    fields = dataclasses.asdict(setting)
-    extra = "".join(f", {k.replace('_', ' ')} {v}" for k, v in fields.items()
-                    if k not in KNOWN_FIELDS and v not in (None, "", False))
+def describe_setting(setting: Setting, fields: dict[str, Any] | None = None) -> str:
+    """The setting's definition in one line. Fields beyond magnitude and window (a feedback channel, say)
+    are listed by name when they differ from their default, so a new field shows without code here."""
+    defaults = {f.name: f.default for f in dataclasses.fields(Setting)}
+    values = {**dataclasses.asdict(setting), **(fields or {})}
+    extra = "".join(f", {k.replace('_', ' ')} {v}" for k, v in values.items()
+                    if k not in KNOWN_FIELDS and v != defaults.get(k, dataclasses.MISSING))
     if not setting.social:
         return f"{setting.name}: no social reward{extra}"
     first, last = setting.window
     model = ", then learned social model" if setting.learns_social_model else ""
-    return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{extra}{model}"
+    return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{model}{extra}"
 
 
 class ConfirmScreen(Dialog):
@@ -92,16 +94,19 @@ class SettingScreen(Dialog):
 
     BINDINGS = [Binding("escape", "dismiss_none", "back")]
 
-    def __init__(self, settings: dict[str, Setting], current: str, title: str = "Setting for the next start") -> None:
+    def __init__(self, settings: dict[str, Setting], current: str, title: str = "Setting for the next start",
+                 definitions: dict[str, dict[str, Any]] | None = None) -> None:
         super().__init__()
         self.settings = settings
+        self.definitions = definitions or {}  # each setting's fields as agent/status carries them
         self.current = current
         self.heading = title
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
             yield Label(self.heading, classes="title")
-            options = OptionList(*(Option(describe_setting(s), id=name) for name, s in self.settings.items()),
+            options = OptionList(*(Option(describe_setting(s, self.definitions.get(name)), id=name)
+                                   for name, s in self.settings.items()),
                                  id="settings")
             yield options
             yield Static("↑/↓ choose, enter select, escape back", classes="help", markup=False)
