@@ -118,7 +118,7 @@ async def test_keys_send_commands(bus_factory):
             await pilot.press(key)
             got = await tap.next(pilot)
             assert got.action == action
-            assert got.setting == ("non-social" if action == "start" else None)
+            assert got.setting is None  # nothing picked with t: the agent starts its own next setting
 
         # choose setting b, then start with it
         await pilot.press("t")

@@ -247,7 +247,8 @@ class DashboardApp(App):
     def _draw_main(self, main: MainScreen, snap: Snapshot, now: float) -> None:
         stale_s = self.config.stale_seconds
         status = snap.status.value if snap.status else None
-        show(main.query_one("#status", Static), panels.render_status(snap, now, stale_s, self.default_setting))
+        next_start = self.picked or self.default_setting  # shown until the agent's status names its own
+        show(main.query_one("#status", Static), panels.render_status(snap, now, stale_s, next_start))
         show(main.query_one("#ack", Static), panels.render_ack(self.sent, snap.ack, now, stale_s))
         maze_name = status.maze if status else "reference"
         maze = self._maze(maze_name)
