@@ -6,18 +6,23 @@ Each payload is a msgspec Struct encoded as a JSON object with a `schema` field 
 (`camera/preview`) are raw JPEG bytes and have no struct.
 
 Decoding is strict about types: a payload that does not match its schema raises `MessageError`,
-which the bus logs and drops (it never reaches a handler).
+which the bus logs and drops (it never reaches a handler). Before the full decode a payload is refused
+when it is over MAX_PAYLOAD_BYTES, nested deeper than MAX_DEPTH, or names another schema or another
+major version than its key's (`cmd.experiment/2` is not `cmd.experiment/1`).
 """
 
 from __future__ import annotations
 
 import functools
+import re
 import time
 from typing import Any, Literal
 
 import msgspec
 
 EXPRESSIONS = ("neutral", "happy", "fear")
+MAX_PAYLOAD_BYTES = 64 * 1024  # the largest message of the rig is a few kB (a log line with a traceback)
+MAX_DEPTH = 16  # the deepest message nests 3 levels (points: a list of pairs)
 Expression = Literal["neutral", "happy", "fear"]
 
 
@@ -243,19 +248,59 @@ def encode(message: Message) -> bytes:
     return _encoder.encode(message)
 
 
+class _Envelope(msgspec.Struct):
+    schema: str
+
+
+_envelope = msgspec.json.Decoder(_Envelope)
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)  # unrolled: no per-byte alternation
+_NOT_A_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
+
+
+def nesting_depth(payload: bytes) -> int:
+    """How deeply JSON `payload` nests arrays and objects (brackets inside strings do not count), at C
+    speed: strings out, everything but brackets out, then the running sum of +1 per opening bracket and
+    -1 per closing one."""
+    import numpy as np  # here, not at the top: only payloads with many brackets get this far
+
+    brackets = np.frombuffer(_JSON_STRING.sub(b"", payload).translate(None, _NOT_A_BRACKET), dtype=np.uint8)
+    if brackets.size == 0:
+        return 0
+    steps = np.where((brackets == ord("[")) | (brackets == ord("{")), 1, -1)
+    return int(np.cumsum(steps).max())
+
+
+def check_envelope(payload: bytes, kind: type[Message]) -> None:
+    """Refuse, before decoding it, a payload too large, too deep, or of another schema or major version."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageError(f"{kind.__name__}: {len(payload)} bytes, more than the limit of {MAX_PAYLOAD_BYTES}")
+    # Counting brackets is cheap and bounds the depth from above; only a payload with many is scanned.
+    if payload.count(b"[") + payload.count(b"{") > MAX_DEPTH and nesting_depth(payload) > MAX_DEPTH:
+        raise MessageError(f"{kind.__name__}: nested deeper than the limit of {MAX_DEPTH}")
+    try:
+        schema = _envelope.decode(payload).schema
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise MessageError(f"{kind.__name__}: not a JSON object with a schema string: {e}") from e
+    if schema != schema_of(kind) and _name_and_major(schema) != _name_and_major(schema_of(kind)):
+        raise MessageError(f"{kind.__name__}: unknown schema {schema!r}, expected {schema_of(kind)!r}")
+
+
+@functools.lru_cache(maxsize=256)
+def _name_and_major(schema: str) -> tuple[str, str]:
+    name, _, version = schema.partition("/")
+    return name, version.split(".")[0]
+
+
 def decode(payload: bytes, kind: type[Message]) -> Message:
-    """Decode `payload` as `kind`, checking its schema name; raise MessageError otherwise."""
+    """Decode `payload` as `kind` after `check_envelope`; raise MessageError for anything else."""
+    check_envelope(payload, kind)
     decoder = _decoders.get(kind)
     if decoder is None:
         decoder = _decoders[kind] = msgspec.json.Decoder(kind)
     try:
-        message = decoder.decode(payload)
+        return decoder.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise MessageError(f"{kind.__name__}: {e}") from e
-    expected = schema_of(kind)
-    if message.schema.split("/")[0] != expected.split("/")[0]:
-        raise MessageError(f"{kind.__name__}: schema {message.schema!r}, expected {expected!r}")
-    return message
 
 
 @functools.cache
