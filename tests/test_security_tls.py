@@ -4,6 +4,7 @@ Certificates are made here (tests/certs.py). Everything runs on loopback: the "r
 `tls/127.0.0.1` listener, told apart from the loopback `tcp/` one by its link protocol.
 """
 
+import json
 import queue
 import subprocess
 import sys
@@ -192,7 +193,7 @@ def test_client_tools_connect_over_mtls(rig, pki, tmp_path):
            str(pki.files.private_key)]
     login = ["--connect", r.remote, "--rig-id", RIG, "--user", "analyst", "--credentials", str(r.credentials)]
     status = earl("status", *login, *tls, "--json")
-    assert status.returncode == 0 and "agent" in status.stdout, status.stderr
+    assert status.returncode == 0 and "agent" in json.loads(status.stdout)["live"], status.stderr
     tail = earl("tail", "agent/trial", "--history", *login, *tls, "--count", "2", "--timeout", "30")
     assert tail.returncode == 0 and tail.stdout.count('"agent.trial/1"') == 2, tail.stderr
     (tmp_path / "pw.txt").write_text("read-secret\n")
