@@ -249,7 +249,7 @@ class HeadRun:
         pass
 
 
-SERVICE = ServiceDefinition(name="head", description=__doc__.splitlines()[0], build=HeadRun, stop_bound_s=5.0)
+SERVICE = ServiceDefinition(name="head", description=__doc__.split("\n\n")[0], build=HeadRun, stop_bound_s=5.0)
 
 
 def main(argv: list[str] | None = None) -> int:
