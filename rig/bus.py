@@ -211,8 +211,9 @@ class Bus:
         self._lock = threading.Lock()
         # alive/<process> is what `alive()` and `watch_alive()` see; alive/<process>/<session id> lets
         # `instances()` count two processes of one name (Zenoh answers one reply per key, not per token)
-        self._tokens = [session.liveliness().declare_token(self.key(f"alive/{process}{suffix}"))
-                        for suffix in ("", f"/{session.zid()}")] if announce else []
+        self._tokens: list[Any] = []
+        if announce:
+            self._declare_tokens()
         self._log_handler = None
         if log_to_bus:
             self._log_handler = BusLogHandler(self)
@@ -367,8 +368,12 @@ class Bus:
     def announce(self) -> None:
         """Declare this process's liveliness token (for a Bus connected with announce=False)."""
         self._check_open()
-        if self._token is None:
-            self._token = self.session.liveliness().declare_token(self.key(f"alive/{self.process}"))
+        if not self._tokens:
+            self._declare_tokens()
+
+    def _declare_tokens(self) -> None:
+        self._tokens = [self.session.liveliness().declare_token(self.key(f"alive/{self.process}{suffix}"))
+                        for suffix in ("", f"/{self.session.zid()}")]
 
     def alive(self, timeout: float = 3.0) -> set[str]:
         """Names of the processes of this rig whose liveliness token is present now.
