@@ -19,6 +19,10 @@ reward and beta / learning-rate scales (all neutral unless switched on in `[emot
 Every run lives in a session directory (`rig.session`): trials are on disk before they are published,
 checkpoints are written each trial and on SIGTERM/SIGINT, and a restart resumes the newest unfinished
 session of the same setting and seed (`--new` starts a fresh one).
+
+Every step in `e` also gets an `agent/reaction`: the face reading used (and its age), the reward that
+resulted, or why there was none (no reading, no face, stale, outside the window, not paced), so that a
+recorded session can be analysed step by step (docs/recording.md).
 """
 
 from __future__ import annotations
@@ -36,10 +40,11 @@ from rig.agent.live import LiveRun
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.process import on_stop_signals, setup_logging
+from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
-from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
-                          FeedbackCommand, encode, now)
+from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
+                          FeedbackCommand, ReactionOutcome, encode, now)
 from rig.session import CheckpointError, Session, SessionInfo
 from rig.tomlwrite import dumps as toml_dumps
 from rig.world.maze import MazeError, load_maze
@@ -49,6 +54,18 @@ log = logging.getLogger("earl.agent")
 HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
 CHECKPOINT_FORMAT = "earl.agent.checkpoint/1"
 CONNECT_TRIES = 20  # the router may still be starting (systemd ordering, `earl up`)
+
+
+@dataclasses.dataclass(frozen=True)
+class Reaction:
+    """What a step in `e` got from the human, for the learner and for `agent/reaction`."""
+
+    human: float  # -1, 0 or +1
+    source: str  # social_source of agent/step: face, manual or none
+    outcome: ReactionOutcome
+    face: FaceExpression | None = None
+    face_age_s: float | None = None
+    manual: str | None = None
 
 
 def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.setting") -> Setting:
@@ -81,6 +98,7 @@ class AgentService:
         self._meta = (1.0, 1.0)
         self._last_status = 0.0
         self._step_pub = bus.publisher("agent/step")
+        self._reaction_pub = bus.publisher("agent/reaction")
         # late joiners (dashboard, remote analysis) get every finished trial of the run
         self._trial_pub = bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
         self._status_pub = bus.publisher("agent/status", history=1)
@@ -108,20 +126,22 @@ class AgentService:
 
     # --- the human's reaction -----------------------------------------------------------------------
 
-    def read_human(self) -> tuple[float, str]:
-        """(human in {-1, 0, 1}, source) for a paced step: manual key first, else a fresh face reading."""
+    def read_human(self) -> Reaction:
+        """The human's reaction for a paced step: manual key first, else a fresh face reading."""
         limit = self.cfg.agent.expression_stale_seconds
         with self._lock:
             manual, self._manual = self._manual, None
             face = self._face
+        age = now() - face.capture_time if face is not None else None
         if manual is not None and time.monotonic() - manual[1] <= self.cfg.agent.pace_seconds + limit:
-            return HUMAN[manual[0].expression], "manual"
-        if face is None or not face.face_found:
-            return 0.0, "none"
-        age = now() - face.capture_time
+            return Reaction(HUMAN[manual[0].expression], "manual", "manual", face, age, manual[0].expression)
+        if face is None:
+            return Reaction(0.0, "none", "no_reading")
+        if not face.face_found:
+            return Reaction(0.0, "none", "no_face", face, age)
         if not -limit <= age <= limit:  # stale, or stamped far in the future by a skewed clock
-            return 0.0, "none"
-        return HUMAN[face.dominant], "face"
+            return Reaction(0.0, "none", "stale", face, age)
+        return Reaction(HUMAN[face.dominant], "face", "face", face, age)
 
     def emotion_feedback(self) -> Feedback:
         with self._lock:
@@ -210,11 +230,15 @@ class AgentService:
         pending = live.act()
         paced = bool(pending.in_social_cell and pending.in_window and self.setting.social)
         human, source = 0.0, "none"
+        reaction = None
         if paced:
             self._publish_step(pending, None, paced=True, source="none", provisional=True)
             if self.cfg.agent.pace_seconds > 0:
                 self._stop.wait(self.cfg.agent.pace_seconds)
-            human, source = self.read_human()
+            reaction = self.read_human()
+            human, source = reaction.human, reaction.source
+        elif pending.in_social_cell:
+            reaction = Reaction(0.0, "none", "outside_window" if self.setting.social else "not_paced")
         fb = self.emotion_feedback()
         if (fb.beta_scale, fb.lr_scale) != self._meta:
             live.set_meta(beta_scale=fb.beta_scale, lr_scale=fb.lr_scale)
@@ -222,6 +246,8 @@ class AgentService:
         result = live.learn(human, extra_reward=fb.extra_reward)
         if source == "manual" and result.social_reward != 0.0:
             self.manual_events += 1
+        if reaction is not None:
+            self._publish_reaction(pending, reaction, result, paced=paced)
         self._publish_step(pending, result, paced=paced, source=source if paced else "none")
         if result.trial_record is not None:
             self.finish_trial(result.trial_record)
@@ -256,6 +282,12 @@ class AgentService:
             in_social_cell=pending.in_social_cell, paced=paced, done=pending.done, time=now(),
             provisional=provisional)
         self._step_pub.put(encode(message))
+
+    def _publish_reaction(self, pending, reaction: Reaction, result, *, paced: bool) -> None:
+        self._reaction_pub.put(encode(AgentReaction(
+            session=self.session.name, run=self.session.info.run, trial=pending.trial, step=pending.step,
+            paced=paced, outcome=reaction.outcome, human=reaction.human, social_reward=result.social_reward,
+            face=reaction.face, face_age_s=reaction.face_age_s, manual=reaction.manual, time=now())))
 
     # --- commands and status ------------------------------------------------------------------------
 
@@ -377,6 +409,11 @@ def main(argv: list[str] | None = None) -> int:
         bus = connect(cfg, "agent")
     except BusError as e:
         log.error("%s", e)
+        return 1
+    if replay_playing(bus):  # its steps and faces are the past: never learn from them as if live
+        log.error("a replay (earl replay) is playing on rig %s; stop it, or run the live rig under another "
+                  "rig.rig_id", cfg.rig.rig_id)
+        bus.close()
         return 1
     try:
         service = AgentService(cfg, bus, new_session=args.new)

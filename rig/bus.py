@@ -12,6 +12,7 @@ Presence is a liveliness token `earl/<rig_id>/alive/<process>`; history for late
 
 from __future__ import annotations
 
+import datetime
 import json
 import logging
 import os
@@ -92,6 +93,16 @@ def read_password(path: str | os.PathLike | None, user: str, key: str = "credent
     if user not in users:
         raise BusError(f"{key}: {path} has no line for user {user!r}")
     return users[user]
+
+
+def _unix_ns(stamp: zenoh.Timestamp | None) -> int | None:
+    if stamp is None:
+        return None
+    return (stamp.get_time() - _EPOCH) // _MICROSECOND * 1000  # datetime keeps microseconds
+
+
+_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.timezone.utc)
+_MICROSECOND = datetime.timedelta(microseconds=1)
 
 
 def _to_zenoh(conf: dict[str, Any]) -> zenoh.Config:
@@ -261,13 +272,18 @@ class Bus:
 
         return self._declare_subscriber(suffix, on_sample, False)
 
-    def subscribe_raw(self, suffix: str, handler: Callable[[str, bytes], None], *, history: bool = False):
-        """Undecoded samples as (key suffix, payload): `earl tail` and tools."""
+    def subscribe_raw(self, suffix: str, handler: Callable[..., None], *, history: bool = False,
+                      stamped: bool = False):
+        """Undecoded samples as (key suffix, payload): `earl tail` and tools. `stamped=True` adds a third
+        argument, the sample's Zenoh timestamp in Unix nanoseconds (the publisher's, else the router's)."""
         self._check_open()
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = self.suffix(sample.key_expr)
-            self._dispatch(key, handler, key, sample.payload.to_bytes())
+            if stamped:
+                self._dispatch(key, handler, key, sample.payload.to_bytes(), _unix_ns(sample.timestamp))
+            else:
+                self._dispatch(key, handler, key, sample.payload.to_bytes())
 
         return self._declare_subscriber(suffix, on_sample, history)
 
@@ -308,6 +324,13 @@ class Bus:
             if names or time.monotonic() >= deadline:
                 return names
             time.sleep(0.05)
+
+    def present(self, process: str, timeout: float = 1.0) -> bool:
+        """Whether `alive/<process>` is declared now: one query, so a False is quick but can be a miss
+        (see alive()); use it for guards that would rather start than hang."""
+        self._check_open()
+        replies = self.session.liveliness().get(self.key(f"alive/{process}"), timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
 
     def watch_alive(self, handler: Callable[[str, bool], None]):
         """`handler(process, alive)` on every arrival and departure, starting with those present."""

@@ -14,6 +14,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tail": ("rig.inspect:tail_main", "print messages on a key as JSON lines"),
     "calibrate": ("rig.recognition.calibrate_cli:main", "calibrate a user's expression prototypes"),
     "dashboard": ("processes.dashboard:main", "open the experimenter's dashboard"),
+    "replay": ("rig.recording.cli:replay_main", "publish a session's recording back onto the bus"),
+    "export": ("rig.recording.cli:export_main", "write a session's recording as Parquet, one file per key"),
 }
 
 

@@ -232,6 +232,31 @@ class HeadSection:
 
 
 @dataclass(frozen=True)
+class RecorderSection:
+    # A chunk is closed, written and fsync'd at least this often: a `kill -9` loses at most this much.
+    chunk_seconds: float = 1.0
+    compression: str = "zstd"  # zstd, lz4 or none (per chunk)
+    preview_hz: float = 1.0  # camera/preview frames recorded per second at most; 0 records none
+    preroll_messages: int = 20000  # kept in memory while no session is known, written into the next one
+    foxglove: bool = False  # also serve the bus live to the Foxglove app (WebSocket on loopback)
+    foxglove_port: int = 8765  # the bridge's loopback port (ws://127.0.0.1:PORT)
+    foxglove_pose_hz: float = 30.0  # agent pose updates sent to the bridge's 3D scene per second at most
+
+    def __post_init__(self) -> None:
+        require(0.05 <= self.chunk_seconds <= 60, "recorder.chunk_seconds", "a number in [0.05, 60]",
+                self.chunk_seconds)
+        require(self.compression in ("zstd", "lz4", "none"), "recorder.compression", "zstd, lz4 or none",
+                self.compression)
+        require(0 <= self.preview_hz <= 30, "recorder.preview_hz", "a number in [0, 30]", self.preview_hz)
+        require(0 <= self.preroll_messages <= 1_000_000, "recorder.preroll_messages",
+                "an integer in [0, 1000000]", self.preroll_messages)
+        require(1 <= self.foxglove_port <= 65535, "recorder.foxglove_port", "a TCP port in [1, 65535]",
+                self.foxglove_port)
+        require(0 < self.foxglove_pose_hz <= 1000, "recorder.foxglove_pose_hz", "a number in (0, 1000]",
+                self.foxglove_pose_hz)
+
+
+@dataclass(frozen=True)
 class DashboardSection:
     reference_results: str | None = None  # a finished `earl reproduce --out DIR`, for the reference curve
     refresh_hz: float = 10.0
@@ -256,6 +281,7 @@ class RigConfig:
     camera: CameraSection = field(default_factory=CameraSection)
     emotion: EmotionSection = field(default_factory=EmotionSection)
     head: HeadSection = field(default_factory=HeadSection)
+    recorder: RecorderSection = field(default_factory=RecorderSection)
     dashboard: DashboardSection = field(default_factory=DashboardSection)
     source: str = "embedded defaults"  # where it was loaded from, for logs and snapshots
 

@@ -52,6 +52,9 @@ PROCESSES: tuple[ProcessSpec, ...] = (
     ProcessSpec("head-emulator", "earl-head-emulator", "firmware_protocol.emulator:main",
                 args=("--rig-id", "{rig_id}"), takes_config=False, on_bus=False, shares_tmp=True,
                 description="EARL head firmware emulator (pseudo-terminal)"),
+    # before the agent, so that the recording holds its run from the first step
+    ProcessSpec("recorder", "earl-recorder", "processes.recorder:main", writes_state=True,
+                description="EARL session recorder (MCAP, optional Foxglove bridge)"),
     ProcessSpec("agent", "earl-agent", "processes.agent:main", writes_state=True,
                 description="EARL live agent (grid world and learner)"),
     ProcessSpec("camera", "earl-camera", "processes.camera:main", groups=("video",),

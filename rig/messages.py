@@ -124,6 +124,33 @@ class AgentStatus(Message, kw_only=True):
     trials_total: int = 200
     maze: str = "reference"
     time: float = 0.0
+    # True when `earl replay` publishes a recording: a past session shown as if live, never a live run
+    replay: bool = False
+
+
+ReactionOutcome = Literal["face", "manual", "no_reading", "no_face", "stale", "outside_window", "not_paced"]
+
+
+class AgentReaction(Message, kw_only=True):
+    """For every step the agent takes in the social cell `e`: the human reaction it used and what came of
+    it. Paced steps read the reaction (outcome face / manual, or why it counted as neutral: no_reading,
+    no_face, stale); steps in `e` that are not paced say why (outside_window: a social setting outside its
+    critical window; not_paced: a non-social setting). Sent just before the complete `agent/step` of the
+    same (session, trial, step)."""
+
+    schema: str = "agent.reaction/1"
+    session: str
+    run: int
+    trial: int
+    step: int
+    paced: bool
+    outcome: ReactionOutcome
+    human: float  # the reaction given to the learner: -1 fear, 0 neutral / none, +1 happy
+    social_reward: float  # the social part of the learning reward that resulted
+    face: FaceExpression | None = None  # the newest face reading at the read (also when rejected)
+    face_age_s: float | None = None  # read time - face.capture_time
+    manual: Expression | None = None  # the manual feedback key, when that was used
+    time: float = 0.0
 
 
 # --- emotion/*, head/* ----------------------------------------------------------------------------
@@ -202,6 +229,7 @@ KEYS: dict[str, type[Message]] = {
     "agent/step": AgentStep,
     "agent/trial": AgentTrial,
     "agent/status": AgentStatus,
+    "agent/reaction": AgentReaction,
     "emotion/state": EmotionState,
     "head/state": HeadState,
     "cmd/experiment": ExperimentCommand,

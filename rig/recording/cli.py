@@ -1,0 +1,81 @@
+"""`earl replay SESSION_OR_FILE` and `earl export SESSION_OR_FILE --out DIR` (docs/recording.md).
+
+SESSION_OR_FILE is a `recording-NNN.mcap` file, a session directory, or a session's name under
+`rig.session_dir`; a session is read part after part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from rig.bus import Bus, BusError
+from rig.config import ConfigError, add_config_arguments, load_config
+from rig.process import setup_logging, stop_event
+from rig.recording.export import export
+from rig.recording.reader import RecordingError, read_metadata, read_recording, recording_parts
+from rig.recording.replay import PROCESS, ReplayError, check_target, replay
+
+log = logging.getLogger("earl.replay")
+
+
+def _source_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", metavar="SESSION_OR_FILE",
+                        help="a recording-NNN.mcap, a session directory, or a session name under rig.session_dir")
+    add_config_arguments(parser)
+
+
+def replay_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl replay", description="publish a recording back onto the bus")
+    _source_argument(parser)
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="playback speed: 2 = twice as fast, 0 = as fast as possible (default 1)")
+    parser.add_argument("--rig-id", help="publish as this rig (default: rig.rig_id)")
+    args = parser.parse_args(argv)
+    if args.speed < 0:
+        print("earl replay: --speed must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        cfg = load_config(args.config, args.set)
+        parts = recording_parts(args.source, cfg.rig.session_dir)
+    except (ConfigError, RecordingError) as e:
+        print(f"earl replay: {e}", file=sys.stderr)
+        return 2
+    setup_logging(cfg.rig.log_level)
+    stop = stop_event()
+    try:
+        bus = Bus.connect(cfg, process=PROCESS, rig_id=args.rig_id, log_to_bus=False)
+    except BusError as e:
+        print(f"earl replay: {e}", file=sys.stderr)
+        return 1
+    with bus:
+        try:
+            check_target(bus)
+        except ReplayError as e:
+            print(f"earl replay: {e}", file=sys.stderr)
+            return 1
+        meta = read_metadata(parts[0])
+        log.info("replaying session %s (rig %s, %d part(s)) onto rig %s at speed %s",
+                 meta.get("session", "?"), meta.get("rig_id", "?"), len(parts), bus.rig_id, args.speed)
+        sent = replay(bus, (m for part in parts for m in read_recording(part)), speed=args.speed, stop=stop)
+        log.info("replayed %d messages", sent)
+    return 0
+
+
+def export_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl export", description="write a recording as Parquet, one file per key")
+    _source_argument(parser)
+    parser.add_argument("--out", required=True, metavar="DIR", help="directory for the .parquet files")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+        parts = recording_parts(args.source, cfg.rig.session_dir)
+    except (ConfigError, RecordingError) as e:
+        print(f"earl export: {e}", file=sys.stderr)
+        return 2
+    setup_logging(cfg.rig.log_level)
+    counts = export((m for part in parts for m in read_recording(part)), args.out)
+    for key, rows in sorted(counts.items()):
+        print(f"{key:<20} {rows:>9} rows")
+    return 0

@@ -1,0 +1,308 @@
+"""The recorder as a real subprocess on a real rig (router, camera, agent), read back independently.
+
+One module-scoped rig records one short social session three times over:
+- part 000: the recorder is up before the agent and camera start and is stopped (SIGTERM) after they
+  exited, so it must hold exactly what a subscriber beside it counted;
+- part 001: the agent is restarted (it resumes the same session), a second recorder starts, and is
+  killed with SIGKILL mid-run;
+- part 002: a third recorder continues the same session in a new file.
+The tests then read the files with the `mcap` package's own reader, replay part 000 onto another rig id,
+and export it to Parquet.
+"""
+
+import json
+import signal
+import threading
+import time
+import uuid
+from collections import defaultdict
+
+import pyarrow.parquet as pq
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
+
+from rig import messages
+from rig.bus import Bus, BusError
+from rig.recording.channels import IMAGE_SCHEMA_NAME
+from rig.recording.export import export
+from rig.recording.reader import read_metadata, read_part, read_recording
+from rig.recording.replay import replay
+from rig.recording.writer import part_paths
+from tests.conftest import Spawned, free_port, rig_overrides
+
+SETTINGS = """
+[non-social]
+magnitude = 0.0
+
+[rec]
+magnitude = 2.0
+window = [1, 1000]
+"""
+CHUNK_SECONDS = 0.25
+RECORDER_PREVIEW_HZ = 2.0
+CAMERA_PREVIEW_HZ = 8.0
+REACTIONS = 3  # complete paced steps in the first part
+
+
+def wait_for(condition, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)  # polling a file or a counter: there is no event to wait on
+    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+
+class Counter:
+    """What a plain subscriber on earl/<rig>/** received, per key, in order."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.payloads: dict[str, list[bytes]] = defaultdict(list)
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.payloads[key].append(payload)
+
+    def snapshot(self) -> dict[str, list[bytes]]:
+        with self.lock:
+            return {k: list(v) for k, v in self.payloads.items()}
+
+    def count(self, key: str) -> int:
+        with self.lock:
+            return len(self.payloads.get(key, ()))
+
+
+def decoded(payloads, kind):
+    return [messages.decode(p, kind) for p in payloads]
+
+
+def recorded_by_key(path) -> dict[str, list]:
+    out: dict[str, list] = defaultdict(list)
+    for message in read_part(path):
+        out[message.key].append(message)
+    return out
+
+
+def start_router(spawn, rig_id, port, sessions):
+    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, sessions)])
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.log_path.read_text()
+        try:
+            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
+                        log_to_bus=False).close()
+            return proc
+        except BusError:
+            time.sleep(0.1)
+    pytest.fail("the router did not come up")
+
+
+def stop(proc, sig=signal.SIGTERM) -> None:
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("recorder")
+    spawn = Spawned(tmp)
+    rig_id, port, sessions = f"r{uuid.uuid4().hex[:8]}", free_port(), tmp / "sessions"
+    settings = tmp / "settings.toml"
+    settings.write_text(SETTINGS)
+    shared = [*rig_overrides(rig_id, port, sessions), "--set", f"agent.settings_file='{settings}'",
+              "--set", "agent.setting=rec"]
+    agent_args = ["-m", "processes.agent", *shared, "--set", "agent.pace_seconds=0.02",
+                  "--set", "agent.trials=400", "--set", "agent.cap=150"]
+    recorder_args = ["-m", "processes.recorder", *shared, "--set", f"recorder.chunk_seconds={CHUNK_SECONDS}",
+                     "--set", f"recorder.preview_hz={RECORDER_PREVIEW_HZ}"]
+    camera_args = ["-m", "processes.camera", *shared, "--set", f"camera.calibration_dir='{tmp}'",
+                   "--set", f"camera.preview_hz={CAMERA_PREVIEW_HZ}"]
+    result = {"tmp": tmp, "rig_id": rig_id, "port": port}
+    try:
+        start_router(spawn, rig_id, port, sessions)
+        watcher = Bus.connect(f"tcp/127.0.0.1:{port}", process="watcher", rig_id=rig_id, log_to_bus=False)
+        counter = Counter()
+        watcher.subscribe_raw("**", counter)
+
+        # part 000: everything from the agent's first message to its last
+        recorder = spawn.start("recorder1", recorder_args)
+        wait_for(lambda: "recorder" in watcher.alive(timeout=0.5), 60, "the recorder")
+        camera = spawn.start("camera", camera_args)
+        wait_for(lambda: counter.count("face/expression"), 60, "the camera's first face reading")
+        agent = spawn.start("agent1", agent_args)
+
+        def from_faces() -> int:
+            return sum(b'"outcome":"face"' in p for p in counter.snapshot().get("agent/reaction", []))
+
+        wait_for(lambda: from_faces() >= REACTIONS and counter.count("agent/trial") >= 1, 120,
+                 f"{REACTIONS} reactions to a face reading and a trial")
+        stop(agent)
+        stop(camera)
+        result["stopped"] = time.time()
+        (session,) = [p for p in sessions.iterdir() if p.is_dir()]
+        # a marker after the last message of the agent and camera: once it is in the file, so is the rest
+        watcher.put_raw("test/marker", b'{"marker": 1}')
+        wait_for(lambda: any(m.key == "test/marker" for m in read_part(session / "recording-000.mcap")), 30,
+                 "the marker in part 000")
+        stop(recorder)
+        result["part0_counts"] = counter.snapshot()
+
+        # part 001: a resumed run, its recorder killed mid-session
+        agent = spawn.start("agent2", agent_args)
+        recorder = spawn.start("recorder2", recorder_args)
+        part1 = session / "recording-001.mcap"
+        wait_for(lambda: part1.exists() and len({m.log_time_ns // int(CHUNK_SECONDS * 1e9)
+                                                 for m in read_part(part1)}) >= 4, 60, "chunks in part 001")
+        result["killed"] = time.time()
+        stop(recorder, signal.SIGKILL)
+
+        # part 002: a new recorder continues the same session
+        recorder = spawn.start("recorder3", recorder_args)
+        part2 = session / "recording-002.mcap"
+        wait_for(lambda: part2.exists() and any(m.key == "agent/step" for m in read_part(part2)), 60,
+                 "agent steps in part 002")
+        stop(agent)
+        stop(recorder)
+        watcher.close()
+        result["session"] = session
+        yield result
+    finally:
+        spawn.kill_all()
+
+
+@pytest.mark.slow
+def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_times(rig):
+    path = rig["session"] / "recording-000.mcap"
+    counts = {k: len(v) for k, v in rig["part0_counts"].items() if not k.startswith("test/")}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None  # stopped cleanly: indexed
+        by_topic = {c.topic: c for c in summary.channels.values()}
+        for topic, channel in by_topic.items():
+            if topic.startswith("test/"):
+                assert channel.schema_id == 0  # a key the rig has no schema for: kept, schemaless
+                continue
+            schema = summary.schemas[channel.schema_id]
+            if topic == "camera/preview":
+                assert schema.name == IMAGE_SCHEMA_NAME
+            else:
+                kind = messages.kind_for_key(topic)
+                assert schema.name == messages.schema_of(kind) and schema.encoding == "jsonschema"
+                assert json.loads(schema.data)["type"] == "object"
+            assert channel.message_encoding == "json"
+        recorded = {by_topic_name: summary.statistics.channel_message_counts[c.id]
+                    for by_topic_name, c in by_topic.items()}
+        last: dict[str, int] = {}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            assert message.log_time >= last.get(channel.topic, 0), channel.topic
+            last[channel.topic] = message.log_time
+    for key in ("agent/step", "agent/trial", "agent/status", "agent/reaction", "face/expression"):
+        assert key in counts, f"the subscriber saw no {key}"
+    previews = counts.pop("camera/preview")
+    assert {k: recorded.get(k) for k in counts} == counts
+    # previews at the recorder's reduced rate: fewer than the camera sent, but some
+    assert 0 < recorded["camera/preview"] < previews
+    assert read_metadata(path)["session"] == rig["session"].name
+
+
+@pytest.mark.slow
+def test_payloads_are_the_subscribers_in_order_and_reactions_match_steps(rig):
+    part0 = recorded_by_key(rig["session"] / "recording-000.mcap")
+    for key, payloads in rig["part0_counts"].items():
+        if key != "camera/preview":
+            assert [m.payload for m in part0[key]] == payloads, key
+    steps = {(s.trial, s.step): s for s in decoded([m.payload for m in part0["agent/step"]], messages.AgentStep)
+             if not s.provisional}
+    reactions = decoded([m.payload for m in part0["agent/reaction"]], messages.AgentReaction)
+    assert len(reactions) >= REACTIONS
+    for r in reactions:
+        step = steps[(r.trial, r.step)]
+        assert step.in_social_cell and step.paced == r.paced
+        assert step.social_reward == r.social_reward
+        if r.outcome == "face":
+            assert r.face is not None and r.face.face_found and 0 <= r.face_age_s <= 0.5
+            assert step.social_source == "face" and r.human == {"happy": 1, "fear": -1, "neutral": 0}[r.face.dominant]
+        else:
+            assert r.human == 0.0 or r.outcome == "manual"
+
+
+@pytest.mark.slow
+def test_a_killed_recorder_leaves_a_readable_file_and_the_next_continues_the_session(rig):
+    session = rig["session"]
+    assert [p.name for p in part_paths(session)] == ["recording-000.mcap", "recording-001.mcap",
+                                                      "recording-002.mcap"]
+    killed = list(read_part(session / "recording-001.mcap"))
+    independent, ended = 0, None
+    with open(session / "recording-001.mcap", "rb") as f:  # the mcap package's own sequential reader
+        try:
+            for record in StreamReader(f).records:
+                independent += isinstance(record, McapMessage)
+        except McapError as e:  # no summary or footer: it was killed
+            ended = e
+    assert ended is not None and independent == len(killed)
+    assert killed and killed[-1].log_time_ns / 1e9 > rig["killed"] - 2 * CHUNK_SECONDS - 2.0  # lost ~ a chunk
+    steps = [messages.decode(m.payload, messages.AgentStep) for m in killed if m.key == "agent/step"]
+    assert steps and {s.session for s in steps} == {session.name}
+    after = list(read_part(session / "recording-002.mcap"))
+    assert after[0].log_time_ns >= killed[-1].log_time_ns
+    assert read_metadata(session / "recording-002.mcap")["session"] == session.name
+    later = [messages.decode(m.payload, messages.AgentStep) for m in after if m.key == "agent/step"]
+    assert (later[-1].trial, later[-1].step) > (steps[-1].trial, steps[-1].step)
+    # the whole session reads as one sequence, part after part
+    whole = list(read_recording(session))
+    assert len(whole) == sum(len(list(read_part(p))) for p in part_paths(session))
+
+
+@pytest.mark.slow
+def test_replay_gives_a_subscriber_the_same_payloads(rig):
+    source = list(read_part(rig["session"] / "recording-000.mcap"))
+    target = f"{rig['rig_id']}-replay"
+    endpoint = f"tcp/127.0.0.1:{rig['port']}"
+    received = Counter()
+    with Bus.connect(endpoint, process="viewer", rig_id=target, log_to_bus=False) as viewer, \
+            Bus.connect(endpoint, process="replay", rig_id=target, log_to_bus=False) as player:
+        viewer.subscribe_raw("**", received)
+        viewer.put_raw("test/ready", b"1")
+        wait_for(lambda: received.count("test/ready"), 10, "the viewer's subscription")
+        sent = replay(player, source, speed=4.0)
+        player.put_raw("test/done", b"1")
+        wait_for(lambda: received.count("test/done"), 30, "the end of the replay")
+    got = received.snapshot()
+    wanted: dict[str, list[bytes]] = defaultdict(list)
+    for m in source:
+        if not m.key.startswith(("cmd/", "test/")):
+            wanted[m.key].append(m.payload)
+    assert sent == sum(len(v) for v in wanted.values()) + sum(1 for m in source if m.key.startswith("test/"))
+    for key, payloads in wanted.items():
+        if key == "agent/status":
+            statuses = decoded(got[key], messages.AgentStatus)
+            assert all(s.replay for s in statuses)  # marked, never taken for a live run
+            for s in statuses:
+                s.replay = False
+            assert [messages.encode(s) for s in statuses] == payloads
+        else:
+            assert got.get(key) == payloads, key
+
+
+@pytest.mark.slow
+def test_export_writes_one_flat_parquet_table_per_key(rig, tmp_path):
+    path = rig["session"] / "recording-000.mcap"
+    counts = export(read_part(path), tmp_path)
+    steps = pq.read_table(tmp_path / "agent.step.parquet")
+    assert steps.num_rows == counts["agent/step"]
+    assert {"log_time_ns", "publish_time_ns", "x", "y", "heading", "preferences", "provisional"} <= set(
+        steps.column_names)
+    assert steps.column("x").type == "double" and len(steps.column("preferences")[0]) == 5
+    faces = pq.read_table(tmp_path / "face.expression.parquet")
+    assert {"intensities.happy", "intensities.fear", "intensities.neutral", "confidence"} <= set(faces.column_names)
+    reactions = pq.read_table(tmp_path / "agent.reaction.parquet")
+    assert {"outcome", "face_age_s", "social_reward", "face.frame", "face.intensities.happy"} <= set(
+        reactions.column_names)
+    previews = pq.read_table(tmp_path / "camera.preview.parquet").column("jpeg").to_pylist()
+    assert previews and all(p[:2] == b"\xff\xd8" for p in previews)  # JPEG bytes again
