@@ -28,6 +28,9 @@ ROOT = Path(__file__).resolve().parents[1]
     ({"agent": {"status_every_seconds": 0}}, "agent.status_every_seconds"),
     ({"agent": {"cap": "many"}}, "agent.cap"),
     ({"agent": {"bogus": 1}}, "agent.bogus"),
+    ({"recorder": {"chunk_seconds": 0}}, "recorder.chunk_seconds"),
+    ({"recorder": {"compression": "gzip"}}, "recorder.compression"),
+    ({"recorder": {"preview_hz": -1}}, "recorder.preview_hz"),
 ])
 def test_bad_values_name_the_key(data, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
@@ -50,7 +53,7 @@ def test_overrides_and_snapshot_round_trip(tmp_path):
     snapshot = tmp_path / "config.toml"
     snapshot.write_text(dumps(cfg.to_toml_dict()))
     again = load_config(snapshot)
-    for section in ("rig", "router", "agent", "camera", "emotion", "head", "dashboard"):
+    for section in ("rig", "router", "agent", "camera", "emotion", "head", "recorder", "dashboard"):
         assert getattr(again, section) == getattr(cfg, section)
 
 

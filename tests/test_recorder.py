@@ -1,10 +1,9 @@
 """The recorder as a real subprocess on a real rig (router, camera, agent), read back independently.
 
 One module-scoped rig records one short social session three times over:
-- part 000: the recorder is up before the agent and camera start and is stopped (SIGTERM) after they
-  exited, so it must hold exactly what a subscriber beside it counted;
-- part 001: the agent is restarted (it resumes the same session), a second recorder starts, and is
-  killed with SIGKILL mid-run;
+- part 000: the recorder is up before the agent and camera start and is stopped (SIGTERM) once the
+  camera has exited and the agent is paused, so it must hold exactly what a subscriber beside it counted;
+- part 001: a second recorder starts, the agent goes on, and the recorder is killed with SIGKILL;
 - part 002: a third recorder continues the same session in a new file.
 The tests then read the files with the `mcap` package's own reader, replay part 000 onto another rig id,
 and export it to Parquet.
@@ -117,6 +116,7 @@ def rig(tmp_path_factory):
     shared = [*rig_overrides(rig_id, port, sessions), "--set", f"agent.settings_file='{settings}'",
               "--set", "agent.setting=rec"]
     agent_args = ["-m", "processes.agent", *shared, "--set", "agent.pace_seconds=0.02",
+                  "--set", "agent.status_every_seconds=60",
                   "--set", "agent.trials=400", "--set", "agent.cap=150"]
     recorder_args = ["-m", "processes.recorder", *shared, "--set", f"recorder.chunk_seconds={CHUNK_SECONDS}",
                      "--set", f"recorder.preview_hz={RECORDER_PREVIEW_HZ}"]
@@ -133,31 +133,33 @@ def rig(tmp_path_factory):
         recorder = spawn.start("recorder1", recorder_args)
         wait_for(lambda: "recorder" in watcher.alive(timeout=0.5), 60, "the recorder")
         camera = spawn.start("camera", camera_args)
-        wait_for(lambda: counter.count("face/expression"), 60, "the camera's first face reading")
-        agent = spawn.start("agent1", agent_args)
+        agent = spawn.start("agent", agent_args)
 
         def from_faces() -> int:
             return sum(b'"outcome":"face"' in p for p in counter.snapshot().get("agent/reaction", []))
 
         wait_for(lambda: from_faces() >= REACTIONS and counter.count("agent/trial") >= 1, 120,
                  f"{REACTIONS} reactions to a face reading and a trial")
-        stop(agent)
+        # quiet the rig: no camera, the agent paused (and no periodic status, see agent_args)
         stop(camera)
-        result["stopped"] = time.time()
+        watcher.publish("cmd/experiment", messages.ExperimentCommand(action="pause"))
+        wait_for(lambda: any(b'"state":"paused"' in p for p in counter.snapshot().get("agent/status", [])), 30,
+                 "the agent to pause")
         (session,) = [p for p in sessions.iterdir() if p.is_dir()]
         # a marker after the last message of the agent and camera: once it is in the file, so is the rest
         watcher.put_raw("test/marker", b'{"marker": 1}')
         wait_for(lambda: any(m.key == "test/marker" for m in read_part(session / "recording-000.mcap")), 30,
                  "the marker in part 000")
-        stop(recorder)
         result["part0_counts"] = counter.snapshot()
+        stop(recorder)
 
-        # part 001: a resumed run, its recorder killed mid-session
-        agent = spawn.start("agent2", agent_args)
+        # part 001: the run goes on, its recorder is killed mid-session
         recorder = spawn.start("recorder2", recorder_args)
         part1 = session / "recording-001.mcap"
-        wait_for(lambda: part1.exists() and len({m.log_time_ns // int(CHUNK_SECONDS * 1e9)
-                                                 for m in read_part(part1)}) >= 4, 60, "chunks in part 001")
+        wait_for(lambda: part1.exists(), 60, "part 001")
+        watcher.publish("cmd/experiment", messages.ExperimentCommand(action="resume"))
+        wait_for(lambda: len({m.log_time_ns // int(CHUNK_SECONDS * 1e9) for m in read_part(part1)}) >= 4, 60,
+                 "a second of chunks in part 001")
         result["killed"] = time.time()
         stop(recorder, signal.SIGKILL)
 
@@ -166,7 +168,6 @@ def rig(tmp_path_factory):
         part2 = session / "recording-002.mcap"
         wait_for(lambda: part2.exists() and any(m.key == "agent/step" for m in read_part(part2)), 60,
                  "agent steps in part 002")
-        stop(agent)
         stop(recorder)
         watcher.close()
         result["session"] = session
@@ -270,7 +271,7 @@ def test_replay_gives_a_subscriber_the_same_payloads(rig):
         viewer.subscribe_raw("**", received)
         viewer.put_raw("test/ready", b"1")
         wait_for(lambda: received.count("test/ready"), 10, "the viewer's subscription")
-        sent = replay(player, source, speed=4.0)
+        sent = replay(player, source, speed=10.0)
         player.put_raw("test/done", b"1")
         wait_for(lambda: received.count("test/done"), 30, "the end of the replay")
     got = received.snapshot()

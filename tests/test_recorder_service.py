@@ -1,0 +1,72 @@
+"""The recorder's session handling, in process on the test router: which file each message goes to."""
+
+import threading
+import time
+
+import pytest
+
+from processes.recorder import RecorderService
+from rig import messages
+from rig.config import build_config
+from rig.messages import AgentStatus, LogRecord
+from rig.recording.reader import read_part
+from rig.recording.writer import part_paths
+
+
+def status(session: str, replay: bool = False) -> AgentStatus:
+    return AgentStatus(session=session, setting="a", run=0, trial=1, state="running", paced=False, replay=replay)
+
+
+def note(text: str) -> LogRecord:
+    return LogRecord(process="test", level="WARNING", message=text)
+
+
+def wait_for(condition, timeout: float = 20.0):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)  # the recorder's counters: nothing to wait on but them
+
+
+@pytest.fixture
+def recorder(bus_factory, tmp_path):
+    cfg = build_config({"rig": {"session_dir": str(tmp_path)}, "recorder": {"chunk_seconds": 0.1}})
+    service = RecorderService(cfg, bus_factory("recorder"))
+    thread = threading.Thread(target=service.serve, daemon=True)
+    thread.start()
+
+    def finish() -> None:
+        service.stop()
+        thread.join(timeout=10)
+        service.close()
+
+    service.finish = finish
+    yield service
+    finish()
+
+
+def test_messages_before_a_session_go_into_it_and_each_session_gets_its_own_file(recorder, bus_factory, tmp_path):
+    publisher = bus_factory("test")
+    publisher.publish("log/test", note("before any session"))
+    wait_for(lambda: recorder.received >= 1)
+    assert recorder.writer is None  # held in memory: no session to put it in yet
+    publisher.publish("agent/status", status("s1"))
+    publisher.publish("log/test", note("in s1"))
+    wait_for(lambda: recorder.recorded >= 3)
+    publisher.publish("agent/status", status("s2"))
+    publisher.publish("log/test", note("in s2"))
+    wait_for(lambda: recorder.recorded >= 5)
+    publisher.publish("agent/status", status("s2", replay=True))  # a replay on this rig is not recorded
+    publisher.publish("log/test", note("replayed"))
+    wait_for(lambda: recorder.received >= 7)
+    recorder.finish()
+
+    def texts(session):
+        (part,) = part_paths(tmp_path / session)
+        return [messages.decode(m.payload, messages.kind_for_key(m.key)) for m in read_part(part)]
+
+    s1 = texts("s1")
+    assert [m.message for m in s1 if isinstance(m, LogRecord)] == ["before any session", "in s1"]
+    s2 = texts("s2")
+    assert [m.message for m in s2 if isinstance(m, LogRecord)] == ["in s2"]
+    assert [m.session for m in s2 if isinstance(m, AgentStatus)] == ["s2"]
