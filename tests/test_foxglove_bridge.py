@@ -85,7 +85,8 @@ def test_bus_keys_and_scene_topics_reach_a_foxglove_client(tmp_path):
         client = WebSocketClient(bridge.port)
         channels = {}
         deadline = time.monotonic() + 20
-        wanted = {"agent/status", "agent/step", "face/expression", "camera/preview", "scene/maze", "scene/agent"}
+        wanted = {"/agent/status", "/agent/step", "/face/expression", "/camera/preview", "/scene/maze",
+                  "/scene/agent"}
         while not wanted <= set(channels):
             assert time.monotonic() < deadline, f"advertised so far: {sorted(channels)}"
             opcode, data = client.frame()
@@ -93,13 +94,13 @@ def test_bus_keys_and_scene_topics_reach_a_foxglove_client(tmp_path):
                 message = json.loads(data)
                 if message.get("op") == "advertise":
                     channels.update({c["topic"]: c for c in message["channels"]})
-        assert channels["agent/step"]["schemaName"] == "agent.step/1"
-        assert channels["agent/step"]["encoding"] == "json"
-        assert json.loads(channels["agent/step"]["schema"])["properties"]["x"]["type"] == "number"
-        assert channels["camera/preview"]["schemaName"] == "foxglove.CompressedImage"
-        assert channels["scene/maze"]["schemaName"] == "foxglove.SceneUpdate"
+        assert channels["/agent/step"]["schemaName"] == "agent.step/1"
+        assert channels["/agent/step"]["encoding"] == "json"
+        assert json.loads(channels["/agent/step"]["schema"])["properties"]["x"]["type"] == "number"
+        assert channels["/camera/preview"]["schemaName"] == "foxglove.CompressedImage"
+        assert channels["/scene/maze"]["schemaName"] == "foxglove.SceneUpdate"
 
-        client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["agent/step"]["id"]}]})
+        client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/agent/step"]["id"]}]})
         sent = step(1)
         deadline = time.monotonic() + 20
         while True:  # the subscription takes effect a moment after the request: keep sending until one arrives

@@ -184,7 +184,8 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None  # stopped cleanly: indexed
-        by_topic = {c.topic: c for c in summary.channels.values()}
+        by_topic = {c.topic.removeprefix("/"): c for c in summary.channels.values()}
+        assert all(c.topic.startswith("/") for c in summary.channels.values())  # Foxglove's topic paths
         for topic, channel in by_topic.items():
             if topic.startswith("test/"):
                 assert channel.schema_id == 0  # a key the rig has no schema for: kept, schemaless
@@ -203,6 +204,7 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
         for _, channel, message in reader.iter_messages(log_time_order=False):
             assert message.log_time >= last.get(channel.topic, 0), channel.topic
             last[channel.topic] = message.log_time
+            assert message.publish_time > 0
     for key in ("agent/step", "agent/trial", "agent/status", "agent/reaction", "face/expression"):
         assert key in counts, f"the subscriber saw no {key}"
     previews = counts.pop("camera/preview")

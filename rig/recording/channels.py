@@ -1,4 +1,5 @@
-"""What each bus key becomes in a recording: the MCAP schema of its channel and how its payload is stored.
+"""What each bus key becomes in a recording: the MCAP topic and schema of its channel and how its payload
+is stored. The topic is the key with a leading slash (`/agent/step`).
 
 JSON keys are stored as the payload bytes exactly as they came off the wire (malformed ones too: the
 recording keeps what was sent). Images are wrapped as `foxglove.CompressedImage` JSON, with the JPEG in
@@ -39,6 +40,16 @@ class ChannelSpec:
     schema_encoding: str  # "jsonschema", or "" for a key the rig has no schema for
     schema_data: bytes
     message_encoding: str  # "json", or "" (raw bytes) for unknown keys
+
+
+def topic_of(key: str) -> str:
+    """The MCAP / Foxglove topic of a bus key: `agent/step` -> `/agent/step`. Foxglove's message paths
+    (`/agent/step.x`) start with a slash, as ROS topics do."""
+    return "/" + key
+
+
+def key_of(topic: str) -> str:
+    return topic[1:] if topic.startswith("/") else topic
 
 
 def is_image(key: str) -> bool:

@@ -1,10 +1,11 @@
 """A live view of the bus for the Foxglove app: foxglove-sdk's WebSocket server, on loopback only.
 
-Every bus key becomes a Foxglove topic of the same name with its JSON schema, so the Plot, Raw Messages,
-State Transitions and Table panels work on it directly (`agent/trial.steps`, `face/expression.intensities.happy`,
-`head/state.measured.<joint>`); `camera/preview` is a `foxglove.CompressedImage` for the Image panel.
-Two derived topics feed the 3D panel: `scene/maze` (the walls, food and social cell of the agent's
-maze, sent with each `agent/status`) and `scene/agent` (an arrow at the agent's pose, at most
+Every bus key becomes a Foxglove topic, the key with a leading slash, with its JSON schema, so the Plot,
+Raw Messages, State Transitions and Table panels work on it directly (`/agent/trial.steps`,
+`/face/expression.intensities.happy`, `/head/state.measured.<joint>`); `/camera/preview` is a
+`foxglove.CompressedImage` for the Image panel. Two derived topics feed the 3D panel: `/scene/maze` (the
+walls, food and social cell of the agent's maze, sent with each `agent/status`) and `/scene/agent` (an
+arrow at the agent's pose, at most
 `pose_hz` a second). Frame `maze`: x east, y north, one unit per world unit. See docs/recording.md.
 """
 
@@ -19,7 +20,7 @@ from foxglove.channels import CompressedImageChannel, SceneUpdateChannel
 from foxglove.messages import (ArrowPrimitive, Color, CompressedImage, CubePrimitive, Pose, Quaternion,
                                SceneEntity, SceneUpdate, Timestamp, Vector3)
 
-from rig.recording.channels import channel_spec, is_image
+from rig.recording.channels import channel_spec, is_image, topic_of
 from rig.world.maze import CELL_SIZE, FOOD, WALL, MazeError, load_maze
 
 log = logging.getLogger(__name__)
@@ -82,8 +83,8 @@ class FoxgloveBridge:
         self._last_pose_ns = 0
         self._channels: dict[str, foxglove.Channel] = {}
         self._images: dict[str, CompressedImageChannel] = {}
-        self._maze_channel = SceneUpdateChannel("scene/maze")
-        self._agent_channel = SceneUpdateChannel("scene/agent")
+        self._maze_channel = SceneUpdateChannel("/scene/maze")
+        self._agent_channel = SceneUpdateChannel("/scene/agent")
         self._maze_name: str | None = None
         self._maze: SceneUpdate | None = None
         log.info("Foxglove bridge on ws://%s:%d", host, self.port)
@@ -91,7 +92,7 @@ class FoxgloveBridge:
     def log(self, key: str, payload: bytes, log_ns: int) -> None:
         """Forward one sample; anything wrong with it is logged by the bus, never raised here."""
         if is_image(key):
-            channel = self._images.get(key) or self._images.setdefault(key, CompressedImageChannel(key))
+            channel = self._images.get(key) or self._images.setdefault(key, CompressedImageChannel(topic_of(key)))
             channel.log(CompressedImage(timestamp=_stamp(log_ns), frame_id="camera", data=payload, format="jpeg"),
                         log_time=log_ns)
             return
@@ -100,7 +101,7 @@ class FoxgloveBridge:
             spec = channel_spec(key)
             schema = (foxglove.Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
                       if spec.schema_name else None)  # schemaless: raw bytes of a key the rig does not define
-            channel = self._channels[key] = foxglove.Channel(key, schema=schema,
+            channel = self._channels[key] = foxglove.Channel(topic_of(key), schema=schema,
                                                              message_encoding=spec.message_encoding or "json")
         channel.log(payload, log_time=log_ns)
         try:

@@ -19,7 +19,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from rig.recording.channels import unwrap_payload
+from rig.recording.channels import key_of, unwrap_payload
 from rig.recording.writer import part_paths
 
 log = logging.getLogger(__name__)
@@ -65,7 +65,7 @@ def read_part(path: str | os.PathLike) -> Iterator[Recorded]:
                 if isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Message):
-                    key = channels[record.channel_id].topic
+                    key = key_of(channels[record.channel_id].topic)
                     yield Recorded(key, unwrap_payload(key, record.data), record.log_time, record.publish_time,
                                    path)
                 elif isinstance(record, Footer):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from rig.recording.channels import channel_spec, wrap_payload
+from rig.recording.channels import channel_spec, topic_of, wrap_payload
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ class RecordingWriter:
                 if schema is None:
                     schema = self._schemas[spec.schema_name] = self._mcap.register_schema(
                         spec.schema_name, spec.schema_encoding, spec.schema_data)
-            channel = self._channels[key] = self._mcap.register_channel(key, spec.message_encoding, schema)
+            channel = self._channels[key] = self._mcap.register_channel(topic_of(key), spec.message_encoding, schema)
         return channel
 
     def write(self, key: str, payload: bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
