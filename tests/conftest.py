@@ -1,11 +1,12 @@
 """Shared fixtures: a real Zenoh router on a free loopback port (multicast scouting off) and clients."""
 
 import socket
+import time
 from collections.abc import Callable, Iterator
 
 import pytest
 
-from rig.bus import Bus, open_router
+from rig.bus import Bus, BusError, open_router
 
 
 def free_port() -> int:
@@ -87,3 +88,18 @@ def rig_overrides(rig_id: str, port: int, session_dir) -> list[str]:
     flags = [f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}", f"router.listen=tcp/127.0.0.1:{port}",
              f"rig.session_dir={session_dir}"]
     return [a for flag in flags for a in ("--set", flag)]
+
+
+def start_router(spawn: Spawned, rig_id: str, port: int, session_dir, timeout: float = 30.0):
+    """An `earl-router` subprocess for the rig, returned once a client can connect to it."""
+    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, session_dir)])
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.log_path.read_text()
+        try:
+            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
+                        log_to_bus=False).close()
+            return proc
+        except BusError:
+            time.sleep(0.1)  # the router is still starting: nothing to wait on but a connection
+    pytest.fail("the router did not come up")

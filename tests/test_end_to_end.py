@@ -13,10 +13,10 @@ import uuid
 
 import pytest
 
-from rig.bus import Bus, BusError
+from rig.bus import Bus
 from rig.experiment.observer import ScriptedObserver
 from rig.world.maze import load_maze
-from tests.conftest import free_port, rig_overrides
+from tests.conftest import free_port, rig_overrides, start_router
 
 SETTINGS = """
 [non-social]
@@ -40,20 +40,6 @@ def drain_until(q: "queue.Queue", predicate, timeout: float):
         if predicate(item):
             return item
     pytest.fail(f"no matching message within {timeout} s")
-
-
-def start_router(spawn, rig_id, port, sessions):
-    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, sessions)])
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.log_path.read_text()
-        try:
-            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
-                        log_to_bus=False).close()
-            return proc
-        except BusError:
-            time.sleep(0.1)
-    pytest.fail("the router did not come up")
 
 
 @pytest.mark.slow

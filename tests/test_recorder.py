@@ -24,13 +24,13 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 
 from rig import messages
-from rig.bus import Bus, BusError
+from rig.bus import Bus
 from rig.recording.channels import IMAGE_SCHEMA_NAME
 from rig.recording.export import export
 from rig.recording.reader import read_metadata, read_part, read_recording
 from rig.recording.replay import replay
 from rig.recording.writer import part_paths
-from tests.conftest import Spawned, free_port, rig_overrides
+from tests.conftest import Spawned, free_port, rig_overrides, start_router
 
 SETTINGS = """
 [non-social]
@@ -85,20 +85,6 @@ def recorded_by_key(path) -> dict[str, list]:
     for message in read_part(path):
         out[message.key].append(message)
     return out
-
-
-def start_router(spawn, rig_id, port, sessions):
-    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, sessions)])
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.log_path.read_text()
-        try:
-            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
-                        log_to_bus=False).close()
-            return proc
-        except BusError:
-            time.sleep(0.1)
-    pytest.fail("the router did not come up")
 
 
 def stop(proc, sig=signal.SIGTERM) -> None:

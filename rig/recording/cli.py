@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from pathlib import Path
 
 from rig.bus import Bus, BusError
-from rig.config import ConfigError, add_config_arguments, load_config
+from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.process import setup_logging, stop_event
 from rig.recording.export import export
-from rig.recording.reader import RecordingError, read_metadata, read_recording, recording_parts
+from rig.recording.reader import RecordingError, read_metadata, read_part, recording_parts
 from rig.recording.replay import PROCESS, ReplayError, check_target, replay
 
 log = logging.getLogger("earl.replay")
@@ -24,6 +25,18 @@ def _source_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", metavar="SESSION_OR_FILE",
                         help="a recording-NNN.mcap, a session directory, or a session name under rig.session_dir")
     add_config_arguments(parser)
+
+
+def _load(args: argparse.Namespace, prog: str) -> tuple[RigConfig, list[Path]] | None:
+    """The config and the recording's parts; None (after saying why) when either is wrong."""
+    try:
+        cfg = load_config(args.config, args.set)
+        parts = recording_parts(args.source, cfg.rig.session_dir)
+    except (ConfigError, RecordingError) as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return None
+    setup_logging(cfg.rig.log_level)
+    return cfg, parts
 
 
 def replay_main(argv: list[str] | None = None) -> int:
@@ -36,13 +49,10 @@ def replay_main(argv: list[str] | None = None) -> int:
     if args.speed < 0:
         print("earl replay: --speed must be >= 0", file=sys.stderr)
         return 2
-    try:
-        cfg = load_config(args.config, args.set)
-        parts = recording_parts(args.source, cfg.rig.session_dir)
-    except (ConfigError, RecordingError) as e:
-        print(f"earl replay: {e}", file=sys.stderr)
+    loaded = _load(args, "earl replay")
+    if loaded is None:
         return 2
-    setup_logging(cfg.rig.log_level)
+    cfg, parts = loaded
     stop = stop_event()
     try:
         bus = Bus.connect(cfg, process=PROCESS, rig_id=args.rig_id, log_to_bus=False)
@@ -58,7 +68,7 @@ def replay_main(argv: list[str] | None = None) -> int:
         meta = read_metadata(parts[0])
         log.info("replaying session %s (rig %s, %d part(s)) onto rig %s at speed %s",
                  meta.get("session", "?"), meta.get("rig_id", "?"), len(parts), bus.rig_id, args.speed)
-        sent = replay(bus, (m for part in parts for m in read_recording(part)), speed=args.speed, stop=stop)
+        sent = replay(bus, (m for part in parts for m in read_part(part)), speed=args.speed, stop=stop)
         log.info("replayed %d messages", sent)
     return 0
 
@@ -68,14 +78,11 @@ def export_main(argv: list[str] | None = None) -> int:
     _source_argument(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="directory for the .parquet files")
     args = parser.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.set)
-        parts = recording_parts(args.source, cfg.rig.session_dir)
-    except (ConfigError, RecordingError) as e:
-        print(f"earl export: {e}", file=sys.stderr)
+    loaded = _load(args, "earl export")
+    if loaded is None:
         return 2
-    setup_logging(cfg.rig.log_level)
-    counts = export((m for part in parts for m in read_recording(part)), args.out)
+    cfg, parts = loaded
+    counts = export((m for part in parts for m in read_part(part)), args.out)
     for key, rows in sorted(counts.items()):
         print(f"{key:<20} {rows:>9} rows")
     return 0
