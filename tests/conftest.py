@@ -103,3 +103,14 @@ def start_router(spawn: Spawned, rig_id: str, port: int, session_dir, timeout: f
         except BusError:
             time.sleep(0.1)  # the router is still starting: nothing to wait on but a connection
     pytest.fail("the router did not come up")
+
+
+# --- the head's C reference core ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def c_head_binary():
+    """firmware_protocol/c built once per run (make, or gcc where make is missing): `earl-head-c`."""
+    from firmware_protocol.emulator import build_c_emulator
+
+    return build_c_emulator()
