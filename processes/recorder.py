@@ -28,7 +28,7 @@ from pathlib import Path
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import on_stop_signals, setup_logging
+from rig.process import setup_logging, stop_event
 from rig.recording.channels import is_image
 from rig.recording.foxglove_bridge import FoxgloveBridge, FoxgloveError
 from rig.recording.writer import RecordingWriter, next_part_path
@@ -55,7 +55,6 @@ class RecorderService:
         self._preroll: collections.deque = collections.deque(maxlen=max(cfg.recorder.preroll_messages, 1))
         self._preroll_dropped = 0
         self._last_preview_ns = 0
-        self._stop = threading.Event()
         bus.subscribe_raw("**", self._on_sample, stamped=True)
         # the agent's cached status says which session is on, before it next publishes one
         bus.subscribe_raw(STATUS_KEY, self._on_cached_status, history=True)
@@ -70,8 +69,9 @@ class RecorderService:
 
     # --- the writing loop ---------------------------------------------------------------------------
 
-    def serve(self) -> None:
-        while not self._stop.is_set():
+    def run(self, stop: threading.Event) -> None:
+        """Write until `stop` is set; close() then writes what is still queued and finishes the file."""
+        while not stop.is_set():
             wait = self.writer.flush_due() if self.writer is not None else 0.5
             try:
                 item = self._queue.get(timeout=min(wait, 0.5))
@@ -147,9 +147,6 @@ class RecorderService:
             self.writer.close()
             self.writer = None
 
-    def stop(self) -> None:
-        self._stop.set()
-
     def close(self) -> None:
         """Write what is queued, then finish the file (summary and footer)."""
         while True:
@@ -172,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"earl-recorder: {e}", file=sys.stderr)
         return 2
     setup_logging(cfg.rig.log_level)
+    stop = stop_event()
     bridge = None
     if cfg.recorder.foxglove:
         try:
@@ -188,10 +186,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     with bus:
         service = RecorderService(cfg, bus, bridge=bridge)
-        on_stop_signals(service.stop)
         log.info("recording rig %s into %s", cfg.rig.rig_id, cfg.rig.session_dir)
         try:
-            service.serve()
+            service.run(stop)
         finally:
             service.close()
         log.info("stopped: %d messages received, %d recorded", service.received, service.recorded)

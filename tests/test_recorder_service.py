@@ -32,11 +32,12 @@ def wait_for(condition, timeout: float = 20.0):
 def recorder(bus_factory, tmp_path):
     cfg = build_config({"rig": {"session_dir": str(tmp_path)}, "recorder": {"chunk_seconds": 0.1}})
     service = RecorderService(cfg, bus_factory("recorder"))
-    thread = threading.Thread(target=service.serve, daemon=True)
+    stop = threading.Event()
+    thread = threading.Thread(target=service.run, args=(stop,), daemon=True)
     thread.start()
 
     def finish() -> None:
-        service.stop()
+        stop.set()
         thread.join(timeout=10)
         service.close()
 
