@@ -13,9 +13,10 @@ Scenarios:
 - flood: router and recorder only; this script publishes `agent/step` and `emotion/state` at `--rate`
   each per second (what the agent and emotion send at that step rate), so the recorder's cost at a
   given step rate is measured even where a loaded machine keeps the real agent slower.
-Prints per scenario: agent steps per second, messages per second per key, bytes per second, the
-extrapolated size of an hour (MB/h, 1 MB = 1e6 bytes), and the recorder's CPU over the measured window
-(user + system seconds per wall second, from /proc: 1.0 = one core).
+Prints per scenario: agent steps per second, the file's bytes per second and the extrapolated size of an
+hour (MB/h, 1 MB = 1e6 bytes), the payload bytes before compression, messages and payload bytes per
+second per key, and the recorder's CPU over the measured window (user + system seconds per wall second,
+from /proc: 1.0 = one core).
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ def find_recorder(session_dir: Path, timeout: float = 60.0) -> int:
                 cmdline = (entry / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            recorder = any(part.endswith(b"earl-recorder") for part in cmdline[:2]) or b"processes.recorder" in cmdline[:3]
+            recorder = (any(part.endswith(b"earl-recorder") for part in cmdline[:2])
+                        or b"processes.recorder" in cmdline[:3])
             if recorder and str(session_dir).encode() in b" ".join(cmdline):
                 return int(entry.name)
         time.sleep(0.2)
@@ -155,8 +157,12 @@ def run(name: str, seconds: float, work: Path, rate: float) -> dict:
     span = (recorded[-1].log_time_ns - recorded[0].log_time_ns) / 1e9
     size = sum(p.stat().st_size for p in session.glob("recording-*.mcap"))
     per_key = collections.Counter(m.key for m in recorded)
+    payload_bytes = collections.Counter()
+    for m in recorded:
+        payload_bytes[m.key] += len(m.payload)
     steps = per_key.get("agent/step", 0)
     return {"name": name, "span_s": span, "bytes": size, "per_key": per_key, "steps_per_s": steps / span,
+            "payload_bytes": payload_bytes,
             "cpu": (cpu1 - cpu0) / (wall1 - wall0), "mb_per_hour": size / span * 3600 / 1e6}
 
 
@@ -173,8 +179,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n== {name}: {r['span_s']:.0f} s recorded, {r['bytes'] / 1e6:.1f} MB, "
                   f"{r['bytes'] / r['span_s'] / 1e3:.1f} kB/s -> {r['mb_per_hour']:.0f} MB per hour")
             print(f"   agent steps recorded: {r['steps_per_s']:.0f}/s; recorder CPU {r['cpu']:.2f} core(s)")
+            raw = sum(r["payload_bytes"].values())
+            print(f"   payloads {raw / r['span_s'] / 1e3:.1f} kB/s before compression (file/payloads "
+                  f"{r['bytes'] / raw:.2f})")
             for key, count in sorted(r["per_key"].items(), key=lambda kv: -kv[1]):
-                print(f"   {key:<18} {count / r['span_s']:8.1f} msg/s")
+                rate = r["payload_bytes"][key] / r["span_s"] / 1e3
+                print(f"   {key:<18} {count / r['span_s']:8.1f} msg/s {rate:8.1f} kB/s")
     print(f"\nload average after: {os.getloadavg()}")
     return 0
 

@@ -43,8 +43,8 @@ from rig.process import on_stop_signals, setup_logging
 from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
-from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
-                          FeedbackCommand, ReactionOutcome, encode, now)
+from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
+                          FaceExpression, FeedbackCommand, ReactionOutcome, encode, now)
 from rig.session import CheckpointError, Session, SessionInfo
 from rig.tomlwrite import dumps as toml_dumps
 from rig.world.maze import MazeError, load_maze
