@@ -260,18 +260,21 @@ class Bus:
 
     # --- publishing ---------------------------------------------------------------------------------
 
-    def publisher(self, suffix: str, history: int = 0):
-        """A declared publisher for `suffix`; `history` > 0 keeps that many samples for late joiners."""
+    def publisher(self, suffix: str, history: int = 0, *, block: bool = False):
+        """A declared publisher for `suffix`; `history` > 0 keeps that many samples for late joiners.
+        `block=True` waits when the send queue is full instead of dropping (a replay: late, never lost)."""
         self._check_open()
         with self._lock:
             pub = self._publishers.get(suffix)
             if pub is None:
+                congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
                 if history > 0:
                     pub = zenoh.ext.declare_advanced_publisher(
-                        self.session, self.key(suffix), encoding=JSON,
+                        self.session, self.key(suffix), encoding=JSON, congestion_control=congestion,
                         cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True)
                 else:
-                    pub = self.session.declare_publisher(self.key(suffix), encoding=JSON)
+                    pub = self.session.declare_publisher(self.key(suffix), encoding=JSON,
+                                                         congestion_control=congestion)
                 self._publishers[suffix] = pub
             return pub
 

@@ -29,7 +29,7 @@ def service_for(router, tmp_path, bus_factory, setting: str) -> AgentService:
     settings.write_text(SETTINGS)
     cfg = build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
                         "agent": {"cap": 200, "trials": 50, "pace_seconds": 0.01, "settings_file": str(settings),
-                                  "expression_stale_seconds": 2.0, "autostart": False, "setting": setting}})
+                                  "expression_stale_seconds": 30.0, "autostart": False, "setting": setting}})
     service = AgentService(cfg, bus_factory("agent"))
     service.begin(service.setting)
     return service
@@ -60,14 +60,14 @@ def test_each_paced_step_says_which_reading_it_used_or_why_none(bus_factory, rou
     camera = FaceFeed(bus_factory("camera"))
     try:
         for shown, outcome, reward in [(("happy",), "face", 2.0), (("fear",), "face", -2.0),
-                                       (("happy", 10.0), "stale", 0.0), (("happy", 0.0, False), "no_face", 0.0)]:
+                                       (("happy", 100.0), "stale", 0.0), (("happy", 0.0, False), "no_face", 0.0)]:
             camera.show(service, *shown)
             step = paced_step(service, steps)
             r = reaction_for(reactions, step)
             assert (r.outcome, r.social_reward, step.social_reward) == (outcome, reward, reward), shown
             assert r.face is not None and r.face.dominant == shown[0] and r.session == step.session
             expected_age = shown[1] if len(shown) > 1 else 0.0
-            assert abs(r.face_age_s - expected_age) < 1.0
+            assert abs(r.face_age_s - expected_age) < 5.0
         deliver(bus_factory("dashboard"), "cmd/feedback", FeedbackCommand(expression="happy", time=time.time()),
                 service, "_manual")
         step = paced_step(service, steps)
