@@ -16,7 +16,6 @@ See docs/recording.md.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 import logging
@@ -27,8 +26,8 @@ import time
 from pathlib import Path
 
 from rig.bus import Bus, BusError
-from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import setup_logging, stop_event
+from rig.config import RigConfig
+from rig.service import Context, ServiceDefinition, run_service
 from rig.recording.channels import is_image
 from rig.recording.foxglove_bridge import FoxgloveBridge, FoxgloveError
 from rig.recording.writer import RecordingWriter, next_part_path
@@ -157,42 +156,26 @@ class RecorderService:
         self._close_file()
         if self.bridge is not None:
             self.bridge.close()
+        log.info("stopped: %d messages received, %d recorded", self.received, self.recorded)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl-recorder", description=__doc__.split("\n\n")[0])
-    add_config_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.set)
-    except ConfigError as e:
-        print(f"earl-recorder: {e}", file=sys.stderr)
-        return 2
-    setup_logging(cfg.rig.log_level)
-    stop = stop_event()
+def build(ctx: Context) -> RecorderService:
+    cfg = ctx.cfg
     bridge = None
     if cfg.recorder.foxglove:
         try:
             bridge = FoxgloveBridge(port=cfg.recorder.foxglove_port, pose_hz=cfg.recorder.foxglove_pose_hz)
         except FoxgloveError as e:
-            log.error("%s", e)
-            return 1
-    try:
-        bus = Bus.connect(cfg, process="recorder")
-    except BusError as e:
-        log.error("%s", e)
-        if bridge is not None:
-            bridge.close()
-        return 1
-    with bus:
-        service = RecorderService(cfg, bus, bridge=bridge)
-        log.info("recording rig %s into %s", cfg.rig.rig_id, cfg.rig.session_dir)
-        try:
-            service.run(stop)
-        finally:
-            service.close()
-        log.info("stopped: %d messages received, %d recorded", service.received, service.recorded)
-    return 0
+            raise BusError(str(e)) from e  # a busy port: logged, exit 1, restarted by the supervisor
+    log.info("recording rig %s into %s", cfg.rig.rig_id, cfg.rig.session_dir)
+    return RecorderService(cfg, ctx.bus, bridge=bridge)
+
+
+SERVICE = ServiceDefinition(name="recorder", description=__doc__.split("\n\n")[0], build=build, stop_bound_s=10.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service(SERVICE, argv)
 
 
 if __name__ == "__main__":
