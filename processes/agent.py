@@ -296,7 +296,12 @@ class AgentService:
             provisional=provisional)
         self._step_pub.put(encode(message))
 
-        self._reaction_pub = bus.publisher("agent/reaction")
+    def _publish_reaction(self, pending, reaction: Reaction, result, *, paced: bool) -> None:
+        self._reaction_pub.put(encode(AgentReaction(
+            session=self.session.name, run=self.session.info.run, trial=pending.trial, step=pending.step,
+            paced=paced, outcome=reaction.outcome, human=reaction.human, social_reward=result.social_reward,
+            face=reaction.face, face_age_s=reaction.face_age_s, manual=reaction.manual, time=now())))
+
     # --- disk space -------------------------------------------------------------------------------
 
     def disk_ok(self) -> bool:

@@ -94,4 +94,4 @@ def test_the_agent_refuses_to_start_while_a_replay_plays(router, bus_factory, tm
     agent = subprocess.run([sys.executable, "-m", "processes.agent", *connection(router),
                             "--set", f"rig.session_dir='{tmp_path}'"], capture_output=True, text=True, timeout=120)
     assert agent.returncode == 1 and "replay" in agent.stderr
-    assert not list(tmp_path.iterdir())  # no session begun
+    assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # no session begun

@@ -9,14 +9,16 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import threading
 from pathlib import Path
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import setup_logging, stop_event
+from rig.process import setup_logging
 from rig.recording.export import export
 from rig.recording.reader import RecordingError, read_metadata, read_part, recording_parts
 from rig.recording.replay import PROCESS, ReplayError, check_target, replay
+from rig.service import StopSignals
 
 log = logging.getLogger("earl.replay")
 
@@ -53,7 +55,8 @@ def replay_main(argv: list[str] | None = None) -> int:
     if loaded is None:
         return 2
     cfg, parts = loaded
-    stop = stop_event()
+    stop = threading.Event()
+    StopSignals(stop, stop.set)  # SIGTERM / Ctrl-C end the replay between two messages
     try:
         bus = Bus.connect(cfg, process=PROCESS, rig_id=args.rig_id, log_to_bus=False)
     except BusError as e:
