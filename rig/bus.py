@@ -220,7 +220,10 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._entities: list[Any] = []
         self._lock = threading.Lock()
-        self._token = session.liveliness().declare_token(self.key(f"alive/{process}")) if announce else None
+        # alive/<process> is what `alive()` and `watch_alive()` see; alive/<process>/<session id> lets
+        # `instances()` count two processes of one name (Zenoh answers one reply per key, not per token)
+        self._tokens = [session.liveliness().declare_token(self.key(f"alive/{process}{suffix}"))
+                        for suffix in ("", f"/{session.zid()}")] if announce else []
         self._log_handler = None
         if log_to_bus:
             self._log_handler = BusLogHandler(self)
@@ -297,6 +300,13 @@ class Bus:
         self._check_open()
         pub = self._publishers.get(suffix) or self.publisher(suffix)
         pub.put(messages.encode(message))
+
+    def acknowledge(self, command: str, action: str, *, refused: str | None = None, detail: str = "") -> None:
+        """Answer one `cmd/*` message on `ack/<process>`: applied (with what was done) or refused (why)."""
+        outcome = "refused" if refused is not None else "applied"
+        self.publish(f"ack/{self.process}", messages.CommandAck(
+            process=self.process, command=command, action=action, outcome=outcome,
+            detail=refused if refused is not None else detail, time=messages.now()))
 
     def publish_image(self, suffix: str, jpeg: bytes) -> None:
         self._check_open()
@@ -405,6 +415,21 @@ class Bus:
         replies = self.session.liveliness().get(self.key(f"alive/{process}"), timeout=timeout)
         return any(reply.ok is not None for reply in replies)
 
+    def instances(self, timeout: float = 3.0) -> dict[str, int]:
+        """How many sessions announce each process name now: 2 means a process is running twice."""
+        self._check_open()
+        deadline = time.monotonic() + timeout
+        while True:
+            sessions: dict[str, set[str]] = {}
+            left = max(0.05, deadline - time.monotonic())
+            for reply in self.session.liveliness().get(self.key("alive/*/*"), timeout=left):
+                if reply.ok is not None:
+                    name, zid = str(reply.ok.key_expr).rsplit("/", 2)[-2:]
+                    sessions.setdefault(name, set()).add(zid)
+            if sessions or time.monotonic() >= deadline:
+                return {name: len(zids) for name, zids in sessions.items()}
+            time.sleep(0.05)
+
     def watch_alive(self, handler: Callable[[str, bool], None]):
         """`handler(process, alive)` on every arrival and departure, starting with those present."""
         self._check_open()
@@ -435,8 +460,8 @@ class Bus:
                 entity.undeclare()
             except zenoh.ZError:
                 pass
-        if self._token is not None:
-            self._token.undeclare()
+        for token in self._tokens:
+            token.undeclare()
         self.session.close()
 
     def __enter__(self) -> Bus:

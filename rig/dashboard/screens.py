@@ -1,10 +1,14 @@
-"""Modal screens: choosing the setting, the calibration wizard, the head override.
+"""Modal screens: choosing the setting, confirming what cannot be undone, the calibration wizard, the head
+override.
 
 Screens that show live data implement `update_from(snapshot, now)`; the app's refresh timer calls it on
 whichever screen is on top, so they share the dashboard's one latest-wins state.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import Any
 
 from rich.text import Text
 from textual.app import ComposeResult
@@ -15,7 +19,7 @@ from textual.widgets import Input, Label, OptionList, Static
 from textual.widgets.option_list import Option
 
 from rig.dashboard.link import RigLink
-from rig.dashboard.panels import bar
+from rig.dashboard.panels import bar, render_ack
 from rig.dashboard.state import Snapshot
 from rig.experiment.settings import Setting
 from rig.messages import FaceCalibration
@@ -39,14 +43,50 @@ class Dialog(ModalScreen):
         super().__init__(classes="modal")
 
 
-def describe_setting(setting: Setting) -> str:
+KNOWN_FIELDS = {"name", "magnitude", "window", "learns_social_model"}  # worded by describe_setting itself
+
+
+def setting_from_fields(fields: dict[str, Any]) -> Setting:
+    """A `Setting` from its fields as `agent/status` carries them; a field this version does not know (a
+    newer agent) is left out of the object: `describe_setting(setting, fields)` still shows it."""
+    known = {f.name for f in dataclasses.fields(Setting)}
+    values = {k: v for k, v in fields.items() if k in known}
+    if isinstance(values.get("window"), list):
+        values["window"] = tuple(values["window"])
+    return Setting(**values)
+
+
+def describe_setting(setting: Setting, fields: dict[str, Any] | None = None) -> str:
+    """The setting's definition in one line. Fields beyond magnitude and window (a feedback channel, say)
+    are listed by name when they differ from their default, so a new field shows without code here."""
+    defaults = {f.name: f.default for f in dataclasses.fields(Setting)}
+    values = {**dataclasses.asdict(setting), **(fields or {})}
+    extra = "".join(f", {k.replace('_', ' ')} {v}" for k, v in values.items()
+                    if k not in KNOWN_FIELDS and v != defaults.get(k, dataclasses.MISSING))
     if not setting.social:
-        return f"{setting.name}: no social reward"
+        return f"{setting.name}: no social reward{extra}"
     first, last = setting.window
-    extra = ", policy channel" if setting.feedback == "policy" else ""
-    if setting.learns_social_model:
-        extra += ", then learned social model" + ("" if setting.model_use == "reward" else f" as {setting.model_use}")
-    return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{extra}"
+    model = ", then learned social model" if setting.learns_social_model else ""
+    return f"{setting.name}: m = {setting.magnitude:g}, trials {first}-{last}{model}{extra}"
+
+
+class ConfirmScreen(Dialog):
+    """A yes/no question before something that cannot be undone; the result is True for yes."""
+
+    BINDINGS = [Binding("y", "answer(True)", "yes"), Binding("n,escape", "answer(False)", "no")]
+
+    def __init__(self, question: str) -> None:
+        super().__init__()
+        self.question = question
+
+    def compose(self) -> ComposeResult:
+        with Vertical(classes="dialog"):
+            yield Label("Confirm", classes="title")
+            yield Static(self.question, id="question", markup=False)
+            yield Static("y: yes · n or escape: no", classes="help", markup=False)
+
+    def action_answer(self, yes: bool) -> None:
+        self.dismiss(yes)
 
 
 class SettingScreen(Dialog):
@@ -54,15 +94,19 @@ class SettingScreen(Dialog):
 
     BINDINGS = [Binding("escape", "dismiss_none", "back")]
 
-    def __init__(self, settings: dict[str, Setting], current: str) -> None:
+    def __init__(self, settings: dict[str, Setting], current: str, title: str = "Setting for the next start",
+                 definitions: dict[str, dict[str, Any]] | None = None) -> None:
         super().__init__()
         self.settings = settings
+        self.definitions = definitions or {}  # each setting's fields as agent/status carries them
         self.current = current
+        self.heading = title
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
-            yield Label("Setting for the next start", classes="title")
-            options = OptionList(*(Option(describe_setting(s), id=name) for name, s in self.settings.items()),
+            yield Label(self.heading, classes="title")
+            options = OptionList(*(Option(describe_setting(s, self.definitions.get(name)), id=name)
+                                   for name, s in self.settings.items()),
                                  id="settings")
             yield options
             yield Static("↑/↓ choose, enter select, escape back", classes="help", markup=False)
@@ -99,6 +143,7 @@ class CalibrationScreen(Dialog):
             yield Label("Calibration wizard", classes="title")
             yield Input(value=self.user, placeholder="user name", id="user")
             yield Static("", id="calibration-state")
+            yield Static("", id="dialog-ack")
             yield Static("enter: start for this user · space: capture (hold the expression) · "
                          "escape: cancel", classes="help", markup=False)
 
@@ -128,6 +173,14 @@ class CalibrationScreen(Dialog):
         self._finished = self.started and cal is not None and not cal.active and cal.user == self.user
         for box in self.query("#calibration-state").results(Static):  # none while the screen closes
             box.update(render_wizard(cal, self.started, self.user))
+        show_ack(self, snap, now)
+
+
+def show_ack(screen: Dialog, snap: Snapshot, now: float) -> None:
+    """The answer to the dialog's last command (`ack/camera`, `ack/head`), inside the dialog."""
+    if snap.ack is not None:
+        for box in screen.query("#dialog-ack").results(Static):
+            box.update(render_ack(None, snap.ack, now, 0.0))
 
 
 def render_wizard(cal: FaceCalibration | None, started: bool, user: str) -> Text:
@@ -173,6 +226,7 @@ class HeadOverrideScreen(Dialog):
         with Vertical(classes="dialog"):
             yield Label("Head override (pleasure / arousal / dominance)", classes="title")
             yield Static(self._pad_text(), id="pad")
+            yield Static("", id="dialog-ack")
             yield Static("←/→ pleasure · ↓/↑ arousal · [/] dominance · r release · escape close "
                          "(the override stays until released)", classes="help", markup=False)
 
@@ -191,6 +245,9 @@ class HeadOverrideScreen(Dialog):
 
     def action_close(self) -> None:
         self.dismiss(None)
+
+    def update_from(self, snap: Snapshot, now: float) -> None:
+        show_ack(self, snap, now)
 
     def _pad_text(self) -> Text:
         text = Text()
