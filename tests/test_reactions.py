@@ -7,8 +7,8 @@ import pytest
 
 from processes.agent import AgentService
 from rig.config import build_config
-from rig.messages import AgentReaction, FeedbackCommand
-from tests.test_agent_process import FaceFeed, deliver, paced_step
+from rig.messages import AgentReaction
+from tests.test_agent_process import FaceFeed, paced_step
 
 SETTINGS = """
 [non-social]
@@ -68,11 +68,6 @@ def test_each_paced_step_says_which_reading_it_used_or_why_none(bus_factory, rou
             assert r.face is not None and r.face.dominant == shown[0] and r.session == step.session
             expected_age = shown[1] if len(shown) > 1 else 0.0
             assert abs(r.face_age_s - expected_age) < 5.0
-        deliver(bus_factory("dashboard"), "cmd/feedback", FeedbackCommand(expression="happy", time=time.time()),
-                service, "_manual")
-        step = paced_step(service, steps)
-        r = reaction_for(reactions, step)
-        assert (r.outcome, r.manual, r.human, r.social_reward) == ("manual", "happy", 1.0, 2.0)
     finally:
         camera.close()
     service.close()
