@@ -12,6 +12,7 @@ Presence is a liveliness token `earl/<rig_id>/alive/<process>`; history for late
 
 from __future__ import annotations
 
+import datetime
 import json
 import logging
 import os
@@ -142,6 +143,16 @@ def read_password(path: str | os.PathLike | None, user: str, key: str = "credent
     return users[user]
 
 
+def _unix_ns(stamp: zenoh.Timestamp | None) -> int | None:
+    if stamp is None:
+        return None
+    return (stamp.get_time() - _EPOCH) // _MICROSECOND * 1000  # datetime keeps microseconds
+
+
+_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.timezone.utc)
+_MICROSECOND = datetime.timedelta(microseconds=1)
+
+
 def _to_zenoh(conf: dict[str, Any]) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(conf))
 
@@ -253,18 +264,21 @@ class Bus:
 
     # --- publishing ---------------------------------------------------------------------------------
 
-    def publisher(self, suffix: str, history: int = 0):
-        """A declared publisher for `suffix`; `history` > 0 keeps that many samples for late joiners."""
+    def publisher(self, suffix: str, history: int = 0, *, block: bool = False):
+        """A declared publisher for `suffix`; `history` > 0 keeps that many samples for late joiners.
+        `block=True` waits when the send queue is full instead of dropping (a replay: late, never lost)."""
         self._check_open()
         with self._lock:
             pub = self._publishers.get(suffix)
             if pub is None:
+                congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
                 if history > 0:
                     pub = zenoh.ext.declare_advanced_publisher(
-                        self.session, self.key(suffix), encoding=JSON,
+                        self.session, self.key(suffix), encoding=JSON, congestion_control=congestion,
                         cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True)
                 else:
-                    pub = self.session.declare_publisher(self.key(suffix), encoding=JSON)
+                    pub = self.session.declare_publisher(self.key(suffix), encoding=JSON,
+                                                         congestion_control=congestion)
                 self._publishers[suffix] = pub
             return pub
 
@@ -336,13 +350,18 @@ class Bus:
 
         return self._declare_subscriber(suffix, on_sample, False)
 
-    def subscribe_raw(self, suffix: str, handler: Callable[[str, bytes], None], *, history: bool = False):
-        """Undecoded samples as (key suffix, payload): `earl tail` and tools."""
+    def subscribe_raw(self, suffix: str, handler: Callable[..., None], *, history: bool = False,
+                      stamped: bool = False):
+        """Undecoded samples as (key suffix, payload): `earl tail` and tools. `stamped=True` adds a third
+        argument, the sample's Zenoh timestamp in Unix nanoseconds (the publisher's, else the router's)."""
         self._check_open()
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = self.suffix(sample.key_expr)
-            self._dispatch(key, handler, key, sample.payload.to_bytes())
+            if stamped:
+                self._dispatch(key, handler, key, sample.payload.to_bytes(), _unix_ns(sample.timestamp))
+            else:
+                self._dispatch(key, handler, key, sample.payload.to_bytes())
 
         return self._declare_subscriber(suffix, on_sample, history)
 
@@ -393,6 +412,13 @@ class Bus:
             if names or time.monotonic() >= deadline:
                 return names
             time.sleep(0.05)
+
+    def present(self, process: str, timeout: float = 1.0) -> bool:
+        """Whether `alive/<process>` is declared now: one query, so a False is quick but can be a miss
+        (see alive()); use it for guards that would rather start than hang."""
+        self._check_open()
+        replies = self.session.liveliness().get(self.key(f"alive/{process}"), timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
 
     def instances(self, timeout: float = 3.0) -> dict[str, int]:
         """How many sessions announce each process name now: 2 means a process is running twice."""
