@@ -1,24 +1,29 @@
-"""`earl-agent`: one live run of one setting, paced for a human observer (DESIGN sections 1 and 4).
+"""`earl-agent`: one live run of one setting, paced for a human observer (docs/design.md sections 1 and 4).
 
 The loop of a step: act; if the agent is now in the social cell `e` inside the setting's critical window,
 publish the move at once (a provisional `agent/step`), wait `agent.pace_seconds` for the human to react,
 and read the reaction; learn; publish the complete `agent/step`. Elsewhere it runs as fast as it can.
 
 The human's reaction is, in order: a manual feedback key (`cmd/feedback`, marked `social_source="manual"`)
-given during this step's wait, else the dominant expression of the newest `face/expression`; a reading
+given during this step's wait (a key at any other time is answered "refused" on `ack/agent`), else the dominant expression of the newest `face/expression`; a reading
 older than `agent.expression_stale_seconds`, or one without a face, counts as neutral. The learner applies
 the social reward only in `e` inside the window; outside it the reaction is not read at all.
 
 `cmd/experiment` arrives on Zenoh threads and is queued; the loop handles it between steps:
 `start [setting]` starts (or resumes) a run, or resumes a paused one; `pause` / `resume`; `stop` ends the
 run (checkpointed, its session marked `stopped`, never resumed automatically); `setting X` chooses the
-setting of the next start. Changing the setting while a run is on is refused (logged): stop it first,
-so that a stray command cannot end an experiment. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
+setting of the next start. Changing the setting while a run is on is refused: stop it first, so that a
+stray command cannot end an experiment. Every command is answered on `ack/agent` (`CommandAck`: applied
+with what was done, or refused with why), so the dashboard can show its outcome. `emotion/state` is mapped by `rig.emotion.feedback.feedback` into an extra
 reward and beta / learning-rate scales (all neutral unless switched on in `[emotion]`).
 
 Every run lives in a session directory (`rig.session`): trials are on disk before they are published,
 checkpoints are written each trial and on SIGTERM/SIGINT, and a restart resumes the newest unfinished
 session of the same setting and seed (`--new` starts a fresh one).
+
+Every step in `e` also gets an `agent/reaction`: the face reading used (and its age), the reward that
+resulted, or why there was none (no reading, no face, stale, outside the window, not paced), so that a
+recorded session can be analysed step by step (docs/recording.md).
 """
 
 from __future__ import annotations
@@ -32,14 +37,15 @@ import time
 from typing import Any
 
 from rig.agent.live import LiveRun
-from rig.bus import Bus
+from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig
 from rig.service import Context, ServiceDefinition, run_service
 from rig.agent.variants import VARIANTS, get_variant
+from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
-from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression,
-                          FeedbackCommand, encode, now)
+from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
+                          FaceExpression, FeedbackCommand, ReactionOutcome, encode, now)
 from rig.checkpoint import CheckpointError
 from rig.files import free_mb
 from rig.session import Session, SessionInfo
@@ -49,6 +55,18 @@ log = logging.getLogger("earl.agent")
 
 HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
 DISK_CHECK_SECONDS = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Reaction:
+    """What a step in `e` got from the human, for the learner and for `agent/reaction`."""
+
+    human: float  # -1, 0 or +1
+    source: str  # social_source of agent/step: face, manual or none
+    outcome: ReactionOutcome
+    face: FaceExpression | None = None
+    face_age_s: float | None = None
+    manual: str | None = None
 
 
 def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.setting") -> Setting:
@@ -77,11 +95,13 @@ class AgentService:
         self._commands: queue.Queue[ExperimentCommand] = queue.Queue()
         self._lock = threading.Lock()
         self._face: FaceExpression | None = None
-        self._manual: tuple[FeedbackCommand, float] | None = None  # with its monotonic arrival time
+        self._manual: FeedbackCommand | None = None  # given during the current paced wait
+        self._pacing: tuple[int, int] | None = None  # (trial, step) while a paced step waits for the human
         self._emotion: EmotionState | None = None
         self._meta = (1.0, 1.0)
         self._last_status = 0.0
         self._step_pub = bus.publisher("agent/step")
+        self._reaction_pub = bus.publisher("agent/reaction")
         # late joiners (dashboard, remote analysis) get every finished trial of the run; trials finished
         # before a restart go into a cache of their own that no plain subscriber hears (docs/bus.md)
         self._trial_pub = bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
@@ -101,7 +121,22 @@ class AgentService:
 
     def _on_feedback(self, command: FeedbackCommand) -> None:
         with self._lock:
-            self._manual = (command, time.monotonic())
+            pacing = self._pacing
+            if pacing is not None:
+                self._manual = command
+        if pacing is None:
+            self.bus.acknowledge("cmd/feedback", command.expression, refused=self._not_paced_reason())
+        else:
+            self.bus.acknowledge("cmd/feedback", command.expression,
+                                 detail=f"counts for the paced step {pacing[1]} of trial {pacing[0]}")
+
+    def _not_paced_reason(self) -> str:
+        setting = self.setting
+        if not setting.social:
+            return f"not in a paced step: setting {setting.name} has no social reward"
+        first, last = setting.window
+        return (f"not in a paced step: manual feedback counts only while the agent waits in e "
+                f"during trials {first}-{last}")
 
     def _on_face(self, reading: FaceExpression) -> None:
         with self._lock:
@@ -113,20 +148,22 @@ class AgentService:
 
     # --- the human's reaction -----------------------------------------------------------------------
 
-    def read_human(self) -> tuple[float, str]:
-        """(human in {-1, 0, 1}, source) for a paced step: manual key first, else a fresh face reading."""
+    def read_human(self) -> Reaction:
+        """The human's reaction for a paced step: manual key first, else a fresh face reading."""
         limit = self.cfg.agent.expression_stale_seconds
         with self._lock:
-            manual, self._manual = self._manual, None
+            manual, self._manual, self._pacing = self._manual, None, None  # later keys are answered "refused"
             face = self._face
-        if manual is not None and time.monotonic() - manual[1] <= self.cfg.agent.pace_seconds + limit:
-            return HUMAN[manual[0].expression], "manual"
-        if face is None or not face.face_found:
-            return 0.0, "none"
-        age = now() - face.capture_time
+        age = now() - face.capture_time if face is not None else None
+        if manual is not None:
+            return Reaction(HUMAN[manual.expression], "manual", "manual", face, age, manual.expression)
+        if face is None:
+            return Reaction(0.0, "none", "no_reading")
+        if not face.face_found:
+            return Reaction(0.0, "none", "no_face", face, age)
         if not -limit <= age <= limit:  # stale, or stamped far in the future by a skewed clock
-            return 0.0, "none"
-        return HUMAN[face.dominant], "face"
+            return Reaction(0.0, "none", "stale", face, age)
+        return Reaction(HUMAN[face.dominant], "face", "face", face, age)
 
     def emotion_feedback(self) -> Feedback:
         with self._lock:
@@ -140,8 +177,8 @@ class AgentService:
         return SessionInfo(setting=setting.name, base_seed=a.seed, variant=a.variant, maze=a.maze,
                            trials=a.trials, cap=a.cap)
 
-    def begin(self, setting: Setting) -> None:
-        """Resume the newest unfinished session of `setting` (unless --new), else start a new one."""
+    def begin(self, setting: Setting) -> str:
+        """Resume the newest unfinished session of `setting` (unless --new), else start a new one; says which."""
         a = self.cfg.agent
         root = self.cfg.rig.session_dir
         want = self._wanted(setting)
@@ -181,6 +218,9 @@ class AgentService:
                 self._trial_history.put(encode(AgentTrial(**row)))
         self.state = "finished" if self.live.finished else "running"
         self.publish_status()
+        if state is not None:
+            return f"resumed run {session.info.run} of {setting.name} at trial {live.trial} (session {session.name})"
+        return f"started run {session.info.run} of {setting.name} (session {session.name})"
 
     def _learner(self, setting: Setting, info: SessionInfo) -> LiveRun:
         a = self.cfg.agent
@@ -218,11 +258,17 @@ class AgentService:
         pending = live.act()
         paced = bool(pending.in_social_cell and pending.in_window and self.setting.social)
         human, source = 0.0, "none"
+        reaction = None
         if paced:
+            with self._lock:
+                self._pacing = (pending.trial, pending.step)
             self._publish_step(pending, None, paced=True, source="none", provisional=True)
             if self.cfg.agent.pace_seconds > 0:
                 self._stop.wait(self.cfg.agent.pace_seconds)
-            human, source = self.read_human()
+            reaction = self.read_human()
+            human, source = reaction.human, reaction.source
+        elif pending.in_social_cell:
+            reaction = Reaction(0.0, "none", "outside_window" if self.setting.social else "not_paced")
         fb = self.emotion_feedback()
         if (fb.beta_scale, fb.lr_scale) != self._meta:
             live.set_meta(beta_scale=fb.beta_scale, lr_scale=fb.lr_scale)
@@ -230,6 +276,8 @@ class AgentService:
         result = live.learn(human, extra_reward=fb.extra_reward)
         if source == "manual" and result.social_reward != 0.0:
             self.manual_events += 1
+        if reaction is not None:
+            self._publish_reaction(pending, reaction, result, paced=paced)
         self._publish_step(pending, result, paced=paced, source=source if paced else "none")
         if result.trial_record is not None:
             self.finish_trial(result.trial_record)
@@ -269,6 +317,12 @@ class AgentService:
             provisional=provisional)
         self._step_pub.put(encode(message))
 
+    def _publish_reaction(self, pending, reaction: Reaction, result, *, paced: bool) -> None:
+        self._reaction_pub.put(encode(AgentReaction(
+            session=self.session.name, run=self.session.info.run, trial=pending.trial, step=pending.step,
+            paced=paced, outcome=reaction.outcome, human=reaction.human, social_reward=result.social_reward,
+            face=reaction.face, face_age_s=reaction.face_age_s, manual=reaction.manual, time=now())))
+
     # --- disk space -------------------------------------------------------------------------------
 
     def disk_ok(self) -> bool:
@@ -307,6 +361,16 @@ class AgentService:
     # --- commands and status ------------------------------------------------------------------------
 
     def handle(self, command: ExperimentCommand) -> None:
+        """Apply one `cmd/experiment` and answer it on `ack/agent`: what was done, or why not."""
+        refused, detail = self._apply(command)
+        if refused is not None:  # logged at info: the sender sees the reason in the ack
+            log.info("cmd/experiment %s%s refused: %s", command.action,
+                     f" {command.setting}" if command.setting else "", refused)
+        self.bus.acknowledge("cmd/experiment", command.action, refused=refused, detail=detail)
+        self.publish_status()
+
+    def _apply(self, command: ExperimentCommand) -> tuple[str | None, str]:
+        """(why it was refused, or None; what was done)."""
         action = command.action
         if self.state == "disk-full":
             log.warning("cmd/experiment %s refused: the disk is full (rig.min_free_mb); free some space", action)
@@ -314,40 +378,49 @@ class AgentService:
         wanted = None
         if command.setting is not None:
             if command.setting not in self.settings:
-                log.warning("cmd/experiment %s: unknown setting %r; allowed: %s", action, command.setting,
-                            ", ".join(self.settings))
-                return
+                return f"unknown setting {command.setting!r}; allowed: {', '.join(self.settings)}", ""
             wanted = self.settings[command.setting]
         active = self.state in ("running", "paused")
+        current = (f"a run of {self.setting.name} is {self.state} at trial {self.live.trial}" if active
+                   else f"the agent is {self.state}")
         if action == "setting":
             if wanted is None:
-                log.warning("cmd/experiment setting: no setting given")
-            elif active and wanted.name != self.setting.name:
-                log.warning("cmd/experiment setting %s refused: a run of %s is %s; stop it first",
-                            wanted.name, self.setting.name, self.state)
-            else:
-                self.setting = wanted
-                log.info("setting for the next run: %s", wanted.name)
-        elif action == "start":
+                return "no setting given", ""
+            if active and wanted.name != self.setting.name:
+                return f"{current}; stop it first (a new setting never ends a run by itself)", ""
+            self.setting = wanted
+            log.info("setting for the next run: %s", wanted.name)
+            return None, f"the next start runs setting {wanted.name}"
+        if action == "start":
             if active and wanted is not None and wanted.name != self.setting.name:
-                log.warning("cmd/experiment start %s refused: a run of %s is %s; stop it first",
-                            wanted.name, self.setting.name, self.state)
-            elif self.state == "paused":
+                return f"{current}; stop it first", ""
+            if self.state == "paused":
                 self.state = "running"
-            elif not active:
-                self.begin(wanted or self.setting)
-        elif action == "pause" and self.state == "running":
+                return None, f"resumed the run of {self.setting.name} at trial {self.live.trial}"
+            if active:
+                return f"already running: {current}", ""
+            return None, self.begin(wanted or self.setting)
+        if action == "pause":
+            if self.state != "running":
+                return f"nothing to pause: {current}", ""
             self.checkpoint()
             self.state = "paused"
-        elif action == "resume" and self.state == "paused":
+            return None, f"paused at trial {self.live.trial} (checkpointed)"
+        if action == "resume":
+            if self.state != "paused":
+                extra = "; a stopped run is never resumed, start begins a new one" if self.state == "stopped" else ""
+                return f"nothing to resume: {current}{extra}", ""
             self.state = "running"
-        elif action == "stop" and active:
-            log.info("run stopped by the experimenter at trial %d", self.live.trial)
+            return None, f"resumed at trial {self.live.trial}"
+        if action == "stop":
+            if not active:
+                return f"no run to stop: {current}", ""
+            trial, session = self.live.trial, self.session.name
+            log.info("run stopped by the experimenter at trial %d", trial)
             self.end_session("stopped")
             self.state = "stopped"
-        else:
-            log.info("cmd/experiment %s ignored while %s", action, self.state)
-        self.publish_status()
+            return None, f"run ended at trial {trial}; session {session} is marked stopped"
+        return f"unknown action {action!r}", ""
 
     def publish_status(self) -> None:
         self._last_status = time.monotonic()
@@ -358,7 +431,8 @@ class AgentService:
             session=session.name if session else "", setting=self.setting.name,
             run=session.info.run if session else 0, trial=trial, state=self.state, paced=paced,
             variant=self.cfg.agent.variant, trials_total=self.cfg.agent.trials, maze=self.cfg.agent.maze,
-            time=now())))
+            time=now(), definition=dataclasses.asdict(self.setting), next_setting=self.setting.name,
+            settings={name: dataclasses.asdict(s) for name, s in self.settings.items()})))
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""
@@ -428,6 +502,9 @@ def check(cfg: RigConfig) -> list[str]:
 
 
 def build(ctx: Context) -> AgentService:
+    if replay_playing(ctx.bus):  # its steps and faces are the past: never learn from them as if live
+        raise BusError(f"a replay (earl replay) is playing on rig {ctx.cfg.rig.rig_id}; stop it, or run the "
+                       "live rig under another rig.rig_id")
     service = AgentService(ctx.cfg, ctx.bus, new_session=ctx.args.new, stop=ctx.stop)
     log.info("agent up: setting %s, variant %s, sessions in %s", service.setting.name, ctx.cfg.agent.variant,
              ctx.cfg.rig.session_dir)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import functools
 import re
 import time
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -137,6 +137,39 @@ class AgentStatus(Message, kw_only=True):
     trials_total: int = 200
     maze: str = "reference"
     time: float = 0.0
+    # The running setting's definition and every setting the agent can start, each as the fields of
+    # `rig.experiment.settings.Setting` (name, magnitude, window, ...): the dashboard draws from these,
+    # not from a settings file of its own, so a rig with its own `agent.settings_file` is shown as it runs.
+    definition: dict[str, Any] = {}
+    settings: dict[str, dict[str, Any]] = {}
+    next_setting: str = ""  # what `start` would begin now (the `cmd/experiment setting` choice)
+    # True when `earl replay` publishes a recording: a past session shown as if live, never a live run
+    replay: bool = False
+
+
+ReactionOutcome = Literal["face", "manual", "no_reading", "no_face", "stale", "outside_window", "not_paced"]
+
+
+class AgentReaction(Message, kw_only=True):
+    """For every step the agent takes in the social cell `e`: the human reaction it used and what came of
+    it. Paced steps read the reaction (outcome face / manual, or why it counted as neutral: no_reading,
+    no_face, stale); steps in `e` that are not paced say why (outside_window: a social setting outside its
+    critical window; not_paced: a non-social setting). Sent just before the complete `agent/step` of the
+    same (session, trial, step)."""
+
+    schema: str = "agent.reaction/1"
+    session: str
+    run: int
+    trial: int
+    step: int
+    paced: bool
+    outcome: ReactionOutcome
+    human: float  # the reaction given to the learner: -1 fear, 0 neutral / none, +1 happy
+    social_reward: float  # the social part of the learning reward that resulted
+    face: FaceExpression | None = None  # the newest face reading at the read (also when rejected)
+    face_age_s: float | None = None  # read time - face.capture_time
+    manual: Expression | None = None  # the manual feedback key, when that was used
+    time: float = 0.0
 
 
 # --- emotion/*, head/* ----------------------------------------------------------------------------
@@ -197,6 +230,18 @@ class HeadCommand(Message, kw_only=True):
     joints: dict[str, float] = {}  # optional direct joint targets, normalised [-1, 1]
 
 
+class CommandAck(Message, kw_only=True):
+    """On `ack/<process>`: the answer to one `cmd/*` message, so the sender sees what became of it."""
+
+    schema: str = "cmd.ack/1"
+    process: str  # who answers: agent, camera, head
+    command: str  # the key suffix answered, e.g. "cmd/experiment"
+    action: str  # start, stop, happy, override, ...
+    outcome: Literal["applied", "refused"]
+    detail: str = ""  # what it did, or why it refused (a sentence for the experimenter)
+    time: float = 0.0
+
+
 # --- log/<process> --------------------------------------------------------------------------------
 
 
@@ -215,6 +260,7 @@ KEYS: dict[str, type[Message]] = {
     "agent/step": AgentStep,
     "agent/trial": AgentTrial,
     "agent/status": AgentStatus,
+    "agent/reaction": AgentReaction,
     "emotion/state": EmotionState,
     "head/state": HeadState,
     "cmd/experiment": ExperimentCommand,
@@ -222,7 +268,11 @@ KEYS: dict[str, type[Message]] = {
     "cmd/feedback": FeedbackCommand,
     "cmd/head": HeadCommand,
 }
-"""Key suffix -> schema. `log/<process>` uses LogRecord; `camera/preview` is `image/jpeg`."""
+"""Key suffix -> schema. `log/<process>` uses LogRecord, `ack/<process>` CommandAck; `camera/preview` is
+`image/jpeg`."""
+
+PREFIX_KEYS: dict[str, type[Message]] = {"log/": LogRecord, "ack/": CommandAck}
+"""Keys with a process name after the prefix: `log/agent`, `ack/camera`."""
 
 IMAGE_KEYS = ("camera/preview",)
 
@@ -300,9 +350,11 @@ def schema_of(kind: type[Message]) -> str:
 
 def kind_for_key(suffix: str) -> type[Message]:
     """The schema for a key suffix such as 'agent/step' or 'log/camera'."""
-    if suffix.startswith("log/"):
-        return LogRecord
+    for prefix, kind in PREFIX_KEYS.items():
+        if suffix.startswith(prefix):
+            return kind
     try:
         return KEYS[suffix]
     except KeyError:
-        raise KeyError(f"no schema for key {suffix!r}; known: {sorted(KEYS)} and log/<process>") from None
+        raise KeyError(f"no schema for key {suffix!r}; known: {sorted(KEYS)}, log/<process> and "
+                       "ack/<process>") from None

@@ -1,4 +1,4 @@
-"""The learner of DESIGN section 3, written plainly for one agent: read this one to see the algorithm.
+"""The learner of docs/design.md section 3, written plainly for one agent: read this one to see the algorithm.
 
 Eleven small MLPs (V, Q_a and N_a for the 5 actions), each 24-24-1 with sigmoid hidden units, trained by
 per-sample SGD on squared error. Each step, with transition (s, a, r, s'):
@@ -9,7 +9,7 @@ per-sample SGD on squared error. Each step, with transition (s, a, r, s'):
     compensation: for each trained X, record X(s'), train X on (s, target), then on (s', recorded)
     P_a(s) = Q_a(s) + N_a(s);   p(a) ~ exp(beta * P_a(s))
 
-Social feedback: r_human = m * human when s' is in a social cell `e` and the trial is inside the
+Social feedback (docs/design.md section 4): r_human = m * human when s' is in a social cell `e` and the trial is inside the
 setting's window (m = the setting's magnitude). The setting's channels decide where it goes:
 
     feedback "reward" (the paper's):  r = r_env + r_human, before topping
