@@ -11,6 +11,8 @@ import time
 
 import pytest
 
+from firmware_protocol.emulator import EmulatedHead
+from firmware_protocol.urlhandler.protocol_earlhead import serve
 from processes.agent import AgentService
 from processes.camera import CameraService
 from processes.head import HeadService
@@ -21,7 +23,7 @@ from rig.dashboard.link import RigLink
 from rig.dashboard.screens import ConfirmScreen
 from rig.dashboard.state import LiveState
 from rig.experiment.settings import load_settings
-from rig.head.fake import InMemoryHead
+from rig.head.interface import SerialHead
 from tests.test_agent_process import SOCIAL_SETTINGS as SETTINGS  # non-social, and early: window 1-1000
 
 SIZE = (150, 45)
@@ -194,7 +196,7 @@ async def test_calibration_commands_are_answered_in_the_wizard(rig, bus_factory)
 
 async def test_head_override_is_answered_in_its_dialog(rig, bus_factory):
     r = rig()
-    head = HeadService(r.cfg, bus_factory("head"), head=InMemoryHead())
+    head = HeadService(r.cfg, bus_factory("head"), head=SerialHead(serve(EmulatedHead())))
     head.start()
     async with r.app.run_test(size=SIZE) as pilot:
         await ready(pilot)
