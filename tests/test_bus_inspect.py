@@ -3,7 +3,7 @@
 import json
 import threading
 
-from rig.inspect import status_main, tail_main
+from rig.inspect import expected_processes, status_main, tail_main
 from rig.messages import AgentTrial, FeedbackCommand, encode
 
 
@@ -18,7 +18,9 @@ def test_status_lists_live_processes(bus_factory, router, capsys):
     assert status_main(["--connect", router, "--json"]) == 0
     assert {"camera", "agent"} <= set(json.loads(capsys.readouterr().out)["live"])
     assert status_main(["--connect", router, "--rig-id", "elsewhere", "--timeout", "0.5"]) == 0
-    assert "0 of 5 expected process(es) live" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"0 of {len(expected_processes())} expected process(es) live" in out
+    assert all(f"{name} " in out and "MISSING" in out for name in ("router", "agent", "head"))
 
 
 def test_tail_prints_json_lines_with_history(bus_factory, router, capsys):
