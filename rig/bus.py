@@ -305,9 +305,12 @@ class Bus:
     def acknowledge(self, command: str, action: str, *, refused: str | None = None, detail: str = "") -> None:
         """Answer one `cmd/*` message on `ack/<process>`: applied (with what was done) or refused (why)."""
         outcome = "refused" if refused is not None else "applied"
-        self.publish(f"ack/{self.process}", messages.CommandAck(
+        # one answer per command, never repeated: it waits for a full send queue (behind a flood of
+        # agent/step on a loaded machine) rather than being dropped like a stream sample
+        self._check_open()
+        self.publisher(f"ack/{self.process}", block=True).put(messages.encode(messages.CommandAck(
             process=self.process, command=command, action=action, outcome=outcome,
-            detail=refused if refused is not None else detail, time=messages.now()))
+            detail=refused if refused is not None else detail, time=messages.now())))
 
     def publish_image(self, suffix: str, jpeg: bytes) -> None:
         self._check_open()
