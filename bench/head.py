@@ -30,10 +30,7 @@ from firmware_protocol.codec import SetPose
 from firmware_protocol.emulator import CEmulator, Emulator, Faults, build_c_emulator
 from rig.head.link import HeadLink, HeadLinkError
 from rig.head.pad import pad_to_pose
-
-
-def random_pose(rng: random.Random) -> tuple[int, ...]:
-    return tuple(rng.randint(-1000, 1000) for _ in range(6))
+from rig.head.random_poses import drive, random_pose
 
 
 EMULATORS = {"python": Emulator, "c": partial(CEmulator, stderr=subprocess.DEVNULL)}
@@ -69,18 +66,9 @@ def mapping_rate(seconds: float = 2.0) -> None:
 
 
 def faults(make, link_path: Path, count: int, corrupt: float, seed: int) -> None:
-    rng = random.Random(seed)
     with make(link_path, Faults(corrupt=corrupt, seed=seed)) as emulator, \
             HeadLink(str(link_path), reply_timeout=0.05, tries=3) as link:
-        sent, acked = [], []
-        for _ in range(count):
-            command = (random_pose(rng), rng.randint(0, 500))
-            sent.append(command)
-            try:
-                link.request(SetPose(*command))
-                acked.append(command)
-            except HeadLinkError:
-                pass
+        sent, acked = drive(link, count, seed)
         applied = [(a.positions, a.duration_ms) for a in emulator.applied_poses() if a.source == "host"]
         sent_set = set(sent)
         wrong = sum(1 for a in applied if a not in sent_set)

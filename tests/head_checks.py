@@ -1,32 +1,10 @@
-"""Driving a head link with random poses and checking what the device applied (pty and URL tests)."""
+"""Checking what the device applied after `drive` (rig.head.random_poses) sent random poses (pty and URL tests)."""
 
 from __future__ import annotations
 
-import random
+from firmware_protocol.joints import JOINTS
 
-from firmware_protocol.codec import SetPose
-from rig.head.link import HeadLink, HeadLinkError
-
-N_JOINTS = 6
-
-
-def random_pose(rng: random.Random) -> tuple[int, ...]:
-    return tuple(rng.randint(-1000, 1000) for _ in range(N_JOINTS))
-
-
-def drive(link: HeadLink, count: int, seed: int = 0):
-    """Send `count` random poses; return (sent, acked) as lists of (positions, duration_ms)."""
-    rng = random.Random(seed)
-    sent, acked = [], []
-    for _ in range(count):
-        command = (random_pose(rng), rng.randint(0, 500))
-        sent.append(command)
-        try:
-            link.request(SetPose(*command))
-            acked.append(command)
-        except HeadLinkError:
-            pass  # counted in link.stats.failed
-    return sent, acked
+N_JOINTS = len(JOINTS)
 
 
 def is_subsequence(part, whole) -> bool:

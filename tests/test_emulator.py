@@ -16,7 +16,8 @@ from firmware_protocol.codec import (
 )
 from firmware_protocol.emulator import CEmulator, Emulator, Faults
 from rig.head.link import HeadLink, HeadLinkError
-from tests.head_checks import N_JOINTS, check_no_wrong_pose, drive
+from rig.head.random_poses import drive
+from tests.head_checks import N_JOINTS, check_no_wrong_pose
 
 
 def wait_until(predicate, timeout=5.0, interval=0.01):

@@ -13,7 +13,8 @@ from firmware_protocol.codec import (
 from firmware_protocol.emulator import EmulatedHead, Faults
 from firmware_protocol.urlhandler.protocol_earlhead import serve
 from rig.head.link import HeadLink, HeadLinkError, ReplyPacketizer
-from tests.head_checks import N_JOINTS, check_no_wrong_pose, drive
+from rig.head.random_poses import drive
+from tests.head_checks import N_JOINTS, check_no_wrong_pose
 
 
 def test_clean_link_applies_every_pose_once():
