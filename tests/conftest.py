@@ -9,6 +9,22 @@ import pytest
 from rig.bus import Bus, BusError, open_router
 
 
+def wait_for(condition: Callable[[], object], timeout: float = 30.0, what: str | Callable[[], str] = "the condition",
+             interval: float = 0.02):
+    """Poll `condition` until it returns something true, and return that; fail the test after `timeout` s.
+
+    The one way the tests wait for what gives them no event: a file, a counter, another process's state,
+    a port that starts answering. `what` (or what it returns) says what was awaited in the failure."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what() if callable(what) else what}")
+        time.sleep(interval)
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -93,16 +109,18 @@ def rig_overrides(rig_id: str, port: int, session_dir) -> list[str]:
 def start_router(spawn: Spawned, rig_id: str, port: int, session_dir, timeout: float = 30.0):
     """An `earl-router` subprocess for the rig, returned once a client can connect to it."""
     proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, session_dir)])
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+
+    def answers() -> bool:
         assert proc.poll() is None, proc.log_path.read_text()
         try:
             Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
                         log_to_bus=False).close()
-            return proc
+            return True
         except BusError:
-            time.sleep(0.1)  # the router is still starting: nothing to wait on but a connection
-    pytest.fail("the router did not come up")
+            return False
+
+    wait_for(answers, timeout, "the router to answer", interval=0.1)
+    return proc
 
 
 # --- the head's C reference core ---------------------------------------------------------------------

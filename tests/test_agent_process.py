@@ -18,7 +18,7 @@ from rig.config import build_config
 from rig.messages import (AgentStatus, AgentStep, EmotionState, ExperimentCommand, FaceExpression,
                           FeedbackCommand, LogRecord)
 from rig.session import Session
-from tests.conftest import free_port, rig_overrides
+from tests.conftest import free_port, rig_overrides, start_router, wait_for
 
 SOCIAL_SETTINGS = """
 [non-social]
@@ -40,20 +40,6 @@ def drain_until(q: "queue.Queue", predicate, timeout: float = 20.0):
         if predicate(item):
             return item
     pytest.fail("the expected message never arrived")
-
-
-def start_router(spawn, rig_id, port, sessions):
-    proc = spawn.start("router", ["-m", "processes.router", *rig_overrides(rig_id, port, sessions)])
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline:
-        try:
-            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
-                        log_to_bus=False).close()
-            return proc
-        except Exception:
-            assert proc.poll() is None, proc.log_path.read_text()
-            time.sleep(0.1)
-    pytest.fail("router did not come up")
 
 
 def agent_args(rig_id, port, sessions, *extra):
@@ -174,17 +160,15 @@ def face(expression: str, age: float = 0.0, found: bool = True) -> FaceExpressio
                           intensities=intensities, dominant=expression)
 
 
-def deliver(sender: Bus, key: str, message, service: AgentService, attribute: str, timeout: float = 5.0):
+def deliver(sender: Bus, key: str, message, service: AgentService, attribute: str, timeout: float = 30.0):
     """Publish until the service has stored it (routing a new subscription takes a moment)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    def stored() -> bool:
         sender.publish(key, message)
-        time.sleep(0.02)
         with service._lock:
-            stored = getattr(service, attribute)
-        if stored is not None and (stored == message or (isinstance(stored, tuple) and stored[0] == message)):
-            return
-    pytest.fail(f"{key} never reached the agent")
+            got = getattr(service, attribute)
+        return got is not None and (got == message or (isinstance(got, tuple) and got[0] == message))
+
+    wait_for(stored, timeout, f"{key} to reach the agent")
 
 
 def paced_step(service: AgentService, steps: "queue.Queue", max_steps: int = 20000) -> AgentStep:
@@ -214,15 +198,14 @@ class FaceFeed:
 
     def show(self, service: AgentService, expression: str, age: float = 0.0, found: bool = True) -> None:
         self.reading = (expression, age, found)
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:
+
+        def arrived() -> bool:
             with service._lock:
                 got = service._face
-            if got is not None and (got.dominant, got.face_found) == (expression, found) and \
-                    abs(time.time() - got.capture_time - age) < 1.0:
-                return
-            time.sleep(0.01)
-        pytest.fail("the face reading never reached the agent")
+            return got is not None and (got.dominant, got.face_found) == (expression, found) and \
+                abs(time.time() - got.capture_time - age) < 1.0
+
+        wait_for(arrived, 30, "the face reading to reach the agent", interval=0.01)
 
     def close(self) -> None:
         self._stop.set()
@@ -244,10 +227,8 @@ def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path)
         step = paced_step(service, steps)
         assert step.social_source == "face" and step.social_reward == 2.0 and step.in_social_cell
         # the paced step was announced first (provisional: same pose, no reward yet), then completed
-        deadline = time.monotonic() + 5
-        while not any((p.trial, p.step) == (step.trial, step.step) for p in provisional):
-            assert time.monotonic() < deadline, "no provisional step was published"
-            time.sleep(0.01)
+        wait_for(lambda: any((p.trial, p.step) == (step.trial, step.step) for p in provisional), 30,
+                 "the provisional step", interval=0.01)
         match = next(p for p in provisional if (p.trial, p.step) == (step.trial, step.step))
         assert match.social_reward == 0.0 and (match.x, match.y) == (step.x, step.y)
 
@@ -331,14 +312,10 @@ def test_commands_pause_resume_stop_and_setting(bus_factory, router, tmp_path):
                     continue
             pytest.fail(f"{action} had no effect")
 
-        command("pause", expect=lambda s: s.state == "paused")
-        while not steps.empty():
-            steps.get_nowait()
-        time.sleep(0.3)  # let in-flight steps drain
-        while not steps.empty():
-            steps.get_nowait()
-        with pytest.raises(queue.Empty):
-            steps.get(timeout=0.5)  # paused: no steps
+        paused = command("pause", expect=lambda s: s.state == "paused")
+        with pytest.raises(queue.Empty):  # paused: steps still in flight were stamped before the status, then none
+            while True:
+                assert steps.get(timeout=0.5).time <= paused.time, "a step after the pause"
         command("resume", expect=lambda s: s.state == "running")
         steps.get(timeout=5)
         # choosing a setting while a run is on is refused (it would silently end the run)

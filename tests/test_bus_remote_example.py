@@ -63,14 +63,9 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
              "--password-file", str(tmp_path / "pw.txt"), "--count", "10", "--timeout", "60",
              "--plot", str(tmp_path / "curve.png")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-        # two more trials while it runs
-        deadline = time.monotonic() + 60
-        n = 9
-        while script.poll() is None and time.monotonic() < deadline:
-            if n <= 10:
-                publisher.put(encode(trial(n)))
-                n += 1
-            time.sleep(0.5)
+        publisher.put(encode(trial(9)))  # two more trials while it runs, half a second apart as a rig's come
+        time.sleep(0.5)
+        publisher.put(encode(trial(10)))
         out, err = script.communicate(timeout=60)
     finally:
         agent.close()

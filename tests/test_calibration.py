@@ -277,8 +277,8 @@ def test_earl_calibrate_refuses_a_bad_user_name(capsys):
 def test_earl_calibrate_names_the_camera_process_that_holds_the_webcam(tmp_path, capsys):
     webcam = tmp_path / "video0"  # a stand-in device file, held open by a process named like the rig's camera
     webcam.write_bytes(b"")
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; f = open(sys.argv[1]); print(flush=True); "
-                               "time.sleep(60)", str(webcam), "processes.camera"], stdout=subprocess.PIPE)
+    holder = subprocess.Popen([sys.executable, "-c", "import signal, sys; f = open(sys.argv[1]); print(flush=True); "
+                               "signal.pause()", str(webcam), "processes.camera"], stdout=subprocess.PIPE)
     try:
         holder.stdout.readline()  # the file is open
         assert calibrate_main(["--user", "ivan", "--set", "camera.source=webcam", "--set", f"camera.device='{webcam}'",

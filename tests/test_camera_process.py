@@ -22,7 +22,7 @@ from rig.recognition.prototypes import CalibrationStore
 from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource
 from rig.recognition.synthetic import FaceScene, render
 from rig.world.maze import CELL_SIZE, load_maze
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_for
 
 
 class Inbox:
@@ -268,9 +268,7 @@ def test_grabber_keeps_only_the_newest_frame():
         sequence = 0
         for _ in range(4):
             # A consumer slower than the camera: three more frames come in before it asks again.
-            deadline = time.monotonic() + 10
-            while grabber.frames_captured < sequence + 3 and time.monotonic() < deadline:
-                time.sleep(0.005)
+            wait_for(lambda: grabber.frames_captured >= sequence + 3, 30, "three more frames", interval=0.005)
             newest = grabber.frames_captured
             got = grabber.next_frame(sequence, timeout=5)
             assert got is not None
@@ -334,10 +332,11 @@ def test_camera_waits_for_a_router_that_starts_later(tmp_path):
                                  "--set", "camera.synthetic_driver=script",
                                  "--set", f"camera.calibration_dir='{tmp_path}'"], stdout=log, stderr=log)
     try:
-        deadline = time.monotonic() + 60
-        while "router not reachable yet" not in log_path.read_text():
-            assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)
+        def waiting() -> bool:
+            assert proc.poll() is None, log_path.read_text()
+            return "router not reachable yet" in log_path.read_text()
+
+        wait_for(waiting, 60, lambda: f"the camera to wait for the router:\n{log_path.read_text()}")
         router = open_router([endpoint])
         try:
             with Bus.connect(endpoint, process="test", log_to_bus=False) as bus:

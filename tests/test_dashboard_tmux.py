@@ -21,6 +21,7 @@ import pytest
 from rig import messages
 from rig.bus import Bus, BusError, open_router
 from rig.messages import AgentStatus, AgentStep, AgentTrial
+from tests.conftest import wait_for
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (apt-get install tmux)")
 
@@ -50,13 +51,10 @@ class TmuxPane:
         assert len(children) == 1, f"expected one child of the pane's shell, found {children}"
         return int(children[0])
 
-    def exit_status(self, timeout: float) -> int | None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.rc_file.is_file() and self.rc_file.read_text().strip():
-                return int(self.rc_file.read_text())
-            time.sleep(0.1)
-        return None
+    def exit_status(self, timeout: float) -> int:
+        written = wait_for(lambda: self.rc_file.is_file() and self.rc_file.read_text().strip(), timeout,
+                           lambda: f"the command to exit; the screen:\n{self.capture()}", interval=0.1)
+        return int(written)
 
     def tmux(self, *args: str) -> str:
         return subprocess.run(["tmux", "-S", self.socket, *args], check=True, capture_output=True, text=True,
@@ -69,16 +67,16 @@ class TmuxPane:
         return self.tmux("display-message", "-p", "-t", "dash", fmt).strip()
 
     def wait_for(self, condition, timeout: float, what: str) -> str:
-        deadline = time.monotonic() + timeout
-        while True:
+        """The screen, once `condition(screen)` holds."""
+        def shown() -> str:
             screen = self.capture()
             if condition(screen):
                 return screen
             if self.pane("#{pane_dead}") == "1":
                 pytest.fail(f"the dashboard exited while waiting for {what}:\n{screen}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"timed out waiting for {what}; the screen:\n{screen}")
-            time.sleep(0.2)
+            return ""
+
+        return wait_for(shown, timeout, lambda: f"{what}; the screen:\n{self.capture()}", interval=0.2)
 
     def close(self) -> None:
         subprocess.run(["tmux", "-S", self.socket, "kill-server"], capture_output=True, timeout=10)
@@ -121,17 +119,15 @@ def publish_a_run(bus: Bus, stop: threading.Event) -> None:
 
 def wait_for_agent(endpoint: str, rig_id: str, up: subprocess.Popen, timeout: float) -> None:
     """Until `earl up`'s router accepts clients and its agent is alive (the dashboard needs a router)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    def agent_alive() -> bool:
         assert up.poll() is None, f"earl up exited with {up.returncode}"
         try:
             with Bus.connect(endpoint, process="probe", rig_id=rig_id, announce=False, log_to_bus=False) as probe:
-                if "agent" in probe.alive():
-                    return
+                return "agent" in probe.alive()
         except BusError:
-            pass
-        time.sleep(0.5)
-    pytest.fail(f"earl up did not bring up a router and an agent on {endpoint} in {timeout} s")
+            return False
+
+    wait_for(agent_alive, timeout, f"earl up's router and agent on {endpoint}", interval=0.5)
 
 
 @pytest.mark.slow

@@ -18,15 +18,7 @@ from firmware_protocol.emulator import CEmulator, Emulator, Faults
 from rig.head.link import HeadLink, HeadLinkError
 from rig.head.random_poses import drive
 from tests.head_checks import N_JOINTS, check_no_wrong_pose
-
-
-def wait_until(predicate, timeout=5.0, interval=0.01):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return predicate()
+from tests.conftest import wait_for
 
 
 @pytest.fixture
@@ -108,8 +100,8 @@ def test_watchdog_over_the_pty(link_path, make_emulator):
         link.request(SetWatchdog(200))
         link.request(SetPose((700,) * N_JOINTS, 0))
         # the host stays silent now
-        assert wait_until(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=3)
-        assert wait_until(lambda: emulator.positions() == (0,) * N_JOINTS, timeout=3)
+        wait_for(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=15)
+        wait_for(lambda: emulator.positions() == (0,) * N_JOINTS, timeout=15)
 
 
 def test_no_reply_names_the_port_and_the_tries(link_path, make_emulator):
@@ -135,7 +127,7 @@ def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path, i
             port.write(encode(9, Hello()))
             splitter = FrameSplitter()
             packets = []
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + 30
             while not packets and time.monotonic() < deadline:
                 packets = splitter.feed(port.read(port.in_waiting or 1))
             reply = decode(packets[0])

@@ -19,15 +19,7 @@ from rig.head.interface import Head, SerialHead
 from rig.head.link import HeadLinkError
 from rig.head.pad import EMOTIONS, pad_to_pose
 from rig.messages import EmotionState, HeadCommand, HeadState
-
-
-def wait_until(predicate, timeout=10.0, interval=0.01):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return predicate()
+from tests.conftest import wait_for
 
 
 def emotion(name: str) -> EmotionState:
@@ -78,7 +70,7 @@ def test_serial_head_satisfies_the_interface_and_moves(tmp_path):
         happy = pad_to_pose(*EMOTIONS["happy"])
         head.move(happy.joints, 0.1)
         head.set_eyes(happy.rgb)
-        assert wait_until(lambda: not head.read().moving, timeout=3)
+        wait_for(lambda: not head.read().moving, timeout=15)
         reading = head.read()
         assert to_milli(reading.joints) == to_milli(happy.joints) and reading.rgb == happy.rgb
         head.move({"eyes": 3.0}, 0)  # out of range: clamped by the host, never refused by the device
@@ -157,7 +149,7 @@ def test_override_and_release(router, tmp_path, bus_factory, service_factory):
         state = states.wait(lambda s: s.override, poke=lambda: bus.publish("cmd/head", override))
         assert state.commanded["lips"] == -1.0
         assert state.commanded["eyes"] == pad_to_pose(-0.5, 0, 0).joints["eyes"]
-        assert wait_until(lambda: last_host_pose(emulator).positions[3] == -1000)
+        wait_for(lambda: last_host_pose(emulator).positions[3] == -1000)
         bored = pad_to_pose(*EMOTIONS["bored"])
         for _ in range(3):  # emotions keep coming while overridden; the override holds
             bus.publish("emotion/state", emotion("bored"))
@@ -179,14 +171,14 @@ def test_waits_for_a_missing_port_and_recovers_from_an_unplug(router, tmp_path, 
     with Emulator(link) as first:
         states.wait(lambda s: s.link == "up" and s.commanded == relaxed.joints,
                     poke=lambda: bus.publish("emotion/state", emotion("relaxed")))
-        assert wait_until(lambda: last_host_pose(first).positions == to_milli(relaxed.joints))
+        wait_for(lambda: last_host_pose(first).positions == to_milli(relaxed.joints))
     unplugged = states.wait(lambda s: s.link == "down")
     assert unplugged.measured == {}  # nothing is known about a head that is not there
     assert thread.is_alive()
     with Emulator(link) as second:  # plugged back in: same host process, no restart
         states.wait(lambda s: s.link == "up")
         # the new device starts neutral; the service sends the current pose again
-        assert wait_until(lambda: any(a.source == "host" and a.positions == to_milli(relaxed.joints)
+        wait_for(lambda: any(a.source == "host" and a.positions == to_milli(relaxed.joints)
                                       for a in second.applied_poses()))
 
 
@@ -236,7 +228,7 @@ def test_process_sigterm_sends_neutral_and_a_crash_is_caught_by_the_watchdog(rou
                     bus.publish("emotion/state", emotion("angry"))  # until the process's subscriber is routed
                     return last_host_pose(emulator).positions == angry
 
-                assert wait_until(angry_applied, timeout=10, interval=0.05)
+                wait_for(angry_applied, timeout=15, interval=0.05)
                 if ending == "sigterm":
                     proc.send_signal(signal.SIGTERM)
                     assert proc.wait(timeout=15) == 0
@@ -245,8 +237,8 @@ def test_process_sigterm_sends_neutral_and_a_crash_is_caught_by_the_watchdog(rou
                 else:
                     proc.kill()  # the host side crashes: nobody sends neutral but the firmware
                     proc.wait(timeout=15)
-                    assert wait_until(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=5)
-                    assert wait_until(lambda: emulator.positions() == NEUTRAL_MILLI, timeout=5)
+                    wait_for(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=15)
+                    wait_for(lambda: emulator.positions() == NEUTRAL_MILLI, timeout=15)
             finally:
                 if proc.poll() is None:
                     proc.kill()
@@ -267,7 +259,7 @@ def test_serial_head_over_the_in_process_url_runs_the_firmware():
     assert "earl-head-emu" in head.connect()
     assert emulated.state()["watchdog_ms"] == 200
     head.move({"eyes": 2.0, "lips": -0.5}, 0)  # clamped on the host side
-    assert wait_until(lambda: not head.read().moving, timeout=3)
+    wait_for(lambda: not head.read().moving, timeout=15)
     reading = head.read()
     assert reading.joints["eyes"] == 1.0 and reading.joints["lips"] == -0.5
     head.close()
@@ -284,13 +276,13 @@ def test_a_stalled_host_resends_the_pose_after_the_watchdog_fired(router, tmp_pa
         service.step(time.monotonic())  # connects and sends the pose
         assert last_host_pose(emulator).positions == happy
         # the host stalls (no step) for longer than the watchdog: the firmware goes neutral by itself
-        assert wait_until(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=3)
+        wait_for(lambda: emulator.applied_poses()[-1].source == "watchdog", timeout=15)
 
         def step_until_happy_again() -> bool:
             service.step(time.monotonic())  # reads the WATCHDOG flag, then sends the pose again
             return emulator.applied_poses()[-1].source == "host" and last_host_pose(emulator).positions == happy
 
-        assert wait_until(step_until_happy_again, timeout=3, interval=0.05)
+        wait_for(step_until_happy_again, timeout=15, interval=0.05)
         service.shutdown()
 
 

@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
 
@@ -23,8 +22,8 @@ from rig.check import main as check_main
 from rig.sessions_cli import main as sessions_main
 from rig.messages import AgentStatus, LogRecord
 from rig.session import Session, SessionInfo
-from tests.conftest import free_port, rig_overrides
-from tests.test_agent_process import agent_args, drain_until, start_router
+from tests.conftest import free_port, rig_overrides, start_router, wait_for
+from tests.test_agent_process import agent_args, drain_until
 from tests.test_up import child, processes_with_token, wait_for_line
 
 EARL = [sys.executable, "-m", "rig.cli"]
@@ -47,17 +46,13 @@ def start_up(tmp_path, rig_id, port, token, only, name="up"):
 def wait_alive(port, rig_id, names, timeout=90):
     with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
                      log_to_bus=False) as bus:
-        deadline = time.monotonic() + timeout
-        while not set(names) <= bus.alive():
-            assert time.monotonic() < deadline, f"alive: {bus.alive()}, expected {names}"
-            time.sleep(0.2)
+        wait_for(lambda: set(names) <= bus.alive(), timeout,
+                 lambda: f"{sorted(names)} alive (alive: {bus.alive()})", interval=0.2)
 
 
 def no_processes_left(token, timeout=20):
-    deadline = time.monotonic() + timeout
-    while processes_with_token(token):
-        assert time.monotonic() < deadline, f"left running: {processes_with_token(token)}"
-        time.sleep(0.1)
+    wait_for(lambda: not processes_with_token(token), timeout,
+             lambda: f"no process left running (left: {processes_with_token(token)})")
 
 
 # --- item 1 (and 5, earl stop): one owner --------------------------------------------------------

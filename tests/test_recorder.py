@@ -30,7 +30,7 @@ from rig.recording.export import export
 from rig.recording.reader import read_metadata, read_part, read_recording
 from rig.recording.replay import replay
 from rig.recording.writer import part_paths
-from tests.conftest import Spawned, free_port, rig_overrides, start_router
+from tests.conftest import Spawned, free_port, rig_overrides, start_router, wait_for
 
 SETTINGS = """
 [non-social]
@@ -44,16 +44,6 @@ CHUNK_SECONDS = 0.25
 RECORDER_PREVIEW_HZ = 2.0
 CAMERA_PREVIEW_HZ = 8.0
 REACTIONS = 3  # complete paced steps in the first part
-
-
-def wait_for(condition, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.05)  # polling a file or a counter: there is no event to wait on
-    pytest.fail(f"timed out after {timeout} s waiting for {what}")
 
 
 class Counter:

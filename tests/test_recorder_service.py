@@ -1,7 +1,6 @@
 """The recorder's session handling, in process on the test router: which file each message goes to."""
 
 import threading
-import time
 
 import pytest
 
@@ -11,6 +10,7 @@ from rig.config import build_config
 from rig.messages import AgentStatus, LogRecord
 from rig.recording.reader import read_part
 from rig.recording.writer import part_paths
+from tests.conftest import wait_for
 
 
 def status(session: str, replay: bool = False) -> AgentStatus:
@@ -19,13 +19,6 @@ def status(session: str, replay: bool = False) -> AgentStatus:
 
 def note(text: str) -> LogRecord:
     return LogRecord(process="test", level="WARNING", message=text)
-
-
-def wait_for(condition, timeout: float = 20.0):
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.02)  # the recorder's counters: nothing to wait on but them
 
 
 @pytest.fixture

@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -17,6 +16,7 @@ import torch
 from rig import checkpoint
 from rig.experiment.reproduce import (CHECKPOINT_KIND, INTERRUPTED, Reproduction, build_parser, main,
                                       protocol_from_args)
+from tests.conftest import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -125,11 +125,8 @@ def test_sigint_stops_cleanly_and_the_same_command_continues(tmp_path, settings_
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and process.poll() is None:
-            if (out / "trials.csv").exists() and len(rows(out)) >= 1:
-                break
-            time.sleep(0.02)
+        wait_for(lambda: process.poll() is not None or ((out / "trials.csv").exists() and len(rows(out)) >= 1), 60,
+                 "a first trial row", interval=0.02)
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=60)
     finally:

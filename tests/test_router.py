@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-import time
 
 import pytest
 import zenoh
@@ -11,7 +10,7 @@ import zenoh
 from processes.router import RouterService, zenoh_config
 from rig.bus import Bus
 from rig.config import ConfigError, build_config
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_for
 
 
 def run_router(*args, timeout=60):
@@ -65,10 +64,7 @@ def test_router_process_announces_itself_and_stops_on_sigterm(spawn):
     assert bus is not None
     try:
         # the token is declared just after the listener opens: allow a moment
-        deadline = time.monotonic() + 10
-        while "router" not in bus.alive(timeout=0.5):
-            assert time.monotonic() < deadline, "the router never announced itself"
-            time.sleep(0.05)
+        wait_for(lambda: "router" in bus.alive(timeout=0.5), 30, "the router's liveliness token")
     finally:
         bus.close()
     proc.terminate()

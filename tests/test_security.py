@@ -12,7 +12,7 @@ from rig.bus import Bus, BusError
 from rig.config import build_config
 from rig.messages import (AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression, FeedbackCommand,
                           HeadCommand, encode)
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_for
 
 RIG = "sec"
 
@@ -101,23 +101,32 @@ def test_readonly_analyst_receives_but_cannot_put(secured):
         except queue.Empty:
             pass
     assert got_step == step
+    arrived = []
+
+    def collect(seconds: float) -> None:
+        """What reaches the rig within `seconds` (the window in which a forbidden put would show)."""
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            try:
+                arrived.append(reached.get(timeout=left))
+            except queue.Empty:
+                return
+
     for _ in range(20):  # keep trying for a while: none of it may ever arrive
         for key, message in evil.items():
             analyst.publish(key, message)
             analyst.put_raw(key, b"raw")
-        time.sleep(0.02)
+        collect(0.02)
     control = FeedbackCommand(expression="happy")
     trusted = connect(local, "dashboard", "rig", "local-secret")
-    arrived = []
-    deadline = time.monotonic() + 10
-    while not any(k == "cmd/feedback" for k, _ in arrived) and time.monotonic() < deadline:
+
+    def control_arrived() -> bool:
         trusted.publish("cmd/feedback", control)
-        time.sleep(0.05)
-        while not reached.empty():
-            arrived.append(reached.get_nowait())
-    time.sleep(0.3)
-    while not reached.empty():
-        arrived.append(reached.get_nowait())
+        collect(0.05)
+        return any(k == "cmd/feedback" for k, _ in arrived)
+
+    wait_for(control_arrived, 30, "the trusted control message", interval=0)
+    collect(0.3)  # and a last window for anything the analyst sent that is still on its way
     # what reached the rig: its own steps and the trusted control message, never the analyst's puts
     keys = {k for k, _ in arrived}
     assert "cmd/feedback" in keys
@@ -152,11 +161,12 @@ def test_analyst_commands_never_reach_the_agent(secured):
             time.sleep(0.05)
         assert service.state == "running"
         trusted = connect(local, "dashboard", "rig", "local-secret")
-        deadline = time.monotonic() + 10
-        while service.state != "paused" and time.monotonic() < deadline:
-            trusted.publish("cmd/experiment", ExperimentCommand(action="pause"))
-            time.sleep(0.05)
-        assert service.state == "paused"
+
+        def paused() -> bool:
+            trusted.publish("cmd/experiment", ExperimentCommand(action="pause"))  # until its route is up
+            return service.state == "paused"
+
+        wait_for(paused, 30, "the trusted pause", interval=0.05)
         seen = status.get(timeout=5)  # and the analyst still sees the agent's status
         assert seen.setting == cfg.agent.setting
     finally:

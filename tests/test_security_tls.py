@@ -19,11 +19,12 @@ from rig.bus import Bus, BusError, ClientTLS
 from rig.config import ConfigError, build_config
 from rig.messages import AgentTrial, encode
 from tests.certs import CertificateAuthority
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = "tls"
 STEP = b'{"schema":"agent.step/1"}'  # content does not matter to the router
+WARM_UP_STEP, WARM_UP_TRIAL = b'{"warm-up":"step"}', b'{"warm-up":"trial"}'
 
 
 @pytest.fixture(scope="module")
@@ -139,12 +140,17 @@ def test_remote_streams_are_capped_per_session(rig, pki):
     local_view = r.connect(r.local, "rig", "local-secret", process="dashboard")
     analyst = r.connect(r.remote, "analyst", "read-secret", tls=pki.analyst)
     assert delivered(agent, analyst, "agent/step", timeout=10) and delivered(agent, local_view, "agent/step", 10)
-    time.sleep(0.5)  # let the downsampler's window pass so the warm-up does not count
-    local_got, remote_got = queue.Queue(), queue.Queue()
-    local_view.subscribe_raw("agent/step", lambda k, p: local_got.put(p))
-    analyst.subscribe_raw("agent/step", lambda k, p: remote_got.put(p))
-    analyst.subscribe_raw("agent/trial", lambda k, p: remote_got.put(p))
-    time.sleep(0.5)  # the new subscriptions are routed (the earlier ones prove the routes exist)
+    local_got, remote_got = [], []  # raw payloads, appended on Zenoh's threads
+    local_view.subscribe_raw("agent/step", lambda k, p: local_got.append(p))
+    analyst.subscribe_raw("agent/step", lambda k, p: remote_got.append(p))
+    analyst.subscribe_raw("agent/trial", lambda k, p: remote_got.append(p))
+
+    def routed() -> bool:  # a warm-up message reached each new subscription (not counted below)
+        agent.put_raw("agent/step", WARM_UP_STEP)
+        agent.put_raw("agent/trial", WARM_UP_TRIAL)
+        return WARM_UP_STEP in local_got and WARM_UP_STEP in remote_got and WARM_UP_TRIAL in remote_got
+
+    wait_for(routed, 30, "the new subscriptions to be routed", interval=0.05)
     started = time.monotonic()
     for _ in range(200):
         agent.put_raw("agent/step", STEP)
@@ -152,14 +158,10 @@ def test_remote_streams_are_capped_per_session(rig, pki):
     trial = encode(AgentTrial(session="s", setting="a", run=0, trial=1, steps=1, capped=False, env_reward=1.0,
                               social_reward=0.0, social_events=0))
     agent.put_raw("agent/trial", trial)  # trials are not capped: this marks the end
-    received = []
-    while trial not in received:
-        received.append(remote_got.get(timeout=10))
+    received = wait_for(lambda: trial in remote_got and list(remote_got), 10, "the closing trial")
     steps_remote = sum(p == STEP for p in received)
-    deadline = time.monotonic() + 10
-    while local_got.qsize() < 150 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert local_got.qsize() >= 150  # the local view gets (nearly) all of them ...
+    wait_for(lambda: local_got.count(STEP) >= 150, 10,  # the local view gets (nearly) all of them ...
+             lambda: f"150 of the 200 steps on the local view (got {local_got.count(STEP)})")
     assert steps_remote <= 2 + 5.0 * elapsed + 1  # ... the remote session at most 5 a second
 
 

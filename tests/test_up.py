@@ -5,7 +5,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
 
@@ -13,7 +12,7 @@ import pytest
 
 from rig.bus import Bus
 from rig.launch import SPECS
-from tests.conftest import free_port, rig_overrides
+from tests.conftest import free_port, rig_overrides, wait_for
 
 
 def processes_with_token(token: str) -> list[int]:
@@ -33,14 +32,12 @@ def processes_with_token(token: str) -> list[int]:
 
 
 def wait_for_line(path: Path, pattern: str, proc: subprocess.Popen, timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    def matched() -> str:
         text = path.read_text() if path.exists() else ""
-        if re.search(pattern, text):
-            return text
-        assert proc.poll() is None, f"earl up exited early:\n{text}"
-        time.sleep(0.1)
-    pytest.fail(f"no line matching {pattern!r} in:\n{path.read_text()}")
+        assert re.search(pattern, text) or proc.poll() is None, f"earl up exited early:\n{text}"
+        return text if re.search(pattern, text) else ""
+
+    return wait_for(matched, timeout, lambda: f"a line matching {pattern!r} in:\n{path.read_text()}")
 
 
 @pytest.mark.slow
@@ -60,10 +57,8 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
         on_bus = {name for name in started if SPECS[name].on_bus}
         with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
                          log_to_bus=False) as bus:
-            deadline = time.monotonic() + 60
-            while not on_bus <= bus.alive():
-                assert time.monotonic() < deadline, f"alive: {bus.alive()}, expected {on_bus}\n{out.read_text()}"
-                time.sleep(0.2)
+            wait_for(lambda: on_bus <= bus.alive(), 60,
+                     lambda: f"{on_bus} alive (alive: {bus.alive()})\n{out.read_text()}", interval=0.2)
         assert len(processes_with_token(token)) > len(started)  # earl up itself, plus each child
         # a crashed process is restarted (after a backoff) and comes back on the bus
         agent_pid = int(re.search(r"started agent \(pid (\d+)\)", text).group(1))
@@ -74,10 +69,7 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
                          log_to_bus=False) as bus:
             steps = []
             bus.subscribe("agent/step", steps.append)
-            deadline = time.monotonic() + 60
-            while not steps:
-                assert time.monotonic() < deadline, "the restarted agent never stepped"
-                time.sleep(0.1)
+            wait_for(lambda: steps, 60, "a step of the restarted agent")
         up.send_signal(signal.SIGINT)  # Ctrl-C
         assert up.wait(timeout=60) == 0
     finally:
@@ -85,10 +77,8 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
             up.kill()
             up.wait()
     assert "stopped" in out.read_text()
-    deadline = time.monotonic() + 10
-    while processes_with_token(token):  # no orphans
-        assert time.monotonic() < deadline, f"left running: {processes_with_token(token)}"
-        time.sleep(0.1)
+    wait_for(lambda: not processes_with_token(token), 10,  # no orphans
+             lambda: f"no process left running (left: {processes_with_token(token)})")
     assert (tmp_path / "logs" / "agent.log").exists()
 
 
@@ -104,22 +94,26 @@ def test_supervisor_restarts_crashes_with_backoff_but_not_config_errors(tmp_path
     from rig.up import BACKOFF_FIRST_S, Supervisor
     crashing = child(tmp_path, "crasher", "import sys; print('up'); sys.exit(1)")
     misconfigured = child(tmp_path, "misconfigured", "import sys; sys.exit(2)")
-    steady = child(tmp_path, "steady", "import time; time.sleep(60)")
+    steady = child(tmp_path, "steady", "import signal; signal.pause()")
     supervisor = Supervisor([crashing, misconfigured, steady], build_config({}), stop_timeout=5)
     for c in supervisor.children:
         supervisor.spawn(c)
     try:
         first_pid = crashing.proc.pid
-        deadline = time.monotonic() + 30
-        while crashing.restarts < 2:
-            assert time.monotonic() < deadline, capsys.readouterr().err
-            supervisor.poll()
-            time.sleep(0.05)
+
+        def restarted_twice() -> bool:
+            supervisor.poll()  # what `earl up`'s loop does
+            return crashing.restarts >= 2
+
+        wait_for(restarted_twice, 60, lambda: f"two restarts:\n{capsys.readouterr().err}", interval=0.05)
         assert crashing.proc.pid != first_pid
         assert crashing.backoff == 4 * BACKOFF_FIRST_S  # 1 s, then 2 s, doubling
-        assert misconfigured.restarts == 0 and misconfigured.proc.returncode == 2
-        assert steady.restarts == 0 and steady.proc.poll() is None
         crashing.proc.wait(timeout=30)  # its third run, so that the log below holds three
+        misconfigured.proc.wait(timeout=30)  # under load it may exit after the crasher's restarts
+        supervisor.poll()  # sees the refusal (and the crasher's third exit)
+        assert misconfigured.restarts == 0 and misconfigured.proc.returncode == 2
+        assert supervisor.left_stopped == ["misconfigured"]
+        assert steady.restarts == 0 and steady.proc.poll() is None
     finally:
         supervisor.stop()
     err = capsys.readouterr().err
