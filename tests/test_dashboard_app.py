@@ -60,9 +60,11 @@ class CommandTap:
             messages.decode(payload, messages.kind_for_key(key))))
 
     async def routed(self, pilot, app):
-        """Press n until a feedback arrives; afterwards every command is delivered exactly once."""
+        """Press n until a feedback arrives, then f once: when the f is in, no n is still on its way (one
+        publisher, one key: in order), so every later command is delivered exactly once."""
         await publish_until(pilot, lambda: app.action_feedback("neutral"), lambda: self.got, "cmd routing")
-        await pilot.pause(0.3)
+        app.action_feedback("fear")
+        await until(pilot, lambda: any(getattr(m, "expression", None) == "fear" for m in self.got), what="the f")
         self.got.clear()
 
     async def next(self, pilot, timeout=TIMEOUT):
@@ -292,6 +294,8 @@ async def test_stale_values_show_their_age(bus_factory):
         # the reading stays on screen, with its growing age, once nothing new arrives
         await until(pilot, lambda: app.state.now() - app.state.snapshot().expression.received > 1.0,
                     what="the reading to age")
-        await pilot.pause(0.2)
-        line = next(line for line in screen_text(app).splitlines() if "Observer's face" in line)
-        assert "<1s ago" not in line and "s ago" in line
+        def face_line() -> str:
+            return next(line for line in screen_text(app).splitlines() if "Observer's face" in line)
+
+        await until(pilot, lambda: "<1s ago" not in face_line(), what="the shown age to pass 1 s")
+        assert "s ago" in face_line()
