@@ -67,6 +67,12 @@ class CommandTap:
         await until(pilot, lambda: any(getattr(m, "expression", None) == "fear" for m in self.got), what="the f")
         self.got.clear()
 
+    async def nothing_else(self, pilot, app):
+        """Nothing more was sent: an f sent now arrives alone (the app's commands leave in order on one session)."""
+        app.action_feedback("fear")
+        await until(pilot, lambda: self.got, what="the f")
+        assert [(m.schema, getattr(m, "expression", None)) for m in self.got] == [("cmd.feedback/1", "fear")]
+
     async def next(self, pilot, timeout=TIMEOUT):
         await until(pilot, lambda: self.got, timeout, "a command")
         return self.got.pop(0)
@@ -148,8 +154,7 @@ async def test_keys_send_commands(bus_factory):
         assert (await tap.next(pilot)).action == "release"
         await pilot.press("escape")
         assert not isinstance(app.screen, HeadOverrideScreen)
-        await pilot.pause(0.3)
-        assert tap.got == []  # nothing sent twice
+        await tap.nothing_else(pilot, app)  # nothing sent twice
 
 
 async def test_calibration_wizard(bus_factory):
@@ -182,8 +187,7 @@ async def test_calibration_wizard(bus_factory):
         got = await tap.next(pilot)
         assert (got.action, got.user) == ("cancel", "bo")
         assert not isinstance(app.screen, CalibrationScreen)
-        await pilot.pause(0.3)
-        assert tap.got == []
+        await tap.nothing_else(pilot, app)
 
 
 async def test_finished_calibration_closes_without_cancel(bus_factory):
@@ -201,8 +205,7 @@ async def test_finished_calibration_closes_without_cancel(bus_factory):
         await publish_until(pilot, done, lambda: "calibration finished" in screen_text(app)
                             and "/cal/ana.json" in screen_text(app), "result")
         await pilot.press("escape")
-        await pilot.pause(0.3)
-        assert tap.got == []
+        await tap.nothing_else(pilot, app)
 
 
 async def test_malformed_payloads_do_not_crash_it(bus_factory):
