@@ -45,7 +45,7 @@ from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
 from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
-                          FaceExpression, FeedbackCommand, ReactionOutcome, encode, now)
+                          FaceExpression, FeedbackCommand, ReactionOutcome, TrialRecord, encode, now)
 from rig.checkpoint import CheckpointError
 from rig.files import free_mb
 from rig.session import Session, SessionInfo
@@ -287,11 +287,9 @@ class AgentService:
             self.state = "finished"
             self.publish_status()
 
-    def finish_trial(self, record) -> None:
-        row = {"session": self.session.name, "setting": record.setting, "run": self.session.info.run,
-               "trial": record.trial, "steps": record.steps, "capped": record.capped,
-               "env_reward": float(record.env_reward), "social_reward": float(record.social_reward),
-               "social_events": int(record.social_events), "manual_events": self.manual_events, "time": now()}
+    def finish_trial(self, record: TrialRecord) -> None:
+        trial = AgentTrial.of(record, session=self.session.name, manual_events=self.manual_events, time=now())
+        row = trial.row()
         self.records.append(row)
         self.manual_events = 0
         # checkpoint first, then the row: a crash between them leaves a checkpoint that holds the row,
@@ -303,7 +301,7 @@ class AgentService:
         except OSError as e:  # ENOSPC and friends: hold the run, keep what is written, no crash loop
             self.hold_for_disk(f"writing trial {record.trial} failed: {e}")
             return
-        self._trial_pub.put(encode(AgentTrial(**row)))
+        self._trial_pub.put(encode(trial))
 
     def _publish_step(self, pending, result, *, paced: bool, source: str, provisional: bool = False) -> None:
         message = AgentStep(

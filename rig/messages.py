@@ -109,9 +109,12 @@ class AgentStep(Message, kw_only=True):
     provisional: bool = False
 
 
-class AgentTrial(Message, kw_only=True):
-    schema: str = "agent.trial/1"
-    session: str
+class TrialRecord(msgspec.Struct, kw_only=True, frozen=True):
+    """One finished trial of one run, as every engine produces it: a row of `earl reproduce`'s trials.csv,
+    and the core of `AgentTrial`. `trial` is numbered from 1. `social_reward` is the total social reward
+    added to the learning reward (r_human in the window; R_social(s') after it in setting c);
+    `social_events` counts the steps where a non-zero r_human was applied."""
+
     setting: str
     run: int
     trial: int
@@ -120,8 +123,28 @@ class AgentTrial(Message, kw_only=True):
     env_reward: float
     social_reward: float
     social_events: int
-    manual_events: int = 0
+
+
+class AgentTrial(TrialRecord, Message, kw_only=True, frozen=True):
+    """A finished trial of a live run: the fields every engine records for a trial, and the session it
+    belongs to. The session directory's trials.jsonl and trials.csv hold the same fields without `schema`."""
+
+    schema: str = "agent.trial/1"
+    session: str
+    manual_events: int = 0  # of the social_events, those from the experimenter's feedback keys
     time: float = 0.0
+
+    @classmethod
+    def of(cls, record: TrialRecord, *, session: str, manual_events: int = 0, time: float = 0.0) -> AgentTrial:
+        return cls(session=session, manual_events=manual_events, time=time, **msgspec.structs.asdict(record))
+
+    def row(self) -> dict[str, Any]:
+        """The session file's row (TRIAL_ROW_FIELDS); `AgentTrial(**row)` reads one back."""
+        return {name: getattr(self, name) for name in TRIAL_ROW_FIELDS}
+
+
+TRIAL_ROW_FIELDS = ("session", *TrialRecord.__struct_fields__, "manual_events", "time")
+"""The columns of a session's trials.csv (and keys of its trials.jsonl lines), in file order."""
 
 
 class AgentStatus(Message, kw_only=True):

@@ -35,12 +35,11 @@ from typing import Any
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.files import atomic_write
+from rig.messages import TRIAL_ROW_FIELDS
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_KIND = "agent session"
-TRIAL_FIELDS = ["session", "setting", "run", "trial", "steps", "capped", "env_reward", "social_reward",
-                "social_events", "manual_events", "time"]
 
 
 @dataclass(frozen=True)
@@ -87,7 +86,7 @@ class Session:
         session = cls(path, info)
         (path / "config.toml").write_text(config_toml)
         with open(path / "trials.csv", "w", newline="") as f:
-            csv.writer(f).writerow(TRIAL_FIELDS)
+            csv.writer(f).writerow(TRIAL_ROW_FIELDS)
         (path / "trials.jsonl").touch()
         session.write_meta()
         return session
@@ -135,7 +134,7 @@ class Session:
             f.flush()
             os.fsync(f.fileno())
         with open(self.path / "trials.csv", "a", newline="") as f:
-            csv.writer(f).writerow([row.get(k, "") for k in TRIAL_FIELDS])
+            csv.writer(f).writerow([row.get(k, "") for k in TRIAL_ROW_FIELDS])
             f.flush()
             os.fsync(f.fileno())
 
@@ -161,12 +160,12 @@ class Session:
         if text and not text.endswith("\n"):
             problems.append("trials.csv ends in a torn line (no newline)")
         rows = list(csv.reader(io.StringIO(text)))
-        if not rows or rows[0] != TRIAL_FIELDS:
+        if not rows or rows[0] != list(TRIAL_ROW_FIELDS):
             problems.append("trials.csv has no header or the wrong one")
             return rows, problems
         for number, row in enumerate(rows[1:], 2):
-            if len(row) != len(TRIAL_FIELDS):
-                problems.append(f"trials.csv line {number} has {len(row)} fields, expected {len(TRIAL_FIELDS)}")
+            if len(row) != len(TRIAL_ROW_FIELDS):
+                problems.append(f"trials.csv line {number} has {len(row)} fields, expected {len(TRIAL_ROW_FIELDS)}")
         return rows[1:], problems
 
     def verify(self, records: list[dict[str, Any]] | None) -> list[str]:
@@ -195,7 +194,7 @@ class Session:
     @staticmethod
     def _csv_line(row: dict[str, Any]) -> list[str]:
         buffer = io.StringIO()
-        csv.writer(buffer).writerow([row.get(k, "") for k in TRIAL_FIELDS])
+        csv.writer(buffer).writerow([row.get(k, "") for k in TRIAL_ROW_FIELDS])
         return next(csv.reader(io.StringIO(buffer.getvalue())))
 
     def reconcile_trials(self, records: list[dict[str, Any]]) -> set[int]:
@@ -236,9 +235,9 @@ class Session:
         atomic_write(self.path / "trials.jsonl", "".join(json.dumps(r) + "\n" for r in unique).encode())
         buffer = io.StringIO()
         writer = csv.writer(buffer)
-        writer.writerow(TRIAL_FIELDS)
+        writer.writerow(TRIAL_ROW_FIELDS)
         for r in unique:
-            writer.writerow([r.get(k, "") for k in TRIAL_FIELDS])
+            writer.writerow([r.get(k, "") for k in TRIAL_ROW_FIELDS])
         atomic_write(self.path / "trials.csv", buffer.getvalue().encode())
 
     # --- checkpoints --------------------------------------------------------------------------------

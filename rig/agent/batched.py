@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -31,6 +32,7 @@ import torch
 from rig.agent import core
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
+from rig.messages import TrialRecord
 from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
 
@@ -54,6 +56,23 @@ class Pending:
     next_value: torch.Tensor  # V(s') before learning
 
 
+class EndedTrial(NamedTuple):
+    """A trial that ended in `learn()`, in the slot that ran it (which run that is, the caller knows)."""
+
+    slot: int
+    trial: int  # from 1
+    steps: int
+    capped: bool
+    env_reward: float
+    social_reward: float
+    social_events: int
+
+    def record(self, setting: str, run: int) -> TrialRecord:
+        return TrialRecord(setting=setting, run=run, trial=self.trial, steps=self.steps, capped=self.capped,
+                           env_reward=self.env_reward, social_reward=self.social_reward,
+                           social_events=self.social_events)
+
+
 @dataclass
 class Learned:
     """What `learn()` did, per run."""
@@ -62,7 +81,7 @@ class Learned:
     td_error: torch.Tensor  # T - V(s)
     social_reward: torch.Tensor  # the social part of the learning reward
     ended: torch.Tensor  # bool: the trial ended with this step (food or cap)
-    ended_records: list[tuple[int, int, int, bool, float, float, int]]  # slot, trial, steps, capped, env, social, events
+    ended_trials: list[EndedTrial]  # of the active slots
 
 
 class BatchedLearner:
@@ -443,12 +462,12 @@ class BatchedLearner:
                       self.ptrace_w1, self.ptrace_b1, self.ptrace_w2, self.ptrace_b2):
             trace[slots] = 0.0
 
-    def _end_trials(self, ended: torch.Tensor, food: torch.Tensor) -> list:
+    def _end_trials(self, ended: torch.Tensor, food: torch.Tensor) -> list[EndedTrial]:
         slots = ended.nonzero().squeeze(1)
         rows = zip(slots.tolist(), self.trial[slots].tolist(), self.step_in_trial[slots].tolist(),
                    (~food[slots]).tolist(), self.env_total[slots].tolist(), self.social_total[slots].tolist(),
                    self.social_events[slots].tolist())
-        records = [row for row in rows if bool(self.active[row[0]])]
+        records = [EndedTrial(*row) for row in rows if bool(self.active[row[0]])]
         self.trial += ended.long()
         self._update_schedules()
         self.step_in_trial[slots] = 0

@@ -28,7 +28,7 @@ import torch
 from rig import checkpoint
 from rig.agent import core
 from rig.agent import cpu_kernel as K
-from rig.agent.records import TrialRecord
+from rig.messages import TrialRecord
 from rig.agent.runner import RunSpec, _spec_key
 from rig.agent.variants import Variant, get_variant
 from rig.checkpoint import CheckpointError
@@ -192,8 +192,9 @@ class CpuRunner:
             for k in range(self._rec_n[r]):
                 trial, steps, capped, events = (int(v) for v in self._rec_i[r, k])
                 env, social = (float(v) for v in self._rec_f[r, k])
-                records.append(TrialRecord(spec.setting.name, spec.run, trial, steps, bool(capped), env, social,
-                                           events))
+                records.append(TrialRecord(setting=spec.setting.name, run=spec.run, trial=trial, steps=steps,
+                                           capped=bool(capped), env_reward=env, social_reward=social,
+                                           social_events=events))
         self.trials_done += len(records)
         return records
 

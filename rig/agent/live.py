@@ -25,9 +25,9 @@ import torch
 from rig.agent.batched import BatchedLearner
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
-from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
+from rig.messages import TrialRecord
 from rig.world.gridworld import cell_of
 from rig.world.maze import Maze
 
@@ -120,10 +120,8 @@ class LiveRun:
         learned = engine.learn(torch.tensor([human], dtype=dt, device=dev),
                                torch.tensor([extra_reward], dtype=dt, device=dev))
         pending, self._pending = self._pending, None
-        record = None
-        if learned.ended_records:
-            _, trial, steps, capped, env, social, events = learned.ended_records[0]
-            record = TrialRecord(self.setting.name, self.run, trial, steps, capped, env, social, events)
+        ended = learned.ended_trials
+        record = ended[0].record(self.setting.name, self.run) if ended else None
         return StepResult(value=pending.value, next_value=next_value, target=float(learned.target[0]),
                           td_error=float(learned.td_error[0]), social_reward=float(learned.social_reward[0]),
                           trial_record=record)

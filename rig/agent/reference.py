@@ -40,9 +40,9 @@ import copy
 import numpy as np
 
 from rig.agent import core
-from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
+from rig.messages import TrialRecord
 from rig.world.gridworld import World
 from rig.world.maze import Maze
 
@@ -226,8 +226,9 @@ class ReferenceLearner:
         capped = not reached_food and self.step_in_trial >= self.cap
         if not (reached_food or capped):
             return None
-        record = TrialRecord(self.setting.name, 0, self.trial, self.step_in_trial, capped, self.env_reward,
-                             self.social_reward, self.social_events)
+        record = TrialRecord(setting=self.setting.name, run=0, trial=self.trial, steps=self.step_in_trial,
+                             capped=capped, env_reward=self.env_reward, social_reward=self.social_reward,
+                             social_events=self.social_events)
         self.trial += 1
         self.step_in_trial = 0
         self._new_trial_totals()

@@ -27,12 +27,12 @@ from rig.agent import core
 from rig.agent.batched import BatchedLearner
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
-from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant
 from rig.experiment.settings import Setting
+from rig.messages import TrialRecord
 from rig.world.maze import Maze
 
-__all__ = ["BatchRunner", "Observer", "RunSpec", "TrialRecord"]
+__all__ = ["BatchRunner", "Observer", "RunSpec"]
 
 Observer = Callable[[Tensor, Tensor, Tensor], Tensor]  # (x (R,), y (R,), heading (R,) long) -> human (R,)
 
@@ -109,16 +109,16 @@ class BatchRunner:
                 if bool(asks.any()):
                     human = self.observer(engine.world.x, engine.world.y, engine.world.heading)
             learned = engine.learn(human)
-            for slot, trial, steps, capped, env, social, events in learned.ended_records:
-                spec = self.specs[self.slot_spec[slot]]
-                records.append(TrialRecord(spec.setting.name, spec.run, trial, steps, capped, env, social, events))
+            for ended in learned.ended_trials:
+                spec = self.specs[self.slot_spec[ended.slot]]
+                records.append(ended.record(spec.setting.name, spec.run))
                 self.trials_done += 1
-                if trial >= self.horizon:
+                if ended.trial >= self.horizon:
                     self.runs_done += 1
                     if spec.setting.learns_social_model:
-                        self.finished_models[self.slot_spec[slot]] = self._social_weights(slot)
-                    self._fill(slot)
-            if learned.ended_records and self.next_spec == len(self.specs):
+                        self.finished_models[self.slot_spec[ended.slot]] = self._social_weights(ended.slot)
+                    self._fill(ended.slot)
+            if learned.ended_trials and self.next_spec == len(self.specs):
                 self._shrink_when_mostly_idle()
         return records
 

@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pa_csv
@@ -38,7 +39,7 @@ from tqdm import tqdm
 
 from rig import checkpoint as checkpoints
 from rig.agent.cpu_engine import CpuRunner, default_threads
-from rig.agent.runner import BatchRunner, RunSpec, TrialRecord
+from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import VARIANTS, get_variant
 from rig.checkpoint import CheckpointError
 from rig.config import ConfigError
@@ -49,6 +50,7 @@ from rig.experiment.observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
 from rig.experiment.settings import DEFAULT_FILE, Setting, load_settings
 from rig.files import atomic_write
+from rig.messages import TrialRecord
 from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger("earl.reproduce")
@@ -61,10 +63,9 @@ QUICK = {"runs": 16, "social_runs": 8, "trials": 200, "cap": 5000, "stop_after_t
 FULL = {"runs": 200, "social_runs": 15, "trials": 200, "cap": 5000, "stop_after_trial": None}
 DEFAULT_SLOTS = 200
 
-COLUMNS = ("setting", "run", "trial", "steps", "capped", "env_reward", "social_reward", "social_events")
-SCHEMA = pa.schema([("setting", pa.string()), ("run", pa.int64()), ("trial", pa.int64()), ("steps", pa.int64()),
-                    ("capped", pa.bool_()), ("env_reward", pa.float64()), ("social_reward", pa.float64()),
-                    ("social_events", pa.int64())])
+COLUMNS = TrialRecord.__struct_fields__  # trials.csv: one TrialRecord a row
+SCHEMA = pa.schema([(f.name, {str: pa.string(), int: pa.int64(), bool: pa.bool_(), float: pa.float64()}[f.type])
+                    for f in msgspec.structs.fields(TrialRecord)])
 INTERRUPTED = 130  # exit status after SIGINT/SIGTERM with everything saved (the shell's 128 + SIGINT)
 CHECKPOINT_KIND = "earl reproduce"
 ADVANCE_SECONDS = 0.5  # target length of one `advance` call: how quickly a signal or the progress bar is served
