@@ -2,8 +2,8 @@
 
 Connects as a Zenoh client to the rig's router (its remote endpoint, with a read-only user's usrpwd
 credentials), asks the agent's history cache for every finished trial of the current run, then follows
-new trials as they finish. Prints one line a trial (steps, and a moving average over 6 trials, as in
-the paper's figures); `--plot FILE.png` also draws the curve (needs matplotlib).
+new trials as they finish. Prints one line a trial (steps, and the moving average of 6 trials that
+`earl reproduce` and the dashboard draw); `--plot FILE.png` also draws the curve (needs matplotlib).
 
     python remote_learning_curve.py --connect tls/rig-host:7448 --user analyst --password-file pw.txt \
         --tls-ca rig-ca.pem [--tls-cert me.pem --tls-key me.key]
@@ -23,7 +23,7 @@ import time
 import zenoh
 import zenoh.ext
 
-WINDOW = 6  # moving average, as in the paper
+WIDTH = 6  # trials in the moving average (the paper's smoothing)
 
 
 def client_config(endpoint: str, user: str | None, password: str | None, tls_ca: str | None = None,
@@ -45,9 +45,13 @@ def client_config(endpoint: str, user: str | None, password: str | None, tls_ca:
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
-def moving_average(values: list[float], window: int = WINDOW) -> float:
-    tail = values[-window:]
-    return sum(tail) / len(tail)
+def moving_average(steps: dict[int, float], trial: int, width: int = WIDTH) -> float:
+    """The smoothing of docs/experiments.md, restated so that this script needs only zenoh (the library's is
+    `rig.experiment.analysis.moving_average`, and a test holds the two equal): centred, the mean over trials
+    trial-3 .. trial+2 of those that have arrived. At the newest trial that is trial-3 .. trial, as at the
+    right edge of the dashboard's curve; it fills in as later trials come."""
+    near = [steps[t] for t in range(trial - width // 2, trial + width - width // 2) if t in steps]
+    return sum(near) / len(near)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,8 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             curve[t["trial"]] = t["steps"]
             current = t["session"]
-            steps = [curve[n] for n in sorted(curve)]
-            print(f"{t['session']}\t{t['trial']}\t{t['steps']}\t{moving_average(steps):.1f}", flush=True)
+            print(f"{t['session']}\t{t['trial']}\t{t['steps']}\t{moving_average(curve, t['trial']):.1f}", flush=True)
             printed += 1
     except KeyboardInterrupt:
         pass
@@ -121,10 +124,10 @@ def main(argv: list[str] | None = None) -> int:
         curve = runs[current]
         xs = sorted(curve)
         ys = [curve[n] for n in xs]
-        smooth = [moving_average(ys[: i + 1]) for i in range(len(ys))]
+        smooth = [moving_average(curve, n) for n in xs]
         fig, ax = plt.subplots(figsize=(7, 4))
         ax.plot(xs, ys, alpha=0.3, label="steps")
-        ax.plot(xs, smooth, label=f"moving average ({WINDOW})")
+        ax.plot(xs, smooth, label=f"moving average ({WIDTH})")
         ax.set_xlabel("trial")
         ax.set_ylabel("steps to food")
         ax.set_title(current)

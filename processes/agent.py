@@ -44,8 +44,9 @@ from rig.agent.variants import VARIANTS, get_variant
 from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
-from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
-                          FaceExpression, FeedbackCommand, ReactionOutcome, TrialRecord, encode, now)
+from rig.messages import (HUMAN_VALUE, AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState,
+                          ExperimentCommand, FaceExpression, FeedbackCommand, ReactionOutcome, TrialRecord, encode,
+                          now)
 from rig.checkpoint import CheckpointError
 from rig.files import free_mb
 from rig.session import Session, SessionInfo
@@ -53,7 +54,6 @@ from rig.world.maze import MazeError, load_maze
 
 log = logging.getLogger("earl.agent")
 
-HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
 DISK_CHECK_SECONDS = 1.0
 
 
@@ -156,14 +156,14 @@ class AgentService:
             face = self._face
         age = now() - face.capture_time if face is not None else None
         if manual is not None:
-            return Reaction(HUMAN[manual.expression], "manual", "manual", face, age, manual.expression)
+            return Reaction(float(HUMAN_VALUE[manual.expression]), "manual", "manual", face, age, manual.expression)
         if face is None:
             return Reaction(0.0, "none", "no_reading")
         if not face.face_found:
             return Reaction(0.0, "none", "no_face", face, age)
         if not -limit <= age <= limit:  # stale, or stamped far in the future by a skewed clock
             return Reaction(0.0, "none", "stale", face, age)
-        return Reaction(HUMAN[face.dominant], "face", "face", face, age)
+        return Reaction(float(HUMAN_VALUE[face.dominant]), "face", "face", face, age)
 
     def emotion_feedback(self) -> Feedback:
         with self._lock:

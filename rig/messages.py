@@ -21,6 +21,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 EXPRESSIONS = ("neutral", "happy", "fear")
+HUMAN_VALUE = {"neutral": 0, "happy": 1, "fear": -1}  # the learner's human input for each expression
 MAX_PAYLOAD_BYTES = 64 * 1024  # the largest message of the rig is a few kB (a log line with a traceback)
 MAX_DEPTH = 16  # the deepest message nests 3 levels (points: a list of pairs)
 Expression = Literal["neutral", "happy", "fear"]

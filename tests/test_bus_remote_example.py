@@ -1,15 +1,20 @@
 """examples/remote_learning_curve.py against a real secured router, and the bus docs being current."""
 
 import ast
+import runpy
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from processes.router import RouterService
 from rig import docgen
 from rig.bus import Bus
 from rig.config import build_config
+from rig.experiment.analysis import moving_average
 from rig.messages import AgentTrial, encode
 from tests.conftest import free_port
 
@@ -79,9 +84,19 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     rows = [line.split("\t") for line in out.splitlines()[1:] if not line.startswith("PROJECT-MODULES")]
     assert [int(r[1]) for r in rows] == list(range(1, 11))
     assert [int(r[2]) for r in rows] == [1000 - 10 * n for n in range(1, 11)]
-    assert float(rows[-1][3]) == sum(1000 - 10 * n for n in range(5, 11)) / 6  # mean of the last 6
+    assert float(rows[-1][3]) == sum(1000 - 10 * n for n in range(7, 11)) / 4  # centred: trials 7-10 so far
     assert "PROJECT-MODULES []" in out  # nothing of this project was imported
     assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_example_smooths_as_the_analysis_does():
+    example_average = runpy.run_path(str(EXAMPLE))["moving_average"]  # not __main__: defines, runs nothing
+    values = np.random.default_rng(0).uniform(50, 5000, 40)
+    values[[0, 4, 5, 17, 39]] = np.nan  # trials that have not arrived
+    for arrived in (values[:12], values):  # part of a run, as live, and all of it
+        steps = {trial: v for trial, v in enumerate(arrived, start=1) if not np.isnan(v)}
+        expected = moving_average(arrived)
+        assert [example_average(steps, t) for t in steps] == pytest.approx([expected[t - 1] for t in steps])
 
 
 def test_generated_docs_are_current():

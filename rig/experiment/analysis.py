@@ -28,7 +28,7 @@ from scipy import stats
 from rig.experiment.settings import Setting
 
 ALPHA = 0.05
-SMOOTHING = 6  # trials in the moving average, as in the paper
+SMOOTHING = 6  # trials in the moving average: the paper's width (its alignment, centred, is docs/experiments.md's)
 CONFIDENCE = 0.95
 WINDOW_NAMES = ("before", "during", "post", "after")
 POST_TRIALS = 15  # finding 2's window: the 15 trials after the critical window

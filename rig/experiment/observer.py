@@ -13,6 +13,7 @@ import math
 import numpy as np
 import torch
 
+from rig.messages import HUMAN_VALUE
 from rig.world.geodesic import geodesic_field
 from rig.world.maze import CELL_SIZE, Maze
 
@@ -21,7 +22,7 @@ HEADINGS = 16
 HAPPY_WITHIN = math.pi / 4  # inclusive: a heading exactly 45 degrees off still counts as "on the way"
 FEAR_BEYOND = math.pi / 2  # exclusive: exactly 90 degrees off is neutral
 _TOLERANCE = 1e-5  # radians; headings are multiples of 22.5 degrees and the field is float32
-EXPRESSIONS = {-1: "fear", 0: "neutral", 1: "happy"}
+EXPRESSION_OF = {value: name for name, value in HUMAN_VALUE.items()}  # human -> expression
 
 
 class ScriptedObserver:
@@ -73,7 +74,7 @@ class ScriptedObserver:
     def expression(self, x: float, y: float, heading: int) -> str:
         """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode)."""
         human = self(torch.tensor([float(x)]), torch.tensor([float(y)]), torch.tensor([int(heading)]))
-        return EXPRESSIONS[int(human[0])]
+        return EXPRESSION_OF[int(human[0])]
 
     def angle_off_path(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Absolute angle (radians, 0..pi) between each heading and the shortest-path direction; NaN where
