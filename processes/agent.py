@@ -36,6 +36,7 @@ import threading
 import time
 from typing import Any
 
+from rig.agent.core import run_seed
 from rig.agent.live import LiveRun
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig
@@ -175,7 +176,7 @@ class AgentService:
     def _wanted(self, setting: Setting) -> SessionInfo:
         a = self.cfg.agent
         return SessionInfo(setting=setting.name, base_seed=a.seed, variant=a.variant, maze=a.maze,
-                           trials=a.trials, cap=a.cap)
+                           trials=a.trials, cap=a.cap, variant_switches=get_variant(a.variant).switches())
 
     def begin(self, setting: Setting) -> str:
         """Resume the newest unfinished session of `setting` (unless --new), else start a new one; says which."""
@@ -198,7 +199,7 @@ class AgentService:
                 session, state = None, None
         if session is None:
             run = Session.next_run_index(root, want)
-            info = dataclasses.replace(want, run=run, seed=a.seed + run)
+            info = dataclasses.replace(want, run=run, seed=run_seed(a.seed, run))
             session = Session.create(root, info, self.cfg.to_toml())
             live = self._learner(setting, info)
             log.info("new session %s (setting %s, run %d, seed %d)", session.path, setting.name, run, info.seed)

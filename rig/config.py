@@ -140,7 +140,7 @@ class AgentSection:
     variant: str = "default"  # learner variant (rig.agent.variants; docs/learner.md)
     trials: int = 200  # trials in a run
     cap: int = 5000  # steps after which a trial is ended and recorded as capped
-    seed: int = 0  # run k of a setting in session_dir uses seed + k
+    seed: int = 0  # base seed: run k of a setting in session_dir gets seed * 1000003 + k, as in earl reproduce
     pace_seconds: float = 1.0  # one action per this many seconds in `e` during a critical window
     expression_stale_seconds: float = 0.5  # an older face reading counts as neutral
     checkpoint_every_trials: int = 1  # checkpoint after every N-th finished trial (and always on SIGTERM)

@@ -2,9 +2,9 @@
 
 One live run = one directory under `rig.session_dir`, named `<UTC time>-<setting>-run<k>`:
 
-- `session.json`   what the run is (setting, seed, variant, maze, trials, cap, run index) and its state:
-                   `running` (resumable), `stopped` (ended by the experimenter), `finished`, or `refused`
-                   (its checkpoints could not be read; left as it was for a person to look at).
+- `session.json`   what the run is (setting, seed, variant and its switches, maze, trials, cap, run index)
+                   and its state: `running` (resumable), `stopped` (ended by the experimenter), `finished`, or
+                   `refused` (its checkpoints could not be read; left as it was for a person to look at).
 - `config.toml`    the whole rig config at the start (a snapshot, so results can be traced to settings).
 - `trials.jsonl`, `trials.csv`   one row per finished trial, appended, flushed and fsync'd at once.
 - `checkpoint.bin` (+ `checkpoint.prev.bin`)   the learner's state with every finished trial's record,
@@ -28,7 +28,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,9 @@ class SessionInfo:
     cap: int
     run: int = 0
     seed: int = 0
+    # What `variant` named when the run began ("default" is an alias); empty in sessions from before. A
+    # checkpoint made with other switches is refused on resume (the engine checks its own variant).
+    variant_switches: dict[str, Any] = field(default_factory=dict)
 
     def same_run_as(self, other: SessionInfo) -> bool:
         keys = ("setting", "base_seed", "variant", "maze", "trials", "cap")

@@ -12,6 +12,8 @@ import uuid
 import pytest
 
 from processes.agent import AgentService
+from rig.agent.core import run_seed
+from rig.agent.variants import VARIANTS
 from rig import messages
 from rig.bus import Bus
 from rig.config import build_config
@@ -405,7 +407,7 @@ def test_corrupt_checkpoint_falls_back_then_starts_new_session(bus_factory, rout
 
 
 def test_new_flag_does_not_resume(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50)
+    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50, seed=7)
     service = AgentService(cfg, bus_factory("agent"))
     service.begin(service.setting)
     while not service.records:
@@ -414,7 +416,9 @@ def test_new_flag_does_not_resume(bus_factory, router, tmp_path):
     fresh = AgentService(cfg, bus_factory("agent2"), new_session=True)
     fresh.begin(fresh.setting)
     assert fresh.session.path != service.session.path and fresh.session.info.run == 1
-    assert fresh.session.info.seed == cfg.agent.seed + 1
+    assert fresh.session.info.seed == run_seed(7, 1) == 7 * 1_000_003 + 1  # earl reproduce's seed of run 1
+    meta = json.loads((fresh.session.path / "session.json").read_text())["info"]
+    assert meta["variant"] == "default" and meta["variant_switches"] == VARIANTS["default"].switches()
     assert not fresh.records
 
 

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from rig import checkpoint
+from rig.agent.variants import VARIANTS
 from rig.experiment.reproduce import (CHECKPOINT_KIND, INTERRUPTED, Reproduction, build_parser, main,
                                       protocol_from_args)
 
@@ -76,7 +77,12 @@ def test_uninterrupted_run_writes_every_row_once_and_all_outputs(reference):
     assert (summary["seed"], summary["runs"], summary["social_runs"], summary["trials"]) == (5, 3, 2, 6)
     assert summary["arms"]["c"]["windows"]["after"]["trials"] == [5, 6]
     assert summary["timing"]["agent_steps"] == sum(int(r[3]) for r in got)
-    assert "scripted" in (reference / "summary.md").read_text()
+    # "default" is an alias: what it stood for is written out
+    switches = VARIANTS["default"].switches()
+    assert summary["variant"] == "default" and summary["variant_switches"] == switches
+    assert json.loads((reference / "manifest.json").read_text())["protocol"]["variant_switches"] == switches
+    text = (reference / "summary.md").read_text()
+    assert "scripted" in text and f"| variant switches | `compensation={switches['compensation']}, " in text
     assert (reference / "figure2.png").stat().st_size > 10_000
 
 
@@ -162,6 +168,21 @@ def test_a_directory_made_with_other_arguments_is_refused(reference, settings_fi
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "--trials: DIR has 6, this command 7" in err and "--seed: DIR has 5, this command 6" in err
+
+
+def test_a_directory_made_when_its_variant_had_other_switches_is_refused(tmp_path, settings_file, reference,
+                                                                       capsys):
+    out = tmp_path / "older"
+    shutil.copytree(reference, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["protocol"]["variant_switches"]["preference_clip"] = 0.25  # "default" meant another learner
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(tiny_args(out, settings_file)) == 2
+    assert "--variant: DIR's variant 'default' had other switches than 'default' has now (preference_clip)" \
+        in capsys.readouterr().err
+    del manifest["protocol"]["variant_switches"]  # from before they were written: the name is all it knows
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(tiny_args(out, settings_file)) == 0
 
 
 def test_a_foreign_non_empty_directory_is_refused(tmp_path, settings_file, capsys):

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from rig.checkpoint import CheckpointError, decode, encode
+from rig.messages import AgentTrial
 from rig.session import CHECKPOINT_KIND, Session, SessionInfo
 
 INFO = SessionInfo(setting="a", base_seed=0, variant="default", maze="reference", trials=200, cap=5000)
@@ -92,3 +93,19 @@ def test_discovery_matches_the_run_and_never_reuses_a_directory(tmp_path):
     (tmp_path / "broken" / "session.json").write_text("{not json")
     assert len(Session.list(tmp_path)) == 3  # the unreadable one is skipped (and logged)
     assert other.info.setting == "b"
+
+
+def test_a_session_written_before_the_variant_switches_reads_back(tmp_path):
+    # As the agent wrote them before session.json held the variant's switches; the row layout is unchanged.
+    path = tmp_path / "20261201T000000.000000Z-a-run0"
+    path.mkdir()
+    info = {"setting": "a", "base_seed": 0, "variant": "default", "maze": "reference", "trials": 200, "cap": 5000,
+            "run": 0, "seed": 0}
+    (path / "session.json").write_text(json.dumps({"info": info, "state": "running", "updated": 0.0}))
+    (path / "trials.csv").write_text("session,setting,run,trial,steps,capped,env_reward,social_reward,"
+                                     "social_events,manual_events,time\n" + "s,a,0,1,101,False,10.0,0.0,0,0,0.0\n")
+    (path / "trials.jsonl").write_text(json.dumps(row(1)) + "\n")
+    (session,) = Session.list(tmp_path)
+    assert session.info.variant_switches == {} and session.info.same_run_as(INFO)
+    assert session.verify([row(1)]) == []
+    assert AgentTrial(**session.read_trials()[0]).row() == row(1)

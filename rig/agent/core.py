@@ -26,6 +26,12 @@ GAMMA = 0.99
 _MASK32 = 0xFFFFFFFF
 
 
+def run_seed(base_seed: int, run: int) -> int:
+    """The seed of run `run` (from 0) under a base seed: `earl reproduce --seed` and the live agent's
+    `agent.seed` both use it, so run k is the same run (initial weights, action stream) in every setting."""
+    return base_seed * 1_000_003 + run
+
+
 def initial_weights(seed: int) -> dict[str, np.ndarray]:
     """Weights uniform(-0.3, 0.3), biases 0, for all 12 nets of one run: w1 (12, 24, 24) [net, hidden,
     input], b1 (12, 24), w2 (12, 24), b2 (12,), float64."""

@@ -78,6 +78,11 @@ class Variant:
     def with_changes(self, **changes) -> Variant:
         return dataclasses.replace(self, **changes)
 
+    def switches(self) -> dict[str, bool | float]:
+        """Every switch by name (not the name: "default" is an alias whose switches can change), for the
+        summaries and session files that name a variant."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
+
 
 PAPER = Variant("paper")
 _NO_COMPENSATION = PAPER.with_changes(name="no-compensation", compensation=False)

@@ -46,10 +46,13 @@ def render_markdown(summary: dict) -> str:
     lines = ["# Reproduction of the paper's protocol", ""]
     lines += [f"Observer: **{summary['observer']}**.", ""]
     lines += ["| | |", "|---|---|"]
-    for key in ("variant", "seed", "runs", "social_runs", "trials", "recorded_trials", "cap", "maze",
-                "settings_file", "device", "engine", "command"):
+    for key in ("variant", "variant_switches", "seed", "runs", "social_runs", "trials", "recorded_trials", "cap",
+                "maze", "settings_file", "device", "engine", "command"):
         if key in summary:
-            lines.append(f"| {key.replace('_', ' ')} | `{summary[key]}` |")
+            value = summary[key]
+            if isinstance(value, dict):  # the variant's switches
+                value = ", ".join(f"{k}={v}" for k, v in value.items())
+            lines.append(f"| {key.replace('_', ' ')} | `{value}` |")
     timing = summary.get("timing", {})
     if timing:
         lines.append(f"| compute time | {timing['compute_seconds']:.1f} s over {timing['sessions']} session(s) |")

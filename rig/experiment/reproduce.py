@@ -38,6 +38,7 @@ import torch
 from tqdm import tqdm
 
 from rig import checkpoint as checkpoints
+from rig.agent.core import run_seed
 from rig.agent.cpu_engine import CpuRunner, default_threads
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import VARIANTS, get_variant
@@ -93,12 +94,13 @@ class Protocol:
     settings_file: str
     settings: tuple[str, ...]  # each arm's Setting.as_dict() as canonical JSON
     engine: str = "cpu"  # "cpu" (float64, rig.agent.cpu_engine) or "torch" (float32 lockstep batches)
+    variant_switches: dict = dataclasses.field(default_factory=dict)  # what `variant` names (Variant.switches)
 
     # Flag that sets each field, for the refusal message.
     FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
              "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
              "stop_after_trial": "--stop-after-trial", "engine": "--engine",
-             "maze_layout": "--maze", "settings": "--settings / --arms"}
+             "maze_layout": "--maze", "settings": "--settings / --arms", "variant_switches": "--variant"}
 
     @property
     def recorded_trials(self) -> int:
@@ -111,24 +113,28 @@ class Protocol:
         """Human-readable differences from a manifest's protocol: the fields that change the rows, and
         --slots, which changes nothing in them but fixes the layout of the checkpoint."""
         mine = self.to_json()
-        stored = {"engine": "torch", **stored}  # directories from before --engine were made by the torch engine
+        # Directories from before --engine were made by the torch engine; those from before the switches
+        # were written know only the variant's name.
+        stored = {"engine": "torch", "variant_switches": mine["variant_switches"], **stored}
         out = []
         for field, flag in self.FLAGS.items():
             if stored.get(field) != mine[field]:
                 if field == "maze_layout":
                     out.append(f"--maze: DIR has maze {stored.get('maze')!r}, this command {self.maze!r} "
                                "(a different layout)")
+                elif field == "variant_switches":
+                    if stored.get("variant") != mine["variant"]:
+                        continue  # said by --variant already
+                    changed = sorted(k for k in {**stored[field], **mine[field]}
+                                     if stored[field].get(k) != mine[field].get(k))
+                    out.append(f"--variant: DIR's variant {stored.get('variant')!r} had other switches than "
+                               f"{self.variant!r} has now ({', '.join(changed)})")
                 elif field == "settings":
                     out.append(f"--settings / --arms: DIR was made with other arms or settings (from "
                                f"{stored.get('settings_file')!r}) than this command's (from {self.settings_file!r})")
                 else:
                     out.append(f"{flag}: DIR has {stored.get(field)!r}, this command {mine[field]!r}")
         return out
-
-
-def run_seed(base_seed: int, run: int) -> int:
-    """Seed of run `run` (from 0) in every setting: common random numbers across settings."""
-    return base_seed * 1_000_003 + run
 
 
 def protocol_specs(protocol: Protocol, settings: dict[str, Setting]) -> list[RunSpec]:
@@ -225,7 +231,11 @@ class Reproduction:
         checkpoint = self.prepare()
         runner = self.make_runner()
         if checkpoint:
-            runner.load_state_dict(checkpoint["runner"])
+            try:
+                runner.load_state_dict(checkpoint["runner"])
+            except (KeyError, ValueError) as e:  # e.g. a variant whose switches changed since
+                raise ReproduceError(f"{self.checkpoint_path} does not fit this command: {e}; "
+                                     "start a new --out") from e
         self.compute_seconds = float(checkpoint.get("compute_seconds", 0.0))
         self.sessions = int(checkpoint.get("sessions", 0)) + (0 if checkpoint.get("finished") else 1)
         rows_done = self._rows_written()
@@ -346,7 +356,8 @@ class Reproduction:
                                        name, p.recorded_trials) for name in self.settings}
         analyses = analyse(matrices, self.settings, self.baseline, p.recorded_trials)
         steps = int(np.sum(columns["steps"]))
-        meta = {"variant": p.variant, "seed": p.seed, "runs": p.runs, "social_runs": p.social_runs,
+        meta = {"variant": p.variant, "variant_switches": p.variant_switches, "seed": p.seed, "runs": p.runs,
+                "social_runs": p.social_runs,
                 "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap, "slots": p.slots, "maze": p.maze, "settings_file": p.settings_file,
                 "device": p.device, "engine": p.engine, "baseline": self.baseline, "command": self.command,
                 "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
@@ -451,7 +462,7 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
             raise ConfigError("--pairs N sets --runs and --social-runs to N: give either --pairs or those two")
         args.runs = args.social_runs = args.pairs
     values = {key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()}
-    variant = get_variant(args.variant).name
+    variant = get_variant(args.variant)
     engine = args.engine or ("torch" if args.device == "cuda" else "cpu")
     if engine == "cpu" and args.device == "cuda":
         raise ConfigError("--engine cpu runs on the CPU; with --device cuda use --engine torch")
@@ -483,9 +494,10 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
         raise ConfigError(f"--stop-after-trial {stop}: every run must share one batch (runs only start when "
                           f"others finish all {values['trials']} trials), so --slots must be >= {runs_total}, "
                           f"got {slots}")
-    protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed, variant,
-                        args.device, slots, stop, str(args.maze), tuple(maze.render()),
-                        "shipped settings.toml" if args.settings is None else settings_file, table, engine)
+    protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed,
+                        variant.name, args.device, slots, stop, str(args.maze), tuple(maze.render()),
+                        "shipped settings.toml" if args.settings is None else settings_file, table, engine,
+                        variant.switches())
     return protocol, maze, settings
 
 
