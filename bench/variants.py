@@ -6,9 +6,9 @@
 A variant is a name from rig.agent.variants.VARIANTS, optionally followed by ':key=value,...' changes
 (an ad hoc variant for research). All variants run together in one batch (per-slot variants), run k of
 every variant uses the seed base_seed + k: run seeds given directly (1000-1029 by default, the runs of
-docs/learner.md's tables), not a base seed as `earl reproduce --seed` takes (`rig.agent.core.run_seed`). A run is "stuck" when its last 5 trials all hit the cap (locked in);
-"last capped" counts runs whose final trial hit it. `--csv` writes
-every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
+docs/learner.md's tables), not a base seed as `earl reproduce --seed` takes (`rig.agent.core.run_seed`).
+A run is "stuck" when its last 5 trials all hit the cap (locked in); "last capped" counts runs whose final
+trial hit it. `--csv` writes every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
 """
 
 from __future__ import annotations
