@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from rig.agent import core
+from rig.messages import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
-from rig.messages import TrialRecord
 from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
 

@@ -25,9 +25,9 @@ import torch
 from rig.agent.batched import BatchedLearner
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
+from rig.messages import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
-from rig.messages import TrialRecord
 from rig.world.gridworld import cell_of
 from rig.world.maze import Maze
 

@@ -40,9 +40,9 @@ import copy
 import numpy as np
 
 from rig.agent import core
+from rig.messages import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
-from rig.messages import TrialRecord
 from rig.world.gridworld import World
 from rig.world.maze import Maze
 

@@ -27,9 +27,9 @@ from rig.agent import core
 from rig.agent.batched import BatchedLearner
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
+from rig.messages import TrialRecord
 from rig.agent.variants import Variant
 from rig.experiment.settings import Setting
-from rig.messages import TrialRecord
 from rig.world.maze import Maze
 
 __all__ = ["BatchRunner", "Observer", "RunSpec"]
