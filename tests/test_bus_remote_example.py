@@ -49,6 +49,16 @@ def test_example_imports_only_zenoh_and_the_standard_library():
     assert roots - set(sys.stdlib_module_names) == {"zenoh", "matplotlib"}  # matplotlib only for --plot
 
 
+def test_example_smooths_as_the_analysis_does():
+    example_average = runpy.run_path(str(EXAMPLE))["moving_average"]  # not __main__: defines, runs nothing
+    values = np.random.default_rng(0).uniform(50, 5000, 40)
+    values[[0, 4, 5, 17, 39]] = np.nan  # trials that have not arrived
+    for arrived in (values[:12], values):  # part of a run, as live, and all of it
+        steps = {trial: v for trial, v in enumerate(arrived, start=1) if not np.isnan(v)}
+        expected = moving_average(arrived)
+        assert [example_average(steps, t) for t in steps] == pytest.approx([expected[t - 1] for t in steps])
+
+
 def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     credentials = tmp_path / "users.txt"
     credentials.write_text("rig:pw-rig\nanalyst:pw-analyst\n")
@@ -87,16 +97,6 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     assert float(rows[-1][3]) == sum(1000 - 10 * n for n in range(7, 11)) / 4  # centred: trials 7-10 so far
     assert "PROJECT-MODULES []" in out  # nothing of this project was imported
     assert (tmp_path / "curve.png").stat().st_size > 1000
-
-
-def test_example_smooths_as_the_analysis_does():
-    example_average = runpy.run_path(str(EXAMPLE))["moving_average"]  # not __main__: defines, runs nothing
-    values = np.random.default_rng(0).uniform(50, 5000, 40)
-    values[[0, 4, 5, 17, 39]] = np.nan  # trials that have not arrived
-    for arrived in (values[:12], values):  # part of a run, as live, and all of it
-        steps = {trial: v for trial, v in enumerate(arrived, start=1) if not np.isnan(v)}
-        expected = moving_average(arrived)
-        assert [example_average(steps, t) for t in steps] == pytest.approx([expected[t - 1] for t in steps])
 
 
 def test_generated_docs_are_current():
