@@ -180,6 +180,10 @@ def test_a_directory_made_when_its_variant_had_other_switches_is_refused(tmp_pat
     assert main(tiny_args(out, settings_file)) == 2
     assert "--variant: DIR's variant 'default' had other switches than 'default' has now (preference_clip)" \
         in capsys.readouterr().err
+    manifest["protocol"]["variant_switches"]["preference_clip"] = VARIANTS["default"].preference_clip
+    del manifest["protocol"]["variant_switches"]["preference_trace_scale"]  # a switch added since, at its default
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(tiny_args(out, settings_file)) == 0
     del manifest["protocol"]["variant_switches"]  # from before they were written: the name is all it knows
     (out / "manifest.json").write_text(json.dumps(manifest))
     assert main(tiny_args(out, settings_file)) == 0

@@ -30,11 +30,11 @@ import numpy as np
 import torch
 
 from rig.agent import core
-from rig.messages import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.experiment.settings import Setting
 from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
+from rig.messages import TrialRecord
 
 NH = core.NETS * core.HIDDEN
 SOCIAL_COLUMNS = slice(core.SOCIAL * core.HIDDEN, (core.SOCIAL + 1) * core.HIDDEN)  # R_social's hidden units

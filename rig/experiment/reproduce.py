@@ -41,7 +41,7 @@ from rig import checkpoint as checkpoints
 from rig.agent.core import run_seed
 from rig.agent.cpu_engine import CpuRunner, default_threads
 from rig.agent.runner import BatchRunner, RunSpec
-from rig.agent.variants import VARIANTS, get_variant
+from rig.agent.variants import VARIANTS, Variant, get_variant
 from rig.checkpoint import CheckpointError
 from rig.config import ConfigError
 from rig.experiment.analysis import analyse, steps_matrix
@@ -114,8 +114,10 @@ class Protocol:
         --slots, which changes nothing in them but fixes the layout of the checkpoint."""
         mine = self.to_json()
         # Directories from before --engine were made by the torch engine; those from before the switches
-        # were written know only the variant's name.
-        stored = {"engine": "torch", "variant_switches": mine["variant_switches"], **stored}
+        # were written know only the variant's name; a switch added since ran at its default (which leaves
+        # every variant as it was).
+        switches = {**Variant().switches(), **stored.get("variant_switches", mine["variant_switches"])}
+        stored = {"engine": "torch", **stored, "variant_switches": switches}
         out = []
         for field, flag in self.FLAGS.items():
             if stored.get(field) != mine[field]:
