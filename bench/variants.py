@@ -5,10 +5,9 @@
 
 A variant is a name from rig.agent.variants.VARIANTS, optionally followed by ':key=value,...' changes
 (an ad hoc variant for research). All variants run together in one batch (per-slot variants), run k of
-every variant uses the seed base_seed + k: run seeds given directly (1000-1029 by default, the runs of
-docs/learner.md's tables), not a base seed as `earl reproduce --seed` takes (`rig.agent.core.run_seed`).
-A run is "stuck" when its last 5 trials all hit the cap (locked in); "last capped" counts runs whose final
-trial hit it. `--csv` writes every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
+every variant uses seed base_seed + k. A run is "stuck" when its last 5 trials all hit the cap (locked in);
+"last capped" counts runs whose final trial hit it. `--csv` writes
+every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
 """
 
 from __future__ import annotations
@@ -81,7 +80,9 @@ def main(argv=None) -> int:
     parser.add_argument("--cap", type=int, default=5000)
     parser.add_argument("--maze", default="reference")
     parser.add_argument("--setting", default="non-social")
-    parser.add_argument("--base-seed", type=int, default=1000, help="run k's seed is this + k (default 1000)")
+    parser.add_argument("--base-seed", type=int, default=1000,
+                        help="run k's seed is this + k: run seeds given directly, not the base seed of `earl "
+                             "reproduce --seed` (rig.agent.core.run_seed); docs/learner.md's runs are 1000-1029")
     parser.add_argument("--slots", type=int, default=240)
     parser.add_argument("--csv", default=None)
     parser.add_argument("--progress", type=float, default=60.0, help="seconds between progress reports")
