@@ -80,9 +80,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cap", type=int, default=5000)
     parser.add_argument("--maze", default="reference")
     parser.add_argument("--setting", default="non-social")
-    parser.add_argument("--base-seed", type=int, default=1000,
-                        help="run k's seed is this + k: run seeds given directly, not the base seed of `earl "
-                             "reproduce --seed` (rig.agent.core.run_seed); docs/learner.md's runs are 1000-1029")
+    parser.add_argument("--base-seed", type=int, default=1000)
     parser.add_argument("--slots", type=int, default=240)
     parser.add_argument("--csv", default=None)
     parser.add_argument("--progress", type=float, default=60.0, help="seconds between progress reports")
