@@ -45,9 +45,8 @@ from rig.agent.variants import VARIANTS, get_variant
 from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
-from rig.messages import (HUMAN_VALUE, AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState,
-                          ExperimentCommand, FaceExpression, FeedbackCommand, ReactionOutcome, TrialRecord, encode,
-                          now)
+from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
+                          FaceExpression, FeedbackCommand, HUMAN_VALUE, ReactionOutcome, TrialRecord, encode, now)
 from rig.checkpoint import CheckpointError
 from rig.files import free_mb
 from rig.session import Session, SessionInfo
