@@ -36,6 +36,7 @@ import threading
 import time
 from typing import Any
 
+from rig.agent.core import run_seed
 from rig.agent.live import LiveRun
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig
@@ -45,7 +46,7 @@ from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.experiment.settings import Setting, load_settings
 from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
-                          FaceExpression, FeedbackCommand, ReactionOutcome, encode, now)
+                          FaceExpression, FeedbackCommand, HUMAN_VALUE, ReactionOutcome, TrialRecord, encode, now)
 from rig.checkpoint import CheckpointError
 from rig.files import free_mb
 from rig.session import Session, SessionInfo
@@ -53,7 +54,6 @@ from rig.world.maze import MazeError, load_maze
 
 log = logging.getLogger("earl.agent")
 
-HUMAN = {"happy": 1.0, "fear": -1.0, "neutral": 0.0}
 DISK_CHECK_SECONDS = 1.0
 
 
@@ -156,14 +156,14 @@ class AgentService:
             face = self._face
         age = now() - face.capture_time if face is not None else None
         if manual is not None:
-            return Reaction(HUMAN[manual.expression], "manual", "manual", face, age, manual.expression)
+            return Reaction(float(HUMAN_VALUE[manual.expression]), "manual", "manual", face, age, manual.expression)
         if face is None:
             return Reaction(0.0, "none", "no_reading")
         if not face.face_found:
             return Reaction(0.0, "none", "no_face", face, age)
         if not -limit <= age <= limit:  # stale, or stamped far in the future by a skewed clock
             return Reaction(0.0, "none", "stale", face, age)
-        return Reaction(HUMAN[face.dominant], "face", "face", face, age)
+        return Reaction(float(HUMAN_VALUE[face.dominant]), "face", "face", face, age)
 
     def emotion_feedback(self) -> Feedback:
         with self._lock:
@@ -175,7 +175,7 @@ class AgentService:
     def _wanted(self, setting: Setting) -> SessionInfo:
         a = self.cfg.agent
         return SessionInfo(setting=setting.name, base_seed=a.seed, variant=a.variant, maze=a.maze,
-                           trials=a.trials, cap=a.cap)
+                           trials=a.trials, cap=a.cap, variant_switches=get_variant(a.variant).switches())
 
     def begin(self, setting: Setting) -> str:
         """Resume the newest unfinished session of `setting` (unless --new), else start a new one; says which."""
@@ -198,7 +198,7 @@ class AgentService:
                 session, state = None, None
         if session is None:
             run = Session.next_run_index(root, want)
-            info = dataclasses.replace(want, run=run, seed=a.seed + run)
+            info = dataclasses.replace(want, run=run, seed=run_seed(a.seed, run))
             session = Session.create(root, info, self.cfg.to_toml())
             live = self._learner(setting, info)
             log.info("new session %s (setting %s, run %d, seed %d)", session.path, setting.name, run, info.seed)
@@ -287,11 +287,9 @@ class AgentService:
             self.state = "finished"
             self.publish_status()
 
-    def finish_trial(self, record) -> None:
-        row = {"session": self.session.name, "setting": record.setting, "run": self.session.info.run,
-               "trial": record.trial, "steps": record.steps, "capped": record.capped,
-               "env_reward": float(record.env_reward), "social_reward": float(record.social_reward),
-               "social_events": int(record.social_events), "manual_events": self.manual_events, "time": now()}
+    def finish_trial(self, record: TrialRecord) -> None:
+        trial = AgentTrial.of(record, session=self.session.name, manual_events=self.manual_events, time=now())
+        row = trial.row()
         self.records.append(row)
         self.manual_events = 0
         # checkpoint first, then the row: a crash between them leaves a checkpoint that holds the row,
@@ -303,7 +301,7 @@ class AgentService:
         except OSError as e:  # ENOSPC and friends: hold the run, keep what is written, no crash loop
             self.hold_for_disk(f"writing trial {record.trial} failed: {e}")
             return
-        self._trial_pub.put(encode(AgentTrial(**row)))
+        self._trial_pub.put(encode(trial))
 
     def _publish_step(self, pending, result, *, paced: bool, source: str, provisional: bool = False) -> None:
         message = AgentStep(
