@@ -15,8 +15,8 @@ import time
 import torch
 
 from rig.agent.runner import BatchRunner, RunSpec
-from rig.experiment.observer import ScriptedObserver
-from rig.experiment.settings import load_settings
+from rig.world.scripted_observer import ScriptedObserver
+from rig.settings import load_settings
 from rig.world.maze import load_maze
 
 

@@ -29,7 +29,7 @@ from processes.agent import AgentService
 from rig.agent.live import LiveRun
 from rig.bus import Bus
 from rig.config import build_config
-from rig.experiment.settings import get_setting
+from rig.settings import get_setting
 from rig.messages import AgentStep, encode
 from rig.world.maze import load_maze
 

@@ -26,7 +26,7 @@ from rig.config import DashboardSection
 from rig.dashboard.app import DashboardApp
 from rig.dashboard.link import RigLink
 from rig.dashboard.state import LiveState
-from rig.experiment.settings import load_settings
+from rig.settings import load_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 

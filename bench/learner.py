@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 
-from rig.experiment.settings import get_setting
+from rig.settings import get_setting
 from rig.world.maze import load_maze
 
 

@@ -25,7 +25,7 @@ from rig.experiment.analysis import analyse, steps_matrix
 from rig.experiment.reproduce import CHECKPOINT_KIND
 from rig.experiment.report import build_summary, render_markdown
 from rig.experiment.reproduce import SCHEMA
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.files import atomic_write
 from rig.world.maze import load_maze
 

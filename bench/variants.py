@@ -24,7 +24,7 @@ import numpy as np
 
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import Variant, get_variant
-from rig.experiment.settings import get_setting
+from rig.settings import get_setting
 from rig.world.maze import load_maze
 
 WINDOWS = ((1, 20), (91, 110), (181, 200))

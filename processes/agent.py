@@ -43,7 +43,7 @@ from rig.service import Context, ServiceDefinition, run_service
 from rig.agent.variants import VARIANTS, get_variant
 from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
-from rig.experiment.settings import Setting, load_settings
+from rig.settings import Setting, load_settings
 from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, ExperimentCommand,
                           FaceExpression, FeedbackCommand, ReactionOutcome, encode, now)
 from rig.checkpoint import CheckpointError
@@ -256,7 +256,7 @@ class AgentService:
     def step(self) -> None:
         live = self.live
         pending = live.act()
-        paced = bool(pending.in_social_cell and pending.in_window and self.setting.social)
+        paced = bool(pending.in_social_cell) and self.setting.paced(pending.trial)
         human, source = 0.0, "none"
         reaction = None
         if paced:
@@ -426,13 +426,13 @@ class AgentService:
         self._last_status = time.monotonic()
         live, session = self.live, self.session
         trial = live.trial if live is not None else (self.records[-1]["trial"] if self.records else 0)
-        paced = bool(live is not None and self.setting.social and self.setting.in_window(trial))
+        paced = live is not None and self.setting.paced(trial)
         self._status_pub.put(encode(AgentStatus(
             session=session.name if session else "", setting=self.setting.name,
             run=session.info.run if session else 0, trial=trial, state=self.state, paced=paced,
             variant=self.cfg.agent.variant, trials_total=self.cfg.agent.trials, maze=self.cfg.agent.maze,
-            time=now(), definition=dataclasses.asdict(self.setting), next_setting=self.setting.name,
-            settings={name: dataclasses.asdict(s) for name, s in self.settings.items()})))
+            time=now(), definition=self.setting.as_dict(), next_setting=self.setting.name,
+            settings={name: s.as_dict() for name, s in self.settings.items()})))
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""

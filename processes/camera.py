@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -28,12 +29,14 @@ from rig.recognition.face_geometry import POINT_NAMES
 from rig.recognition.from_config import (check_tracker, load_prototypes, make_calibration, make_recognizer,
                                          make_source, make_tracker)
 from rig.recognition.grabber import LatestFrameGrabber
-from rig.recognition.observer_face import ObserverFace, check_settings_file
 from rig.recognition.prototypes import CalibrationStore, check_user
 from rig.recognition.recognizer import NO_FACE, Reading
 from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource, parse_script
 from rig.recognition.tracking import Constellation
 from rig.world.maze import MazeError, load_maze
+
+if TYPE_CHECKING:
+    from rig.recognition.observer_face import ObserverFace
 
 log = logging.getLogger("earl.camera")
 
@@ -58,7 +61,9 @@ class CameraService:
         self.calibration = None  # a CalibrationSession while the wizard runs
         self.observer_face: ObserverFace | None = None
         if isinstance(self.source, SyntheticFaceSource) and self.camera.synthetic_driver == "observer":
-            self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze), config.agent.settings_file)
+            # imported here: the observer brings torch (seconds and hundreds of MiB), which a webcam never needs
+            from rig.recognition.observer_face import ObserverFace
+            self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze))
         self.grabber = LatestFrameGrabber(self.source, retry_max_s=self.camera.retry_max_seconds)
         self.frames_processed = 0
         self._lock = threading.Lock()  # guards recognizer and calibration, swapped from bus threads
@@ -214,8 +219,7 @@ def preview_jpeg(image: np.ndarray, constellation: Constellation, reading: Readi
 def check(cfg: RigConfig) -> list[str]:
     """Every problem of the camera's configuration (the checks that need the recognition package)."""
     problems = []
-    checks = [("agent.settings_file", lambda: check_settings_file(cfg.agent.settings_file)),  # the observer face
-              ("camera.tracker", lambda: check_tracker(cfg.camera)),
+    checks = [("camera.tracker", lambda: check_tracker(cfg.camera)),
               ("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
               ("camera.user", lambda: check_user(cfg.camera.user))]
     if cfg.camera.source == "file":

@@ -20,7 +20,7 @@ from rig.dashboard.app import DashboardApp
 from rig.dashboard.link import RigLink
 from rig.dashboard.reference import load_reference
 from rig.dashboard.state import LiveState, StateLogHandler
-from rig.experiment.settings import load_settings
+from rig.settings import load_settings
 from rig.service import watch_parent
 
 log = logging.getLogger("processes.dashboard")

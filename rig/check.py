@@ -36,7 +36,7 @@ def check_processes(cfg: RigConfig | None, specs: list[ProcessSpec]) -> tuple[di
         if cfg is None or service is None or not spec.takes_config:
             continue
         for problem in service.check(cfg):
-            if problem not in problems:  # the agent and the camera both check the settings file
+            if problem not in problems:  # one line per problem, however many processes find it
                 problems.append(problem)
     return imports, problems
 

@@ -145,7 +145,7 @@ class AgentSection:
     expression_stale_seconds: float = 0.5  # an older face reading counts as neutral
     checkpoint_every_trials: int = 1  # checkpoint after every N-th finished trial (and always on SIGTERM)
     autostart: bool = True  # start (or resume) a run at launch; False: wait for cmd/experiment start
-    settings_file: str | None = None  # a settings TOML of your own; None: rig/experiment/settings.toml
+    settings_file: str | None = None  # a settings TOML of your own; None: rig/settings.toml
     device: str = "cpu"  # torch device of the learner
     status_every_seconds: float = 1.0  # agent/status is also published on every state change
 

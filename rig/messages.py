@@ -138,7 +138,7 @@ class AgentStatus(Message, kw_only=True):
     maze: str = "reference"
     time: float = 0.0
     # The running setting's definition and every setting the agent can start, each as the fields of
-    # `rig.experiment.settings.Setting` (name, magnitude, window, ...): the dashboard draws from these,
+    # `rig.settings.Setting` (name, magnitude, window, ...): the dashboard draws from these,
     # not from a settings file of its own, so a rig with its own `agent.settings_file` is shown as it runs.
     definition: dict[str, Any] = {}
     settings: dict[str, dict[str, Any]] = {}

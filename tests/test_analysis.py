@@ -11,7 +11,7 @@ from rig.experiment.analysis import (analyse, compare, finding_verdicts, learnin
                                      paired_log_ratios, paired_window, steps_matrix, trial_windows)
 from rig.experiment.figure import plot_figure2
 from rig.experiment.report import build_summary, render_markdown, write_summary
-from rig.experiment.settings import Setting, load_settings
+from rig.settings import Setting, load_settings
 
 TRIALS = 200
 SETTINGS = load_settings()

@@ -16,7 +16,7 @@ from processes.camera import CameraService
 from processes.camera import main as camera_main
 from rig.bus import Bus, open_router
 from rig.config import build_config
-from rig.experiment.observer import ScriptedObserver
+from rig.world.scripted_observer import ScriptedObserver
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.prototypes import CalibrationStore
 from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource
@@ -221,10 +221,22 @@ def test_a_webcam_that_is_not_there_is_retried_without_dying(service, bus_factor
     assert svc.thread.is_alive()
 
 
+def test_a_webcam_camera_starts_without_torch(camera, bus_factory, tmp_path):
+    # torch is the scripted observer's (seconds of start and hundreds of MiB); only the synthetic face that
+    # follows it may load it. Its shared library mapped into the process is the proof that it was imported.
+    bus = bus_factory("test", log_to_bus=False)
+    expressions = Inbox(bus, "face/expression")
+    proc = camera("camera.source='webcam'", f"camera.device='{tmp_path / 'video9'}'")
+    expressions.wait(lambda m: not m.face_found and m.source == "webcam", timeout=60, what="the vanished webcam")
+    assert proc.poll() is None, proc.log_path.read_text()
+    maps = Path(f"/proc/{proc.pid}/maps").read_text()
+    assert "libtorch" not in maps and "/torch/" not in maps
+
+
 def test_observer_mode_face_follows_agent_steps(service, bus_factory):
     bus = bus_factory("agent", log_to_bus=False)
     expressions = Inbox(bus, "face/expression")
-    service()  # the defaults: synthetic source, observer driver, reference maze, built-in settings
+    service()  # the defaults: synthetic source, observer driver, reference maze
     expressions.wait(lambda m: m.face_found and m.dominant == "neutral")
     maze = load_maze("reference")
     observer = ScriptedObserver(maze)
@@ -233,16 +245,16 @@ def test_observer_mode_face_follows_agent_steps(service, bus_factory):
     by_expression = {observer.expression(x, y, h): h for h in range(16)}
     assert set(by_expression) == {"happy", "fear", "neutral"}
 
-    def step(heading, trial=21, in_cell=True):
-        return AgentStep(session="t", setting="b", run=0, trial=trial, step=1, x=x, y=y, heading=heading,
+    def step(heading, paced=True, in_cell=True):
+        return AgentStep(session="t", setting="b", run=0, trial=21, step=1, x=x, y=y, heading=heading,
                          cell=(i, j), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                         td_error=0.0, preferences=[0.0] * 5, in_social_cell=in_cell, paced=True)
+                         td_error=0.0, preferences=[0.0] * 5, in_social_cell=in_cell, paced=paced)
 
     for expression in ("happy", "fear", "neutral", "happy"):
         bus.publish("agent/step", step(by_expression[expression]))
         expressions.clear()
         expressions.wait(lambda m: m.dominant == expression and m.intensities[expression] > 0.6, what=expression)
-    bus.publish("agent/step", step(by_expression["fear"], trial=3))  # outside setting b's window: neutral
+    bus.publish("agent/step", step(by_expression["fear"], paced=False))  # the agent does not wait: neutral
     expressions.clear()
     expressions.wait(lambda m: m.dominant == "neutral")
     bus.publish("agent/step", step(by_expression["fear"], in_cell=False))
@@ -255,7 +267,6 @@ def test_observer_mode_face_follows_agent_steps(service, bus_factory):
     ("camera.synthetic_script='angry:1'", "camera.synthetic_script"),
     ("camera.sticker_hue=200", "camera.sticker_hue"),
     ("camera.user='a/b'", "camera.user"),
-    ("agent.settings_file='/nonexistent/settings.toml'", "agent.settings_file"),
 ])
 def test_bad_config_fails_at_start_naming_the_key(override, key, capsys):
     assert camera_main(["--set", override]) == 2  # before any bus or camera is opened

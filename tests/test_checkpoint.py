@@ -8,7 +8,7 @@ from rig.checkpoint import CheckpointError
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import Variant
-from rig.experiment.settings import get_setting
+from rig.settings import get_setting
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")

@@ -13,7 +13,7 @@ from rig import checkpoint
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.checkpoint import CheckpointError
-from rig.experiment.settings import get_setting
+from rig.settings import get_setting
 from rig.session import Session, SessionInfo
 from rig.world.maze import load_maze
 

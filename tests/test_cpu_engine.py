@@ -8,8 +8,8 @@ import torch
 from rig.agent.cpu_engine import CpuRunner
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.checkpoint import CheckpointError
-from rig.experiment.observer import ScriptedObserver
-from rig.experiment.settings import Setting, get_setting
+from rig.world.scripted_observer import ScriptedObserver
+from rig.settings import Setting, get_setting
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")

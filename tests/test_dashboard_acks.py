@@ -22,7 +22,7 @@ from rig.dashboard.export import screen_text
 from rig.dashboard.link import RigLink
 from rig.dashboard.screens import ConfirmScreen
 from rig.dashboard.state import LiveState
-from rig.experiment.settings import load_settings
+from rig.settings import load_settings
 from rig.head.interface import SerialHead
 from tests.test_agent_process import SOCIAL_SETTINGS as SETTINGS  # non-social, and early: window 1-1000
 

@@ -20,7 +20,7 @@ from rig.dashboard.export import screen_text
 from rig.dashboard.reference import load_reference
 from rig.dashboard.screens import CalibrationScreen, HeadOverrideScreen, SettingScreen
 from rig.dashboard.state import LiveState
-from rig.experiment.settings import load_settings
+from rig.settings import load_settings
 from rig.messages import (AgentStatus, AgentStep, AgentTrial, EmotionState, FaceCalibration, FaceExpression,
                           HeadState, LogRecord)
 

@@ -258,11 +258,12 @@ def test_dashboard_config_validation():
 
 
 def test_a_setting_is_described_from_its_fields_including_ones_this_version_does_not_know():
-    from rig.dashboard.screens import describe_setting, setting_from_fields
+    from rig.dashboard.screens import describe_setting
+    from rig.settings import Setting
 
     fields = {"name": "d", "magnitude": 2.0, "window": [29, 45], "learns_social_model": True,
               "channel": "policy"}  # e.g. from a newer agent
-    setting = setting_from_fields(fields)
+    setting = Setting.from_dict(fields)
     assert setting.window == (29, 45)
     assert describe_setting(setting, fields) == "d: m = 2, trials 29-45, then learned social model, channel policy"
-    assert describe_setting(setting_from_fields({"name": "non-social"})) == "non-social: no social reward"
+    assert describe_setting(Setting.from_dict({"name": "non-social"})) == "non-social: no social reward"

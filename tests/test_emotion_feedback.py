@@ -8,7 +8,7 @@ import pytest
 from rig.agent.live import LiveRun
 from rig.config import ConfigError, EmotionSection, load_config
 from rig.emotion import NEUTRAL, Feedback, Transition, create_model, feedback
-from rig.experiment.settings import get_setting
+from rig.settings import get_setting
 from rig.messages import EmotionState
 from rig.world.maze import load_maze
 

@@ -14,7 +14,7 @@ import uuid
 import pytest
 
 from rig.bus import Bus
-from rig.experiment.observer import ScriptedObserver
+from rig.world.scripted_observer import ScriptedObserver
 from rig.world.maze import load_maze
 from tests.conftest import free_port, rig_overrides, start_router
 

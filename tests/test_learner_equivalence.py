@@ -14,7 +14,7 @@ from rig.agent.cpu_engine import CpuRunner
 from rig.agent.reference import ReferenceLearner
 from rig.agent.runner import RunSpec
 from rig.agent.variants import Variant
-from rig.experiment.settings import Setting, get_setting
+from rig.settings import Setting, get_setting
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")
@@ -141,7 +141,7 @@ def test_action_uniforms_agree_between_numpy_and_torch():
     assert abs(float(u.mean()) - 0.5) < 0.01  # uniform enough to pick actions by
 
 
-# --- social channels (rig/experiment/settings.toml, rig/agent/reference.py) --------------------------------
+# --- social channels (rig/settings.toml, rig/agent/reference.py) --------------------------------
 # Each arm's channel in a short window (trials 2-5 of 150-step trials) so that 900 steps cover the window
 # and the use of the learned model after it.
 CHANNELS = {

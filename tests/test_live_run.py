@@ -5,7 +5,7 @@ import pytest
 
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
-from rig.experiment.settings import Setting, get_setting
+from rig.settings import Setting, get_setting
 from rig.world.maze import load_maze
 
 MAZE = load_maze("reference")

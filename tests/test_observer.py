@@ -11,7 +11,7 @@ import math
 import pytest
 import torch
 
-from rig.experiment.observer import LABEL, ScriptedObserver
+from rig.world.scripted_observer import LABEL, ScriptedObserver
 from rig.world.maze import load_maze, parse_maze
 
 

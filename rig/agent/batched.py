@@ -30,7 +30,7 @@ import torch
 
 from rig.agent import core
 from rig.agent.variants import Variant, get_variant
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
 

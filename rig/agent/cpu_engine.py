@@ -32,8 +32,8 @@ from rig.agent.records import TrialRecord
 from rig.agent.runner import RunSpec, _spec_key
 from rig.agent.variants import Variant, get_variant
 from rig.checkpoint import CheckpointError
-from rig.experiment.observer import ScriptedObserver
-from rig.experiment.settings import MODEL_USE
+from rig.world.scripted_observer import ScriptedObserver
+from rig.settings import MODEL_USE
 from rig.world import gridworld
 from rig.world.maze import Maze
 

@@ -49,7 +49,7 @@ PAD = 2
 P_COMPENSATION, P_CLIP, P_VALUE_LR, P_DECAY, P_BETA_GAIN, P_ACTOR_CRITIC, P_TRACE, P_CENTRE = range(8)
 P_PTRACE, P_PTRACE_SCALE, P_MAGNITUDE, P_WINDOW_FIRST, P_WINDOW_LAST, P_LEARNS_SOCIAL = range(8, 14)
 P_BETA_SCALE, P_LR_SCALE = 14, 15
-# The setting's feedback channels (rig.experiment.settings): feedback "policy" (else "reward"), how the
+# The setting's feedback channels (rig.settings): feedback "policy" (else "reward"), how the
 # learned model is used after the window, the bias gain, model_training "social-cell" (else "window").
 P_POLICY, P_MODEL_USE, P_BIAS_GAIN, P_CELL_ONLY = 16, 17, 18, 19
 PARAMS = 20

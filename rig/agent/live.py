@@ -27,7 +27,7 @@ from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant, get_variant
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.world.gridworld import cell_of
 from rig.world.maze import Maze
 

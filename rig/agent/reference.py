@@ -42,7 +42,7 @@ import numpy as np
 from rig.agent import core
 from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant, get_variant
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.world.gridworld import World
 from rig.world.maze import Maze
 

@@ -29,7 +29,7 @@ from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.agent.records import TrialRecord
 from rig.agent.variants import Variant
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.world.maze import Maze
 
 __all__ = ["BatchRunner", "Observer", "RunSpec", "TrialRecord"]

@@ -31,11 +31,10 @@ from rig.dashboard.curve import legend
 from rig.dashboard.maze_view import CELL_COLUMNS, CELL_ROWS, SMALL_CELL, render_maze
 from rig.dashboard.preview import decode_jpeg, half_blocks
 from rig.dashboard.reference import ReferenceCurve
-from rig.dashboard.screens import (CalibrationScreen, ConfirmScreen, HeadOverrideScreen, SettingScreen,
-                                  setting_from_fields)
+from rig.dashboard.screens import CalibrationScreen, ConfirmScreen, HeadOverrideScreen, SettingScreen
 from rig.dashboard.state import LiveState, Snapshot
 from rig.messages import AgentStatus, CommandAck
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger(__name__)
@@ -265,7 +264,7 @@ class DashboardApp(App):
             show(maze_box, Text(maze))
         show(main.query_one("#health", Static), panels.render_health(snap, self.config.expected_processes))
         setting = self.running_setting(snap)
-        window = setting.window if setting else None
+        window = setting.paced_window if setting else None
         curve = main.query_one(LearningCurve)
         curve.show(snap.curve, snap.capped, window)
         show(main.query_one("#curve-legend", Static), legend(self.reference, window, curve.log_scale))
@@ -282,11 +281,11 @@ class DashboardApp(App):
         fields = snap.status.value.settings if snap.status else {}
         if not fields:
             return self.settings
-        return {name: setting_from_fields(f) for name, f in fields.items()}
+        return {name: Setting.from_dict(f) for name, f in fields.items()}
 
     def running_setting(self, snap: Snapshot) -> Setting | None:
         if snap.status is not None and snap.status.value.definition:
-            return setting_from_fields(snap.status.value.definition)
+            return Setting.from_dict(snap.status.value.definition)
         return self.known_settings(snap).get(snap.status.value.setting if snap.status else self.default_setting)
 
     def _maze(self, name: str) -> Maze | str:

@@ -21,7 +21,7 @@ from textual.widgets.option_list import Option
 from rig.dashboard.link import RigLink
 from rig.dashboard.panels import bar, render_ack
 from rig.dashboard.state import Snapshot
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.messages import FaceCalibration
 
 MODAL_CSS = """
@@ -44,16 +44,6 @@ class Dialog(ModalScreen):
 
 
 KNOWN_FIELDS = {"name", "magnitude", "window", "learns_social_model"}  # worded by describe_setting itself
-
-
-def setting_from_fields(fields: dict[str, Any]) -> Setting:
-    """A `Setting` from its fields as `agent/status` carries them; a field this version does not know (a
-    newer agent) is left out of the object: `describe_setting(setting, fields)` still shows it."""
-    known = {f.name for f in dataclasses.fields(Setting)}
-    values = {k: v for k, v in fields.items() if k in known}
-    if isinstance(values.get("window"), list):
-        values["window"] = tuple(values["window"])
-    return Setting(**values)
 
 
 def describe_setting(setting: Setting, fields: dict[str, Any] | None = None) -> str:

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import stats
 
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 
 ALPHA = 0.05
 SMOOTHING = 6  # trials in the moving average, as in the paper

@@ -13,7 +13,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rig.experiment.analysis import CONFIDENCE, SMOOTHING, learning_curve
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 

@@ -45,9 +45,9 @@ from rig.config import ConfigError
 from rig.experiment.analysis import analyse, steps_matrix
 from rig.experiment.figure import plot_figure2
 from rig.experiment import social_model
-from rig.experiment.observer import ScriptedObserver
+from rig.world.scripted_observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
-from rig.experiment.settings import DEFAULT_FILE, Setting, load_settings
+from rig.settings import DEFAULT_FILE, Setting, load_settings
 from rig.files import atomic_write
 from rig.world.maze import Maze, MazeError, load_maze
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from rig.agent import core
-from rig.experiment.observer import ScriptedObserver
+from rig.world.scripted_observer import ScriptedObserver
 from rig.world.gridworld import HEADINGS, BatchedWorld
 from rig.world.maze import CELL_SIZE, WALL, Maze
 

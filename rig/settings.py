@@ -1,4 +1,7 @@
-"""Experimental settings as data: `settings.toml` beside this file (or a researcher's own file).
+"""Experimental settings as data: `settings.toml` beside this file (or a researcher's own file), and their
+critical windows, worked out here only. Below the agent and the experiment (both import it; it imports
+neither); the agent process is this file's one reader on a rig, and tells the others (`agent/status`, and
+`paced` on every `agent/step`).
 
 A setting says how much social signal there is (magnitude, window) and which channel carries it; the
 channels' equations are in `rig.agent.reference` and docs/experiments.md:
@@ -19,6 +22,7 @@ channels' equations are in `rig.agent.reference` and docs/experiments.md:
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +61,16 @@ class Setting:
         """Whether `trial` (numbered from 1) lies inside the critical window."""
         return self.window is not None and self.window[0] <= trial <= self.window[1]
 
+    @property
+    def paced_window(self) -> tuple[int, int] | None:
+        """The window as the human sees it: the trials whose steps in `e` wait for a reaction (None for a
+        setting without social reward, whatever its `window`)."""
+        return self.window if self.social else None
+
+    def paced(self, trial: int) -> bool:
+        """Whether a step of `trial` in the social cell waits for the human: the reaction counts."""
+        return self.social and self.in_window(trial)
+
     def after_window(self, trial: int) -> bool:
         return self.window is not None and trial > self.window[1]
 
@@ -71,8 +85,10 @@ class Setting:
 
     @classmethod
     def from_dict(cls, d: dict) -> Setting:
-        """The inverse of `as_dict` (keys added later default to the paper's behaviour)."""
-        d = dict(d)
+        """The inverse of `as_dict`: keys added later default to the paper's behaviour, and keys this
+        version does not know (from a newer agent's `agent/status`) are left out."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        d = {k: v for k, v in d.items() if k in known}
         d["window"] = tuple(d["window"]) if d.get("window") else None
         return cls(**d)
 
