@@ -70,6 +70,15 @@ def test_dependencies_are_ranges_and_constraints_pin_each_one():
         assert name in pinned, f"{name} is a dependency but not pinned in constraints.txt"
 
 
+def test_no_other_installed_distribution_claims_our_top_level_names():
+    # `processes` and `firmware_protocol` are generic import names (the directories are fixed by the
+    # developers' guide); a dependency that brought a package of the same name would shadow ours unseen.
+    import importlib.metadata
+    claims = importlib.metadata.packages_distributions()
+    for name in ("rig", "processes", "firmware_protocol"):
+        assert set(claims.get(name, [])) == {"earl-rig"}, f"top-level {name!r} is also installed by {claims[name]}"
+
+
 def test_package_data_names_only_files_that_exist():
     globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     for package, patterns in globs.items():

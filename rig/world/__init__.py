@@ -1,5 +1,6 @@
-"""The continuous grid world (docs/design.md section 2). Importing it registers the Gymnasium env
-`EARL/ContinuousGridworld-v0`."""
+"""The continuous grid world (docs/design.md section 2), and the scripted observer who watches it
+(`scripted_observer`, section 4: below the agent, the experiment and recognition, which all use it).
+Importing it registers the Gymnasium env `EARL/ContinuousGridworld-v0`."""
 
 import gymnasium
 
