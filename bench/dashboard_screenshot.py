@@ -26,7 +26,6 @@ from rig.config import DashboardSection
 from rig.dashboard.app import DashboardApp
 from rig.dashboard.link import RigLink
 from rig.dashboard.state import LiveState
-from rig.settings import load_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,7 +60,7 @@ def ready(app: DashboardApp) -> bool:
 
 async def shoot(bus: Bus, out: Path, size: tuple[int, int], timeout: float) -> None:
     state = LiveState()
-    app = DashboardApp(link=RigLink(bus, state), state=state, config=DashboardSection(), settings=load_settings(),
+    app = DashboardApp(link=RigLink(bus, state), state=state, config=DashboardSection(),
                        setting="a", user="default")
     async with app.run_test(size=size) as pilot:
         deadline = time.monotonic() + timeout

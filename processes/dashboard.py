@@ -20,7 +20,6 @@ from rig.dashboard.app import DashboardApp
 from rig.dashboard.link import RigLink
 from rig.dashboard.reference import load_reference
 from rig.dashboard.state import LiveState, StateLogHandler
-from rig.settings import load_settings
 from rig.service import watch_parent
 
 log = logging.getLogger("processes.dashboard")
@@ -60,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
     watch_parent(lambda: os.kill(os.getpid(), signal.SIGTERM))  # under `earl up`: end with it
     try:
         config = load_config(args.config, args.set)
-        settings = load_settings(config.agent.settings_file)  # until agent/status brings the agent's own
         user, password = args.user, args.password
         credentials = args.credentials or config.dashboard.credentials_file
         if credentials and user is None:
@@ -69,7 +67,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"earl dashboard: {e}", file=sys.stderr)
         return 2
     endpoint = args.connect or config.rig.connect
-    setting = config.agent.setting if config.agent.setting in settings else next(iter(settings))
     try:
         bus = Bus.connect(endpoint, process="dashboard", rig_id=config.rig.rig_id, user=user,
                           password=password, tls=tls_from_arguments(args), log_to_bus=False)
@@ -81,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger().addHandler(panel_log)
     try:
         link = RigLink(bus, state)
-        app = DashboardApp(link=link, state=state, config=config.dashboard, settings=settings, setting=setting,
+        app = DashboardApp(link=link, state=state, config=config.dashboard, setting=config.agent.setting,
                            user=args.observer or config.camera.user,
                            reference=load_reference(config.dashboard.reference_results), handle_signals=True)
         app.run()

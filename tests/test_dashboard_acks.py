@@ -22,7 +22,6 @@ from rig.dashboard.export import screen_text
 from rig.dashboard.link import RigLink
 from rig.dashboard.screens import ConfirmScreen
 from rig.dashboard.state import LiveState
-from rig.settings import load_settings
 from rig.head.interface import SerialHead
 from tests.test_agent_process import SOCIAL_SETTINGS as SETTINGS  # non-social, and early: window 1-1000
 
@@ -46,7 +45,7 @@ class Rig:
         state = LiveState()
         # the dashboard's own settings are the shipped ones: what it offers must come from agent/status
         self.app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
-                                config=DashboardSection(refresh_hz=5), settings=load_settings(), setting="non-social",
+                                config=DashboardSection(refresh_hz=5), setting="non-social",
                                 user="ana")
 
     def close(self):
@@ -210,7 +209,7 @@ async def test_head_override_is_answered_in_its_dialog(rig, bus_factory):
 async def test_a_command_nobody_answers_is_shown_as_unanswered(bus_factory):
     state = LiveState()
     app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
-                       config=DashboardSection(stale_seconds=0.5), settings=load_settings(), setting="a", user="ana")
+                       config=DashboardSection(stale_seconds=0.5), setting="a", user="ana")
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("p")
         await until_shown(pilot, "no answer from agent to pause")

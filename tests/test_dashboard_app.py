@@ -23,7 +23,7 @@ TIMEOUT = 10.0
 def make_app(bus, **config) -> DashboardApp:
     state = LiveState()
     return DashboardApp(link=RigLink(bus, state), state=state, config=DashboardSection(**config),
-                        settings=load_settings(), setting="non-social", user="ana")
+                        setting="non-social", user="ana")
 
 
 def step(n, trial=1, run=0, paced=False):
@@ -120,10 +120,15 @@ async def test_keys_send_commands(bus_factory):
             assert got.action == action
             assert got.setting is None  # nothing picked with t: the agent starts its own next setting
 
-        # choose setting b, then start with it
+        # choose setting b, then start with it: the picker lists what the agent's status offers
+        offered = {name: s.as_dict() for name, s in load_settings().items()}
+        idle = AgentStatus(session="", setting="non-social", run=0, trial=0, state="idle", paced=False,
+                           settings=offered)
+        await publish_until(pilot, lambda: agent.publish("agent/status", idle), lambda: app.known_settings(),
+                            "the agent's settings")
         await pilot.press("t")
         assert isinstance(app.screen, SettingScreen)
-        names = list(load_settings())
+        names = list(offered)
         for _ in range(names.index("b")):
             await pilot.press("down")
         await pilot.press("enter")

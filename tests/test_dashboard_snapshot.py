@@ -40,8 +40,10 @@ class FixedClock:
 def rig_moment(clock: FixedClock) -> LiveState:
     """A plausible moment of a live run in setting a: trial 23, the agent paced in the social cell."""
     state = LiveState(clock=clock)
+    settings = {name: s.as_dict() for name, s in load_settings().items()}  # what the agent sends
     state.on_status(AgentStatus(session="2026-12-14T01", setting="a", run=2, trial=23, state="running",
-                                paced=True, trials_total=200, time=5.0))
+                                paced=True, trials_total=200, time=5.0, definition=settings["a"],
+                                settings=settings))
     state.on_step(AgentStep(session="2026-12-14T01", setting="a", run=2, trial=23, step=140, x=72.0, y=66.0,
                             heading=8, cell=(3, 3), action=1, env_reward=0.0, social_reward=0.5,
                             social_source="face", value=1.2, next_value=1.3, td_error=0.1,
@@ -74,7 +76,7 @@ def rig_moment(clock: FixedClock) -> LiveState:
 
 def make_app() -> DashboardApp:
     clock = FixedClock(1000.0)
-    return DashboardApp(link=None, state=rig_moment(clock), config=DashboardSection(), settings=load_settings(),
+    return DashboardApp(link=None, state=rig_moment(clock), config=DashboardSection(),
                         setting="a", user="ana")
 
 

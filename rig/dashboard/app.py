@@ -187,13 +187,12 @@ class DashboardApp(App):
     BINDINGS = [Binding("ctrl+c", "quit", "quit", show=False, priority=True)]
 
     def __init__(self, *, link: RigLink | None, state: LiveState, config: DashboardSection,
-                 settings: dict[str, Setting], setting: str, user: str,
+                 setting: str, user: str,
                  reference: ReferenceCurve | None = None, handle_signals: bool = False) -> None:
         super().__init__()
         self.link = link
         self.state = state
         self.config = config
-        self.settings = settings
         self.default_setting = setting  # shown as "next start" until the agent's status says
         self.picked: str | None = None  # chosen with `t` here; else `s` starts what the agent has chosen
         self.user = user
@@ -274,13 +273,12 @@ class DashboardApp(App):
         show(main.query_one("#head", Static), panels.render_head(snap, now, stale_s))
         show(main.query_one("#logs", Static), panels.render_logs(snap, LOG_PANEL_LINES))
 
-    # --- what the agent runs (from agent/status; the local settings file only until it speaks) -------
+    # --- what the agent runs: from agent/status only (the agent is the settings file's one reader, so a
+    # dashboard elsewhere shows the settings the agent runs with, not a local file's) -------------------
 
     def known_settings(self, snap: Snapshot | None = None) -> dict[str, Setting]:
         snap = snap or self.state.snapshot()
         fields = snap.status.value.settings if snap.status else {}
-        if not fields:
-            return self.settings
         return {name: Setting.from_dict(f) for name, f in fields.items()}
 
     def running_setting(self, snap: Snapshot) -> Setting | None:
