@@ -31,11 +31,10 @@ from rig.dashboard.curve import legend
 from rig.dashboard.maze_view import CELL_COLUMNS, CELL_ROWS, SMALL_CELL, render_maze
 from rig.dashboard.preview import decode_jpeg, half_blocks
 from rig.dashboard.reference import ReferenceCurve
-from rig.dashboard.screens import (CalibrationScreen, ConfirmScreen, HeadOverrideScreen, SettingScreen,
-                                  setting_from_fields)
+from rig.dashboard.screens import CalibrationScreen, ConfirmScreen, HeadOverrideScreen, SettingScreen
 from rig.dashboard.state import LiveState, Snapshot
 from rig.messages import AgentStatus, CommandAck
-from rig.experiment.settings import Setting
+from rig.settings import Setting
 from rig.world.maze import Maze, MazeError, load_maze
 
 log = logging.getLogger(__name__)
@@ -188,13 +187,12 @@ class DashboardApp(App):
     BINDINGS = [Binding("ctrl+c", "quit", "quit", show=False, priority=True)]
 
     def __init__(self, *, link: RigLink | None, state: LiveState, config: DashboardSection,
-                 settings: dict[str, Setting], setting: str, user: str,
+                 setting: str, user: str,
                  reference: ReferenceCurve | None = None, handle_signals: bool = False) -> None:
         super().__init__()
         self.link = link
         self.state = state
         self.config = config
-        self.settings = settings
         self.default_setting = setting  # shown as "next start" until the agent's status says
         self.picked: str | None = None  # chosen with `t` here; else `s` starts what the agent has chosen
         self.user = user
@@ -265,7 +263,7 @@ class DashboardApp(App):
             show(maze_box, Text(maze))
         show(main.query_one("#health", Static), panels.render_health(snap, self.config.expected_processes))
         setting = self.running_setting(snap)
-        window = setting.window if setting else None
+        window = setting.paced_window if setting else None
         curve = main.query_one(LearningCurve)
         curve.show(snap.curve, snap.capped, window)
         show(main.query_one("#curve-legend", Static), legend(self.reference, window, curve.log_scale))
@@ -275,18 +273,17 @@ class DashboardApp(App):
         show(main.query_one("#head", Static), panels.render_head(snap, now, stale_s))
         show(main.query_one("#logs", Static), panels.render_logs(snap, LOG_PANEL_LINES))
 
-    # --- what the agent runs (from agent/status; the local settings file only until it speaks) -------
+    # --- what the agent runs: from agent/status only (the agent is the settings file's one reader, so a
+    # dashboard elsewhere shows the settings the agent runs with, not a local file's) -------------------
 
     def known_settings(self, snap: Snapshot | None = None) -> dict[str, Setting]:
         snap = snap or self.state.snapshot()
         fields = snap.status.value.settings if snap.status else {}
-        if not fields:
-            return self.settings
-        return {name: setting_from_fields(f) for name, f in fields.items()}
+        return {name: Setting.from_dict(f) for name, f in fields.items()}
 
     def running_setting(self, snap: Snapshot) -> Setting | None:
         if snap.status is not None and snap.status.value.definition:
-            return setting_from_fields(snap.status.value.definition)
+            return Setting.from_dict(snap.status.value.definition)
         return self.known_settings(snap).get(snap.status.value.setting if snap.status else self.default_setting)
 
     def _maze(self, name: str) -> Maze | str:
