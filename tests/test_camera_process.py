@@ -90,6 +90,12 @@ def test_publishes_expressions_previews_and_presence_and_stops_on_sigterm(camera
     expressions = Inbox(bus, "face/expression")
     previews = Inbox(bus, "camera/preview", image=True)
     proc = camera("camera.synthetic_driver=script", "camera.synthetic_script='neutral:0.6,happy:0.6,fear:0.6'")
+
+    def up() -> bool:  # a start under load takes far longer than the 30 s each expression below gets
+        assert proc.poll() is None, proc.log_path.read_text()
+        return "camera" in bus.alive()
+
+    wait_for(up, 120, lambda: f"the camera on the bus:\n{proc.log_path.read_text()}", interval=0.2)
     for shown in ("happy", "fear", "neutral"):
         expressions.wait(lambda m: m.face_found and m.dominant == shown and m.intensities[shown] > 0.6, what=shown)
     last: FaceExpression = expressions.items[-1]

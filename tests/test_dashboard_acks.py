@@ -45,7 +45,8 @@ class Rig:
         state = LiveState()
         # the dashboard's own settings are the shipped ones: what it offers must come from agent/status
         self.app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
-                                config=DashboardSection(refresh_hz=5), setting="non-social",
+                                # an answer later than 3 s (a loaded machine) is still an answer here
+                                config=DashboardSection(refresh_hz=5, stale_seconds=30), setting="non-social",
                                 user="ana")
 
     def close(self):
