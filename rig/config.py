@@ -300,6 +300,9 @@ class RigConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 
 SECTIONS: dict[str, type[Section]] = {f.name: f.type for f in msgspec.structs.fields(RigConfig) if f.name != "source"}
+# The embedded defaults: library classes (the sticker tracker, the recognizer, ...) take theirs from here,
+# so that each default has one definition.
+DEFAULTS = RigConfig()
 
 
 # --- what is allowed, in words ----------------------------------------------------------------------

@@ -22,6 +22,7 @@ from itertools import combinations
 import numpy as np
 
 from rig.messages import EXPRESSIONS
+from rig.config import DEFAULTS
 from rig.recognition.face_geometry import N_POINTS
 from rig.recognition.recognizer import weighted_distance
 
@@ -30,10 +31,12 @@ SEPARATION_OVER_SPREAD = 2.0
 
 @dataclass(frozen=True)
 class CaptureLimits:
-    max_spread: float = 0.06
-    max_drift: float = 0.05
-    min_separation: float = 0.04
-    min_tracked: float = 0.5
+    """camera.calibration_max_spread, _max_drift, _min_separation and _min_tracked (docs/config.md)."""
+
+    max_spread: float = DEFAULTS.camera.calibration_max_spread
+    max_drift: float = DEFAULTS.camera.calibration_max_drift
+    min_separation: float = DEFAULTS.camera.calibration_min_separation
+    min_tracked: float = DEFAULTS.camera.calibration_min_tracked
 
 
 @dataclass(frozen=True)

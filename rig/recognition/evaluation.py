@@ -15,7 +15,7 @@ import numpy as np
 
 from rig.messages import EXPRESSIONS
 from rig.recognition.prototypes import Prototypes
-from rig.recognition.recognizer import DEFAULT_WEIGHTS, Recognizer
+from rig.recognition.recognizer import DEFAULT_TEMPERATURE, DEFAULT_WEIGHTS, Recognizer
 from rig.recognition.synthetic import FaceIdentity, FaceScene, random_scene, render
 from rig.recognition.tracking import StickerTracker, TrackerSettings
 
@@ -63,7 +63,7 @@ def calibrate_renders(render_expression: Renderer, tracker, rng: np.random.Gener
 
 
 def evaluate_renders(prototypes: Prototypes, render_expression: Renderer, tracker, rng: np.random.Generator,
-                     per_expression: int = 50, weights=DEFAULT_WEIGHTS, temperature: float = 0.03,
+                     per_expression: int = 50, weights=DEFAULT_WEIGHTS, temperature: float = DEFAULT_TEMPERATURE,
                      cold: bool = True) -> AccuracyResult:
     """Balanced test: `per_expression` fresh renders of each pure expression (`cold`: each tracked on its own,
     no help from the previous frame)."""
@@ -99,7 +99,7 @@ def calibrate_synthetic(identity: FaceIdentity, rng: np.random.Generator, frames
 
 
 def evaluate(prototypes: Prototypes, identity: FaceIdentity, rng: np.random.Generator, per_expression: int = 50,
-             motion: float = 1.0, noise: float = 1.0, weights=DEFAULT_WEIGHTS, temperature: float = 0.03,
+             motion: float = 1.0, noise: float = 1.0, weights=DEFAULT_WEIGHTS, temperature: float = DEFAULT_TEMPERATURE,
              tracker_settings: TrackerSettings | None = None, scene: FaceScene | None = None) -> AccuracyResult:
     """Balanced test on the rendered sticker face, every frame tracked cold."""
     return evaluate_renders(prototypes, sticker_renderer(identity, motion, noise, scene),

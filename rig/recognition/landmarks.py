@@ -23,6 +23,7 @@ import cv2
 import dlib
 import numpy as np
 
+from rig.config import DEFAULTS
 from rig.recognition.face_geometry import normalise
 from rig.recognition.tracking import Constellation
 
@@ -58,7 +59,7 @@ def _models():
 class LandmarkTracker:
     """Stateful: remembers the last landmarks and how the detector's box sat around them."""
 
-    def __init__(self, detect_every: int = 10) -> None:
+    def __init__(self, detect_every: int = DEFAULTS.camera.landmark_detect_every) -> None:
         if detect_every < 1:
             raise ValueError(f"detect_every must be >= 1, got {detect_every}")
         self.detect_every = detect_every

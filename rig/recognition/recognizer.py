@@ -15,14 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig.config import DEFAULTS
 from rig.messages import EXPRESSIONS
 from rig.recognition.face_geometry import N_POINTS
 from rig.recognition.prototypes import Prototypes
 from rig.recognition.tracking import Constellation
 
 NO_FACE = {"neutral": 1.0, "happy": 0.0, "fear": 0.0}
-# The nose is the origin of every constellation, so its weight never matters; brows and mouth carry it.
-DEFAULT_WEIGHTS = (0.0, 1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.0, 1.0)
+DEFAULT_WEIGHTS = tuple(DEFAULTS.camera.point_weights)  # camera.point_weights
+DEFAULT_TEMPERATURE = DEFAULTS.camera.temperature  # camera.temperature
 
 
 def weighted_distance(a: np.ndarray, b: np.ndarray, weights) -> float:
@@ -45,7 +46,7 @@ class Reading:
 
 class Recognizer:
     def __init__(self, prototypes: Prototypes, weights: Sequence[float] = DEFAULT_WEIGHTS,
-                 temperature: float = 0.03) -> None:
+                 temperature: float = DEFAULT_TEMPERATURE) -> None:
         weights = np.asarray(weights, dtype=float)
         if weights.shape != (N_POINTS,) or (weights < 0).any() or weights.sum() <= 0:
             raise ValueError(f"point weights must be {N_POINTS} numbers >= 0 with a positive sum, got {weights}")

@@ -19,6 +19,7 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
+from rig.config import DEFAULTS
 from rig.messages import EXPRESSIONS
 from rig.recognition.synthetic import FaceIdentity, FaceScene, render
 
@@ -70,7 +71,8 @@ class WebcamSource:
     name = "webcam"
     every_frame = False
 
-    def __init__(self, device: str = "0", width: int = 640, height: int = 480, fps: float = 30.0) -> None:
+    def __init__(self, device: str = DEFAULTS.camera.device, width: int = DEFAULTS.camera.width,
+                 height: int = DEFAULTS.camera.height, fps: float = DEFAULTS.camera.fps) -> None:
         self.device = int(device) if device.isdigit() else device
         self.width, self.height, self.fps = width, height, fps
         self._capture: cv2.VideoCapture | None = None
@@ -205,8 +207,10 @@ class SyntheticFaceSource:
     name = "synthetic"
     every_frame = False
 
-    def __init__(self, width: int = 640, height: int = 480, fps: float = 30.0, sticker_hue: int = 110,
-                 noise: float = 0.5, motion: float = 0.5, script: ExpressionScript | None = None,
+    def __init__(self, width: int = DEFAULTS.camera.width, height: int = DEFAULTS.camera.height,
+                 fps: float = DEFAULTS.camera.fps, sticker_hue: int = DEFAULTS.camera.synthetic_hue,
+                 noise: float = DEFAULTS.camera.synthetic_noise, motion: float = DEFAULTS.camera.synthetic_motion,
+                 script: ExpressionScript | None = None,
                  identity: FaceIdentity | None = None, seed: int = 0) -> None:
         self.width, self.height = width, height
         self.sticker_hue = sticker_hue

@@ -25,18 +25,20 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from rig.config import DEFAULTS
 from rig.recognition.face_geometry import (EXPRESSION_OFFSETS, N_POINTS, NOSE, POINT_NAMES, canonical_prototypes,
                                           to_face_frame)
 
 
 @dataclass(frozen=True)
 class TrackerSettings:
-    sticker_hue: int = 110  # OpenCV hue 0..179 of the stickers
-    hue_tolerance: int = 15
-    min_saturation: int = 100
-    min_value: int = 60
-    min_blob_area: int = 6  # pixels; smaller specks are noise
-    max_blob_area: int = 2500  # pixels; larger blue regions are not stickers (a shirt, a mug)
+    # The first six are the [camera] keys of the same names (docs/config.md), defaults included.
+    sticker_hue: int = DEFAULTS.camera.sticker_hue
+    hue_tolerance: int = DEFAULTS.camera.hue_tolerance
+    min_saturation: int = DEFAULTS.camera.min_saturation
+    min_value: int = DEFAULTS.camera.min_value
+    min_blob_area: int = DEFAULTS.camera.min_blob_area
+    max_blob_area: int = DEFAULTS.camera.max_blob_area
     track_frames: int = 15  # frames without a face after which blobs are no longer matched to the last one
     min_points: int = 6  # fewer tracked points than this is "no face"
     max_deviation: float = 0.6  # a labelled constellation this far (normalised) from every average-face
