@@ -31,7 +31,9 @@ import time
 import cv2
 import numpy as np
 
-from rig.bus import Bus, open_router
+from processes.router import open_router
+from rig.bus import Bus
+from rig.config import build_config
 from rig.messages import FaceExpression
 from rig.recognition.landmarks import LandmarkTracker
 from rig.recognition.photo_face import render_photo
@@ -108,7 +110,7 @@ def bus_latency(seconds: float, calibration_dir: str, tracker_name: str, detect_
     else:
         source = ["--set", 'camera.synthetic_driver="script"',
                   "--set", 'camera.synthetic_script="neutral:1,happy:1,fear:1"']
-    router = open_router([endpoint])
+    router = open_router(build_config({"router": {"listen": endpoint}}))
     camera = subprocess.Popen(
         [sys.executable, "-m", "processes.camera", "--set", f'rig.connect="{endpoint}"', *source,
          "--set", f'camera.calibration_dir="{calibration_dir}"', "--set", 'rig.log_level="WARNING"'])

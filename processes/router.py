@@ -137,7 +137,7 @@ def zenoh_config(cfg: RigConfig) -> dict[str, Any]:
         "listen": {"endpoints": listen},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-        "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
+        "timestamping": {"enabled": True},  # advanced publishers need timestamps for their caches
     }
     transport: dict[str, Any] = {}
     if requires_login(cfg):
@@ -172,6 +172,17 @@ def check_credentials(cfg: RigConfig) -> None:
                           f"{router.credentials_file}, so the rig's own processes could not log in")
 
 
+def open_router(cfg: RigConfig) -> zenoh.Session:
+    """A router-mode session with the rig's configuration: what `earl-router` runs, and what tests open in
+    their own process (`build_config({"router": {"listen": ...}})`), so both route the same way."""
+    conf = zenoh_config(cfg)
+    try:
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    except zenoh.ZError as e:
+        raise BusError(f"cannot open the router on {conf['listen']['endpoints']}: {e}; "
+                       "is another router already listening there?") from e
+
+
 class RouterService:
     """Holds the router session and its liveliness token until stopped."""
 
@@ -183,15 +194,11 @@ class RouterService:
 
     def start(self) -> None:
         check_credentials(self.cfg)
-        conf = zenoh_config(self.cfg)
-        try:
-            self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-        except zenoh.ZError as e:
-            raise BusError(f"cannot open the router on {conf['listen']['endpoints']}: {e}; "
-                           "is another router already listening there?") from e
+        self.session = open_router(self.cfg)
         # The router's own session counts as a local, fully trusted face: its token needs no login.
         self._token = self.session.liveliness().declare_token(f"earl/{self.cfg.rig.rig_id}/alive/router")
-        log.info("router for rig %s listening on %s", self.cfg.rig.rig_id, ", ".join(conf["listen"]["endpoints"]))
+        log.info("router for rig %s listening on %s", self.cfg.rig.rig_id,
+                 ", ".join(filter(None, [self.cfg.router.listen, self.cfg.router.remote_listen])))
         if self.cfg.router.remote_listen:
             log.info("remote endpoint %s: usrpwd login required; read-only users %s",
                      self.cfg.router.remote_listen, ", ".join(self.cfg.router.readonly_users))

@@ -42,14 +42,6 @@ class BusError(RuntimeError):
     """The bus could not be opened or was used after close()."""
 
 
-def _base_config(mode: str) -> dict[str, Any]:
-    return {
-        "mode": mode,
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": mode == "router"}},
-        "timestamping": {"enabled": True},  # advanced publishers need timestamps for their caches
-    }
-
-
 @dataclass(frozen=True)
 class ClientTLS:
     """How a client reaches a `tls/` endpoint: the CA that signed the router's certificate (None: the
@@ -94,8 +86,13 @@ def tls_from_arguments(args) -> ClientTLS | None:
 def client_config(endpoint: str, *, user: str | None = None, password: str | None = None,
                   timeout_ms: int = 3000, tls: ClientTLS | None = None) -> zenoh.Config:
     """A client session to one router endpoint; usrpwd credentials and TLS settings when given."""
-    conf = _base_config("client")
-    conf["connect"] = {"endpoints": [endpoint], "timeout_ms": timeout_ms, "exit_on_failure": True}
+    # The router's side is processes/router.py's zenoh_config, for the rig and for tests alike.
+    conf: dict[str, Any] = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint], "timeout_ms": timeout_ms, "exit_on_failure": True},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "timestamping": {"enabled": True},  # advanced publishers need timestamps for their caches
+    }
     transport: dict[str, Any] = {}
     if user is not None:
         transport["auth"] = {"usrpwd": {"user": user, "password": password or ""}}
@@ -103,16 +100,6 @@ def client_config(endpoint: str, *, user: str | None = None, password: str | Non
         transport["link"] = {"tls": tls.zenoh()}
     if transport:
         conf["transport"] = transport
-    return _to_zenoh(conf)
-
-
-def router_config(listen: list[str], extra: dict[str, Any] | None = None) -> zenoh.Config:
-    """A router-mode session listening on `listen`; `extra` is merged in (auth, access_control)."""
-    conf = _base_config("router")
-    conf["listen"] = {"endpoints": list(listen)}
-    conf["connect"] = {"endpoints": []}
-    for key, value in (extra or {}).items():
-        conf[key] = value
     return _to_zenoh(conf)
 
 
@@ -155,13 +142,6 @@ _MICROSECOND = datetime.timedelta(microseconds=1)
 
 def _to_zenoh(conf: dict[str, Any]) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(conf))
-
-
-def open_router(listen: list[str], extra: dict[str, Any] | None = None) -> zenoh.Session:
-    try:
-        return zenoh.open(router_config(listen, extra))
-    except zenoh.ZError as e:
-        raise BusError(f"cannot open a Zenoh router on {listen}: {e}; is the port already in use?") from e
 
 
 class _RateLimitedLog:

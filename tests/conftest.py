@@ -6,7 +6,11 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from rig.bus import Bus, BusError, open_router
+import zenoh
+
+from processes.router import open_router
+from rig.bus import Bus, BusError
+from rig.config import build_config
 
 
 def free_port() -> int:
@@ -20,11 +24,17 @@ def port() -> int:
     return free_port()
 
 
+def open_test_router(endpoint: str, rig_id: str = "rig0", **router) -> zenoh.Session:
+    """A router in the test's own process, configured by the function `earl-router` uses (`router` are
+    [router] keys besides `listen`)."""
+    return open_router(build_config({"rig": {"rig_id": rig_id}, "router": {"listen": endpoint, **router}}))
+
+
 @pytest.fixture
 def router() -> Iterator[str]:
     """A router-mode session in this process; the value is its endpoint, e.g. tcp/127.0.0.1:PORT."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = open_router([endpoint])
+    session = open_test_router(endpoint)
     try:
         yield endpoint
     finally:

@@ -14,7 +14,7 @@ import pytest
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression
 from processes.camera import CameraService
 from processes.camera import main as camera_main
-from rig.bus import Bus, open_router
+from rig.bus import Bus
 from rig.config import build_config
 from rig.experiment.observer import ScriptedObserver
 from rig.recognition.grabber import LatestFrameGrabber
@@ -22,7 +22,7 @@ from rig.recognition.prototypes import CalibrationStore
 from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource
 from rig.recognition.synthetic import FaceScene, render
 from rig.world.maze import CELL_SIZE, load_maze
-from tests.conftest import free_port
+from tests.conftest import free_port, open_test_router
 
 
 class Inbox:
@@ -338,7 +338,7 @@ def test_camera_waits_for_a_router_that_starts_later(tmp_path):
         while "router not reachable yet" not in log_path.read_text():
             assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
             time.sleep(0.05)
-        router = open_router([endpoint])
+        router = open_test_router(endpoint)
         try:
             with Bus.connect(endpoint, process="test", log_to_bus=False) as bus:
                 expressions = Inbox(bus, "face/expression")

@@ -19,8 +19,9 @@ from pathlib import Path
 import pytest
 
 from rig import messages
-from rig.bus import Bus, BusError, open_router
+from rig.bus import Bus, BusError
 from rig.messages import AgentStatus, AgentStep, AgentTrial
+from tests.conftest import open_test_router
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (apt-get install tmux)")
 
@@ -157,7 +158,8 @@ def test_dashboard_in_tmux_with_usrpwd_credentials(port, tmp_path):
     (tmp_path / "users").write_text("experimenter:correct-horse\n")
     (tmp_path / "credentials").write_text("experimenter:correct-horse\n")
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = open_router([endpoint], {"transport": {"auth": {"usrpwd": {"dictionary_file": str(tmp_path / "users")}}}})
+    router = open_test_router(endpoint, rig_id="authrig", require_credentials=True,
+                              credentials_file=str(tmp_path / "users"), local_users=["experimenter"])
     stop = threading.Event()
     agent = Bus.connect(endpoint, process="agent", rig_id="authrig", user="experimenter", password="correct-horse")
     publisher = threading.Thread(target=publish_a_run, args=(agent, stop), daemon=True)
