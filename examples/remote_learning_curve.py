@@ -5,7 +5,7 @@ credentials), asks the agent's history cache for every finished trial of the cur
 new trials as they finish. Prints one line a trial (steps, and a moving average over 6 trials, as in
 the paper's figures); `--plot FILE.png` also draws the curve (needs matplotlib).
 
-    python remote_learning_curve.py --connect tls/rig-host:7448 --user analyst --password-file pw.txt \
+    python remote_learning_curve.py --connect tls/rig-host:7448 --credentials analyst.txt \
         --tls-ca rig-ca.pem [--tls-cert me.pem --tls-key me.key]
 
 Key and schema (docs/bus.md): `earl/<rig_id>/agent/trial`, JSON objects with schema "agent.trial/1" and the
@@ -45,6 +45,17 @@ def client_config(endpoint: str, user: str | None, password: str | None, tls_ca:
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
+def login(path: str, user: str | None) -> tuple[str, str]:
+    """(user, password) from a credentials file (`user:password` lines, `#` comments), as the rig's own tools
+    read it (rig.bus.login, docs/security.md): `user`'s line, else the first."""
+    with open(path) as f:
+        lines = [line.strip() for line in f if line.strip() and not line.strip().startswith("#")]
+    users = dict(line.partition(":")[::2] for line in lines if ":" in line)
+    if not users or (user is not None and user not in users):
+        sys.exit(f"{path} has no user:password line" + (f" for {user!r}" if user else ""))
+    return (user, users[user]) if user is not None else next(iter(users.items()))
+
+
 def moving_average(values: list[float], window: int = WINDOW) -> float:
     tail = values[-window:]
     return sum(tail) / len(tail)
@@ -54,9 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the rig router's endpoint")
     parser.add_argument("--rig-id", default="rig0")
-    parser.add_argument("--user", help="usrpwd user (a read-only analyst)")
-    parser.add_argument("--password", help="usrpwd password (prefer --password-file)")
-    parser.add_argument("--password-file", help="a file whose first line is the password")
+    parser.add_argument("--credentials", metavar="FILE", help="user:password lines: --user's line, else the first")
+    parser.add_argument("--user", help="usrpwd user, a read-only analyst (default: the first of --credentials)")
+    parser.add_argument("--password", help="--user's password (visible in ps: prefer --credentials)")
+    parser.add_argument("--password-file", help=argparse.SUPPRESS)  # before --credentials; now refused
     parser.add_argument("--tls-ca", help="CA certificate (PEM) that signed the router's, for a tls/ endpoint")
     parser.add_argument("--tls-cert", help="this machine's certificate (PEM), if the router asks for one (mTLS)")
     parser.add_argument("--tls-key", help="the private key (PEM) of --tls-cert")
@@ -64,12 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=0.0, help="stop after this many seconds (default: never)")
     parser.add_argument("--plot", metavar="PNG", help="also save the curve as an image (needs matplotlib)")
     args = parser.parse_args(argv)
-    password = args.password
     if args.password_file:
-        with open(args.password_file) as f:
-            password = f.readline().strip()
+        parser.error("--password-file is gone: give --credentials FILE with user:password lines, as the rig's "
+                     "own tools take (a file holding just the password becomes 'analyst:PASSWORD')")
+    user, password = args.user, args.password
+    if args.credentials:
+        user, password = login(args.credentials, args.user)
     try:
-        session = zenoh.open(client_config(args.connect, args.user, password, args.tls_ca, args.tls_cert,
+        session = zenoh.open(client_config(args.connect, user, password, args.tls_ca, args.tls_cert,
                                            args.tls_key))
     except zenoh.ZError as e:
         print(f"cannot connect to {args.connect}: {e} (right endpoint and credentials?)", file=sys.stderr)

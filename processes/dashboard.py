@@ -12,9 +12,8 @@ import logging
 import os
 import signal
 import sys
-from pathlib import Path
 
-from rig.bus import Bus, BusError, add_tls_arguments, tls_from_arguments
+from rig.bus import Bus, BusError, add_login_arguments, add_tls_arguments, login_from_arguments, tls_from_arguments
 from rig.config import ConfigError, add_config_arguments, load_config
 from rig.dashboard.app import DashboardApp
 from rig.dashboard.link import RigLink
@@ -31,25 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_arguments(parser)
     parser.add_argument("--connect", metavar="ENDPOINT",
                         help="router endpoint, e.g. tcp/HOST:7447 (default: rig.connect)")
-    parser.add_argument("--user", help="usrpwd user name for a remote router")
-    parser.add_argument("--password", help="usrpwd password (prefer --credentials: argv is visible)")
-    parser.add_argument("--credentials", metavar="FILE",
-                        help="a file whose first line is user:password (default: dashboard.credentials_file)")
+    add_login_arguments(parser)  # --credentials defaults to dashboard.credentials_file
     add_tls_arguments(parser)
     parser.add_argument("--observer", help="user name offered in the calibration wizard (default: camera.user)")
     return parser
-
-
-def read_credentials(path: str) -> tuple[str, str]:
-    p = Path(path).expanduser()
-    try:
-        first = next((line.strip() for line in p.read_text().splitlines() if line.strip()), "")
-    except OSError as e:
-        raise ConfigError(f"cannot read credentials file {p}: {e}") from e
-    user, sep, password = first.partition(":")
-    if not sep or not user:
-        raise ConfigError(f"credentials file {p}: the first line must be user:password")
-    return user, password
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,10 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_config(args.config, args.set)
         settings = load_settings(config.agent.settings_file)  # until agent/status brings the agent's own
-        user, password = args.user, args.password
-        credentials = args.credentials or config.dashboard.credentials_file
-        if credentials and user is None:
-            user, password = read_credentials(credentials)
+        user, password = login_from_arguments(args, config, config.dashboard.credentials_file,
+                                              "dashboard.credentials_file")
     except ConfigError as e:
         print(f"earl dashboard: {e}", file=sys.stderr)
         return 2

@@ -165,7 +165,7 @@ def check_credentials(cfg: RigConfig) -> None:
         return
     try:
         users = read_credentials(router.credentials_file)
-    except (OSError, BusError) as e:
+    except ConfigError as e:
         raise ConfigError(f"config key router.credentials_file: cannot use {router.credentials_file}: {e}") from e
     if not any(user in users for user in router.local_users):
         raise ConfigError(f"config key router.local_users: none of {router.local_users} has a line in "

@@ -27,7 +27,7 @@ import zenoh
 import zenoh.ext
 
 from rig import messages
-from rig.config import RigConfig
+from rig.config import ConfigError, RigConfig
 from rig.messages import LogRecord, Message, MessageError
 
 log = logging.getLogger(__name__)
@@ -104,30 +104,68 @@ def client_config(endpoint: str, *, user: str | None = None, password: str | Non
 
 
 def read_credentials(path: str | os.PathLike) -> dict[str, str]:
-    """A usrpwd file as Zenoh reads it: one `user:password` a line (blank lines and `#` comments skipped)."""
+    """A usrpwd file as Zenoh reads it: one `user:password` a line (blank lines and `#` comments skipped).
+    The one reader of credentials files: the router's, the rig's and every client tool's (docs/security.md)."""
+    try:
+        text = Path(path).expanduser().read_text()
+    except OSError as e:
+        raise ConfigError(f"cannot read credentials file {path}: {e}") from e
     users = {}
-    for number, line in enumerate(Path(path).expanduser().read_text().splitlines(), 1):
+    for number, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         user, sep, password = line.partition(":")
         if not sep or not user:
-            raise BusError(f"credentials file {path}, line {number}: expected user:password")
+            raise ConfigError(f"credentials file {path}, line {number}: expected user:password")
         users[user] = password
     return users
 
 
-def read_password(path: str | os.PathLike | None, user: str, key: str = "credentials file") -> str:
-    """`user`'s password from a usrpwd file, with an error that says which file and key to fix."""
+def login(path: str | os.PathLike | None, user: str | None = None, key: str = "--credentials") -> tuple[str, str]:
+    """(user, password) from a credentials file: `user`'s line, or with no `user` the file's first; a
+    ConfigError says which file and `key` to fix."""
     if path is None:
-        raise BusError(f"{key} is not set, so there is no password for user {user!r}")
+        raise ConfigError(f"{key} is not set, so there is no password for user {user!r}")
     try:
         users = read_credentials(path)
-    except OSError as e:
-        raise BusError(f"{key}: cannot read {path}: {e}") from e
+    except ConfigError as e:
+        raise ConfigError(f"{key}: {e}") from e
+    if user is None:
+        if not users:
+            raise ConfigError(f"{key}: {path} has no user:password line")
+        return next(iter(users.items()))
     if user not in users:
-        raise BusError(f"{key}: {path} has no line for user {user!r}")
-    return users[user]
+        raise ConfigError(f"{key}: {path} has no line for user {user!r}")
+    return user, users[user]
+
+
+def add_login_arguments(parser) -> None:
+    """The usrpwd flags of every client tool (`earl status`, `earl tail`, `earl dashboard`), one meaning each."""
+    parser.add_argument("--credentials", metavar="FILE", help="a credentials file (user:password lines, as the "
+                        "router's): --user's line, else the first")
+    parser.add_argument("--user", help="usrpwd user (default: the first of --credentials)")
+    parser.add_argument("--password", help="--user's password (visible in ps: prefer --credentials)")
+
+
+def login_from_arguments(args, cfg: RigConfig, credentials_file: str | None = None,
+                         credentials_key: str = "") -> tuple[str | None, str | None]:
+    """Who a client tool logs in as: --user with --password; else from --credentials (else from
+    `credentials_file`, the config key `credentials_key`); else, towards the rig's own router (no
+    --connect), rig.user with its password from rig.credentials_file; else nobody."""
+    if args.password is not None:
+        if args.user is None:
+            raise ConfigError("--password needs --user")
+        return args.user, args.password
+    credentials, key = ((args.credentials, "--credentials") if args.credentials is not None
+                        else (credentials_file, credentials_key))
+    if credentials is not None:
+        return login(credentials, args.user, key=key)
+    if args.user is not None:
+        raise ConfigError(f"--user {args.user} needs --credentials FILE with its password (or --password)")
+    if not args.connect and cfg.rig.user is not None:
+        return login(cfg.rig.credentials_file, cfg.rig.user, key="rig.credentials_file")
+    return None, None
 
 
 def _unix_ns(stamp: zenoh.Timestamp | None) -> int | None:
@@ -218,8 +256,10 @@ class Bus:
         if isinstance(target, RigConfig):
             endpoint, rig_id = target.rig.connect, rig_id or target.rig.rig_id
             if user is None and target.rig.user is not None:
-                user = target.rig.user
-                password = read_password(target.rig.credentials_file, user, key="rig.credentials_file")
+                try:
+                    user, password = login(target.rig.credentials_file, target.rig.user, key="rig.credentials_file")
+                except ConfigError as e:  # what every caller of connect handles (the services retry it)
+                    raise BusError(str(e)) from e
         else:
             endpoint = target
         try:

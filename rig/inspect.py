@@ -19,18 +19,16 @@ import sys
 import time
 
 from rig import messages
-from rig.bus import Bus, BusError, add_tls_arguments, read_password, tls_from_arguments
+from rig.bus import Bus, BusError, add_login_arguments, add_tls_arguments, login_from_arguments, tls_from_arguments
 from rig.config import ConfigError, add_config_arguments, load_config
 from rig.launch import PROCESSES
 
 
-def _connection_arguments(parser: argparse.ArgumentParser) -> None:
+def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
     parser.add_argument("--connect", metavar="ENDPOINT", help="router endpoint (default: rig.connect)")
     parser.add_argument("--rig-id", help="rig id (default: rig.rig_id)")
-    parser.add_argument("--user", help="usrpwd user (remote endpoint)")
-    parser.add_argument("--password", help="usrpwd password (prefer --credentials: argv is visible)")
-    parser.add_argument("--credentials", metavar="FILE", help="usrpwd file holding --user's password")
+    add_login_arguments(parser)
     add_tls_arguments(parser)
 
 
@@ -38,12 +36,7 @@ def _open(args: argparse.Namespace, process: str) -> Bus:
     cfg = load_config(args.config, args.set)
     endpoint = args.connect or cfg.rig.connect
     rig_id = args.rig_id or cfg.rig.rig_id
-    user, password = args.user, args.password
-    if user is None and not args.connect and cfg.rig.user is not None:
-        user = cfg.rig.user
-        password = read_password(cfg.rig.credentials_file, user, key="rig.credentials_file")
-    elif user is not None and password is None:
-        password = read_password(args.credentials, user, key="--credentials")
+    user, password = login_from_arguments(args, cfg)
     return Bus.connect(endpoint, process=process, rig_id=rig_id, user=user, password=password,
                        tls=tls_from_arguments(args), announce=False, log_to_bus=False)
 
@@ -55,7 +48,7 @@ def expected_processes() -> list[str]:
 
 def status_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl status", description="the rig's processes: live, missing, running twice")
-    _connection_arguments(parser)
+    add_connection_arguments(parser)
     parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for answers at most (default 3)")
     parser.add_argument("--json", action="store_true",
                         help='print {"live": {name: sessions}, "missing": [...], "duplicated": [...]}')
@@ -131,7 +124,7 @@ def tail_key(key: str, rig_id: str) -> tuple[str, str, str | None]:
 def tail_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl tail", description="print messages on a key as JSON lines")
     parser.add_argument("key", help="key with or without earl/<rig_id>/, wildcards allowed: agent/step, face/*, **")
-    _connection_arguments(parser)
+    add_connection_arguments(parser)
     parser.add_argument("--count", type=int, default=0, help="exit after N messages (default: never)")
     parser.add_argument("--timeout", type=float, default=0.0, help="exit after S seconds (default: never)")
     parser.add_argument("--history", action="store_true", help="also print what publishers cached (agent/trial)")

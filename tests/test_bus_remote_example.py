@@ -47,7 +47,6 @@ def test_example_imports_only_zenoh_and_the_standard_library():
 def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     credentials = tmp_path / "users.txt"
     credentials.write_text("rig:pw-rig\nanalyst:pw-analyst\n")
-    (tmp_path / "pw.txt").write_text("pw-analyst\n")
     local, remote = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     cfg = build_config({"rig": {"rig_id": "ex", "connect": local},
                         "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)}})
@@ -60,7 +59,7 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
             publisher.put(encode(trial(n)))
         script = subprocess.Popen(
             [sys.executable, "-c", RUNNER, str(EXAMPLE), "--connect", remote, "--rig-id", "ex", "--user", "analyst",
-             "--password-file", str(tmp_path / "pw.txt"), "--count", "10", "--timeout", "60",
+             "--credentials", str(credentials), "--count", "10", "--timeout", "60",
              "--plot", str(tmp_path / "curve.png")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
         # two more trials while it runs
@@ -82,6 +81,13 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     assert float(rows[-1][3]) == sum(1000 - 10 * n for n in range(5, 11)) / 6  # mean of the last 6
     assert "PROJECT-MODULES []" in out  # nothing of this project was imported
     assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_the_old_password_file_flag_says_what_replaced_it(tmp_path):
+    (tmp_path / "pw.txt").write_text("pw-analyst\n")
+    out = subprocess.run([sys.executable, str(EXAMPLE), "--user", "analyst", "--password-file", str(tmp_path / "pw.txt")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--credentials FILE with user:password lines" in out.stderr, out.stderr
 
 
 def test_generated_docs_are_current():

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.bus import BusError, read_credentials, read_password
+from rig.bus import login, read_credentials
 from rig.config import ConfigError, build_config, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,13 +58,16 @@ def test_overrides_and_snapshot_round_trip(tmp_path):
 
 def test_credentials_files(tmp_path):
     path = tmp_path / "users.txt"
-    path.write_text("# rig users\nrig:s3cret:with:colons\n\nanalyst:pw\n")
+    path.write_text("# rig users\n  rig:s3cret:with:colons  \n\nanalyst:pw\n")
     assert read_credentials(path) == {"rig": "s3cret:with:colons", "analyst": "pw"}
-    assert read_password(path, "analyst") == "pw"
-    with pytest.raises(BusError, match="no line for user 'nobody'"):
-        read_password(path, "nobody", key="rig.credentials_file")
+    assert login(path, "analyst") == ("analyst", "pw")
+    assert login(path) == ("rig", "s3cret:with:colons")  # no user named: the file's first
+    with pytest.raises(ConfigError, match="rig.credentials_file: .* no line for user 'nobody'"):
+        login(path, "nobody", key="rig.credentials_file")
+    with pytest.raises(ConfigError, match="--credentials: cannot read credentials file"):
+        login(tmp_path / "missing")
     path.write_text("justaname\n")
-    with pytest.raises(BusError, match="line 1"):
+    with pytest.raises(ConfigError, match="line 1: expected user:password"):
         read_credentials(path)
 
 
