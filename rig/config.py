@@ -336,27 +336,24 @@ def _plural(words: str) -> str:
 
 
 def _bounded(base: str, meta: Meta) -> str:
-    low = (f"[{meta.ge}" if meta.ge is not None else f"({meta.gt}" if meta.gt is not None else None)
-    high = (f"{meta.le}]" if meta.le is not None else f"{meta.lt})" if meta.lt is not None else None)
+    low = ("[", meta.ge) if meta.ge is not None else ("(", meta.gt) if meta.gt is not None else None
+    high = (meta.le, "]") if meta.le is not None else (meta.lt, ")") if meta.lt is not None else None
     if low and high:
-        return f"{base} in {low}, {high}"
-    if low:
-        return f"{base} {'>=' if low[0] == '[' else '>'} {low[1:]}"
-    if high:
-        return f"{base} {'<=' if high[-1] == ']' else '<'} {high[:-1]}"
+        return f"{base} in {low[0]}{low[1]}, {high[0]}{high[1]}"
+    if low or high:
+        sign, bound = ({"[": ">=", "(": ">"}[low[0]], low[1]) if low else ({"]": "<=", ")": "<"}[high[1]], high[0])
+        return f"{base} {sign} {bound}"
     if meta.min_length is not None and meta.min_length == meta.max_length:
         return f"{base}, exactly {meta.min_length}"
-    if meta.min_length:
-        return f"{base}, not empty" if meta.min_length == 1 else f"{base}, at least {meta.min_length}"
-    return base
+    return f"{base}, not empty" if meta.min_length == 1 else base
 
 
 # --- building ---------------------------------------------------------------------------------------
 
 
-def build_config(data: dict[str, Any], source: str = "dict", overridden: frozenset[str] = frozenset()) -> RigConfig:
+def build_config(data: dict[str, Any], source: str = "dict") -> RigConfig:
     """Validate `data` (section -> table); ConfigError listing every problem of every section."""
-    config, problems = _build(data, source, overridden)
+    config, problems = _build(data, source, frozenset())
     if problems:
         raise ConfigError("\n".join(problems), problems)
     return config
@@ -385,13 +382,12 @@ def _build_section(name: str, kind: type[Section], values: Any, source: str,
     while True:
         try:
             return msgspec.convert(values, kind), problems
-        except (msgspec.ValidationError, ConfigError) as e:
+        except msgspec.ValidationError as e:  # ConfigError from __post_init__ arrives as one too
             text, _, path = str(e).partition(" - at `$.")
             key = path.split("`")[0].split("[")[0].split(".")[0] or None
             if text.startswith("Object contains unknown field `"):
                 key = text.split("`")[1]
-                problem = (f"unknown config key {name}.{key}; allowed keys: "
-                           f"{sorted(f.name for f in msgspec.structs.fields(kind))}")
+                problem = f"unknown config key {name}.{key}; allowed keys: {sorted(kind.__struct_fields__)}"
             elif key is not None:
                 hint = typing.get_type_hints(kind, include_extras=True)[key]
                 problem = f"config key {name}.{key}: {values[key]!r} is not allowed; expected {allowed(hint)}"
