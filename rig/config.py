@@ -362,10 +362,10 @@ def build_config(data: dict[str, Any], source: str = "dict") -> RigConfig:
 def _build(data: dict[str, Any], source: str, overridden: frozenset[str]) -> tuple[RigConfig, list[str]]:
     """The config, with every bad key left at its default (every bad section at its defaults), and the problems."""
     problems = []
-    unknown = sorted(set(data) - set(SECTIONS))
+    unknown, set_sections = sorted(set(data) - set(SECTIONS)), {k.split(".")[0] for k in overridden}
     if unknown:
         problems.append(f"unknown config section(s) {unknown}; allowed: {sorted(SECTIONS)}"
-                        + _where(source, any(u in overridden for u in unknown)))
+                        + _where(source, bool(set(unknown) & set_sections), bool(set(unknown) - set_sections)))
     built = {}
     for name, kind in SECTIONS.items():
         built[name], more = _build_section(name, kind, data.get(name, {}), source, overridden)
@@ -393,16 +393,19 @@ def _build_section(name: str, kind: type[Section], values: Any, source: str,
                 problem = f"config key {name}.{key}: {values[key]!r} is not allowed; expected {allowed(hint)}"
             else:
                 problem = text  # a check across keys (__post_init__) names its own key
-            problems.append(problem + _where(source, key is not None and f"{name}.{key}" in overridden))
+            from_set = f"{name}.{key}" in overridden if key is not None else any(
+                k.startswith(f"{name}.") for k in overridden)  # a check across keys: any of them
+            problems.append(problem + _where(source, from_set, from_file=key is None or not from_set))
             if key not in values:
                 return kind(), problems
             del values[key]
 
 
-def _where(source: str, from_override: bool) -> str:
-    if from_override:
-        return " (from --set)"
-    return f" (in {source})" if source not in ("dict", "embedded defaults") else ""
+def _where(source: str, from_set: bool, from_file: bool = True) -> str:
+    """Where a bad value came from: the config file, --set, or both for a check across keys."""
+    places = [source] if from_file and source not in ("dict", "embedded defaults") else []
+    places += ["--set"] if from_set else []
+    return f" (from {' and '.join(places)})" if places else ""
 
 
 # --- loading ----------------------------------------------------------------------------------------

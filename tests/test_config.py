@@ -36,6 +36,21 @@ def test_bad_values_name_the_key(data, key):
         build_config(data)
 
 
+def test_every_problem_at_once_naming_the_key_what_is_allowed_and_where_it_came_from(tmp_path):
+    path = tmp_path / "earl.toml"
+    path.write_text('[agent]\ntrials = 0\nbogus = 1\n[camera]\nfps = 500\ntracker = "eyes"\n')
+    with pytest.raises(ConfigError) as error:
+        load_config(path, ["head.tries=0", "agent.cap=true"])
+    assert sorted(error.value.problems) == sorted([
+        f"config key agent.trials: 0 is not allowed; expected an integer >= 1 (from {path})",
+        "config key agent.cap: True is not allowed; expected an integer >= 1 (from --set)",
+        f"config key camera.fps: 500 is not allowed; expected a number in (0, 240] (from {path})",
+        f"config key camera.tracker: 'eyes' is not allowed; expected stickers or landmarks (from {path})",
+        "config key head.tries: 0 is not allowed; expected an integer in [1, 20] (from --set)",
+    ] + [p for p in error.value.problems if p.startswith("unknown config key agent.bogus; allowed keys: [")])
+    assert len(error.value.problems) == 6
+
+
 def test_example_file_is_valid_and_only_uses_real_keys():
     cfg = load_config(ROOT / "earl.example.toml")
     example = tomllib.loads((ROOT / "earl.example.toml").read_text())
