@@ -17,6 +17,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from rig.config import DEFAULTS
 from rig.recording.channels import channel_spec, topic_of, wrap_payload
 
 log = logging.getLogger(__name__)
@@ -48,8 +49,9 @@ def next_part_path(session_dir: str | os.PathLike) -> tuple[int, Path]:
 class RecordingWriter:
     """Writes bus messages into one new MCAP file; `close()` finishes it."""
 
-    def __init__(self, path: str | os.PathLike, *, metadata: dict[str, str], chunk_seconds: float = 1.0,
-                 compression: str = "zstd") -> None:
+    def __init__(self, path: str | os.PathLike, *, metadata: dict[str, str],
+                 chunk_seconds: float = DEFAULTS.recorder.chunk_seconds,
+                 compression: str = DEFAULTS.recorder.compression) -> None:
         self.path = Path(path)
         self.chunk_seconds = chunk_seconds
         self.messages = 0
