@@ -141,7 +141,7 @@ class AgentSection(Section):
     variant: str = "default"  # learner variant (rig.agent.variants; docs/learner.md)
     trials: Annotated[int, Meta(ge=1)] = 200  # trials in a run
     cap: Annotated[int, Meta(ge=1)] = 5000  # steps after which a trial is ended and recorded as capped
-    seed: int = 0  # run k of a setting in session_dir uses seed + k
+    seed: int = 0  # base seed: run k of a setting in session_dir gets seed * 1000003 + k, as in earl reproduce
     # one action per this many seconds in `e` during a critical window
     pace_seconds: Annotated[float, Meta(ge=0, le=60)] = 1.0
     expression_stale_seconds: Seconds60 = 0.5  # an older face reading counts as neutral
