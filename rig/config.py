@@ -148,7 +148,7 @@ class AgentSection(Section):
     # checkpoint after every N-th finished trial (and always on SIGTERM)
     checkpoint_every_trials: Annotated[int, Meta(ge=1)] = 1
     autostart: bool = True  # start (or resume) a run at launch; False: wait for cmd/experiment start
-    settings_file: str | None = None  # a settings TOML of your own; None: rig/experiment/settings.toml
+    settings_file: str | None = None  # a settings TOML of your own; None: rig/settings.toml
     # torch device of the learner
     device: Annotated[str, Meta(pattern=r"^(cpu|cuda.*)$", description="cpu or cuda[:N]")] = "cpu"
     status_every_seconds: Seconds60 = 1.0  # agent/status is also published on every state change
