@@ -23,7 +23,9 @@ import threading
 import time
 from pathlib import Path
 
-from rig.bus import Bus, open_router
+from processes.router import open_router
+from rig.bus import Bus
+from rig.config import build_config
 from rig.messages import FaceExpression
 
 
@@ -78,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=120.0)
     args = parser.parse_args(argv)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_router([endpoint])
+    router = open_router(build_config({"router": {"listen": endpoint}}))
     reported = threading.Event()
 
     def on_expression(message: FaceExpression) -> None:
