@@ -182,9 +182,9 @@ def wilcoxon_p(d: np.ndarray, alternative: str = "two-sided") -> float | None:
     return _p(stats.wilcoxon(d, alternative=alternative).pvalue)
 
 
-def bootstrap_ratio_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
-                       confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Percentile bootstrap CI of exp(mean d), resampling pairs (fixed seed: the summary is reproducible)."""
+def bootstrap_mean_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
+                      confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Percentile bootstrap CI of mean d, resampling pairs (fixed seed: the summary is reproducible)."""
     d = np.asarray(d, dtype=np.float64)
     if len(d) < 2:
         return float("nan"), float("nan")
@@ -192,6 +192,13 @@ def bootstrap_ratio_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BO
     means = d[rng.integers(0, len(d), size=(resamples, len(d)))].mean(axis=1)
     tail = 100 * (1 - confidence) / 2
     low, high = np.percentile(means, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def bootstrap_ratio_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
+                       confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Percentile bootstrap CI of exp(mean d), resampling pairs (fixed seed: the summary is reproducible)."""
+    low, high = bootstrap_mean_ci(d, resamples, seed, confidence)
     return float(np.exp(low)), float(np.exp(high))
 
 
