@@ -27,7 +27,7 @@ ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, v
 
 def _variant(variant):
     return {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED,
-            "preference-traced": PREFERENCE_TRACED}.get(variant, variant)
+            "preference-traced": PREFERENCE_TRACED, "scheduled": SCHEDULED}.get(variant, variant)
 
 
 def inputs(steps, runs, hooks):
@@ -87,6 +87,9 @@ CENTRED = Variant("centred", compensation=False, preference_clip=0.5, centre_inp
 PREFERENCE_TRACED = Variant("preference-traced", compensation=False, preference_clip=0.5, value_lr_scale=0.5,
                             value_trace=0.8, untrained_decay=0.2, beta_gain=1.5, centre_inputs=True,
                             preference_trace=0.9, preference_trace_scale=2.0)
+# The schedule switches (they act from the second trial on: the tests using it run trials of <= 60 steps).
+SCHEDULED = Variant("scheduled", compensation=False, preference_clip=0.5, value_lr_scale=0.5, value_trace=0.8,
+                    beta_end=30.0, lr_end=0.05)
 
 
 @pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred",
@@ -115,6 +118,18 @@ def test_same_through_social_window_and_social_model(variant):
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
     assert any(r.trial > 5 and r.social_reward != 0 for r in records)  # R_social used after the window
     assert np.abs(reference.weights()["w1"][core.SOCIAL] - core.initial_weights(11)["w1"][core.SOCIAL]).max() > 0
+
+
+def test_same_with_the_schedule_switches():
+    # 400 steps of trials capped at 60 out of 10: beta and the learning rate move on every trial end.
+    reference, engine, ref_actions, engine_actions, records = run_both(
+        "scheduled", get_setting("non-social"), runs=3, slot=1, steps=400, trials=10, cap=60)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-10)
+    assert len(records) >= 6
+    plain = reference_run(SCHEDULED.with_changes(beta_end=6.0, lr_end=0.001), get_setting("non-social"),
+                          runs=3, slot=1, steps=400, trials=10, cap=60, hooks=False)[1]
+    assert plain != ref_actions  # the switches changed the run: an engine that ignored them would fail
 
 
 def test_same_with_emotion_hooks():
@@ -255,6 +270,15 @@ def test_cpu_engine_same_actions_and_weights(variant, runs, slot):
     assert len(set(ref_actions)) == 5
     assert_same_weights(reference, engine, slot, atol=1e-10)
     assert_same_records(engine_records, records)
+
+
+def test_cpu_engine_same_with_the_schedule_switches():
+    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
+        "scheduled", get_setting("non-social"), runs=3, slot=1, steps=400, trials=10, cap=60)
+    assert engine_actions == ref_actions
+    assert_same_weights(reference, engine, 1, atol=1e-10)
+    assert_same_records(engine_records, records)
+    assert len(records) >= 6
 
 
 @pytest.mark.parametrize("variant", ["paper", "traced"])

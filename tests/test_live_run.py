@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from rig import checkpoint
 from rig.agent.live import LiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.experiment.settings import Setting, get_setting
@@ -121,3 +122,21 @@ def test_a_face_drives_the_policy_bias_channel_and_it_resumes_exactly(tmp_path):
     rest, _ = play(resumed, human_in_cell=1.0)
     assert records + rest == whole
     assert whole[0].social_events > 0  # the face counted in the window
+
+
+def test_a_checkpoint_from_before_the_schedule_switches_resumes_exactly(tmp_path):
+    setting = get_setting("non-social")
+    whole, _ = play(LiveRun(MAZE, setting, trials=3, cap=120, seed=5))
+    first = LiveRun(MAZE, setting, trials=3, cap=120, seed=5)
+    records = []
+    while first.trial <= 1:
+        first.act()
+        result = first.learn()
+        records += [result.trial_record] if result.trial_record else []
+    state = first.state_dict()
+    for variant in (state["variant"], state["engine"]["config"]["variant"], *state["engine"]["slot_variant"]):
+        del variant["beta_end"], variant["lr_end"]  # what such a checkpoint holds
+    del state["engine"]["beta_end"], state["engine"]["lr_end"]
+    checkpoint.save(tmp_path / "old.pt", "LiveRun", state)
+    rest, _ = play(LiveRun.load(tmp_path / "old.pt", MAZE))
+    assert records + rest == whole

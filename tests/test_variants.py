@@ -2,7 +2,9 @@
 
 import pytest
 
-from rig.agent.variants import PAPER, VARIANTS, Variant, get_variant
+import dataclasses
+
+from rig.agent.variants import PAPER, VARIANTS, Variant, get_variant, stored_variant
 from rig.config import ConfigError
 
 
@@ -30,7 +32,15 @@ def test_unknown_name_lists_allowed():
     (dict(beta_gain=0), "beta_gain"),
     (dict(value_trace=1.0, compensation=False), "value_trace"),
     (dict(value_trace=0.5), "needs compensation = False"),
+    (dict(beta_end=0), "beta_end"),
+    (dict(lr_end=0), "lr_end"),
 ])
 def test_bad_switches_are_refused_by_name(changes, key):
     with pytest.raises(ConfigError, match=key):
         Variant("bad", **changes)
+
+
+def test_a_stored_variant_from_before_a_switch_gets_its_default():
+    old = dataclasses.asdict(get_variant("default"))
+    del old["beta_end"], old["lr_end"]  # as a checkpoint made before the schedule switches holds it
+    assert stored_variant(old) == dataclasses.asdict(get_variant("default"))

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from rig.agent import core
-from rig.agent.variants import Variant, get_variant
+from rig.agent.variants import Variant, get_variant, stored_variant
 from rig.experiment.settings import Setting
 from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
@@ -118,6 +118,8 @@ class BatchedLearner:
         self.clip = torch.full((R,), float("inf"), **fl)
         self.compensation = torch.zeros(R, **fl)
         self.beta_gain = torch.ones(R, **fl)
+        self.beta_end = torch.full((R,), core.BETA_END, **fl)  # the schedules' last values (variant)
+        self.lr_end = torch.full((R,), core.LR_END, **fl)
         self.input_scale = torch.ones(R, **fl)  # variant.centre_inputs: percept p -> 2p - 1
         self.input_shift = torch.zeros(R, **fl)
         # TD(lambda) for V (variant.value_trace): per-slot gamma*lambda, V's step scale (0 = off), traces.
@@ -173,6 +175,7 @@ class BatchedLearner:
         self.clip[slot] = variant.preference_clip if variant.preference_clip > 0 else float("inf")
         self.compensation[slot] = float(variant.compensation)
         self.beta_gain[slot] = variant.beta_gain
+        self.beta_end[slot], self.lr_end[slot] = variant.beta_end, variant.lr_end
         self.input_scale[slot] = 2.0 if variant.centre_inputs else 1.0
         self.input_shift[slot] = -1.0 if variant.centre_inputs else 0.0
         self.trace_decay[slot] = core.GAMMA * variant.value_trace
@@ -187,8 +190,8 @@ class BatchedLearner:
     def _update_schedules(self) -> None:
         # Beta and learning rate change only when a trial ends: computed then, not every step.
         t = (self.trial - 1).to(self.dtype)
-        self.beta_schedule = core.beta_at(t, self.trials) * self.beta_gain
-        self.lr_schedule = core.learning_rate_at(t, self.trials) * self.active.to(self.dtype)
+        self.beta_schedule = core.beta_at(t, self.trials, self.beta_end) * self.beta_gain
+        self.lr_schedule = core.learning_rate_at(t, self.trials, self.lr_end) * self.active.to(self.dtype)
 
     def _refill_uniforms(self) -> None:
         # Column c holds the uniform for step counter + (c - uniform_column) of each run.
@@ -475,9 +478,10 @@ class BatchedLearner:
                "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain",
                "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1", "trace_b1",
                "trace_w2", "trace_b2", "ptrace_decay", "ptrace_scale", "ptrace_w1", "ptrace_b1", "ptrace_w2",
-               "ptrace_b2")  # every per-slot tensor (leading dimension R)
+               "ptrace_b2", "beta_end", "lr_end")  # every per-slot tensor (leading dimension R)
 
-    CHANNEL_TENSORS = ("policy_feedback", "model_use", "bias_gain", "train_everywhere")
+    # Tensors added after checkpoints existed: one from before them keeps what load_run() set.
+    LATER_TENSORS = ("policy_feedback", "model_use", "bias_gain", "train_everywhere", "beta_end", "lr_end")
 
     def keep_slots(self, slots: list[int]) -> None:
         """Shrink the batch to `slots` (in this order; slot slots[k] becomes k). A run's numbers do not
@@ -513,13 +517,17 @@ class BatchedLearner:
         """Restore `state_dict()` output exactly; `ValueError` when it belongs to a differently built engine."""
         config = state["config"]
         for name, value in self._config().items():
-            if config.get(name) != value:
-                raise ValueError(f"checkpoint was made with {name}={config.get(name)!r}, this engine has {value!r}")
+            stored = config.get(name)
+            if name == "variant" and isinstance(stored, dict):
+                stored = stored_variant(stored)
+            if stored != value:
+                raise ValueError(f"checkpoint was made with {name}={stored!r}, this engine has {value!r}")
         for name in self.TENSORS:
             current = getattr(self, name)
-            if name in self.CHANNEL_TENSORS and name not in state:
-                # A checkpoint from before the channels: keep what load_run() set from the run's setting
-                # (right for LiveRun, whose one slot holds the checkpoint's own setting).
+            if name in self.LATER_TENSORS and name not in state:
+                # A checkpoint from before the channels or the schedule switches: keep what load_run() set
+                # from the run's setting and variant (right for LiveRun, whose one slot holds the
+                # checkpoint's own setting and variant).
                 continue
             value = state[name]
             if not isinstance(value, torch.Tensor) or value.shape != current.shape or value.dtype != current.dtype:

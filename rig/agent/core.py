@@ -81,11 +81,15 @@ def pick_action(probabilities: np.ndarray, u: float) -> int:
     return int(min(np.sum(cumulative[:-1] <= u * cumulative[-1]), ACTIONS - 1))
 
 
-def beta_at(trial_index: int | torch.Tensor, trials: int):
-    """Boltzmann inverse temperature for trial index t = 0..trials-1: 3 -> 6 linearly."""
-    return 3.0 + (trial_index / trials) * (6.0 - 3.0)
+BETA_END = 6.0  # the schedules' last values in docs/design.md section 3 (a variant may change them)
+LR_END = 0.001
 
 
-def learning_rate_at(trial_index: int | torch.Tensor, trials: int):
-    """MLP learning rate for trial index t: 0.1 -> 0.001 linearly."""
-    return 0.1 - (trial_index / trials) * (0.1 - 0.001)
+def beta_at(trial_index: int | torch.Tensor, trials: int, end=BETA_END):
+    """Boltzmann inverse temperature for trial index t = 0..trials-1: 3 -> end (6) linearly."""
+    return 3.0 + (trial_index / trials) * (end - 3.0)
+
+
+def learning_rate_at(trial_index: int | torch.Tensor, trials: int, end=LR_END):
+    """MLP learning rate for trial index t: 0.1 -> end (0.001) linearly."""
+    return 0.1 - (trial_index / trials) * (0.1 - end)

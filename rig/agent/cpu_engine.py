@@ -60,6 +60,7 @@ def variant_params(variant: Variant, setting) -> np.ndarray:
     p[K.P_CENTRE] = float(variant.centre_inputs)
     p[K.P_PTRACE] = variant.preference_trace
     p[K.P_PTRACE_SCALE] = variant.preference_trace_scale
+    p[K.P_BETA_END], p[K.P_LR_END] = variant.beta_end, variant.lr_end
     p[K.P_MAGNITUDE] = setting.magnitude
     first, last = setting.window if setting.window is not None else (0, -1)
     p[K.P_WINDOW_FIRST], p[K.P_WINDOW_LAST] = first, last

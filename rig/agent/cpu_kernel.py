@@ -52,7 +52,8 @@ P_BETA_SCALE, P_LR_SCALE = 14, 15
 # The setting's feedback channels (rig.experiment.settings): feedback "policy" (else "reward"), how the
 # learned model is used after the window, the bias gain, model_training "social-cell" (else "window").
 P_POLICY, P_MODEL_USE, P_BIAS_GAIN, P_CELL_ONLY = 16, 17, 18, 19
-PARAMS = 20
+P_BETA_END, P_LR_END = 20, 21  # the schedules' last values (variant.beta_end, variant.lr_end)
+PARAMS = 22
 USE_REWARD, USE_SHAPING, USE_BIAS, USE_NONE = 0, 1, 2, 3  # P_MODEL_USE values (MODEL_USE's order)
 # Per-run integer state (`istate`) and float state (`fstate`).
 I_HEADING, I_COUNTER, I_TRIAL, I_STEP, I_EVENTS, I_KEY = range(6)
@@ -341,8 +342,8 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             break
         counter = istate[r, I_COUNTER]
         t = trial - 1
-        beta = (3.0 + (t / trials) * (6.0 - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
-        lr = (0.1 - (t / trials) * (0.1 - 0.001)) * p[P_LR_SCALE]
+        beta = (3.0 + (t / trials) * (p[P_BETA_END] - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
+        lr = (0.1 - (t / trials) * (0.1 - p[P_LR_END])) * p[P_LR_SCALE]
 
         # All nets but R_social on s; the Boltzmann choice by the counter's uniform.
         if z_ready:  # the last step's update left the pre-activations on s

@@ -127,8 +127,8 @@ class ReferenceLearner:
              lr_scale: float = 1.0) -> TrialRecord | None:
         """One action and one learning step; the finished trial's record when this step ended it."""
         t = self.trial - 1
-        beta = core.beta_at(t, self.trials) * self.variant.beta_gain * beta_scale
-        learning_rate = core.learning_rate_at(t, self.trials) * lr_scale
+        beta = core.beta_at(t, self.trials, self.variant.beta_end) * self.variant.beta_gain * beta_scale
+        learning_rate = core.learning_rate_at(t, self.trials, self.variant.lr_end) * lr_scale
 
         s = self.state()
         preferences = self.preferences(s)

@@ -28,6 +28,10 @@ Switches (docs/learner.md has the measurements behind each):
   (gamma lambda)-discounted sum of the later TD errors of V). Needs compensation off, no actor_critic.
 - `preference_trace_scale`: multiplies the learning rate of that trace part (the one-step part keeps the
   schedule's rate).
+- `beta_end`: the beta the schedule reaches at the last trial (3 -> beta_end linearly; the paper's 6), so
+  the policy can grow greedier late without changing the early trials much (unlike `beta_gain`).
+- `lr_end`: the learning rate the schedule reaches at the last trial (0.1 -> lr_end linearly; the
+  paper's 0.001), so late learning can still repair what an excursion did.
 
 "default" is the best measured combination (compensation off, preferences clipped, TD(lambda) for V at a
 reduced V learning rate); it does not reach the issue's learning target, it comes closest.
@@ -38,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from rig.agent import core
 from rig.config import ConfigError
 
 
@@ -54,6 +59,8 @@ class Variant:
     centre_inputs: bool = False
     preference_trace: float = 0.0
     preference_trace_scale: float = 1.0
+    beta_end: float = core.BETA_END
+    lr_end: float = core.LR_END
 
     def __post_init__(self) -> None:
         if self.preference_clip < 0:
@@ -72,11 +79,21 @@ class Variant:
             raise ConfigError(f"variant {self.name}: preference_trace_scale must be > 0, got {self.preference_trace_scale}")
         if self.beta_gain <= 0:
             raise ConfigError(f"variant {self.name}: beta_gain must be > 0, got {self.beta_gain}")
+        if self.beta_end <= 0:
+            raise ConfigError(f"variant {self.name}: beta_end must be > 0, got {self.beta_end}")
+        if not 0 < self.lr_end <= 1:
+            raise ConfigError(f"variant {self.name}: lr_end must be in (0, 1], got {self.lr_end}")
         if not 0 <= self.untrained_decay <= 1:
             raise ConfigError(f"variant {self.name}: untrained_decay must be in [0, 1], got {self.untrained_decay}")
 
     def with_changes(self, **changes) -> Variant:
         return dataclasses.replace(self, **changes)
+
+
+def stored_variant(d: dict) -> dict:
+    """A stored `dataclasses.asdict(variant)` with the switches added since at their defaults (a checkpoint
+    from before a switch existed ran without it)."""
+    return dataclasses.asdict(Variant(**d))
 
 
 PAPER = Variant("paper")
