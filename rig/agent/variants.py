@@ -89,6 +89,11 @@ class Variant:
     def with_changes(self, **changes) -> Variant:
         return dataclasses.replace(self, **changes)
 
+    def switches(self) -> dict[str, bool | float]:
+        """Every switch by name (not the name: "default" is an alias whose switches can change), for the
+        summaries and session files that name a variant."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
+
 
 def stored_variant(d: dict) -> dict:
     """A stored `dataclasses.asdict(variant)` with the switches added since at their defaults (a checkpoint
