@@ -107,7 +107,7 @@ _CLIPPED = _NO_COMPENSATION.with_changes(name="no-compensation+clip", preference
 _TRACED = _CLIPPED.with_changes(name="no-compensation+clip+trace", value_trace=0.95, value_lr_scale=0.1)
 VARIANTS: dict[str, Variant] = {v.name: v for v in (PAPER, _NO_COMPENSATION, _CLIPPED, _TRACED)}
 # The best measured (docs/learner.md): it does not reach the learning target (mean <= 150 steps in
-# trials 181-200), it gets closest.
+# trials 181-200), it gets closest; the tail search of issue 15 confirmed no better one.
 VARIANTS["default"] = _TRACED.with_changes(name="default")
 
 
