@@ -7,9 +7,9 @@ A variant is a name from rig.agent.variants.VARIANTS, optionally followed by ':k
 (an ad hoc variant for research). All variants run together (per-run variants), run k of every variant
 uses seed base_seed + k. `--engine cpu` (the default) runs them on the numba CPU engine (float64, every
 run on its own, over `--threads` cores); `--engine torch` on the torch lockstep engine (float32, `--slots`
-runs per batch, the figures of docs/learner.md made before the CPU engine). A run is "stuck" when its last 5 trials all hit the cap (locked in);
-"last capped" counts runs whose final trial hit it. `--csv` writes
-every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
+runs per batch, the figures of docs/learner.md made before the CPU engine). A run is "stuck" when its
+last 5 trials all hit the cap (locked in); "last capped" counts runs whose final trial hit it. `--csv`
+writes every trial (variant, run, trial, steps, capped) for plots (bench/plot_curves.py).
 
     .venv/bin/python bench/variants.py --from-csv /tmp/confirm.csv --paired default
 
