@@ -28,6 +28,10 @@ Switches (docs/learner.md has the measurements behind each):
   (gamma lambda)-discounted sum of the later TD errors of V). Needs compensation off, no actor_critic.
 - `preference_trace_scale`: multiplies the learning rate of that trace part (the one-step part keeps the
   schedule's rate).
+- `beta_end`: the beta the schedule reaches at the last trial (3 -> beta_end linearly; the paper's 6), so
+  the policy can grow greedier late without changing the early trials much (unlike `beta_gain`).
+- `lr_end`: the learning rate the schedule reaches at the last trial (0.1 -> lr_end linearly; the
+  paper's 0.001), so late learning can still repair what an excursion did.
 
 "default" is the best measured combination (compensation off, preferences clipped, TD(lambda) for V at a
 reduced V learning rate); it does not reach the issue's learning target, it comes closest.
@@ -38,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from rig.agent import core
 from rig.config import ConfigError
 
 
@@ -54,6 +59,8 @@ class Variant:
     centre_inputs: bool = False
     preference_trace: float = 0.0
     preference_trace_scale: float = 1.0
+    beta_end: float = core.BETA_END
+    lr_end: float = core.LR_END
 
     def __post_init__(self) -> None:
         if self.preference_clip < 0:
@@ -72,6 +79,10 @@ class Variant:
             raise ConfigError(f"variant {self.name}: preference_trace_scale must be > 0, got {self.preference_trace_scale}")
         if self.beta_gain <= 0:
             raise ConfigError(f"variant {self.name}: beta_gain must be > 0, got {self.beta_gain}")
+        if self.beta_end <= 0:
+            raise ConfigError(f"variant {self.name}: beta_end must be > 0, got {self.beta_end}")
+        if not 0 < self.lr_end <= 1:
+            raise ConfigError(f"variant {self.name}: lr_end must be in (0, 1], got {self.lr_end}")
         if not 0 <= self.untrained_decay <= 1:
             raise ConfigError(f"variant {self.name}: untrained_decay must be in [0, 1], got {self.untrained_decay}")
 
@@ -84,13 +95,19 @@ class Variant:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
 
 
+def stored_variant(d: dict) -> dict:
+    """A stored `dataclasses.asdict(variant)` with the switches added since at their defaults (a checkpoint
+    from before a switch existed ran without it)."""
+    return dataclasses.asdict(Variant(**d))
+
+
 PAPER = Variant("paper")
 _NO_COMPENSATION = PAPER.with_changes(name="no-compensation", compensation=False)
 _CLIPPED = _NO_COMPENSATION.with_changes(name="no-compensation+clip", preference_clip=0.5)
 _TRACED = _CLIPPED.with_changes(name="no-compensation+clip+trace", value_trace=0.95, value_lr_scale=0.1)
 VARIANTS: dict[str, Variant] = {v.name: v for v in (PAPER, _NO_COMPENSATION, _CLIPPED, _TRACED)}
 # The best measured (docs/learner.md): it does not reach the learning target (mean <= 150 steps in
-# trials 181-200), it gets closest.
+# trials 181-200), it gets closest; the tail search of issue 15 confirmed no better one.
 VARIANTS["default"] = _TRACED.with_changes(name="default")
 
 
