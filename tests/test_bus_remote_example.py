@@ -62,7 +62,6 @@ def test_example_smooths_as_the_analysis_does():
 def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     credentials = tmp_path / "users.txt"
     credentials.write_text("rig:pw-rig\nanalyst:pw-analyst\n")
-    (tmp_path / "pw.txt").write_text("pw-analyst\n")
     local, remote = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     cfg = build_config({"rig": {"rig_id": "ex", "connect": local},
                         "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)}})
@@ -75,7 +74,7 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
             publisher.put(encode(trial(n)))
         script = subprocess.Popen(
             [sys.executable, "-c", RUNNER, str(EXAMPLE), "--connect", remote, "--rig-id", "ex", "--user", "analyst",
-             "--password-file", str(tmp_path / "pw.txt"), "--count", "10", "--timeout", "60",
+             "--credentials", str(credentials), "--count", "10", "--timeout", "60",
              "--plot", str(tmp_path / "curve.png")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
         # two more trials while it runs
@@ -97,6 +96,13 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     assert float(rows[-1][3]) == sum(1000 - 10 * n for n in range(7, 11)) / 4  # centred: trials 7-10 so far
     assert "PROJECT-MODULES []" in out  # nothing of this project was imported
     assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_the_old_password_file_flag_says_what_replaced_it(tmp_path):
+    (tmp_path / "pw.txt").write_text("pw-analyst\n")
+    out = subprocess.run([sys.executable, str(EXAMPLE), "--user", "analyst", "--password-file", str(tmp_path / "pw.txt")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--credentials FILE with user:password lines" in out.stderr, out.stderr
 
 
 def test_generated_docs_are_current():
