@@ -13,6 +13,7 @@ from typing import Protocol, runtime_checkable
 
 from firmware_protocol.codec import MAX_DURATION_MS, GetStatus, SetEyes, SetPose, SetWatchdog, Status, StatusFlag
 from firmware_protocol.joints import NEUTRAL_MILLI, NEUTRAL_RGB, from_milli, to_milli
+from rig.config import DEFAULTS
 from rig.head.link import HeadLink, HeadLinkError
 
 log = logging.getLogger("earl.head")
@@ -81,8 +82,9 @@ def reading_of(status: Status, tracker: FaultTracker) -> HeadReading:
 class SerialHead:
     """`Head` over a serial port speaking the firmware protocol."""
 
-    def __init__(self, port: str, baudrate: int = 115200, *, reply_timeout: float = 0.1, tries: int = 3,
-                 watchdog_s: float = 1.0, neutral_seconds: float = 0.5):
+    def __init__(self, port: str, baudrate: int = DEFAULTS.head.baudrate, *,
+                 reply_timeout: float = DEFAULTS.head.reply_timeout_seconds, tries: int = DEFAULTS.head.tries,
+                 watchdog_s: float = DEFAULTS.head.watchdog_seconds, neutral_seconds: float = 0.5):
         self.link = HeadLink(port, baudrate, reply_timeout=reply_timeout, tries=tries)
         self.watchdog_s = watchdog_s
         self.neutral_seconds = neutral_seconds

@@ -26,6 +26,10 @@ from firmware_protocol.codec import (
     Packet, SetWatchdog, decode, encode,
 )
 
+from rig.config import DEFAULTS
+
+_HEAD = DEFAULTS.head  # the [head] section's defaults, defined once in rig/config.py
+
 log = logging.getLogger("earl.head.link")
 
 URL_HANDLERS = "firmware_protocol.urlhandler"  # earlhead://
@@ -106,7 +110,8 @@ class ReplyPacketizer(Packetizer):
 
 
 class HeadLink:
-    def __init__(self, port: str, baudrate: int = 115200, reply_timeout: float = 0.1, tries: int = 3):
+    def __init__(self, port: str, baudrate: int = _HEAD.baudrate, reply_timeout: float = _HEAD.reply_timeout_seconds,
+                 tries: int = _HEAD.tries):
         self.port = port
         self.baudrate = baudrate
         self.reply_timeout = reply_timeout
