@@ -2,7 +2,7 @@
 peak memory; then how the CPU engine's time grows with runs and with trials.
 
     .venv/bin/python bench/learner.py                  # the speed table (about a minute)
-    .venv/bin/python bench/learner.py --scaling         # plus the runs x trials table
+    .venv/bin/python bench/learner.py --scaling         # plus the runs x trials table (about 3 more minutes)
     .venv/bin/python bench/learner.py --torch-sizes 1 15 200 --torch-threads 2
 
 Each figure comes from its own subprocess (so each peak RSS is that engine's alone), one after the other,
@@ -12,7 +12,10 @@ CpuRunner (float64) on 1 and on 2 threads. All run the default variant, non-soci
 on the reference maze, with spare runs so that no engine runs out of work. The machine's load average is
 printed with the figures: other processes on the same cores change them.
 
---scaling times whole CPU-engine protocols (runs x trials, every run to its last trial) on 2 threads.
+Each figure is given per wall-second and per CPU-second of its process (all its threads): on a shared
+machine the second is the steadier one, and for 2 threads it shows what the second thread costs.
+--scaling times whole CPU-engine protocols on 2 threads: 25, 50, 100, 200 runs of 200 trials, then 100
+runs of 50 and 100 trials (about three minutes on two free cores).
 """
 
 from __future__ import annotations
@@ -33,19 +36,33 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def bench_reference(variant: str, seconds: float) -> float:
+class Clock:
+    """Wall time and this process's CPU time (every thread) since it was made: a rate per CPU-second is
+    robust to other processes on the same cores, a rate per wall-second is what a user waits for."""
+
+    def __init__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.wall
+
+    def rates(self, steps: int) -> dict:
+        return {"rate": steps / self.elapsed(), "cpu_rate": steps / (time.process_time() - self.cpu)}
+
+
+def bench_reference(variant: str, seconds: float) -> dict:
     from rig.agent.reference import ReferenceLearner
     learner = ReferenceLearner(load_maze("reference"), get_setting("non-social"), variant=variant, seed=0)
     steps = 0
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
+    clock = Clock()
+    while clock.elapsed() < seconds:
         for _ in range(100):
             learner.step()
         steps += 100
-    return steps / (time.perf_counter() - start)
+    return clock.rates(steps)
 
 
-def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: str) -> float:
+def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: str) -> dict:
     import torch
 
     from rig.agent.runner import BatchRunner, RunSpec
@@ -56,16 +73,16 @@ def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: s
     runner.advance(50)  # warm-up
     chunk = max(10, 20_000 // runs)
     lockstep = 0
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
+    clock = Clock()
+    while clock.elapsed() < seconds:
         runner.advance(chunk)
         lockstep += chunk
     if device.startswith("cuda"):
         torch.cuda.synchronize()
-    return lockstep * runs / (time.perf_counter() - start)
+    return clock.rates(lockstep * runs)
 
 
-def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> float:
+def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> dict:
     from rig.agent import cpu_kernel
     from rig.agent.cpu_engine import CpuRunner
     from rig.agent.runner import RunSpec
@@ -73,13 +90,11 @@ def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> float:
     runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
                        variant=variant, threads=threads)
     runner.advance(10)  # warm-up (and the compiled kernel's load from the cache)
-    steps = 0
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        before = int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
+    before = int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
+    clock = Clock()
+    while clock.elapsed() < seconds:
         runner.advance(200)
-        steps += int(runner.istate[:, cpu_kernel.I_COUNTER].sum()) - before
-    return steps / (time.perf_counter() - start)
+    return clock.rates(int(runner.istate[:, cpu_kernel.I_COUNTER].sum()) - before)
 
 
 def protocol_seconds(runs: int, trials: int, threads: int, variant: str) -> tuple[float, int]:
@@ -91,25 +106,25 @@ def protocol_seconds(runs: int, trials: int, threads: int, variant: str) -> tupl
     runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
                        variant=variant, threads=threads, trials=trials)
     runner.advance(1)
-    start = time.perf_counter()
+    clock = Clock()
     while not runner.finished:
         runner.advance(2000)
-    return time.perf_counter() - start, int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
+    return clock.elapsed(), int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
 
 
 def measure(kind: str, args: argparse.Namespace) -> dict:
     """One figure in this process (called in a subprocess by `main`)."""
     if kind == "reference":
-        rate = bench_reference(args.variant, args.seconds)
+        rates = bench_reference(args.variant, args.seconds)
     elif kind.startswith("torch"):
-        rate = bench_torch(int(kind.split(":")[1]), args.variant, args.seconds, args.torch_threads, args.device)
+        rates = bench_torch(int(kind.split(":")[1]), args.variant, args.seconds, args.torch_threads, args.device)
     elif kind.startswith("cpu"):
-        rate = bench_cpu(args.cpu_runs, args.variant, args.seconds, int(kind.split(":")[1]))
-    elif kind.startswith("protocol"):
+        rates = bench_cpu(args.cpu_runs, args.variant, args.seconds, int(kind.split(":")[1]))
+    else:  # protocol:runs:trials
         _, runs, trials = kind.split(":")
         seconds, steps = protocol_seconds(int(runs), int(trials), 2, args.variant)
         return {"seconds": seconds, "steps": steps, "rss": peak_rss_mib()}
-    return {"rate": rate, "rss": peak_rss_mib()}
+    return {**rates, "rss": peak_rss_mib()}
 
 
 def in_subprocess(kind: str, argv: list[str]) -> dict:
@@ -143,15 +158,26 @@ def main(argv=None) -> int:
     kinds = ([] if args.no_reference else [("reference", "reference (numpy, one agent, float64)")])
     kinds += [(f"torch:{r}", f"torch R={r}, {args.torch_threads} thread(s), float32") for r in args.torch_sizes]
     kinds += [(f"cpu:{t}", f"cpu engine R={args.cpu_runs}, {t} thread(s), float64") for t in (1, 2)]
+    print(f"{'':<42} {'agent-steps/s':>13} {'per CPU-second':>15} {'peak RSS':>9}")
+    figures = {}
     for kind, label in kinds:
-        m = in_subprocess(kind, argv)
-        print(f"{label:<42} {m['rate']:>10,.0f} agent-steps/s   peak RSS {m['rss']:5.0f} MiB   (load {load()})")
+        m = figures[kind] = in_subprocess(kind, argv)
+        print(f"{label:<42} {m['rate']:>13,.0f} {m['cpu_rate']:>15,.0f} {m['rss']:>5.0f} MiB   (load {load()})")
+    cpu1, cpu2 = figures["cpu:1"], figures["cpu:2"]
+    for kind in [k for k, _ in kinds if k.startswith("torch")]:
+        torch_figure = figures[kind]
+        print(f"cpu engine / {kind.replace(':', ' R=')} ({args.torch_threads} thread(s)): "
+              f"1 thread {cpu1['rate'] / torch_figure['rate']:.1f}x, 2 threads {cpu2['rate'] / torch_figure['rate']:.1f}x"
+              f" (per CPU-second {cpu1['cpu_rate'] / torch_figure['cpu_rate']:.1f}x)")
+    print(f"cpu engine, 2 threads / 1 thread: {cpu2['rate'] / cpu1['rate']:.2f}x "
+          f"(per CPU-second {cpu2['cpu_rate'] / cpu1['cpu_rate']:.2f}: 1.00 would be perfect scaling)")
     if args.scaling:
-        print("\nCPU engine, 2 threads, whole runs (every run to its last trial): wall seconds (agent-steps/s)")
-        for runs, trials in ((25, 200), (50, 200), (100, 200), (50, 50), (50, 100)):
+        print("\nCPU engine, 2 threads, whole runs (non-social, every run to its last trial)")
+        print(f"{'runs':>6} {'trials':>7} {'wall s':>8} {'agent-steps':>12} {'agent-steps/s':>14} {'peak RSS':>9}")
+        for runs, trials in ((25, 200), (50, 200), (100, 200), (200, 200), (100, 50), (100, 100)):
             m = in_subprocess(f"protocol:{runs}:{trials}", argv)
-            print(f"  runs {runs:>4} x trials {trials:>3}: {m['seconds']:7.1f} s  ({m['steps'] / m['seconds']:>9,.0f}"
-                  f" agent-steps/s, {m['steps']:,} steps)   peak RSS {m['rss']:.0f} MiB   (load {load()})")
+            print(f"{runs:>6} {trials:>7} {m['seconds']:>8.1f} {m['steps']:>12,} {m['steps'] / m['seconds']:>14,.0f}"
+                  f" {m['rss']:>5.0f} MiB   (load {load()})")
     print(f"load average after: {load()}")
     return 0
 

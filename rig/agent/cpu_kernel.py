@@ -20,7 +20,10 @@ import os
 
 import numba
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core.codegen import get_host_cpu_features
+from numba.extending import intrinsic
 
 # numba's own thread pool, not OpenMP: once numba's OpenMP threads exist, torch's OpenMP ops in the same
 # process ran 15 times slower (measured: 29,000 -> 1,800 agent-steps per CPU-second of the torch engine).
@@ -28,6 +31,14 @@ from numba import njit, prange
 # NUMBA_THREADING_LAYER is respected.
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
+# LLVM's tuning for AVX-512 CPUs prefers 256-bit vectors; the kernel's loops over 264 hidden units run about
+# a quarter faster in 512-bit ones (measured on this machine's Xeon). Only where the host has AVX-512, only
+# unless NUMBA_CPU_NAME / NUMBA_CPU_FEATURES say otherwise, and before anything is compiled. The features
+# are part of numba's cache key, so a cache made here is not loaded on a CPU without them.
+_HOST_FEATURES = get_host_cpu_features()
+if (numba.config.CPU_NAME is None and numba.config.CPU_FEATURES is None
+        and "+avx512f" in _HOST_FEATURES.split(",")):
+    numba.config.CPU_FEATURES = _HOST_FEATURES + ",-prefer-256-bit"
 
 from rig.agent import core
 
@@ -126,9 +137,20 @@ LN2_LO = 1.90821492927058770002e-10
 FAST = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
+@intrinsic
+def _float_from_bits(typingctx, bits):
+    """The float64 whose bits are the int64 `bits` (a register move; numba has no scalar view)."""
+    if bits != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
 @njit(**FAST)
-def _sigmoid(z, lo, hi, out, scale_bits, poly):
-    scale = scale_bits.view(np.float64)
+def _sigmoid(z, lo, hi, out):
+    # One loop, so that the divisions overlap the polynomials' multiply-adds.
     for h in range(lo, hi):
         x = min(max(-z[h], -700.0), 700.0)
         k = math.floor(x * LOG2E + 0.5)
@@ -146,16 +168,27 @@ def _sigmoid(z, lo, hi, out, scale_bits, poly):
         q = q * r + 1.0 / 6.0
         q = q * r + 0.5
         q = q * r + 1.0
-        poly[h] = q * r + 1.0
-        scale_bits[h] = (np.int64(k) + 1023) << 52  # 2**k as the bits of a float64
-    for h in range(lo, hi):
-        out[h] = 1.0 / (1.0 + poly[h] * scale[h])
+        q = q * r + 1.0
+        out[h] = 1.0 / (1.0 + q * _float_from_bits((np.int64(k) + 1023) << 52))  # q * 2**k = exp(x)
 
 
 @njit(**FAST)
-def _forward(w1, b1, s, first, last, z, hidden, scratch_bits, scratch):
+def _forward(w1, b1, s, first, last, z, hidden):
     # Pre-activations and hidden units of nets first..last-1 on input s (columns first*H .. last*H).
     lo, hi = first * H, last * H
+    if last == first + 1:
+        # One net (V or R_social): loops of constant length H, which the compiler turns into whole vectors
+        # (with a length it cannot see, 24 units fell to its scalar remainder loop). Same sums, same order.
+        for j in range(H):
+            z[lo + j] = 0.0
+        for i in range(INPUTS):
+            si = s[i]
+            for j in range(H):
+                z[lo + j] += si * w1[i, lo + j]
+        for j in range(H):
+            z[lo + j] += b1[lo + j]
+        _sigmoid(z, lo, lo + H, hidden)
+        return
     for h in range(lo, hi):
         z[h] = 0.0
     for i in range(INPUTS):  # the order of `_update_and_forward`, so both give the same bits
@@ -164,7 +197,7 @@ def _forward(w1, b1, s, first, last, z, hidden, scratch_bits, scratch):
             z[h] += si * w1[i, h]
     for h in range(lo, hi):
         z[h] += b1[h]
-    _sigmoid(z, lo, hi, hidden, scratch_bits, scratch)
+    _sigmoid(z, lo, hi, hidden)
 
 
 @njit(**FAST)
@@ -252,6 +285,18 @@ def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_s
         z[h] += b
 
 
+@intrinsic
+def _claim(typingctx, counter):
+    """counter[0] += 1 atomically (int64 array); the value before: the next index nobody has taken."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.atomic_rmw("add", array.data, context.get_constant(types.int64, 1), "monotonic")
+    return types.int64(counter), codegen
+
+
 @njit(cache=True)
 def _zero_traces(tw1, tb1, tw2, ptw1, ptb1, ptw2, ptb2):
     tw1[:, :] = 0.0
@@ -314,8 +359,6 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
     out = np.empty(NETS)
     out_next = np.empty(NETS)
     d = np.empty(NH)
-    bits = np.empty(NH, dtype=np.int64)
-    poly = np.empty(NH)
     probabilities = np.empty(A)
     preferences = np.empty(A)
     goals = np.empty(NETS)
@@ -346,9 +389,9 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
 
         # All nets but R_social on s; the Boltzmann choice by the counter's uniform.
         if z_ready:  # the last step's update left the pre-activations on s
-            _sigmoid(z, 0, SOCIAL * H, hidden, bits, poly)
+            _sigmoid(z, 0, SOCIAL * H, hidden)
         else:
-            _forward(wr1, br1, s, 0, SOCIAL, z, hidden, bits, poly)
+            _forward(wr1, br1, s, 0, SOCIAL, z, hidden)
         for k in range(SOCIAL):
             out[k] = _output(wr2, br2, hidden, k)
         for a in range(A):
@@ -362,7 +405,7 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             for a in range(A):
                 ax, ay, ahead_heading, _ = _move(x, y, heading, a, turn, moves, step_dx, step_dy, kind)
                 _percept(ax, ay, ahead_heading, centre, grid, sensor_dx, sensor_dy, s_next)
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
                 preferences[a] = preferences[a] + bias_gain * _output(wr2, br2, hidden_next, SOCIAL)
         top = preferences[0]
         for a in range(1, A):
@@ -408,32 +451,32 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
         social_reward = r_human  # what the trial records report: the social signal applied this step
         if learns_social and in_window:
             if not cell_only or in_social_cell:
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
                 out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
                 goals[SOCIAL], rates[SOCIAL] = r_human, lr
                 _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out_next, goals, rates, SOCIAL, SOCIAL + 1, d)
         elif after_window and model_use == USE_REWARD:
-            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
             social_reward = reward_social = _output(wr2, br2, hidden_next, SOCIAL)
         reward = env_reward + reward_social
 
         v_next = 0.0
         if compensation:  # every net's output on s' before learning: the compensation step's targets
-            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
             for k in range(SOCIAL):
                 out_next[k] = _output(wr2, br2, hidden_next, k)
             v_next = 0.0 if food else out_next[V]
         elif not food:
-            _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next)
             v_next = _output(wr2, br2, hidden_next, V)
         target = reward + GAMMA * v_next
         target = min(max(target, min(reward, v_next)), max(reward, v_next))
         if after_window and model_use == USE_SHAPING:  # potential-based, after topping; Phi = 0 at the food
             phi_next = 0.0
             if not food:
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
                 phi_next = _output(wr2, br2, hidden_next, SOCIAL)
-            _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next)
             social_reward = GAMMA * phi_next - _output(wr2, br2, hidden_next, SOCIAL)
             target += social_reward
         delta = target - out[V]
@@ -494,7 +537,7 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
                 rates[k], goals[k] = lr * decay_share, 0.0
         if compensation:  # each trained net on (s, goal), then on (s', its output on s' before this step)
             _sgd(wr1, br1, wr2, br2, s, hidden, out, goals, rates, 0, SOCIAL, d)
-            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
             for k in range(SOCIAL):
                 out[k] = _output(wr2, br2, hidden_next, k)
             _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out, out_next, rates, 0, SOCIAL, d)
@@ -573,8 +616,16 @@ def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, 
     """Runs `active` (indices into the arrays' rows), up to max_steps steps each, each stopping after trial
     `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]].
     action_log[r, counter] gets the action of step `counter` where the log is that long (tests)."""
-    for q in prange(active.shape[0]):
-        _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
-             grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
-             start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-             trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log)
+    # Runs are handed out one at a time to whichever thread is free, not split in equal shares in advance:
+    # runs differ in length (finishing, a full record buffer), and on a shared machine a thread that loses
+    # its core would otherwise hold up the whole call while the other waits.
+    next_run = np.zeros(1, dtype=np.int64)
+    for _ in prange(numba.get_num_threads()):
+        while True:
+            q = _claim(next_run)
+            if q >= active.shape[0]:
+                break
+            _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
+                 grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
+                 start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
+                 trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log)
