@@ -176,14 +176,15 @@ class CpuRunner:
             return []
         t = self.tables
         previous = numba.get_num_threads()
-        numba.set_num_threads(min(self.threads, default_threads()))
+        threads = min(self.threads, default_threads())
+        numba.set_num_threads(threads)
         try:
             K.advance(active, self.w1, self.b1, self.w2, self.b2, self.tw1, self.tb1, self.tw2, self.tb2,
                       self.ptw1, self.ptb1, self.ptw2, self.ptb2, self.fstate, self.istate, self.params,
                       t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
                       t.moves, t.start_x, t.start_y, t.start_heading, self.human_mode, t.human_table,
                       t.social_cells, t.resolution, self.humans, self.trials, self.last_trial, self.cap,
-                      int(max_steps), self._rec_i, self._rec_f, self._rec_n, self.actions)
+                      int(max_steps), self._rec_i, self._rec_f, self._rec_n, self.actions, threads)
         finally:
             numba.set_num_threads(previous)
         records = []

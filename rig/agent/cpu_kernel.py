@@ -612,15 +612,16 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
 def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
             grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
             start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log):
+            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log, threads):
     """Runs `active` (indices into the arrays' rows), up to max_steps steps each, each stopping after trial
     `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]].
-    action_log[r, counter] gets the action of step `counter` where the log is that long (tests)."""
+    action_log[r, counter] gets the action of step `counter` where the log is that long (tests). `threads`:
+    numba's thread count for this call (passed in: reading it here would keep the function from the cache)."""
     # Runs are handed out one at a time to whichever thread is free, not split in equal shares in advance:
     # runs differ in length (finishing, a full record buffer), and on a shared machine a thread that loses
     # its core would otherwise hold up the whole call while the other waits.
     next_run = np.zeros(1, dtype=np.int64)
-    for _ in prange(numba.get_num_threads()):
+    for _ in prange(threads):
         while True:
             q = _claim(next_run)
             if q >= active.shape[0]:
