@@ -1,12 +1,13 @@
 """The numba kernel of the CPU engine (`rig.agent.cpu_engine`): the learner of `rig.agent.reference`, one run
-at a time, each run for up to `max_steps` steps per call, runs spread over the cores with `prange`.
+at a time, each run for up to `max_steps` steps per call, runs handed to whichever of the threads is free.
 
 A run touches only its own rows of the state arrays, so its numbers depend on nothing but its seed and
 inputs: not on the thread count, the order runs are scheduled in, or how its steps are split into calls.
 Weights are kept input-major per run (w1 (24, 12*24): column block k is net k), so that every forward
 pass and every SGD update is a loop over 288 contiguous hidden units that the compiler vectorizes
 without reordering any sum: z[h] accumulates s[0] w[0, h] + s[1] w[1, h] + ... in the same order on
-every path.
+every path (terms with an input exactly 0, most of the food and wall features, are left out: they add
+nothing and change nothing).
 
 Compiled code is cached on disk (`cache=True`): in `rig/agent/__pycache__/` beside this file, or under
 $NUMBA_CACHE_DIR when that is set. The first call after an install or an edit compiles (about half a
@@ -183,8 +184,9 @@ def _forward(w1, b1, s, first, last, z, hidden):
             z[lo + j] = 0.0
         for i in range(INPUTS):
             si = s[i]
-            for j in range(H):
-                z[lo + j] += si * w1[i, lo + j]
+            if si != 0.0:  # as in `_update_and_forward`
+                for j in range(H):
+                    z[lo + j] += si * w1[i, lo + j]
         for j in range(H):
             z[lo + j] += b1[lo + j]
         _sigmoid(z, lo, lo + H, hidden)
@@ -193,8 +195,9 @@ def _forward(w1, b1, s, first, last, z, hidden):
         z[h] = 0.0
     for i in range(INPUTS):  # the order of `_update_and_forward`, so both give the same bits
         si = s[i]
-        for h in range(lo, hi):
-            z[h] += si * w1[i, h]
+        if si != 0.0:
+            for h in range(lo, hi):
+                z[h] += si * w1[i, h]
     for h in range(lo, hi):
         z[h] += b1[h]
     _sigmoid(z, lo, hi, hidden)
@@ -270,11 +273,16 @@ def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_s
                     w = (w1[i, base + j] - si * d[base + j]) + step * ptw1[i, pbase + j]
                     w1[i, base + j] = w
                     z[base + j] += ni * w
-        else:
+        elif si != 0.0:
             for h in range(H, hi):
                 w = w1[i, h] - si * d[h]
                 w1[i, h] = w
                 z[h] += ni * w
+        elif ni != 0.0:  # the step leaves row i as it is (w - 0 d is w): only the pass on s'
+            for h in range(H, hi):
+                z[h] += ni * w1[i, h]
+        # Both inputs 0 (food and wall features mostly are): row i neither changes nor adds to a sum.
+        # Skipping a term that is exactly 0 changes no bit: no weight or sum here is ever -0.0.
     for h in range(hi):
         b = b1[h] - d[h]
         if h < H:
