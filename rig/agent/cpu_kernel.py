@@ -217,8 +217,12 @@ def _sgd_outputs(w2, b2, hidden, out, goals, rates, first, last, d):
     outputs on the input with the current weights: net k steps toward goals[k] at rates[k] (0: untouched).
     Leaves in d the hidden-layer step (rate times hidden error) for `_sgd_inputs`."""
     for k in range(first, last):
-        e = rates[k] * (out[k] - goals[k])
         base = k * H
+        if rates[k] == 0.0:  # not trained (V under its trace, about half of Q and N): the step is 0
+            for j in range(H):
+                d[base + j] = 0.0
+            continue
+        e = rates[k] * (out[k] - goals[k])
         for j in range(H):
             hj = hidden[base + j]
             d[base + j] = e * w2[k, j] * hj * (1.0 - hj)  # with the output weights before this step
