@@ -165,10 +165,10 @@ def main(argv=None) -> int:
         print(f"{label:<42} {m['rate']:>13,.0f} {m['cpu_rate']:>15,.0f} {m['rss']:>5.0f} MiB   (load {load()})")
     cpu1, cpu2 = figures["cpu:1"], figures["cpu:2"]
     for kind in [k for k, _ in kinds if k.startswith("torch")]:
-        torch_figure = figures[kind]
+        base = figures[kind]
         print(f"cpu engine / {kind.replace(':', ' R=')} ({args.torch_threads} thread(s)): "
-              f"1 thread {cpu1['rate'] / torch_figure['rate']:.1f}x, 2 threads {cpu2['rate'] / torch_figure['rate']:.1f}x"
-              f" (per CPU-second {cpu1['cpu_rate'] / torch_figure['cpu_rate']:.1f}x)")
+              f"1 thread {cpu1['rate'] / base['rate']:.1f}x, 2 threads {cpu2['rate'] / base['rate']:.1f}x"
+              f" (per CPU-second {cpu1['cpu_rate'] / base['cpu_rate']:.1f}x)")
     print(f"cpu engine, 2 threads / 1 thread: {cpu2['rate'] / cpu1['rate']:.2f}x "
           f"(per CPU-second {cpu2['cpu_rate'] / cpu1['cpu_rate']:.2f}: 1.00 would be perfect scaling)")
     if args.scaling:
