@@ -137,7 +137,7 @@ def zenoh_config(cfg: RigConfig) -> dict[str, Any]:
         "listen": {"endpoints": listen},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-        "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
+        "timestamping": {"enabled": True},  # advanced publishers need timestamps for their caches
     }
     transport: dict[str, Any] = {}
     if requires_login(cfg):
@@ -165,11 +165,22 @@ def check_credentials(cfg: RigConfig) -> None:
         return
     try:
         users = read_credentials(router.credentials_file)
-    except (OSError, BusError) as e:
+    except ConfigError as e:
         raise ConfigError(f"config key router.credentials_file: cannot use {router.credentials_file}: {e}") from e
     if not any(user in users for user in router.local_users):
         raise ConfigError(f"config key router.local_users: none of {router.local_users} has a line in "
                           f"{router.credentials_file}, so the rig's own processes could not log in")
+
+
+def open_router(cfg: RigConfig) -> zenoh.Session:
+    """A router-mode session with the rig's configuration: what `earl-router` runs, and what tests open in
+    their own process (`build_config({"router": {"listen": ...}})`), so both route the same way."""
+    conf = zenoh_config(cfg)
+    try:
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    except zenoh.ZError as e:
+        raise BusError(f"cannot open the router on {conf['listen']['endpoints']}: {e}; "
+                       "is another router already listening there?") from e
 
 
 class RouterService:
@@ -183,15 +194,11 @@ class RouterService:
 
     def start(self) -> None:
         check_credentials(self.cfg)
-        conf = zenoh_config(self.cfg)
-        try:
-            self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-        except zenoh.ZError as e:
-            raise BusError(f"cannot open the router on {conf['listen']['endpoints']}: {e}; "
-                           "is another router already listening there?") from e
+        self.session = open_router(self.cfg)
         # The router's own session counts as a local, fully trusted face: its token needs no login.
         self._token = self.session.liveliness().declare_token(f"earl/{self.cfg.rig.rig_id}/alive/router")
-        log.info("router for rig %s listening on %s", self.cfg.rig.rig_id, ", ".join(conf["listen"]["endpoints"]))
+        log.info("router for rig %s listening on %s", self.cfg.rig.rig_id,
+                 ", ".join(filter(None, [self.cfg.router.listen, self.cfg.router.remote_listen])))
         if self.cfg.router.remote_listen:
             log.info("remote endpoint %s: usrpwd login required; read-only users %s",
                      self.cfg.router.remote_listen, ", ".join(self.cfg.router.readonly_users))

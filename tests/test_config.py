@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.bus import BusError, read_credentials, read_password
+from rig.bus import login, read_credentials
 from rig.config import ConfigError, build_config, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +36,21 @@ def test_bad_values_name_the_key(data, key):
         build_config(data)
 
 
+def test_every_problem_at_once_naming_the_key_what_is_allowed_and_where_it_came_from(tmp_path):
+    path = tmp_path / "earl.toml"
+    path.write_text('[agent]\ntrials = 0\nbogus = 1\n[camera]\nfps = 500\ntracker = "eyes"\n')
+    with pytest.raises(ConfigError) as error:
+        load_config(path, ["head.tries=0", "agent.cap=true"])
+    assert sorted(error.value.problems) == sorted([
+        f"config key agent.trials: 0 is not allowed; expected an integer >= 1 (from {path})",
+        "config key agent.cap: True is not allowed; expected an integer >= 1 (from --set)",
+        f"config key camera.fps: 500 is not allowed; expected a number in (0, 240] (from {path})",
+        f"config key camera.tracker: 'eyes' is not allowed; expected stickers or landmarks (from {path})",
+        "config key head.tries: 0 is not allowed; expected an integer in [1, 20] (from --set)",
+    ] + [p for p in error.value.problems if p.startswith("unknown config key agent.bogus; allowed keys: [")])
+    assert len(error.value.problems) == 6
+
+
 def test_example_file_is_valid_and_only_uses_real_keys():
     cfg = load_config(ROOT / "earl.example.toml")
     example = tomllib.loads((ROOT / "earl.example.toml").read_text())
@@ -58,13 +73,16 @@ def test_overrides_and_snapshot_round_trip(tmp_path):
 
 def test_credentials_files(tmp_path):
     path = tmp_path / "users.txt"
-    path.write_text("# rig users\nrig:s3cret:with:colons\n\nanalyst:pw\n")
+    path.write_text("# rig users\n  rig:s3cret:with:colons  \n\nanalyst:pw\n")
     assert read_credentials(path) == {"rig": "s3cret:with:colons", "analyst": "pw"}
-    assert read_password(path, "analyst") == "pw"
-    with pytest.raises(BusError, match="no line for user 'nobody'"):
-        read_password(path, "nobody", key="rig.credentials_file")
+    assert login(path, "analyst") == ("analyst", "pw")
+    assert login(path) == ("rig", "s3cret:with:colons")  # no user named: the file's first
+    with pytest.raises(ConfigError, match="rig.credentials_file: .* no line for user 'nobody'"):
+        login(path, "nobody", key="rig.credentials_file")
+    with pytest.raises(ConfigError, match="--credentials: cannot read credentials file"):
+        login(tmp_path / "missing")
     path.write_text("justaname\n")
-    with pytest.raises(BusError, match="line 1"):
+    with pytest.raises(ConfigError, match="line 1: expected user:password"):
         read_credentials(path)
 
 

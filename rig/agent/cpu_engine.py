@@ -60,6 +60,7 @@ def variant_params(variant: Variant, setting) -> np.ndarray:
     p[K.P_CENTRE] = float(variant.centre_inputs)
     p[K.P_PTRACE] = variant.preference_trace
     p[K.P_PTRACE_SCALE] = variant.preference_trace_scale
+    p[K.P_BETA_END], p[K.P_LR_END] = variant.beta_end, variant.lr_end
     p[K.P_MAGNITUDE] = setting.magnitude
     first, last = setting.window if setting.window is not None else (0, -1)
     p[K.P_WINDOW_FIRST], p[K.P_WINDOW_LAST] = first, last
@@ -176,14 +177,15 @@ class CpuRunner:
             return []
         t = self.tables
         previous = numba.get_num_threads()
-        numba.set_num_threads(min(self.threads, default_threads()))
+        threads = min(self.threads, default_threads())
+        numba.set_num_threads(threads)
         try:
             K.advance(active, self.w1, self.b1, self.w2, self.b2, self.tw1, self.tb1, self.tw2, self.tb2,
                       self.ptw1, self.ptb1, self.ptw2, self.ptb2, self.fstate, self.istate, self.params,
                       t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
                       t.moves, t.start_x, t.start_y, t.start_heading, self.human_mode, t.human_table,
                       t.social_cells, t.resolution, self.humans, self.trials, self.last_trial, self.cap,
-                      int(max_steps), self._rec_i, self._rec_f, self._rec_n, self.actions)
+                      int(max_steps), self._rec_i, self._rec_f, self._rec_n, self.actions, threads)
         finally:
             numba.set_num_threads(previous)
         records = []

@@ -1,12 +1,13 @@
 """The numba kernel of the CPU engine (`rig.agent.cpu_engine`): the learner of `rig.agent.reference`, one run
-at a time, each run for up to `max_steps` steps per call, runs spread over the cores with `prange`.
+at a time, each run for up to `max_steps` steps per call, runs handed to whichever of the threads is free.
 
 A run touches only its own rows of the state arrays, so its numbers depend on nothing but its seed and
 inputs: not on the thread count, the order runs are scheduled in, or how its steps are split into calls.
 Weights are kept input-major per run (w1 (24, 12*24): column block k is net k), so that every forward
 pass and every SGD update is a loop over 288 contiguous hidden units that the compiler vectorizes
 without reordering any sum: z[h] accumulates s[0] w[0, h] + s[1] w[1, h] + ... in the same order on
-every path.
+every path (terms with an input exactly 0, most of the food and wall features, are left out: they add
+nothing and change nothing).
 
 Compiled code is cached on disk (`cache=True`): in `rig/agent/__pycache__/` beside this file, or under
 $NUMBA_CACHE_DIR when that is set. The first call after an install or an edit compiles (about half a
@@ -20,7 +21,10 @@ import os
 
 import numba
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core.codegen import get_host_cpu_features
+from numba.extending import intrinsic
 
 # numba's own thread pool, not OpenMP: once numba's OpenMP threads exist, torch's OpenMP ops in the same
 # process ran 15 times slower (measured: 29,000 -> 1,800 agent-steps per CPU-second of the torch engine).
@@ -28,6 +32,14 @@ from numba import njit, prange
 # NUMBA_THREADING_LAYER is respected.
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
+# LLVM's tuning for AVX-512 CPUs prefers 256-bit vectors; the kernel's loops over 264 hidden units run about
+# a quarter faster in 512-bit ones (measured on this machine's Xeon). Only where the host has AVX-512, only
+# unless NUMBA_CPU_NAME / NUMBA_CPU_FEATURES say otherwise, and before anything is compiled. The features
+# are part of numba's cache key, so a cache made here is not loaded on a CPU without them.
+_HOST_FEATURES = get_host_cpu_features()
+if (numba.config.CPU_NAME is None and numba.config.CPU_FEATURES is None
+        and "+avx512f" in _HOST_FEATURES.split(",")):
+    numba.config.CPU_FEATURES = _HOST_FEATURES + ",-prefer-256-bit"
 
 from rig.agent import core
 
@@ -52,7 +64,8 @@ P_BETA_SCALE, P_LR_SCALE = 14, 15
 # The setting's feedback channels (rig.settings): feedback "policy" (else "reward"), how the
 # learned model is used after the window, the bias gain, model_training "social-cell" (else "window").
 P_POLICY, P_MODEL_USE, P_BIAS_GAIN, P_CELL_ONLY = 16, 17, 18, 19
-PARAMS = 20
+P_BETA_END, P_LR_END = 20, 21  # the schedules' last values (variant.beta_end, variant.lr_end)
+PARAMS = 22
 USE_REWARD, USE_SHAPING, USE_BIAS, USE_NONE = 0, 1, 2, 3  # P_MODEL_USE values (MODEL_USE's order)
 # Per-run integer state (`istate`) and float state (`fstate`).
 I_HEADING, I_COUNTER, I_TRIAL, I_STEP, I_EVENTS, I_KEY = range(6)
@@ -126,9 +139,20 @@ LN2_LO = 1.90821492927058770002e-10
 FAST = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
+@intrinsic
+def _float_from_bits(typingctx, bits):
+    """The float64 whose bits are the int64 `bits` (a register move; numba has no scalar view)."""
+    if bits != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
 @njit(**FAST)
-def _sigmoid(z, lo, hi, out, scale_bits, poly):
-    scale = scale_bits.view(np.float64)
+def _sigmoid(z, lo, hi, out):
+    # One loop, so that the divisions overlap the polynomials' multiply-adds.
     for h in range(lo, hi):
         x = min(max(-z[h], -700.0), 700.0)
         k = math.floor(x * LOG2E + 0.5)
@@ -146,25 +170,38 @@ def _sigmoid(z, lo, hi, out, scale_bits, poly):
         q = q * r + 1.0 / 6.0
         q = q * r + 0.5
         q = q * r + 1.0
-        poly[h] = q * r + 1.0
-        scale_bits[h] = (np.int64(k) + 1023) << 52  # 2**k as the bits of a float64
-    for h in range(lo, hi):
-        out[h] = 1.0 / (1.0 + poly[h] * scale[h])
+        q = q * r + 1.0
+        out[h] = 1.0 / (1.0 + q * _float_from_bits((np.int64(k) + 1023) << 52))  # q * 2**k = exp(x)
 
 
 @njit(**FAST)
-def _forward(w1, b1, s, first, last, z, hidden, scratch_bits, scratch):
+def _forward(w1, b1, s, first, last, z, hidden):
     # Pre-activations and hidden units of nets first..last-1 on input s (columns first*H .. last*H).
     lo, hi = first * H, last * H
+    if last == first + 1:
+        # One net (V or R_social): loops of constant length H, which the compiler turns into whole vectors
+        # (with a length it cannot see, 24 units fell to its scalar remainder loop). Same sums, same order.
+        for j in range(H):
+            z[lo + j] = 0.0
+        for i in range(INPUTS):
+            si = s[i]
+            if si != 0.0:  # as in `_update_and_forward`
+                for j in range(H):
+                    z[lo + j] += si * w1[i, lo + j]
+        for j in range(H):
+            z[lo + j] += b1[lo + j]
+        _sigmoid(z, lo, lo + H, hidden)
+        return
     for h in range(lo, hi):
         z[h] = 0.0
     for i in range(INPUTS):  # the order of `_update_and_forward`, so both give the same bits
         si = s[i]
-        for h in range(lo, hi):
-            z[h] += si * w1[i, h]
+        if si != 0.0:
+            for h in range(lo, hi):
+                z[h] += si * w1[i, h]
     for h in range(lo, hi):
         z[h] += b1[h]
-    _sigmoid(z, lo, hi, hidden, scratch_bits, scratch)
+    _sigmoid(z, lo, hi, hidden)
 
 
 @njit(**FAST)
@@ -181,8 +218,12 @@ def _sgd_outputs(w2, b2, hidden, out, goals, rates, first, last, d):
     outputs on the input with the current weights: net k steps toward goals[k] at rates[k] (0: untouched).
     Leaves in d the hidden-layer step (rate times hidden error) for `_sgd_inputs`."""
     for k in range(first, last):
-        e = rates[k] * (out[k] - goals[k])
         base = k * H
+        if rates[k] == 0.0:  # not trained (V under its trace, about half of Q and N): the step is 0
+            for j in range(H):
+                d[base + j] = 0.0
+            continue
+        e = rates[k] * (out[k] - goals[k])
         for j in range(H):
             hj = hidden[base + j]
             d[base + j] = e * w2[k, j] * hj * (1.0 - hj)  # with the output weights before this step
@@ -237,11 +278,16 @@ def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_s
                     w = (w1[i, base + j] - si * d[base + j]) + step * ptw1[i, pbase + j]
                     w1[i, base + j] = w
                     z[base + j] += ni * w
-        else:
+        elif si != 0.0:
             for h in range(H, hi):
                 w = w1[i, h] - si * d[h]
                 w1[i, h] = w
                 z[h] += ni * w
+        elif ni != 0.0:  # the step leaves row i as it is (w - 0 d is w): only the pass on s'
+            for h in range(H, hi):
+                z[h] += ni * w1[i, h]
+        # Both inputs 0 (food and wall features mostly are): row i neither changes nor adds to a sum.
+        # Skipping a term that is exactly 0 changes no bit: no weight or sum here is ever -0.0.
     for h in range(hi):
         b = b1[h] - d[h]
         if h < H:
@@ -250,6 +296,18 @@ def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_s
             b += preference_steps[h // H - Q0] * ptb1[h - H]
         b1[h] = b
         z[h] += b
+
+
+@intrinsic
+def _claim(typingctx, counter):
+    """counter[0] += 1 atomically (int64 array); the value before: the next index nobody has taken."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.atomic_rmw("add", array.data, context.get_constant(types.int64, 1), "monotonic")
+    return types.int64(counter), codegen
 
 
 @njit(cache=True)
@@ -314,8 +372,6 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
     out = np.empty(NETS)
     out_next = np.empty(NETS)
     d = np.empty(NH)
-    bits = np.empty(NH, dtype=np.int64)
-    poly = np.empty(NH)
     probabilities = np.empty(A)
     preferences = np.empty(A)
     goals = np.empty(NETS)
@@ -341,14 +397,14 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             break
         counter = istate[r, I_COUNTER]
         t = trial - 1
-        beta = (3.0 + (t / trials) * (6.0 - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
-        lr = (0.1 - (t / trials) * (0.1 - 0.001)) * p[P_LR_SCALE]
+        beta = (3.0 + (t / trials) * (p[P_BETA_END] - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
+        lr = (0.1 - (t / trials) * (0.1 - p[P_LR_END])) * p[P_LR_SCALE]
 
         # All nets but R_social on s; the Boltzmann choice by the counter's uniform.
         if z_ready:  # the last step's update left the pre-activations on s
-            _sigmoid(z, 0, SOCIAL * H, hidden, bits, poly)
+            _sigmoid(z, 0, SOCIAL * H, hidden)
         else:
-            _forward(wr1, br1, s, 0, SOCIAL, z, hidden, bits, poly)
+            _forward(wr1, br1, s, 0, SOCIAL, z, hidden)
         for k in range(SOCIAL):
             out[k] = _output(wr2, br2, hidden, k)
         for a in range(A):
@@ -362,7 +418,7 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
             for a in range(A):
                 ax, ay, ahead_heading, _ = _move(x, y, heading, a, turn, moves, step_dx, step_dy, kind)
                 _percept(ax, ay, ahead_heading, centre, grid, sensor_dx, sensor_dy, s_next)
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
                 preferences[a] = preferences[a] + bias_gain * _output(wr2, br2, hidden_next, SOCIAL)
         top = preferences[0]
         for a in range(1, A):
@@ -408,32 +464,32 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
         social_reward = r_human  # what the trial records report: the social signal applied this step
         if learns_social and in_window:
             if not cell_only or in_social_cell:
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
                 out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
                 goals[SOCIAL], rates[SOCIAL] = r_human, lr
                 _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out_next, goals, rates, SOCIAL, SOCIAL + 1, d)
         elif after_window and model_use == USE_REWARD:
-            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
             social_reward = reward_social = _output(wr2, br2, hidden_next, SOCIAL)
         reward = env_reward + reward_social
 
         v_next = 0.0
         if compensation:  # every net's output on s' before learning: the compensation step's targets
-            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
             for k in range(SOCIAL):
                 out_next[k] = _output(wr2, br2, hidden_next, k)
             v_next = 0.0 if food else out_next[V]
         elif not food:
-            _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next)
             v_next = _output(wr2, br2, hidden_next, V)
         target = reward + GAMMA * v_next
         target = min(max(target, min(reward, v_next)), max(reward, v_next))
         if after_window and model_use == USE_SHAPING:  # potential-based, after topping; Phi = 0 at the food
             phi_next = 0.0
             if not food:
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
                 phi_next = _output(wr2, br2, hidden_next, SOCIAL)
-            _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next)
             social_reward = GAMMA * phi_next - _output(wr2, br2, hidden_next, SOCIAL)
             target += social_reward
         delta = target - out[V]
@@ -494,7 +550,7 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
                 rates[k], goals[k] = lr * decay_share, 0.0
         if compensation:  # each trained net on (s, goal), then on (s', its output on s' before this step)
             _sgd(wr1, br1, wr2, br2, s, hidden, out, goals, rates, 0, SOCIAL, d)
-            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next, bits, poly)
+            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
             for k in range(SOCIAL):
                 out[k] = _output(wr2, br2, hidden_next, k)
             _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out, out_next, rates, 0, SOCIAL, d)
@@ -569,12 +625,21 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
 def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
             grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
             start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log):
+            trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log, threads):
     """Runs `active` (indices into the arrays' rows), up to max_steps steps each, each stopping after trial
     `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]].
-    action_log[r, counter] gets the action of step `counter` where the log is that long (tests)."""
-    for q in prange(active.shape[0]):
-        _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
-             grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
-             start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-             trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log)
+    action_log[r, counter] gets the action of step `counter` where the log is that long (tests). `threads`:
+    numba's thread count for this call (passed in: reading it here would keep the function from the cache)."""
+    # Runs are handed out one at a time to whichever thread is free, not split in equal shares in advance:
+    # runs differ in length (finishing, a full record buffer), and on a shared machine a thread that loses
+    # its core would otherwise hold up the whole call while the other waits.
+    next_run = np.zeros(1, dtype=np.int64)
+    for _ in prange(threads):
+        while True:
+            q = _claim(next_run)
+            if q >= active.shape[0]:
+                break
+            _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
+                 grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
+                 start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
+                 trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n, action_log)
