@@ -65,6 +65,7 @@ def camera(router, tmp_path):
     def start(*overrides):
         log = open(tmp_path / f"camera{len(procs)}.log", "w+")
         args = [sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{router}'",
+                "--set", f"rig.session_dir='{tmp_path / 'sessions'}'",  # its lock file too: not the checkout's
                 "--set", f"camera.calibration_dir='{tmp_path / 'calibration'}'"]
         for item in overrides:
             args += ["--set", item]
@@ -346,6 +347,7 @@ def test_camera_waits_for_a_router_that_starts_later(tmp_path):
     log_path = tmp_path / "camera.log"
     with open(log_path, "w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{endpoint}'",
+                                 "--set", f"rig.session_dir='{tmp_path / 'sessions'}'",
                                  "--set", "camera.synthetic_driver=script",
                                  "--set", f"camera.calibration_dir='{tmp_path}'"], stdout=log, stderr=log)
     try:
