@@ -22,7 +22,7 @@ from rig.recognition.prototypes import CalibrationStore
 from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource
 from rig.recognition.synthetic import FaceScene, render
 from rig.world.maze import CELL_SIZE, load_maze
-from tests.conftest import free_port, open_test_router
+from tests.conftest import free_port, open_test_router, wait_for
 
 
 class Inbox:
@@ -65,6 +65,7 @@ def camera(router, tmp_path):
     def start(*overrides):
         log = open(tmp_path / f"camera{len(procs)}.log", "w+")
         args = [sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{router}'",
+                "--set", f"rig.session_dir='{tmp_path / 'sessions'}'",  # its lock file too: not the checkout's
                 "--set", f"camera.calibration_dir='{tmp_path / 'calibration'}'"]
         for item in overrides:
             args += ["--set", item]
@@ -90,6 +91,12 @@ def test_publishes_expressions_previews_and_presence_and_stops_on_sigterm(camera
     expressions = Inbox(bus, "face/expression")
     previews = Inbox(bus, "camera/preview", image=True)
     proc = camera("camera.synthetic_driver=script", "camera.synthetic_script='neutral:0.6,happy:0.6,fear:0.6'")
+
+    def up() -> bool:  # a start under load takes far longer than the 30 s each expression below gets
+        assert proc.poll() is None, proc.log_path.read_text()
+        return "camera" in bus.alive()
+
+    wait_for(up, 120, lambda: f"the camera on the bus:\n{proc.log_path.read_text()}", interval=0.2)
     for shown in ("happy", "fear", "neutral"):
         expressions.wait(lambda m: m.face_found and m.dominant == shown and m.intensities[shown] > 0.6, what=shown)
     last: FaceExpression = expressions.items[-1]
@@ -279,9 +286,7 @@ def test_grabber_keeps_only_the_newest_frame():
         sequence = 0
         for _ in range(4):
             # A consumer slower than the camera: three more frames come in before it asks again.
-            deadline = time.monotonic() + 10
-            while grabber.frames_captured < sequence + 3 and time.monotonic() < deadline:
-                time.sleep(0.005)
+            wait_for(lambda: grabber.frames_captured >= sequence + 3, 30, "three more frames", interval=0.005)
             newest = grabber.frames_captured
             got = grabber.next_frame(sequence, timeout=5)
             assert got is not None
@@ -342,13 +347,15 @@ def test_camera_waits_for_a_router_that_starts_later(tmp_path):
     log_path = tmp_path / "camera.log"
     with open(log_path, "w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{endpoint}'",
+                                 "--set", f"rig.session_dir='{tmp_path / 'sessions'}'",
                                  "--set", "camera.synthetic_driver=script",
                                  "--set", f"camera.calibration_dir='{tmp_path}'"], stdout=log, stderr=log)
     try:
-        deadline = time.monotonic() + 60
-        while "router not reachable yet" not in log_path.read_text():
-            assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)
+        def waiting() -> bool:
+            assert proc.poll() is None, log_path.read_text()
+            return "router not reachable yet" in log_path.read_text()
+
+        wait_for(waiting, 60, lambda: f"the camera to wait for the router:\n{log_path.read_text()}")
         router = open_test_router(endpoint)
         try:
             with Bus.connect(endpoint, process="test", log_to_bus=False) as bus:

@@ -60,10 +60,18 @@ class CommandTap:
             messages.decode(payload, messages.kind_for_key(key))))
 
     async def routed(self, pilot, app):
-        """Press n until a feedback arrives; afterwards every command is delivered exactly once."""
+        """Press n until a feedback arrives, then f once: when the f is in, no n is still on its way (one
+        publisher, one key: in order), so every later command is delivered exactly once."""
         await publish_until(pilot, lambda: app.action_feedback("neutral"), lambda: self.got, "cmd routing")
-        await pilot.pause(0.3)
+        app.action_feedback("fear")
+        await until(pilot, lambda: any(getattr(m, "expression", None) == "fear" for m in self.got), what="the f")
         self.got.clear()
+
+    async def nothing_else(self, pilot, app):
+        """Nothing more was sent: an f sent now arrives alone (the app's commands leave in order on one session)."""
+        app.action_feedback("fear")
+        await until(pilot, lambda: self.got, what="the f")
+        assert [(m.schema, getattr(m, "expression", None)) for m in self.got] == [("cmd.feedback/1", "fear")]
 
     async def next(self, pilot, timeout=TIMEOUT):
         await until(pilot, lambda: self.got, timeout, "a command")
@@ -151,8 +159,7 @@ async def test_keys_send_commands(bus_factory):
         assert (await tap.next(pilot)).action == "release"
         await pilot.press("escape")
         assert not isinstance(app.screen, HeadOverrideScreen)
-        await pilot.pause(0.3)
-        assert tap.got == []  # nothing sent twice
+        await tap.nothing_else(pilot, app)  # nothing sent twice
 
 
 async def test_calibration_wizard(bus_factory):
@@ -185,8 +192,7 @@ async def test_calibration_wizard(bus_factory):
         got = await tap.next(pilot)
         assert (got.action, got.user) == ("cancel", "bo")
         assert not isinstance(app.screen, CalibrationScreen)
-        await pilot.pause(0.3)
-        assert tap.got == []
+        await tap.nothing_else(pilot, app)
 
 
 async def test_finished_calibration_closes_without_cancel(bus_factory):
@@ -204,8 +210,7 @@ async def test_finished_calibration_closes_without_cancel(bus_factory):
         await publish_until(pilot, done, lambda: "calibration finished" in screen_text(app)
                             and "/cal/ana.json" in screen_text(app), "result")
         await pilot.press("escape")
-        await pilot.pause(0.3)
-        assert tap.got == []
+        await tap.nothing_else(pilot, app)
 
 
 async def test_malformed_payloads_do_not_crash_it(bus_factory):
@@ -297,6 +302,8 @@ async def test_stale_values_show_their_age(bus_factory):
         # the reading stays on screen, with its growing age, once nothing new arrives
         await until(pilot, lambda: app.state.now() - app.state.snapshot().expression.received > 1.0,
                     what="the reading to age")
-        await pilot.pause(0.2)
-        line = next(line for line in screen_text(app).splitlines() if "Observer's face" in line)
-        assert "<1s ago" not in line and "s ago" in line
+        def face_line() -> str:
+            return next(line for line in screen_text(app).splitlines() if "Observer's face" in line)
+
+        await until(pilot, lambda: "<1s ago" not in face_line(), what="the shown age to pass 1 s")
+        assert "s ago" in face_line()
