@@ -247,8 +247,10 @@ def test_replay_gives_a_subscriber_the_same_payloads(rig):
     with Bus.connect(endpoint, process="viewer", rig_id=target, log_to_bus=False) as viewer, \
             Bus.connect(endpoint, process="replay", rig_id=target, log_to_bus=False) as player:
         viewer.subscribe_raw("**", received)
-        viewer.put_raw("test/ready", b"1")
-        wait_for(lambda: received.count("test/ready"), 10, "the viewer's subscription")
+        # The player sends the marker: its session drops a put while it does not yet know of the viewer's
+        # subscription (Zenoh filters writes without a matching subscriber), so the player must know first.
+        wait_for(lambda: player.put_raw("test/ready", b"1") or received.count("test/ready"), 10,
+                 "the viewer's subscription, known to the player")
         sent = replay(player, source, speed=10.0)
         player.put_raw("test/done", b"1")
         wait_for(lambda: received.count("test/done"), 30, "the end of the replay")
