@@ -76,6 +76,8 @@ def test_delayed_replies_are_retried_and_never_double_applied(link_path):
         assert link.stats.retries > 0
 
 
+# pyserial's reader thread dying on the vanished pty would be an error, not a warning
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
 def test_unplug_then_replug_is_recovered_by_reopening(link_path, make_emulator):
     emulator = make_emulator(link_path)
     emulator.start()

@@ -109,6 +109,23 @@ class ReplyPacketizer(Packetizer):
         self._replies.put(_LOST)
 
 
+class PortReader(ReaderThread):
+    """pyserial's reader thread, ending through `connection_lost` on any read error.
+
+    On a vanished pty or USB adapter the posix `in_waiting` raises OSError, not the SerialException that
+    `ReaderThread.run` catches: the thread would die with a traceback and the link would learn of the
+    loss only at the next request's timeout."""
+
+    def run(self) -> None:
+        try:
+            super().run()
+        except OSError as e:
+            self.alive = False
+            if self.protocol is not None:
+                self.protocol.connection_lost(e)
+                self.protocol = None
+
+
 class HeadLink:
     def __init__(self, port: str, baudrate: int = _HEAD.baudrate, reply_timeout: float = _HEAD.reply_timeout_seconds,
                  tries: int = _HEAD.tries):
@@ -119,7 +136,7 @@ class HeadLink:
         self.stats = LinkStats()
         self.firmware: HelloReply | None = None
         self._serial: serial.SerialBase | None = None
-        self._reader: ReaderThread | None = None
+        self._reader: PortReader | None = None
         self._replies: queue.Queue = queue.Queue()
         self._lost: BaseException | None = None
         self._request_lock = threading.Lock()
@@ -151,7 +168,7 @@ class HeadLink:
             self.close()
             raise HeadLinkError(f"cannot use {self.port}: {e}") from e
         replies = self._replies
-        self._reader = ReaderThread(self._serial, lambda: ReplyPacketizer(self, replies))
+        self._reader = PortReader(self._serial, lambda: ReplyPacketizer(self, replies))
         self._reader.name = f"head-reader {self.port}"
         self._reader.start()
         try:
