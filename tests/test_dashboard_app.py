@@ -1,6 +1,7 @@
 """The dashboard headless (`App.run_test`) against a real Zenoh router on loopback."""
 
 import asyncio
+import itertools
 import time
 
 import zenoh
@@ -307,3 +308,25 @@ async def test_stale_values_show_their_age(bus_factory):
 
         await until(pilot, lambda: "<1s ago" not in face_line(), what="the shown age to pass 1 s")
         assert "s ago" in face_line()
+
+
+async def test_an_answer_stored_before_the_send_returns_is_shown(bus_factory):
+    """On a loaded machine the agent's ack can arrive (on a Zenoh thread) before the dashboard's send has
+    returned: it answers the command, not an older one. A clock that ticks on every reading makes the
+    order of the two stamps certain."""
+    ticks = itertools.count()
+    state = LiveState(clock=lambda: float(next(ticks)))
+
+    class AnsweredAtOnce(RigLink):
+        def send(self, suffix, message):
+            ok = super().send(suffix, message)
+            state.on_ack(messages.CommandAck(process="agent", command=suffix, action=message.action,
+                                             outcome="applied", detail="paused at trial 3", time=messages.now()))
+            return ok
+
+    app = DashboardApp(link=AnsweredAtOnce(bus_factory("dashboard"), state), state=state,
+                       config=DashboardSection(), setting="non-social", user="ana")
+    async with app.run_test(size=SIZE) as pilot:
+        app.action_experiment("pause")
+        await until(pilot, lambda: "pause (cmd/experiment) applied" in screen_text(app), what="the answer")
+        assert "no answer" not in screen_text(app) and "waiting for agent" not in screen_text(app)

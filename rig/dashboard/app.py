@@ -314,10 +314,14 @@ class DashboardApp(App):
 
     # --- commands ---------------------------------------------------------------------------------------
 
-    def _send(self, what: str, process: str, ok: bool) -> None:
-        """Remember what was sent, so the line under the status shows its answer (or that none came)."""
-        if ok:
-            self.sent = panels.Sent(what, process, self.state.now())
+    def _send(self, what: str, process: str, send: Callable[[], bool]) -> None:
+        """Send, and remember what was sent, so the line under the status shows its answer (or that none came).
+
+        The time is taken before sending: on a loaded machine the answer can be stored before `send`
+        returns, and an answer older than the command it answers is not shown."""
+        at = self.state.now()
+        if send():
+            self.sent = panels.Sent(what, process, at)
         else:
             self.sent = None
             self.state.on_ack(CommandAck(process="dashboard", command="cmd", action=what, outcome="refused",
@@ -340,8 +344,8 @@ class DashboardApp(App):
             self._experiment(action, self.picked if action == "start" else None)
 
     def _experiment(self, action: str, setting: str | None = None) -> None:
-        ok = self.link.experiment(action, setting) if self.link else False
-        self._send(action + (f" {setting}" if setting else ""), "agent", ok)
+        self._send(action + (f" {setting}" if setting else ""), "agent",
+                   lambda: self.link.experiment(action, setting) if self.link else False)
 
     def _replace_run(self, run: AgentStatus, setting: str) -> None:
         def replace() -> None:
@@ -358,8 +362,7 @@ class DashboardApp(App):
         self.push_screen(ConfirmScreen(question), lambda yes: then() if yes else otherwise())
 
     def action_feedback(self, expression: str) -> None:
-        ok = self.link.feedback(expression) if self.link else False
-        self._send(f"feedback {expression}", "agent", ok)
+        self._send(f"feedback {expression}", "agent", lambda: self.link.feedback(expression) if self.link else False)
 
     def action_choose_setting(self) -> None:
         run = self._active_run()
