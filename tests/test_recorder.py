@@ -41,8 +41,11 @@ magnitude = 2.0
 window = [1, 1000]
 """
 CHUNK_SECONDS = 0.25
-RECORDER_PREVIEW_HZ = 2.0
+# The recorder keeps a preview at most every 2 s and the camera sends 8 a second, so once the subscriber
+# has counted PREVIEWS of them the recorder has dropped some unless the camera ran sixteen times slower.
+RECORDER_PREVIEW_HZ = 0.5
 CAMERA_PREVIEW_HZ = 8.0
+PREVIEWS = 4
 REACTIONS = 3  # complete paced steps in the first part
 
 
@@ -114,8 +117,9 @@ def rig(tmp_path_factory):
         def from_faces() -> int:
             return sum(b'"outcome":"face"' in p for p in counter.snapshot().get("agent/reaction", []))
 
-        wait_for(lambda: from_faces() >= REACTIONS and counter.count("agent/trial") >= 1, 120,
-                 f"{REACTIONS} reactions to a face reading and a trial")
+        wait_for(lambda: from_faces() >= REACTIONS and counter.count("agent/trial") >= 1
+                 and counter.count("camera/preview") >= PREVIEWS, 120,
+                 f"{REACTIONS} reactions to a face reading, a trial and {PREVIEWS} previews")
         # quiet the rig: no camera, the agent paused (and no periodic status, see agent_args)
         stop(camera)
         watcher.publish("cmd/experiment", messages.ExperimentCommand(action="pause"))
@@ -177,16 +181,21 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
         recorded = {by_topic_name: summary.statistics.channel_message_counts[c.id]
                     for by_topic_name, c in by_topic.items()}
         last: dict[str, int] = {}
+        preview_times = []
         for _, channel, message in reader.iter_messages(log_time_order=False):
             assert message.log_time >= last.get(channel.topic, 0), channel.topic
             last[channel.topic] = message.log_time
             assert message.publish_time > 0
+            if channel.topic == "/camera/preview":
+                preview_times.append(message.log_time)
     for key in ("agent/step", "agent/trial", "agent/status", "agent/reaction", "face/expression"):
         assert key in counts, f"the subscriber saw no {key}"
     previews = counts.pop("camera/preview")
     assert {k: recorded.get(k) for k in counts} == counts
-    # previews at the recorder's reduced rate: fewer than the camera sent, but some
+    # previews at the recorder's reduced rate: fewer than the camera sent, but some, and spaced by the rate
     assert 0 < recorded["camera/preview"] < previews
+    gaps = [b - a for a, b in zip(preview_times, preview_times[1:])]
+    assert all(gap >= 1e9 / RECORDER_PREVIEW_HZ for gap in gaps), gaps
     assert read_metadata(path)["session"] == rig["session"].name
 
 
