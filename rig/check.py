@@ -2,7 +2,8 @@
 
 It loads the config (every section, every key, every value), then runs each process's own check
 (`SERVICE.check` in its module: the maze, the settings file and setting, the learner variant, the emotion
-model and its parameters, the camera's script, user and calibration, the router's credentials and users).
+model and its parameters, the camera's script, user and calibration, the router's credentials and users),
+and that `rig.user`, if set, has its line in `rig.credentials_file`, which every process logs in with.
 Exit 0: nothing wrong; 2: problems, one line each naming the key. `earl up` runs it first, in a child
 process (so that `earl up` itself does not import torch or OpenCV), and starts nothing on a problem.
 """
@@ -14,7 +15,8 @@ import importlib
 import json
 import sys
 
-from rig.config import RigConfig, add_config_arguments, load_config_problems
+from rig.bus import login
+from rig.config import ConfigError, RigConfig, add_config_arguments, load_config_problems
 from rig.launch import PROCESSES, ProcessSpec, installed
 
 
@@ -41,10 +43,22 @@ def check_processes(cfg: RigConfig | None, specs: list[ProcessSpec]) -> tuple[di
     return imports, problems
 
 
+def check_login(cfg: RigConfig | None) -> list[str]:
+    """Every process logs in as rig.user with its line of rig.credentials_file: a file it cannot read, or
+    one without that line, would stop each of them at start."""
+    if cfg is None or cfg.rig.user is None:
+        return []
+    try:
+        login(cfg.rig.credentials_file, cfg.rig.user, key="config key rig.credentials_file")
+    except ConfigError as e:
+        return [str(e)]
+    return []
+
+
 def run_checks(config: str | None, overrides: list[str], specs: list[ProcessSpec]):
     cfg, problems = load_config_problems(config, overrides)
     imports, more = check_processes(cfg, specs)
-    return imports, problems + [p for p in more if p not in problems]
+    return imports, problems + [p for p in check_login(cfg) + more if p not in problems]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -137,6 +137,20 @@ def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_pat
     assert check_main(rig_overrides(rig_id, port, tmp_path / "sessions")) == 0
 
 
+def test_earl_check_names_a_login_the_processes_could_not_use(tmp_path, capsys):
+    rig_id, port = f"cfg{uuid.uuid4().hex[:6]}", free_port()
+    credentials = tmp_path / "credentials"
+    flags = [*rig_overrides(rig_id, port, tmp_path / "sessions"), "--set", "rig.user='rig'",
+             "--set", f"rig.credentials_file='{credentials}'"]
+    assert check_main(flags) == 2  # no such file
+    assert f"config key rig.credentials_file: cannot read credentials file {credentials}" in capsys.readouterr().err
+    credentials.write_text("analyst:pw\n")
+    assert check_main(flags) == 2
+    assert f"config key rig.credentials_file: {credentials} has no line for user 'rig'" in capsys.readouterr().err
+    credentials.write_text("analyst:pw\nrig:secret\n")
+    assert check_main(flags) == 0
+
+
 # --- item 4: signal storms, kill -9 of earl up -------------------------------------------------------
 
 

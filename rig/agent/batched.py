@@ -31,14 +31,13 @@ import torch
 
 from rig.agent import core
 from rig.agent.variants import Variant, get_variant, stored_variant
-from rig.settings import Setting
+from rig.settings import MODEL_USE, Setting
 from rig.world.gridworld import PAD, BatchedWorld
 from rig.world.maze import Maze
 from rig.messages import TrialRecord
 
 NH = core.NETS * core.HIDDEN
 SOCIAL_COLUMNS = slice(core.SOCIAL * core.HIDDEN, (core.SOCIAL + 1) * core.HIDDEN)  # R_social's hidden units
-MODEL_USE = {"reward": 0, "shaping": 1, "bias": 2, "none": 3}  # Setting.model_use as a per-slot code
 UNIFORM_BLOCK = 256  # action uniforms are hashed this many steps ahead at once
 
 
@@ -118,7 +117,7 @@ class BatchedLearner:
         self.learns_social = torch.zeros(R, dtype=torch.bool, device=dev)
         # Channels of each slot's setting (`Setting.feedback`, `model_use`, `bias_gain`, `model_training`).
         self.policy_feedback = torch.zeros(R, dtype=torch.bool, device=dev)
-        self.model_use = torch.zeros(R, **long)
+        self.model_use = torch.zeros(R, **long)  # the index of Setting.model_use in rig.settings.MODEL_USE
         self.bias_gain = torch.zeros(R, **fl)
         self.train_everywhere = torch.ones(R, dtype=torch.bool, device=dev)
         self.active = torch.zeros(R, dtype=torch.bool, device=dev)
@@ -228,8 +227,8 @@ class BatchedLearner:
         self.ptrace_any = any(v.preference_trace > 0 for v in self.slot_variant)
         uses = self.learns_social & self.active
         self.policy_any = bool(self.policy_feedback.any())
-        self.shaping_any = bool((uses & (self.model_use == MODEL_USE["shaping"])).any())
-        self.bias_any = bool((uses & (self.model_use == MODEL_USE["bias"])).any())
+        self.shaping_any = bool((uses & (self.model_use == MODEL_USE.index("shaping"))).any())
+        self.bias_any = bool((uses & (self.model_use == MODEL_USE.index("bias"))).any())
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
         """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:
@@ -250,7 +249,7 @@ class BatchedLearner:
         self.window_first[slot], self.window_last[slot] = first, last
         self.learns_social[slot] = setting.learns_social_model
         self.policy_feedback[slot] = setting.feedback == "policy"
-        self.model_use[slot] = MODEL_USE[setting.model_use]
+        self.model_use[slot] = MODEL_USE.index(setting.model_use)
         self.bias_gain[slot] = setting.bias_gain
         self.train_everywhere[slot] = setting.model_training == "window"
         self.active[slot] = True
@@ -294,7 +293,7 @@ class BatchedLearner:
         choice = preferences
         if self.bias_any:
             # model_use "bias" after the window: P_a + k * R_social(s'_a), s'_a one step ahead.
-            biased = self.learns_social & (self.model_use == MODEL_USE["bias"]) & (self.trial > self.window_last)
+            biased = self.learns_social & (self.model_use == MODEL_USE.index("bias")) & (self.trial > self.window_last)
             if bool(biased.any()):
                 ahead = self.world.look_ahead(self.dtype)
                 if self.centre_any:
@@ -338,7 +337,7 @@ class BatchedLearner:
         else:
             r_human = torch.where(p.in_social_cell & p.in_window, self.magnitude * human.to(dt), 0.0)
         after_window = self.learns_social & (self.trial > self.window_last)
-        model_reward = after_window & (self.model_use == MODEL_USE["reward"])
+        model_reward = after_window & (self.model_use == MODEL_USE.index("reward"))
         social_reward = torch.where(model_reward, out_next[:, core.SOCIAL], r_human)  # as recorded
         into_r = torch.where(self.policy_feedback & ~model_reward, 0.0, social_reward)
         r = p.env_reward.to(dt) + into_r
@@ -348,7 +347,7 @@ class BatchedLearner:
         target = torch.minimum(torch.maximum(r + core.GAMMA * v_next, torch.minimum(r, v_next)),
                                torch.maximum(r, v_next))
         if self.shaping_any:
-            shaping = after_window & (self.model_use == MODEL_USE["shaping"])
+            shaping = after_window & (self.model_use == MODEL_USE.index("shaping"))
             phi_next = torch.where(p.food, 0.0, out_next[:, core.SOCIAL])
             shaped = core.GAMMA * phi_next - out[:, core.SOCIAL]
             target = torch.where(shaping, target + shaped, target)
