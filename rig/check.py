@@ -44,8 +44,8 @@ def check_processes(cfg: RigConfig | None, specs: list[ProcessSpec]) -> tuple[di
 
 
 def check_login(cfg: RigConfig | None) -> list[str]:
-    """Every process logs in as rig.user with its line of rig.credentials_file: a file it cannot read, or
-    one without that line, would stop each of them at start."""
+    """Every process logs in as rig.user with its line of rig.credentials_file: with a file it cannot read,
+    or one without that line, each would retry its login until it gave up, and be restarted."""
     if cfg is None or cfg.rig.user is None:
         return []
     try:

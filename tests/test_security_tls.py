@@ -199,8 +199,8 @@ def test_client_tools_connect_over_mtls(rig, pki, tmp_path):
     tail = earl("tail", "agent/trial", "--history", *login, *tls, "--count", "2", "--timeout", "30")
     assert tail.returncode == 0 and tail.stdout.count('"agent.trial/1"') == 2, tail.stderr
     example = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "remote_learning_curve.py"), "--connect", r.remote, "--rig-id", RIG,
-         *login[4:], *tls, "--count", "2", "--timeout", "30"],
+        [sys.executable, str(ROOT / "examples" / "remote_learning_curve.py"), *login, *tls, "--count", "2",
+         "--timeout", "30"],
         capture_output=True, text=True, timeout=60)
     assert example.returncode == 0 and len(example.stdout.splitlines()) == 3, example.stderr
     # the dashboard takes the same flags: a certificate of another CA is refused before the UI starts

@@ -34,8 +34,9 @@ def processes_with_token(token: str) -> list[int]:
 def wait_for_line(path: Path, pattern: str, proc: subprocess.Popen, timeout: float) -> str:
     def matched() -> str:
         text = path.read_text() if path.exists() else ""
-        assert re.search(pattern, text) or proc.poll() is None, f"earl up exited early:\n{text}"
-        return text if re.search(pattern, text) else ""
+        found = re.search(pattern, text)
+        assert found or proc.poll() is None, f"earl up exited early:\n{text}"
+        return text if found else ""
 
     return wait_for(matched, timeout, lambda: f"a line matching {pattern!r} in:\n{path.read_text()}")
 
