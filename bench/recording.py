@@ -1,6 +1,8 @@
-"""Recording benchmark: how big an hour of recording is, and what the recorder costs at full step rate.
+"""Recording benchmark: how big an hour of recording is, what the recorder costs at full step rate, its
+headroom, and whether it loses anything (beside a CPU-heavy job, across a `kill -9` of the recorder).
 
-    .venv/bin/python bench/recording.py [--seconds 120] [--only unpaced,paced,flood] [--rate 2000]
+    .venv/bin/python bench/recording.py [--seconds 120] [--only unpaced,paced,flood,witness] [--rate 2000]
+                                        [--burn 1] [--kill-at 30]
 
 For each scenario it runs the rig with `earl up --headless` on a port and session directory of its own,
 waits until the agent steps and the camera sends face readings (the camera can take many seconds to
@@ -13,10 +15,18 @@ Scenarios:
 - flood: router and recorder only; this script publishes `agent/step` and `emotion/state` at `--rate`
   each per second (what the agent and emotion send at that step rate), so the recorder's cost at a
   given step rate is measured even where a loaded machine keeps the real agent slower.
+- witness: router, recorder, agent (`non-social`, full step rate) and emotion, with `--burn` CPU-heavy
+  processes beside them and an independent subscriber on `earl/<rig>/**`; with `--kill-at S` the recorder
+  is killed (SIGKILL) S seconds into the window and `earl up` restarts it. Prints what the recording lacks
+  of what the subscriber received while a recorder ran, of the steps the emotion process received (its
+  `emotion/state` messages name them), of the trials in `trials.jsonl`, whether the last agent message of
+  the run is in the file, the gaps recorded, and the restart time (kill to the new recorder's first live
+  message); tests/test_recording_lossless.py runs the same check for a few seconds.
 Prints per scenario: agent steps per second, the file's bytes per second and the extrapolated size of an
 hour (MB/h, 1 MB = 1e6 bytes), the payload bytes before compression, messages and payload bytes per
-second per key, and the recorder's CPU over the measured window (user + system seconds per wall second,
-from /proc: 1.0 = one core).
+second per key, the recorder's CPU over the measured window (user + system seconds per wall second,
+from /proc: 1.0 = one core) and its headroom: messages recorded per CPU second of the recorder (the rate
+one core would keep up with).
 """
 
 from __future__ import annotations
@@ -29,12 +39,15 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 from rig import messages
 from rig.bus import Bus, BusError
-from rig.recording.reader import read_recording
+from rig.recording.check import check_recording
+from rig.recording.reader import read_metadata, read_part, read_recording, subscribed_ns
+from rig.recording.writer import part_paths
 
 SETTINGS = """
 [non-social]
@@ -125,7 +138,84 @@ def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> None:
             time.sleep(0.002)
 
 
-def run(name: str, seconds: float, work: Path, rate: float) -> dict:
+class Witness:
+    """An independent subscriber on earl/<rig>/**: every (key, payload, publish time in ns) it received."""
+
+    def __init__(self, endpoint: str, rig_id: str) -> None:
+        self.bus = Bus.connect(endpoint, process="witness", rig_id=rig_id, announce=False, log_to_bus=False)
+        self._lock = threading.Lock()
+        self.received: list[tuple[str, bytes, int]] = []
+        self.bus.subscribe_raw("**", self._on_sample, stamped=True)
+
+    def _on_sample(self, key: str, payload: bytes, publish_ns: int | None) -> None:
+        with self._lock:
+            self.received.append((key, payload, publish_ns or 0))
+
+    def count(self, key: str) -> int:
+        with self._lock:
+            return sum(1 for k, _, _ in self.received if k == key)
+
+    def close(self) -> list[tuple[str, bytes, int]]:
+        self.bus.close()
+        return self.received
+
+
+def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
+    """What the session's recording lacks of what a witness received (see the witness scenario)."""
+    parts = part_paths(session)
+    recorded: set[tuple[str, int, bytes]] = set()
+    windows = []  # per part: (subscribed ns, key -> last publish ns recorded in it)
+    for part in parts:
+        last: dict[str, int] = {}
+        for m in read_part(part):
+            recorded.add((m.key, m.publish_time_ns, m.payload))
+            last[m.key] = max(last.get(m.key, 0), m.publish_time_ns)
+        windows.append((subscribed_ns(read_metadata(part)) or 0, last))
+    live_missing: collections.Counter = collections.Counter()
+    downtime: collections.Counter = collections.Counter()
+    downtime_refilled: collections.Counter = collections.Counter()
+    for key, payload, t in received:
+        here = (key, t, payload) in recorded
+        if any(start <= t <= last.get(key, -1) for start, last in windows):
+            live_missing[key] += not here
+        else:
+            downtime[key] += 1
+            downtime_refilled[key] += here
+    steps = set()
+    for m in read_recording(session):
+        if m.key == "agent/step":
+            step = messages.decode(m.payload, messages.AgentStep)
+            if not step.provisional:
+                steps.add((step.run, step.trial, step.step))
+    witnessed = set()
+    for key, payload, _ in received:
+        if key == "emotion/state":
+            state = messages.decode(payload, messages.EmotionState)
+            if state.step > 0:
+                witnessed.add((state.run, state.trial, state.step))
+    agent = [(key, payload, t) for key, payload, t in received if key.startswith("agent/")]
+    check = check_recording(session)
+    return {"parts": len(parts), "received": len(received), "live_missing": live_missing,
+            "downtime": downtime, "downtime_refilled": downtime_refilled, "steps_recorded": len(steps),
+            "steps_witnessed": len(witnessed), "steps_missing": sorted(witnessed - steps),
+            "trials": len(check.trials_expected or ()), "trials_missing": check.trials_missing,
+            "last_agent_message_recorded": bool(agent) and (agent[-1][0], agent[-1][2], agent[-1][1]) in recorded,
+            "gaps": check.gaps, "backwards": check.backwards, "torn": [p.torn for p in check.parts]}
+
+
+def burn(n: int) -> list[subprocess.Popen]:
+    """`n` processes that keep a core busy each (the CPU-heavy job beside the rig)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def recorder_pids(up_log: Path) -> list[int]:
+    """The pids `earl up` started the recorder with, in order (its `started recorder (pid N)` lines)."""
+    text = up_log.read_text(errors="replace") if up_log.exists() else ""
+    return [int(line.rsplit("pid ", 1)[1].rstrip(")")) for line in text.splitlines()
+            if line.startswith("earl up: started recorder (pid ")]
+
+
+def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, kill_at: float | None = None) -> dict:
     port = free_port()
     rig_id, endpoint = f"bench{port}", f"tcp/127.0.0.1:{port}"
     sessions = work / name / "sessions"
@@ -137,21 +227,43 @@ def run(name: str, seconds: float, work: Path, rate: float) -> dict:
     args = [a for key, value in sets.items() for a in ("--set", f"{key}={value}")]
     if name == "flood":
         args += ["--only", "recorder"]
-    up = subprocess.Popen([sys.executable, "-m", "rig.up", "--headless", "--log-dir", str(work / name / "logs"),
-                           *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    if name == "witness":
+        args += ["--only", "recorder,agent,emotion", "--set", "agent.trials=100000"]
+    up_log = work / name / "up.log"
+    up_log.parent.mkdir(parents=True, exist_ok=True)
+    heavy = burn(burners)
+    witness = None
+    killed = None
+    with open(up_log, "wb") as out:
+        up = subprocess.Popen([sys.executable, "-m", "rig.up", "--headless", "--log-dir", str(work / name / "logs"),
+                               *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         pid = find_recorder(sessions)
-        if name != "flood":
+        if name == "witness":
+            witness = Witness(endpoint, rig_id)
+            wait_for_traffic(endpoint, rig_id, ["agent/step", "emotion/state"])
+        elif name != "flood":
             wait_for_traffic(endpoint, rig_id, ["agent/step", "face/expression", "emotion/state", "head/state"])
         cpu0, wall0 = cpu_seconds(pid), time.monotonic()
         if name == "flood":
             flood(endpoint, rig_id, seconds, rate)
+        elif kill_at is not None and kill_at < seconds:
+            time.sleep(kill_at)
+            cpu1, wall1 = cpu_seconds(pid), time.monotonic()  # the CPU share is the first recorder's
+            os.kill(pid, signal.SIGKILL)
+            killed = time.time_ns()
+            time.sleep(seconds - kill_at)
         else:
             time.sleep(seconds)  # the measured window
-        cpu1, wall1 = cpu_seconds(pid), time.monotonic()
+        if killed is None:
+            cpu1, wall1 = cpu_seconds(pid), time.monotonic()
     finally:
         up.send_signal(signal.SIGTERM)
         up.wait(timeout=120)
+        for p in heavy:
+            p.kill()
+            p.wait()
+    received = witness.close() if witness is not None else []
     (session,) = [p for p in sessions.iterdir() if p.is_dir()]
     recorded = list(read_recording(session))
     span = (recorded[-1].log_time_ns - recorded[0].log_time_ns) / 1e9
@@ -161,9 +273,38 @@ def run(name: str, seconds: float, work: Path, rate: float) -> dict:
     for m in recorded:
         payload_bytes[m.key] += len(m.payload)
     steps = per_key.get("agent/step", 0)
-    return {"name": name, "span_s": span, "bytes": size, "per_key": per_key, "steps_per_s": steps / span,
-            "payload_bytes": payload_bytes,
-            "cpu": (cpu1 - cpu0) / (wall1 - wall0), "mb_per_hour": size / span * 3600 / 1e6}
+    result = {"name": name, "span_s": span, "bytes": size, "per_key": per_key, "steps_per_s": steps / span,
+              "payload_bytes": payload_bytes, "messages_per_s": len(recorded) / span,
+              "cpu": (cpu1 - cpu0) / (wall1 - wall0), "mb_per_hour": size / span * 3600 / 1e6}
+    if name == "witness":
+        result["witness"] = compare(session, received)
+        if killed is not None:
+            parts = part_paths(session)
+            later = [m for m in read_part(parts[-1]) if m.publish_time_ns >= killed] if len(parts) > 1 else []
+            result["restart_s"] = (later[0].log_time_ns - killed) / 1e9 if later else None
+            result["restarts"] = len(recorder_pids(up_log)) - 1
+    return result
+
+
+def print_witness(r: dict) -> None:
+    w = r["witness"]
+    live = sum(w["live_missing"].values())
+    print(f"   witness: {w['received']} messages received; missing from the recording while a recorder ran: "
+          f"{live} {dict(w['live_missing']) if live else ''}")
+    if w["downtime"]:
+        print(f"   while no recorder ran (kill to restart): {sum(w['downtime'].values())} received, "
+              f"{sum(w['downtime_refilled'].values())} refilled from caches; per key (received, refilled): "
+              + ", ".join(f"{k} {n} {w['downtime_refilled'][k]}" for k, n in sorted(w["downtime"].items())))
+    print(f"   steps the emotion process received: {w['steps_witnessed']}, missing from the recording: "
+          f"{len(w['steps_missing'])} (= {len(w['steps_missing']) / max(r['steps_per_s'], 1e-6):.2f} s at "
+          f"{r['steps_per_s']:.0f} steps/s)")
+    print(f"   trials in trials.jsonl: {w['trials']}, missing from the recording: {len(w['trials_missing'])}")
+    print(f"   last agent message of the run in the file: {w['last_agent_message_recorded']}; parts {w['parts']} "
+          f"(torn: {[t for t in w['torn'] if t]}); log times going backwards: {w['backwards']}")
+    print(f"   gap records: {len(w['gaps'])} " + "; ".join(f"{g.reason} {g.count} {g.key}" for g in w["gaps"][:10]))
+    if "restart_s" in r:
+        print(f"   recorder restarts: {r['restarts']}; kill to the new recorder's first live message: "
+              f"{r['restart_s']} s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,14 +312,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=120.0, help="measured seconds per scenario (default 120)")
     parser.add_argument("--only", default="unpaced,paced,flood", help="scenarios, comma-separated")
     parser.add_argument("--rate", type=float, default=2000.0, help="flood: steps per second (default 2000)")
+    parser.add_argument("--burn", type=int, default=0, help="CPU-heavy processes beside the rig (default 0)")
+    parser.add_argument("--kill-at", type=float, help="witness: SIGKILL the recorder this many seconds in")
+    parser.add_argument("--work", help="keep sessions and logs in this (new) directory instead of a temporary one")
     args = parser.parse_args(argv)
-    print(f"load average before: {os.getloadavg()}")
+    print(f"load average before: {os.getloadavg()}; {args.burn} CPU-heavy process(es) beside the rig")
     with tempfile.TemporaryDirectory(prefix="earl-bench-recording-") as tmp:
+        tmp = args.work or tmp
         for name in args.only.split(","):
-            r = run(name, args.seconds, Path(tmp), args.rate)
+            r = run(name, args.seconds, Path(tmp), args.rate, args.burn, args.kill_at if name == "witness" else None)
             print(f"\n== {name}: {r['span_s']:.0f} s recorded, {r['bytes'] / 1e6:.1f} MB, "
                   f"{r['bytes'] / r['span_s'] / 1e3:.1f} kB/s -> {r['mb_per_hour']:.0f} MB per hour")
-            print(f"   agent steps recorded: {r['steps_per_s']:.0f}/s; recorder CPU {r['cpu']:.2f} core(s)")
+            print(f"   agent steps recorded: {r['steps_per_s']:.0f}/s; recorder CPU {r['cpu']:.2f} core(s) for "
+                  f"{r['messages_per_s']:.0f} messages/s: headroom {r['messages_per_s'] / max(r['cpu'], 1e-6):.0f} "
+                  "messages/s per core")
+            if "witness" in r:
+                print_witness(r)
             raw = sum(r["payload_bytes"].values())
             print(f"   payloads {raw / r['span_s'] / 1e3:.1f} kB/s before compression (file/payloads "
                   f"{r['bytes'] / raw:.2f})")

@@ -58,7 +58,7 @@ from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.settings import Setting, load_settings
 from rig.messages import (PACED_OUTCOMES, AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState,
-                          ExperimentCommand, FaceExpression, FeedbackCommand, HUMAN_VALUE, TrialRecord, encode, now)
+                          ExperimentCommand, FaceExpression, FeedbackCommand, HUMAN_VALUE, TrialRecord, now)
 from rig.checkpoint import CheckpointError
 from rig.checkpoint_validation import check_session_state
 from rig.files import free_mb
@@ -111,15 +111,17 @@ class AgentService:
         # frame per move: a dropped provisional step would leave the camera without a move to render and
         # the agent waiting for its frame, so steps wait for a full send queue instead of being dropped
         self._frame_per_move = cfg.agent.pacing == "frame_per_move"
-        self._step_pub = bus.publisher("agent/step", block=self._frame_per_move)
-        self._reaction_pub = bus.publisher("agent/reaction")
+        # steps are cached for a restarted recorder to refill (docs/recording.md); reactions, trials and
+        # status are kept keys (rig.bus.KEPT): sent with blocking congestion control, cached
+        bus.publisher("agent/step", history=cfg.agent.step_cache, block=self._frame_per_move)
+        bus.publisher("agent/reaction", history=cfg.agent.step_cache)
         # late joiners (dashboard, remote analysis) get every finished trial of the run; trials finished
         # before a restart go into a cache of their own that no plain subscriber hears (docs/bus.md)
-        self._trial_pub = bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
-        self._trial_history = bus.history_publisher("agent/trial", history=max(cfg.agent.trials, 1))
+        bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
+        bus.history_publisher("agent/trial", history=max(cfg.agent.trials, 1))
         self._held_from: str | None = None  # the state before disk-full
         self._last_disk_check = 0.0
-        self._status_pub = bus.publisher("agent/status", history=1)
+        bus.publisher("agent/status", history=1)
         bus.subscribe("cmd/experiment", self._on_command)
         bus.subscribe("cmd/feedback", self._on_feedback)
         bus.subscribe("face/expression", self._on_face)
@@ -246,9 +248,9 @@ class AgentService:
         # (docs/bus.md). At a (re)start of the process its new caches are found after they are filled.
         for row in self.records:
             if row["trial"] in restored or by_command:  # never on disk, so never published: out live once
-                self._trial_pub.put(encode(AgentTrial(**row)))
+                self.bus.publish("agent/trial", AgentTrial(**row))
             else:  # refill the history cache for late joiners; live subscribers had it already
-                self._trial_history.put(encode(AgentTrial(**row)))
+                self.bus.publish_to_history("agent/trial", AgentTrial(**row))
         self.state = "finished" if self.live.finished else "running"
         self.publish_status()
         if state is not None:
@@ -340,7 +342,7 @@ class AgentService:
         except OSError as e:  # ENOSPC and friends: hold the run, keep what is written, no crash loop
             self.hold_for_disk(f"writing trial {record.trial} failed: {e}")
             return
-        self._trial_pub.put(encode(trial))
+        self.bus.publish("agent/trial", trial)
 
     def _warn_unusable(self, trial: int, counts: dict[str, int]) -> None:
         unusable, paced = unusable_share(counts)
@@ -366,15 +368,15 @@ class AgentService:
         if provisional:  # the camera's face and the person react to this one: never dropped under load
             self.bus.publish_reliably("agent/step", message)
         else:
-            self._step_pub.put(encode(message))
+            self.bus.publish("agent/step", message)
         return message.time
 
     def _publish_reaction(self, pending, reaction: Reaction, result, *, paced: bool, move_time: float) -> None:
-        self._reaction_pub.put(encode(AgentReaction(
+        self.bus.publish("agent/reaction", AgentReaction(
             session=self.session.name, run=self.session.info.run, trial=pending.trial, step=pending.step,
             paced=paced, outcome=reaction.outcome, human=reaction.human, social_reward=result.social_reward,
             face=reaction.face, face_age_s=reaction.face_age_s, face_latency_s=reaction.face_latency_s,
-            manual=reaction.manual, move_time=move_time, time=now())))
+            manual=reaction.manual, move_time=move_time, time=now()))
 
     # --- disk space -------------------------------------------------------------------------------
 
@@ -415,7 +417,7 @@ class AgentService:
             self.checkpoint()
             for row in self.records:
                 if row["trial"] in restored:
-                    self._trial_pub.put(encode(AgentTrial(**row)))
+                    self.bus.publish("agent/trial", AgentTrial(**row))
             if self.live.finished and self._held_from == "running":  # the run's last write was what failed
                 self.end_session("finished")
                 self._held_from = "finished"
@@ -495,12 +497,12 @@ class AgentService:
         live, session = self.live, self.session
         trial = live.trial if live is not None else (self.records[-1]["trial"] if self.records else 0)
         paced = live is not None and self.setting.paced(trial)
-        self._status_pub.put(encode(AgentStatus(
+        self.bus.publish("agent/status", AgentStatus(
             session=session.name if session else "", setting=self.setting.name,
             run=session.info.run if session else 0, trial=trial, state=self.state, paced=paced,
             variant=self.cfg.agent.variant, trials_total=self.cfg.agent.trials, maze=self.cfg.agent.maze,
             time=now(), definition=self.setting.as_dict(), next_setting=self.setting.name,
-            settings={name: s.as_dict() for name, s in self.settings.items()})))
+            settings={name: s.as_dict() for name, s in self.settings.items()}))
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""

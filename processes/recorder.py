@@ -16,9 +16,15 @@ key's size cap (MAX_JSON_BYTES, MAX_IMAGE_BYTES) or beyond MAX_CHANNELS keys is 
 recording, counting what it drops; once there is room it goes on in a new part whose metadata records the
 gap (`gap_start`, `gap_end`, `gap_dropped`, `gap_reason`).
 
-Zenoh threads only stamp and queue each sample; one loop writes them, closes a chunk every
-`recorder.chunk_seconds` (fsync'd, so a `kill -9` loses at most that much) and finishes the file on
-SIGTERM/SIGINT. `camera/preview` is recorded at most `recorder.preview_hz` times a second. With
+Nothing that reaches the recorder is lost unnoticed: one advanced subscriber on `**` (`Bus.receive_all`)
+first fetches what the publishers' caches hold (so a restarted recorder refills what it missed), then takes
+live samples, and refills a gap from the publisher's cache when it sees one (kept keys, `agent/step`); what a
+cache no longer holds is written into the file as a `recorder/gap` record. Zenoh's threads only fill a FIFO
+(no Python lock needed); a receiving thread stamps each sample and moves it into a queue of
+`recorder.queue_messages`; what does not fit is counted and written as a `recorder/gap` (overflow). The
+writing loop writes, closes a chunk every `recorder.chunk_seconds` (fsync'd, so a `kill -9` loses at most
+that much) and on SIGTERM/SIGINT writes what is still arriving (until the bus is quiet) before it finishes
+the file; `earl up` stops it after every process it records. Gap records also go out on the bus. `camera/preview` is recorded at most `recorder.preview_hz` times a second. With
 `recorder.foxglove = true` the same loop also feeds a Foxglove WebSocket bridge on loopback.
 See docs/recording.md.
 """
@@ -32,23 +38,34 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rig import messages
 from rig.bus import Bus, BusError
 from rig.config import RigConfig
 from rig.files import free_mb
-from rig.messages import AgentStatus, MessageError
+from rig.messages import AgentStatus, MessageError, RecorderGap, now
 from rig.ratelimit import RateLimitedLog, cut
 from rig.recording.replay import PROCESS as REPLAY_PROCESS
 from rig.session import name_problem
 from rig.service import Context, ServiceDefinition, run_service
 from rig.recording.channels import is_image
-from rig.recording.foxglove_bridge import FoxgloveBridge, FoxgloveError
-from rig.recording.writer import RecordingWriter, next_part_path
+from rig.recording.writer import RecordingWriter, ends_complete, next_part_path, part_paths
+
+if TYPE_CHECKING:
+    from rig.recording.foxglove_bridge import FoxgloveBridge
 
 log = logging.getLogger("earl.recorder")
 
 STATUS_KEY = "agent/status"
+GAP_KEY = "recorder/gap"
+# Keys received but not recorded: our own gap records come back from the bus (they are written directly).
+NOT_RECORDED = frozenset({GAP_KEY})
+RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
+STATUS_WAIT_S = 1.0  # at start, how long to wait for the agent's cached status before taking everything
+DRAIN_QUIET_S = 0.3  # at stop: what arrives until the bus has been quiet this long is still written...
+DRAIN_MAX_S = 3.0  # ...for at most this long
+MAX_SOURCES = 1024  # publisher id -> key, to name the key of a gap
 BATCH = 2000  # samples written per wake-up at most, so chunk deadlines are checked under load too
 # Per-key size caps: the rig's JSON messages are refused by every subscriber above the bus's limit, so a
 # bigger one is nobody's data; a preview JPEG is tens of kB. Anything larger is dropped, counted and logged.
@@ -56,6 +73,10 @@ MAX_JSON_BYTES = messages.MAX_PAYLOAD_BYTES
 MAX_IMAGE_BYTES = 1024 * 1024
 MAX_CHANNELS = 256  # distinct keys in one file: a flood of invented keys cannot grow it without bound
 DISK_CHECK_SECONDS = 1.0
+GAP_REASONS = {"missed": "a publisher's cache no longer held missed samples",
+               "overflow": "the recorder's queue was full (recorder.queue_messages)",
+               "disk-full": "the disk was full",
+               "restart": "the session's previous part ends torn (a killed recorder); what no cache held is lost"}
 
 
 class RecorderService:
@@ -70,7 +91,7 @@ class RecorderService:
         self.received = 0
         self.recorded = 0
         self._replaying = False
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._queue: queue.Queue = queue.Queue(maxsize=cfg.recorder.queue_messages)
         self._preroll: collections.deque = collections.deque(maxlen=max(cfg.recorder.preroll_messages, 1))
         self._preroll_dropped = 0
         self._last_preview_ns = 0
@@ -80,18 +101,47 @@ class RecorderService:
         self._held: tuple[float, str] | None = None  # (since, why) while the disk is full
         self._held_dropped = 0
         self._last_disk_check = 0.0
+        self.not_recorded: set[str] = set(NOT_RECORDED)  # keys received (bridge) but never written
+        self.overflowed = 0  # samples the queue had no room for, in all
+        self._overflow: list[float] = []  # [count, first, last] of the overflow not yet written as a gap
+        self._misses: collections.deque = collections.deque()  # (source, count, when) from Zenoh's thread
+        self._sources: dict[str, str] = {}  # publisher id -> its key, to say which key a gap is on
+        self._lock = threading.Lock()
+        self._opened_any = False
         bus.watch_alive(self._on_alive)
-        bus.subscribe_raw("**", self._on_sample, stamped=True)
-        # the agent's cached status says which session is on, before it next publishes one
+        # the agent's cached status says which session is on: wait for it a moment, so that what the
+        # caches refill below goes straight into that session's file
+        self._status_seen = threading.Event()
         bus.subscribe_raw(STATUS_KEY, self._on_cached_status, history=True)
+        self._status_seen.wait(STATUS_WAIT_S)
+        self._subscribed = time.time()  # what was published before this came from caches (a refill)
+        self._stream = bus.receive_all("**", capacity=RECEIVE_FIFO, on_miss=self._on_miss)
+        self._receiver = threading.Thread(target=self._receive, name="recorder-receive", daemon=True)
+        self._receiver.start()
 
-    # --- Zenoh threads: stamp and queue -------------------------------------------------------------
+    # --- receiving: Zenoh's FIFO -> stamped -> the bounded queue (overflow counted) ---------------------
 
-    def _on_sample(self, key: str, payload: bytes, publish_ns: int | None) -> None:
-        self._queue.put((key, payload, publish_ns, time.time_ns()))
+    def _receive(self) -> None:
+        while (sample := self._stream.next()) is not None:
+            key, payload, publish_ns, source = sample
+            try:
+                self._queue.put_nowait((key, payload, publish_ns, time.time_ns(), source))
+            except queue.Full:
+                now = time.time()
+                with self._lock:
+                    self.overflowed += 1
+                    if self._overflow:
+                        self._overflow[0] += 1
+                        self._overflow[2] = now
+                    else:
+                        self._overflow = [1, now, now]
 
     def _on_cached_status(self, key: str, payload: bytes) -> None:
-        self._queue.put((None, payload, None, 0))  # a hint only: the live copy is recorded via **
+        self._queue.put((None, payload, None, 0, None))  # a hint only: the live copy is recorded via **
+        self._status_seen.set()
+
+    def _on_miss(self, source: str, count: int) -> None:
+        self._misses.append((source, count, time.time()))
 
     def _on_alive(self, process: str, alive: bool) -> None:
         if process == REPLAY_PROCESS:
@@ -106,6 +156,7 @@ class RecorderService:
             try:
                 item = self._queue.get(timeout=min(wait, 0.5))
             except queue.Empty:
+                self.write_gaps()
                 continue
             self.handle(*item)
             self.check_disk()
@@ -114,6 +165,7 @@ class RecorderService:
                     self.handle(*self._queue.get_nowait())
                 except queue.Empty:
                     break
+            self.write_gaps()
 
     def _flush_due(self) -> float:
         if self.writer is None:
@@ -125,40 +177,30 @@ class RecorderService:
             self._hold(f"flushing {self.writer.path} failed: {e}")
             return 0.5
 
-    def handle(self, key: str | None, payload: bytes, publish_ns: int | None, log_ns: int) -> None:
+    def handle(self, key: str | None, payload: bytes, publish_ns: int | None, log_ns: int,
+               source: str | None = None) -> None:
         if key is None or key == STATUS_KEY:
             self._follow_status(payload)
             if key is None:
                 return
         self.received += 1
+        if source is not None and (source in self._sources or len(self._sources) < MAX_SOURCES):
+            self._sources[source] = key
         if self._too_big(key, payload):
             return
         if self.bridge is not None:
             self.bridge.log(key, payload, log_ns)
-        if self._replaying:
+        if self._replaying or key in self.not_recorded:
             return
         if is_image(key):
             if self.cfg.recorder.preview_hz <= 0 or log_ns - self._last_preview_ns < 1e9 / self.cfg.recorder.preview_hz:
                 return
             self._last_preview_ns = log_ns
-        if self._held is not None:
-            self._held_dropped += 1
-            return
-        if self.writer is None:
-            if len(self._preroll) == self._preroll.maxlen:
-                self._preroll_dropped += 1
-            self._preroll.append((key, payload, publish_ns, log_ns))
-            return
-        if not self.writer.has_channel(key) and self.writer.channel_count >= MAX_CHANNELS:
+        if self.writer is not None and not self.writer.has_channel(key) and self.writer.channel_count >= MAX_CHANNELS:
             self._drop("channels", "a key beyond the first %d of this file (%s) is not recorded", MAX_CHANNELS,
                        cut(key))
             return
-        try:
-            self.writer.write(key, payload, log_time_ns=log_ns, publish_time_ns=publish_ns)
-        except OSError as e:
-            self._hold(f"writing {self.writer.path} failed: {e}")
-            return
-        self.recorded += 1
+        self._write(key, payload, publish_ns, log_ns)
 
     def _too_big(self, key: str, payload: bytes) -> bool:
         cap = MAX_IMAGE_BYTES if is_image(key) else MAX_JSON_BYTES
@@ -214,11 +256,15 @@ class RecorderService:
             self.writer = RecordingWriter(
                 path, chunk_seconds=self.cfg.recorder.chunk_seconds, compression=self.cfg.recorder.compression,
                 metadata={"rig_id": self.bus.rig_id, "session": session, "part": str(number),
-                          "started": f"{time.time():.6f}", **(gap or {})})
+                          "started": f"{time.time():.6f}", "subscribed": f"{self._subscribed:.6f}",
+                          **(gap or {})})
         except OSError as e:
             self._hold(f"opening a recording in {directory} failed: {e}")
             return
         log.info("recording session %s into %s", session, path)
+        if not self._opened_any:  # a torn part before it is this recorder's predecessor's
+            self._mark_restart(directory, path)
+        self._opened_any = True
         if self._preroll_dropped:
             log.warning("%d messages from before the session were dropped (recorder.preroll_messages = %d)",
                         self._preroll_dropped, self.cfg.recorder.preroll_messages)
@@ -231,6 +277,18 @@ class RecorderService:
                 break
             self.recorded += 1
         self._preroll_dropped = 0
+
+    def _mark_restart(self, directory: Path, path: Path) -> None:
+        """A part after a torn one (no MCAP footer: its recorder was killed) starts with a restart gap from
+        that part's last write (its mtime: chunks are fsync'd as written) to when this recorder subscribed."""
+        parts = [p for p in part_paths(directory) if p != path]
+        if not parts or ends_complete(parts[-1]):
+            return
+        try:
+            since = parts[-1].stat().st_mtime
+        except OSError:
+            return
+        self._gap(RecorderGap(reason="restart", count=0, start=since, end=self._subscribed, time=now()))
 
     def _close_file(self) -> None:
         writer, self.writer = self.writer, None
@@ -276,14 +334,66 @@ class RecorderService:
                     dropped)
         if self.session is not None:
             self._open_file(self.session, gap)
+            self._gap(RecorderGap(reason="disk-full", count=dropped, start=since, end=time.time(), time=now()))
+
+    # --- gaps: what a cache could not refill, what the queue had no room for ---------------------------
+
+    def write_gaps(self) -> None:
+        """Write (and announce) a `recorder/gap` for each miss Zenoh reported and for a finished overflow."""
+        while self._misses:
+            source, count, when = self._misses.popleft()
+            self._gap(RecorderGap(reason="missed", count=count, key=self._sources.get(source, ""), source=source,
+                                  start=when, end=when, time=now()))
+        with self._lock:
+            if not self._overflow or self._queue.full():
+                return
+            (count, first, last), self._overflow = self._overflow, []
+        self._gap(RecorderGap(reason="overflow", count=int(count), start=first, end=last, time=now()))
+
+    def _gap(self, gap: RecorderGap) -> None:
+        payload = messages.encode(gap)
+        where = f" on {gap.key}" if gap.key else ""
+        self._notes.warning(f"gap-{gap.reason}", "%s: %d messages%s not recorded (%s); a %s record marks it in "
+                            "the file", GAP_REASONS[gap.reason], gap.count, where, gap.source or "this recorder",
+                            GAP_KEY)
+        self._write(GAP_KEY, payload, None, time.time_ns())
+        try:
+            self.bus.publish(GAP_KEY, gap)
+        except BusError:
+            pass  # closing: the file has it
+
+    def _write(self, key: str, payload: bytes, publish_ns: int | None, log_ns: int) -> None:
+        """Into the file (or the pre-session buffer); a failed write holds the recording (full disk)."""
+        if self._held is not None:
+            self._held_dropped += 1
+            return
+        if self.writer is None:
+            if len(self._preroll) == self._preroll.maxlen:
+                self._preroll_dropped += 1
+            self._preroll.append((key, payload, publish_ns, log_ns))
+            return
+        try:
+            self.writer.write(key, payload, log_time_ns=log_ns, publish_time_ns=publish_ns)
+        except OSError as e:
+            self._hold(f"writing {self.writer.path} failed: {e}")
+            return
+        self.recorded += 1
 
     def close(self) -> None:
-        """Write what is queued, then finish the file (summary and footer)."""
-        while True:
+        """Write what is queued and what still arrives until the bus is quiet (the last messages of the
+        processes stopped before us), then finish the file (summary and footer)."""
+        deadline = time.monotonic() + DRAIN_MAX_S
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline:
             try:
-                self.handle(*self._queue.get_nowait())
+                item = self._queue.get(timeout=0.05)
             except queue.Empty:
-                break
+                if time.monotonic() - quiet_since >= DRAIN_QUIET_S:
+                    break
+                continue
+            self.handle(*item)
+            quiet_since = time.monotonic()
+        self.write_gaps()
         self._close_file()
         if self.bridge is not None:
             self.bridge.close()
@@ -294,6 +404,9 @@ def build(ctx: Context) -> RecorderService:
     cfg = ctx.cfg
     bridge = None
     if cfg.recorder.foxglove:
+        # imported only when asked for: foxglove-sdk and the maze take a while, and a restarted recorder
+        # must be back on the bus at once
+        from rig.recording.foxglove_bridge import FoxgloveBridge, FoxgloveError
         try:
             bridge = FoxgloveBridge(port=cfg.recorder.foxglove_port, pose_hz=cfg.recorder.foxglove_pose_hz)
         except FoxgloveError as e:

@@ -12,7 +12,6 @@ Presence is a liveliness token `earl/<rig_id>/alive/<process>`; history for late
 
 from __future__ import annotations
 
-import datetime
 import json
 import logging
 import os
@@ -37,7 +36,24 @@ log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 JPEG = zenoh.Encoding.IMAGE_JPEG
 LOG_INTERVAL_S = 5.0  # rate limit for repeated decode / handler errors on one key
+HEARTBEAT_S = 0.5  # a cached publisher announces its last sequence number this often (when it changed),
+# so a subscriber that missed the last samples of a burst notices and asks the cache for them
 LOG_CHARS = 8000  # a log line on the bus is cut here, well inside messages.MAX_PAYLOAD_BYTES
+
+
+# Keys (or key prefixes) whose every message must reach every subscriber and the recording: few, and each
+# one counts (a finished trial, the run's state, a paced reaction, a calibration, a command and its answer).
+# They are published with blocking congestion control and kept in the publisher's cache (docs/recording.md).
+KEPT = ("agent/trial", "agent/status", "agent/reaction", "face/calibration", "cmd/", "ack/")
+KEPT_HISTORY = 100  # cached samples of a kept key whose publisher does not say how many
+
+
+def publish_options(suffix: str, history: int | None = None, block: bool | None = None) -> tuple[int, bool]:
+    """(history, block) a publisher of `suffix` gets: a kept key always blocks and is cached."""
+    kept = suffix.startswith(KEPT)
+    if history is None:
+        history = KEPT_HISTORY if kept else 0
+    return history, kept or bool(block)
 
 
 class BusError(RuntimeError):
@@ -171,13 +187,11 @@ def login_from_arguments(args, cfg: RigConfig, credentials_file: str | None = No
 
 
 def _unix_ns(stamp: zenoh.Timestamp | None) -> int | None:
+    """A Zenoh timestamp's time in Unix nanoseconds: its NTP64 value (32 bits of seconds since 1970, 32 bits
+    of fraction) as Zenoh converts it (`NTP64.as_nanos`), not through datetime's microseconds."""
     if stamp is None:
         return None
-    return (stamp.get_time() - _EPOCH) // _MICROSECOND * 1000  # datetime keeps microseconds
-
-
-_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.timezone.utc)
-_MICROSECOND = datetime.timedelta(microseconds=1)
+    return stamp.get_time_as_ntp64().as_nanos()
 
 
 _SOURCE_PLACE = re.compile(r"\s+at \S+\.rs:\d+\.?")
@@ -243,7 +257,8 @@ class Bus:
         self.rig_id = rig_id
         self.closed = False
         self._errors = _RateLimitedLog()
-        self._publishers: dict[str, Any] = {}
+        self._publishers: dict[str, Any] = {}  # name (key suffix, or suffix#history / #reliable) -> publisher
+        self._options: dict[str, tuple[int, bool]] = {}  # name -> (history, block) it was declared with
         self._entities: list[Any] = []
         self._lock = threading.Lock()
         self._tokens: list[Any] = []
@@ -290,50 +305,85 @@ class Bus:
 
     # --- publishing ---------------------------------------------------------------------------------
 
-    def publisher(self, suffix: str, history: int = 0, *, block: bool = False):
-        """A declared publisher for `suffix`; `history` > 0 keeps that many samples for late joiners.
-        `block=True` waits when the send queue is full instead of dropping (a replay: late, never lost)."""
+    def publisher(self, suffix: str, history: int | None = None, *, block: bool | None = None):
+        """Declare the publisher of `suffix` (once; `publish` then uses it). `history` > 0 keeps that many
+        samples in a cache, numbered so that an advanced subscriber (the recorder) sees a gap and refills it
+        from the cache, and a late joiner asking for history gets them. `block=True` waits when the send
+        queue is full instead of dropping: late, never dropped. A kept key (`KEPT`) always blocks and is
+        cached (KEPT_HISTORY samples unless `history` says). A second declaration of one key with other
+        options is a BusError: one key, one publisher."""
         self._check_open()
+        history, block = publish_options(suffix, history, block)
         with self._lock:
-            pub = self._publishers.get(suffix)
-            if pub is None:
-                congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-                if history > 0:
-                    pub = zenoh.ext.declare_advanced_publisher(
-                        self.session, self.key(suffix), encoding=JSON, congestion_control=congestion,
-                        cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True)
-                else:
-                    pub = self.session.declare_publisher(self.key(suffix), encoding=JSON,
-                                                         congestion_control=congestion)
-                self._publishers[suffix] = pub
-            return pub
+            return self._declare(suffix, suffix, history, block, destination=None)
+
+    def _declare(self, name: str, suffix: str, history: int, block: bool, destination) -> Any:
+        options = (history, block)
+        known = self._publishers.get(name)
+        if known is not None:
+            if self._options[name] != options:
+                was_history, was_block = self._options[name]
+                raise BusError(f"publisher({suffix!r}, history={history}, block={block}): this bus already "
+                               f"declared {suffix} with history={was_history}, block={was_block}; declare each "
+                               "key once, with the options it needs")
+            return known
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        if history > 0:
+            pub = zenoh.ext.declare_advanced_publisher(
+                self.session, self.key(suffix), encoding=JSON, congestion_control=congestion,
+                cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True,
+                # numbered (and announced) only where subscribers hear it live: a history-only cache's
+                # numbers would read as a gap to every subscriber
+                **({"sample_miss_detection": zenoh.ext.MissDetectionConfig(
+                    heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)} if destination is None
+                   else {"allowed_destination": destination}))
+        else:
+            pub = self.session.declare_publisher(self.key(suffix), encoding=JSON, congestion_control=congestion)
+        self._publishers[name] = pub
+        self._options[name] = options
+        return pub
 
     def history_publisher(self, suffix: str, history: int):
-        """A cache for late joiners only: what it puts reaches advanced subscribers that ask for history,
-        never a plain subscriber (its puts stay in this session). For samples re-sent after a restart."""
+        """Declare a cache for late joiners only (`publish_to_history`): what it holds reaches advanced
+        subscribers that ask for history, never a plain subscriber. For samples re-sent after a restart."""
         self._check_open()
         with self._lock:
-            name = f"{suffix}#history"
-            pub = self._publishers.get(name)
-            if pub is None:
-                pub = zenoh.ext.declare_advanced_publisher(
-                    self.session, self.key(suffix), encoding=JSON,
-                    cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True,
-                    allowed_destination=zenoh.Locality.SESSION_LOCAL)
-                self._publishers[name] = pub
-            return pub
+            return self._declare(f"{suffix}#history", suffix, history, False,
+                                 destination=zenoh.Locality.SESSION_LOCAL)
 
     def publish(self, suffix: str, message: Message) -> None:
+        """Send `message` on `suffix` with the key's declared publisher (a plain DROP one if none was)."""
         self._check_open()
         pub = self._publishers.get(suffix) or self.publisher(suffix)
         pub.put(messages.encode(message))
 
+    def publish_encoded(self, suffix: str, payload: bytes) -> None:
+        """`publish` for a payload already encoded (a replay sends the recorded bytes as they were)."""
+        self._check_open()
+        pub = self._publishers.get(suffix) or self.publisher(suffix)
+        pub.put(payload)
+
+    def publish_to_history(self, suffix: str, message: Message) -> None:
+        """Put `message` into the late-joiner cache declared with `history_publisher(suffix, n)`."""
+        self._check_open()
+        pub = self._publishers.get(f"{suffix}#history")
+        if pub is None:
+            raise BusError(f"publish_to_history({suffix!r}): declare it first with history_publisher()")
+        pub.put(messages.encode(message))
+
     def publish_reliably(self, suffix: str, message: Message) -> None:
         """One message that must not be dropped on a stream published with DROP (a paced move among
-        thousands of steps a second): put with blocking congestion control, in order with the stream."""
+        thousands of steps a second): sent with blocking congestion control, through a second publisher of
+        the key with the stream's cache size (so it is numbered and cached like the stream's samples)."""
         self._check_open()
-        self.session.put(self.key(suffix), messages.encode(message), encoding=JSON,
-                         congestion_control=zenoh.CongestionControl.BLOCK)
+        with self._lock:
+            stream = self._options.get(suffix)
+            if stream is not None and stream[1]:  # the stream itself blocks: the same publisher keeps order
+                pub = self._publishers[suffix]
+            else:
+                pub = self._declare(f"{suffix}#reliable", suffix, stream[0] if stream else 0, True,
+                                    destination=None)
+        pub.put(messages.encode(message))
 
     def acknowledge(self, command: str, action: str, *, refused: str | None = None, detail: str = "") -> None:
         """Answer one `cmd/*` message on `ack/<process>`: applied (with what was done) or refused (why)."""
@@ -341,9 +391,9 @@ class Bus:
         # one answer per command, never repeated: it waits for a full send queue (behind a flood of
         # agent/step on a loaded machine) rather than being dropped like a stream sample
         self._check_open()
-        self.publisher(f"ack/{self.process}", block=True).put(messages.encode(messages.CommandAck(
+        self.publish(f"ack/{self.process}", messages.CommandAck(
             process=self.process, command=command, action=action, outcome=outcome,
-            detail=refused if refused is not None else detail, time=messages.now())))
+            detail=refused if refused is not None else detail, time=messages.now()))
 
     def publish_image(self, suffix: str, jpeg: bytes) -> None:
         self._check_open()
@@ -400,6 +450,26 @@ class Bus:
                 self._dispatch(key, handler, key, sample.payload.to_bytes())
 
         return self._declare_subscriber(suffix, on_sample, history)
+
+    def receive_all(self, suffix: str, *, capacity: int, on_miss: Callable[[str, int], None]) -> SampleStream:
+        """Every sample on `suffix` (wildcards allowed), for a consumer that must lose nothing (the recorder):
+        the cached history of every advanced publisher first, then live samples, with gaps refilled from
+        the publishers' caches. Samples wait in a Zenoh FIFO of `capacity` (filled on Zenoh's threads
+        without Python's lock) until `SampleStream.next()` takes them; `on_miss(source, count)` (a Zenoh
+        thread) is told of samples a cache could no longer refill."""
+        self._check_open()
+        sub = zenoh.ext.declare_advanced_subscriber(
+            self.session, self.key(suffix), zenoh.handlers.FifoChannel(capacity),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+            recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True), subscriber_detection=True)
+
+        def missed(miss) -> None:
+            self._dispatch("miss", on_miss, f"{miss.source.zid}/{miss.source.eid}", miss.nb)
+
+        listener = sub.sample_miss_listener(missed)
+        with self._lock:
+            self._entities += [listener, sub]
+        return SampleStream(self, sub)
 
     def _dispatch(self, key: str, handler: Callable, *args) -> None:
         try:
@@ -509,3 +579,23 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class SampleStream:
+    """The samples of `Bus.receive_all`, one at a time, on the consumer's own thread."""
+
+    def __init__(self, bus: Bus, subscriber: Any) -> None:
+        self._bus = bus
+        self._subscriber = subscriber  # kept: dropping it would undeclare it
+        self._channel = subscriber.handler  # received from, not the subscriber: close() may undeclare that
+
+    def next(self) -> tuple[str, bytes, int | None, str | None] | None:
+        """(key suffix, payload, Zenoh timestamp in Unix ns, publisher id or None); blocks until one comes
+        (without holding Python's lock); None once the bus is closed."""
+        try:
+            sample = self._channel.recv()
+        except Exception:  # the subscriber was undeclared (Bus.close): the stream has ended
+            return None
+        info = sample.source_info
+        source = None if info is None else f"{info.source_id.zid}/{info.source_id.eid}"
+        return self._bus.suffix(sample.key_expr), sample.payload.to_bytes(), _unix_ns(sample.timestamp), source

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dashboard": ("processes.dashboard:main", "open the experimenter's dashboard"),
     "replay": ("rig.recording.cli:replay_main", "publish a session's recording back onto the bus"),
     "export": ("rig.recording.cli:export_main", "write a session's recording as Parquet, one file per key"),
+    "recording": ("rig.recording.cli:recording_main", "check a session's recording (recording check SESSION_OR_FILE)"),
 }
 
 

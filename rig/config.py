@@ -186,6 +186,9 @@ class AgentSection(Section):
     # torch device of the learner
     device: Annotated[str, Meta(pattern=r"^(cpu|cuda.*)$", description="cpu or cuda[:N]")] = "cpu"
     status_every_seconds: Seconds60 = 1.0  # agent/status is also published on every state change
+    # agent/step messages kept in the publisher's cache, from which the recorder refills what it missed
+    # (a restart, a burst); sized for a recorder restart at full step rate (docs/recording.md)
+    step_cache: Annotated[int, Meta(ge=0, le=1_000_000)] = 20000
 
 
 class CameraSection(Section):
@@ -304,6 +307,8 @@ class RecorderSection(Section):
     preview_hz: Annotated[float, Meta(ge=0, le=30)] = 1.0
     # kept in memory while no session is known, written into the next one
     preroll_messages: Annotated[int, Meta(ge=0, le=1_000_000)] = 20000
+    # received messages waiting for the writer; what does not fit is counted and marked as a recorder/gap
+    queue_messages: Annotated[int, Meta(ge=1000, le=10_000_000)] = 200_000
     foxglove: bool = False  # also serve the bus live to the Foxglove app (WebSocket on loopback)
     foxglove_port: Annotated[int, Meta(ge=1, le=65535)] = 8765  # the bridge's loopback port (ws://127.0.0.1:PORT)
     # agent pose updates sent to the bridge's 3D scene per second at most

@@ -304,6 +304,23 @@ class CommandAck(Message, kw_only=True):
     time: float = 0.0
 
 
+class RecorderGap(Message, kw_only=True):
+    """On `recorder/gap`, and written into the recording where it happened: messages the recorder knows it
+    did not record (docs/recording.md)."""
+
+    schema: str = "recorder.gap/1"
+    # missed: samples a publisher's cache could no longer refill; overflow: the recorder's queue was full;
+    # disk-full: dropped while the disk was full; restart: the previous part of the session ends torn (its
+    # recorder was killed) and what was published from `start` to `end` is here only where a cache held it
+    reason: Literal["missed", "overflow", "disk-full", "restart"]
+    count: int  # messages not recorded (0 for restart: not known)
+    key: str = ""  # the key they were on, when known (missed)
+    source: str = ""  # the publisher (Zenoh id/entity id), for missed
+    start: float = 0.0  # Unix seconds: the first loss (or when a miss was reported)
+    end: float = 0.0  # the last
+    time: float = 0.0
+
+
 # --- log/<process> --------------------------------------------------------------------------------
 
 
@@ -329,6 +346,7 @@ KEYS: dict[str, type[Message]] = {
     "cmd/calibrate": CalibrateCommand,
     "cmd/feedback": FeedbackCommand,
     "cmd/head": HeadCommand,
+    "recorder/gap": RecorderGap,
 }
 """Key suffix -> schema. `log/<process>` uses LogRecord, `ack/<process>` CommandAck; `camera/preview` is
 `image/jpeg`."""

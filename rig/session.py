@@ -33,8 +33,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from rig import checkpoint
-from rig.checkpoint import CheckpointError
 from rig.files import atomic_write
 from rig.messages import TRIAL_ROW_FIELDS, TRIAL_ROW_FIELDS_BEFORE_COUNTS
 
@@ -42,6 +40,19 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_KIND = "agent session"
 MAX_NAME_CHARS = 160  # a stamp (23), a setting name and the run: far below a file system's 255 bytes
+
+
+def _checkpoint():
+    """rig.checkpoint, imported when a checkpoint is read or written: it brings torch (seconds to import),
+    which the recorder and the tools that only read session directories must not wait for."""
+    from rig import checkpoint
+    return checkpoint
+
+
+def __getattr__(name: str):
+    if name == "CheckpointError":  # rig.session.CheckpointError is rig.checkpoint's, imported on first use
+        return _checkpoint().CheckpointError
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def name_problem(name: object) -> str | None:
@@ -282,11 +293,11 @@ class Session:
 
     @property
     def previous_checkpoint_path(self) -> Path:
-        return checkpoint.previous_path(self.checkpoint_path)
+        return _checkpoint().previous_path(self.checkpoint_path)
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """Keep the last good checkpoint as `.prev`, then atomically write the new one."""
-        checkpoint.save(self.checkpoint_path, CHECKPOINT_KIND, state)
+        _checkpoint().save(self.checkpoint_path, CHECKPOINT_KIND, state)
 
     def load_checkpoint(self, check: Callable[[dict[str, Any]], None] | None = None, *,
                         resuming: bool = False) -> dict[str, Any] | None:
@@ -296,9 +307,10 @@ class Session:
 
         Raises CheckpointError when checkpoints exist but none can be used.
         """
+        checkpoint = _checkpoint()
         try:
             found = checkpoint.load_latest(self.checkpoint_path, CHECKPOINT_KIND, check=check)
-        except CheckpointError as e:
+        except checkpoint.CheckpointError as e:
             log.error("refusing the checkpoints of %s: %s", self.name, e)
             raise
         if found is None:

@@ -6,13 +6,14 @@ and how to stop it; then it runs `earl check` (`rig.check`) in a child process a
 configuration has a problem (exit 2). Then it starts the router, waits until it answers, then every
 other process of `rig.launch.PROCESSES` whose module is in this checkout and imports (the others are
 reported and skipped), each with the user's `--config` / `--set`. A process that dies is restarted with exponential backoff (1 s doubling to 30 s,
-back to 1 s after a minute of good behaviour); one that exits with status 2 (bad configuration) is
+back to 1 s after a minute of good behaviour; the recorder's first restart is at once); one that exits with status 2 (bad configuration) is
 reported and left stopped, as systemd does with `RestartPreventExitStatus=2 3`, and so is one that exits
 3 (already running) or that failed (exit >= 1) `GIVE_UP_AFTER` times within `GIVE_UP_WINDOW_S`. These messages also go
 to the dashboard's warnings (`log/up`). The dashboard runs in the foreground on this terminal
 unless `--headless`; quitting it, Ctrl-C, SIGTERM or `earl stop` stops the rig in order: the head first
 (it brings the head to neutral through the emulator), then the agent, camera, emotion and dashboard, then
-the head emulator, the router last; SIGKILL to whatever is still there after `--stop-timeout` seconds. Each process's stdout and
+the recorder (after every process it records, so their last messages are in the file) and the head
+emulator, the router last; SIGKILL to whatever is still there after `--stop-timeout` seconds. Each process's stdout and
 stderr go to `<log dir>/<name>.log` (printed at start).
 
 Background processes run in their own session (Ctrl-C reaches only `earl up`, which then stops them in
@@ -40,7 +41,7 @@ from rig import owner
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.launch import PROCESSES, ProcessSpec, local_command
-from rig.messages import LogRecord, encode
+from rig.messages import LogRecord
 from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
 from rig.service import EXIT_CONFIG, PARENT_FD_ENV
 
@@ -53,23 +54,27 @@ NO_RESTART = {EXIT_CONFIG: "refused its configuration", EXIT_ALREADY_RUNNING: "f
 # stopped. Deaths by a signal from outside (kill -9, an OOM kill) and clean exits are always restarted.
 GIVE_UP_AFTER = 8
 GIVE_UP_WINDOW_S = 300.0
-# Stop order: the head first (to neutral, through the emulator), the emulator after it, the router last.
-STOP_FIRST, STOP_LATE, STOP_LAST = ("head",), ("head-emulator",), ("router",)
+# Stop order: the head first (to neutral, through the emulator), then the others, the recorder after every
+# process it records (so their last messages are in the file), the emulator, the router last.
+STOP_FIRST, STOP_LATE, STOP_LAST = ("head",), ("recorder", "head-emulator"), ("router",)
+# Restarted at once when it dies (not after BACKOFF_FIRST_S): what it misses meanwhile must come back from
+# the publishers' caches. A repeated failure backs off as any other.
+RESTART_AT_ONCE = ("recorder",)
 
 
 
 class UpLog:
     """Where `say` goes besides stderr once the router answers: log/up, cached for the dashboard."""
 
-    publisher = None
+    bus: Bus | None = None
 
     @classmethod
     def publish(cls, text: str) -> None:
-        if cls.publisher is None:
+        if cls.bus is None:
             return
         try:
-            cls.publisher.put(encode(LogRecord(process="up", level="WARNING", message=text, logger="earl.up",
-                                               time=time.time())))
+            cls.bus.publish("log/up", LogRecord(process="up", level="WARNING", message=text, logger="earl.up",
+                                                time=time.time()))
         except Exception:  # the dashboard's copy is a convenience; stderr has the line
             pass
 
@@ -173,9 +178,10 @@ class Supervisor:
                     continue
                 if now - child.started >= STABLE_AFTER_S:
                     child.backoff = BACKOFF_FIRST_S
-                child.restart_at = now + child.backoff
+                at_once = child.spec.name in RESTART_AT_ONCE and child.backoff == BACKOFF_FIRST_S
+                child.restart_at = now + (0.0 if at_once else child.backoff)
                 say(f"{child.spec.name} exited with code {code}; restarting in "
-                    f"{child.backoff:.0f} s (log: {child.log_path})", warning=True)
+                    f"{child.restart_at - now:.0f} s (log: {child.log_path})", warning=True)
                 child.backoff = min(child.backoff * 2, BACKOFF_MAX_S)
             elif now >= child.restart_at:
                 child.restarts += 1
@@ -354,7 +360,8 @@ def run(cfg: RigConfig, args: argparse.Namespace, imports: dict[str, str | None]
         supervisor.start()
         if not supervisor.signalled:
             log_bus = Bus.connect(cfg, process="up", announce=False, log_to_bus=False)
-            UpLog.publisher = log_bus.publisher("log/up", history=UP_LOG_HISTORY)
+            log_bus.publisher("log/up", history=UP_LOG_HISTORY)
+            UpLog.bus = log_bus
             for note in notes:
                 UpLog.publish(note)
         if foreground is not None and not supervisor.signalled:
@@ -370,7 +377,7 @@ def run(cfg: RigConfig, args: argparse.Namespace, imports: dict[str, str | None]
         say(str(e))
         code = 1
     finally:
-        UpLog.publisher = None
+        UpLog.bus = None
         supervisor.stop()
         if log_bus is not None:
             log_bus.close()

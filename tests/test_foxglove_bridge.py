@@ -129,3 +129,30 @@ def test_a_busy_port_is_a_clear_error():
             FoxgloveBridge(port=first.port)
     finally:
         first.close()
+
+
+def handshake(port: int, offered: str) -> bytes:
+    """The status line the bridge answers a WebSocket upgrade offering `offered` with."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        key = base64.b64encode(os.urandom(16)).decode()
+        sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                      f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                      f"Sec-WebSocket-Protocol: {offered}\r\n\r\n").encode())
+        head = b""
+        while b"\r\n" not in head and (byte := sock.recv(1)):
+            head += byte
+        return head.strip()
+
+
+def test_the_bridge_speaks_the_subprotocols_docs_name():
+    # docs/recording.md: foxglove-sdk 0.30 speaks foxglove.sdk.v1 (and .v1.1) and has no option to also
+    # accept the older foxglove.websocket.v1; a client offering only that gets HTTP 400
+    bridge = FoxgloveBridge(port=free_port(), pose_hz=10)
+    try:
+        answers = {offered: handshake(bridge.port, offered).split()[1]
+                   for offered in ("foxglove.sdk.v1", "foxglove.sdk.v1.1", "foxglove.websocket.v1",
+                                   "foxglove.websocket.v1, foxglove.sdk.v1")}
+    finally:
+        bridge.close()
+    assert answers == {"foxglove.sdk.v1": b"101", "foxglove.sdk.v1.1": b"101", "foxglove.websocket.v1": b"400",
+                       "foxglove.websocket.v1, foxglove.sdk.v1": b"101"}

@@ -289,7 +289,8 @@ def test_earl_ups_refusals_and_restarts_go_to_the_dashboards_warnings(bus_factor
     from rig.config import build_config
     from rig.up import Supervisor, UpLog
     up_bus, dashboard = bus_factory("up", announce=False, log_to_bus=False), bus_factory("dashboard")
-    UpLog.publisher = up_bus.publisher("log/up", history=50)
+    up_bus.publisher("log/up", history=50)
+    UpLog.bus = up_bus
     supervisor = Supervisor([child(tmp_path, "misconfigured", "import sys; print('config key x.y: bad'); "
                                                                "sys.exit(2)")], build_config({}), stop_timeout=5)
     try:
@@ -302,5 +303,5 @@ def test_earl_ups_refusals_and_restarts_go_to_the_dashboards_warnings(bus_factor
         assert record.level == "WARNING" and "misconfigured refused its configuration" in record.message
         assert "config key x.y: bad" in record.message  # the process's own one-line reason
     finally:
-        UpLog.publisher = None
+        UpLog.bus = None
         supervisor.stop()

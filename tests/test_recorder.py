@@ -242,9 +242,18 @@ def test_a_killed_recorder_leaves_a_readable_file_and_the_next_continues_the_ses
     assert read_metadata(session / "recording-002.mcap")["session"] == session.name
     later = [messages.decode(m.payload, messages.AgentStep) for m in after if m.key == "agent/step"]
     assert (later[-1].trial, later[-1].step) > (steps[-1].trial, steps[-1].step)
-    # the whole session reads as one sequence, part after part
+    # the whole session reads as one sequence, part after part; what a restarted recorder refilled from
+    # the publishers' caches and an earlier part already holds is left out, and is exactly such a copy
+    everything = [m for p in part_paths(session) for m in read_part(p)]
+    assert len(list(read_recording(session, repeats=True))) == len(everything)
     whole = list(read_recording(session))
-    assert len(whole) == sum(len(list(read_part(p))) for p in part_paths(session))
+    kept = {(m.part, m.key, m.publish_time_ns, m.payload) for m in whole}
+    left_out = [m for m in everything if (m.part, m.key, m.publish_time_ns, m.payload) not in kept]
+    assert left_out and len(whole) + len(left_out) == len(everything)
+    earlier = {}
+    for m in everything:
+        earlier.setdefault((m.key, m.publish_time_ns, m.payload), m.part)
+    assert all(earlier[(m.key, m.publish_time_ns, m.payload)] < m.part for m in left_out)
 
 
 @pytest.mark.slow

@@ -1,4 +1,5 @@
-"""`earl replay SESSION_OR_FILE` and `earl export SESSION_OR_FILE --out DIR` (docs/recording.md).
+"""`earl replay SESSION_OR_FILE`, `earl export SESSION_OR_FILE --out DIR` and `earl recording check
+SESSION_OR_FILE` (docs/recording.md).
 
 SESSION_OR_FILE is a `recording-NNN.mcap` file, a session directory, or a session's name under
 `rig.session_dir`; a session is read part after part.
@@ -16,7 +17,8 @@ from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.process import setup_logging
 from rig.recording.export import export
-from rig.recording.reader import RecordingError, read_metadata, read_part, recording_parts
+from rig.recording.check import check_recording, report
+from rig.recording.reader import RecordingError, read_metadata, read_recording, recording_parts
 from rig.recording.replay import PROCESS, ReplayError, check_target, replay
 from rig.service import StopSignals
 
@@ -71,7 +73,7 @@ def replay_main(argv: list[str] | None = None) -> int:
         meta = read_metadata(parts[0])
         log.info("replaying session %s (rig %s, %d part(s)) onto rig %s at speed %s",
                  meta.get("session", "?"), meta.get("rig_id", "?"), len(parts), bus.rig_id, args.speed)
-        sent = replay(bus, (m for part in parts for m in read_part(part)), speed=args.speed, stop=stop)
+        sent = replay(bus, read_recording(args.source, cfg.rig.session_dir), speed=args.speed, stop=stop)
         log.info("replayed %d messages", sent)
     return 0
 
@@ -85,7 +87,23 @@ def export_main(argv: list[str] | None = None) -> int:
     if loaded is None:
         return 2
     cfg, parts = loaded
-    counts = export((m for part in parts for m in read_part(part)), args.out)
+    counts = export(read_recording(args.source, cfg.rig.session_dir), args.out)
     for key, rows in sorted(counts.items()):
         print(f"{key:<20} {rows:>9} rows")
     return 0
+
+
+def recording_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="earl recording", description="look into a session's recording")
+    commands = parser.add_subparsers(dest="command", required=True)
+    check = commands.add_parser("check", help="counts per key, parts, torn tails, gaps, and whether every trial "
+                                "of the session's trials.jsonl is in the recording (exit 1 if one is not)")
+    _source_argument(check)
+    args = parser.parse_args(argv)
+    loaded = _load(args, "earl recording check")
+    if loaded is None:
+        return 2
+    cfg, _parts = loaded
+    result = check_recording(args.source, cfg.rig.session_dir)
+    print("\n".join(report(result)))
+    return 0 if result.ok else 1

@@ -56,8 +56,12 @@ def recording_parts(path: str | os.PathLike, session_root: str | os.PathLike | N
     raise RecordingError(f"{path}: no such file, session directory{where}")
 
 
-def read_part(path: str | os.PathLike) -> Iterator[Recorded]:
+def read_part(path: str | os.PathLike, ending: dict[str, str] | None = None) -> Iterator[Recorded]:
+    """Every message of one part, in the order written. `ending`, if given, gets "torn" (the reason) for a
+    part that stops before its footer (a killed recorder), "complete" otherwise."""
     path = Path(path)
+    if ending is not None:
+        ending["torn"] = "no footer"
     channels: dict[int, Channel] = {}
     with open(path, "rb") as f:
         try:
@@ -69,15 +73,48 @@ def read_part(path: str | os.PathLike) -> Iterator[Recorded]:
                     yield Recorded(key, unwrap_payload(key, record.data), record.log_time, record.publish_time,
                                    path)
                 elif isinstance(record, Footer):
+                    if ending is not None:
+                        del ending["torn"]
                     return
         except TRUNCATED as e:  # a recorder killed mid-chunk ends here
-            log.warning("%s ends early (%s): read up to its last complete chunk", path, str(e) or type(e).__name__)
+            why = str(e) or type(e).__name__
+            if ending is not None:
+                ending["torn"] = why
+            log.warning("%s ends early (%s): read up to its last complete chunk", path, why)
 
 
-def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | None = None) -> Iterator[Recorded]:
-    """Every message of a file or session, part after part, each part in time order."""
+def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | None = None, *,
+                   repeats: bool = False, left_out: dict[Path, int] | None = None) -> Iterator[Recorded]:
+    """Every message of a file or session, part after part, each part in time order.
+
+    A restarted recorder begins its part with what it refilled from the publishers' caches (published
+    before it subscribed: metadata `subscribed`); what of that an earlier part already holds (published
+    no later than that key's last message there) is a repeat and left out, unless `repeats` (`left_out`
+    counts them per part)."""
+    last: dict[str, int] = {}  # key -> latest publish time in the parts read so far
     for part in recording_parts(path, session_root):
-        yield from read_part(part)
+        subscribed = subscribed_ns(read_metadata(part))
+        here: dict[str, int] = {}
+        for message in read_part(part):
+            t = message.publish_time_ns
+            if not repeats and subscribed is not None and t < subscribed and t <= last.get(message.key, -1):
+                if left_out is not None:
+                    left_out[part] = left_out.get(part, 0) + 1
+                continue
+            if t > here.get(message.key, -1):
+                here[message.key] = t
+            yield message
+        for key, t in here.items():
+            last[key] = max(t, last.get(key, -1))
+
+
+def subscribed_ns(metadata: dict[str, str]) -> int | None:
+    """When a part's recorder subscribed (Unix ns), from its metadata; None for parts written before it was
+    recorded."""
+    try:
+        return int(float(metadata["subscribed"]) * 1e9)
+    except (KeyError, ValueError):
+        return None
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, str]:

@@ -76,6 +76,7 @@ def replay(bus: Bus, recorded: Iterable[Recorded], *, speed: float = 1.0,
             bus.publish_image(key, message.payload)
         else:
             payload = marked_as_replay(message.payload) if key == "agent/status" else message.payload
-            bus.publisher(key, history=HISTORY.get(key, 0), block=True).put(payload)
+            bus.publisher(key, history=HISTORY.get(key, 0), block=True)  # the same options every time
+            bus.publish_encoded(key, payload)
         sent += 1
     return sent

@@ -26,6 +26,7 @@ PART_NAME = "recording-{:03d}.mcap"
 PART_PATTERN = re.compile(r"^recording-(\d{3,})\.mcap$")
 PROFILE = "earl"
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+MAGIC = b"\x89MCAP0\r\n"  # an MCAP file starts and ends with it
 CHUNK_BYTES = 4 * 1024 * 1024  # a size bound too, for bursts; time closes most chunks
 
 
@@ -37,6 +38,19 @@ def part_paths(session_dir: str | os.PathLike) -> list[Path]:
         if match:
             found.append((int(match.group(1)), path))
     return [path for _, path in sorted(found)]
+
+
+def ends_complete(path: str | os.PathLike) -> bool:
+    """Whether a part ends with MCAP's closing magic (it was finished, not cut by a kill)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < len(MAGIC):
+                return False
+            f.seek(-len(MAGIC), os.SEEK_END)
+            return f.read() == MAGIC
+    except OSError:
+        return False
 
 
 def next_part_path(session_dir: str | os.PathLike) -> tuple[int, Path]:
