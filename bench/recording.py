@@ -45,6 +45,7 @@ from pathlib import Path
 
 from rig import messages
 from rig.bus import Bus, BusError
+from rig.config import DEFAULTS
 from rig.recording.check import check_recording
 from rig.recording.reader import read_metadata, read_part, read_recording, subscribed_ns
 from rig.recording.writer import part_paths
@@ -110,13 +111,16 @@ def wait_for_traffic(endpoint: str, rig_id: str, keys: list[str], timeout: float
             time.sleep(0.2)
 
 
-def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> None:
-    """Publish agent/step and emotion/state at `rate` per second each, after an agent/status naming a session."""
+def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> int:
+    """Publish agent/step and emotion/state at `rate` per second each, after an agent/status naming a session;
+    returns the number of messages sent."""
     step = messages.AgentStep(session="flood", setting="non-social", run=0, trial=1, step=1, x=1.5, y=2.5,
                               heading=3, cell=(1, 2), action=0, env_reward=0.0, social_reward=0.0, value=0.1234,
                               next_value=0.1235, td_error=-0.0001, preferences=[0.21, 0.19, 0.2, 0.2, 0.2],
                               in_social_cell=False, paced=False)
     with Bus.connect(endpoint, process="bench", rig_id=rig_id, log_to_bus=False) as bus:
+        bus.publisher("agent/step", history=DEFAULTS.agent.step_cache)  # as the agent and emotion declare them
+        bus.publisher("emotion/state", history=1)
         while "recorder" not in bus.alive(timeout=1.0):
             pass
         status = messages.AgentStatus(session="flood", setting="non-social", run=0, trial=1, state="running",
@@ -136,6 +140,7 @@ def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> None:
                     intensities={"joy": 0.1, "distress": 0.0, "hope": 0.2, "fear": 0.0}))
                 sent += 1
             time.sleep(0.002)
+        return 2 * sent + statuses
 
 
 class Witness:
@@ -175,6 +180,8 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
     downtime: collections.Counter = collections.Counter()
     downtime_refilled: collections.Counter = collections.Counter()
     for key, payload, t in received:
+        if key == "recorder/gap":
+            continue  # the recorder's own: written into the file directly, the bus copy is not recorded
         here = (key, t, payload) in recorded
         if any(start <= t <= last.get(key, -1) for start, last in windows):
             live_missing[key] += not here
@@ -227,13 +234,15 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
     args = [a for key, value in sets.items() for a in ("--set", f"{key}={value}")]
     if name == "flood":
         args += ["--only", "recorder"]
+        (sessions / "flood").mkdir(parents=True)  # the recorder follows only a session the agent made
+        (sessions / "flood" / "session.json").write_text("{}")
     if name == "witness":
         args += ["--only", "recorder,agent,emotion", "--set", "agent.trials=100000"]
     up_log = work / name / "up.log"
     up_log.parent.mkdir(parents=True, exist_ok=True)
     heavy = burn(burners)
     witness = None
-    killed = None
+    killed = sent = None
     with open(up_log, "wb") as out:
         up = subprocess.Popen([sys.executable, "-m", "rig.up", "--headless", "--log-dir", str(work / name / "logs"),
                                *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
@@ -246,7 +255,7 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
             wait_for_traffic(endpoint, rig_id, ["agent/step", "face/expression", "emotion/state", "head/state"])
         cpu0, wall0 = cpu_seconds(pid), time.monotonic()
         if name == "flood":
-            flood(endpoint, rig_id, seconds, rate)
+            sent = flood(endpoint, rig_id, seconds, rate)
         elif kill_at is not None and kill_at < seconds:
             time.sleep(kill_at)
             cpu1, wall1 = cpu_seconds(pid), time.monotonic()  # the CPU share is the first recorder's
@@ -276,6 +285,8 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
     result = {"name": name, "span_s": span, "bytes": size, "per_key": per_key, "steps_per_s": steps / span,
               "payload_bytes": payload_bytes, "messages_per_s": len(recorded) / span,
               "cpu": (cpu1 - cpu0) / (wall1 - wall0), "mb_per_hour": size / span * 3600 / 1e6}
+    if sent is not None:
+        result["sent"] = sent
     if name == "witness":
         result["witness"] = compare(session, received)
         if killed is not None:
@@ -284,6 +295,10 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
             result["restart_s"] = (later[0].log_time_ns - killed) / 1e9 if later else None
             result["restarts"] = len(recorder_pids(up_log)) - 1
     return result
+
+
+def len_recorded(r: dict) -> int:
+    return sum(n for key, n in r["per_key"].items() if key in ("agent/step", "emotion/state", "agent/status"))
 
 
 def print_witness(r: dict) -> None:
@@ -326,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"   agent steps recorded: {r['steps_per_s']:.0f}/s; recorder CPU {r['cpu']:.2f} core(s) for "
                   f"{r['messages_per_s']:.0f} messages/s: headroom {r['messages_per_s'] / max(r['cpu'], 1e-6):.0f} "
                   "messages/s per core")
+            if "sent" in r:
+                print(f"   flood: {r['sent']} messages sent, {len_recorded(r)} recorded (gap records: "
+                      f"{r['per_key'].get('recorder/gap', 0)})")
             if "witness" in r:
                 print_witness(r)
             raw = sum(r["payload_bytes"].values())

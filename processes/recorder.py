@@ -137,7 +137,10 @@ class RecorderService:
                         self._overflow = [1, now, now]
 
     def _on_cached_status(self, key: str, payload: bytes) -> None:
-        self._queue.put((None, payload, None, 0, None))  # a hint only: the live copy is recorded via **
+        try:  # a hint only (the live copy is recorded via **): never worth blocking a Zenoh thread for
+            self._queue.put_nowait((None, payload, None, 0, None))
+        except queue.Full:
+            pass
         self._status_seen.set()
 
     def _on_miss(self, source: str, count: int) -> None:
