@@ -111,9 +111,9 @@ def wait_for_traffic(endpoint: str, rig_id: str, keys: list[str], timeout: float
             time.sleep(0.2)
 
 
-def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> int:
+def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> tuple[int, int]:
     """Publish agent/step and emotion/state at `rate` per second each, after an agent/status naming a session;
-    returns the number of messages sent."""
+    returns the steps (numbered 1..N on both keys) and statuses sent."""
     step = messages.AgentStep(session="flood", setting="non-social", run=0, trial=1, step=1, x=1.5, y=2.5,
                               heading=3, cell=(1, 2), action=0, env_reward=0.0, social_reward=0.0, value=0.1234,
                               next_value=0.1235, td_error=-0.0001, preferences=[0.21, 0.19, 0.2, 0.2, 0.2],
@@ -123,6 +123,7 @@ def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> int:
         bus.publisher("emotion/state", history=1)
         while "recorder" not in bus.alive(timeout=1.0):
             pass
+        time.sleep(2.0)  # the recorder announces itself, then waits up to 1 s for a cached status, then subscribes
         status = messages.AgentStatus(session="flood", setting="non-social", run=0, trial=1, state="running",
                                       paced=False)
         start, sent, statuses = time.monotonic(), 0, 0
@@ -140,7 +141,7 @@ def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> int:
                     intensities={"joy": 0.1, "distress": 0.0, "hope": 0.2, "fear": 0.0}))
                 sent += 1
             time.sleep(0.002)
-        return 2 * sent + statuses
+        return sent, statuses
 
 
 class Witness:
@@ -248,6 +249,8 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
                                *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         pid = find_recorder(sessions)
+        if name == "flood":
+            witness = Witness(endpoint, rig_id)  # did anyone else get what the recorder lacks?
         if name == "witness":
             witness = Witness(endpoint, rig_id)
             wait_for_traffic(endpoint, rig_id, ["agent/step", "emotion/state"])
@@ -255,7 +258,8 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
             wait_for_traffic(endpoint, rig_id, ["agent/step", "face/expression", "emotion/state", "head/state"])
         cpu0, wall0 = cpu_seconds(pid), time.monotonic()
         if name == "flood":
-            sent = flood(endpoint, rig_id, seconds, rate)
+            steps_sent, statuses_sent = flood(endpoint, rig_id, seconds, rate)
+            sent = 2 * steps_sent + statuses_sent
         elif kill_at is not None and kill_at < seconds:
             time.sleep(kill_at)
             cpu1, wall1 = cpu_seconds(pid), time.monotonic()  # the CPU share is the first recorder's
@@ -287,6 +291,12 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
               "cpu": (cpu1 - cpu0) / (wall1 - wall0), "mb_per_hour": size / span * 3600 / 1e6}
     if sent is not None:
         result["sent"] = sent
+        result["flood_witness"] = compare(session, received)
+        numbers: dict[str, set[int]] = {"agent/step": set(), "emotion/state": set()}
+        for m in recorded:
+            if m.key in numbers:
+                numbers[m.key].add(messages.decode(m.payload, messages.KEYS[m.key]).step)
+        result["missing_numbers"] = {k: sorted(set(range(1, steps_sent + 1)) - v) for k, v in numbers.items()}
     if name == "witness":
         result["witness"] = compare(session, received)
         if killed is not None:
@@ -344,6 +354,12 @@ def main(argv: list[str] | None = None) -> int:
             if "sent" in r:
                 print(f"   flood: {r['sent']} messages sent, {len_recorded(r)} recorded (gap records: "
                       f"{r['per_key'].get('recorder/gap', 0)})")
+                for key, missing in r["missing_numbers"].items():
+                    where = f" (first {missing[:5]}, last {missing[-5:]})" if missing else ""
+                    print(f"   {key}: {len(missing)} step numbers missing{where}")
+                w = r["flood_witness"]
+                print(f"   an independent subscriber received {w['received']}; of those, missing from the recording: "
+                      f"{sum(w['live_missing'].values())} {dict(w['live_missing'])}")
             if "witness" in r:
                 print_witness(r)
             raw = sum(r["payload_bytes"].values())
