@@ -3,7 +3,9 @@ one publisher per key, kept keys cached and numbered, exact timestamps, a refill
 records for overflow and misses, the stop order of `earl up`."""
 
 import queue
+import re
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -161,3 +163,13 @@ def test_earl_up_stops_the_recorder_after_every_process_it_records(tmp_path):
         child.proc = Running()
     groups = [[c.spec.name for c in group] for group in Supervisor(children, build_config({})).stop_groups()]
     assert groups == [["head"], ["agent", "camera", "emotion"], ["head-emulator", "recorder"], ["router"]]
+
+
+def test_processes_publish_through_the_bus_not_through_raw_publishers():
+    # one way to publish (rig.bus.Bus): a raw `.put` on a declared publisher bypasses the key's options
+    root = Path(__file__).parents[1]
+    raw = re.compile(r"publisher\([^)]*\)\.put\(|\.put\(encode\(|_pub\.put\(")
+    found = [f"{path.relative_to(root)}:{n}" for folder in ("rig", "processes")
+             for path in sorted((root / folder).rglob("*.py")) if path.name != "bus.py"
+             for n, line in enumerate(path.read_text().splitlines(), 1) if raw.search(line)]
+    assert not found, found
