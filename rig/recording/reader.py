@@ -25,6 +25,7 @@ from rig.recording.writer import part_paths
 log = logging.getLogger(__name__)
 # what the mcap reader raises on a file cut short (inside a record, a chunk or its compressed data)
 TRUNCATED = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError)
+_TOLD: set[Path] = set()  # torn parts already logged
 
 
 class RecordingError(ValueError):
@@ -80,7 +81,9 @@ def read_part(path: str | os.PathLike, ending: dict[str, str] | None = None) -> 
             why = str(e) or type(e).__name__
             if ending is not None:
                 ending["torn"] = why
-            log.warning("%s ends early (%s): read up to its last complete chunk", path, why)
+            if path not in _TOLD:  # once per part and process: a check reads a part several times
+                _TOLD.add(path)
+                log.warning("%s ends early (%s): read up to its last complete chunk", path, why)
 
 
 def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | None = None, *,
