@@ -189,12 +189,17 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
         else:
             downtime[key] += 1
             downtime_refilled[key] += here
-    steps = set()
-    for m in read_recording(session):
-        if m.key == "agent/step":
-            step = messages.decode(m.payload, messages.AgentStep)
-            if not step.provisional:
-                steps.add((step.run, step.trial, step.step))
+    def complete_steps(recorded_messages) -> set[tuple[int, int, int]]:
+        found = set()
+        for m in recorded_messages:
+            if m.key == "agent/step":
+                step = messages.decode(m.payload, messages.AgentStep)
+                if not step.provisional:
+                    found.add((step.run, step.trial, step.step))
+        return found
+
+    steps = complete_steps(read_recording(session))  # as readers see it: refill repeats left out
+    in_parts = complete_steps(read_recording(session, repeats=True))
     witnessed = set()
     for key, payload, _ in received:
         if key == "emotion/state":
@@ -206,6 +211,7 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
     return {"parts": len(parts), "received": len(received), "live_missing": live_missing,
             "downtime": downtime, "downtime_refilled": downtime_refilled, "steps_recorded": len(steps),
             "steps_witnessed": len(witnessed), "steps_missing": sorted(witnessed - steps),
+            "steps_missing_from_parts": sorted(witnessed - in_parts),
             "trials": len(check.trials_expected or ()), "trials_missing": check.trials_missing,
             "last_agent_message_recorded": bool(agent) and (agent[-1][0], agent[-1][2], agent[-1][1]) in recorded,
             "gaps": check.gaps, "backwards": check.backwards, "torn": [p.torn for p in check.parts]}

@@ -85,7 +85,8 @@ def test_nothing_a_subscriber_or_the_emotion_process_received_is_missing_and_no_
     # across the kill: every step the emotion process appraised (the agent's step cache refilled what the
     # dead recorder missed) and every finished trial
     assert result["steps_witnessed"] > BEFORE_KILL_STEPS
-    assert result["steps_missing"] == []
+    assert result["steps_missing_from_parts"] == []  # in the files
+    assert result["steps_missing"] == []  # and read back (refill repeats left out, nothing else)
     assert result["trials"] >= 1 and result["trials_missing"] == []
     assert result["downtime"]["agent/step"] > 0 and result["downtime_refilled"]["agent/step"] == \
         result["downtime"]["agent/step"]

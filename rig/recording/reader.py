@@ -7,6 +7,7 @@ cut is logged, not raised. Each message comes back with its wire payload (`camer
 
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import struct
@@ -26,6 +27,9 @@ log = logging.getLogger(__name__)
 # what the mcap reader raises on a file cut short (inside a record, a chunk or its compressed data)
 TRUNCATED = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError)
 _TOLD: set[Path] = set()  # torn parts already logged
+# Messages per key of the earlier parts that a refill is compared with: more than any cache holds (the
+# agent's step cache is 20,000 by default); about 100 bytes each.
+REMEMBERED = 100_000
 
 
 class RecordingError(ValueError):
@@ -91,24 +95,24 @@ def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | No
     """Every message of a file or session, part after part, each part in time order.
 
     A restarted recorder begins its part with what it refilled from the publishers' caches (published
-    before it subscribed: metadata `subscribed`); what of that an earlier part already holds (published
-    no later than that key's last message there) is a repeat and left out, unless `repeats` (`left_out`
-    counts them per part)."""
-    last: dict[str, int] = {}  # key -> latest publish time in the parts read so far
+    before it subscribed: metadata `subscribed`); a refilled message already read (the same key, publish
+    time and payload, among that key's last REMEMBERED messages) is a repeat and left out, unless
+    `repeats` (`left_out` counts them per part)."""
+    earlier: dict[str, collections.OrderedDict] = {}  # key -> the (publish ns, payload hash) read so far
     for part in recording_parts(path, session_root):
         subscribed = subscribed_ns(read_metadata(part))
-        here: dict[str, int] = {}
         for message in read_part(part):
             t = message.publish_time_ns
-            if not repeats and subscribed is not None and t < subscribed and t <= last.get(message.key, -1):
+            seen = (t, hash(message.payload))
+            remembered = earlier.setdefault(message.key, collections.OrderedDict())
+            if not repeats and subscribed is not None and t < subscribed and seen in remembered:
                 if left_out is not None:
                     left_out[part] = left_out.get(part, 0) + 1
                 continue
-            if t > here.get(message.key, -1):
-                here[message.key] = t
+            remembered[seen] = None
+            if len(remembered) > REMEMBERED:
+                remembered.popitem(last=False)
             yield message
-        for key, t in here.items():
-            last[key] = max(t, last.get(key, -1))
 
 
 def subscribed_ns(metadata: dict[str, str]) -> int | None:
