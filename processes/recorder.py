@@ -59,6 +59,7 @@ log = logging.getLogger("earl.recorder")
 
 STATUS_KEY = "agent/status"
 GAP_KEY = "recorder/gap"
+TRIAL_KEY = "agent/trial"
 # Keys received but not recorded: our own gap records come back from the bus (they are written directly).
 NOT_RECORDED = frozenset({GAP_KEY})
 RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
@@ -108,6 +109,7 @@ class RecorderService:
         self._sources: dict[str, str] = {}  # publisher id -> its key, to say which key a gap is on
         self._lock = threading.Lock()
         self._opened_any = False
+        self._trials_seen: set[int] = set()  # agent/trial payloads recorded (hashes)
         bus.watch_alive(self._on_alive)
         # the agent's cached status says which session is on: wait for it a moment, so that what the
         # caches refill below goes straight into that session's file
@@ -195,6 +197,11 @@ class RecorderService:
             self.bridge.log(key, payload, log_ns)
         if self._replaying or key in self.not_recorded:
             return
+        if key == TRIAL_KEY:  # a restarted agent's history cache sends the run's trials again: once is enough
+            digest = hash(payload)
+            if digest in self._trials_seen:
+                return
+            self._trials_seen.add(digest)
         if is_image(key):
             if self.cfg.recorder.preview_hz <= 0 or log_ns - self._last_preview_ns < 1e9 / self.cfg.recorder.preview_hz:
                 return
