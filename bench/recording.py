@@ -170,13 +170,20 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
     """What the session's recording lacks of what a witness received (see the witness scenario)."""
     parts = part_paths(session)
     recorded: set[tuple[str, int, bytes]] = set()
-    windows = []  # per part: (subscribed ns, key -> last publish ns recorded in it)
+    # per part and key: from its first live message (published after the recorder subscribed: Zenoh
+    # takes a moment to tell the publishers of a new subscriber, and what they sent meanwhile reaches it
+    # only from a cache) to its last
+    windows = []
     for part in parts:
+        subscribed = subscribed_ns(read_metadata(part)) or 0
+        first: dict[str, int] = {}
         last: dict[str, int] = {}
         for m in read_part(part):
             recorded.add((m.key, m.publish_time_ns, m.payload))
             last[m.key] = max(last.get(m.key, 0), m.publish_time_ns)
-        windows.append((subscribed_ns(read_metadata(part)) or 0, last))
+            if m.publish_time_ns >= subscribed:
+                first[m.key] = min(first.get(m.key, m.publish_time_ns), m.publish_time_ns)
+        windows.append({key: (first[key], last[key]) for key in first})
     live_missing: collections.Counter = collections.Counter()
     downtime: collections.Counter = collections.Counter()
     downtime_refilled: collections.Counter = collections.Counter()
@@ -184,7 +191,7 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
         if key == "recorder/gap":
             continue  # the recorder's own: written into the file directly, the bus copy is not recorded
         here = (key, t, payload) in recorded
-        if any(start <= t <= last.get(key, -1) for start, last in windows):
+        if any(window[key][0] <= t <= window[key][1] for window in windows if key in window):
             live_missing[key] += not here
         else:
             downtime[key] += 1

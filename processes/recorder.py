@@ -63,6 +63,7 @@ TRIAL_KEY = "agent/trial"
 # Keys received but not recorded: our own gap records come back from the bus (they are written directly).
 NOT_RECORDED = frozenset({GAP_KEY})
 RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
+REFILL_S = 5.0  # how long the second history fetch listens (its replies come within a second or two)
 STATUS_WAIT_S = 1.0  # at start, how long to wait for the agent's cached status before taking everything
 DRAIN_QUIET_S = 0.3  # at stop: what arrives until the bus has been quiet this long is still written...
 DRAIN_MAX_S = 3.0  # ...for at most this long
@@ -117,26 +118,37 @@ class RecorderService:
         bus.subscribe_raw(STATUS_KEY, self._on_cached_status, history=True)
         self._status_seen.wait(STATUS_WAIT_S)
         self._subscribed = time.time()  # what was published before this came from caches (a refill)
+        self._subscribed_ns = int(self._subscribed * 1e9)
         self._stream = bus.receive_all("**", capacity=RECEIVE_FIFO, on_miss=self._on_miss)
         self._receiver = threading.Thread(target=self._receive, name="recorder-receive", daemon=True)
         self._receiver.start()
+        # The stream's own history fetch sometimes brings nothing (seen on a loaded machine after a kill -9:
+        # no cached step came back, the status history beside it did): a second, plain history fetch of
+        # every cache for REFILL_S, its live samples ignored; what both bring is written once (_refilled).
+        self._refilled: set[tuple[str, int]] = set()
+        self._refill_origin: collections.Counter = collections.Counter()
+        self._refill_until = time.monotonic() + REFILL_S
+        self._refill = bus.subscribe_raw("**", self._on_refill, history=True, stamped=True)
 
     # --- receiving: Zenoh's FIFO -> stamped -> the bounded queue (overflow counted) ---------------------
 
     def _receive(self) -> None:
         while (sample := self._stream.next()) is not None:
             key, payload, publish_ns, source = sample
-            try:
-                self._queue.put_nowait((key, payload, publish_ns, time.time_ns(), source))
-            except queue.Full:
-                now = time.time()
-                with self._lock:
-                    self.overflowed += 1
-                    if self._overflow:
-                        self._overflow[0] += 1
-                        self._overflow[2] = now
-                    else:
-                        self._overflow = [1, now, now]
+            self._enqueue((key, payload, publish_ns, time.time_ns(), source))
+
+    def _enqueue(self, item: tuple) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            now = time.time()
+            with self._lock:
+                self.overflowed += 1
+                if self._overflow:
+                    self._overflow[0] += 1
+                    self._overflow[2] = now
+                else:
+                    self._overflow = [1, now, now]
 
     def _on_cached_status(self, key: str, payload: bytes) -> None:
         try:  # a hint only (the live copy is recorded via **): never worth blocking a Zenoh thread for
@@ -144,6 +156,11 @@ class RecorderService:
         except queue.Full:
             pass
         self._status_seen.set()
+
+    def _on_refill(self, key: str, payload: bytes, publish_ns: int | None) -> None:
+        if publish_ns is None or publish_ns >= self._subscribed_ns:
+            return  # live: the stream has it
+        self._enqueue((key, payload, publish_ns, time.time_ns(), None))
 
     def _on_miss(self, source: str, count: int) -> None:
         self._misses.append((source, count, time.time()))
@@ -162,6 +179,7 @@ class RecorderService:
                 item = self._queue.get(timeout=min(wait, 0.5))
             except queue.Empty:
                 self.write_gaps()
+                self._end_refill()
                 continue
             self.handle(*item)
             self.check_disk()
@@ -171,6 +189,14 @@ class RecorderService:
                 except queue.Empty:
                     break
             self.write_gaps()
+            self._end_refill()
+
+    def _end_refill(self) -> None:
+        if self._refill is not None and time.monotonic() >= self._refill_until:
+            self.bus.undeclare(self._refill)  # from now on its every live sample would be a Python call
+            self._refill = None
+            log.info("refilled %d messages from the publishers' caches (first brought by: %s)", len(self._refilled),
+                     ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-")
 
     def _flush_due(self) -> float:
         if self.writer is None:
@@ -197,6 +223,11 @@ class RecorderService:
             self.bridge.log(key, payload, log_ns)
         if self._replaying or key in self.not_recorded:
             return
+        if publish_ns is not None and publish_ns < self._subscribed_ns:  # from a cache: maybe fetched twice
+            if (key, publish_ns) in self._refilled:
+                return
+            self._refilled.add((key, publish_ns))
+            self._refill_origin["the stream's fetch" if source is not None else "the second fetch"] += 1
         if key == TRIAL_KEY:  # a restarted agent's history cache sends the run's trials again: once is enough
             digest = hash(payload)
             if digest in self._trials_seen:

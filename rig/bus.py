@@ -471,6 +471,17 @@ class Bus:
             self._entities += [listener, sub]
         return SampleStream(self, sub)
 
+    def undeclare(self, entity: Any) -> None:
+        """End one subscription of this bus before close() (a subscriber that was only needed a while)."""
+        with self._lock:
+            if entity not in self._entities:
+                return
+            self._entities.remove(entity)
+        try:
+            entity.undeclare()
+        except zenoh.ZError:
+            pass
+
     def _dispatch(self, key: str, handler: Callable, *args) -> None:
         try:
             handler(*args)
