@@ -49,6 +49,7 @@ import torch
 from rig.agent.core import run_seed
 from rig.agent.batched import BatchedLearner
 from rig.agent.live import LiveRun, live_for_session
+from rig.agent.run_control import Effect, RunState, decide
 from rig.agent.reactions import FaceReadings, Reaction, judge, judge_frame, totals, unusable_share
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig
@@ -92,7 +93,7 @@ class AgentService:
         self.maze = load_maze(cfg.agent.maze)
         self.settings = load_settings(cfg.agent.settings_file)
         self.setting = resolve_setting(cfg.agent.setting, self.settings)
-        self.state = "idle"
+        self.state = RunState.IDLE
         self.live: LiveRun | None = None
         self.session: Session | None = None
         self.records: list[dict[str, Any]] = []
@@ -117,7 +118,7 @@ class AgentService:
         # before a restart go into a cache of their own that no plain subscriber hears (docs/bus.md)
         self._trial_pub = bus.publisher("agent/trial", history=max(cfg.agent.trials, 1))
         self._trial_history = bus.history_publisher("agent/trial", history=max(cfg.agent.trials, 1))
-        self._held_from: str | None = None  # the state before disk-full
+        self._held_from: RunState | None = None  # the state before disk-full
         self._last_disk_check = 0.0
         self._status_pub = bus.publisher("agent/status", history=1)
         bus.subscribe("cmd/experiment", self._on_command)
@@ -249,7 +250,7 @@ class AgentService:
                 self._trial_pub.put(encode(AgentTrial(**row)))
             else:  # refill the history cache for late joiners; live subscribers had it already
                 self._trial_history.put(encode(AgentTrial(**row)))
-        self.state = "finished" if self.live.finished else "running"
+        self.state = RunState.FINISHED if self.live.finished else RunState.RUNNING
         self.publish_status()
         if state is not None:
             return f"resumed run {session.info.run} of {setting.name} at trial {live.trial} (session {session.name})"
@@ -319,7 +320,7 @@ class AgentService:
         if live.finished:
             log.info("run finished: %d trials (session %s)", len(self.records), self.session.path)
             self.end_session("finished")
-            self.state = "finished"
+            self.state = RunState.FINISHED
             self.publish_status()
 
     def finish_trial(self, record: TrialRecord) -> None:
@@ -385,14 +386,14 @@ class AgentService:
         self._last_disk_check = time.monotonic()
         floor = self.cfg.rig.min_free_mb
         free = free_mb(self.cfg.rig.session_dir)
-        if free >= floor and (self.state != "disk-full" or free >= max(floor, 1)):
-            if self.state == "disk-full":
+        if free >= floor and (self.state is not RunState.DISK_FULL or free >= max(floor, 1)):
+            if self.state is RunState.DISK_FULL:
                 try:
                     self.release_disk_hold(free)
                 except OSError as e:
                     if e.errno not in DISK_FULL:
                         raise
-                    self.state = "disk-full"  # still full after all: hold on, try again in a second
+                    self.state = RunState.DISK_FULL  # still full after all: hold on, try again in a second
                     log.warning("disk still full (%s); the run stays held", e)
                     return False
             return True
@@ -400,12 +401,12 @@ class AgentService:
         return False
 
     def hold_for_disk(self, why: str) -> None:
-        if self.state == "disk-full":
+        if self.state is RunState.DISK_FULL:
             return
         log.error("disk full: %s; the run is held (everything written so far is intact) and goes on by itself "
                   "once space is freed", why)
         self._held_from = self.state
-        self.state = "disk-full"
+        self.state = RunState.DISK_FULL
         self.publish_status()
 
     def release_disk_hold(self, free: float) -> None:
@@ -416,11 +417,11 @@ class AgentService:
             for row in self.records:
                 if row["trial"] in restored:
                     self._trial_pub.put(encode(AgentTrial(**row)))
-            if self.live.finished and self._held_from == "running":  # the run's last write was what failed
+            if self.live.finished and self._held_from is RunState.RUNNING:  # the run's last write was what failed
                 self.end_session("finished")
-                self._held_from = "finished"
+                self._held_from = RunState.FINISHED
         log.warning("disk space is back (%.0f MB free); the run goes on", free)
-        self.state = self._held_from or "idle"
+        self.state = self._held_from or RunState.IDLE
         self._held_from = None
         self.publish_status()
 
@@ -436,59 +437,39 @@ class AgentService:
         self.publish_status()
 
     def _apply(self, command: ExperimentCommand) -> tuple[str | None, str]:
-        """(why it was refused, or None; what was done)."""
-        action = command.action
-        if self.state == "disk-full":
-            return ("the disk is full (rig.min_free_mb); the run goes on by itself once space is freed", "")
-        wanted = None
+        """(why it was refused, or None; what was done): `run_control.decide` says, this carries it out."""
+        wanted, unusable = None, None
         if command.setting is not None:
             if command.setting not in self.settings:
-                return f"unknown setting {cut(command.setting)}; allowed: {', '.join(self.settings)}", ""
-            wanted = self.settings[command.setting]
-            why = BatchedLearner.refusal(wanted)
-            if why is not None:
-                return why, ""
-        active = self.state in ("running", "paused")
-        current = (f"a run of {self.setting.name} is {self.state} at trial {self.live.trial}" if active
-                   else f"the agent is {self.state}")
-        if action == "setting":
-            if wanted is None:
-                return "no setting given", ""
-            if active and wanted.name != self.setting.name:
-                return f"{current}; stop it first (a new setting never ends a run by itself)", ""
+                unusable = f"unknown setting {cut(command.setting)}; allowed: {', '.join(self.settings)}"
+            else:
+                wanted = self.settings[command.setting]
+                unusable = BatchedLearner.refusal(wanted)
+        trial = self.live.trial if self.live is not None else 0
+        decision = decide(command.action, self.state, setting=self.setting.name,
+                          wanted=wanted.name if wanted is not None else None, unusable=unusable, trial=trial)
+        if decision.refused is not None:
+            return decision.refused, ""
+        effect = decision.effect
+        if effect is Effect.BEGIN:
+            return None, self.begin(wanted or self.setting, by_command=True)
+        if effect is Effect.CHOOSE_SETTING:
             self.setting = wanted
             notes.info("setting", "setting for the next run: %s", wanted.name)
-            return None, f"the next start runs setting {wanted.name}"
-        if action == "start":
-            if active and wanted is not None and wanted.name != self.setting.name:
-                return f"{current}; stop it first", ""
-            if self.state == "paused":
-                self.state = "running"
-                return None, f"resumed the run of {self.setting.name} at trial {self.live.trial}"
-            if active:
-                return f"already running: {current}", ""
-            return None, self.begin(wanted or self.setting, by_command=True)
-        if action == "pause":
-            if self.state != "running":
-                return f"nothing to pause: {current}", ""
+            detail = f"the next start runs setting {wanted.name}"
+        elif effect is Effect.UNPAUSE:
+            detail = (f"resumed the run of {self.setting.name} at trial {trial}" if command.action == "start"
+                      else f"resumed at trial {trial}")
+        elif effect is Effect.PAUSE:
             self.checkpoint()
-            self.state = "paused"
-            return None, f"paused at trial {self.live.trial} (checkpointed)"
-        if action == "resume":
-            if self.state != "paused":
-                extra = "; a stopped run is never resumed, start begins a new one" if self.state == "stopped" else ""
-                return f"nothing to resume: {current}{extra}", ""
-            self.state = "running"
-            return None, f"resumed at trial {self.live.trial}"
-        if action == "stop":
-            if not active:
-                return f"no run to stop: {current}", ""
-            trial, session = self.live.trial, self.session.name
+            detail = f"paused at trial {trial} (checkpointed)"
+        else:  # Effect.STOP
+            session = self.session.name
             log.info("run stopped by the experimenter at trial %d", trial)
             self.end_session("stopped")
-            self.state = "stopped"
-            return None, f"run ended at trial {trial}; session {session} is marked stopped"
-        return f"unknown action {cut(action, 20)}", ""
+            detail = f"run ended at trial {trial}; session {session} is marked stopped"
+        self.state = decision.state
+        return None, detail
 
     def publish_status(self) -> None:
         self._last_status = time.monotonic()
@@ -504,7 +485,7 @@ class AgentService:
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""
-        starting = self.cfg.agent.autostart and self.state == "idle"
+        starting = self.cfg.agent.autostart and self.state is RunState.IDLE
         if not starting:
             self.publish_status()
         steps = 0
@@ -516,15 +497,15 @@ class AgentService:
                     if self.disk_ok():
                         self.begin(self.setting)
                 if time.monotonic() - self._last_disk_check >= DISK_CHECK_SECONDS:
-                    was_held = self.state == "disk-full"
-                    if self.disk_ok() and was_held and self.state == "idle" and self.cfg.agent.autostart:
+                    was_held = self.state is RunState.DISK_FULL
+                    if self.disk_ok() and was_held and self.state is RunState.IDLE and self.cfg.agent.autostart:
                         self.begin(self.setting)
                 while True:
                     try:
                         self.handle(self._commands.get_nowait())
                     except queue.Empty:
                         break
-                if self.state == "running":
+                if self.state is RunState.RUNNING:
                     ran = True
                     self.step()
                     steps += 1
@@ -550,7 +531,7 @@ class AgentService:
 
     def close(self) -> None:
         """Flush: a running or paused run is checkpointed (still resumable) on the way out."""
-        if self.state in ("running", "paused", "disk-full") and self.live is not None:
+        if self.state in (RunState.RUNNING, RunState.PAUSED, RunState.DISK_FULL) and self.live is not None:
             try:
                 self.checkpoint()
             except OSError as e:

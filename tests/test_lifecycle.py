@@ -20,7 +20,7 @@ import pytest
 from rig.bus import Bus
 from rig.check import main as check_main
 from rig.sessions_cli import main as sessions_main
-from rig.messages import TRIAL_ROW_FIELDS, AgentStatus, LogRecord
+from rig.messages import TRIAL_ROW_FIELDS, AgentStatus, CommandAck, ExperimentCommand, LogRecord
 from rig.session import Session, SessionInfo
 from tests.conftest import free_port, rig_overrides, start_router, wait_for
 from tests.test_agent_process import agent_args, drain_until
@@ -242,6 +242,14 @@ def test_a_disk_below_the_floor_holds_the_agent_with_a_fatal_status_and_no_crash
         record = drain_until(logs, lambda r: r.level == "ERROR")
         assert "disk full" in record.message and "rig.min_free_mb" in record.message
         drain_until(statuses, lambda s: s.state == "disk-full")  # still up, still saying so
+        # a command while held is answered, not a crash (it once unpacked None and killed the agent)
+        acks: queue.Queue = queue.Queue()
+        bus.subscribe("ack/agent", acks.put, kind=CommandAck)
+        for action in ("start", "stop", "pause"):
+            bus.publish("cmd/experiment", ExperimentCommand(action=action))
+            ack = drain_until(acks, lambda a, action=action: a.action == action, timeout=30)
+            assert ack.outcome == "refused" and "disk is full" in ack.detail
+        drain_until(statuses, lambda s: s.state == "disk-full")
         assert agent.poll() is None
         agent.send_signal(signal.SIGTERM)
         assert agent.wait(timeout=20) == 0
