@@ -49,7 +49,7 @@ class ProcessSpec:
 
 PROCESSES: tuple[ProcessSpec, ...] = (
     ProcessSpec("router", "earl-router", "processes.router:main", description="EARL rig Zenoh router"),
-    ProcessSpec("head-emulator", "earl-head-emulator", "firmware_protocol.emulator:main",
+    ProcessSpec("head-emulator", "earl-head-emulator", "processes.head_emulator:main",
                 args=("--rig-id", "{rig_id}"), takes_config=False, on_bus=False, shares_tmp=True,
                 description="EARL head firmware emulator (pseudo-terminal)"),
     # before the agent, so that the recording holds its run from the first step

@@ -119,7 +119,7 @@ def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path, i
     if impl == "c":
         request.getfixturevalue("c_head_binary")  # built before the clock of this test starts
     link = tmp_path / "earl-x-head"
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_protocol.emulator", "--link", str(link), "--impl", impl],
+    proc = subprocess.Popen([sys.executable, "-m", "processes.head_emulator", "--link", str(link), "--impl", impl],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         path = proc.stdout.readline().strip()
@@ -144,7 +144,7 @@ def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path, i
 
 
 def test_command_line_rejects_bad_fault_rates():
-    proc = subprocess.run([sys.executable, "-m", "firmware_protocol.emulator", "--corrupt", "2"],
+    proc = subprocess.run([sys.executable, "-m", "processes.head_emulator", "--corrupt", "2"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "corrupt must be in [0, 1]" in proc.stderr
 
@@ -165,6 +165,16 @@ def test_a_firmware_reboot_is_met_with_a_new_handshake(link_path, make_emulator)
 
 
 def test_command_line_rejects_a_bad_watchdog():
-    proc = subprocess.run([sys.executable, "-m", "firmware_protocol.emulator", "--watchdog-ms", "5"],
+    proc = subprocess.run([sys.executable, "-m", "processes.head_emulator", "--watchdog-ms", "5"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "--watchdog-ms must be in [100, 10000]" in proc.stderr
+
+
+def test_the_protocol_package_stands_alone_without_the_rig():
+    """A firmware author takes firmware_protocol/ alone: importing all of it loads nothing of rig/ or processes/."""
+    code = ("import sys, pkgutil, importlib, firmware_protocol\n"
+            "for m in pkgutil.walk_packages(firmware_protocol.__path__, 'firmware_protocol.'):\n"
+            "    importlib.import_module(m.name)\n"
+            "print(sorted(n for n in sys.modules if n.split('.')[0] in ('rig', 'processes')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
