@@ -315,13 +315,6 @@ def _must_exist(path: str) -> None:
         raise ValueError(f"{path} does not exist")
 
 
-def check_camera_config(cfg: RigConfig) -> None:
-    """Raise the first problem `check` finds (kept for callers that want an exception)."""
-    problems = check(cfg)
-    if problems:
-        raise ConfigError(problems[0])
-
-
 class CameraRun:
     """The camera service as `run_service` drives it."""
 

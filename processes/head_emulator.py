@@ -18,6 +18,7 @@ from pathlib import Path
 from firmware_protocol.device import DEFAULT_WATCHDOG_MS, WATCHDOG_RANGE_MS
 from firmware_protocol.emulator import Emulator, Faults, build_c_emulator, c_command, default_link
 from rig import owner
+from rig.logs import setup_logging
 from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
 from rig.service import ServiceDefinition, parse, run_service
 
@@ -101,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
 def _exec_c(args: argparse.Namespace, link: Path | None) -> int:
     """Replace this process by earl-head-c: same pty, link, signals and exit status; the link's owner
     lock (rig.owner) is inherited by it, so a second emulator is refused while it runs."""
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging()
     lock_file = link_lock(args)
     if lock_file is not None:
         try:

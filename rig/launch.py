@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import shutil
-import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,34 +73,6 @@ def installed(spec: ProcessSpec) -> bool:
         return importlib.util.find_spec(spec.module) is not None
     except (ImportError, ValueError):
         return False
-
-
-_IMPORT_CHECK = """
-import importlib, json, sys
-result = {}
-for name, module in json.loads(sys.argv[1]).items():
-    try:
-        importlib.import_module(module)
-        result[name] = None
-    except Exception as e:  # report any import failure as text
-        result[name] = f"{type(e).__name__}: {e}"
-print(json.dumps(result))
-"""
-
-
-def importable(specs: list[ProcessSpec], timeout: float = 120.0) -> dict[str, str | None]:
-    """name -> None if the process's module imports, else why not. Checked in one child process, so a
-    broken module cannot take the caller down and the caller does not pay for torch, OpenCV, Textual."""
-    modules = {spec.name: spec.module for spec in specs if installed(spec)}
-    result: dict[str, str | None] = {spec.name: "module not found" for spec in specs if spec.name not in modules}
-    if modules:
-        out = subprocess.run([sys.executable, "-c", _IMPORT_CHECK, json.dumps(modules)], capture_output=True,
-                             text=True, timeout=timeout)
-        try:
-            result.update(json.loads(out.stdout.strip().splitlines()[-1]))
-        except (ValueError, IndexError):
-            result.update({name: f"import check failed: {out.stderr.strip()[-300:]}" for name in modules})
-    return result
 
 
 def command(spec: ProcessSpec, *, bin_dir: str, rig_id: str, config_args: list[str]) -> list[str]:

@@ -39,7 +39,7 @@ from rig import owner
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
 from rig.owner import EXIT_ALREADY_RUNNING, AlreadyRunning
-from rig.process import setup_logging
+from rig.logs import setup_logging
 
 log = logging.getLogger("earl.service")
 
@@ -84,16 +84,14 @@ class ServiceDefinition:
 
 
 class StopSignals:
-    """SIGTERM/SIGINT set a flag and wake a thread through a pipe; that thread sets `event`.
+    """SIGTERM/SIGINT wake a thread through a pipe; that thread calls `on_stop`.
 
     Setting a threading.Event inside a signal handler can deadlock (the handler runs between two
-    bytecodes of the main thread, which may hold the event's lock); a handler that only assigns a flag
-    cannot. `signal.set_wakeup_fd` writes the signal number into the pipe from C.
+    bytecodes of the main thread, which may hold the event's lock); a handler that does nothing cannot.
+    `signal.set_wakeup_fd` writes the signal number into the pipe from C.
     """
 
-    def __init__(self, event: threading.Event, on_stop: Callable[[], None]) -> None:
-        self.event = event
-        self.requested = False
+    def __init__(self, on_stop: Callable[[], None]) -> None:
         self._on_stop = on_stop
         read_fd, write_fd = os.pipe()
         os.set_blocking(write_fd, False)
@@ -103,8 +101,8 @@ class StopSignals:
             signal.signal(signum, self._handler)
         threading.Thread(target=self._watch, name="stop-signals", daemon=True).start()
 
-    def _handler(self, signum, frame) -> None:  # only a flag: safe whatever the main thread was doing
-        self.requested = True
+    def _handler(self, signum, frame) -> None:  # nothing: safe whatever the main thread was doing; the
+        pass                                     # wakeup fd has the signal already
 
     def _watch(self) -> None:
         while True:
@@ -253,7 +251,7 @@ def run_service(definition: ServiceDefinition, argv: list[str] | None = None) ->
         bound.arm(why)
         stop.set()
 
-    StopSignals(stop, lambda: request_stop("signal"))
+    StopSignals(lambda: request_stop("signal"))
     watch_parent(lambda: request_stop("earl up is gone"))
     locks = []
     bus = None

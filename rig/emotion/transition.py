@@ -59,9 +59,12 @@ class Transition:
 
     @property
     def expected_reward(self) -> float:
-        """The reinforcement the value function predicted for this very step: r - delta = V(s) - gamma*v'.
+        """r - delta: the reward that would have made this step's TD error zero.
 
-        Derived from what the learner sent, so it needs no copy of gamma and follows any variant's target.
+        delta = T - V(s) with T the learner's target (r + gamma*v' topped into [min(r, v'), max(r, v')],
+        docs/design.md section 3, or a variant's), so r - delta = V(s) - (T - r): V(s) - gamma*v' only
+        where the topping did not cut T. Derived from what the learner sent, so it needs no copy of gamma
+        and follows any variant's target.
         """
         return finite(self.reward - self.td_error)
 

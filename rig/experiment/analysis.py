@@ -131,11 +131,6 @@ class Comparison:
     def testable(self) -> bool:
         return self.p_two_sided is not None
 
-    @property
-    def significantly_fewer(self) -> bool:
-        """Social runs needed fewer steps, one-sided p below ALPHA: what findings 1 and 3 ask for."""
-        return self.social_below and self.p_social_fewer < ALPHA
-
     def as_dict(self) -> dict:
         return {**asdict(self), "trials": list(self.trials)}
 

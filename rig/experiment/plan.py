@@ -37,6 +37,7 @@ from rig.experiment import reproduce
 from rig.experiment.analysis import (ALPHA, ROLES, analyse, equivalence_p, holm, paired_log_ratios, steps_matrix,
                                      trial_windows, wilcoxon_p)
 from rig.files import atomic_write
+from rig.logs import setup_logging
 
 log = logging.getLogger("earl.plan")
 
@@ -213,8 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    setup_logging()
     runs = ["--out", str(args.out / "runs"), "--arms", args.arms, "--pairs", str(args.pool),
             "--population", args.population, "--seed", str(args.seed), "--stop-after-trial",
             str(args.stop_after_trial), "--variant", args.variant, "--maze", args.maze]

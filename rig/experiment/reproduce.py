@@ -55,6 +55,7 @@ from rig.settings import DEFAULT_FILE, Setting, load_settings
 from rig.files import atomic_write
 from rig.messages import TrialRecord
 from rig.world.maze import Maze, MazeError, load_maze
+from rig.logs import setup_logging
 
 log = logging.getLogger("earl.reproduce")
 
@@ -561,8 +562,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    setup_logging()
     try:
         protocol, maze, settings = protocol_from_args(args)
         reproduction = Reproduction(args.out, protocol, maze, settings, checkpoint_seconds=args.checkpoint_seconds,

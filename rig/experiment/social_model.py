@@ -15,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rig.agent import core
 from rig.world.scripted_observer import ScriptedObserver
 from rig.world.gridworld import HEADINGS, BatchedWorld
 from rig.world.maze import CELL_SIZE, WALL, Maze
@@ -71,8 +70,3 @@ def quality(maze: Maze, runs: list[dict[str, np.ndarray]], magnitude: float, cen
             "maze_mean_per_run_max": float(per_run.max()), "e_happy": mean_where(target > 0),
             "e_fear": mean_where(target < 0), "e_neutral": mean_where(target == 0),
             "e_rmse": float(np.sqrt(np.mean((at_e - target) ** 2))), "map": grid, "map_text": text}
-
-
-def social_weights(all_weights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """R_social's part of a run's weights in `core.initial_weights` layout."""
-    return {name: all_weights[name][core.SOCIAL] for name in ("w1", "b1", "w2", "b2")}

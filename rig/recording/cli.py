@@ -14,7 +14,7 @@ from pathlib import Path
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import setup_logging
+from rig.logs import setup_logging
 from rig.recording.export import export
 from rig.recording.reader import RecordingError, read_metadata, read_part, recording_parts
 from rig.recording.replay import PROCESS, ReplayError, check_target, replay
@@ -56,7 +56,7 @@ def replay_main(argv: list[str] | None = None) -> int:
         return 2
     cfg, parts = loaded
     stop = threading.Event()
-    StopSignals(stop, stop.set)  # SIGTERM / Ctrl-C end the replay between two messages
+    StopSignals(stop.set)  # SIGTERM / Ctrl-C end the replay between two messages
     try:
         bus = Bus.connect(cfg, process=PROCESS, rig_id=args.rig_id, log_to_bus=False)
     except BusError as e:
