@@ -5,7 +5,7 @@ import threading
 
 from processes.router import RouterService
 from rig.config import build_config
-from rig.inspect import expected_processes, status_main, tail_main
+from rig.bus_inspect import expected_processes, status_main, tail_main
 from rig.messages import AgentTrial, FeedbackCommand, encode
 
 

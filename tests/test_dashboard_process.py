@@ -7,7 +7,7 @@ import pytest
 from processes.dashboard import build_parser, main
 from rig.bus import login_from_arguments
 from rig.config import ConfigError, build_config
-from rig.inspect import add_connection_arguments
+from rig.bus_inspect import add_connection_arguments
 
 
 def test_bad_config_names_the_key(capsys):
