@@ -324,7 +324,12 @@ class Bus:
             return pub
 
     def publish(self, suffix: str, message: Message) -> None:
+        """Publish `message` on `suffix`; a message of another type than the key's schema is a TypeError
+        (the bug shows at the sender, not as a dropped message at every receiver)."""
         self._check_open()
+        expected = messages.kind_for_key(suffix)
+        if not isinstance(message, expected):
+            raise TypeError(f"publish({suffix!r}): the key carries {expected.__name__}, not {type(message).__name__}")
         pub = self._publishers.get(suffix) or self.publisher(suffix)
         pub.put(messages.encode(message))
 

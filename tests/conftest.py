@@ -72,6 +72,25 @@ def bus_factory(router: str) -> Iterator[Callable[..., Bus]]:
         bus.close()
 
 
+@pytest.fixture
+def loop_factory() -> Iterator[Callable[..., Bus]]:
+    """`loop_factory("agent")`: a Bus on an in-process loopback hub (rig.loopback), for tests of a
+    service's own logic; `loop_factory.hub.settle()` waits until everything published was delivered."""
+    from rig.loopback import LoopbackHub
+    hub, opened = LoopbackHub(), []
+
+    def connect(process: str, rig_id: str = "rig0", **kwargs) -> Bus:
+        bus = hub.bus(process, rig_id, **kwargs)
+        opened.append(bus)
+        return bus
+
+    connect.hub = hub
+    yield connect
+    for bus in opened:
+        bus.close()
+    hub.close()
+
+
 # --- real subprocesses of the rig -------------------------------------------------------------------
 
 

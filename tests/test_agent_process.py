@@ -1,4 +1,4 @@
-"""The live agent: as real subprocesses behind a real router, and in-process on the test router."""
+"""The live agent: as real subprocesses behind a real router, and in-process on the loopback bus (rig.loopback)."""
 
 import json
 import logging
@@ -30,6 +30,9 @@ magnitude = 0.0
 magnitude = 2.0
 window = [1, 1000]
 """
+
+
+LOOP = "tcp/127.0.0.1:7447"  # rig.connect of a service on the loopback bus (never dialled)
 
 
 def drain_until(q: "queue.Queue", predicate, timeout: float = 20.0):
@@ -214,16 +217,16 @@ class FaceFeed:
         self._thread.join()
 
 
-def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="early", pace_seconds=0.2)
-    service = AgentService(cfg, bus_factory("agent"))
-    watcher = bus_factory("dashboard", log_to_bus=False)
+def test_social_reward_from_face_manual_and_stale(loop_factory, tmp_path):
+    cfg = make_cfg(LOOP, tmp_path, setting="early", pace_seconds=0.2)
+    service = AgentService(cfg, loop_factory("agent"))
+    watcher = loop_factory("dashboard", log_to_bus=False)
     steps: queue.Queue = queue.Queue()
     provisional = []
     watcher.subscribe("agent/step", steps.put)
     watcher.subscribe("agent/step", lambda s: provisional.append(s) if s.provisional else None)
     service.begin(service.setting)
-    camera = FaceFeed(bus_factory("camera"))
+    camera = FaceFeed(loop_factory("camera"))
     try:
         camera.show(service, "happy")
         step = paced_step(service, steps)
@@ -247,7 +250,7 @@ def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path)
         assert step.social_reward == 0.0
 
         # a key counts only while a paced step waits (elsewhere it is refused): keep pressing fear
-        feeder, pressing = bus_factory("dashboard2"), threading.Event()
+        feeder, pressing = loop_factory("dashboard2"), threading.Event()
 
         def press() -> None:
             while not pressing.wait(0.02):
@@ -269,14 +272,14 @@ def test_social_reward_from_face_manual_and_stale(bus_factory, router, tmp_path)
     service.close()
 
 
-def test_unpaced_outside_the_window_and_non_social(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="non-social")
-    service = AgentService(cfg, bus_factory("agent"))
-    watcher = bus_factory("dashboard", log_to_bus=False)
+def test_unpaced_outside_the_window_and_non_social(loop_factory, tmp_path):
+    cfg = make_cfg(LOOP, tmp_path, setting="non-social")
+    service = AgentService(cfg, loop_factory("agent"))
+    watcher = loop_factory("dashboard", log_to_bus=False)
     steps: queue.Queue = queue.Queue()
     watcher.subscribe("agent/step", steps.put)
     service.begin(service.setting)
-    camera = bus_factory("camera")
+    camera = loop_factory("camera")
     wait_for(lambda: camera.publish("face/expression", face("happy")) or service.faces.latest is not None, 30,
              "face/expression to reach the agent")
     for _ in range(1500):
@@ -293,10 +296,10 @@ def test_unpaced_outside_the_window_and_non_social(bus_factory, router, tmp_path
     assert not any(s.paced or s.provisional or s.social_reward for s in got)  # ... and nobody judged it
 
 
-def test_commands_pause_resume_stop_and_setting(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="non-social", autostart=True, status_every_seconds=0.2)
-    service = AgentService(cfg, bus_factory("agent"))
-    control, watcher = bus_factory("dashboard"), bus_factory("watcher", log_to_bus=False)
+def test_commands_pause_resume_stop_and_setting(loop_factory, tmp_path):
+    cfg = make_cfg(LOOP, tmp_path, setting="non-social", autostart=True, status_every_seconds=0.2)
+    service = AgentService(cfg, loop_factory("agent"))
+    control, watcher = loop_factory("dashboard"), loop_factory("watcher", log_to_bus=False)
     status: queue.Queue = queue.Queue()
     steps: queue.Queue = queue.Queue()
     watcher.subscribe("agent/status", status.put)
@@ -339,25 +342,25 @@ def test_commands_pause_resume_stop_and_setting(bus_factory, router, tmp_path):
     assert not thread.is_alive()
 
 
-def test_emotion_feedback_reaches_the_learner(bus_factory, router, tmp_path):
+def test_emotion_feedback_reaches_the_learner(loop_factory, tmp_path):
     """With emotion.as_meta_parameter on, a received emotion/state changes the learner's scales."""
-    cfg = build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "s")},
+    cfg = build_config({"rig": {"connect": LOOP, "session_dir": str(tmp_path / "s")},
                         "agent": {"autostart": False, "cap": 100},
                         "emotion": {"as_meta_parameter": "beta", "meta_parameter_scale": 0.5,
                                     "as_intrinsic_reward": True}})
-    service = AgentService(cfg, bus_factory("agent"))
+    service = AgentService(cfg, loop_factory("agent"))
     service.begin(service.setting)
     state = EmotionState(model="tdrl", pleasure=0.8, arousal=0.0, dominance=0.0)
-    deliver(bus_factory("emotion"), "emotion/state", state, service, "_emotion")
+    deliver(loop_factory("emotion"), "emotion/state", state, service, "_emotion")
     service.step()
     engine = service.live.engine
     assert float(engine.beta_scale[0]) == pytest.approx(1.4)
     assert service.emotion_feedback().extra_reward == pytest.approx(0.1 * 0.8)
 
 
-def test_corrupt_checkpoint_falls_back_then_starts_new_session(bus_factory, router, tmp_path, caplog):
-    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50)
-    service = AgentService(cfg, bus_factory("agent"))
+def test_corrupt_checkpoint_falls_back_then_starts_new_session(loop_factory, tmp_path, caplog):
+    cfg = make_cfg(LOOP, tmp_path, setting="non-social", cap=50)
+    service = AgentService(cfg, loop_factory("agent"))
     service.begin(service.setting)
     while len(service.records) < 3:
         service.step()
@@ -365,7 +368,7 @@ def test_corrupt_checkpoint_falls_back_then_starts_new_session(bus_factory, rout
     # newest checkpoint torn: resume from the previous one (one trial older; that trial runs again)
     data = session.checkpoint_path.read_bytes()
     session.checkpoint_path.write_bytes(data[: len(data) // 2])
-    again = AgentService(cfg, bus_factory("agent2"))
+    again = AgentService(cfg, loop_factory("agent2"))
     with caplog.at_level(logging.WARNING):
         again.begin(again.setting)
     assert again.session.path == session.path
@@ -375,7 +378,7 @@ def test_corrupt_checkpoint_falls_back_then_starts_new_session(bus_factory, rout
     # both checkpoints unreadable: refused, kept as they were, and a new session starts beside it
     for path in (session.checkpoint_path, session.previous_checkpoint_path):
         path.write_bytes(b"garbage")
-    third = AgentService(cfg, bus_factory("agent3"))
+    third = AgentService(cfg, loop_factory("agent3"))
     with caplog.at_level(logging.ERROR):
         third.begin(third.setting)
     assert third.session.path != session.path
@@ -385,14 +388,14 @@ def test_corrupt_checkpoint_falls_back_then_starts_new_session(bus_factory, rout
     assert any("cannot resume" in r.getMessage() for r in caplog.records)
 
 
-def test_new_flag_does_not_resume(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50, seed=7)
-    service = AgentService(cfg, bus_factory("agent"))
+def test_new_flag_does_not_resume(loop_factory, tmp_path):
+    cfg = make_cfg(LOOP, tmp_path, setting="non-social", cap=50, seed=7)
+    service = AgentService(cfg, loop_factory("agent"))
     service.begin(service.setting)
     while not service.records:
         service.step()
     service.close()
-    fresh = AgentService(cfg, bus_factory("agent2"), new_session=True)
+    fresh = AgentService(cfg, loop_factory("agent2"), new_session=True)
     fresh.begin(fresh.setting)
     assert fresh.session.path != service.session.path and fresh.session.info.run == 1
     assert fresh.session.info.seed == run_seed(7, 1) == 7 * 1_000_003 + 1  # earl reproduce's seed of run 1
@@ -401,11 +404,11 @@ def test_new_flag_does_not_resume(bus_factory, router, tmp_path):
     assert not fresh.records
 
 
-def test_status_history_for_late_joiners(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path)
-    service = AgentService(cfg, bus_factory("agent"))
+def test_status_history_for_late_joiners(loop_factory, tmp_path):
+    cfg = make_cfg(LOOP, tmp_path)
+    service = AgentService(cfg, loop_factory("agent"))
     service.begin(service.setting)
-    late = bus_factory("dashboard", log_to_bus=False)
+    late = loop_factory("dashboard", log_to_bus=False)
     got: queue.Queue = queue.Queue()
     late.subscribe("agent/status", got.put, history=True)
     status = got.get(timeout=5)
@@ -433,35 +436,35 @@ def test_sigterm_checkpoints_mid_trial(spawn, tmp_path):
     assert os.path.getsize(session_dir / "trials.jsonl") == 0  # no trial finished at this cap
 
 
-def test_a_readable_checkpoint_that_does_not_fit_is_refused(bus_factory, router, tmp_path):
-    cfg = make_cfg(router, tmp_path, setting="non-social", cap=50)
-    service = AgentService(cfg, bus_factory("agent"))
+def test_a_readable_checkpoint_that_does_not_fit_is_refused(loop_factory, tmp_path):
+    cfg = make_cfg(LOOP, tmp_path, setting="non-social", cap=50)
+    service = AgentService(cfg, loop_factory("agent"))
     service.begin(service.setting)
     while not service.records:
         service.step()
     old = service.session
     bad = {"format": "earl.agent.checkpoint/1", "live": {"engine": "not a learner"}, "records": []}
     old.save_checkpoint(bad)
-    resumed = AgentService(cfg, bus_factory("agent1"))
+    resumed = AgentService(cfg, loop_factory("agent1"))
     resumed.begin(resumed.setting)  # the previous checkpoint (trial 1 done) fits: the resume falls back to it
     assert resumed.session.path == old.path and len(resumed.records) == 1
     old.save_checkpoint(bad)
     old.save_checkpoint(bad)  # now neither file fits
-    again = AgentService(cfg, bus_factory("agent2"))
+    again = AgentService(cfg, loop_factory("agent2"))
     again.begin(again.setting)
     assert again.session.path != old.path and not again.records
     assert {s.path: s.state for s in Session.list(cfg.rig.session_dir)}[old.path] == "refused"
 
 
-def test_a_setting_the_live_engine_cannot_run_is_refused_not_a_crash(bus_factory, router, tmp_path):
+def test_a_setting_the_live_engine_cannot_run_is_refused_not_a_crash(loop_factory, tmp_path):
     """The credit channel runs on the CPU engine only: the live agent refuses it at start, on a command and in
     `earl check`, naming why, instead of dying in its learner."""
     from processes.agent import check
     from rig.messages import ExperimentCommand
 
-    cfg = build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+    cfg = build_config({"rig": {"connect": LOOP, "session_dir": str(tmp_path / "sessions")},
                         "agent": {"autostart": False, "cap": 50}})
-    service = AgentService(cfg, bus_factory("agent"))
+    service = AgentService(cfg, loop_factory("agent"))
     for action in ("start", "setting"):
         refused, _ = service._apply(ExperimentCommand(action=action, setting="c-credit-bias"))
         assert refused is not None and "credit" in refused and "CPU engine" in refused

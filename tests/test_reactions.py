@@ -24,6 +24,9 @@ window = [900, 1000]
 """
 
 
+LOOP = "tcp/127.0.0.1:7447"  # rig.connect of a service on the loopback bus (never dialled)
+
+
 def service_for(router, tmp_path, bus_factory, setting: str) -> AgentService:
     settings = tmp_path / "settings.toml"
     settings.write_text(SETTINGS)
@@ -47,9 +50,9 @@ def reaction_for(reactions: "queue.Queue", step, timeout: float = 5.0) -> AgentR
     pytest.fail(f"no agent/reaction for trial {step.trial} step {step.step}")
 
 
-def test_each_paced_step_says_which_reading_it_used_or_why_none(bus_factory, router, tmp_path):
-    service = service_for(router, tmp_path, bus_factory, "early")
-    watcher = bus_factory("watcher", log_to_bus=False)
+def test_each_paced_step_says_which_reading_it_used_or_why_none(loop_factory, tmp_path):
+    service = service_for(LOOP, tmp_path, loop_factory, "early")
+    watcher = loop_factory("watcher", log_to_bus=False)
     steps: queue.Queue = queue.Queue()
     reactions: queue.Queue = queue.Queue()
     watcher.subscribe("agent/step", steps.put)
@@ -57,7 +60,7 @@ def test_each_paced_step_says_which_reading_it_used_or_why_none(bus_factory, rou
     step = paced_step(service, steps)  # no camera yet
     r = reaction_for(reactions, step)
     assert (r.outcome, r.face, r.human, r.social_reward) == ("no_reading", None, 0.0, 0.0) and r.paced
-    camera = FaceFeed(bus_factory("camera"))
+    camera = FaceFeed(loop_factory("camera"))
     try:
         for shown, outcome, reward in [(("happy",), "face", 2.0), (("fear",), "face", -2.0),
                                        (("happy", 100.0), "before_move", 0.0), (("happy", 0.0, False), "no_face", 0.0)]:
@@ -74,9 +77,9 @@ def test_each_paced_step_says_which_reading_it_used_or_why_none(bus_factory, rou
 
 
 @pytest.mark.parametrize("setting, outcome", [("non-social", "not_paced"), ("late", "outside_window")])
-def test_unpaced_steps_in_e_say_why(bus_factory, router, tmp_path, setting, outcome):
-    service = service_for(router, tmp_path, bus_factory, setting)
-    watcher = bus_factory("watcher", log_to_bus=False)
+def test_unpaced_steps_in_e_say_why(loop_factory, tmp_path, setting, outcome):
+    service = service_for(LOOP, tmp_path, loop_factory, setting)
+    watcher = loop_factory("watcher", log_to_bus=False)
     reactions: queue.Queue = queue.Queue()
     watcher.subscribe("agent/reaction", reactions.put)
     entered: list = []
