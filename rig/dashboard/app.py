@@ -336,7 +336,7 @@ class DashboardApp(App):
     def _active_run(self) -> AgentStatus | None:
         snap = self.state.snapshot()
         status = snap.status.value if snap.status else None
-        return status if status is not None and status.state in ("running", "paused") else None
+        return status if isinstance(status, AgentStatus) and status.state in ("running", "paused") else None
 
     def action_experiment(self, action: str) -> None:
         run = self._active_run()

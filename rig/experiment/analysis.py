@@ -212,12 +212,12 @@ def equivalence_p(d: np.ndarray, bounds: tuple[float, float] = EQUIVALENCE, meth
 
 def holm(p_values: list[float | None]) -> list[float | None]:
     """Holm's step-down adjustment (None entries are not tests and stay None)."""
-    index = [k for k, p in enumerate(p_values) if p is not None]
+    tested = {k: p for k, p in enumerate(p_values) if p is not None}
     adjusted: list[float | None] = [None] * len(p_values)
     running = 0.0
-    m = len(index)
-    for rank, k in enumerate(sorted(index, key=lambda k: p_values[k])):
-        running = max(running, min(1.0, (m - rank) * p_values[k]))
+    m = len(tested)
+    for rank, k in enumerate(sorted(tested, key=tested.__getitem__)):
+        running = max(running, min(1.0, (m - rank) * tested[k]))
         adjusted[k] = running
     return adjusted
 

@@ -58,7 +58,7 @@ class LatestFrameGrabber:
         with self._condition:
             if not self._condition.wait_for(lambda: self._sequence > after or self._stop.is_set(), timeout):
                 return None
-            if self._sequence <= after:
+            if self._sequence <= after or self._latest is None:
                 return None
             self._taken = self._sequence
             self._condition.notify_all()  # an every-frame source waits for this

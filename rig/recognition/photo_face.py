@@ -41,7 +41,7 @@ def photograph() -> tuple[np.ndarray, np.ndarray]:
 
     image = cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2BGR)
     tracker = LandmarkTracker(detect_every=1)
-    if not tracker.track(image).found:
+    if not tracker.track(image).found or tracker.last_landmarks is None:
         raise RuntimeError("no face found in skimage.data.astronaut()")
     return image, tracker.last_landmarks
 
