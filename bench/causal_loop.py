@@ -73,7 +73,7 @@ def measure(pace: float, paced_steps: int, out: Path, extra: list[str]) -> dict:
                     r = reactions.get(timeout=1.0)
                 except queue.Empty:
                     if time.monotonic() - last > 300:
-                        raise RuntimeError(f"no paced reaction for 300 s; logs in {out / f'logs-{pace}'}")
+                        raise RuntimeError(f"no paced reaction for 300 s; logs in {out / f'logs-{pace}'}") from None
                     continue
                 if r.paced:
                     got.append(r)

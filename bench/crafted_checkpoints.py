@@ -25,7 +25,8 @@ import tempfile
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import torch
 
@@ -192,7 +193,7 @@ def agent_mutations() -> list[tuple[str, str, Any]]:
 def crafted(good_state: dict, good_bytes: bytes, kind: str, mutations, marker: Path) -> list[tuple[str, bytes]]:
     files = [(name, checkpoint.encode(kind, _set(good_state, path, value))) for name, path, value in mutations]
     files += [("another kind", checkpoint.encode("BatchRunner", good_state)),
-              ("state a list", _wrap_meta('{"kind": "%s", "state": [1, 2]}' % kind))]
+              ("state a list", _wrap_meta(f'{{"kind": "{kind}", "state": [1, 2]}}'))]
     return files + file_damage(good_bytes) + code_payloads(marker, kind)
 
 

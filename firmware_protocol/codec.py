@@ -11,7 +11,7 @@ from __future__ import annotations
 import enum
 import struct
 from dataclasses import dataclass
-from typing import ClassVar, Union
+from typing import ClassVar
 
 from cobs import cobs
 
@@ -141,7 +141,7 @@ class Status:
     uptime_ms: int  # u32 wrapping
 
 
-Message = Union[Hello, SetPose, SetEyes, GetStatus, SetWatchdog, Ack, Nack, HelloReply, Status]
+Message = Hello | SetPose | SetEyes | GetStatus | SetWatchdog | Ack | Nack | HelloReply | Status
 HOST_MESSAGES = (Hello, SetPose, SetEyes, GetStatus, SetWatchdog)
 DEVICE_MESSAGES = (Ack, Nack, HelloReply, Status)
 

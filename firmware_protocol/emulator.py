@@ -187,7 +187,7 @@ class Emulator(EmulatedHead):
                 os.close(fd)
         self._master = self._slave = None
 
-    def __enter__(self) -> "Emulator":
+    def __enter__(self) -> Emulator:
         self.start()
         return self
 
@@ -332,7 +332,7 @@ class CEmulator:
             self._proc.stdin.close()
         self._proc = None
 
-    def __enter__(self) -> "CEmulator":
+    def __enter__(self) -> CEmulator:
         self.start()
         return self
 

@@ -176,7 +176,7 @@ def _unix_ns(stamp: zenoh.Timestamp | None) -> int | None:
     return (stamp.get_time() - _EPOCH) // _MICROSECOND * 1000  # datetime keeps microseconds
 
 
-_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.timezone.utc)
+_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC)
 _MICROSECOND = datetime.timedelta(microseconds=1)
 
 

@@ -27,7 +27,8 @@ import json
 import os
 import struct
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import safetensors.torch

@@ -31,7 +31,8 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 from rig import checkpoint
 from rig.checkpoint import CheckpointError

@@ -35,7 +35,7 @@ class CertificateAuthority:
     def __init__(self, directory: Path, name: str) -> None:
         self.directory = Path(directory)
         self.key = ec.generate_private_key(ec.SECP256R1())
-        now = datetime.datetime.now(datetime.timezone.utc)
+        now = datetime.datetime.now(datetime.UTC)
         self.subject = _name(f"{name} test CA")
         self.cert = (x509.CertificateBuilder().subject_name(self.subject).issuer_name(self.subject)
                      .public_key(self.key.public_key()).serial_number(x509.random_serial_number())
@@ -53,7 +53,7 @@ class CertificateAuthority:
 
     def issue(self, common_name: str, *, server: bool) -> Issued:
         key = ec.generate_private_key(ec.SECP256R1())
-        now = datetime.datetime.now(datetime.timezone.utc)
+        now = datetime.datetime.now(datetime.UTC)
         usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
         builder = (x509.CertificateBuilder().subject_name(_name(common_name)).issuer_name(self.subject)
                    .public_key(key.public_key()).serial_number(x509.random_serial_number())

@@ -67,7 +67,7 @@ def test_dependencies_are_ranges_and_constraints_pin_each_one():
     pinned = {normalised(line.split("==")[0]) for line in lines if "==" in line}
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     for dep in project["dependencies"] + [d for extra in project["optional-dependencies"].values() for d in extra]:
-        name = normalised(re.split(r"[<>=!~ \[]", dep, 1)[0])
+        name = normalised(re.split(r"[<>=!~ \[]", dep, maxsplit=1)[0])
         assert "==" not in dep, f"{dep}: pyproject takes a range, the exact pin belongs in constraints.txt"
         assert name in pinned, f"{name} is a dependency but not pinned in constraints.txt"
 

@@ -95,7 +95,7 @@ def test_social_runs_share_the_non_social_runs_until_their_window(reference):
 
 def test_social_events_happen_only_inside_the_window(reference):
     windows = {"non-social": (0, -1), "a": (2, 3), "b": (3, 3), "c": (2, 4)}
-    for setting, run, trial, *_, events in rows(reference):
+    for setting, _run, trial, *_, events in rows(reference):
         first, last = windows[setting]
         if not first <= int(trial) <= last:
             assert int(events) == 0

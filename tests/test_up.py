@@ -65,7 +65,7 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
         agent_pid = int(re.search(r"started agent \(pid (\d+)\)", text).group(1))
         os.kill(agent_pid, signal.SIGKILL)
         text = wait_for_line(out, r"agent exited with code -9; restarting in 1 s", up, timeout=30)
-        text = wait_for_line(out, r"started agent \(pid (?!%d\))\d+\)" % agent_pid, up, timeout=30)
+        text = wait_for_line(out, rf"started agent \(pid (?!{agent_pid}\))\d+\)", up, timeout=30)
         with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
                          log_to_bus=False) as bus:
             steps = []

@@ -131,7 +131,7 @@ class SerialHead:
                 log.warning("could not send the head to neutral on close: %s", e)
         self.link.close()
 
-    def __enter__(self) -> "SerialHead":
+    def __enter__(self) -> SerialHead:
         self.connect()
         return self
 

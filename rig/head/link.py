@@ -82,7 +82,7 @@ class ReplyPacketizer(Packetizer):
     """Device frames, decoded, onto the link's reply queue. Packetizer's own buffer would grow without
     bound on a stream with no delimiter; FrameSplitter cuts such a run at MAX_PACKET and resyncs."""
 
-    def __init__(self, link: "HeadLink", replies: queue.Queue):
+    def __init__(self, link: HeadLink, replies: queue.Queue):
         super().__init__()
         self._link = link
         self._replies = replies
@@ -210,7 +210,7 @@ class HeadLink:
         except (serial.SerialException, OSError):
             pass
 
-    def __enter__(self) -> "HeadLink":
+    def __enter__(self) -> HeadLink:
         self.open()
         return self
 
