@@ -112,7 +112,7 @@ def rig(tmp_path_factory):
         recorder = spawn.start("recorder1", recorder_args)
         wait_for(lambda: "recorder" in watcher.alive(timeout=0.5), 60, "the recorder")
         camera = spawn.start("camera", camera_args)
-        agent = spawn.start("agent", agent_args)
+        spawn.start("agent", agent_args)
 
         def from_faces() -> int:
             return sum(b'"outcome":"face"' in p for p in counter.snapshot().get("agent/reaction", []))
