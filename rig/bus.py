@@ -327,6 +327,12 @@ class Bus:
                                f"declared {suffix} with history={was_history}, block={was_block}; declare each "
                                "key once, with the options it needs")
             return known
+        pub = self._new_publisher(suffix, history, block, destination)
+        self._publishers[name] = pub
+        self._options[name] = options
+        return pub
+
+    def _new_publisher(self, suffix: str, history: int, block: bool, destination) -> Any:
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         if history > 0:
             pub = zenoh.ext.declare_advanced_publisher(
@@ -339,8 +345,6 @@ class Bus:
                    else {"allowed_destination": destination}))
         else:
             pub = self.session.declare_publisher(self.key(suffix), encoding=JSON, congestion_control=congestion)
-        self._publishers[name] = pub
-        self._options[name] = options
         return pub
 
     def history_publisher(self, suffix: str, history: int):
@@ -352,8 +356,13 @@ class Bus:
                                  destination=zenoh.Locality.SESSION_LOCAL)
 
     def publish(self, suffix: str, message: Message) -> None:
-        """Send `message` on `suffix` with the key's declared publisher (a plain DROP one if none was)."""
+        """Send `message` on `suffix` with the key's declared publisher (a plain DROP one if none was); a
+        message of another type than the key's schema is a TypeError (the bug shows at the sender, not as a
+        dropped message at every receiver)."""
         self._check_open()
+        expected = messages.kind_for_key(suffix)
+        if not isinstance(message, expected):
+            raise TypeError(f"publish({suffix!r}): the key carries {expected.__name__}, not {type(message).__name__}")
         pub = self._publishers.get(suffix) or self.publisher(suffix)
         pub.put(messages.encode(message))
 

@@ -31,7 +31,8 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 from rig.files import atomic_write
 from rig.messages import TRIAL_ROW_FIELDS, TRIAL_ROW_FIELDS_BEFORE_COUNTS

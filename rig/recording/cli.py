@@ -15,7 +15,7 @@ from pathlib import Path
 
 from rig.bus import Bus, BusError
 from rig.config import ConfigError, RigConfig, add_config_arguments, load_config
-from rig.process import setup_logging
+from rig.logs import setup_logging
 from rig.recording.export import export
 from rig.recording.check import check_recording, report
 from rig.recording.reader import RecordingError, read_metadata, read_recording, recording_parts
@@ -58,7 +58,7 @@ def replay_main(argv: list[str] | None = None) -> int:
         return 2
     cfg, parts = loaded
     stop = threading.Event()
-    StopSignals(stop, stop.set)  # SIGTERM / Ctrl-C end the replay between two messages
+    StopSignals(stop.set)  # SIGTERM / Ctrl-C end the replay between two messages
     try:
         bus = Bus.connect(cfg, process=PROCESS, rig_id=args.rig_id, log_to_bus=False)
     except BusError as e:
