@@ -63,7 +63,8 @@ TRIAL_KEY = "agent/trial"
 # Keys received but not recorded: our own gap records come back from the bus (they are written directly).
 NOT_RECORDED = frozenset({GAP_KEY})
 RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
-REFILL_S = 5.0  # how long the second history fetch listens (its replies come within a second or two)
+REFILL_DELAY_S = 1.0  # the second history fetch starts this long after the stream's subscription...
+REFILL_S = 5.0  # ...and listens this long (its replies come within a second or two)
 STATUS_WAIT_S = 1.0  # at start, how long to wait for the agent's cached status before taking everything
 DRAIN_QUIET_S = 0.3  # at stop: what arrives until the bus has been quiet this long is still written...
 DRAIN_MAX_S = 3.0  # ...for at most this long
@@ -122,13 +123,16 @@ class RecorderService:
         self._stream = bus.receive_all("**", capacity=RECEIVE_FIFO, on_miss=self._on_miss)
         self._receiver = threading.Thread(target=self._receive, name="recorder-receive", daemon=True)
         self._receiver.start()
-        # The stream's own history fetch sometimes brings nothing (seen on a loaded machine after a kill -9:
-        # no cached step came back, the status history beside it did): a second, plain history fetch of
-        # every cache for REFILL_S, its live samples ignored; what both bring is written once (_refilled).
+        # The stream's history fetch and its first live samples can leave a sample between them (published
+        # after the caches answered, before the publisher knew of the new subscription): a second, plain
+        # history fetch REFILL_DELAY_S later takes what the caches hold from before then, for REFILL_S; what
+        # was published before that cutoff is written once, whichever way it came (_refilled).
         self._refilled: set[tuple[str, int]] = set()
         self._refill_origin: collections.Counter = collections.Counter()
-        self._refill_until = time.monotonic() + REFILL_S
-        self._refill = bus.subscribe_raw("**", self._on_refill, history=True, stamped=True)
+        self._refill = None
+        self._refill_at: float | None = time.monotonic() + REFILL_DELAY_S
+        self._refill_until = 0.0
+        self._refill_cutoff_ns = self._subscribed_ns + int(REFILL_DELAY_S * 1e9)
 
     # --- receiving: Zenoh's FIFO -> stamped -> the bounded queue (overflow counted) ---------------------
 
@@ -158,7 +162,7 @@ class RecorderService:
         self._status_seen.set()
 
     def _on_refill(self, key: str, payload: bytes, publish_ns: int | None) -> None:
-        if publish_ns is None or publish_ns >= self._subscribed_ns:
+        if publish_ns is None or publish_ns >= self._refill_cutoff_ns:
             return  # live: the stream has it
         self._enqueue((key, payload, publish_ns, time.time_ns(), None))
 
@@ -179,7 +183,7 @@ class RecorderService:
                 item = self._queue.get(timeout=min(wait, 0.5))
             except queue.Empty:
                 self.write_gaps()
-                self._end_refill()
+                self._tend_refill()
                 continue
             self.handle(*item)
             self.check_disk()
@@ -189,13 +193,20 @@ class RecorderService:
                 except queue.Empty:
                     break
             self.write_gaps()
-            self._end_refill()
+            self._tend_refill()
 
-    def _end_refill(self) -> None:
-        if self._refill is not None and time.monotonic() >= self._refill_until:
+    def _tend_refill(self) -> None:
+        """Start the second history fetch when due, end it REFILL_S later."""
+        now = time.monotonic()
+        if self._refill_at is not None and now >= self._refill_at:
+            self._refill_at = None
+            self._refill_until = now + REFILL_S
+            self._refill = self.bus.subscribe_raw("**", self._on_refill, history=True, stamped=True)
+        elif self._refill is not None and now >= self._refill_until:
             self.bus.undeclare(self._refill)  # from now on its every live sample would be a Python call
             self._refill = None
-            log.info("refilled %d messages from the publishers' caches (first brought by: %s)", len(self._refilled),
+            log.info("refilled %d messages published before this recorder subscribed (first brought by: %s)",
+                     sum(self._refill_origin.values()),
                      ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-")
 
     def _flush_due(self) -> float:
@@ -223,11 +234,12 @@ class RecorderService:
             self.bridge.log(key, payload, log_ns)
         if self._replaying or key in self.not_recorded:
             return
-        if publish_ns is not None and publish_ns < self._subscribed_ns:  # from a cache: maybe fetched twice
+        if publish_ns is not None and publish_ns < self._refill_cutoff_ns:  # maybe brought twice
             if (key, publish_ns) in self._refilled:
                 return
             self._refilled.add((key, publish_ns))
-            self._refill_origin["the stream's fetch" if source is not None else "the second fetch"] += 1
+            if publish_ns < self._subscribed_ns:
+                self._refill_origin["the stream" if source is not None else "the second fetch"] += 1
         if key == TRIAL_KEY:  # a restarted agent's history cache sends the run's trials again: once is enough
             digest = hash(payload)
             if digest in self._trials_seen:

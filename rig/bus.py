@@ -337,7 +337,10 @@ class Bus:
         if history > 0:
             pub = zenoh.ext.declare_advanced_publisher(
                 self.session, self.key(suffix), encoding=JSON, congestion_control=congestion,
-                cache=zenoh.ext.CacheConfig(max_samples=history), publisher_detection=True,
+                # the cache's answers (a history fetch, a recovery) block on a full send queue, as kept keys
+                # do: dropped, a restarted recorder's refill of a busy stream came back empty under load
+                cache=zenoh.ext.CacheConfig(max_samples=history, replies_config=zenoh.ext.RepliesConfig(
+                    congestion_control=zenoh.CongestionControl.BLOCK)), publisher_detection=True,
                 # numbered (and announced) only where subscribers hear it live: a history-only cache's
                 # numbers would read as a gap to every subscriber
                 **({"sample_miss_detection": zenoh.ext.MissDetectionConfig(

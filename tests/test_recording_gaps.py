@@ -24,6 +24,13 @@ def trial(n: int) -> AgentTrial:
                       social_reward=0.0, social_events=0)
 
 
+def step(n: int, provisional: bool = False) -> messages.AgentStep:
+    return messages.AgentStep(session="s1", setting="a", run=0, trial=1, step=n, x=1.0, y=2.0, heading=0,
+                              cell=(1, 2), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
+                              td_error=0.0, preferences=[0.2] * 5, in_social_cell=False, paced=False,
+                              provisional=provisional)
+
+
 def note(text: str) -> LogRecord:
     return LogRecord(process="test", level="WARNING", message=text)
 
@@ -47,8 +54,8 @@ def test_a_late_recorder_gets_the_caches_of_the_stream_its_reliable_lane_and_kep
     agent.publisher("agent/step", history=100)
     for i in range(5):
         agent.publish("log/test", note(f"dropped stream {i}"))  # no cache: nobody hears it later
-        agent.publish("agent/step", note(f"step {i}"))
-    agent.publish_reliably("agent/step", note("provisional"))
+        agent.publish("agent/step", step(i))
+    agent.publish_reliably("agent/step", step(99, provisional=True))
     agent.publish("agent/trial", trial(1))
     agent.acknowledge("cmd/experiment", "start")
     late = bus_factory("recorder")
@@ -59,9 +66,8 @@ def test_a_late_recorder_gets_the_caches_of_the_stream_its_reliable_lane_and_kep
     seen: dict[str, list[bytes]] = {}
     for key, payload, _, _ in list(got):
         seen.setdefault(key, []).append(payload)
-    provisional = messages.encode(note("provisional"))  # a cache of its own: in order within its source
-    assert [p for p in seen["agent/step"] if p != provisional] == [messages.encode(note(f"step {i}"))
-                                                                    for i in range(5)]
+    provisional = messages.encode(step(99, provisional=True))  # a cache of its own: in order within it
+    assert [p for p in seen["agent/step"] if p != provisional] == [messages.encode(step(i)) for i in range(5)]
     assert seen["agent/step"].count(provisional) == 1
     assert seen["agent/trial"] == [messages.encode(trial(1))] and len(seen["ack/agent"]) == 1
     assert "log/test" not in seen
