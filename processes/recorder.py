@@ -132,6 +132,7 @@ class RecorderService:
         self._refill = None
         self._refill_at: float | None = time.monotonic() + REFILL_DELAY_S
         self._refill_until = 0.0
+        self._refill_done = False
         self._refill_cutoff_ns = self._subscribed_ns + int(REFILL_DELAY_S * 1e9)
 
     # --- receiving: Zenoh's FIFO -> stamped -> the bounded queue (overflow counted) ---------------------
@@ -205,6 +206,8 @@ class RecorderService:
         elif self._refill is not None and now >= self._refill_until:
             self.bus.undeclare(self._refill)  # from now on its every live sample would be a Python call
             self._refill = None
+            self._refill_done = True  # one source again: nothing comes twice (a skewed remote clock
+            self._refilled.clear()  # must not grow the set either)
             log.info("refilled %d messages published before this recorder subscribed (first brought by: %s)",
                      sum(self._refill_origin.values()),
                      ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-")
@@ -234,7 +237,7 @@ class RecorderService:
             self.bridge.log(key, payload, log_ns)
         if self._replaying or key in self.not_recorded:
             return
-        if publish_ns is not None and publish_ns < self._refill_cutoff_ns:  # maybe brought twice
+        if publish_ns is not None and publish_ns < self._refill_cutoff_ns and not self._refill_done:  # maybe twice
             if (key, publish_ns) in self._refilled:
                 return
             self._refilled.add((key, publish_ns))
