@@ -18,7 +18,8 @@ gap (`gap_start`, `gap_end`, `gap_dropped`, `gap_reason`).
 
 Zenoh threads only stamp and queue each sample; one loop writes them, closes a chunk every
 `recorder.chunk_seconds` (fsync'd, so a `kill -9` loses at most that much) and finishes the file on
-SIGTERM/SIGINT. `camera/preview` is recorded at most `recorder.preview_hz` times a second. With
+SIGTERM/SIGINT. `camera/preview` is recorded at most `recorder.preview_hz` times a second, and never with
+`rig.keep_face_video = false`. With
 `recorder.foxglove = true` the same loop also feeds a Foxglove WebSocket bridge on loopback.
 See docs/recording.md.
 """
@@ -131,6 +132,8 @@ class RecorderService:
             if key is None:
                 return
         self.received += 1
+        if is_image(key) and not self.cfg.rig.keep_face_video:
+            return  # no consent to keep face video: neither recorded nor bridged (docs/study.md)
         if self._too_big(key, payload):
             return
         if self.bridge is not None:

@@ -9,7 +9,9 @@ loopback interface over the loopback endpoint's protocol; `router.readonly_users
 only, when it is TLS; with `router.readonly_common_names`, only with those certificates) may only
 subscribe, query history and watch liveliness: their puts, deletes, queryables and liveliness tokens
 are dropped at the router. Everything else is denied. High-rate streams to remote links are
-downsampled per session (`router.remote_max_rate_hz`). docs/security.md has the threat model.
+downsampled per session (`router.remote_max_rate_hz`). With `rig.keep_face_video = false` (a study
+participant without consent to keep face video) remote links get no `camera/preview` at all.
+docs/security.md has the threat model.
 
 The effective Zenoh configuration is plain JSON (valid JSON5): `--print-config` / `--write-config PATH`
 emit it so that `zenohd -c PATH` can stand in for this process (docs/security.md).
@@ -30,6 +32,7 @@ import zenoh
 
 from rig.bus import Bus, BusError, declare_alive_tokens, read_credentials, zenoh_reason
 from rig.config import ConfigError, RigConfig
+from rig.messages import IMAGE_KEYS
 from rig.owner import AlreadyRunning, describe_running, lock_path
 from rig.service import Context, ServiceDefinition, run_service
 
@@ -87,20 +90,21 @@ def access_control(cfg: RigConfig) -> dict[str, Any]:
         subjects.append(readonly)
         policies.append({"id": "analysis", "rules": ["read-only-ingress", "read-only-egress"],
                          "subjects": ["readonly-users"]})
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": [
-            {"id": "rig-full", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"],
-             "permission": "allow", "key_exprs": keys},
-            {"id": "read-only-ingress", "messages": READ_INGRESS, "flows": ["ingress"],
-             "permission": "allow", "key_exprs": keys},
-            {"id": "read-only-egress", "messages": READ_EGRESS, "flows": ["egress"],
-             "permission": "allow", "key_exprs": keys},
-        ],
-        "subjects": subjects,
-        "policies": policies,
-    }
+    rules = [
+        {"id": "rig-full", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"],
+         "permission": "allow", "key_exprs": keys},
+        {"id": "read-only-ingress", "messages": READ_INGRESS, "flows": ["ingress"],
+         "permission": "allow", "key_exprs": keys},
+        {"id": "read-only-egress", "messages": READ_EGRESS, "flows": ["egress"],
+         "permission": "allow", "key_exprs": keys},
+    ]
+    if router.remote_listen is not None and not cfg.rig.keep_face_video:
+        # no consent to keep face video: no camera frame leaves the machine (a deny outranks the allow)
+        rules.append({"id": "no-face-video", "messages": ["put", "reply"], "flows": ["egress"], "permission": "deny",
+                      "key_exprs": [f"earl/{cfg.rig.rig_id}/{key}{tail}" for key in IMAGE_KEYS
+                                    for tail in ("", "/@adv/**")]})
+        policies.append({"id": "no-face-video-remote", "rules": ["no-face-video"], "subjects": ["readonly-users"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 def downsampling(cfg: RigConfig) -> list[dict[str, Any]]:

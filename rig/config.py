@@ -88,6 +88,9 @@ class RigSection(Section):
     # authenticate). None: no authentication.
     user: str | None = None
     credentials_file: str | None = None  # a usrpwd file ("user:password" lines) holding rig.user's password
+    # false (a study participant who did not consent to keeping their face video): camera/preview is never
+    # recorded nor fed to the Foxglove bridge, and the router sends it to no remote link (docs/study.md)
+    keep_face_video: bool = True
 
     def __post_init__(self) -> None:
         require_port("rig.connect", self.connect)
@@ -317,6 +320,10 @@ class DashboardSection(Section):
     # listed even if absent
     expected_processes: tuple[Annotated[str, Meta(min_length=1)], ...] = ("agent", "camera", "emotion", "head")
     credentials_file: str | None = None  # default for `earl dashboard --credentials` (docs/security.md)
+    # set by `earl study run` (docs/study.md): the participant, condition and plan line; a break reminder
+    # from this Unix time on (0: none)
+    study_line: str = ""
+    study_break_at: Annotated[float, Meta(ge=0)] = 0.0
 
 
 class RigConfig(msgspec.Struct, frozen=True, kw_only=True):

@@ -129,14 +129,14 @@ class TrialRecord(msgspec.Struct, kw_only=True, frozen=True):
     added to the learning reward (r_human in the window; R_social(s') after it in setting c);
     `social_events` counts the steps where a non-zero r_human was applied."""
 
-    setting: str
-    run: int
-    trial: int
-    steps: int
-    capped: bool
-    env_reward: float
-    social_reward: float
-    social_events: int
+    setting: str  # the setting's name (rig/settings.toml or agent.settings_file)
+    run: int  # the run's index among runs of this setting (live: per session directory)
+    trial: int  # numbered from 1
+    steps: int  # steps the agent took to reach the food (the cap when capped)
+    capped: bool  # the trial hit agent.cap before the food was reached
+    env_reward: float  # the trial's total reward from the maze
+    social_reward: float  # the trial's total social reward added to learning
+    social_events: int  # steps at which a non-zero r_human was applied
 
 
 class AgentTrial(TrialRecord, Message, kw_only=True, frozen=True):

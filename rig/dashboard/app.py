@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+import time
 from collections.abc import Callable
 
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ DRAW_ERROR_INTERVAL_S = 5.0  # at most one log line per this many seconds for a 
 
 CSS = """
 #status { height: 1; background: $boost; padding: 0 1; }
+#study { height: auto; max-height: 2; padding: 0 1; }
 #ack { height: auto; max-height: 3; padding: 0 1; }
 #top { height: 1fr; }
 #left { width: 44; }
@@ -97,6 +99,14 @@ def show(widget: Static, text: Text) -> None:
         widget.update(text)
 
 
+def study_text(config: DashboardSection, wall_time: float) -> Text:
+    """The participant, condition and plan line of `earl study run`, with a break reminder once it is due."""
+    text = Text(config.study_line, "bold")
+    if config.study_break_at and wall_time >= config.study_break_at:
+        text.append("  BREAK DUE: finish this condition, then give the participant a break", "black on yellow")
+    return text
+
+
 def reference_note(reference: ReferenceCurve | None) -> Text:
     if reference is None:
         return Text("no reference curve (set dashboard.reference_results to a finished `earl reproduce`)")
@@ -133,6 +143,8 @@ class MainScreen(Screen):
 
     def compose(self) -> ComposeResult:
         yield Static(id="status")
+        if self.app.config.study_line:  # under `earl study run` only: other layouts stay as they are
+            yield Static(id="study")
         yield Static(id="ack")
         with Horizontal(id="top"):
             with Vertical(id="left"):
@@ -250,6 +262,8 @@ class DashboardApp(App):
         status_box = main.query_one("#status", Static)
         show(status_box, panels.render_status(snap, now, stale_s, next_start,
                                               status_box.content_size.width or self.size.width - 2))
+        if self.config.study_line:
+            show(main.query_one("#study", Static), study_text(self.config, time.time()))
         show(main.query_one("#ack", Static), panels.render_ack(self.sent, snap.ack, now, stale_s))
         maze_name = status.maze if status else "reference"
         maze = self._maze(maze_name)
