@@ -273,3 +273,28 @@ def test_export_has_pseudonymous_rows_no_times_and_a_codebook_from_the_schemas(t
         line = next(line for line in text.splitlines() if line.startswith(f"| {name} |"))
         assert line.split("|")[3].strip(), f"{name} has no meaning in the codebook"
     assert codebook(study) == text
+
+
+# --- the dashboard's study line --------------------------------------------------------------------------
+
+
+async def test_the_dashboard_shows_the_study_line_and_a_due_break():
+    import time
+
+    from rig.config import DashboardSection
+    from rig.dashboard.app import DashboardApp
+    from rig.dashboard.export import screen_text
+    from rig.dashboard.state import LiveState
+
+    line = "study demo · participant P03 · condition 2/2: social (a) · plan: calibration → control ✓ → [social]"
+    for break_at, due in ((time.time() + 3600, False), (time.time() - 1, True)):
+        app = DashboardApp(link=None, state=LiveState(), config=DashboardSection(study_line=line, study_break_at=break_at),
+                           setting="a", user="P03")
+        async with app.run_test(size=(150, 45)) as pilot:
+            await pilot.pause(0.2)
+            text = screen_text(app)
+        assert "participant P03 · condition 2/2: social" in text
+        assert ("BREAK DUE" in text) is due
+    plain = DashboardApp(link=None, state=LiveState(), config=DashboardSection(), setting="a", user="x")
+    async with plain.run_test(size=(150, 45)):
+        assert not plain.screen.query("#study")  # without a study the layout is the one everyone knows

@@ -197,7 +197,7 @@ class Visit:
             condition = self.remaining()[0]
             outcome = self.run_condition(condition, consent, started)
             if outcome != "finished":
-                self.say(f"{self.p.id}: {condition} {outcome}; `earl study run {self.p.id}` resumes it")
+                self.say(f"{self.p.id}: {condition} {outcome}; `earl study run {self.study.path} {self.p.id}` resumes it")
                 return 1
             left = self.remaining()
             self.say(f"{self.p.id}: {condition} finished" + (f"; next: {left[0]}" if left else "; all conditions done"))
@@ -208,7 +208,7 @@ class Visit:
                 self.say(f"{self.p.id}: this visit has taken {elapsed:.0f} min, over plan.max_visit_minutes "
                          f"({self.study.plan.max_visit_minutes:.0f}); consider another day for {left[0]}")
             self.say(f"BREAK: {self.study.plan.break_minutes:g} minutes before {left[0]} "
-                     f"(plan.break_minutes); then `earl study run {self.p.id}`")
+                     f"(plan.break_minutes); then `earl study run {self.study.path} {self.p.id}`")
             if not all_conditions:
                 return 0
         return 0 if not self.remaining() else 1
