@@ -298,3 +298,12 @@ async def test_the_dashboard_shows_the_study_line_and_a_due_break():
     plain = DashboardApp(link=None, state=LiveState(), config=DashboardSection(), setting="a", user="x")
     async with plain.run_test(size=(150, 45)):
         assert not plain.screen.query("#study")  # without a study the layout is the one everyone knows
+
+
+def test_data_without_any_variance_is_reported_not_a_crash():
+    rows = [{"participant": f"P{i}", "condition": c, "period": k, "trial": t, "steps": 500, "capped": True}
+            for i in range(6) for k, c in enumerate(("control", "social"), 1) for t in range(1, 6)]
+    result = analyse_rows(rows, (1, 5), ("control", "social"), "within")
+    assert result["capped"] == {"control": [30, 30], "social": [30, 30]}
+    assert result["paired"][0]["ratio"] == 1.0 and result["paired"][0]["p_wilcoxon"] is None
+    assert result["model"] == [] and "could not be fitted: Singular matrix" in result["model_error"]

@@ -35,6 +35,10 @@ from rig.study.schema import Study
 from rig.study.store import StudyStore
 
 
+class ModelError(ValueError):
+    """The data cannot carry the model (no variance, too few participants); said in the report."""
+
+
 @dataclass(frozen=True)
 class ModelResult:
     formula: str
@@ -143,7 +147,10 @@ def fit_model(cells: dict[tuple[str, str], dict], conditions: tuple[str, ...], d
     formula = "y ~ " + " + ".join(terms.values()) + (" + C(period)" if frame["period"].nunique() > 1 else "")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        fit = smf.mixedlm(formula, frame, groups=frame["participant"]).fit(reml=True)
+        try:
+            fit = smf.mixedlm(formula, frame, groups=frame["participant"]).fit(reml=True)
+        except (np.linalg.LinAlgError, ValueError) as e:  # e.g. no variance at all (every trial capped)
+            raise ModelError(f"the mixed model {formula} + (1 | participant) could not be fitted: {e}") from e
     ci = fit.conf_int()
     notes = sorted({str(w.message).splitlines()[0][:200] for w in caught})
     shown = formula
@@ -165,8 +172,15 @@ def analyse_rows(rows: list[dict], window: tuple[int, int], conditions: tuple[st
     """Everything `earl study analyse` reports, from trial rows (participant, condition, period, trial, steps)."""
     cells = window_outcomes(rows, window)
     result = {"window": list(window), "design": design, "conditions": list(conditions),
-              "participants": sorted({p for p, _ in cells}),
-              "model": [asdict(m) for m in fit_model(cells, conditions, design)]}
+              "participants": sorted({p for p, _ in cells}), "model": [], "model_error": None,
+              "capped": {c: [sum(1 for r in rows if r["condition"] == c and window[0] <= r["trial"] <= window[1]
+                                 and r.get("capped")),
+                             sum(1 for r in rows if r["condition"] == c and window[0] <= r["trial"] <= window[1])]
+                         for c in conditions}}
+    try:
+        result["model"] = [asdict(m) for m in fit_model(cells, conditions, design)]
+    except ModelError as e:
+        result["model_error"] = str(e)
     if design == "within":
         result["paired"] = [asdict(r) for r in paired(cells, conditions)]
         result["per_participant"] = per_participant(cells, conditions)
@@ -210,7 +224,9 @@ def report(result: dict, study: Study) -> str:
              f"participants analysed, {len(result['left_out_incomplete'])} left out as incomplete "
              f"({', '.join(result['left_out_incomplete']) or 'none'}), {result['withdrawn']} withdrawn (no data kept).",
              "", "Outcome: y = log(mean steps over the window) per participant and condition; ratios are "
-             "geometric means of steps against the baseline (below 1: fewer steps, faster learning).", ""]
+             "geometric means of steps against the baseline (below 1: fewer steps, faster learning).",
+             "Window trials that hit the step cap (agent.cap; their steps are the cap, a floor on the truth): "
+             + ", ".join(f"{c} {n}/{total}" for c, (n, total) in result["capped"].items()) + ".", ""]
     if "paired" in result:
         lines += ["## Paired comparison (pooled)", "",
                   "| condition | pairs | ratio | 95% bootstrap CI | fewer steps | Wilcoxon p | Holm p |",
@@ -234,6 +250,8 @@ def report(result: dict, study: Study) -> str:
         for c, g in result["groups"].items():
             lines.append(f"| {c} | {g['participants']} | {g['mean_steps']:.1f} |")
     lines += ["", "## Mixed-effects model", ""]
+    if result["model_error"]:
+        lines.append(f"Not fitted: {result['model_error']}")
     for m in result["model"]:
         lines += [f"`{m['formula']}` (statsmodels MixedLM, REML; {m['participants']} participants, "
                   f"{m['observations']} observations{'' if m['converged'] else ', DID NOT CONVERGE'})", "",

@@ -89,7 +89,11 @@ class StudyStore:
         path = self.root / "registry.json"
         if not path.exists():
             return []
-        data = json.loads(path.read_text())
+        try:
+            data = json.loads(path.read_text())
+            data["participants"][0:0]
+        except (ValueError, KeyError, TypeError) as e:
+            raise StudyStoreError(f"{path} cannot be read ({e!r}); restore it from your backup") from e
         if data.get("study") != self.study.name:
             raise StudyStoreError(f"{path} belongs to study {data.get('study')!r}, not {self.study.name!r}: "
                                   "give this study its own study.data_dir")
