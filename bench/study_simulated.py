@@ -121,6 +121,22 @@ def run_visit(study: Path, pid: str, *, face_video: str, interrupt_after: int = 
     return time.monotonic() - started
 
 
+def preview_frames(data: Path) -> dict[str, tuple[bool, int]]:
+    """participant -> (consented to keep face video, camera/preview frames in their recordings)."""
+    from mcap.reader import make_reader
+    out = {}
+    for consent in sorted(data.glob("participants/*/consent.json")):
+        frames = 0
+        for part in consent.parent.glob("sessions/*/*/recording-*.mcap"):
+            with open(part, "rb") as f:
+                summary = make_reader(f).get_summary()
+            topics = {c.id: c.topic for c in summary.channels.values()} if summary else {}
+            counts = summary.statistics.channel_message_counts if summary and summary.statistics else {}
+            frames += sum(n for cid, n in counts.items() if topics.get(cid) == "/camera/preview")
+        out[consent.parent.name] = (json.loads(consent.read_text())["face_video"], frames)
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, required=True)
@@ -165,6 +181,9 @@ def main() -> int:
     leftovers = [str(p) for p in (args.out / "data").rglob("*") if withdraw in str(p.relative_to(args.out)) or (
         p.is_file() and p.suffix not in (".mcap", ".bin", ".parquet", ".png") and withdraw.encode() in p.read_bytes())]
     print(f"files naming or holding {withdraw} after the withdrawal: {len(leftovers)} {leftovers[:3]}")
+    frames = preview_frames(args.out / "data")
+    print("camera/preview frames recorded, by face-video consent: "
+          + ", ".join(f"{pid} {'yes' if kept else 'no'}:{n}" for pid, (kept, n) in frames.items()))
     print(f"total {time.monotonic() - started:.0f} s, load now {os.getloadavg()[0]:.1f}")
     summary = json.loads((args.out / "data" / "analysis" / "summary.json").read_text())
     print(json.dumps(summary["model"], indent=1))
