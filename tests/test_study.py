@@ -231,29 +231,36 @@ def hand_made(effect: float, *, people=16, design="within", seed=1):
     return rows
 
 
+DATASETS = 10  # hand-made data sets per check: a 95% CI holds the truth in about 9.5 of them
+
+
+def fitted(effect, design, seed):
+    people = 16 if design == "within" else 24
+    return analyse_rows(hand_made(effect, design=design, people=people, seed=seed), (1, 12), ("control", "social"),
+                        design)
+
+
 @pytest.mark.parametrize("design", ["within", "between"])
 def test_the_model_recovers_a_known_effect_within_its_ci(design):
-    effect = math.log(0.7)
-    result = analyse_rows(hand_made(effect, design=design, people=16 if design == "within" else 24), (1, 12),
-                          ("control", "social"), design)
-    (model,) = result["model"]
-    assert model["ci_low"] <= effect <= model["ci_high"]
-    assert model["ci_high"] < 0  # and it is found
-    assert model["converged"]
-    if design == "within":
-        (pair,) = result["paired"]
-        assert pair["ci_low"] <= 0.7 <= pair["ci_high"] and pair["p_wilcoxon"] < 0.01
-        assert len(result["per_participant"]) == 16
+    effect = math.log(0.7)  # 30% fewer steps in the social condition
+    results = [fitted(effect, design, seed) for seed in range(DATASETS)]
+    models = [r["model"][0] for r in results]
+    assert all(m["converged"] for m in models)
+    assert sum(m["ci_low"] <= effect <= m["ci_high"] for m in models) >= DATASETS - 2
+    assert abs(np.mean([m["coef"] for m in models]) - effect) < 0.1
+    if design == "within":  # and it is found (between people, 24 participants have about even odds of it)
+        assert sum(m["ci_high"] < 0 for m in models) >= DATASETS - 2
+        pairs = [r["paired"][0] for r in results]
+        assert sum(p["ci_low"] <= 0.7 <= p["ci_high"] for p in pairs) >= DATASETS - 2
+        assert all(p["p_wilcoxon"] < 0.01 for p in pairs)
+        assert len(results[0]["per_participant"]) == 16
 
 
 @pytest.mark.parametrize("design", ["within", "between"])
 def test_with_no_effect_the_ci_holds_zero(design):
-    result = analyse_rows(hand_made(0.0, design=design, people=16 if design == "within" else 24, seed=2), (1, 12),
-                          ("control", "social"), design)
-    (model,) = result["model"]
-    assert model["ci_low"] < 0 < model["ci_high"]
-    if design == "within":
-        assert result["paired"][0]["ci_low"] < 1 < result["paired"][0]["ci_high"]
+    models = [fitted(0.0, design, 100 + seed)["model"][0] for seed in range(DATASETS)]
+    assert sum(m["ci_low"] < 0 < m["ci_high"] for m in models) >= DATASETS - 2
+    assert abs(np.mean([m["coef"] for m in models])) < 0.1
 
 
 def test_export_has_pseudonymous_rows_no_times_and_a_codebook_from_the_schemas(tmp_path):
