@@ -80,9 +80,7 @@ def collect(study: Study, store: StudyStore) -> tuple[list[dict], list[str]]:
         for period, s in enumerate(states, 1):
             if s.state != "finished" or s.session is None:
                 continue
-            from rig.session import Session
-            session = next(x for x in Session.list(s.session.parent) if x.path == s.session)
-            for r in session.read_trials():
+            for r in s.session.read_trials():
                 rows.append({"participant": p.id, "condition": s.condition, "period": period, "slot": p.slot, **r})
     return rows, incomplete
 

@@ -174,11 +174,13 @@ class Visit:
         proc, self.proc = self.proc, None
         if proc is None or proc.poll() is not None:
             return
+        # headless, earl up leads its own process group; under the dashboard it shares this terminal's
+        signal_rig = (lambda sig: os.killpg(proc.pid, sig)) if self.headless else proc.send_signal
         try:
-            (os.killpg(proc.pid, signal.SIGTERM) if self.headless else proc.send_signal(signal.SIGTERM))
+            signal_rig(signal.SIGTERM)
             proc.wait(STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL) if self.headless else proc.kill()
+            signal_rig(signal.SIGKILL)
             proc.wait()
         except ProcessLookupError:
             pass

@@ -47,7 +47,7 @@ class ConditionState:
     condition: str
     state: str  # "not started", "running" (interrupted: resumes), "finished", "stopped"
     trials: int  # finished trials of the newest session
-    session: Path | None
+    session: Session | None  # the finished one, else the newest
 
 
 def utc_now() -> str:
@@ -157,7 +157,7 @@ class StudyStore:
             return ConditionState(condition, "not started", 0, None)
         done = [s for s in sessions if s.state == "finished"]
         newest = done[-1] if done else sessions[-1]
-        return ConditionState(condition, newest.state, len(newest.read_trials()), newest.path)
+        return ConditionState(condition, newest.state, len(newest.read_trials()), newest)
 
     def progress(self, p: Participant) -> list[ConditionState]:
         return [self.condition_state(p.id, c) for c in p.order]
