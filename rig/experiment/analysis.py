@@ -131,11 +131,6 @@ class Comparison:
     def testable(self) -> bool:
         return self.p_two_sided is not None
 
-    @property
-    def significantly_fewer(self) -> bool:
-        """Social runs needed fewer steps, one-sided p below ALPHA: what findings 1 and 3 ask for."""
-        return self.social_below and self.p_social_fewer < ALPHA
-
     def as_dict(self) -> dict:
         return {**asdict(self), "trials": list(self.trials)}
 
@@ -217,12 +212,12 @@ def equivalence_p(d: np.ndarray, bounds: tuple[float, float] = EQUIVALENCE, meth
 
 def holm(p_values: list[float | None]) -> list[float | None]:
     """Holm's step-down adjustment (None entries are not tests and stay None)."""
-    index = [k for k, p in enumerate(p_values) if p is not None]
+    tested = {k: p for k, p in enumerate(p_values) if p is not None}
     adjusted: list[float | None] = [None] * len(p_values)
     running = 0.0
-    m = len(index)
-    for rank, k in enumerate(sorted(index, key=lambda k: p_values[k])):
-        running = max(running, min(1.0, (m - rank) * p_values[k]))
+    m = len(tested)
+    for rank, k in enumerate(sorted(tested, key=tested.__getitem__)):
+        running = max(running, min(1.0, (m - rank) * tested[k]))
         adjusted[k] = running
     return adjusted
 
