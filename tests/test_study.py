@@ -161,7 +161,7 @@ def fake_visit(store, p, steps_of):
     trial rows, a checkpoint and a recording file."""
     consent.record(store, p.id, consent.ConsentRecord("2026-01", True, True, "now"))
     store.calibration_dir(p.id).mkdir(parents=True)
-    (store.calibration_dir(p.id) / f"{p.id}.json").write_text('{"user": "%s"}' % p.id)
+    (store.calibration_dir(p.id) / f"{p.id}.json").write_text(json.dumps({"user": p.id}))
     for condition in p.order:
         logs = store.logs_dir(p.id, condition)
         logs.mkdir(parents=True)

@@ -49,7 +49,7 @@ def test_the_recorder_writes_and_bridges_no_preview_without_video_consent(bus_fa
     camera.publish("agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running",
                                                paced=False))
     wait_for(lambda: service.writer is not None, what="the recorder to open s1")
-    for n in range(5):
+    for _ in range(5):
         camera.publish_image("camera/preview", JPEG)
         time.sleep(0.05)  # the recorder keeps at most recorder.preview_hz frames a second
     camera.publish("log/camera", LogRecord(process="camera", level="INFO", message="after the frames"))

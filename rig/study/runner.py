@@ -20,7 +20,8 @@ import threading
 import time
 import tomllib
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import tomli_w
 

@@ -106,9 +106,9 @@ def load_study(path: str | Path) -> Study:
         raise StudyError(f"study file {p}: {e}") from e
     problems: list[str] = []
     study = _parse(p, data, problems)
-    if problems:
-        raise StudyError("\n".join(f"study file {p}: {x}" for x in problems),
-                         [f"study file {p}: {x}" for x in problems])
+    if problems or study is None:  # _parse returns None exactly when it found a problem
+        named = [f"study file {p}: {x}" for x in problems]
+        raise StudyError("\n".join(named), named)
     return study
 
 
