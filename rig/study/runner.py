@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import tomli_w
 
-from rig.config import default_paths, load_config
+from rig.config import ConfigError, default_paths, load_config
 from rig.study import consent as consent_mod
 from rig.study.consent import ConsentRecord
 from rig.study.schema import Study, _merge
@@ -41,7 +41,12 @@ def _base_config(path: str | None) -> dict[str, Any]:
         env = os.environ.get("EARL_CONFIG")
         found = [Path(env)] if env else [p for p in default_paths() if p.is_file()]
         path = str(found[0]) if found else None
-    return tomllib.loads(Path(path).expanduser().read_text()) if path else {}
+    if not path:
+        return {}
+    try:
+        return tomllib.loads(Path(path).expanduser().read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(f"config file {path}: {e}") from e
 
 
 def study_line(study: Study, p: Participant, condition: str, states: list[ConditionState], face_video: bool) -> str:
