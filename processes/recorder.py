@@ -24,7 +24,9 @@ cache no longer holds is written into the file as a `recorder/gap` record. Zenoh
 `recorder.queue_messages`; what does not fit is counted and written as a `recorder/gap` (overflow). The
 writing loop writes, closes a chunk every `recorder.chunk_seconds` (fsync'd, so a `kill -9` loses at most
 that much) and on SIGTERM/SIGINT writes what is still arriving (until the bus is quiet) before it finishes
-the file; `earl up` stops it after every process it records. Gap records also go out on the bus. `camera/preview` is recorded at most `recorder.preview_hz` times a second. With
+the file; `earl up` stops it after every process it records. Gap records also go out on the bus.
+`camera/preview` is recorded at most `recorder.preview_hz` times a second, and never with
+`rig.keep_face_video = false`. With
 `recorder.foxglove = true` the same loop also feeds a Foxglove WebSocket bridge on loopback.
 See docs/recording.md.
 """
@@ -231,6 +233,8 @@ class RecorderService:
         self.received += 1
         if source is not None and (source in self._sources or len(self._sources) < MAX_SOURCES):
             self._sources[source] = key
+        if is_image(key) and not self.cfg.rig.keep_face_video:
+            return  # no consent to keep face video: neither recorded nor bridged (docs/study.md)
         if self._too_big(key, payload):
             return
         if self.bridge is not None:
