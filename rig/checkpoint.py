@@ -26,12 +26,13 @@ import io
 import json
 import os
 import struct
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import safetensors.torch
-import torch
+import safetensors
+import safetensors.numpy
 
 from rig.files import fsync_dir
 
@@ -42,6 +43,12 @@ LEGACY_INNER_KINDS = {"earl.agent.checkpoint/1": "agent session"}
 _TENSOR, _ARRAY, _TUPLE = "__tensor__", "__ndarray__", "__tuple__"
 
 
+def _is_torch_tensor(value: Any) -> bool:
+    # No torch import for states of numpy arrays (the CPU engine's): a torch tensor implies torch is loaded.
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(value, torch.Tensor)
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint file that is missing, truncated, altered, of another kind, or would run code."""
 
@@ -49,14 +56,18 @@ class CheckpointError(RuntimeError):
 # --- the state tree <-> (tensors, JSON skeleton) --------------------------------------------------------
 
 
-def _split(value: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
-    if isinstance(value, torch.Tensor):
-        tensors[path] = value.detach().cpu().contiguous().clone()  # clone: safetensors refuses shared storage
+def _split(value: Any, path: str, tensors: dict[str, np.ndarray]) -> Any:
+    # Both kinds are stored as numpy (the same safetensors bytes); the reference says which comes back.
+    if _is_torch_tensor(value):
+        try:
+            tensors[path] = np.ascontiguousarray(value.detach().cpu().numpy()).copy()
+        except TypeError as e:  # a dtype numpy has no name for (bfloat16): no engine of ours writes one
+            raise CheckpointError(f"{path}: a {value.dtype} tensor cannot be checkpointed: {e}") from e
         return {_TENSOR: path}
     if isinstance(value, np.ndarray):
         if value.dtype == object:
             raise CheckpointError(f"{path}: numpy arrays of Python objects cannot be checkpointed")
-        tensors[path] = torch.from_numpy(np.ascontiguousarray(value)).clone()
+        tensors[path] = np.ascontiguousarray(value).copy()
         return {_ARRAY: path}
     if isinstance(value, dict):
         out = {}
@@ -78,12 +89,14 @@ def _split(value: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
                           "lists, tuples, numbers, strings and None can)")
 
 
-def _join(value: Any, tensors: dict[str, torch.Tensor]) -> Any:
+def _join(value: Any, tensors: dict[str, np.ndarray]) -> Any:
     if isinstance(value, dict):
         if len(value) == 1 and _TENSOR in value:
-            return tensors[value[_TENSOR]]
+            import torch  # a state that holds torch tensors (torch engine, older CPU-engine files)
+
+            return torch.from_numpy(tensors[value[_TENSOR]])
         if len(value) == 1 and _ARRAY in value:
-            return tensors[value[_ARRAY]].numpy()
+            return tensors[value[_ARRAY]]
         if len(value) == 1 and _TUPLE in value:
             return tuple(_join(v, tensors) for v in value[_TUPLE])
         return {k: _join(v, tensors) for k, v in value.items()}
@@ -97,10 +110,10 @@ def _join(value: Any, tensors: dict[str, torch.Tensor]) -> Any:
 
 def encode(kind: str, state: dict[str, Any]) -> bytes:
     """The file's bytes for `state` of an object of `kind` (see the module doc)."""
-    tensors: dict[str, torch.Tensor] = {}
+    tensors: dict[str, np.ndarray] = {}
     skeleton = _split(state, "", tensors)
     meta = json.dumps({"kind": kind, "state": skeleton}, allow_nan=True)
-    body = safetensors.torch.save(tensors, metadata={"earl": meta})
+    body = safetensors.numpy.save(tensors, metadata={"earl": meta})
     return MAGIC + b" " + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
 
 
@@ -144,7 +157,7 @@ def _decode_safetensors(body: bytes, source: str) -> tuple[str | None, Any]:
         (length,) = struct.unpack("<Q", body[:8])
         index = json.loads(body[8:8 + length])
         meta = json.loads(index["__metadata__"]["earl"])
-        tensors = safetensors.torch.load(body)
+        tensors = safetensors.numpy.load(body)
         return meta["kind"], _join(meta["state"], tensors)
     except (struct.error, ValueError, KeyError, TypeError, RecursionError,
             safetensors.SafetensorError) as e:
@@ -152,6 +165,8 @@ def _decode_safetensors(body: bytes, source: str) -> tuple[str | None, Any]:
 
 
 def _legacy_torch(payload: bytes, source: str) -> Any:
+    import torch  # the old formats are torch pickles
+
     try:
         return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except Exception as e:  # the weights-only unpickler raises many kinds; all mean "not usable"

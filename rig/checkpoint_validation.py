@@ -14,16 +14,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable
+import sys
+from typing import TYPE_CHECKING, Any, Callable
 
 import msgspec
 import numpy as np
-import torch
 
-from rig.agent.batched import BatchedLearner
 from rig.agent.variants import Variant
 from rig.checkpoint import CheckpointError
 from rig.messages import PACED_OUTCOMES, TRIAL_ROW_FIELDS_BEFORE_COUNTS, AgentTrial
+
+if TYPE_CHECKING:  # torch states come with torch loaded; the CPU engine's numpy states need none
+    import torch
+
+    from rig.agent.batched import BatchedLearner
 
 CELL = 20.0  # units per maze cell (docs/design.md section 2)
 HEADINGS = 16
@@ -41,8 +45,13 @@ def _dict(value: Any, where: str) -> dict:
     return value
 
 
+def _is_tensor(value: Any) -> bool:
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(value, torch.Tensor)
+
+
 def _kind(value: Any) -> str:
-    if isinstance(value, torch.Tensor):
+    if _is_tensor(value) or isinstance(value, np.ndarray):
         return f"a {value.dtype} tensor of shape {tuple(value.shape)}"
     text = repr(value)
     return f"{type(value).__name__} {text[:40]}{'...' if len(text) > 40 else ''}"
@@ -62,6 +71,8 @@ def _number(value: Any, where: str, low: float = 0.0) -> float:
 
 def _tensor(value: Any, like: torch.Tensor, where: str, rows: int | None = None) -> torch.Tensor:
     """`value` must be a tensor of `like`'s dtype and shape (its first dimension `rows` when given), finite."""
+    import torch
+
     shape = tuple(like.shape) if rows is None else (rows, *like.shape[1:])
     if not isinstance(value, torch.Tensor) or value.dtype != like.dtype or tuple(value.shape) != shape:
         raise _refuse(where, f"expected a {like.dtype} tensor of shape {shape}, found {_kind(value)}")
@@ -239,12 +250,13 @@ def check_cpu_runner_state(state: Any, runner, where: str = "runner") -> None:
             raise _refuse(where, f"made with {name} = {_short(config.get(name))}, this engine has {_short(value)}")
     for name in STATE:
         current = getattr(runner, name)
-        dtype = torch.from_numpy(np.zeros(0, dtype=current.dtype)).dtype
         value = state.get(name)
-        if not isinstance(value, torch.Tensor) or value.dtype != dtype or tuple(value.shape) != current.shape:
-            raise _refuse(f"{where}/{name}", f"expected a {dtype} tensor of shape {current.shape}, "
+        if _is_tensor(value):  # checkpoints from before the CPU engine stored numpy arrays
+            value = value.numpy()
+        if not isinstance(value, np.ndarray) or value.dtype != current.dtype or value.shape != current.shape:
+            raise _refuse(f"{where}/{name}", f"expected a {current.dtype} array of shape {current.shape}, "
                                              f"found {_kind(value)}")
-        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+        if value.dtype.kind == "f" and not bool(np.isfinite(value).all()):
             raise _refuse(f"{where}/{name}", "holds NaN or infinite values")
     _int(state.get("trials_done"), f"{where}/trials_done", 0, 2**62)
 

@@ -6,6 +6,7 @@ import os
 import queue
 import signal
 
+import numpy as np
 import pytest
 import torch
 
@@ -177,7 +178,7 @@ def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(session_w
 
 @pytest.mark.parametrize("path, value", [("csv_bytes", -1), ("csv_bytes", "x"), ("runner", 5), ("sessions", [1]),
                                          ("runner/trials_done", [1]), ("compute_seconds", "x"),
-                                         ("runner/w1", lambda t: t.to(torch.bfloat16))])
+                                         ("runner/w1", lambda t: t.astype(np.float32))])
 def test_reproduce_falls_back_from_a_checkpoint_that_does_not_fit(path, value, tmp_path, settings_file, reference,
                                                                   capsys):
     """Before: a traceback (exit 1) for each, and csv_bytes = -1 silently dropped rows."""

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from rig.agent import core
-from rig.agent.batched import BatchedLearner
+from rig.agent.batched import BatchedLearner, action_uniforms
 from rig.agent.cpu_engine import CpuRunner
 from rig.agent.reference import ReferenceLearner
 from rig.agent.runner import RunSpec
@@ -149,9 +149,9 @@ def test_float32_engine_follows_reference():
 def test_action_uniforms_agree_between_numpy_and_torch():
     keys = [core.seed_key(s) for s in (0, 1, 2**31 + 5)]
     counters = [0, 1, 10**6]
-    batched = core.action_uniforms(torch.tensor(keys), torch.tensor(counters)).tolist()
+    batched = action_uniforms(torch.tensor(keys), torch.tensor(counters)).tolist()
     assert batched == [core.action_uniform(k, c) for k, c in zip(keys, counters)]
-    u = core.action_uniforms(torch.full((20000,), keys[0]), torch.arange(20000))
+    u = action_uniforms(torch.full((20000,), keys[0]), torch.arange(20000))
     assert 0.0 <= float(u.min()) and float(u.max()) < 1.0
     assert abs(float(u.mean()) - 0.5) < 0.01  # uniform enough to pick actions by
 
@@ -216,7 +216,8 @@ def test_the_channels_change_learning_where_they_should():
 
 
 def test_look_ahead_matches_stepping_each_action():
-    from rig.world.gridworld import BatchedWorld, World
+    from rig.world.batched_world import BatchedWorld
+    from rig.world.gridworld import World
     world, batched = World(MAZE), BatchedWorld(MAZE, 2)
     rng = np.random.default_rng(3)
     for _ in range(60):  # wander, so that some look-aheads run into walls

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from rig.world.gridworld import (FOOD_REWARD, START_HEADING, BatchedWorld, World, feature_grid)
+from rig.world.batched_world import BatchedWorld
+from rig.world.gridworld import FOOD_REWARD, START_HEADING, World, feature_grid
 from rig.world.maze import load_maze, parse_maze
 
 FORWARD, LEFT, RIGHT, LEFT_FORWARD, RIGHT_FORWARD = range(5)

@@ -33,13 +33,30 @@ from rig.agent import core
 from rig.config import ConfigError
 from rig.agent.variants import Variant, get_variant, stored_variant
 from rig.settings import MODEL_USE, Setting
-from rig.world.gridworld import PAD, BatchedWorld
+from rig.world.batched_world import BatchedWorld
+from rig.world.gridworld import PAD
 from rig.world.maze import Maze
 from rig.messages import TrialRecord
 
 NH = core.NETS * core.HIDDEN
 SOCIAL_COLUMNS = slice(core.SOCIAL * core.HIDDEN, (core.SOCIAL + 1) * core.HIDDEN)  # R_social's hidden units
 UNIFORM_BLOCK = 256  # action uniforms are hashed this many steps ahead at once
+
+
+def _hash32_torch(x: torch.Tensor) -> torch.Tensor:
+    # Same as core._hash32_np on int64 tensors; a product past 2**63 wraps, and its low 32 bits stay right.
+    x = x & core._MASK32
+    x = x ^ (x >> 16)
+    x = (x * 0x7FEB352D) & core._MASK32
+    x = x ^ (x >> 15)
+    x = (x * 0x846CA68B) & core._MASK32
+    return x ^ (x >> 16)
+
+
+def action_uniforms(keys: torch.Tensor, counters: torch.Tensor) -> torch.Tensor:
+    """Batched `core.action_uniform`: keys, counters (R,) int64 -> (R,) float64."""
+    h = _hash32_torch(_hash32_torch(counters) ^ keys)
+    return (h >> 8).to(torch.float64) * 2.0 ** -24
 
 
 @dataclass
@@ -215,7 +232,7 @@ class BatchedLearner:
     def _refill_uniforms(self) -> None:
         # Column c holds the uniform for step counter + (c - uniform_column) of each run.
         ahead = torch.arange(UNIFORM_BLOCK, device=self.device)
-        self.uniforms = core.action_uniforms(self.key[:, None], self.counter[:, None] + ahead).to(self.dtype)
+        self.uniforms = action_uniforms(self.key[:, None], self.counter[:, None] + ahead).to(self.dtype)
         self.uniform_column = 0
 
     def _refresh_flags(self) -> None:
@@ -281,7 +298,7 @@ class BatchedLearner:
         self._update_schedules()
         if self.uniform_column < UNIFORM_BLOCK:
             ahead = torch.arange(UNIFORM_BLOCK - self.uniform_column, device=self.device)
-            self.uniforms[slot, self.uniform_column:] = core.action_uniforms(
+            self.uniforms[slot, self.uniform_column:] = action_uniforms(
                 self.key[slot].expand(len(ahead)), ahead).to(self.dtype)
 
     def deactivate(self, slot: int) -> None:

@@ -1,16 +1,17 @@
-"""What the reference learner and the batched engine share, so that they start from the same numbers.
+"""What the reference learner and the engines share, so that they start from the same numbers.
 
 - the network layout: 12 nets of 24-24-1 (V, Q_0..Q_4, N_0..N_4 and the social-reward net R_social),
 - initial weights from a run's seed (numpy, independent of which batch slot the run lands in),
 - the action-selection uniforms: a counter-based hash of (seed, step counter), so a run's random stream
   depends on nothing but its seed and how many steps it has taken (and resumes exactly from a counter),
 - the per-trial schedules of docs/design.md section 3.
+
+numpy only: the torch engine's batched hash is `rig.agent.batched.action_uniforms`.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 INPUTS = 24
 HIDDEN = 24
@@ -54,16 +55,6 @@ def _hash32_np(x: np.ndarray) -> np.ndarray:
     return x ^ (x >> np.uint64(16))
 
 
-def _hash32_torch(x: torch.Tensor) -> torch.Tensor:
-    # Same as _hash32_np on int64 tensors; a product past 2**63 wraps, and its low 32 bits stay right.
-    x = x & _MASK32
-    x = x ^ (x >> 16)
-    x = (x * 0x7FEB352D) & _MASK32
-    x = x ^ (x >> 15)
-    x = (x * 0x846CA68B) & _MASK32
-    return x ^ (x >> 16)
-
-
 def seed_key(seed: int) -> int:
     """The per-run key mixed into every action uniform."""
     return int(_hash32_np(np.uint64((seed ^ 0x9E3779B9) & _MASK32)))
@@ -73,12 +64,6 @@ def action_uniform(key: int, counter: int) -> float:
     """The uniform in [0, 1) that picks the action at step `counter` (0, 1, ... over the whole run)."""
     h = _hash32_np(_hash32_np(np.uint64(counter & _MASK32)) ^ np.uint64(key))
     return float(h >> np.uint64(8)) * 2.0 ** -24
-
-
-def action_uniforms(keys: torch.Tensor, counters: torch.Tensor) -> torch.Tensor:
-    """Batched `action_uniform`: keys, counters (R,) int64 -> (R,) float64."""
-    h = _hash32_torch(_hash32_torch(counters) ^ keys)
-    return (h >> 8).to(torch.float64) * 2.0 ** -24
 
 
 def pick_action(probabilities: np.ndarray, u: float) -> int:
@@ -91,11 +76,11 @@ BETA_END = 6.0  # the schedules' last values in docs/design.md section 3 (a vari
 LR_END = 0.001
 
 
-def beta_at(trial_index: int | torch.Tensor, trials: int, end=BETA_END):
+def beta_at(trial_index, trials: int, end=BETA_END):
     """Boltzmann inverse temperature for trial index t = 0..trials-1: 3 -> end (6) linearly."""
     return 3.0 + (trial_index / trials) * (end - 3.0)
 
 
-def learning_rate_at(trial_index: int | torch.Tensor, trials: int, end=LR_END):
+def learning_rate_at(trial_index, trials: int, end=LR_END):
     """MLP learning rate for trial index t: 0.1 -> end (0.001) linearly."""
     return 0.1 - (trial_index / trials) * (0.1 - end)

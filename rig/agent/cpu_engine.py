@@ -25,13 +25,12 @@ from pathlib import Path
 
 import numba
 import numpy as np
-import torch
 
 from rig import checkpoint
 from rig.agent import core
 from rig.agent import cpu_kernel as K
 from rig.messages import TrialRecord
-from rig.agent.runner import RunSpec, _spec_key
+from rig.agent.specs import RunSpec, _spec_key
 from rig.agent.variants import Variant, get_variant
 from rig.checkpoint import CheckpointError
 from rig.participants import model as participant_model
@@ -106,6 +105,16 @@ def variant_params(variant: Variant, setting) -> np.ndarray:
     p[K.P_BIAS_GAIN] = setting.bias_gain
     p[K.P_CELL_ONLY] = float(setting.model_training == "social-cell")
     return p
+
+
+def _as_array(value) -> np.ndarray | None:
+    """A checkpointed array as numpy: numpy since the CPU engine stopped using torch, torch tensors in
+    checkpoints written before; None for anything else."""
+    if isinstance(value, np.ndarray):
+        return value
+    if hasattr(value, "numpy") and hasattr(value, "shape"):  # a torch tensor (no torch import needed)
+        return value.numpy()
+    return None
 
 
 class _MazeTables:
@@ -266,14 +275,14 @@ class CpuRunner:
                 "b1": self.b1[run].reshape(core.NETS, core.HIDDEN).copy(),
                 "w2": self.w2[run].copy(), "b2": self.b2[run].copy()}
 
-    def social_models(self) -> dict[int, dict[str, torch.Tensor]]:
+    def social_models(self) -> dict[int, dict[str, np.ndarray]]:
         """R_social weights (w1 (24, 24), b1, w2, b2) of every run that learns one and is past its window
-        (R_social is frozen then): spec index -> weights, as `BatchRunner.social_models`."""
+        (R_social is frozen then): spec index -> weights, as `BatchRunner.social_models` (numpy arrays here)."""
         models = {}
         for index, spec in enumerate(self.specs):
             if spec.setting.learns_social_model and spec.setting.after_window(int(self.istate[index, K.I_TRIAL])):
                 w = self.weights(index)
-                models[index] = {name: torch.tensor(w[name][core.SOCIAL]) for name in ("w1", "b1", "w2", "b2")}
+                models[index] = {name: w[name][core.SOCIAL].copy() for name in ("w1", "b1", "w2", "b2")}
         return models
 
     # --- checkpoints ----------------------------------------------------------------------------------
@@ -286,8 +295,8 @@ class CpuRunner:
         return config
 
     def state_dict(self) -> dict:
-        """Every run's state (tensors sharing nothing with the engine) and what it was built with."""
-        state = {name: torch.from_numpy(getattr(self, name).copy()) for name in STATE}
+        """Every run's state (numpy arrays sharing nothing with the engine) and what it was built with."""
+        state = {name: getattr(self, name).copy() for name in STATE}
         state.update(engine="cpu", trials_done=self.trials_done, config=self._config(),
                      specs=[_spec_key(s) for s in self.specs])
         return state
@@ -305,14 +314,14 @@ class CpuRunner:
         for name in STATE:
             if name in LATER_STATE and name not in state:
                 continue
-            current, value = getattr(self, name), state[name]
-            if name == "params" and isinstance(value, torch.Tensor) and value.ndim == 2 \
+            current, value = getattr(self, name), _as_array(state[name])
+            if name == "params" and value is not None and value.ndim == 2 \
                     and value.shape[0] == current.shape[0] and value.shape[1] < current.shape[1]:
                 # Columns added since (the credit window) are 0 in runs from before: their settings had none.
-                value = torch.nn.functional.pad(value, (0, current.shape[1] - value.shape[1]))
-            if not isinstance(value, torch.Tensor) or tuple(value.shape) != current.shape:
+                value = np.pad(value, ((0, 0), (0, current.shape[1] - value.shape[1])))
+            if value is None or value.shape != current.shape:
                 raise ValueError(f"checkpoint array {name} does not have shape {current.shape}")
-            setattr(self, name, np.ascontiguousarray(value.numpy(), dtype=current.dtype).copy())
+            setattr(self, name, np.ascontiguousarray(value, dtype=current.dtype).copy())
         self.trials_done = int(state["trials_done"])
 
     def save(self, path: str | os.PathLike) -> None:

@@ -15,16 +15,15 @@ where it applies). `state_dict()` / `load_state_dict()` resume exactly, runs in 
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from rig.agent import core
 from rig.agent.batched import BatchedLearner
+from rig.agent.specs import RunSpec, _spec_key
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.messages import TrialRecord
@@ -35,22 +34,6 @@ from rig.world.maze import Maze
 __all__ = ["BatchRunner", "Observer", "RunSpec"]
 
 Observer = Callable[[Tensor, Tensor, Tensor], Tensor]  # (x (R,), y (R,), heading (R,) long) -> human (R,)
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One run to make. `variant`, when set, overrides the runner's variant for this run (to compare
-    variants within one batch)."""
-
-    setting: Setting
-    run: int
-    seed: int
-    variant: Variant | None = None
-
-
-def _spec_key(spec: RunSpec) -> list:
-    variant = dataclasses.asdict(spec.variant) if spec.variant is not None else None
-    return [spec.setting.as_dict(), spec.run, spec.seed, variant]
 
 
 class BatchRunner:

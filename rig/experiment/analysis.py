@@ -23,7 +23,6 @@ import dataclasses
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import stats
 
 from rig.settings import Setting
 
@@ -87,7 +86,8 @@ def learning_curve(matrix: np.ndarray, width: int = SMOOTHING) -> Curve:
         mean = np.where(n > 0, values.sum(axis=0) / n, np.nan)
         squares = np.where(present, (smoothed - mean) ** 2, 0.0).sum(axis=0)
         sd = np.sqrt(squares / (n - 1))
-        half = stats.t.ppf(0.5 + CONFIDENCE / 2, np.maximum(n - 1, 1)) * sd / np.sqrt(n)
+        from scipy import special  # stats.t.ppf is special.stdtrit; scipy.stats alone takes 0.7 s to import
+        half = special.stdtrit(np.maximum(n - 1, 1), 0.5 + CONFIDENCE / 2) * sd / np.sqrt(n)
     half = np.where(n > 1, half, np.nan)
     return Curve(mean, mean - half, mean + half, n)
 
@@ -147,6 +147,8 @@ def compare(social: np.ndarray, non_social: np.ndarray, trials: tuple[int, int])
     mean_n = float(n.mean()) if len(n) else float("nan")
     if len(s) < 2 or len(n) < 2:
         return Comparison(trials, len(s), len(n), mean_s, mean_n, None, None, None)
+    from scipy import stats  # here, not at the top: the dashboard's moving average needs no scipy
+
     less = stats.mannwhitneyu(s, n, alternative="less")
     both = stats.mannwhitneyu(s, n, alternative="two-sided")
     # U counts pairs (social, non-social) with social > non-social, ties as a half.
@@ -180,6 +182,8 @@ def wilcoxon_p(d: np.ndarray, alternative: str = "two-sided", method: str = "aut
     d = np.asarray(d, dtype=np.float64)
     if len(d) < 2 or not np.any(d != 0):
         return None
+    from scipy import stats
+
     return _p(stats.wilcoxon(d, alternative=alternative, method=method).pvalue)
 
 
@@ -210,6 +214,8 @@ def equivalence_p(d: np.ndarray, bounds: tuple[float, float] = EQUIVALENCE, meth
     if len(d) < 2:
         return None
     low, high = np.log(bounds[0]), np.log(bounds[1])
+    from scipy import stats
+
     p_low = stats.wilcoxon(d - low, alternative="greater", method=method).pvalue
     p_high = stats.wilcoxon(d - high, alternative="less", method=method).pvalue
     return _p(max(p_low, p_high))

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 
-from scipy import stats
 
 from rig.experiment.analysis import ALPHA, CONFIDENCE
 
@@ -26,10 +25,12 @@ MAX_PAIRS = 100_000  # beyond this an effect is "too small to test" rather than 
 
 def effect_size(pairs: int, ratio: float, ci_low: float, ci_high: float) -> float | None:
     """dz of the paired log ratios, from the geometric-mean ratio and its bootstrap CI; None if unknown."""
+    from scipy import special  # norm.ppf is special.ndtri, norm.cdf special.ndtr; scipy loads when used
+
     values = (ratio, ci_low, ci_high)
     if pairs < 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
         return None
-    z = stats.norm.ppf(0.5 + CONFIDENCE / 2)
+    z = special.ndtri(0.5 + CONFIDENCE / 2)
     sd = (math.log(ci_high) - math.log(ci_low)) / (2 * z) * math.sqrt(pairs)
     if sd <= 0:
         return None
@@ -38,16 +39,20 @@ def effect_size(pairs: int, ratio: float, ci_low: float, ci_high: float) -> floa
 
 def power_of(dz: float, pairs: int, alpha: float) -> float:
     """Two-sided power of the paired Wilcoxon test with `pairs` pairs for effect dz (normal approximation)."""
+    from scipy import special  # norm.ppf is special.ndtri, norm.cdf special.ndtr; scipy loads when used
+
     shift = abs(dz) * math.sqrt(pairs * WILCOXON_EFFICIENCY)
-    z = stats.norm.ppf(1 - alpha / 2)
-    return float(stats.norm.cdf(shift - z) + stats.norm.cdf(-shift - z))
+    z = special.ndtri(1 - alpha / 2)
+    return float(special.ndtr(shift - z) + special.ndtr(-shift - z))
 
 
 def pairs_needed(dz: float, alpha: float, power: float = POWER) -> int | None:
     """The smallest number of pairs with at least `power` for effect dz at `alpha`; None when beyond MAX_PAIRS."""
+    from scipy import special  # norm.ppf is special.ndtri, norm.cdf special.ndtr; scipy loads when used
+
     if dz == 0:
         return None
-    z = stats.norm.ppf(1 - alpha / 2) + stats.norm.ppf(power)
+    z = special.ndtri(1 - alpha / 2) + special.ndtri(power)
     n = max(2, math.ceil((z / abs(dz)) ** 2 / WILCOXON_EFFICIENCY))
     while n > 2 and power_of(dz, n - 1, alpha) >= power:  # the approximation's exact crossing
         n -= 1

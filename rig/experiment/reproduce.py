@@ -28,26 +28,24 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pa_csv
 import pyarrow.parquet as pq
-import torch
 from tqdm import tqdm
 
 from rig import checkpoint as checkpoints
 from rig.agent.core import run_seed
 from rig.agent.cpu_engine import CpuRunner, default_threads
-from rig.agent.runner import BatchRunner, RunSpec
+from rig.agent.specs import RunSpec
 from rig.agent.variants import VARIANTS, Variant, get_variant
 from rig.checkpoint import CheckpointError
 from rig.checkpoint_validation import LOAD_ERRORS, check_reproduce_state
 from rig.config import ConfigError
 from rig.experiment.analysis import analyse, steps_matrix
-from rig.experiment.figure import plot_figure2
-from rig.experiment import social_model
 from rig.participants import ParticipantParams, Population, load_population
 from rig.world.scripted_observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
@@ -55,6 +53,9 @@ from rig.settings import DEFAULT_FILE, Setting, load_settings
 from rig.files import atomic_write
 from rig.messages import TrialRecord
 from rig.world.maze import Maze, MazeError, load_maze
+
+if TYPE_CHECKING:  # torch, scipy and matplotlib load only where used: the CPU engine needs none of them
+    from rig.agent.runner import BatchRunner
 
 log = logging.getLogger("earl.reproduce")
 
@@ -301,6 +302,7 @@ class Reproduction:
             return CpuRunner(self.maze, specs, trials=p.trials, cap=p.cap, variant=p.variant, observer=observer,
                              threads=self.threads, stop_after_trial=p.recorded_trials,
                              participants=protocol_participants(p, specs))
+        from rig.agent.runner import BatchRunner
         return BatchRunner(self.maze, specs, slots=p.slots, trials=p.trials, cap=p.cap, variant=p.variant,
                            device=p.device, observer=observer, horizon=p.recorded_trials)
 
@@ -347,6 +349,7 @@ class Reproduction:
     def _threads_used(self) -> int:
         if self.protocol.engine == "cpu":
             return self.threads if self.threads is not None else default_threads()
+        import torch
         return torch.get_num_threads()
 
     @staticmethod
@@ -413,6 +416,7 @@ class Reproduction:
                  f"{trials}, cap {p.cap}, maze {p.maze}; "
                  + (f"virtual participants: {json.loads(p.population)['name']} (not human data)" if p.population
                     else "observer: scripted (not human data)"))
+        from rig.experiment.figure import plot_figure2
         plot_figure2(self.out / "figure2.png", matrices, self.settings, self.baseline, title)
         log.info("wrote %s (%d trials, %.1f s of compute, %.0f steps/s)", self.out, table.num_rows,
                  self.compute_seconds, meta["timing"]["steps_per_second"])
@@ -424,9 +428,10 @@ class Reproduction:
         centre = get_variant(self.protocol.variant).centre_inputs
         out = {}
         for name, setting in self.settings.items():
-            runs = [{k: v.numpy() for k, v in w.items()} for i, w in sorted(weights.items())
+            runs = [{k: np.asarray(v) for k, v in w.items()} for i, w in sorted(weights.items())
                     if runner.specs[i].setting.name == name]
             if runs:
+                from rig.experiment import social_model  # torch: only for arms that learned a model
                 out[name] = social_model.quality(self.maze, runs, setting.magnitude, centre)
         return out
 
@@ -512,7 +517,7 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     engine = args.engine or ("torch" if args.device == "cuda" else "cpu")
     if engine == "cpu" and args.device == "cuda":
         raise ConfigError("--engine cpu runs on the CPU; with --device cuda use --engine torch")
-    if args.device == "cuda" and not torch.cuda.is_available():
+    if args.device == "cuda" and not __import__("torch").cuda.is_available():
         raise ConfigError("--device cuda: no CUDA device is available here (torch.cuda.is_available() is False); "
                           "use --device cpu")
     if not args.checkpoint_seconds > 0:
@@ -568,8 +573,11 @@ def main(argv: list[str] | None = None) -> int:
         reproduction = Reproduction(args.out, protocol, maze, settings, checkpoint_seconds=args.checkpoint_seconds,
                                     progress=not args.no_progress,
                                     command=shlex.join(["earl", "reproduce", *argv]), threads=args.threads)
+        if protocol.engine != "torch":  # the CPU engine runs without torch (a fast start)
+            return reproduction.run()
+        import torch
         threads = torch.get_num_threads()
-        torch.set_num_threads(args.threads if args.threads is not None and protocol.engine == "torch" else 1)
+        torch.set_num_threads(args.threads if args.threads is not None else 1)
         try:
             return reproduction.run()
         finally:

@@ -12,12 +12,13 @@ percept at every free cell's centre for all 16 headings:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-import torch
 
 from rig.agent import core
 from rig.world.scripted_observer import ScriptedObserver
-from rig.world.gridworld import HEADINGS, BatchedWorld
+from rig.world.gridworld import HEADINGS, World
 from rig.world.maze import CELL_SIZE, WALL, Maze
 
 
@@ -27,11 +28,12 @@ def free_cells(maze: Maze) -> list[tuple[int, int]]:
 
 def percepts_at(maze: Maze, cells: list[tuple[int, int]], centre_inputs: bool) -> np.ndarray:
     """(cells, 16, 24) the nets' inputs at each cell's centre, heading 0..15."""
-    world = BatchedWorld(maze, len(cells) * HEADINGS)
-    centres = torch.tensor([((i + 0.5) * CELL_SIZE, (j + 0.5) * CELL_SIZE) for i, j in cells], dtype=torch.float64)
-    world.position = centres.repeat_interleave(HEADINGS, dim=0)
-    world.heading = torch.arange(HEADINGS).repeat(len(cells))
-    percept = world.percept().numpy().reshape(len(cells), HEADINGS, -1)
+    world = World(maze)  # numpy: the batch tools' CPU path imports no torch
+    percept = np.empty((len(cells), HEADINGS, 3 * 8))
+    for row, (i, j) in enumerate(cells):
+        for heading in range(HEADINGS):
+            world.x, world.y, world.heading = (i + 0.5) * CELL_SIZE, (j + 0.5) * CELL_SIZE, heading
+            percept[row, heading] = world.percept()
     return 2.0 * percept - 1.0 if centre_inputs else percept
 
 
@@ -47,13 +49,13 @@ def quality(maze: Maze, runs: list[dict[str, np.ndarray]], magnitude: float, cen
     inputs = percepts_at(maze, cells, centre_inputs)
     values = np.stack([evaluate(w, inputs) for w in runs])  # (runs, cells, 16)
     observer = ScriptedObserver(maze)
+    table, resolution = observer.reaction_table(), observer.field.resolution  # e is social: the table is its answer
     e_rows = [cells.index(c) for c in sorted(maze.social)]
     e_values, e_targets = [], []
     for row in e_rows:
         i, j = cells[row]
-        x = torch.full((HEADINGS,), (i + 0.5) * CELL_SIZE, dtype=torch.float64)
-        y = torch.full((HEADINGS,), (j + 0.5) * CELL_SIZE, dtype=torch.float64)
-        human = observer(x, y, torch.arange(HEADINGS)).numpy().astype(np.float64)
+        col, raster_row = (math.floor((k + 0.5) * CELL_SIZE / resolution) for k in (i, j))
+        human = table[raster_row, col].astype(np.float64)
         e_values.append(values[:, row])
         e_targets.append(np.broadcast_to(magnitude * human, values[:, row].shape))
     at_e, target = np.concatenate(e_values, axis=1), np.concatenate(e_targets, axis=1)  # (runs, 16 * |e|)

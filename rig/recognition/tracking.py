@@ -23,7 +23,6 @@ from itertools import combinations
 
 import cv2
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from rig.config import DEFAULTS
 from rig.recognition.face_geometry import (EXPRESSION_OFFSETS, N_POINTS, NOSE, POINT_NAMES, canonical_prototypes,
@@ -220,6 +219,8 @@ class StickerTracker:
         previous = last.image_points
         # The head moved since: estimate the shift from a first matching (median, so a stray blob
         # cannot drag it), then match again around the shifted points.
+        from scipy.optimize import linear_sum_assignment  # here: the camera process starts without scipy
+
         cost = np.hypot(*(blobs[:, None, :] - previous[None, :, :]).transpose(2, 0, 1))
         rows, cols = linear_sum_assignment(cost)
         shift = np.median(blobs[rows] - previous[cols], axis=0)

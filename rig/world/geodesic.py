@@ -17,8 +17,12 @@ in a wall cell or outside the grid the distance is inf and the direction NaN.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 from rig.world.maze import CELL_SIZE, FOOD, WALL, Maze
 
@@ -38,8 +42,9 @@ class GeodesicField:
         self.vertices = _corner_vertices(maze)
         self.vertex_distance = self._vertex_distances()
         distance, direction = self._raster()
-        self._tables = {torch.device("cpu"): (torch.from_numpy(distance.astype(np.float32)),
-                                              torch.from_numpy(direction.astype(np.float32)))}
+        # float32 rasters (rows, cols): numpy here; torch copies per device on the first torch lookup there
+        self.distance_table, self.direction_table = distance.astype(np.float32), direction.astype(np.float32)
+        self._tables: dict = {}
 
     # --- lookups ------------------------------------------------------------------------------------
 
@@ -61,11 +66,13 @@ class GeodesicField:
         return self._solve(np.asarray(points, dtype=np.float64).reshape(-1, 2))
 
     def _lookup(self, which: int, x: torch.Tensor, y: torch.Tensor, outside: float) -> torch.Tensor:
+        import torch  # only torch callers get here: the numpy tables serve the rest without it
+
         x = torch.as_tensor(x, dtype=torch.float32)
         y = torch.as_tensor(y, dtype=torch.float32, device=x.device)
         if x.device not in self._tables:  # one copy per device, so batched lookups never leave the GPU
-            cpu = self._tables[torch.device("cpu")]
-            self._tables[x.device] = tuple(t.to(x.device) for t in cpu)
+            self._tables[x.device] = tuple(torch.from_numpy(t).to(x.device)
+                                           for t in (self.distance_table, self.direction_table))
         table = self._tables[x.device][which]
         col = torch.floor(x / self.resolution).long()
         row = torch.floor(y / self.resolution).long()

@@ -9,13 +9,16 @@ person. Results produced with it are always labelled "scripted", never presented
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from rig.messages import HUMAN_VALUE
 from rig.world.geodesic import geodesic_field
 from rig.world.maze import CELL_SIZE, Maze
+
+if TYPE_CHECKING:
+    import torch
 
 LABEL = "scripted"  # what every result driven by this observer is labelled with
 HEADINGS = 16
@@ -33,13 +36,15 @@ class ScriptedObserver:
     def __init__(self, maze: Maze, resolution: float = 1.0) -> None:
         self.maze = maze
         self.field = geodesic_field(maze, resolution)
-        social = torch.zeros(maze.height, maze.width, dtype=torch.bool)
+        social = np.zeros((maze.height, maze.width), dtype=np.bool_)
         for i, j in maze.social:
             social[j, i] = True
-        self._social = social
+        self._social = social  # numpy: the CPU engine and the table need no torch (a torch copy per call)
 
     def __call__(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Reactions (long tensor like `heading`) for agents at (x, y) with headings 0..15."""
+        import torch  # the batched (torch engine) path only
+
         x = torch.as_tensor(x, dtype=torch.float32)
         y = torch.as_tensor(y, dtype=torch.float32)
         heading = torch.as_tensor(heading)
@@ -47,6 +52,8 @@ class ScriptedObserver:
 
     @staticmethod
     def _reaction(off: torch.Tensor, social: torch.Tensor) -> torch.Tensor:
+        import torch
+
         defined = ~torch.isnan(off) & social
         human = torch.zeros(off.shape, dtype=torch.long, device=off.device)
         human = torch.where(defined & (off <= HAPPY_WITHIN + _TOLERANCE), torch.ones_like(human), human)
@@ -56,16 +63,25 @@ class ScriptedObserver:
     def reaction_table(self) -> np.ndarray:
         """(rows, cols, 16) int8: the reaction at each cell of the field's raster and each heading, as if
         every point were in a social cell (the CPU engine checks the cell itself, as `__call__` does). The
-        field's direction is constant over a raster cell, so the table answers exactly as `__call__`."""
+        field's direction is constant over a raster cell, so the table answers exactly as `__call__`: in
+        numpy, with `angle_off_path`'s float32 operations in its order (a test holds the two equal)."""
         rows, cols = self._raster_shape()
+        f32 = np.float32
         res = self.field.resolution
-        row, col, heading = torch.meshgrid(torch.arange(rows), torch.arange(cols), torch.arange(HEADINGS),
-                                           indexing="ij")
-        x = (col.to(torch.float32) + 0.5) * res
-        y = (row.to(torch.float32) + 0.5) * res
-        off = self.angle_off_path(x.reshape(-1), y.reshape(-1), heading.reshape(-1))
-        human = self._reaction(off, torch.ones(off.shape, dtype=torch.bool))
-        return human.reshape(rows, cols, HEADINGS).numpy().astype(np.int8)
+        row, col, heading = np.meshgrid(np.arange(rows), np.arange(cols), np.arange(HEADINGS), indexing="ij")
+        x = (col.astype(f32) + f32(0.5)) * f32(res)
+        y = (row.astype(f32) + f32(0.5)) * f32(res)
+        table = self.field.direction_table
+        c, r = np.floor(x / f32(res)).astype(np.int64), np.floor(y / f32(res)).astype(np.int64)
+        inside = (c >= 0) & (c < table.shape[1]) & (r >= 0) & (r < table.shape[0])
+        direction = np.where(inside, table[r.clip(0, table.shape[0] - 1), c.clip(0, table.shape[1] - 1)], f32(np.nan))
+        facing = heading.astype(f32) * f32(2 * math.pi / HEADINGS)
+        with np.errstate(invalid="ignore"):
+            off = np.abs(np.remainder(facing - direction + f32(math.pi), f32(2 * math.pi)) - f32(math.pi))
+            defined = ~np.isnan(off)
+            human = np.where(defined & (off <= HAPPY_WITHIN + _TOLERANCE), 1, 0)
+            human = np.where(defined & (off > FEAR_BEYOND + _TOLERANCE), -1, human)
+        return human.astype(np.int8)
 
     def _raster_shape(self) -> tuple[int, int]:
         per_cell = int(round(CELL_SIZE / self.field.resolution))
@@ -73,19 +89,25 @@ class ScriptedObserver:
 
     def expression(self, x: float, y: float, heading: int) -> str:
         """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode)."""
+        import torch
+
         human = self(torch.tensor([float(x)]), torch.tensor([float(y)]), torch.tensor([int(heading)]))
         return EXPRESSION_OF[int(human[0])]
 
     def angle_off_path(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Absolute angle (radians, 0..pi) between each heading and the shortest-path direction; NaN where
         the direction is undefined (in food or wall)."""
+        import torch
+
         direction = self.field.direction(x, y)
         facing = heading.to(torch.float32) * (2 * math.pi / HEADINGS)
         return torch.remainder(facing - direction + math.pi, 2 * math.pi).sub(math.pi).abs()
 
     def in_social_cell(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        import torch
+
         i = torch.floor(x / CELL_SIZE).long()
         j = torch.floor(y / CELL_SIZE).long()
         inside = (i >= 0) & (i < self.maze.width) & (j >= 0) & (j < self.maze.height)
-        social = self._social.to(x.device)[j.clamp(0, self.maze.height - 1), i.clamp(0, self.maze.width - 1)]
+        social = torch.from_numpy(self._social).to(x.device)[j.clamp(0, self.maze.height - 1), i.clamp(0, self.maze.width - 1)]
         return inside & social
