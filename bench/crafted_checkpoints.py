@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,15 +165,65 @@ def engine_mutations(prefix: str) -> list[tuple[str, str, Any]]:
     ]
 
 
-def agent_mutations() -> list[tuple[str, str, Any]]:
+def kernel_mutations(prefix: str) -> list[tuple[str, str, Any]]:
+    """(name, path, new value) for a CpuRunner state of one run (the live agent's LiveRun) under `prefix`."""
+    k = prefix
+
+    def at(column: int, value):
+        def change(t):
+            t = t.copy()
+            t[:, column] = value
+            return t
+        return change
+
     return [
-        *engine_mutations("live/engine"),
+        ("fstate of shape 1x3", f"{k}/fstate", lambda t: np.zeros((1, 3), dtype=t.dtype)),
+        ("fstate of shape 5x4", f"{k}/fstate", lambda t: np.zeros((5, 4), dtype=t.dtype)),
+        ("fstate as a list", f"{k}/fstate", lambda t: t.tolist()),
+        ("position NaN", f"{k}/fstate", lambda t: np.full_like(t, np.nan)),
+        ("position outside the maze", f"{k}/fstate", at(0, 1e6)),
+        ("position negative", f"{k}/fstate", at(1, -50.0)),
+        ("istate an int", f"{k}/istate", 3),
+        ("istate float", f"{k}/istate", lambda t: t.astype(np.float64)),
+        ("heading 99", f"{k}/istate", at(0, 99)),
+        ("heading -1", f"{k}/istate", at(0, -1)),
+        ("trial 0", f"{k}/istate", at(2, 0)),
+        ("trial 10^9", f"{k}/istate", at(2, 10**9)),
+        ("step past the cap", f"{k}/istate", at(3, 10**6)),
+        ("key negative", f"{k}/istate", at(5, -1)),
+        ("w1 transposed", f"{k}/w1", lambda t: np.ascontiguousarray(t.transpose(0, 2, 1))),
+        ("w1 float32", f"{k}/w1", lambda t: t.astype(np.float32)),
+        ("w1 as a list", f"{k}/w1", lambda t: t.tolist()),
+        ("w1 a string", f"{k}/w1", "weights"),
+        ("w1 NaN", f"{k}/w1", lambda t: np.full_like(t, np.nan)),
+        ("w1 +inf", f"{k}/w1", lambda t: np.full_like(t, np.inf)),
+        ("w1 missing", f"{k}/w1", _DROP),
+        ("b2 empty", f"{k}/b2", lambda t: t[:0]),
+        ("w2 one more unit", f"{k}/w2", lambda t: np.concatenate([t, t[..., :1]], axis=-1)),
+        ("params missing", f"{k}/params", _DROP),
+        ("credit_a 7", f"{k}/credit_a", lambda t: np.full_like(t, 7)),
+        ("engine 'torch'", f"{k}/engine", "torch"),
+        ("specs altered", f"{k}/specs", lambda s: [[*s[0][:2], s[0][2] + 1, s[0][3]]]),
+        ("config missing", f"{k}/config", _DROP),
+        ("config a string", f"{k}/config", "x"),
+        ("config of another cap", f"{k}/config/cap", lambda c: c + 1),
+        ("config variant unknown switch", f"{k}/config/variant", lambda v: {**v, "turbo": True}),
+        ("config variant a string", f"{k}/config/variant", "default"),
+    ]
+
+
+def agent_mutations() -> list[tuple[str, str, Any]]:
+    """The live agent's session checkpoint: its LiveRun runs the CPU kernel (the torch engine's LiveRun
+    state is `engine_mutations`' ground, for sessions begun before the kernel)."""
+    return [
+        *kernel_mutations("live/kernel"),
         ("live missing", "live", _DROP),
         ("live an int", "live", 5),
         ("seed a string", "live/seed", "x"),
         ("seed -1", "live/seed", -1),
         ("run None", "live/run", None),
-        ("engine missing", "live/engine", _DROP),
+        ("kernel missing", "live/kernel", _DROP),
+        ("format unknown", "live/format", "cpu-kernel/99"),
         ("records = 5", "records", 5),
         ("records a string", "records", "x"),
         ("records [1]", "records", [1]),
@@ -358,10 +409,10 @@ def reproduce_mutations(engine: str) -> list[tuple[str, str, Any]]:
     ]
     if engine == "cpu":
         return common + [
-            ("w1 bfloat16", "runner/w1", lambda t: t.to(torch.bfloat16)),
-            ("w1 float32", "runner/w1", lambda t: t.float()),
+            ("w1 float16", "runner/w1", lambda t: t.astype(np.float16)),
+            ("w1 float32", "runner/w1", lambda t: t.astype(np.float32)),
             ("w1 one run short", "runner/w1", lambda t: t[:-1]),
-            ("w1 NaN", "runner/w1", lambda t: torch.full_like(t, float("nan"))),
+            ("w1 NaN", "runner/w1", lambda t: np.full_like(t, np.nan)),
             ("fstate a list", "runner/fstate", lambda t: t.tolist()),
             ("params missing", "runner/params", _DROP),
             ("engine 'torch'", "runner/engine", "torch"),

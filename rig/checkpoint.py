@@ -60,14 +60,14 @@ def _split(value: Any, path: str, tensors: dict[str, np.ndarray]) -> Any:
     # Both kinds are stored as numpy (the same safetensors bytes); the reference says which comes back.
     if _is_torch_tensor(value):
         try:
-            tensors[path] = np.ascontiguousarray(value.detach().cpu().numpy()).copy()
+            tensors[path] = np.array(value.detach().cpu().numpy(), order="C")  # (a copy; 0-d stays 0-d)
         except TypeError as e:  # a dtype numpy has no name for (bfloat16): no engine of ours writes one
             raise CheckpointError(f"{path}: a {value.dtype} tensor cannot be checkpointed: {e}") from e
         return {_TENSOR: path}
     if isinstance(value, np.ndarray):
         if value.dtype == object:
             raise CheckpointError(f"{path}: numpy arrays of Python objects cannot be checkpointed")
-        tensors[path] = np.ascontiguousarray(value).copy()
+        tensors[path] = np.array(value, order="C")
         return {_ARRAY: path}
     if isinstance(value, dict):
         out = {}

@@ -152,11 +152,43 @@ def _short(value: Any) -> str:
 
 
 def check_live_state(state: Any, live, where: str = "live") -> None:
-    """`state` (LiveRun.state_dict()) fits `live` (a LiveRun)."""
+    """`state` (LiveRun.state_dict()) fits `live` (a LiveRun): a CPU-kernel state its runner, a torch-engine
+    state (sessions begun before the kernel) the torch engine the LiveRun would move onto."""
+    from rig.agent.live import KERNEL_FORMAT
+
     state = _dict(state, where)
     _int(state.get("seed"), f"{where}/seed", 0, 2**63 - 1)
     _int(state.get("run"), f"{where}/run", 0, 2**31 - 1)
-    check_engine_state(state.get("engine"), live.engine, f"{where}/engine")
+    if state.get("format") == KERNEL_FORMAT:
+        if live.on_torch:
+            raise _refuse(where, "a CPU-kernel checkpoint; this learner runs the torch engine (agent.device)")
+        check_cpu_runner_state(state.get("kernel"), live.runner, f"{where}/kernel")
+        return
+    if not isinstance(state.get("engine"), dict):
+        raise _refuse(f"{where}/engine", f"expected a mapping, found {_kind(state.get('engine'))}")
+    template = live if live.on_torch else _torch_template(live, state)
+    check_engine_state(state.get("engine"), template.engine, f"{where}/engine")
+
+
+def _torch_template(live, state: dict):
+    """A torch-engine LiveRun like `live`, in the dtype a torch-engine checkpoint says, to check it against."""
+    from rig.agent.live import LiveRun
+
+    template = LiveRun(live.maze, live.setting, device="cpu", **live._args)
+    if state.get("dtype") not in ("torch.float32", "torch.float64"):
+        raise _refuse("live/dtype", f"expected torch.float32 or torch.float64, found {_kind(state.get('dtype'))}")
+    template._use_torch("cpu", state["dtype"])
+    return template
+
+
+def live_state_trial(state: dict) -> int:
+    """The current trial (from 1) in a LiveRun state that passed `check_live_state`."""
+    from rig.agent import cpu_kernel as K
+    from rig.agent.live import KERNEL_FORMAT
+
+    if state.get("format") == KERNEL_FORMAT:
+        return int(state["kernel"]["istate"][0, K.I_TRIAL])
+    return int(state["engine"]["trial"][0])
 
 
 def check_records(records: Any, where: str = "records") -> None:
@@ -187,7 +219,7 @@ def check_session_state(state: Any, make_live: Callable[[], Any]) -> None:
     check_live_state(state.get("live"), live)
     records = state.get("records")
     check_records(records)
-    trial = int(state["live"]["engine"]["trial"][0])
+    trial = live_state_trial(state["live"])
     if trial != len(records) + 1:
         raise _refuse("records", f"{len(records)} finished trials, but the learner is at trial {trial}")
     _int(state.get("manual_events", 0), "manual_events", 0, 2**31 - 1)
@@ -248,6 +280,7 @@ def check_cpu_runner_state(state: Any, runner, where: str = "runner") -> None:
     for name, value in runner._config().items():
         if config.get(name) != value:
             raise _refuse(where, f"made with {name} = {_short(config.get(name))}, this engine has {_short(value)}")
+    arrays = {}
     for name in STATE:
         current = getattr(runner, name)
         value = state.get(name)
@@ -258,7 +291,22 @@ def check_cpu_runner_state(state: Any, runner, where: str = "runner") -> None:
                                              f"found {_kind(value)}")
         if value.dtype.kind == "f" and not bool(np.isfinite(value).all()):
             raise _refuse(f"{where}/{name}", "holds NaN or infinite values")
+        arrays[name] = value
     _int(state.get("trials_done"), f"{where}/trials_done", 0, 2**62)
+    # The kernel indexes its grids with these and checks no bounds: a pose outside the maze must not get there.
+    from rig.agent import cpu_kernel as K
+
+    fstate, istate, maze = arrays["fstate"], arrays["istate"], runner.maze
+    ranges = [("fstate x", fstate[:, K.F_X], 0, maze.width * CELL), ("fstate y", fstate[:, K.F_Y], 0, maze.height * CELL),
+              ("istate heading", istate[:, K.I_HEADING], 0, HEADINGS - 1),
+              ("istate trial", istate[:, K.I_TRIAL], 1, runner.trials + 1),
+              ("istate step", istate[:, K.I_STEP], 0, runner.cap), ("istate counter", istate[:, K.I_COUNTER], 0, 2**62),
+              ("istate events", istate[:, K.I_EVENTS], 0, runner.cap), ("istate key", istate[:, K.I_KEY], 0, 2**32 - 1),
+              ("pstate", arrays["pstate"], 0, 2**62), ("credit_a", arrays["credit_a"], 0, 4)]
+    for label, values, low, high in ranges:
+        if values.size and not bool(((values >= low) & (values <= high)).all()):
+            raise _refuse(f"{where}/{label}", f"holds values outside [{low}, {high}] "
+                                              f"(from {values.min()} to {values.max()})")
 
 
 def check_reproduce_state(state: Any, runner, csv_size: int = 2**62) -> None:

@@ -6,6 +6,7 @@ import torch
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.agent.live import LiveRun
+from rig.agent.live_torch import TorchLiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.agent.variants import Variant
 from rig.settings import get_setting
@@ -113,7 +114,8 @@ def test_checkpoint_between_act_and_learn_is_refused():
 
 
 def test_a_live_checkpoint_from_before_the_channels_still_loads(tmp_path):
-    live = LiveRun(MAZE, get_setting("c"), trials=3, cap=60, seed=4)
+    # written by the torch engine's live run (before the kernel): LiveRun resumes it on that engine
+    live = TorchLiveRun(MAZE, get_setting("c"), trials=3, cap=60, seed=4)
     for _ in range(30):
         live.act()
         live.learn(0.0)
@@ -124,4 +126,4 @@ def test_a_live_checkpoint_from_before_the_channels_still_loads(tmp_path):
     old["setting"] = {k: old["setting"][k] for k in ("name", "magnitude", "window", "learns_social_model")}
     checkpoint.save(tmp_path / "old.pt", "LiveRun", old)
     resumed = LiveRun.load(tmp_path / "old.pt", MAZE)
-    assert resumed.setting == get_setting("c") and resumed.step == live.step
+    assert resumed.setting == get_setting("c") and resumed.step == live.step and resumed.on_torch

@@ -11,6 +11,7 @@ import torch
 
 from rig import checkpoint
 from rig.agent.live import LiveRun
+from rig.agent.live_torch import TorchLiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.checkpoint import CheckpointError
 from rig.settings import get_setting
@@ -105,7 +106,8 @@ def test_state_round_trips_exactly_and_the_previous_file_is_kept(tmp_path):
 
 
 def test_old_checkpoints_of_todays_formats_still_load(tmp_path):
-    live = LiveRun(MAZE, get_setting("non-social"), trials=3, cap=50)
+    # those files were written by the torch engine's live run; LiveRun resumes them on that engine
+    live = TorchLiveRun(MAZE, get_setting("non-social"), trials=3, cap=50)
     for _ in range(40):
         live.act()
         live.learn()

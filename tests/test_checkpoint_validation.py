@@ -8,7 +8,6 @@ import signal
 
 import numpy as np
 import pytest
-import torch
 
 from bench.crafted_checkpoints import _DROP, _set, agent_mutations
 from processes.agent import AgentService
@@ -30,9 +29,10 @@ from tests.test_reproduce import reference, rows, settings_file, tiny_args  # no
 SETTINGS = "[non-social]\n\n[early]\nmagnitude = 2.0\nwindow = [2, 3]\n"
 AGENT = {"cap": 60, "trials": 20, "setting": "early", "autostart": False, "pace_seconds": 0.0}
 # The kinds that crashed the agent (traceback, exit 1) or were refused without trying the previous file.
-ISSUE_KINDS = ("position of shape 1x3", "position of shape 5x2", "heading of shape 3", "heading an int",
-               "w1t as a list", "record missing fields", "manual_events = 'lots'", "records = 5",
-               "w1t NaN", "config variant unknown switch")
+# (The live agent's LiveRun runs the CPU kernel now: the same kinds of damage on its state.)
+ISSUE_KINDS = ("fstate of shape 1x3", "fstate of shape 5x4", "position outside the maze", "istate an int",
+               "w1 as a list", "record missing fields", "manual_events = 'lots'", "records = 5",
+               "w1 NaN", "config variant unknown switch")
 
 
 def config(router, tmp_path):
@@ -86,11 +86,11 @@ def test_check_and_repair_say_what_a_resume_will_do(session_with_two_checkpoints
     cfg, session_dir = session_with_two_checkpoints
     flags = ["--set", f"agent.settings_file={cfg.agent.settings_file}"]  # cap and trials: the session's own
     assert sessions_main(["check", str(session_dir), *flags]) == 0
-    write_crafted(session_dir, "position of shape 1x3")
+    write_crafted(session_dir, "fstate of shape 1x3")
     capsys.readouterr()
     assert sessions_main(["check", str(session_dir), *flags]) == 1
     out = capsys.readouterr().out
-    assert "would fall back to checkpoint.prev.bin" in out and "world_position" in out
+    assert "would fall back to checkpoint.prev.bin" in out and "fstate" in out
     assert sessions_main(["repair", str(session_dir), *flags]) == 0
     assert "repaired" in capsys.readouterr().out
     assert sessions_main(["check", str(session_dir), *flags]) == 0  # repair leaves what check accepts
@@ -112,10 +112,10 @@ def test_the_check_refuses_without_touching_the_learner(session_with_two_checkpo
     make = lambda: service._learner(service.setting, Session.list(session_dir.parent)[0].info)  # noqa: E731
     check_session_state(state, make)  # the real state fits
     live = make()
-    before = live.engine.w1t.clone()
-    with pytest.raises(checkpoint.CheckpointError, match="w1t"):
-        check_session_state(_set(state, "live/engine/w1t", lambda t: t.double()), lambda: live)
-    assert torch.equal(live.engine.w1t, before)
+    before = live.runner.w1.copy()
+    with pytest.raises(checkpoint.CheckpointError, match="w1"):
+        check_session_state(_set(state, "live/kernel/w1", lambda t: t.astype(np.float32)), lambda: live)
+    assert np.array_equal(live.runner.w1, before)
     with pytest.raises(checkpoint.CheckpointError, match="records"):
         check_session_state(_set(state, "records", _DROP), make)
 

@@ -1,10 +1,13 @@
-"""LiveRun: one run, act then learn, the same numbers as that seed's run in a BatchRunner."""
+"""LiveRun: one run on the CPU kernel, act then learn, the same trial rows as that seed's run in the batch
+engines; torch-engine live checkpoints (sessions before the kernel) resume on the torch engine."""
 
 import numpy as np
 import pytest
 
 from rig import checkpoint
+from rig.agent.cpu_engine import CpuRunner
 from rig.agent.live import LiveRun
+from rig.agent.live_torch import TorchLiveRun
 from rig.agent.runner import BatchRunner, RunSpec
 from rig.settings import Setting, get_setting
 from rig.world.maze import load_maze
@@ -125,9 +128,10 @@ def test_a_face_drives_the_policy_bias_channel_and_it_resumes_exactly(tmp_path):
 
 
 def test_a_checkpoint_from_before_the_schedule_switches_resumes_exactly(tmp_path):
+    # a torch-engine live checkpoint (every session before the kernel): it resumes on that engine
     setting = get_setting("non-social")
-    whole, _ = play(LiveRun(MAZE, setting, trials=3, cap=120, seed=5))
-    first = LiveRun(MAZE, setting, trials=3, cap=120, seed=5)
+    whole, _ = play(TorchLiveRun(MAZE, setting, trials=3, cap=120, seed=5))
+    first = TorchLiveRun(MAZE, setting, trials=3, cap=120, seed=5)
     records = []
     while first.trial <= 1:
         first.act()
@@ -138,5 +142,40 @@ def test_a_checkpoint_from_before_the_schedule_switches_resumes_exactly(tmp_path
         del variant["beta_end"], variant["lr_end"]  # what such a checkpoint holds
     del state["engine"]["beta_end"], state["engine"]["lr_end"]
     checkpoint.save(tmp_path / "old.pt", "LiveRun", state)
-    rest, _ = play(LiveRun.load(tmp_path / "old.pt", MAZE))
-    assert records + rest == whole
+    resumed = LiveRun.load(tmp_path / "old.pt", MAZE)
+    rest, _ = play(resumed)
+    assert records + rest == whole and resumed.on_torch
+
+
+def test_the_live_run_gives_the_cpu_engines_rows_for_the_same_readings():
+    # The kernel's own step, split: a seed and a reading per step give exactly that run's rows in the CPU
+    # engine (float64), through a social window and trials that reach the food.
+    readings = np.random.default_rng(4).choice([-1.0, 0.0, 1.0], size=20_000)
+    live, counter, records = LiveRun(MAZE, EARLY, trials=3, cap=3000, seed=8), 0, []
+    while not live.finished:
+        live.act()
+        result = live.learn(human=readings[counter])
+        counter += 1
+        records += [result.trial_record] if result.trial_record else []
+    runner = CpuRunner(MAZE, [RunSpec(EARLY, 0, 8)], trials=3, cap=3000, humans=readings[None, :])
+    batch = []
+    while not runner.finished:
+        batch += runner.advance(5000)
+    assert records == batch
+    assert not all(r.capped for r in records) and records[0].social_events > 0  # not a trivially equal pair
+
+
+def test_the_live_run_takes_the_torch_engines_actions_and_publishes_what_it_did():
+    # Today's live agent (the torch engine, float32) and the kernel (float64) choose the same actions over
+    # the first few hundred steps; the published numbers agree to float32's rounding.
+    kernel, torch_run = LiveRun(MAZE, EARLY, seed=11), TorchLiveRun(MAZE, EARLY, seed=11)
+    for _ in range(300):
+        a, b = kernel.act(), torch_run.act()
+        assert (a.action, a.trial, a.step, a.cell, a.in_social_cell, a.in_window) == \
+               (b.action, b.trial, b.step, b.cell, b.in_social_cell, b.in_window)
+        assert (a.x, a.y, a.heading) == pytest.approx((b.x, b.y, b.heading), abs=1e-4)
+        assert a.preferences == pytest.approx(b.preferences, abs=1e-4) and a.value == pytest.approx(b.value, abs=1e-4)
+        human = 1.0 if a.in_social_cell else 0.0
+        x, y = kernel.learn(human, extra_reward=0.25), torch_run.learn(human, extra_reward=0.25)
+        assert (x.target, x.td_error, x.next_value, x.social_reward) == pytest.approx(
+            (y.target, y.td_error, y.next_value, y.social_reward), abs=1e-4)

@@ -334,16 +334,139 @@ def _human_at(x, y, heading, table, social, resolution):
     return float(table[row, col, heading])
 
 
+# A step is split in two, `_act` (the choice on s and the move) and `_learn` (the human's reading, if any, and
+# the updates), so that the live agent can wait for a person between them (`live_act` / `live_learn`); the
+# batch loop `_run` calls both. What a step carries from one half to the other: the scratch arrays (s, s',
+# the nets' hidden units and outputs on s, the preferences) and `_act`'s return values. What carries over to
+# the next step: s (copied from s') and flags[Z_READY] (the update left the pre-activations on s in z).
+Z_READY = 0
+SCRATCH_FLAGS = 1
+
+
+def new_scratch():
+    """The per-run scratch of `_act` / `_learn` (a tuple of arrays; `_run` makes its own)."""
+    return _scratch()
+
+
+@njit(cache=True)
+def _scratch():
+    return (np.empty(INPUTS), np.empty(INPUTS), np.empty(NH), np.empty(NH), np.empty(NH), np.empty(NH),
+            np.empty(NETS), np.empty(NETS), np.empty(NH), np.empty(A), np.empty(A), np.empty(NETS),
+            np.empty(NETS), np.empty(H), np.empty(2 * A * H), np.empty(2 * A), np.empty(NETS), np.zeros(NETS),
+            np.zeros(NETS), np.zeros(SCRATCH_FLAGS, dtype=np.int64))
+
+
 @njit(**FAST)
-def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
-         grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
-         start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-         prow, pstate, phistory, credit_s, credit_a, trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n,
-         action_log, paced_log):
-    """Advance run r (its rows of every array) by up to max_steps steps, or until its record buffer fills."""
+def _begin(r, state, world, scratch):
+    """s from run r's pose (at the start of a call, or after a checkpoint): the next step starts from it."""
+    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
+     credit_a) = state
+    (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
+     start_heading) = world
+    (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
+     pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
     p = params[r]
-    compensation = p[P_COMPENSATION] != 0.0
+    wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
+    _percept(fstate[r, F_X], fstate[r, F_Y], istate[r, I_HEADING], p[P_CENTRE] != 0.0, grid, sensor_dx, sensor_dy, s)
+    flags[Z_READY] = 0
+
+
+@njit(**FAST)
+def _act(r, state, world, scratch, trials):
+    """The first half of a step of run r: the nets on s, the Boltzmann choice, the move, s'. Returns (action,
+    food reached, env reward, counter, trial, lr, in the window, in a social cell, past the window)."""
+    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
+     credit_a) = state
+    (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
+     start_heading) = world
+    (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
+     pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
+    p = params[r]
+    wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
     clip = p[P_CLIP]
+    centre = p[P_CENTRE] != 0.0
+    window_first = int(p[P_WINDOW_FIRST])
+    window_last = int(p[P_WINDOW_LAST])
+    has_window = window_last >= window_first
+    learns_social = p[P_LEARNS_SOCIAL] != 0.0
+    model_use = int(p[P_MODEL_USE]) if learns_social else USE_NONE
+    bias_gain = p[P_BIAS_GAIN]
+    key = istate[r, I_KEY]
+    x, y = fstate[r, F_X], fstate[r, F_Y]
+    heading = istate[r, I_HEADING]
+    trial = istate[r, I_TRIAL]
+    z_ready = flags[Z_READY] != 0
+    counter = istate[r, I_COUNTER]
+    t = trial - 1
+    beta = (3.0 + (t / trials) * (p[P_BETA_END] - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
+    lr = (0.1 - (t / trials) * (0.1 - p[P_LR_END])) * p[P_LR_SCALE]
+
+    # All nets but R_social on s; the Boltzmann choice by the counter's uniform.
+    if z_ready:  # the last step's update left the pre-activations on s
+        _sigmoid(z, 0, SOCIAL * H, hidden)
+    else:
+        _forward(wr1, br1, s, 0, SOCIAL, z, hidden)
+    for k in range(SOCIAL):
+        out[k] = _output(wr2, br2, hidden, k)
+    for a in range(A):
+        pa = out[Q0 + a] + out[N0 + a]
+        if clip > 0.0:
+            pa = min(max(pa, -clip), clip)
+        preferences[a] = pa
+    after_window = has_window and trial > window_last
+    if after_window and model_use == USE_BIAS:
+        # Action bias from R_social of each action's one-step look-ahead (nobody moves).
+        for a in range(A):
+            ax, ay, ahead_heading, _ = _move(x, y, heading, a, turn, moves, step_dx, step_dy, kind)
+            _percept(ax, ay, ahead_heading, centre, grid, sensor_dx, sensor_dy, s_next)
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
+            preferences[a] = preferences[a] + bias_gain * _output(wr2, br2, hidden_next, SOCIAL)
+    top = preferences[0]
+    for a in range(1, A):
+        top = max(top, preferences[a])
+    total = 0.0
+    for a in range(A):
+        probabilities[a] = math.exp(beta * (preferences[a] - top))
+        total += probabilities[a]
+    for a in range(A):
+        probabilities[a] /= total
+    for a in range(1, A):
+        probabilities[a] += probabilities[a - 1]  # now cumulative
+    threshold = action_uniform(key, counter) * probabilities[A - 1]
+    action = 0
+    for a in range(A - 1):
+        if probabilities[a] <= threshold:
+            action += 1
+    action = min(action, A - 1)
+
+    x, y, heading, entered = _move(x, y, heading, action, turn, moves, step_dx, step_dy, kind)
+    food = entered == 2  # FOOD
+    env_reward = 10.0 if food else 0.0
+    _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
+    istate[r, I_COUNTER] = counter + 1
+    istate[r, I_STEP] += 1
+    fstate[r, F_X], fstate[r, F_Y] = x, y
+    istate[r, I_HEADING] = heading
+    in_window = has_window and window_first <= trial <= window_last
+    in_social_cell = social_padded[math.floor(y / CELL) + PAD, math.floor(x / CELL) + PAD]
+    return action, food, env_reward, counter, trial, lr, in_window, in_social_cell, after_window
+
+
+@njit(**FAST)
+def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, trial, lr, in_window, in_social_cell,
+           after_window, human, extra_reward, rec_i, rec_f, n_records):
+    """The second half of `_act`'s step: `human` (-1, 0, +1) counts when the step is paced (in the window, in
+    a social cell), `extra_reward` is added to r (the emotion model's hook). Returns (records in rec_i/rec_f[r]
+    now, T, T - V(s), the social reward applied, V(s') before learning)."""
+    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
+     credit_a) = state
+    (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
+     start_heading) = world
+    (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
+     pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
+    p = params[r]
+    wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
+    compensation = p[P_COMPENSATION] != 0.0
     value_lr_scale = p[P_VALUE_LR]
     decay_share = p[P_DECAY]
     actor_critic = p[P_ACTOR_CRITIC] != 0.0
@@ -351,119 +474,239 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
     centre = p[P_CENTRE] != 0.0
     ptrace = p[P_PTRACE]
     magnitude = p[P_MAGNITUDE]
-    window_first = int(p[P_WINDOW_FIRST])
-    window_last = int(p[P_WINDOW_LAST])
-    has_window = window_last >= window_first
     learns_social = p[P_LEARNS_SOCIAL] != 0.0
     policy_channel = p[P_POLICY] != 0.0
     model_use = int(p[P_MODEL_USE]) if learns_social else USE_NONE
-    bias_gain = p[P_BIAS_GAIN]
     cell_only = p[P_CELL_ONLY] != 0.0
     credit_window = int(p[P_CREDIT])
-    key = istate[r, I_KEY]
-    participant = human_mode == HUMAN_PARTICIPANT
-    person = prow[r] if participant else prow[0]
-    person_history = phistory[r] if participant else phistory[0]
-    person_key = pstate[r, PS_KEY]
     credit_states = credit_s[r] if credit_window > 0 else credit_s[0]
     credit_actions = credit_a[r] if credit_window > 0 else credit_a[0]
-
-    s = np.empty(INPUTS)
-    s_next = np.empty(INPUTS)
-    z = np.empty(NH)
-    hidden = np.empty(NH)
-    z_next = np.empty(NH)
-    hidden_next = np.empty(NH)
-    out = np.empty(NETS)
-    out_next = np.empty(NETS)
-    d = np.empty(NH)
-    probabilities = np.empty(A)
-    preferences = np.empty(A)
-    goals = np.empty(NETS)
-    rates = np.empty(NETS)
-    grad = np.empty(H)
-    pgrad = np.empty(2 * A * H)
-    psteps = np.empty(2 * A)
-    credit_out = np.empty(NETS)
-    credit_goals = np.zeros(NETS)
-    credit_rates = np.zeros(NETS)
-    z_ready = False
-    wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
     trace_w1, trace_b1, trace_w2 = tw1[r], tb1[r], tw2[r]
     use_ptrace = ptrace > 0.0
     pr = r if use_ptrace else 0
     ptrace_w1, ptrace_b1, ptrace_w2, ptrace_b2 = ptw1[pr], ptb1[pr], ptw2[pr], ptb2[pr]
-
     x, y = fstate[r, F_X], fstate[r, F_Y]
     heading = istate[r, I_HEADING]
-    _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s)
+    z_ready = False
+    paced = in_window and in_social_cell  # the step waits for the human (live); the participant sees it
+    paced_index = pstate[r, PS_PACED]
+    r_human = 0.0
+    if paced:
+        r_human = magnitude * human
+        pstate[r, PS_PACED] = paced_index + 1
+    policy_feedback = (r_human / credit_window if credit_window > 0 else r_human) if policy_channel else 0.0
+    reward_social = 0.0 if policy_channel else r_human  # the part that goes into r
+    social_reward = r_human  # what the trial records report: the social signal applied this step
+    if learns_social and in_window:
+        if not cell_only or in_social_cell:
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
+            out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
+            goals[SOCIAL], rates[SOCIAL] = r_human, lr
+            _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out_next, goals, rates, SOCIAL, SOCIAL + 1, d)
+    elif after_window and model_use == USE_REWARD:
+        _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
+        social_reward = reward_social = _output(wr2, br2, hidden_next, SOCIAL)
+    reward = env_reward + reward_social + extra_reward
+
+    if compensation:  # every net's output on s' before learning: the compensation step's targets
+        _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
+        for k in range(SOCIAL):
+            out_next[k] = _output(wr2, br2, hidden_next, k)
+        next_value = out_next[V]
+    else:  # (at the food too, once a trial: the live agent reports V(s'), the target uses 0)
+        _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next)
+        next_value = _output(wr2, br2, hidden_next, V)
+    v_next = 0.0 if food else next_value
+    target = reward + GAMMA * v_next
+    target = min(max(target, min(reward, v_next)), max(reward, v_next))
+    if after_window and model_use == USE_SHAPING:  # potential-based, after topping; Phi = 0 at the food
+        phi_next = 0.0
+        if not food:
+            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
+            phi_next = _output(wr2, br2, hidden_next, SOCIAL)
+        _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next)
+        social_reward = GAMMA * phi_next - _output(wr2, br2, hidden_next, SOCIAL)
+        target += social_reward
+    delta = target - out[V]
+
+    # Which nets learn this step, toward what, at which rate (0 = not trained).
+    for k in range(SOCIAL):
+        rates[k] = 0.0
+        goals[k] = 0.0
+    value_rate = lr * value_lr_scale
+    if value_trace > 0.0:
+        # TD(lambda) for V: decay the trace and add this gradient (V's weights before this step).
+        decay = GAMMA * value_trace
+        for j in range(H):
+            hj = hidden[j]
+            grad[j] = wr2[V, j] * hj * (1.0 - hj)
+        for i in range(INPUTS):
+            si = s[i]
+            for j in range(H):
+                trace_w1[i, j] = decay * trace_w1[i, j] + grad[j] * si
+        for j in range(H):
+            trace_b1[j] = decay * trace_b1[j] + grad[j]
+            trace_w2[j] = decay * trace_w2[j] + hidden[j]
+        tb2[r] = decay * tb2[r] + 1.0
+    else:
+        rates[V] = value_rate
+        goals[V] = target
+    if use_ptrace:
+        # Lambda-return for Q and N: gradients with the weights before this step; traces decay.
+        pdecay = GAMMA * ptrace
+        for m in range(2 * A):
+            k = Q0 + m
+            for j in range(H):
+                hj = hidden[k * H + j]
+                pgrad[m * H + j] = wr2[k, j] * hj * (1.0 - hj)
+        for i in range(INPUTS):
+            for c in range(2 * A * H):
+                ptrace_w1[i, c] = pdecay * ptrace_w1[i, c]
+        for c in range(2 * A * H):
+            ptrace_b1[c] = pdecay * ptrace_b1[c]
+        for m in range(2 * A):
+            for j in range(H):
+                ptrace_w2[m, j] = pdecay * ptrace_w2[m, j]
+            ptrace_b2[m] = pdecay * ptrace_b2[m]
+    for b in range(A):
+        if actor_critic:
+            # Preferences accumulate the TD error instead of regressing onto T.
+            if b == action:
+                rates[Q0 + b], goals[Q0 + b] = lr, out[Q0 + b] + delta + policy_feedback
+            else:
+                rates[N0 + b], goals[N0 + b] = lr, out[N0 + b] - delta
+        elif b == action:
+            rates[Q0 + b], goals[Q0 + b] = lr, target + policy_feedback
+        else:
+            rates[N0 + b], goals[N0 + b] = lr, -target
+    if decay_share > 0.0:
+        for b in range(A):
+            k = N0 + b if b == action else Q0 + b
+            rates[k], goals[k] = lr * decay_share, 0.0
+    if compensation:  # each trained net on (s, goal), then on (s', its output on s' before this step)
+        _sgd(wr1, br1, wr2, br2, s, hidden, out, goals, rates, 0, SOCIAL, d)
+        _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
+        for k in range(SOCIAL):
+            out[k] = _output(wr2, br2, hidden_next, k)
+        _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out, out_next, rates, 0, SOCIAL, d)
+        z_ready = False
+    else:
+        _sgd_outputs(wr2, br2, hidden, out, goals, rates, 0, SOCIAL, d)
+        # TD(lambda) for V and the lambda-returns for Q and N step along their traces by +-delta.
+        value_step = value_rate * delta if value_trace > 0.0 else 0.0
+        trace_rate = lr * p[P_PTRACE_SCALE]
+        for m in range(2 * A):
+            psteps[m] = trace_rate * (1.0 if m < A else -1.0) * delta
+        _update_and_forward(wr1, br1, s, s_next, d, value_step, trace_w1, trace_b1, psteps, ptrace_w1,
+                            ptrace_b1, value_trace > 0.0, use_ptrace, z)
+        z_ready = True
+    if value_trace > 0.0:
+        for j in range(H):
+            wr2[V, j] += value_step * trace_w2[j]
+        br2[V] += value_step * tb2[r]
+    if use_ptrace:
+        # Each Q_a / N_b has moved along its decayed trace; it adds this step's gradient to its trace if
+        # it was trained toward T / -T now.
+        for m in range(2 * A):
+            k = Q0 + m
+            step = psteps[m]
+            base, pbase = k * H, m * H
+            for j in range(H):
+                wr2[k, j] += step * ptrace_w2[m, j]
+            br2[k] += step * ptrace_b2[m]
+            trained_now = (m == action) if m < A else (m - A != action)
+            if trained_now:
+                for i in range(INPUTS):
+                    si = s[i]
+                    for j in range(H):
+                        ptrace_w1[i, pbase + j] = ptrace_w1[i, pbase + j] + pgrad[pbase + j] * si
+                for j in range(H):
+                    ptrace_b1[pbase + j] = ptrace_b1[pbase + j] + pgrad[pbase + j]
+                    ptrace_w2[m, j] = ptrace_w2[m, j] + hidden[base + j]
+                ptrace_b2[m] = ptrace_b2[m] + 1.0
+
+    if credit_window > 0 and paced:
+        # TAMER-style credit: a reading also judges the W - 1 paced steps before it (the latest first):
+        # each taken action's Q moves toward its own output + r_human / W; then this step joins them.
+        if r_human != 0.0:
+            share = r_human / credit_window
+            for back in range(1, min(credit_window, paced_index + 1)):
+                slot = (paced_index - back) % CREDIT_MAX
+                k = Q0 + credit_actions[slot]
+                cs = credit_states[slot]
+                _forward(wr1, br1, cs, k, k + 1, z_next, hidden_next)
+                credit_out[k] = _output(wr2, br2, hidden_next, k)
+                credit_goals[k], credit_rates[k] = credit_out[k] + share, lr
+                _sgd(wr1, br1, wr2, br2, cs, hidden_next, credit_out, credit_goals, credit_rates, k, k + 1, d)
+                credit_rates[k] = 0.0
+                z_ready = False
+        slot = paced_index % CREDIT_MAX
+        for i in range(INPUTS):
+            credit_states[slot, i] = s[i]
+        credit_actions[slot] = action
+
+    fstate[r, F_ENV] += env_reward
+    fstate[r, F_SOCIAL] += social_reward
+    if r_human != 0.0:
+        istate[r, I_EVENTS] += 1
+    steps = istate[r, I_STEP]
+    capped = (not food) and steps >= cap
+    if food or capped:
+        rec_i[r, n_records, R_TRIAL] = trial
+        rec_i[r, n_records, R_STEPS] = steps
+        rec_i[r, n_records, R_CAPPED] = 1 if capped else 0
+        rec_i[r, n_records, R_EVENTS] = istate[r, I_EVENTS]
+        rec_f[r, n_records, R_ENV] = fstate[r, F_ENV]
+        rec_f[r, n_records, R_SOCIAL_REWARD] = fstate[r, F_SOCIAL]
+        n_records += 1
+        istate[r, I_TRIAL] = trial + 1
+        istate[r, I_STEP] = 0
+        istate[r, I_EVENTS] = 0
+        fstate[r, F_ENV] = 0.0
+        fstate[r, F_SOCIAL] = 0.0
+        x, y, heading = start_x, start_y, start_heading
+        _zero_traces(trace_w1, trace_b1, trace_w2, ptrace_w1, ptrace_b1, ptrace_w2, ptrace_b2)
+        tb2[r] = 0.0
+        _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
+        z_ready = False
+    for i in range(INPUTS):
+        s[i] = s_next[i]
+    fstate[r, F_X], fstate[r, F_Y] = x, y
+    istate[r, I_HEADING] = heading
+    flags[Z_READY] = 1 if z_ready else 0
+    return n_records, target, delta, social_reward, next_value
+
+
+@njit(**FAST)
+def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
+         grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
+         start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
+         prow, pstate, phistory, credit_s, credit_a, trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n,
+         action_log, paced_log):
+    """Advance run r (its rows of every array) by up to max_steps steps, or until its record buffer fills."""
+    state = (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
+             credit_a)
+    world = (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
+             start_heading)
+    scratch = _scratch()
+    participant = human_mode == HUMAN_PARTICIPANT
+    person = prow[r] if participant else prow[0]
+    person_history = phistory[r] if participant else phistory[0]
+    person_key = pstate[r, PS_KEY]
+    _begin(r, state, world, scratch)
     n_records = 0
     buffer = rec_i.shape[1]
     for _ in range(max_steps):
-        trial = istate[r, I_TRIAL]
-        if trial > last_trial or n_records == buffer:
+        if istate[r, I_TRIAL] > last_trial or n_records == buffer:
             break
-        counter = istate[r, I_COUNTER]
-        t = trial - 1
-        beta = (3.0 + (t / trials) * (p[P_BETA_END] - 3.0)) * p[P_BETA_GAIN] * p[P_BETA_SCALE]
-        lr = (0.1 - (t / trials) * (0.1 - p[P_LR_END])) * p[P_LR_SCALE]
-
-        # All nets but R_social on s; the Boltzmann choice by the counter's uniform.
-        if z_ready:  # the last step's update left the pre-activations on s
-            _sigmoid(z, 0, SOCIAL * H, hidden)
-        else:
-            _forward(wr1, br1, s, 0, SOCIAL, z, hidden)
-        for k in range(SOCIAL):
-            out[k] = _output(wr2, br2, hidden, k)
-        for a in range(A):
-            pa = out[Q0 + a] + out[N0 + a]
-            if clip > 0.0:
-                pa = min(max(pa, -clip), clip)
-            preferences[a] = pa
-        after_window = has_window and trial > window_last
-        if after_window and model_use == USE_BIAS:
-            # Action bias from R_social of each action's one-step look-ahead (nobody moves).
-            for a in range(A):
-                ax, ay, ahead_heading, _ = _move(x, y, heading, a, turn, moves, step_dx, step_dy, kind)
-                _percept(ax, ay, ahead_heading, centre, grid, sensor_dx, sensor_dy, s_next)
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
-                preferences[a] = preferences[a] + bias_gain * _output(wr2, br2, hidden_next, SOCIAL)
-        top = preferences[0]
-        for a in range(1, A):
-            top = max(top, preferences[a])
-        total = 0.0
-        for a in range(A):
-            probabilities[a] = math.exp(beta * (preferences[a] - top))
-            total += probabilities[a]
-        for a in range(A):
-            probabilities[a] /= total
-        for a in range(1, A):
-            probabilities[a] += probabilities[a - 1]  # now cumulative
-        threshold = action_uniform(key, counter) * probabilities[A - 1]
-        action = 0
-        for a in range(A - 1):
-            if probabilities[a] <= threshold:
-                action += 1
-        action = min(action, A - 1)
+        action, food, env_reward, counter, trial, lr, in_window, in_social_cell, after_window = _act(
+            r, state, world, scratch, trials)
         if counter < action_log.shape[1]:
             action_log[r, counter] = action
-
-        x, y, heading, entered = _move(x, y, heading, action, turn, moves, step_dx, step_dy, kind)
-        food = entered == 2  # FOOD
-        env_reward = 10.0 if food else 0.0
-        _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
-        istate[r, I_COUNTER] = counter + 1
-        istate[r, I_STEP] += 1
-
-        # Social reward: only in `e`, only inside the window; setting c learns it and then uses its model.
-        # Social feedback: only in `e`, only inside the window; then the setting's channels.
-        in_window = has_window and window_first <= trial <= window_last
-        in_social_cell = social_padded[math.floor(y / CELL) + PAD, math.floor(x / CELL) + PAD]
-        r_human = 0.0
-        paced = in_window and in_social_cell  # the step waits for the human (live); the participant sees it
-        paced_index = pstate[r, PS_PACED]
-        if paced:
-            human = 0.0
+        human = 0.0
+        if in_window and in_social_cell:  # paced: the human's reading, from where this run takes it
+            x, y, heading = fstate[r, F_X], fstate[r, F_Y], istate[r, I_HEADING]
+            paced_index = pstate[r, PS_PACED]
             if human_mode == HUMAN_TABLE:
                 human = _human_at(x, y, heading, human_table, social_cells, resolution)
             elif human_mode == HUMAN_SEQUENCE:
@@ -476,188 +719,8 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
                 if paced_index < paced_log.shape[1]:
                     paced_log[r, paced_index, 0] = judgement
                     paced_log[r, paced_index, 1] = int(human)
-            r_human = magnitude * human
-            pstate[r, PS_PACED] = paced_index + 1
-        # feedback "credit": the taken action's share is r_human / W; the W - 1 paced steps before get theirs below.
-        policy_feedback = (r_human / credit_window if credit_window > 0 else r_human) if policy_channel else 0.0
-        reward_social = 0.0 if policy_channel else r_human  # the part that goes into r
-        social_reward = r_human  # what the trial records report: the social signal applied this step
-        if learns_social and in_window:
-            if not cell_only or in_social_cell:
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
-                out_next[SOCIAL] = _output(wr2, br2, hidden_next, SOCIAL)
-                goals[SOCIAL], rates[SOCIAL] = r_human, lr
-                _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out_next, goals, rates, SOCIAL, SOCIAL + 1, d)
-        elif after_window and model_use == USE_REWARD:
-            _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
-            social_reward = reward_social = _output(wr2, br2, hidden_next, SOCIAL)
-        reward = env_reward + reward_social
-
-        v_next = 0.0
-        if compensation:  # every net's output on s' before learning: the compensation step's targets
-            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
-            for k in range(SOCIAL):
-                out_next[k] = _output(wr2, br2, hidden_next, k)
-            v_next = 0.0 if food else out_next[V]
-        elif not food:
-            _forward(wr1, br1, s_next, V, V + 1, z_next, hidden_next)
-            v_next = _output(wr2, br2, hidden_next, V)
-        target = reward + GAMMA * v_next
-        target = min(max(target, min(reward, v_next)), max(reward, v_next))
-        if after_window and model_use == USE_SHAPING:  # potential-based, after topping; Phi = 0 at the food
-            phi_next = 0.0
-            if not food:
-                _forward(wr1, br1, s_next, SOCIAL, SOCIAL + 1, z_next, hidden_next)
-                phi_next = _output(wr2, br2, hidden_next, SOCIAL)
-            _forward(wr1, br1, s, SOCIAL, SOCIAL + 1, z_next, hidden_next)
-            social_reward = GAMMA * phi_next - _output(wr2, br2, hidden_next, SOCIAL)
-            target += social_reward
-        delta = target - out[V]
-
-        # Which nets learn this step, toward what, at which rate (0 = not trained).
-        for k in range(SOCIAL):
-            rates[k] = 0.0
-            goals[k] = 0.0
-        value_rate = lr * value_lr_scale
-        if value_trace > 0.0:
-            # TD(lambda) for V: decay the trace and add this gradient (V's weights before this step).
-            decay = GAMMA * value_trace
-            for j in range(H):
-                hj = hidden[j]
-                grad[j] = wr2[V, j] * hj * (1.0 - hj)
-            for i in range(INPUTS):
-                si = s[i]
-                for j in range(H):
-                    trace_w1[i, j] = decay * trace_w1[i, j] + grad[j] * si
-            for j in range(H):
-                trace_b1[j] = decay * trace_b1[j] + grad[j]
-                trace_w2[j] = decay * trace_w2[j] + hidden[j]
-            tb2[r] = decay * tb2[r] + 1.0
-        else:
-            rates[V] = value_rate
-            goals[V] = target
-        if use_ptrace:
-            # Lambda-return for Q and N: gradients with the weights before this step; traces decay.
-            pdecay = GAMMA * ptrace
-            for m in range(2 * A):
-                k = Q0 + m
-                for j in range(H):
-                    hj = hidden[k * H + j]
-                    pgrad[m * H + j] = wr2[k, j] * hj * (1.0 - hj)
-            for i in range(INPUTS):
-                for c in range(2 * A * H):
-                    ptrace_w1[i, c] = pdecay * ptrace_w1[i, c]
-            for c in range(2 * A * H):
-                ptrace_b1[c] = pdecay * ptrace_b1[c]
-            for m in range(2 * A):
-                for j in range(H):
-                    ptrace_w2[m, j] = pdecay * ptrace_w2[m, j]
-                ptrace_b2[m] = pdecay * ptrace_b2[m]
-        for b in range(A):
-            if actor_critic:
-                # Preferences accumulate the TD error instead of regressing onto T.
-                if b == action:
-                    rates[Q0 + b], goals[Q0 + b] = lr, out[Q0 + b] + delta + policy_feedback
-                else:
-                    rates[N0 + b], goals[N0 + b] = lr, out[N0 + b] - delta
-            elif b == action:
-                rates[Q0 + b], goals[Q0 + b] = lr, target + policy_feedback
-            else:
-                rates[N0 + b], goals[N0 + b] = lr, -target
-        if decay_share > 0.0:
-            for b in range(A):
-                k = N0 + b if b == action else Q0 + b
-                rates[k], goals[k] = lr * decay_share, 0.0
-        if compensation:  # each trained net on (s, goal), then on (s', its output on s' before this step)
-            _sgd(wr1, br1, wr2, br2, s, hidden, out, goals, rates, 0, SOCIAL, d)
-            _forward(wr1, br1, s_next, 0, SOCIAL, z_next, hidden_next)
-            for k in range(SOCIAL):
-                out[k] = _output(wr2, br2, hidden_next, k)
-            _sgd(wr1, br1, wr2, br2, s_next, hidden_next, out, out_next, rates, 0, SOCIAL, d)
-            z_ready = False
-        else:
-            _sgd_outputs(wr2, br2, hidden, out, goals, rates, 0, SOCIAL, d)
-            # TD(lambda) for V and the lambda-returns for Q and N step along their traces by +-delta.
-            value_step = value_rate * delta if value_trace > 0.0 else 0.0
-            trace_rate = lr * p[P_PTRACE_SCALE]
-            for m in range(2 * A):
-                psteps[m] = trace_rate * (1.0 if m < A else -1.0) * delta
-            _update_and_forward(wr1, br1, s, s_next, d, value_step, trace_w1, trace_b1, psteps, ptrace_w1,
-                                ptrace_b1, value_trace > 0.0, use_ptrace, z)
-            z_ready = True
-        if value_trace > 0.0:
-            for j in range(H):
-                wr2[V, j] += value_step * trace_w2[j]
-            br2[V] += value_step * tb2[r]
-        if use_ptrace:
-            # Each Q_a / N_b has moved along its decayed trace; it adds this step's gradient to its trace if
-            # it was trained toward T / -T now.
-            for m in range(2 * A):
-                k = Q0 + m
-                step = psteps[m]
-                base, pbase = k * H, m * H
-                for j in range(H):
-                    wr2[k, j] += step * ptrace_w2[m, j]
-                br2[k] += step * ptrace_b2[m]
-                trained_now = (m == action) if m < A else (m - A != action)
-                if trained_now:
-                    for i in range(INPUTS):
-                        si = s[i]
-                        for j in range(H):
-                            ptrace_w1[i, pbase + j] = ptrace_w1[i, pbase + j] + pgrad[pbase + j] * si
-                    for j in range(H):
-                        ptrace_b1[pbase + j] = ptrace_b1[pbase + j] + pgrad[pbase + j]
-                        ptrace_w2[m, j] = ptrace_w2[m, j] + hidden[base + j]
-                    ptrace_b2[m] = ptrace_b2[m] + 1.0
-
-        if credit_window > 0 and paced:
-            # TAMER-style credit: a reading also judges the W - 1 paced steps before it (the latest first):
-            # each taken action's Q moves toward its own output + r_human / W; then this step joins them.
-            if r_human != 0.0:
-                share = r_human / credit_window
-                for back in range(1, min(credit_window, paced_index + 1)):
-                    slot = (paced_index - back) % CREDIT_MAX
-                    k = Q0 + credit_actions[slot]
-                    cs = credit_states[slot]
-                    _forward(wr1, br1, cs, k, k + 1, z_next, hidden_next)
-                    credit_out[k] = _output(wr2, br2, hidden_next, k)
-                    credit_goals[k], credit_rates[k] = credit_out[k] + share, lr
-                    _sgd(wr1, br1, wr2, br2, cs, hidden_next, credit_out, credit_goals, credit_rates, k, k + 1, d)
-                    credit_rates[k] = 0.0
-                    z_ready = False
-            slot = paced_index % CREDIT_MAX
-            for i in range(INPUTS):
-                credit_states[slot, i] = s[i]
-            credit_actions[slot] = action
-
-        fstate[r, F_ENV] += env_reward
-        fstate[r, F_SOCIAL] += social_reward
-        if r_human != 0.0:
-            istate[r, I_EVENTS] += 1
-        steps = istate[r, I_STEP]
-        capped = (not food) and steps >= cap
-        if food or capped:
-            rec_i[r, n_records, R_TRIAL] = trial
-            rec_i[r, n_records, R_STEPS] = steps
-            rec_i[r, n_records, R_CAPPED] = 1 if capped else 0
-            rec_i[r, n_records, R_EVENTS] = istate[r, I_EVENTS]
-            rec_f[r, n_records, R_ENV] = fstate[r, F_ENV]
-            rec_f[r, n_records, R_SOCIAL_REWARD] = fstate[r, F_SOCIAL]
-            n_records += 1
-            istate[r, I_TRIAL] = trial + 1
-            istate[r, I_STEP] = 0
-            istate[r, I_EVENTS] = 0
-            fstate[r, F_ENV] = 0.0
-            fstate[r, F_SOCIAL] = 0.0
-            x, y, heading = start_x, start_y, start_heading
-            _zero_traces(trace_w1, trace_b1, trace_w2, ptrace_w1, ptrace_b1, ptrace_w2, ptrace_b2)
-            tb2[r] = 0.0
-            _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, s_next)
-            z_ready = False
-        for i in range(INPUTS):
-            s[i] = s_next[i]
-    fstate[r, F_X], fstate[r, F_Y] = x, y
-    istate[r, I_HEADING] = heading
+        n_records = _learn(r, state, world, scratch, trials, cap, action, food, env_reward, trial, lr, in_window,
+                           in_social_cell, after_window, human, 0.0, rec_i, rec_f, n_records)[0]
     rec_n[r] = n_records
 
 
