@@ -1,5 +1,6 @@
 """Learner speed: agent-steps per second of the reference learner, the torch engine and the CPU engine, with
-peak memory; then how the CPU engine's time grows with runs and with trials.
+peak memory, and one live run's steps (the live agent's learner); then how the CPU engine's time grows with
+runs and with trials.
 
     .venv/bin/python bench/learner.py                  # the speed table (about a minute)
     .venv/bin/python bench/learner.py --scaling         # plus the runs x trials table (about 3 more minutes)
@@ -65,7 +66,8 @@ def bench_reference(variant: str, seconds: float) -> dict:
 def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: str) -> dict:
     import torch
 
-    from rig.agent.runner import BatchRunner, RunSpec
+    from rig.agent.runner import BatchRunner
+    from rig.agent.specs import RunSpec
     setting = get_setting("non-social")
     specs = [RunSpec(setting, run=k, seed=k) for k in range(runs * 3)]  # spare runs keep slots full
     runner = BatchRunner(load_maze("reference"), specs, slots=runs, variant=variant, device=device)
@@ -85,7 +87,7 @@ def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: s
 def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> dict:
     from rig.agent import cpu_kernel
     from rig.agent.cpu_engine import CpuRunner
-    from rig.agent.runner import RunSpec
+    from rig.agent.specs import RunSpec
     setting = get_setting("non-social")
     runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
                        variant=variant, threads=threads)
@@ -97,11 +99,32 @@ def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> dict:
     return clock.rates(int(runner.istate[:, cpu_kernel.I_COUNTER].sum()) - before)
 
 
+def bench_live(engine: str, seconds: float) -> dict:
+    """One live run's act + learn (no bus), as the live agent steps it unpaced: the kernel (LiveRun) or the
+    torch engine at R = 1 (TorchLiveRun, the live agent's engine before the kernel)."""
+    from rig.agent.live import LiveRun
+    from rig.agent.live_torch import TorchLiveRun
+
+    make = LiveRun if engine == "cpu" else TorchLiveRun
+    run = make(load_maze("reference"), get_setting("non-social"), seed=0)
+    for _ in range(50):  # warm-up
+        run.act()
+        run.learn(0.0)
+    steps = 0
+    clock = Clock()
+    while clock.elapsed() < seconds:
+        for _ in range(50):
+            run.act()
+            run.learn(0.0)
+        steps += 50
+    return clock.rates(steps)
+
+
 def protocol_seconds(runs: int, trials: int, threads: int, variant: str) -> tuple[float, int]:
     """Wall time of `runs` CPU-engine runs of `trials` trials each, to the end; and their agent-steps."""
     from rig.agent import cpu_kernel
     from rig.agent.cpu_engine import CpuRunner
-    from rig.agent.runner import RunSpec
+    from rig.agent.specs import RunSpec
     setting = get_setting("non-social")
     runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
                        variant=variant, threads=threads, trials=trials)
@@ -118,6 +141,8 @@ def measure(kind: str, args: argparse.Namespace) -> dict:
         rates = bench_reference(args.variant, args.seconds)
     elif kind.startswith("torch"):
         rates = bench_torch(int(kind.split(":")[1]), args.variant, args.seconds, args.torch_threads, args.device)
+    elif kind.startswith("live"):
+        rates = bench_live(kind.split(":")[1], args.seconds)
     elif kind.startswith("cpu"):
         rates = bench_cpu(args.cpu_runs, args.variant, args.seconds, int(kind.split(":")[1]))
     else:  # protocol:runs:trials
@@ -158,6 +183,7 @@ def main(argv=None) -> int:
     kinds = ([] if args.no_reference else [("reference", "reference (numpy, one agent, float64)")])
     kinds += [(f"torch:{r}", f"torch R={r}, {args.torch_threads} thread(s), float32") for r in args.torch_sizes]
     kinds += [(f"cpu:{t}", f"cpu engine R={args.cpu_runs}, {t} thread(s), float64") for t in (1, 2)]
+    kinds += [("live:torch", "live run, torch engine R=1, float32"), ("live:cpu", "live run, CPU kernel, float64")]
     print(f"{'':<42} {'agent-steps/s':>13} {'per CPU-second':>15} {'peak RSS':>9}")
     figures = {}
     for kind, label in kinds:
@@ -169,6 +195,8 @@ def main(argv=None) -> int:
         print(f"cpu engine / {kind.replace(':', ' R=')} ({args.torch_threads} thread(s)): "
               f"1 thread {cpu1['rate'] / base['rate']:.1f}x, 2 threads {cpu2['rate'] / base['rate']:.1f}x"
               f" (per CPU-second {cpu1['cpu_rate'] / base['cpu_rate']:.1f}x)")
+    print(f"live run (act + learn, no bus), kernel / torch engine: "
+          f"{figures['live:cpu']['rate'] / figures['live:torch']['rate']:.1f}x")
     print(f"cpu engine, 2 threads / 1 thread: {cpu2['rate'] / cpu1['rate']:.2f}x "
           f"(per CPU-second {cpu2['cpu_rate'] / cpu1['cpu_rate']:.2f}: 1.00 would be perfect scaling)")
     if args.scaling:

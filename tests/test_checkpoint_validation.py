@@ -138,11 +138,11 @@ def test_a_failed_write_keeps_the_last_good_checkpoint_and_its_previous(tmp_path
 
 def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(session_with_two_checkpoints, router,
                                                                        spawn, bus_factory):
-    """Before: a position of shape 1x3 passed the load, crashed the first step (exit 1), and close() made
+    """Before: a position of shape 1x3 (the torch state then) passed the load, crashed the first step (exit 1), and close() made
     the crafted state the previous file."""
     cfg, session_dir = session_with_two_checkpoints
     prev_trial = len(checkpoint.load(session_dir / "checkpoint.prev.bin", CHECKPOINT_KIND)["records"]) + 1
-    write_crafted(session_dir, "position of shape 1x3")
+    write_crafted(session_dir, "fstate of shape 1x3")
     crafted = (session_dir / "checkpoint.bin").read_bytes()
     steps: queue.Queue = queue.Queue()
     watcher = bus_factory("test", log_to_bus=False)
