@@ -252,9 +252,9 @@ class BatchedLearner:
     def refusal(setting: Setting) -> str | None:
         """Why this engine (and so the live agent) cannot run `setting`; None when it can."""
         if setting.feedback == "credit":
-            return (f"setting {setting.name!r}: feedback \"credit\" runs on the CPU engine only (earl reproduce "
-                    "--engine cpu); the torch engine, which the live agent runs, does not implement its credit "
-                    "assignment")
+            return (f"setting {setting.name!r}: feedback \"credit\" runs in earl reproduce on the CPU engine only "
+                    "(--engine cpu); the torch engine does not implement its credit assignment, and the live agent "
+                    "does not offer it yet")
         return None
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:

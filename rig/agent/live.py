@@ -108,6 +108,7 @@ class LiveRun:
         self._world = (t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
                        t.moves, t.start_x, t.start_y, t.start_heading)
         self._scratch = K.new_scratch()
+        self._clip = float(r.params[0, K.P_CLIP])
         K._begin(0, self._state, self._world, self._scratch)
 
     @property
@@ -157,16 +158,18 @@ class LiveRun:
         K = self._K
         took = K._act(0, self._state, self._world, self._scratch, self.runner.trials)
         action, food, env_reward, _, trial, _, in_window, in_social_cell, _ = took
-        out = self._scratch[6]
-        clip = self.runner.params[0, K.P_CLIP]
-        preferences = out[core.Q] + out[core.N]  # P_a(s) before any look-ahead bias, as the torch engine gives
+        out = self._scratch[6].tolist()  # (Python floats: the same doubles, a tenth of the cost of numpy's)
+        clip = self._clip
+        # P_a(s) before any look-ahead bias, as the torch engine reports it
+        preferences = [out[core.Q.start + a] + out[core.N.start + a] for a in range(core.ACTIONS)]
         if clip > 0:
-            preferences = np.clip(preferences, -clip, clip)
-        x, y, heading = self.pose
+            preferences = [min(max(v, -clip), clip) for v in preferences]
+        fstate, istate = self.runner.fstate[0].tolist(), self.runner.istate[0].tolist()
+        x, y, heading = fstate[K.F_X], fstate[K.F_Y], istate[K.I_HEADING]
         self._pending = (took, PendingStep(
-            trial=int(trial), step=self.step, x=x, y=y, heading=heading, cell=cell_of(x, y), action=int(action),
-            env_reward=float(env_reward), done=bool(food), in_social_cell=bool(in_social_cell),
-            in_window=bool(in_window), preferences=tuple(float(v) for v in preferences), value=float(out[core.V])))
+            trial=int(trial), step=istate[K.I_STEP], x=x, y=y, heading=heading, cell=cell_of(x, y),
+            action=int(action), env_reward=float(env_reward), done=bool(food), in_social_cell=bool(in_social_cell),
+            in_window=bool(in_window), preferences=tuple(preferences), value=out[core.V]))
         return self._pending[1]
 
     def learn(self, human: float = 0.0, extra_reward: float = 0.0) -> StepResult:
