@@ -350,8 +350,8 @@ def test_emotion_feedback_reaches_the_learner(bus_factory, router, tmp_path):
     state = EmotionState(model="tdrl", pleasure=0.8, arousal=0.0, dominance=0.0)
     deliver(bus_factory("emotion"), "emotion/state", state, service, "_emotion")
     service.step()
-    engine = service.live.engine
-    assert float(engine.beta_scale[0]) == pytest.approx(1.4)
+    from rig.agent import cpu_kernel  # the live agent's learner runs the CPU kernel: beta's scale is a parameter
+    assert float(service.live.runner.params[0, cpu_kernel.P_BETA_SCALE]) == pytest.approx(1.4)
     assert service.emotion_feedback().extra_reward == pytest.approx(0.1 * 0.8)
 
 
@@ -428,7 +428,7 @@ def test_sigterm_checkpoints_mid_trial(spawn, tmp_path):
     (session_dir,) = [p for p in sessions.iterdir() if p.is_dir()]  # lock files (rig.owner) are beside them
     session = Session.list(sessions)[0]
     state = session.load_checkpoint()
-    assert state["live"]["engine"] is not None
+    assert state["live"]["kernel"] is not None and state["live"]["format"] == "cpu-kernel"
     assert "checkpointed session" in agent.log_path.read_text()
     assert os.path.getsize(session_dir / "trials.jsonl") == 0  # no trial finished at this cap
 

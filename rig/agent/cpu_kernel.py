@@ -348,7 +348,13 @@ def new_scratch():
     return _scratch()
 
 
-@njit(cache=True)
+# The halves and the scratch are inlined into `_run` (numba IR inlining): as one function, as before the
+# split, the compiler sees the scratch arrays as fresh and vectorizes as it did (called apart, the batch
+# loop ran 15% slower per CPU-second). The live agent calls the same functions from Python.
+INLINE = dict(FAST, inline="always")
+
+
+@njit(**INLINE)
 def _scratch():
     return (np.empty(INPUTS), np.empty(INPUTS), np.empty(NH), np.empty(NH), np.empty(NH), np.empty(NH),
             np.empty(NETS), np.empty(NETS), np.empty(NH), np.empty(A), np.empty(A), np.empty(NETS),
@@ -356,7 +362,7 @@ def _scratch():
             np.zeros(NETS), np.zeros(SCRATCH_FLAGS, dtype=np.int64))
 
 
-@njit(**FAST)
+@njit(**INLINE)
 def _begin(r, state, world, scratch):
     """s from run r's pose (at the start of a call, or after a checkpoint): the next step starts from it."""
     (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
@@ -371,7 +377,7 @@ def _begin(r, state, world, scratch):
     flags[Z_READY] = 0
 
 
-@njit(**FAST)
+@njit(**INLINE)
 def _act(r, state, world, scratch, trials):
     """The first half of a step of run r: the nets on s, the Boltzmann choice, the move, s'. Returns (action,
     food reached, env reward, counter, trial, lr, in the window, in a social cell, past the window)."""
@@ -452,7 +458,7 @@ def _act(r, state, world, scratch, trials):
     return action, food, env_reward, counter, trial, lr, in_window, in_social_cell, after_window
 
 
-@njit(**FAST)
+@njit(**INLINE)
 def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, trial, lr, in_window, in_social_cell,
            after_window, human, extra_reward, rec_i, rec_f, n_records):
     """The second half of `_act`'s step: `human` (-1, 0, +1) counts when the step is paced (in the window, in
