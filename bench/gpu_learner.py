@@ -23,11 +23,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import torch  # noqa: E402
+import torch
 
-from rig.agent.batched import BatchedLearner  # noqa: E402
-from rig.settings import get_setting  # noqa: E402
-from rig.world.maze import load_maze  # noqa: E402
+from rig.agent.batched import BatchedLearner
+from rig.settings import get_setting
+from rig.world.maze import load_maze
 
 
 def sync(device: torch.device) -> None:

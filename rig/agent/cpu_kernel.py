@@ -372,7 +372,6 @@ def _begin(r, state, world, scratch):
     (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
      pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
     p = params[r]
-    wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
     _percept(fstate[r, F_X], fstate[r, F_Y], istate[r, I_HEADING], p[P_CENTRE] != 0.0, grid, sensor_dx, sensor_dy, s)
     flags[Z_READY] = 0
 

@@ -28,7 +28,6 @@ import dataclasses
 import os
 from dataclasses import dataclass
 
-import numpy as np
 
 from rig import checkpoint
 from rig.agent import core
@@ -197,7 +196,8 @@ class LiveRun:
     def set_meta(self, beta_scale: float = 1.0, lr_scale: float = 1.0) -> None:
         """Multipliers on this run's Boltzmann beta and MLP learning rate (the emotion model's hooks)."""
         if self._torch:
-            return self._torch.set_meta(beta_scale, lr_scale)
+            self._torch.set_meta(beta_scale, lr_scale)
+            return
         self.runner.params[0, self._K.P_BETA_SCALE] = beta_scale
         self.runner.params[0, self._K.P_LR_SCALE] = lr_scale
 

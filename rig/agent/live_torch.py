@@ -27,7 +27,6 @@ from rig.agent.batched import BatchedLearner
 from rig.agent.live import PendingStep, StepResult
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
-from rig.messages import TrialRecord
 from rig.agent.variants import Variant, get_variant
 from rig.settings import Setting
 from rig.world.gridworld import cell_of

@@ -28,7 +28,6 @@ from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.messages import TrialRecord
 from rig.agent.variants import Variant
-from rig.settings import Setting
 from rig.world.maze import Maze
 
 __all__ = ["BatchRunner", "Observer", "RunSpec"]
