@@ -77,10 +77,12 @@ LR_END = 0.001
 
 
 def beta_at(trial_index, trials: int, end=BETA_END):
-    """Boltzmann inverse temperature for trial index t = 0..trials-1: 3 -> end (6) linearly."""
+    """Boltzmann inverse temperature for trial index t = 0..trials-1: 3 + (t / trials) * (end - 3), so 3 at
+    the first trial and one step short of `end` at the last (5.985 for 200 trials and end 6)."""
     return 3.0 + (trial_index / trials) * (end - 3.0)
 
 
 def learning_rate_at(trial_index, trials: int, end=LR_END):
-    """MLP learning rate for trial index t: 0.1 -> end (0.001) linearly."""
+    """MLP learning rate for trial index t = 0..trials-1: 0.1 - (t / trials) * (0.1 - end), so 0.1 at the
+    first trial and one step short of `end` at the last (0.0015 for 200 trials and end 0.001)."""
     return 0.1 - (trial_index / trials) * (0.1 - end)

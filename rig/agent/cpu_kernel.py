@@ -32,7 +32,7 @@ from numba.extending import intrinsic
 # NUMBA_THREADING_LAYER is respected.
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
-# LLVM's tuning for AVX-512 CPUs prefers 256-bit vectors; the kernel's loops over 264 hidden units run about
+# LLVM's tuning for AVX-512 CPUs prefers 256-bit vectors; the kernel's loops over 288 hidden units (12 nets x 24) run about
 # a quarter faster in 512-bit ones (measured on this machine's Xeon). Only where the host has AVX-512, only
 # unless NUMBA_CPU_NAME / NUMBA_CPU_FEATURES say otherwise, and before anything is compiled. The features
 # are part of numba's cache key, so a cache made here is not loaded on a CPU without them.

@@ -1,7 +1,7 @@
 """Named learner variants: each departure from docs/design.md section 3 is one switch, off in "paper".
 
-`Variant` is what the reference learner (`rig.agent.reference`) and the batched engine
-(`rig.agent.batched`) read; `VARIANTS` names the combinations that were measured (docs/learner.md gives
+`Variant` is what every engine reads: the reference learner (`rig.agent.reference`), the torch engine
+(`rig.agent.batched`) and the CPU engine and live agent (`rig.agent.cpu_engine`, `rig.agent.live`); `VARIANTS` names the combinations that were measured (docs/learner.md gives
 each switch's evidence and the command that produced it). `get_variant(name)` looks one up.
 
 Switches (docs/learner.md has the measurements behind each):
@@ -28,10 +28,12 @@ Switches (docs/learner.md has the measurements behind each):
   (gamma lambda)-discounted sum of the later TD errors of V). Needs compensation off, no actor_critic.
 - `preference_trace_scale`: multiplies the learning rate of that trace part (the one-step part keeps the
   schedule's rate).
-- `beta_end`: the beta the schedule reaches at the last trial (3 -> beta_end linearly; the paper's 6), so
-  the policy can grow greedier late without changing the early trials much (unlike `beta_gain`).
-- `lr_end`: the learning rate the schedule reaches at the last trial (0.1 -> lr_end linearly; the
-  paper's 0.001), so late learning can still repair what an excursion did.
+- `beta_end`: where the beta schedule heads (3 -> beta_end linearly, one step short of it at the last
+  trial, `core.beta_at`; the paper's 6), so the policy can grow greedier late without changing the early
+  trials much (unlike `beta_gain`).
+- `lr_end`: where the learning-rate schedule heads (0.1 -> lr_end linearly, one step short of it at the
+  last trial, `core.learning_rate_at`; the paper's 0.001), so late learning can still repair what an
+  excursion did.
 
 "default" is the best measured combination (compensation off, preferences clipped, TD(lambda) for V at a
 reduced V learning rate); it does not reach the issue's learning target, it comes closest.
