@@ -341,7 +341,7 @@ def _agent_case(name, cfg, bus, session_dir, prev_trial, prev_bytes, marker, Age
         result, intact = "accepted", False
         detail = f"resumed at trial {start_trial} from the crafted file"
     else:
-        marked = [s.state for s in Session.list(session_dir.parent) if s.path == session_dir]
+        marked = [s.state for s in Session.all_in(session_dir.parent) if s.path == session_dir]
         result = "refused" if marked == ["refused"] else f"new session, old marked {marked}"
         intact = {p.name: p.read_bytes() for p in session_dir.glob("checkpoint*")} == before  # nothing rotated
     return Outcome(name, result, marker.exists(), intact, detail)

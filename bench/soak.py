@@ -167,7 +167,7 @@ def main() -> int:
     starts = collections.Counter(re.findall(r"started (\S+) \(pid", text))
     logs = {p.stem: p.read_text(errors="replace") for p in (work / "logs").glob("*.log")}
     bound_hits = {name: log.count("did not stop within") for name, log in logs.items() if "did not stop within" in log}
-    sessions = [s for s in Session.list(work / "sessions")]
+    sessions = [s for s in Session.all_in(work / "sessions")]
     files = {}
     for s in sessions:
         jsonl = [r["trial"] for r in s.read_trials()]

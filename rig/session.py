@@ -125,7 +125,7 @@ class Session:
         return session
 
     @staticmethod
-    def list(root: str | Path) -> list[Session]:
+    def all_in(root: str | Path) -> list[Session]:
         """Every readable session under `root`, oldest first (by directory name, which starts with time)."""
         root = Path(root).expanduser()
         found = []
@@ -142,12 +142,12 @@ class Session:
 
     @classmethod
     def find_resumable(cls, root: str | Path, want: SessionInfo) -> Session | None:
-        candidates = [s for s in cls.list(root) if s.state == "running" and s.info.same_run_as(want)]
+        candidates = [s for s in cls.all_in(root) if s.state == "running" and s.info.same_run_as(want)]
         return candidates[-1] if candidates else None
 
     @classmethod
     def next_run_index(cls, root: str | Path, want: SessionInfo) -> int:
-        runs = [s.info.run for s in cls.list(root) if s.info.same_run_as(want)]
+        runs = [s.info.run for s in cls.all_in(root) if s.info.same_run_as(want)]
         return max(runs) + 1 if runs else 0
 
     def write_meta(self, **extra: Any) -> None:

@@ -27,7 +27,7 @@ from rig.session import CHECKPOINT_KIND, Session
 
 
 def open_session(path: str) -> Session:
-    found = [s for s in Session.list(Path(path).expanduser().resolve().parent) if s.path.name == Path(path).name]
+    found = [s for s in Session.all_in(Path(path).expanduser().resolve().parent) if s.path.name == Path(path).name]
     if not found:
         raise ConfigError(f"{path} is not a session directory (no readable session.json)")
     return found[0]
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.action == "list":
             cfg = load_config(args.config, args.set)
-            sessions = Session.list(cfg.rig.session_dir)
+            sessions = Session.all_in(cfg.rig.session_dir)
             if not sessions:
                 print(f"no sessions under {Path(cfg.rig.session_dir).expanduser().resolve()}")
             agent = holder(lock_path(cfg, "agent"))

@@ -330,10 +330,10 @@ def test_commands_pause_resume_stop_and_setting(loop_factory, tmp_path):
         assert service.setting.name == "non-social"
         first_session = service.session
         command("stop", expect=lambda s: s.state == "stopped")
-        assert Session.list(cfg.rig.session_dir)[0].state == "stopped"
+        assert Session.all_in(cfg.rig.session_dir)[0].state == "stopped"
         result = command("start", "early", expect=lambda s: s.state == "running" and s.setting == "early")
         assert result.session != first_session.name
-        sessions = Session.list(cfg.rig.session_dir)
+        sessions = Session.all_in(cfg.rig.session_dir)
         assert [s.info.setting for s in sessions] == ["non-social", "early"]
     finally:
         service.stop()
@@ -383,7 +383,7 @@ def test_corrupt_checkpoint_falls_back_then_starts_new_session(loop_factory, tmp
         third.begin(third.setting)
     assert third.session.path != session.path
     assert session.checkpoint_path.read_bytes() == b"garbage"
-    states = {s.path: s.state for s in Session.list(cfg.rig.session_dir)}
+    states = {s.path: s.state for s in Session.all_in(cfg.rig.session_dir)}
     assert states[session.path] == "refused"
     assert any("cannot resume" in r.getMessage() for r in caplog.records)
 
@@ -429,7 +429,7 @@ def test_sigterm_checkpoints_mid_trial(spawn, tmp_path):
     finally:
         bus.close()
     (session_dir,) = [p for p in sessions.iterdir() if p.is_dir()]  # lock files (rig.owner) are beside them
-    session = Session.list(sessions)[0]
+    session = Session.all_in(sessions)[0]
     state = session.load_checkpoint()
     assert state["live"]["kernel"] is not None and state["live"]["format"] == "cpu-kernel"
     assert "checkpointed session" in agent.log_path.read_text()
@@ -453,7 +453,7 @@ def test_a_readable_checkpoint_that_does_not_fit_is_refused(loop_factory, tmp_pa
     again = AgentService(cfg, loop_factory("agent2"))
     again.begin(again.setting)
     assert again.session.path != old.path and not again.records
-    assert {s.path: s.state for s in Session.list(cfg.rig.session_dir)}[old.path] == "refused"
+    assert {s.path: s.state for s in Session.all_in(cfg.rig.session_dir)}[old.path] == "refused"
 
 
 def test_a_setting_the_live_engine_cannot_run_is_refused_not_a_crash(loop_factory, tmp_path):

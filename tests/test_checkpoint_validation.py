@@ -109,7 +109,7 @@ def test_the_check_refuses_without_touching_the_learner(session_with_two_checkpo
     cfg, session_dir = session_with_two_checkpoints
     state = checkpoint.load(session_dir / "checkpoint.bin", CHECKPOINT_KIND)
     service = AgentService(cfg, bus_factory("builder2"))
-    make = lambda: service._learner(service.setting, Session.list(session_dir.parent)[0].info)  # noqa: E731
+    make = lambda: service._learner(service.setting, Session.all_in(session_dir.parent)[0].info)  # noqa: E731
     check_session_state(state, make)  # the real state fits
     live = make()
     before = live.runner.w1.copy()
@@ -164,7 +164,7 @@ def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(session_w
     assert agent.wait(timeout=60) == 0
     log = agent.log_path.read_text()
     assert "Traceback" not in log and "does not fit this learner" in log
-    info = Session.list(session_dir.parent)[0].info
+    info = Session.all_in(session_dir.parent)[0].info
     maze, setting = load_maze(cfg.agent.maze), load_settings(cfg.agent.settings_file)["early"]
 
     def learner():

@@ -156,7 +156,7 @@ async def test_a_new_setting_over_a_running_run_asks_and_replaces_it(rig):
         assert "resumes its newest unfinished run of early if there is one, else begins a new run" in question
         await pilot.press("y")
         await until_shown(pilot, "start (cmd/experiment) applied", "started run 0 of early", "setting early")
-    assert [s.state for s in r.agent.session.list(r.cfg.rig.session_dir)] == ["stopped", "running"]
+    assert [s.state for s in r.agent.session.all_in(r.cfg.rig.session_dir)] == ["stopped", "running"]
 
 
 async def test_a_run_resumed_by_the_same_agent_shows_its_earlier_trials(rig):

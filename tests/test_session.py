@@ -41,7 +41,7 @@ def test_crash_between_checkpoint_and_row_restores_the_row(tmp_path):
         session.append_trial(row(n))
     # the checkpoint already holds trial 3 but the process died before its row was written
     session.save_checkpoint({"records": [row(1), row(2), row(3)]})
-    again = Session.list(tmp_path)[0]
+    again = Session.all_in(tmp_path)[0]
     state = again.load_checkpoint()
     again.reconcile_trials(state["records"])
     assert [r["trial"] for r in again.read_trials()] == [1, 2, 3]
@@ -92,7 +92,7 @@ def test_discovery_matches_the_run_and_never_reuses_a_directory(tmp_path):
     assert Session.next_run_index(tmp_path, INFO) == 1  # all three have run 0: the next one is 1
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "session.json").write_text("{not json")
-    assert len(Session.list(tmp_path)) == 3  # the unreadable one is skipped (and logged)
+    assert len(Session.all_in(tmp_path)) == 3  # the unreadable one is skipped (and logged)
     assert other.info.setting == "b"
 
 
@@ -106,7 +106,7 @@ def test_a_session_written_before_the_variant_switches_reads_back(tmp_path):
     (path / "trials.csv").write_text("session,setting,run,trial,steps,capped,env_reward,social_reward,"
                                      "social_events,manual_events,time\n" + "s,a,0,1,101,False,10.0,0.0,0,0,0.0\n")
     (path / "trials.jsonl").write_text(json.dumps(row(1)) + "\n")
-    (session,) = Session.list(tmp_path)
+    (session,) = Session.all_in(tmp_path)
     assert session.info.variant_switches == {} and session.info.same_run_as(INFO)
     assert session.verify([row(1)]) == []
     # rows from before the reaction counts read back with zero counts ...

@@ -188,7 +188,7 @@ def test_withdrawal_leaves_nothing_of_the_participant_on_disk(tmp_path):
         fake_visit(store, p, lambda c, t: 10 * t + (5 if c == "social" else 0))
     export(study, store, store.root / "exports")
     analyse(study, store, store.root / "analysis", figures=False)
-    session_names = [s.name for c in leaving.order for s in Session.list(store.sessions_dir(leaving.id, c))]
+    session_names = [s.name for c in leaving.order for s in Session.all_in(store.sessions_dir(leaving.id, c))]
     assert (store.root / "exports" / "demo-trials.parquet").read_bytes().count(leaving.id.encode())
 
     gone = store.withdraw(leaving.id)

@@ -87,7 +87,7 @@ def check_recording(path: str | os.PathLike, session_root: str | os.PathLike | N
 
 def _trials_of(directory: Path) -> list[tuple[int, int]] | None:
     """(run, trial) of every row of the session's trials.jsonl; None when the directory is no session."""
-    session = next((s for s in Session.list(directory.parent) if s.path == directory), None)
+    session = next((s for s in Session.all_in(directory.parent) if s.path == directory), None)
     if session is None:
         return None
     return [(int(row.get("run", 0)), int(row["trial"])) for row in session.read_trials() if "trial" in row]

@@ -152,7 +152,7 @@ class StudyStore:
     # --- progress -----------------------------------------------------------------------------------
 
     def condition_state(self, pid: str, condition: str) -> ConditionState:
-        sessions = Session.list(self.sessions_dir(pid, condition))
+        sessions = Session.all_in(self.sessions_dir(pid, condition))
         if not sessions:
             return ConditionState(condition, "not started", 0, None)
         done = [s for s in sessions if s.state == "finished"]
