@@ -29,6 +29,19 @@ def wait_for(condition: Callable[[], object], timeout: float = 30.0, what: str |
         time.sleep(interval)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Compile the CPU kernel's live step once, here, before any test. Its disk cache then serves every
+    agent subprocess; on a fresh clone the first agent a test starts would otherwise compile it (half a
+    minute, minutes under load) while the test waits a few seconds for its first step."""
+    from rig.agent.live import LiveRun
+    from rig.settings import get_setting
+    from rig.world.maze import load_maze
+    run = LiveRun(load_maze("reference"), get_setting("non-social"), trials=1, cap=2, seed=0)
+    run.act()
+    run.learn()
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
