@@ -11,6 +11,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "reproduce": ("rig.experiment.reproduce:main", "run the paper's batch protocol and write figures"),
     "gate": ("rig.experiment.gate:main", "check that the live camera path gives the learner what offline runs assume"),
     "plan": ("rig.experiment.plan:main", "plan a study: power against participants N, with virtual participants"),
+    "sweep": ("rig.experiment.sweep:main", "run a grid of paired experiments on Ray (local cores or a cluster)"),
     "up": ("rig.up:main", "start the router and every process (the same commands as the systemd units)"),
     "check": ("rig.check:main", "check the whole configuration for every process; print every problem"),
     "stop": ("rig.stop:main", "stop the running rig (started by earl up, by hand or by systemd)"),

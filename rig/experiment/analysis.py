@@ -329,3 +329,76 @@ def finding_verdicts(arms: list[ArmAnalysis]) -> dict[int, dict[str, str]]:
         if 2 in out and name in out[2] and out[1].get(name) != "holds":
             out[2][name] = f"not testable (finding 1 {out[1].get(name, 'not testable')}); post window " + out[2][name]
     return out
+
+
+# --- seed blocks ---------------------------------------------------------------------------------------
+
+# Block b of a protocol holds run ids b * BLOCK_RUNS + k (k = 0 .. runs - 1), each with the seed
+# `run_seed(seed, id)` = seed * 1_000_003 + id: blocks never share a seed with each other nor, while
+# MAX_BLOCKS * BLOCK_RUNS stays below run_seed's stride of 1_000_003, with any block of another --seed.
+# Block 0 is the single-block protocol of before, unchanged.
+BLOCK_RUNS = 10_000
+MAX_BLOCKS = 100
+
+
+def block_of(run: int) -> int:
+    return int(run) // BLOCK_RUNS
+
+
+def block_run_ids(blocks: int, runs: int) -> list[int]:
+    """The run ids of `runs` runs in each of `blocks` blocks, block by block."""
+    return [b * BLOCK_RUNS + k for b in range(blocks) for k in range(runs)]
+
+
+def pooled_matrix(settings: list[str], runs: list[int], trials: list[int], steps: list[float], setting: str,
+                  n_trials: int, ids: list[int]) -> np.ndarray:
+    """`steps_matrix` with one row per run id in `ids` (NaN rows where the setting has no such run): every
+    arm's matrix over the same ids keeps pairs aligned by run id when arms have different run counts."""
+    matrix = np.full((len(ids), n_trials), np.nan)
+    s, run, trial = np.asarray(settings), np.asarray(runs), np.asarray(trials)
+    value = np.asarray(steps, dtype=np.float64)
+    mask = (s == setting) & (trial >= 1) & (trial <= n_trials) & np.isin(run, ids)
+    order = np.asarray(ids)
+    rows = np.searchsorted(order, run[mask])
+    matrix[rows, trial[mask] - 1] = value[mask]
+    return matrix
+
+
+def block_agreement(pooled: PairedWindow, blocks: list[PairedWindow | None]) -> str:
+    """The pooled verdict, kept only when every block points the same way (docs/experiments.md): a ratio
+    below 1 in each block for "holds" / "fewer steps", above 1 for "reversed" / "more steps", inside the
+    equivalence margin for "equivalent". With one block the pooled verdict stands as it is."""
+    v = pooled.verdict
+    if len(blocks) < 2:
+        return v
+    ratios = [b.ratio if b is not None else float("nan") for b in blocks]
+    if v in ("holds", "fewer steps"):
+        agree = [r < 1 for r in ratios]
+    elif v in ("reversed", "more steps"):
+        agree = [r > 1 for r in ratios]
+    elif v == "equivalent":
+        agree = [EQUIVALENCE[0] <= r <= EQUIVALENCE[1] for r in ratios]
+    else:
+        return v
+    if all(agree):
+        return v
+    against = ", ".join(str(b + 1) for b, ok in enumerate(agree) if not ok)
+    if v == "equivalent":
+        return f"not shown equivalent (pooled equivalent; block {against} outside the margin)"
+    outcome = "does not hold" if pooled.finding is not None else "mixed"
+    return f"{outcome} (pooled {v}; block {against} the other way)"
+
+
+def analyse_blocks(pooled: dict[str, np.ndarray], per_block: list[dict[str, np.ndarray]],
+                   settings: dict[str, Setting], baseline: str, n_trials: int
+                   ) -> tuple[list[ArmAnalysis], list[list[ArmAnalysis]]]:
+    """`analyse` on the pooled pairs and on each block alone (each with its own Holm correction); the
+    pooled verdicts then pass `block_agreement`. Returns (pooled arms, arms of each block)."""
+    arms = analyse(pooled, settings, baseline, n_trials)
+    blocks = [analyse(m, settings, baseline, n_trials) for m in per_block] if len(per_block) > 1 else []
+    for k, a in enumerate(arms):
+        for w, c in a.windows.items():
+            if c is not None and blocks:
+                a.windows[w] = dataclasses.replace(
+                    c, verdict=block_agreement(c, [b[k].windows.get(w) for b in blocks]))
+    return arms, blocks

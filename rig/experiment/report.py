@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from rig.experiment.analysis import (ALPHA, EQUIVALENCE, POST_TRIALS, WINDOW_NAMES, ArmAnalysis,
+from rig.experiment.analysis import (ALPHA, BLOCK_RUNS, EQUIVALENCE, POST_TRIALS, WINDOW_NAMES, ArmAnalysis,
                                      finding_verdicts)
 from rig.experiment.power import does_not_hold_notes, render_note
 from rig.files import atomic_write
@@ -47,6 +47,10 @@ def render_markdown(summary: dict) -> str:
     lines = ["# Reproduction of the paper's protocol", ""]
     lines += [f"Observer: **{summary['observer']}**.", ""]
     lines += ["| | |", "|---|---|"]
+    blocks = summary.get("blocks") or []
+    if blocks:
+        lines.append(f"| seed blocks | {len(blocks)} (block b: run ids b*{BLOCK_RUNS} + k; a verdict holds only "
+                     "when the pooled test holds and every block points the same way) |")
     for key in ("variant", "variant_switches", "seed", "runs", "social_runs", "trials", "recorded_trials", "cap",
                 "maze", "settings_file", "device", "engine", "command"):
         if key in summary:
@@ -83,6 +87,8 @@ def render_markdown(summary: dict) -> str:
                          f"| {c['pairs']} | {_ratio(c['ratio'])} | {_ratio(c['ci_low'])}-{_ratio(c['ci_high'])} "
                          f"| {c['better']}/{c['pairs']} | {_p(p)} | {_p(c['p_holm'])} | **{c['verdict']}** "
                          f"| {_num(c['mean_arm'])} / {_num(c['mean_non_social'])} | {_p(c['p_unpaired'])} |")
+    if blocks:
+        lines += render_blocks(summary["arms"], blocks)
     lines += ["", "## Findings", ""]
     for number, finding in summary["findings"].items():
         parts = ", ".join(f"{arm}: **{v}**" for arm, v in finding["verdicts"].items()) or "no arm"
@@ -111,6 +117,29 @@ def render_markdown(summary: dict) -> str:
     lines += ["", "Tests and thresholds are defined in docs/experiments.md. "
               f"Significance level {summary['alpha']}.", ""]
     return "\n".join(lines)
+
+
+def render_blocks(arms: dict, blocks: list[dict]) -> list[str]:
+    """Each block's ratio and paired p (Holm within the block) beside the pooled ones, for the windows
+    that test a finding."""
+    head = " | ".join(f"block {b['block']}" for b in blocks)
+    lines = ["", "## Seed blocks", "",
+             "Each block alone: ratio (p Holm within the block). The pooled verdict stands only where every "
+             "block points its way (below 1 for holds, above 1 for reversed, inside the margin for equivalent).",
+             "", f"| arm | window | finding | pooled ratio | {head} | verdict |",
+             "|---|---|---|---|" + "---|" * len(blocks) + "---|"]
+    for name, arm in arms.items():
+        for w in WINDOW_NAMES:
+            c = arm["windows"].get(w)
+            if c is None or c["finding"] is None:
+                continue
+            cells = []
+            for b in blocks:
+                bc = b["arms"].get(name, {}).get(w)
+                cells.append("n/a" if bc is None else f"{_ratio(bc['ratio'])} ({_p(bc['p_holm'])})")
+            lines.append(f"| {name} | {w} | {c['finding']} | {_ratio(c['ratio'])} | {' | '.join(cells)} "
+                         f"| **{c['verdict']}** |")
+    return lines
 
 
 def write_summary(out: Path, summary: dict) -> None:

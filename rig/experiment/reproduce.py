@@ -45,7 +45,8 @@ from rig.agent.variants import VARIANTS, Variant, get_variant
 from rig.checkpoint import CheckpointError
 from rig.checkpoint_validation import LOAD_ERRORS, check_reproduce_state
 from rig.config import ConfigError
-from rig.experiment.analysis import analyse, steps_matrix
+from rig.experiment.analysis import (BLOCK_RUNS, MAX_BLOCKS, analyse, analyse_blocks, block_of, block_run_ids,
+                                     pooled_matrix, steps_matrix)
 from rig.experiment.figure import plot_figure2
 from rig.experiment import social_model
 from rig.participants import ParticipantParams, Population, load_population
@@ -98,13 +99,14 @@ class Protocol:
     engine: str = "cpu"  # "cpu" (float64, rig.agent.cpu_engine) or "torch" (float32 lockstep batches)
     variant_switches: dict = dataclasses.field(default_factory=dict)  # what `variant` names (Variant.switches)
     population: str | None = None  # --population: {"name", "parameters"} as canonical JSON; None: the observer
+    blocks: int = 1  # --blocks: disjoint seed blocks of runs each (rig.experiment.analysis.BLOCK_RUNS)
 
     # Flag that sets each field, for the refusal message.
     FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
              "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
              "stop_after_trial": "--stop-after-trial", "engine": "--engine",
              "maze_layout": "--maze", "settings": "--settings / --arms", "variant_switches": "--variant",
-             "population": "--population"}
+             "population": "--population", "blocks": "--blocks"}
 
     @property
     def recorded_trials(self) -> int:
@@ -121,7 +123,7 @@ class Protocol:
         # were written know only the variant's name; a switch added since ran at its default (which leaves
         # every variant as it was).
         switches = {**Variant().switches(), **stored.get("variant_switches", mine["variant_switches"])}
-        stored = {"engine": "torch", **stored, "variant_switches": switches}
+        stored = {"engine": "torch", "blocks": 1, **stored, "variant_switches": switches}
         out = []
         for field, flag in self.FLAGS.items():
             if stored.get(field) != mine[field]:
@@ -153,6 +155,12 @@ def _watcher(population: str | None) -> str:
     return f"population {json.loads(population)['name']!r} (its parameters as stored)"
 
 
+def population_json(name: str) -> str:
+    """A population (shipped name or file) as the Protocol's `population` field: its name and parameters."""
+    loaded = load_population(name)
+    return json.dumps({"name": loaded.name, "parameters": json.loads(loaded.canonical())}, sort_keys=True)
+
+
 def population_of(protocol: Protocol) -> Population | None:
     """The protocol's population of virtual participants (None: the scripted observer alone)."""
     if protocol.population is None:
@@ -174,7 +182,7 @@ def protocol_specs(protocol: Protocol, settings: dict[str, Setting]) -> list[Run
     specs = []
     for setting in settings.values():
         runs = protocol.social_runs if setting.social else protocol.runs
-        specs += [RunSpec(setting, run, run_seed(protocol.seed, run)) for run in range(runs)]
+        specs += [RunSpec(setting, run, run_seed(protocol.seed, run)) for run in block_run_ids(protocol.blocks, runs)]
     return specs
 
 
@@ -390,15 +398,14 @@ class Reproduction:
         os.replace(self.out / "trials.parquet.tmp", self.out / "trials.parquet")
         p = self.protocol
         columns = {name: table.column(name).to_pylist() for name in ("setting", "run", "trial", "steps", "capped")}
-        matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"],
-                                       name, p.recorded_trials) for name in self.settings}
-        analyses = analyse(matrices, self.settings, self.baseline, p.recorded_trials)
+        matrices, analyses, blocks = analyse_rows(columns, self.settings, self.baseline, p)
         steps = int(np.sum(columns["steps"]))
         meta = {"variant": p.variant, "variant_switches": p.variant_switches, "seed": p.seed, "runs": p.runs,
                 "social_runs": p.social_runs,
                 "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap, "slots": p.slots, "maze": p.maze, "settings_file": p.settings_file,
                 "device": p.device, "engine": p.engine, "baseline": self.baseline, "command": self.command,
                 "population": json.loads(p.population)["name"] if p.population else None,
+                **({"blocks": block_summaries(blocks, p)} if p.blocks > 1 else {}),
                 "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
                            "steps_per_second": steps / self.compute_seconds if self.compute_seconds else 0.0,
                            "session_wall_seconds": time.monotonic() - self.session_started,
@@ -409,7 +416,9 @@ class Reproduction:
             capped[name] = {"capped": int(sum(chosen)), "trials": len(chosen)}
         write_summary(self.out, build_summary(analyses, meta, capped, self._social_models(runner)))
         trials = f"{p.trials} trials" if p.recorded_trials == p.trials else f"trials 1-{p.recorded_trials} of {p.trials}"
-        title = (f"variant {p.variant}, seed {p.seed}, {p.runs} non-social / {p.social_runs} social runs, "
+        runs = f"{p.runs} non-social / {p.social_runs} social runs" + (f" in each of {p.blocks} seed blocks"
+                                                                       if p.blocks > 1 else "")
+        title = (f"variant {p.variant}, seed {p.seed}, {runs}, "
                  f"{trials}, cap {p.cap}, maze {p.maze}; "
                  + (f"virtual participants: {json.loads(p.population)['name']} (not human data)" if p.population
                     else "observer: scripted (not human data)"))
@@ -429,6 +438,39 @@ class Reproduction:
             if runs:
                 out[name] = social_model.quality(self.maze, runs, setting.magnitude, centre)
         return out
+
+
+def analyse_rows(columns: dict[str, list], settings: dict[str, Setting], baseline: str, p: Protocol):
+    """(matrices for the figure, pooled analyses, each block's analyses) of a protocol's rows. One block:
+    today's matrices and `analyse`, unchanged. More: every arm's matrix over the same run ids (pairs stay
+    aligned by id), analysed pooled and block by block (`analyse_blocks`)."""
+    n = p.recorded_trials
+    if p.blocks == 1:
+        matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"],
+                                       name, n) for name in settings}
+        return matrices, analyse(matrices, settings, baseline, n), []
+    ids = block_run_ids(p.blocks, max(p.runs, p.social_runs))
+    pooled = {name: pooled_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name,
+                                  n, ids) for name in settings}
+    blocks = np.array([block_of(r) for r in columns["run"]])
+    per_block = []
+    for b in range(p.blocks):
+        keep = np.flatnonzero(blocks == b)
+        picked = {k: [columns[k][i] for i in keep] for k in ("setting", "run", "trial", "steps")}
+        per_block.append({name: steps_matrix(picked["setting"], picked["run"], picked["trial"], picked["steps"],
+                                             name, n) for name in settings})
+    arms, block_arms = analyse_blocks(pooled, per_block, settings, baseline, n)
+    return pooled, arms, block_arms
+
+
+def block_summaries(block_arms: list, p: Protocol) -> list[dict]:
+    """Per block: its run ids and, per arm and window, what that block alone shows (summary.json "blocks")."""
+    out = []
+    for b, arms in enumerate(block_arms):
+        out.append({"block": b + 1, "runs": [b * BLOCK_RUNS, b * BLOCK_RUNS + max(p.runs, p.social_runs) - 1],
+                    "arms": {a.setting.name: {w: (c.as_dict() if c is not None else None)
+                                              for w, c in a.windows.items()} for a in arms}})
+    return out
 
 
 def _row(record: TrialRecord) -> list:
@@ -469,6 +511,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--trials", metavar="N", type=_count(1), help=f"trials per run (default {FULL['trials']})")
     parser.add_argument("--cap", metavar="N", type=_count(1), help=f"step cap per trial (default {FULL['cap']})")
     parser.add_argument("--seed", metavar="N", type=_count(0), default=0, help="base seed; run k gets its own (default 0)")
+    parser.add_argument("--blocks", metavar="B", type=_count(1), default=1,
+                        help=f"disjoint seed blocks, each with the runs above (block b: run ids b*{BLOCK_RUNS} + k, "
+                             f"at most {MAX_BLOCKS}); a verdict holds only when the pooled test holds and every "
+                             "block points the same way (default 1: the protocol as it always was)")
     parser.add_argument("--variant", default="default", metavar="NAME", help=f"learner variant: {', '.join(VARIANTS)}")
     parser.add_argument("--engine", choices=("cpu", "torch"), default=None,
                         help="cpu: each run on its own in a numba kernel, float64, runs spread over the cores "
@@ -539,9 +585,14 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     if args.population is not None:
         if engine == "torch":
             raise ConfigError("--population: virtual participants run inside the CPU engine only; use --engine cpu")
-        loaded = load_population(args.population)
-        population = json.dumps({"name": loaded.name, "parameters": json.loads(loaded.canonical())}, sort_keys=True)
-    runs_total = sum(values["social_runs"] if s.social else values["runs"] for s in settings.values())
+        population = population_json(args.population)
+    if args.blocks > MAX_BLOCKS:
+        raise ConfigError(f"--blocks: at most {MAX_BLOCKS} seed blocks (their seeds must stay clear of the next "
+                          f"--seed's), got {args.blocks}")
+    if args.blocks > 1 and max(values["runs"], values["social_runs"]) > BLOCK_RUNS:
+        raise ConfigError(f"--blocks {args.blocks}: a block holds at most {BLOCK_RUNS} runs of each arm, got "
+                          f"{max(values['runs'], values['social_runs'])}; use more blocks instead")
+    runs_total = args.blocks * sum(values["social_runs"] if s.social else values["runs"] for s in settings.values())
     stop = values["stop_after_trial"]
     if stop is not None and stop >= values["trials"]:
         stop = None  # every trial is recorded anyway
@@ -553,7 +604,7 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed,
                         variant.name, args.device, slots, stop, str(args.maze), tuple(maze.render()),
                         "shipped settings.toml" if args.settings is None else settings_file, table, engine,
-                        variant.switches(), population)
+                        variant.switches(), population, args.blocks)
     return protocol, maze, settings
 
 
