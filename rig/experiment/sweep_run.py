@@ -65,7 +65,13 @@ def run_chunk(sweep: Sweep, chunk: Chunk, threads: int = 1) -> dict:
                for name in ("setting", "run", "trial", "steps", "capped", "env_reward", "social_reward",
                             "social_events")}
     return {"columns": columns, "seconds": time.monotonic() - started, "node": socket.gethostname(),
-            "pid": os.getpid(), "steps": int(sum(columns["steps"]))}
+            "node_id": _ray_node_id(), "pid": os.getpid(), "steps": int(sum(columns["steps"]))}
+
+
+def _ray_node_id() -> str | None:
+    """The Ray node this runs on (None outside Ray): nodes of one machine share a host name."""
+    import ray
+    return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
 
 
 # --- the dataset on disk -------------------------------------------------------------------------------
@@ -112,7 +118,7 @@ def write_chunk(out: Path, sweep: Sweep, chunk: Chunk, result: dict) -> None:
     atomic_write(path, data)
     manifest = {"schema": 1, "tool": "earl sweep", "chunk": chunk_key(chunk), "rows": n, "bytes": len(data),
                 "sha256": hashlib.sha256(data).hexdigest(), "seconds": result["seconds"], "node": result["node"],
-                "pid": result["pid"], "steps": result["steps"], "sweep": sweep.fingerprint()}
+                "node_id": result.get("node_id"), "pid": result["pid"], "steps": result["steps"], "sweep": sweep.fingerprint()}
     manifest_file(out, chunk).parent.mkdir(parents=True, exist_ok=True)
     atomic_write(manifest_file(out, chunk), (json.dumps(manifest, indent=1) + "\n").encode())
 
@@ -121,15 +127,16 @@ def write_chunk(out: Path, sweep: Sweep, chunk: Chunk, result: dict) -> None:
 
 
 def ray_env() -> None:
-    """Before Ray starts: no usage statistics, every node of a local cluster on loopback."""
+    """Before Ray is imported (it reads these then): no usage statistics, and a node or driver on this
+    machine keeps 127.0.0.1 as its address instead of swapping it for the machine's outward one."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 def start_ray(address: str | None, cpus: int | None, object_store_mb: int) -> bool:
     """Join the cluster at `address` or start a local one on loopback; True when this call started it."""
-    import ray
     ray_env()
+    import ray
     if ray.is_initialized():
         return False
     if address is not None:
@@ -171,7 +178,7 @@ def execute(out: Path, sweep: Sweep, chunks: list[Chunk], *, progress: bool = Tr
                     on_chunk(done)
     except BaseException:
         for ref in inflight:
-            ray.cancel(ref, force=True)
+            ray.cancel(ref)  # queued ones are dropped, running ones interrupted; the workers stay
         raise
     finally:
         bar.close()
