@@ -99,6 +99,7 @@ class Chunk:
     block: int  # from 0
     start: int
     stop: int
+    participants: str | None = None  # the population's parameters (Protocol.population): a changed file reruns
 
     @property
     def id(self) -> str:
@@ -128,6 +129,9 @@ class Sweep:
     variants: tuple[str, ...]
     populations: tuple[str, ...]
     out: str | None = None
+    # Each population's parameters as the Protocol stores them, read here once: workers on other nodes
+    # need no population file.
+    population_params: tuple[tuple[str, str], ...] = ()
 
     @property
     def recorded_trials(self) -> int:
@@ -175,8 +179,9 @@ class Sweep:
         return out
 
     def _split(self, partition: str, setting: Setting, variant: str, population: str, runs: int) -> list[Chunk]:
-        return [Chunk(partition, setting.as_dict(), variant, population, b, start, min(start + self.chunk_runs, runs))
-                for b in range(self.blocks) for start in range(0, runs, self.chunk_runs)]
+        people = dict(self.population_params).get(population)
+        return [Chunk(partition, setting.as_dict(), variant, population, b, start, min(start + self.chunk_runs, runs),
+                      people) for b in range(self.blocks) for start in range(0, runs, self.chunk_runs)]
 
     def fixed(self) -> dict:
         """What every chunk's rows depend on besides its own cell: a directory is only continued with these
@@ -206,10 +211,12 @@ def load_sweep(path: str | Path) -> Sweep:
         table = tomllib.loads(p.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise SweepError(f"{p}: {e}") from e
-    return parse_sweep(table, str(p))
+    return parse_sweep(table, str(p), p.parent)
 
 
-def parse_sweep(table: dict, where: str = "SWEEP.toml") -> Sweep:
+def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None) -> Sweep:
+    """`table` checked and resolved; relative files (settings, population files) are taken from `base`, the
+    SWEEP.toml's folder, so a sweep runs the same from any working directory."""
     unknown = sorted(set(table) - set(TOP_KEYS))
     if unknown:
         raise SweepError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(TOP_KEYS)}")
@@ -234,6 +241,8 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml") -> Sweep:
     for key in ("maze", "settings", "out"):
         if values.get(key) is not None and not isinstance(values[key], str):
             raise SweepError(f"{where}: {key} must be {TOP_KEYS[key]} (a string); got {values[key]!r}")
+    if base is not None and isinstance(values.get("settings"), str):
+        values["settings"] = str(base / values["settings"])
     grid = table.get("grid")
     if not isinstance(grid, dict):
         raise SweepError(f"{where}: missing [grid] table; it takes {', '.join(GRID_KEYS)} "
@@ -271,14 +280,16 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml") -> Sweep:
     bad = [v for v in variants if v not in VARIANTS]
     if bad:
         raise SweepError(f"{where}: grid.variants: unknown {', '.join(map(str, bad))}; allowed: {', '.join(VARIANTS)}")
-    populations = grid.get("populations", [OBSERVER])
-    from rig.participants import load_population
+    populations = [str(base / p) if base is not None and isinstance(p, str) and p.endswith(".toml") else p
+                   for p in grid.get("populations", [OBSERVER])]
+    from rig.experiment.reproduce import population_json
+    params = []
     for name in populations:
         if not isinstance(name, str):
             raise SweepError(f"{where}: grid.populations must be {GRID_KEYS['populations']}; got {name!r}")
         if name != OBSERVER:
             try:
-                load_population(name)
+                params.append((name, population_json(name)))
             except ConfigError as e:
                 raise SweepError(f"{where}: grid.populations: {e}") from e
     if values["maze"] is not None:
@@ -291,7 +302,7 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml") -> Sweep:
     return Sweep(values["seed"], values["blocks"], runs, social_runs, values["trials"], values["cap"],
                  values["stop_after_trial"], values["maze"], settings_file, values["chunk_runs"],
                  values["threads_per_task"], tup(arms), tup(magnitude), tup(bias_gain), tup(credit), tup(variants),
-                 tup(populations), values.get("out"))
+                 tup(populations), values.get("out"), tuple(params))
 
 
 def _integer(where: str, key: str, value, minimum: int) -> None:

@@ -11,6 +11,7 @@ stays light for the driver and the worker's numba starts with the threads its ta
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -27,7 +28,7 @@ INFLIGHT_PER_CPU = 2  # tasks submitted ahead per cluster CPU: enough to keep co
 
 def sweep_protocol(sweep: Sweep, settings: list, variant: str, population: str):
     """The `earl reproduce` Protocol of these settings (Setting objects) under the sweep's sizes and seeds."""
-    from rig.experiment.reproduce import Protocol, population_json
+    from rig.experiment.reproduce import Protocol
     from rig.agent.variants import get_variant
     from rig.world.maze import load_maze
     v = get_variant(variant)
@@ -35,7 +36,7 @@ def sweep_protocol(sweep: Sweep, settings: list, variant: str, population: str):
     return Protocol(sweep.runs, sweep.social_runs, sweep.trials, sweep.cap, sweep.seed, v.name, "cpu", 1,
                     sweep.stop_after_trial, sweep.maze, tuple(load_maze(sweep.maze).render()),
                     sweep.settings_file or "shipped settings.toml", table, "cpu", v.switches(),
-                    None if population == OBSERVER else population_json(population), sweep.blocks)
+                    dict(sweep.population_params).get(population), sweep.blocks)
 
 
 def run_chunk(sweep: Sweep, chunk: Chunk, threads: int = 1) -> dict:
@@ -97,8 +98,8 @@ def finished(out: Path, chunk: Chunk) -> bool:
 
 
 def chunk_key(chunk: Chunk) -> dict:
-    return {"partition": chunk.partition, "setting": chunk.setting, "variant": chunk.variant,
-            "population": chunk.population, "block": chunk.block, "start": chunk.start, "stop": chunk.stop}
+    """Everything a chunk's rows depend on besides the sweep's fixed protocol."""
+    return dataclasses.asdict(chunk)
 
 
 def write_chunk(out: Path, sweep: Sweep, chunk: Chunk, result: dict) -> None:
