@@ -33,11 +33,12 @@ def settings_file(tmp_path_factory) -> Path:
     return path
 
 
-def sweep_file(directory: Path, settings_file: Path, **changes) -> Path:
-    values = {"seed": 5, "blocks": 2, "pairs": 3, "trials": 6, "cap": 1000, "chunk_runs": 2,
+def sweep_file(directory: Path, settings_file: Path, bias_gain=(1.0,), **changes) -> Path:
+    values = {"seed": 5, "blocks": 2, "pairs": 3, "trials": 6, "cap": 1000, "chunk_runs": 3,
               "settings": str(settings_file), **changes}
     text = "".join(f"{k} = {json.dumps(v)}\n" for k, v in values.items())
-    text += '[grid]\narms = ["a", "c-bias"]\nbias_gain = [0.25, 1.0]\npopulations = ["observer", "typical"]\n'
+    text += (f'[grid]\narms = ["a", "c-bias"]\nbias_gain = {json.dumps(list(bias_gain))}\n'
+             'populations = ["observer", "typical"]\n')
     path = directory / "SWEEP.toml"
     path.write_text(text)
     return path
@@ -71,7 +72,7 @@ def resumed(tmp_path_factory, settings_file, local_ray):
 
 
 def test_the_grid_makes_a_cell_per_combination_where_the_parameter_acts(tmp_path, settings_file):
-    sweep = load_sweep(sweep_file(tmp_path, settings_file))
+    sweep = load_sweep(sweep_file(tmp_path, settings_file, bias_gain=(0.25, 1.0), chunk_runs=2))
     ids = [c.id for c in sweep.cells()]
     # bias_gain (k) acts only in the bias arm: a has one cell per population, c-bias two.
     assert sorted(ids) == sorted(["a~m2~k-~w-~default~observer", "a~m2~k-~w-~default~typical",

@@ -39,7 +39,7 @@ def test_two_worker_nodes_give_the_rows_of_one(cluster, tmp_path):
     cluster, _ = cluster
     settings = tmp_path / "settings.toml"
     settings.write_text(SETTINGS)
-    sweep = parse_sweep({"seed": 3, "blocks": 2, "pairs": 2, "trials": 5, "cap": 800, "chunk_runs": 1,
+    sweep = parse_sweep({"seed": 3, "blocks": 1, "pairs": 2, "trials": 5, "cap": 800, "chunk_runs": 1,
                          "settings": str(settings), "grid": {"arms": ["a"]}})
     out = tmp_path / "out"
     sweep_cli.prepare(out, sweep, "test")

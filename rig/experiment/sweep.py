@@ -96,6 +96,9 @@ def run(out: Path, sweep, *, address: str | None = None, cpus: int | None = None
         log.info("%s: %d cells, %d chunks on %d CPU(s) (%s)", out, len(sweep.cells()), len(chunks), total_cpus,
                  address or "local Ray")
         ran = sweep_run.execute(out, sweep, chunks, progress=progress, on_chunk=on_chunk)
+        wall = time.monotonic() - started
+        timing = {"chunks": len(chunks), "ran": ran, "wall_seconds": wall, "cpus": total_cpus}
+        sweep_report.write_report(out, sweep, progress=progress, timing=timing)
     except KeyboardInterrupt:
         left = sum(not sweep_run.finished(out, c) for c in chunks)
         print(f"earl sweep: interrupted; {len(chunks) - left} of {len(chunks)} chunks are saved. Rerun the same "
@@ -104,12 +107,9 @@ def run(out: Path, sweep, *, address: str | None = None, cpus: int | None = None
     finally:
         if owned:
             ray.shutdown()
-    wall = time.monotonic() - started
-    timing = {"chunks": len(chunks), "ran": ran, "wall_seconds": wall, "cpus": total_cpus}
-    sweep_report.write_report(out, sweep, progress=progress, timing=timing)
-    log.info("wrote %s (%d chunks run in %.1f s)", out, ran, wall)
+    log.info("wrote %s (%d chunks run in %.1f s, then %.1f s of analysis)", out, ran, wall,
+             time.monotonic() - started - wall)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -26,6 +26,7 @@ runs it beside ARM: a cell's rows are that command's rows (docs/sweeps.md).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -138,7 +139,7 @@ class Sweep:
         return self.trials if self.stop_after_trial is None else min(self.stop_after_trial, self.trials)
 
     def settings(self) -> dict[str, Setting]:
-        return load_settings(self.settings_file)
+        return _settings(self.settings_file)
 
     def baseline(self) -> str:
         for name, s in self.settings().items():
@@ -194,6 +195,12 @@ class Sweep:
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.fixed(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=8)
+def _settings(path: str | None) -> dict[str, Setting]:
+    """The settings file, read once per process (a grid asks for it once per cell)."""
+    return load_settings(path)
 
 
 def acts(setting: Setting, key: str) -> bool:

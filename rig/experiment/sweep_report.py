@@ -28,24 +28,25 @@ def cell_protocol(sweep: Sweep, cell: Cell):
     return sweep_protocol(sweep, [base, sweep.cell_setting(cell)], cell.variant, cell.population)
 
 
-def cell_rows(out: Path, sweep: Sweep, cell: Cell):
-    """The cell's trial rows (its baseline's and its arm's) as one Arrow table, in run and trial order."""
+def cell_rows(out: Path, sweep: Sweep, cell: Cell, chunks: list | None = None):
+    """The cell's trial rows (its baseline's and its arm's) as one Arrow table, in run and trial order.
+    `chunks`: the sweep's, when the caller has them already."""
     import pyarrow as pa
     import pyarrow.parquet as pq
     partitions = {cell.id, base_group(cell.variant, cell.population)}
-    tables = [pq.read_table(chunk_file(out, c)) for c in sweep.chunks() if c.partition in partitions]
+    tables = [pq.read_table(chunk_file(out, c)) for c in (chunks or sweep.chunks()) if c.partition in partitions]
     table = pa.concat_tables(tables)
     return table.sort_by([("setting", "ascending"), ("run", "ascending"), ("trial", "ascending")])
 
 
-def analyse_cell(out: Path, sweep: Sweep, cell: Cell) -> dict:
-    """Write DIR/cells/<cell>/summary.{md,json}; return the cell's line of the grid summary."""
-    from rig.experiment.report import build_summary, write_summary
+def cell_summary(sweep: Sweep, cell: Cell, table) -> tuple[dict, dict]:
+    """(the cell's summary as `earl reproduce` builds it, its line of the grid summary) from its rows.
+    No files: it runs as a Ray task wherever there is a free core."""
+    from rig.experiment.report import build_summary
     from rig.experiment.reproduce import analyse_rows, block_summaries
     p = cell_protocol(sweep, cell)
     base_name, setting = sweep.baseline(), sweep.cell_setting(cell)
     settings = {base_name: sweep.settings()[base_name], setting.name: setting}
-    table = cell_rows(out, sweep, cell)
     columns = {name: table.column(name).to_pylist() for name in ("setting", "run", "trial", "steps", "capped")}
     _, arms, blocks = analyse_rows(columns, settings, base_name, p)
     meta = {"variant": p.variant, "variant_switches": p.variant_switches, "seed": p.seed, "runs": p.runs,
@@ -59,9 +60,6 @@ def analyse_cell(out: Path, sweep: Sweep, cell: Cell) -> dict:
         chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
         capped[name] = {"capped": int(sum(chosen)), "trials": len(chosen)}
     summary = build_summary(arms, meta, capped)
-    directory = out / "cells" / cell.id
-    directory.mkdir(parents=True, exist_ok=True)
-    write_summary(directory, summary)
     window = PRIMARY[setting.learns_social_model]
     primary = summary["arms"][setting.name]["windows"].get(window)
     line = {"cell": cell.id, **cell_coordinates(cell), "window": window, "finding": None, "ratio": None,
@@ -71,7 +69,46 @@ def analyse_cell(out: Path, sweep: Sweep, cell: Cell) -> dict:
         line.update({k: primary[k] for k in ("finding", "ratio", "ci_low", "ci_high", "p_holm", "pairs", "verdict")})
         line["block_ratios"] = [b["arms"][setting.name][window]["ratio"] for b in summary.get("blocks", [])
                                 if b["arms"][setting.name].get(window) is not None]
-    return line
+    return summary, line
+
+
+def analyse_cells(out: Path, sweep: Sweep, *, progress: bool = True) -> list[dict]:
+    """Every cell's summary into DIR/cells/<cell>/, computed as Ray tasks when Ray is up (the driver
+    reads the rows and writes the files: workers need no shared file system), else here."""
+    import ray
+    from tqdm import tqdm
+    from rig.experiment.report import write_summary
+    cells, chunks = sweep.cells(), sweep.chunks()
+    bar = tqdm(total=len(cells), unit="cell", desc="analyse", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    lines: dict[str, dict] = {}
+
+    def keep(cell: Cell, summary: dict, line: dict) -> None:
+        directory = out / "cells" / cell.id
+        directory.mkdir(parents=True, exist_ok=True)
+        write_summary(directory, summary)
+        lines[cell.id] = line
+        bar.update(1)
+
+    try:
+        if not ray.is_initialized():
+            for cell in cells:
+                keep(cell, *cell_summary(sweep, cell, cell_rows(out, sweep, cell, chunks)))
+        else:
+            task = ray.remote(cell_summary).options(num_cpus=1, max_retries=2)
+            sweep_ref = ray.put(sweep)
+            limit = 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)
+            queue, inflight = list(reversed(cells)), {}
+            while queue or inflight:
+                while queue and len(inflight) < limit:
+                    cell = queue.pop()
+                    inflight[task.remote(sweep_ref, cell, cell_rows(out, sweep, cell, chunks))] = cell
+                ready, _ = ray.wait(list(inflight), num_returns=1)
+                for ref in ready:
+                    keep(inflight.pop(ref), *ray.get(ref))
+    finally:
+        bar.close()
+    return [lines[c.id] for c in cells]
 
 
 def cell_coordinates(cell: Cell) -> dict:
@@ -81,11 +118,8 @@ def cell_coordinates(cell: Cell) -> dict:
 
 def write_report(out: Path, sweep: Sweep, *, progress: bool = True, timing: dict | None = None) -> list[dict]:
     """Every cell's summary, then DIR/summary.{md,json} and DIR/grid.png; returns the grid's lines."""
-    from tqdm import tqdm
     from rig.files import atomic_write
-    cells = sweep.cells()
-    lines = [analyse_cell(out, sweep, c) for c in tqdm(cells, unit="cell", desc="analyse", disable=not progress,
-                                                       file=sys.stderr, dynamic_ncols=True)]
+    lines = analyse_cells(out, sweep, progress=progress)
     data = {"schema": 1, "tool": "earl sweep", "observer": "scripted (not human data)", "seed": sweep.seed,
             "blocks": sweep.blocks, "runs": sweep.runs, "social_runs": sweep.social_runs, "trials": sweep.trials,
             "recorded_trials": sweep.recorded_trials, "cap": sweep.cap, "maze": sweep.maze,
@@ -124,8 +158,11 @@ def plot_grid(path: Path, lines: list[dict], title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     ms = sorted({c["magnitude"] for c in lines})
-    row_of = lambda c: (f"{c['arm']}  k={_v(c['bias_gain'])} w={_v(c['credit_window'])}  "  # noqa: E731
-                        f"{c['variant']} / {c['population']}")
+    def row_of(c: dict) -> str:  # the coordinates other than m, leaving out parameters that do not act
+        acting = "".join(f"  {k}={c[key]:g}" for k, key in (("k", "bias_gain"), ("w", "credit_window"))
+                         if c[key] is not None)
+        return f"{c['arm']}{acting}  {c['variant']} / {c['population']}"
+
     rows = list(dict.fromkeys(row_of(c) for c in lines))
     values = np.full((len(rows), len(ms)), np.nan)
     labels = {}
