@@ -65,7 +65,7 @@ def test_blocks_have_disjoint_seeds_and_block_one_is_the_old_protocol(settings_f
     by_setting = {}
     for s in specs:
         by_setting.setdefault(s.setting.name, []).append(s)
-    for name, group in by_setting.items():
+    for group in by_setting.values():
         seeds = [s.seed for s in group]
         assert len(set(seeds)) == len(seeds)  # no seed twice within an arm
         assert [s.seed for s in group if s.run < BLOCK_RUNS] == [run_seed(5, k) for k in range(len(group) // 3)]

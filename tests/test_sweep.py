@@ -94,7 +94,7 @@ def test_an_interrupted_sweep_resumes_by_skipping_the_finished_chunks(resumed):
     path.write_bytes(before[: len(before) // 2])
     assert not sweep_run.finished(out, first)
     again = []
-    assert sweep_cli.run(out, sweep, progress=False, on_chunk=again.append) == 0
+    assert sweep_run.execute(out, sweep, chunks, progress=False, on_chunk=again.append) == 1
     assert again == [1] and path.read_bytes() == before
 
 

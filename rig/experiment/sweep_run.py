@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from rig.experiment.sweep_config import OBSERVER, Chunk, Sweep
+from rig.experiment.sweep_config import Chunk, Sweep
 
 ADVANCE_STEPS = 20_000  # steps of every run per kernel call inside a task (nothing needs serving there)
 INFLIGHT_PER_CPU = 2  # tasks submitted ahead per cluster CPU: enough to keep cores busy, little to cancel
