@@ -46,7 +46,7 @@ def sweep_file(directory: Path, settings_file: Path, bias_gain=(1.0,), **changes
 
 @pytest.fixture(scope="module")
 def local_ray():
-    sweep_run.start_ray(None, cpus=2, object_store_mb=100)
+    sweep_run.start_ray(None, cpus=1, object_store_mb=100)  # one worker: its imports are most of the cost
     import ray
     yield
     ray.shutdown()
