@@ -204,22 +204,9 @@ class LoopbackBus(Bus):
         self._session_id = f"loop{next(hub._ids)}"
         super().__init__(None, process=process, rig_id=rig_id, announce=announce, log_to_bus=log_to_bus)
 
-    def publisher(self, suffix: str, history: int = 0, *, block: bool = False):
-        self._check_open()
-        with self._lock:
-            pub = self._publishers.get(suffix)
-            if pub is None:
-                pub = self._publishers[suffix] = _Publisher(self.hub, self.key(suffix), history)
-            return pub
-
-    def history_publisher(self, suffix: str, history: int):
-        self._check_open()
-        with self._lock:
-            name = f"{suffix}#history"
-            pub = self._publishers.get(name)
-            if pub is None:
-                pub = self._publishers[name] = _Publisher(self.hub, self.key(suffix), history, live=False)
-            return pub
+    def _new_publisher(self, suffix: str, history: int, block: bool, destination) -> _Publisher:
+        # Bus.publisher / history_publisher keep the options check; a history-only cache is not live
+        return _Publisher(self.hub, self.key(suffix), history, live=destination is None)
 
     def publish_reliably(self, suffix: str, message) -> None:
         self.publish(suffix, message)  # nothing is dropped in process

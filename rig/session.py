@@ -34,8 +34,6 @@ from pathlib import Path
 from typing import Any
 from collections.abc import Callable
 
-from rig import checkpoint
-from rig.checkpoint import CheckpointError
 from rig.files import atomic_write
 from rig.messages import TRIAL_ROW_FIELDS, TRIAL_ROW_FIELDS_BEFORE_COUNTS
 
@@ -43,6 +41,19 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_KIND = "agent session"
 MAX_NAME_CHARS = 160  # a stamp (23), a setting name and the run: far below a file system's 255 bytes
+
+
+def _checkpoint():
+    """rig.checkpoint, imported when a checkpoint is read or written: it brings torch (seconds to import),
+    which the recorder and the tools that only read session directories must not wait for."""
+    from rig import checkpoint
+    return checkpoint
+
+
+def __getattr__(name: str):
+    if name == "CheckpointError":  # rig.session.CheckpointError is rig.checkpoint's, imported on first use
+        return _checkpoint().CheckpointError
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def name_problem(name: object) -> str | None:
@@ -114,7 +125,7 @@ class Session:
         return session
 
     @staticmethod
-    def list(root: str | Path) -> list[Session]:
+    def all_in(root: str | Path) -> list[Session]:
         """Every readable session under `root`, oldest first (by directory name, which starts with time)."""
         root = Path(root).expanduser()
         found = []
@@ -131,12 +142,12 @@ class Session:
 
     @classmethod
     def find_resumable(cls, root: str | Path, want: SessionInfo) -> Session | None:
-        candidates = [s for s in cls.list(root) if s.state == "running" and s.info.same_run_as(want)]
+        candidates = [s for s in cls.all_in(root) if s.state == "running" and s.info.same_run_as(want)]
         return candidates[-1] if candidates else None
 
     @classmethod
     def next_run_index(cls, root: str | Path, want: SessionInfo) -> int:
-        runs = [s.info.run for s in cls.list(root) if s.info.same_run_as(want)]
+        runs = [s.info.run for s in cls.all_in(root) if s.info.same_run_as(want)]
         return max(runs) + 1 if runs else 0
 
     def write_meta(self, **extra: Any) -> None:
@@ -283,11 +294,11 @@ class Session:
 
     @property
     def previous_checkpoint_path(self) -> Path:
-        return checkpoint.previous_path(self.checkpoint_path)
+        return _checkpoint().previous_path(self.checkpoint_path)
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """Keep the last good checkpoint as `.prev`, then atomically write the new one."""
-        checkpoint.save(self.checkpoint_path, CHECKPOINT_KIND, state)
+        _checkpoint().save(self.checkpoint_path, CHECKPOINT_KIND, state)
 
     def load_checkpoint(self, check: Callable[[dict[str, Any]], None] | None = None, *,
                         resuming: bool = False) -> dict[str, Any] | None:
@@ -297,9 +308,10 @@ class Session:
 
         Raises CheckpointError when checkpoints exist but none can be used.
         """
+        checkpoint = _checkpoint()
         try:
             found = checkpoint.load_latest(self.checkpoint_path, CHECKPOINT_KIND, check=check)
-        except CheckpointError as e:
+        except checkpoint.CheckpointError as e:
             log.error("refusing the checkpoints of %s: %s", self.name, e)
             raise
         if found is None:

@@ -7,6 +7,7 @@ cut is logged, not raised. Each message comes back with its wire payload (`camer
 
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import struct
@@ -25,6 +26,10 @@ from rig.recording.writer import part_paths
 log = logging.getLogger(__name__)
 # what the mcap reader raises on a file cut short (inside a record, a chunk or its compressed data)
 TRUNCATED = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError)
+_TOLD: set[Path] = set()  # torn parts already logged
+# Messages per key of the earlier parts that a refill is compared with: more than any cache holds (the
+# agent's step cache is 20,000 by default); about 100 bytes each.
+REMEMBERED = 100_000
 
 
 class RecordingError(ValueError):
@@ -56,8 +61,12 @@ def recording_parts(path: str | os.PathLike, session_root: str | os.PathLike | N
     raise RecordingError(f"{path}: no such file, session directory{where}")
 
 
-def read_part(path: str | os.PathLike) -> Iterator[Recorded]:
+def read_part(path: str | os.PathLike, ending: dict[str, str] | None = None) -> Iterator[Recorded]:
+    """Every message of one part, in the order written. `ending`, if given, gets "torn" (the reason) for a
+    part that stops before its footer (a killed recorder), "complete" otherwise."""
     path = Path(path)
+    if ending is not None:
+        ending["torn"] = "no footer"
     channels: dict[int, Channel] = {}
     with open(path, "rb") as f:
         try:
@@ -69,15 +78,50 @@ def read_part(path: str | os.PathLike) -> Iterator[Recorded]:
                     yield Recorded(key, unwrap_payload(key, record.data), record.log_time, record.publish_time,
                                    path)
                 elif isinstance(record, Footer):
+                    if ending is not None:
+                        del ending["torn"]
                     return
         except TRUNCATED as e:  # a recorder killed mid-chunk ends here
-            log.warning("%s ends early (%s): read up to its last complete chunk", path, str(e) or type(e).__name__)
+            why = str(e) or type(e).__name__
+            if ending is not None:
+                ending["torn"] = why
+            if path not in _TOLD:  # once per part and process: a check reads a part several times
+                _TOLD.add(path)
+                log.warning("%s ends early (%s): read up to its last complete chunk", path, why)
 
 
-def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | None = None) -> Iterator[Recorded]:
-    """Every message of a file or session, part after part, each part in time order."""
+def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | None = None, *,
+                   repeats: bool = False, left_out: dict[Path, int] | None = None) -> Iterator[Recorded]:
+    """Every message of a file or session, part after part, each part in time order.
+
+    A restarted recorder begins its part with what it refilled from the publishers' caches (published
+    before it subscribed: metadata `subscribed`); a refilled message already read (the same key, publish
+    time and payload, among that key's last REMEMBERED messages) is a repeat and left out, unless
+    `repeats` (`left_out` counts them per part)."""
+    earlier: dict[str, collections.OrderedDict] = {}  # key -> the (publish ns, payload hash) read so far
     for part in recording_parts(path, session_root):
-        yield from read_part(part)
+        subscribed = subscribed_ns(read_metadata(part))
+        for message in read_part(part):
+            t = message.publish_time_ns
+            seen = (t, hash(message.payload))
+            remembered = earlier.setdefault(message.key, collections.OrderedDict())
+            if not repeats and subscribed is not None and t < subscribed and seen in remembered:
+                if left_out is not None:
+                    left_out[part] = left_out.get(part, 0) + 1
+                continue
+            remembered[seen] = None
+            if len(remembered) > REMEMBERED:
+                remembered.popitem(last=False)
+            yield message
+
+
+def subscribed_ns(metadata: dict[str, str]) -> int | None:
+    """When a part's recorder subscribed (Unix ns), from its metadata; None for parts written before it was
+    recorded."""
+    try:
+        return int(float(metadata["subscribed"]) * 1e9)
+    except (KeyError, ValueError):
+        return None
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, str]:
