@@ -36,7 +36,7 @@ from rig.recognition.from_config import (check_tracker, load_prototypes, make_ca
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.prototypes import CalibrationStore, check_user
 from rig.recognition.recognizer import NO_FACE, Reading
-from rig.recognition.sources import Frame, FrameSource, SyntheticFaceSource, parse_script
+from rig.recognition.sources import Frame, FrameSource, HeadFilmSource, SyntheticFaceSource, parse_script
 from rig.recognition.tracking import Constellation
 from rig.world.maze import MazeError, load_maze
 
@@ -53,6 +53,7 @@ NO_FRAME_REPORT_S = 0.25  # while the source is lost, publish "no face" this oft
 PREVIEW_WIDTH = 320
 FAILURE_LOG_INTERVAL_S = 5.0
 IDLE_FRAME_S = 0.5  # frame per move: an idle frame this often between moves
+HEAD_SETTLE_GRACE_S = 1.0  # frame per move, camera.source = "head": wait this much past head.move_seconds
 
 
 class CameraService:
@@ -71,8 +72,12 @@ class CameraService:
             # imported here: the observer brings torch (seconds and hundreds of MiB), which a webcam never needs
             from rig.recognition.observer_face import ObserverFace
             self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze), participants(config))
+        self.head_feed = None  # camera.source = "head": the child filming its parent's head (docs/teaching.md)
+        if isinstance(self.source, HeadFilmSource):
+            from rig.teach.head_feed import HeadFeed
+            self.head_feed = HeadFeed(self.source, config.emotion.params)
         self.frame_per_move = config.agent.pacing == "frame_per_move"
-        if self.frame_per_move and self.observer_face is None:
+        if self.frame_per_move and self.observer_face is None and self.head_feed is None:
             raise ConfigError(FRAME_PER_MOVE_NEEDS)
         self._moves: queue.Queue[AgentStep] = queue.Queue()
         self.grabber = LatestFrameGrabber(self.source, retry_max_s=self.camera.retry_max_seconds)
@@ -88,8 +93,10 @@ class CameraService:
         self.bus.publisher(EXPRESSION_KEY, block=self.frame_per_move)
         self.bus.publisher(CALIBRATION_KEY, history=1)
         self.bus.subscribe("cmd/calibrate", self.on_calibrate)
-        if self.observer_face is not None:
+        if self.observer_face is not None or (self.head_feed is not None and self.frame_per_move):
             self.bus.subscribe("agent/step", self.on_step)
+        if self.head_feed is not None:
+            self.head_feed.start(self.bus)
         self.publish_calibration()
         if not self.frame_per_move:
             self.grabber.start()
@@ -133,7 +140,15 @@ class CameraService:
         self.publish_calibration()
 
     def _follow_prompt(self) -> None:
-        """A synthetic user does what the calibration prompt says (and goes back to its driver after)."""
+        """A synthetic user does what the calibration prompt says (and goes back to its driver after); the
+        robot head is held in the prompted expression's pose through cmd/head."""
+        if self.head_feed is not None:
+            session = self.calibration
+            prompting = session is not None and session.active and session.expression is not None
+            from rig.teach.valence import calibration_pads
+            self.head_feed.prompt(self.bus, calibration_pads(self.config.emotion.params)[session.expression]
+                                  if prompting else None)
+            return
         if not isinstance(self.source, SyntheticFaceSource):
             return
         session = self.calibration
@@ -191,7 +206,11 @@ class CameraService:
             except queue.Empty:
                 frame = self.source.render_now()  # what the face shows between moves (or a calibration prompt)
             else:
-                blend = self.observer_face.reaction_to(step)
+                if self.head_feed is not None:  # the parent's head: film it once it shows its reaction
+                    self.head_feed.wait_for(step, self.config.head.move_seconds + HEAD_SETTLE_GRACE_S, stop)
+                    blend = None
+                else:
+                    blend = self.observer_face.reaction_to(step)
                 frame = self.source.render_now(blend, move=(step.session, step.trial, step.step))
             try:
                 self.process(frame)
@@ -283,8 +302,8 @@ def check(cfg: RigConfig) -> list[str]:
         checks.append(("camera.file", lambda: _must_exist(cfg.camera.file)))
     if cfg.camera.source == "synthetic" and cfg.camera.synthetic_look == "photo":
         checks.append(("camera.synthetic_look", lambda: _photo_face_runs(cfg)))
-    if cfg.agent.pacing == "frame_per_move" and (cfg.camera.source, cfg.camera.synthetic_driver) != (
-            "synthetic", "observer"):
+    if cfg.agent.pacing == "frame_per_move" and cfg.camera.source != "head" and (
+            cfg.camera.source, cfg.camera.synthetic_driver) != ("synthetic", "observer"):
         problems.append(FRAME_PER_MOVE_NEEDS)
     for key, run in checks:
         try:

@@ -14,6 +14,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("rig.experiment.sweep:main", "run a grid of paired experiments on Ray (local cores or a cluster)"),
     "study": ("rig.study.cli:main", "run a study: participants, consent, conditions, withdrawal, analysis"),
     "up": ("rig.up:main", "start the router and every process (the same commands as the systemd units)"),
+    "teach": ("rig.teach.cli:main", "a trained parent agent teaches this rig's agent through its head"),
     "check": ("rig.check:main", "check the whole configuration for every process; print every problem"),
     "stop": ("rig.stop:main", "stop the running rig (started by earl up, by hand or by systemd)"),
     "sessions": ("rig.sessions_cli:main", "list sessions; check or repair one (sessions check|repair DIR)"),

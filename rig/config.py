@@ -195,7 +195,9 @@ class AgentSection(Section):
 
 
 class CameraSection(Section):
-    source: Literal["synthetic", "webcam", "file"] = "synthetic"
+    # "head": a camera filming the robot head's measured pose (head/state, rig/head/render.py): the child of
+    # the teaching loop (docs/teaching.md) looking at its parent
+    source: Literal["synthetic", "webcam", "file", "head"] = "synthetic"
     # What finds the face: "stickers" (9 blue stickers) or "landmarks" (no markers: dlib's 68 facial
     # landmarks, the nine sticker positions read off them; docs/recognition.md).
     tracker: Literal["stickers", "landmarks"] = "stickers"
@@ -318,6 +320,17 @@ class RecorderSection(Section):
     foxglove_pose_hz: Annotated[float, Meta(gt=0, le=1000)] = 30.0
 
 
+class TeacherSection(Section):
+    # The parent of the teaching loop (docs/teaching.md): a finished run's checkpoint on agent.maze (a
+    # session directory, its checkpoint.bin, or a LiveRun file). "" = no teacher: `earl up` runs the
+    # child's own emotion process instead.
+    checkpoint: str = ""
+    # How the parent's emotion reaches the child: "face" (emotion/state -> head -> camera.source = "head"
+    # -> the child's recogniser) or "wire" (the valence it means, as a reading on face/expression: no head,
+    # no camera). Its TDRL model takes emotion.params.
+    channel: Literal["face", "wire"] = "face"
+
+
 class DashboardSection(Section):
     reference_results: str | None = None  # a finished `earl reproduce --out DIR`, for the reference curve
     refresh_hz: Annotated[float, Meta(gt=0, le=60)] = 10.0
@@ -339,6 +352,7 @@ class RigConfig(msgspec.Struct, frozen=True, kw_only=True):
     emotion: EmotionSection = field(default_factory=EmotionSection)
     head: HeadSection = field(default_factory=HeadSection)
     recorder: RecorderSection = field(default_factory=RecorderSection)
+    teacher: TeacherSection = field(default_factory=TeacherSection)
     dashboard: DashboardSection = field(default_factory=DashboardSection)
     source: str = "embedded defaults"  # where it was loaded from, for logs and snapshots
 

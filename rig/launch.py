@@ -58,6 +58,9 @@ PROCESSES: tuple[ProcessSpec, ...] = (
     ProcessSpec("camera", "earl-camera", "processes.camera:main", groups=("video",),
                 writes_state=True, description="EARL camera and expression recognition"),
     ProcessSpec("emotion", "earl-emotion", "processes.emotion:main", description="EARL emotion model"),
+    # the parent of the teaching loop (docs/teaching.md): `earl up` starts it, instead of the emotion
+    # process, only when teacher.checkpoint is set
+    ProcessSpec("teacher", "earl-teacher", "processes.teacher:main", description="EARL teacher (a parent agent)"),
     ProcessSpec("head", "earl-head", "processes.head:main", groups=("dialout",), shares_tmp=True,
                 description="EARL robot head driver"),
     ProcessSpec("dashboard", "earl-dashboard", "processes.dashboard:main", foreground=True,

@@ -241,8 +241,20 @@ def config_args(args: argparse.Namespace) -> list[str]:
     return (["--config", args.config] if args.config else []) + [a for s in args.set for a in ("--set", s)]
 
 
-def wanted_specs(args: argparse.Namespace) -> list[ProcessSpec]:
-    wanted = [s for s in PROCESSES if not (args.headless and s.foreground)]
+def teaching_leaves_out(cfg: RigConfig | None) -> set[str]:
+    """Processes a teaching loop (docs/teaching.md) does not run: without teacher.checkpoint the teacher;
+    with it the child's own emotion process (the parent drives emotion/state), and on the wire the head
+    and the camera too (the parent's valence goes straight to the agent)."""
+    if cfg is None or not cfg.teacher.checkpoint:
+        return {"teacher"}
+    if cfg.teacher.channel == "wire":
+        return {"emotion", "camera", "head", "head-emulator"}
+    return {"emotion"}
+
+
+def wanted_specs(args: argparse.Namespace, cfg: RigConfig | None = None) -> list[ProcessSpec]:
+    left_out = teaching_leaves_out(cfg)
+    wanted = [s for s in PROCESSES if not (args.headless and s.foreground) and s.name not in left_out]
     if args.only:
         names = set(args.only.split(","))
         unknown = names - {s.name for s in PROCESSES}
@@ -269,7 +281,7 @@ def check(args: argparse.Namespace, specs: list[ProcessSpec]) -> tuple[dict[str,
 def plan(cfg: RigConfig, args: argparse.Namespace,
          imports: dict[str, str | None] | None = None) -> tuple[list[Child], list[str]]:
     """The children to run and notes on the processes left out."""
-    wanted = wanted_specs(args)
+    wanted = wanted_specs(args, cfg)
     problems = imports if imports is not None else check(args, wanted)[0]
     log_dir = Path(args.log_dir).expanduser()
     children, notes = [], []
@@ -315,10 +327,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", metavar="NAMES", help="comma-separated processes to run (the router always)")
     parser.add_argument("--stop-timeout", type=float, default=10.0,
                         help="seconds to wait after SIGTERM before SIGKILL (default 10)")
+    parser.add_argument("--teacher", metavar="CHECKPOINT",
+                        help="teaching loop: a trained parent agent teaches this rig's agent (docs/teaching.md)")
     args = parser.parse_args(argv)
+    if args.teacher:
+        args.set = [*args.set, f"teacher.checkpoint={args.teacher}"]
     try:
         cfg = load_config(args.config, args.set)
-        specs = wanted_specs(args)
+        specs = wanted_specs(args, cfg)
     except ConfigError as e:
         for problem in e.problems:
             print(f"earl up: {problem}", file=sys.stderr)

@@ -10,8 +10,8 @@ from rig.recognition.calibration import CalibrationSession
 from rig.recognition.capture_quality import CaptureLimits
 from rig.recognition.prototypes import CalibrationFileError, CalibrationStore, Prototypes, check_user
 from rig.recognition.recognizer import Recognizer
-from rig.recognition.sources import (ExpressionScript, FrameSource, SyntheticFaceSource, VideoFileSource,
-                                     WebcamSource, parse_script)
+from rig.recognition.sources import (ExpressionScript, FrameSource, HeadFilmSource, SyntheticFaceSource,
+                                     VideoFileSource, WebcamSource, parse_script)
 from rig.recognition.synthetic import FaceIdentity
 from rig.recognition.tracking import StickerTracker, TrackerSettings
 
@@ -79,6 +79,9 @@ def make_source(camera: CameraSection, seed: int = 0) -> FrameSource:
     if camera.source == "file":
         pace = {"file": "file", "fps": camera.fps, "every_frame": None}[camera.file_pace]
         return VideoFileSource(camera.file, loop=camera.loop, pace=pace)
+    if camera.source == "head":
+        return HeadFilmSource(camera.width, camera.height, camera.fps, sticker_hue=camera.synthetic_hue,
+                              noise=camera.synthetic_noise, motion=camera.synthetic_motion, seed=seed)
     script = ExpressionScript(parse_script(camera.synthetic_script))
     return SyntheticFaceSource(camera.width, camera.height, camera.fps, sticker_hue=camera.synthetic_hue,
                                noise=camera.synthetic_noise, motion=camera.synthetic_motion,

@@ -296,3 +296,47 @@ class SyntheticFaceSource:
 
     def close(self) -> None:
         pass
+
+
+class HeadFilmSource(SyntheticFaceSource):
+    """A camera filming the robot head (rig/head/render.py): renders the newest pose given to `show` (from
+    `head/state`: the measured joints and eye colour), swaying and lit as the synthetic face is. The child
+    robot of docs/teaching.md looks at its parent's head through this source."""
+
+    name = "head"
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        from firmware_protocol.joints import NEUTRAL_RGB
+        self._joints: dict[str, float] = {}
+        self._rgb: tuple[int, int, int] = NEUTRAL_RGB
+
+    def set_expression(self, blend: Mapping[str, float] | None, move: tuple[str, int, int] | None = None) -> None:
+        """A calibration prompt without a head process (`earl calibrate --user head`): show the head's own
+        pose for the prompted expression (neutral, its joy, its fear; rig/teach/valence.py)."""
+        if blend:
+            from rig.head.pad import pad_to_pose
+            from rig.teach.valence import calibration_pads
+            pose = pad_to_pose(*calibration_pads()[max(blend, key=blend.get)])
+            self.show(pose.joints, pose.rgb)
+
+    def show(self, joints: Mapping[str, float], rgb: tuple[int, int, int]) -> None:
+        """The head's pose from now on (the newest head/state)."""
+        with self._lock:
+            self._joints, self._rgb = dict(joints), tuple(rgb)
+
+    def render_now(self, blend: Mapping[str, float] | None = None,
+                   move: tuple[str, int, int] | None = None) -> Frame:
+        """One frame of the head as it is now (`blend` is ignored: the head shows what it shows)."""
+        stamp = time.time()
+        with self._lock:
+            joints, rgb = self._joints, self._rgb
+        return self.film(joints, rgb, time.monotonic() - self._t0, stamp, move)
+
+    def film(self, joints: Mapping[str, float], rgb: tuple[int, int, int], t: float, stamp: float | None = None,
+             move: tuple[str, int, int] | None = None) -> Frame:
+        """The frame of a given pose at scene time `t` (seconds: the sway and light follow it)."""
+        from rig.head.render import render_head
+        image, _ = render_head(joints, rgb, self.scene_at(t), self._rng, marker_hue=self.sticker_hue)
+        self._count += 1
+        return Frame(image, time.time() if stamp is None else stamp, self._count, move=move)
