@@ -21,12 +21,12 @@ import numpy as np
 
 from rig.config import load_config
 from rig.head.pad import EMOTIONS, pad_to_pose
-from rig.head.render import render_head
+from rig.recognition.head_render import render_head
 from rig.recognition.from_config import make_recognizer, tracker_settings
 from rig.recognition.prototypes import CalibrationStore
 from rig.recognition.tracking import StickerTracker
 from rig.teach.offline import calibrate_on_head, head_source
-from rig.teach.valence import pure_emotion
+from rig.emotion.tdrl import pure_emotion
 
 
 def main(argv: list[str] | None = None) -> int:

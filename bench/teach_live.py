@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from rig.bus import Bus, BusError
-from rig.teach.valence import calibration_pads, meant
+from rig.emotion.tdrl import calibration_pads
+from rig.teach.valence import meant
 
 SETTINGS = """
 [non-social]

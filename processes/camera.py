@@ -145,7 +145,7 @@ class CameraService:
         if self.head_feed is not None:
             session = self.calibration
             prompting = session is not None and session.active and session.expression is not None
-            from rig.teach.valence import calibration_pads
+            from rig.emotion.tdrl import calibration_pads
             self.head_feed.prompt(self.bus, calibration_pads(self.config.emotion.params)[session.expression]
                                   if prompting else None)
             return

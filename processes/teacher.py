@@ -24,7 +24,8 @@ from rig.messages import AgentStep, now
 from rig.ratelimit import RateLimitedLog, cut
 from rig.service import Context, ServiceDefinition, run_service
 from rig.teach.parent import Parent, load_parent
-from rig.teach.valence import ParentEmotion, calibration_pads, wire_reading
+from rig.emotion.tdrl import calibration_pads
+from rig.teach.valence import ParentEmotion, wire_reading
 from rig.world.gridworld import START_HEADING
 from rig.world.maze import MazeError, load_maze
 

@@ -195,7 +195,7 @@ class AgentSection(Section):
 
 
 class CameraSection(Section):
-    # "head": a camera filming the robot head's measured pose (head/state, rig/head/render.py): the child of
+    # "head": a camera filming the robot head's measured pose (head/state, rig/recognition/head_render.py): the child of
     # the teaching loop (docs/teaching.md) looking at its parent
     source: Literal["synthetic", "webcam", "file", "head"] = "synthetic"
     # What finds the face: "stickers" (9 blue stickers) or "landmarks" (no markers: dlib's 68 facial

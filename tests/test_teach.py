@@ -15,10 +15,11 @@ import pytest
 from rig import checkpoint
 from rig.checkpoint import CheckpointError
 from rig.head.pad import EMOTIONS, pad_to_pose
-from rig.head.render import head_markers, render_head
+from rig.recognition.head_render import head_markers, render_head
 from rig.recognition.tracking import StickerTracker
 from rig.teach.parent import judgement, load_parent
-from rig.teach.valence import calibration_pads, meant
+from rig.emotion.tdrl import calibration_pads
+from rig.teach.valence import meant
 from rig.world.maze import load_maze, parse_maze
 from tests.conftest import free_port, rig_overrides, wait_for
 

@@ -49,3 +49,15 @@ class TDRLModel(IntensityModel):
         i["hope"] = follow(i["hope"], squash(v, self.value_scale), self.anticipation_decay)
         i["fear"] = follow(i["fear"], squash(-v, self.value_scale), self.anticipation_decay)
         return self.emotion()
+
+
+def pure_emotion(name: str, params: dict | None = None) -> tuple[float, float, float]:
+    """The PAD of the TDRL model holding only `name` (joy, distress, hope, fear) at full intensity."""
+    model = TDRLModel(**(params or {}))
+    model.intensities[name] = 1.0
+    return model.emotion().pad
+
+
+def calibration_pads(params: dict | None = None) -> dict[str, tuple[float, float, float]]:
+    """The head's poses the child calibrates on, per recognised expression: its neutral, joy and fear."""
+    return {"neutral": (0.0, 0.0, 0.0), "happy": pure_emotion("joy", params), "fear": pure_emotion("fear", params)}

@@ -299,7 +299,7 @@ class SyntheticFaceSource:
 
 
 class HeadFilmSource(SyntheticFaceSource):
-    """A camera filming the robot head (rig/head/render.py): renders the newest pose given to `show` (from
+    """A camera filming the robot head (rig/recognition/head_render.py): renders the newest pose given to `show` (from
     `head/state`: the measured joints and eye colour), swaying and lit as the synthetic face is. The child
     robot of docs/teaching.md looks at its parent's head through this source."""
 
@@ -316,7 +316,7 @@ class HeadFilmSource(SyntheticFaceSource):
         pose for the prompted expression (neutral, its joy, its fear; rig/teach/valence.py)."""
         if blend:
             from rig.head.pad import pad_to_pose
-            from rig.teach.valence import calibration_pads
+            from rig.emotion.tdrl import calibration_pads
             pose = pad_to_pose(*calibration_pads()[max(blend, key=blend.get)])
             self.show(pose.joints, pose.rgb)
 
@@ -336,7 +336,7 @@ class HeadFilmSource(SyntheticFaceSource):
     def film(self, joints: Mapping[str, float], rgb: tuple[int, int, int], t: float, stamp: float | None = None,
              move: tuple[str, int, int] | None = None) -> Frame:
         """The frame of a given pose at scene time `t` (seconds: the sway and light follow it)."""
-        from rig.head.render import render_head
+        from rig.recognition.head_render import render_head
         image, _ = render_head(joints, rgb, self.scene_at(t), self._rng, marker_hue=self.sticker_hue)
         self._count += 1
         return Frame(image, time.time() if stamp is None else stamp, self._count, move=move)

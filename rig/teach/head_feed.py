@@ -16,7 +16,7 @@ from collections import OrderedDict
 
 from rig.bus import Bus
 from rig.head.pad import HeadPose, pad_to_pose
-from rig.head.render import measured_joints
+from rig.recognition.head_render import measured_joints
 from rig.messages import AgentStep, EmotionState, HeadCommand, HeadState
 from rig.recognition.sources import HeadFilmSource
 

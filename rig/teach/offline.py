@@ -35,7 +35,8 @@ from rig.recognition.sources import HeadFilmSource
 from rig.recognition.tracking import StickerTracker
 from rig.settings import Setting
 from rig.teach.parent import Parent, judgement
-from rig.teach.valence import ParentEmotion, calibration_pads, meant
+from rig.emotion.tdrl import calibration_pads
+from rig.teach.valence import ParentEmotion, meant
 from rig.world.gridworld import START_HEADING
 from rig.world.maze import Maze
 

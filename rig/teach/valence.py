@@ -1,5 +1,6 @@
-"""What the parent means and shows: its emotion on the child's moves, the valence it means, the head poses
-the child calibrates on, and the wire control's reading (docs/teaching.md).
+"""What the parent means and shows: its emotion on the child's moves, the valence it means and the wire
+control's reading (docs/teaching.md); the head poses the child calibrates on are
+`rig.emotion.tdrl.calibration_pads`.
 
 The parent's emotion is the TDRL model (rig/emotion/tdrl.py) fed with the parent's own judgement of each
 of the child's moves: joy/distress from the parent's TD error on the move, hope/fear from its V of the
@@ -18,20 +19,8 @@ from rig.teach.parent import Judgement, Parent
 Pose = tuple[float, float, int]
 
 
-def pure_emotion(name: str, params: dict | None = None) -> tuple[float, float, float]:
-    """The PAD of the TDRL model holding only `name` (joy, distress, hope, fear) at full intensity."""
-    model = TDRLModel(**(params or {}))
-    model.intensities[name] = 1.0
-    return model.emotion().pad
-
-
-def calibration_pads(params: dict | None = None) -> dict[str, tuple[float, float, float]]:
-    """The head's poses the child calibrates on, per recognised expression: its neutral, joy and fear."""
-    return {"neutral": (0.0, 0.0, 0.0), "happy": pure_emotion("joy", params), "fear": pure_emotion("fear", params)}
-
-
 def meant(pad: tuple[float, float, float], pads: dict[str, tuple[float, float, float]]) -> str:
-    """The expression the parent means: the calibration pose (`calibration_pads`) nearest its PAD state,
+    """The expression the parent means: the calibration pose (`rig.emotion.tdrl.calibration_pads`) nearest its PAD state,
     as the child's recogniser picks the nearest prototype. The wire sends this, the face should show it."""
     return min(pads, key=lambda e: sum((a - b) ** 2 for a, b in zip(pad, pads[e])))
 
