@@ -371,10 +371,10 @@ class RecorderService:
     def check_disk(self) -> None:
         """At most every DISK_CHECK_SECONDS: hold below rig.min_free_mb; resume once there is room (a floor of
         0 holds only on a failed write and tries again here)."""
-        now = time.monotonic()
-        if now - self._last_disk_check < DISK_CHECK_SECONDS:
+        tick = time.monotonic()
+        if tick - self._last_disk_check < DISK_CHECK_SECONDS:
             return
-        self._last_disk_check = now
+        self._last_disk_check = tick
         floor = self.cfg.rig.min_free_mb
         try:
             free = free_mb(self.cfg.rig.session_dir)
