@@ -69,7 +69,7 @@ class CameraService:
         self.calibration = None  # a CalibrationSession while the wizard runs
         self.observer_face: ObserverFace | None = None
         if isinstance(self.source, SyntheticFaceSource) and self.camera.synthetic_driver == "observer":
-            # imported here: the observer brings torch (seconds and hundreds of MiB), which a webcam never needs
+            # imported here: a webcam never needs the observer (its geodesic field takes a second to build)
             from rig.recognition.observer_face import ObserverFace
             self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze), participants(config))
         self.head_feed = None  # camera.source = "head": the child filming its parent's head (docs/teaching.md)
@@ -94,7 +94,7 @@ class CameraService:
         self.bus.publisher(CALIBRATION_KEY, history=1)
         self.bus.subscribe("cmd/calibrate", self.on_calibrate)
         if self.observer_face is not None or (self.head_feed is not None and self.frame_per_move):
-            self.bus.subscribe("agent/step", self.on_step)
+            self.bus.subscribe("agent/step", self.on_step, batched=True)  # every step of an unpaced agent
         if self.head_feed is not None:
             self.head_feed.start(self.bus)
         self.publish_calibration()

@@ -419,10 +419,14 @@ class Bus:
     # --- subscribing --------------------------------------------------------------------------------
 
     def subscribe(self, suffix: str, handler: Callable[[Message], None], *, history: bool = False,
-                  kind: type[Message] | None = None):
+                  kind: type[Message] | None = None, batched: bool = False):
         """Call `handler(message)` for every valid message on `suffix` (wildcards allowed with `kind`).
 
-        `history=True` also delivers what advanced publishers cached before we joined.
+        `history=True` also delivers what advanced publishers cached before we joined. `batched=True`
+        (a fast stream, e.g. unpaced `agent/step`, in a process whose other threads keep Python's lock
+        busy, e.g. the camera): samples wait in a Zenoh FIFO and one thread of this bus hands over all that
+        queued at each turn of the lock, instead of one Zenoh callback per sample each waiting for the lock
+        (which let the camera fall seconds behind a 5,000-steps/s agent).
         """
         self._check_open()
         if kind is None and "*" in suffix and not suffix.startswith("log/"):
@@ -438,7 +442,7 @@ class Bus:
                 return
             self._dispatch(key, handler, decoded)
 
-        return self._declare_subscriber(suffix, on_sample, history)
+        return self._declare_subscriber(suffix, on_sample, history, batched=batched)
 
     def subscribe_image(self, suffix: str, handler: Callable[[bytes], None]):
         self._check_open()
@@ -500,8 +504,11 @@ class Bus:
         except Exception as e:  # a handler bug must not kill the subscription
             self._errors.warn(key, f"handler {getattr(handler, '__qualname__', handler)} failed: {e!r}")
 
-    def _declare_subscriber(self, suffix: str, on_sample: Callable, history: bool):
-        if history:
+    def _declare_subscriber(self, suffix: str, on_sample: Callable, history: bool, *, batched: bool = False):
+        if batched and not history:
+            sub = self.session.declare_subscriber(self.key(suffix), zenoh.handlers.FifoChannel(BATCHED_CAPACITY))
+            threading.Thread(target=_drain, args=(sub.handler, on_sample), name=f"bus:{suffix}", daemon=True).start()
+        elif history:
             sub = zenoh.ext.declare_advanced_subscriber(
                 self.session, self.key(suffix), on_sample,
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
@@ -602,6 +609,22 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+BATCHED_CAPACITY = 100_000  # samples a batched subscription holds before Zenoh's thread waits for it
+
+
+def _drain(channel: Any, on_sample: Callable) -> None:
+    """A batched subscription's thread: wait for a sample without Python's lock, then take every sample
+    that queued meanwhile while holding it."""
+    while True:
+        try:
+            sample = channel.recv()
+        except zenoh.ZError:  # undeclared (Bus.close): the subscription has ended
+            return
+        while sample is not None:
+            on_sample(sample)
+            sample = channel.try_recv()
 
 
 class SampleStream:

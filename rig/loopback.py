@@ -218,7 +218,7 @@ class LoopbackBus(Bus):
         self._check_open()
         self.hub._put(self.key(suffix), bytes(payload))
 
-    def _declare_subscriber(self, suffix: str, on_sample: Callable, history: bool):
+    def _declare_subscriber(self, suffix: str, on_sample: Callable, history: bool, *, batched: bool = False):
         sub = self.hub._subscribe(self.key(suffix), on_sample, history=history)
         with self._lock:
             self._entities.append(sub)

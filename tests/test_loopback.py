@@ -30,6 +30,11 @@ def test_publish_subscribe_history_acks_and_presence_agree(buses):
     for trial in (1, 2, 3):
         pub.put(encode(status(trial)))
     assert [got.get(timeout=10).trial for _ in range(3)] == [1, 2, 3]  # in order
+    batched: queue.Queue = queue.Queue()  # a batched subscription: the same messages, the same order
+    dashboard.subscribe("log/agent", batched.put, batched=True)
+    for n in range(500):
+        agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message=str(n)))
+    assert [batched.get(timeout=10).message for _ in range(500)] == [str(n) for n in range(500)]
     # a late joiner that asks for history gets the cache (the last 2), one that does not gets nothing old
     late, plain = queue.Queue(), queue.Queue()
     dashboard.subscribe("agent/status", late.put, history=True)

@@ -48,6 +48,7 @@ class ObserverFace:
     def __init__(self, source: SyntheticFaceSource, maze: Maze, participants: Participants | None = None) -> None:
         self.source = source
         self.observer = ScriptedObserver(maze)
+        self.observer.expression(0.0, 0.0, 0)  # its table now, not in the bus thread at the first paced move
         self.participants = participants
         self.blend: dict[str, float] = {"neutral": 1.0}  # what the face shows now
         self._move: tuple[str, int, int] | None = None  # the paced move the face reacts to now
@@ -72,9 +73,12 @@ class ObserverFace:
         """Real time: every agent/step. A paced move's first message (its provisional step, or the complete
         one if that is all that came) sets the reaction, which the face holds through the wait; any other
         step is neutral."""
+        held = self._move
+        if held is not None and step.session == held[0] and (step.trial, step.step) < held[1:]:
+            return  # a step from before the move the face reacts to, overtaken by it on the way: it holds
         if not unjudged(step):
             move = (step.session, step.trial, step.step)
-            if move == self._move:
+            if move == held:
                 return  # the same move's complete step: the reaction stands
             self.blend = self.reaction_to(step)
         else:

@@ -40,6 +40,7 @@ class ScriptedObserver:
         for i, j in maze.social:
             social[j, i] = True
         self._social = social  # numpy: the CPU engine and the table need no torch (a torch copy per call)
+        self._table: np.ndarray | None = None  # reaction_table(), once `expression` needs it
 
     def __call__(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Reactions (long tensor like `heading`) for agents at (x, y) with headings 0..15."""
@@ -88,11 +89,19 @@ class ScriptedObserver:
         return self.maze.height * per_cell, self.maze.width * per_cell
 
     def expression(self, x: float, y: float, heading: int) -> str:
-        """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode)."""
-        import torch
-
-        human = self(torch.tensor([float(x)]), torch.tensor([float(y)]), torch.tensor([int(heading)]))
-        return EXPRESSION_OF[int(human[0])]
+        """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode): the
+        reaction table read as the CPU kernel reads it (`cpu_kernel._human_at`: `__call__` for one agent),
+        in numpy. The table is built on the first call (a camera builds it at start, not on its first move)."""
+        if self._table is None:
+            self._table = self.reaction_table()
+        table, f32 = self._table, np.float32
+        xf, yf = f32(x), f32(y)
+        col, row = math.floor(xf / f32(self.field.resolution)), math.floor(yf / f32(self.field.resolution))
+        i, j = math.floor(xf / f32(CELL_SIZE)), math.floor(yf / f32(CELL_SIZE))
+        if not (0 <= row < table.shape[0] and 0 <= col < table.shape[1] and 0 <= j < self._social.shape[0]
+                and 0 <= i < self._social.shape[1] and self._social[j, i]):
+            return "neutral"
+        return EXPRESSION_OF[int(table[row, col, int(heading)])]
 
     def angle_off_path(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Absolute angle (radians, 0..pi) between each heading and the shortest-path direction; NaN where
