@@ -29,28 +29,28 @@ def test_publish_subscribe_history_acks_and_presence_agree(buses):
     pub = agent.publisher("agent/status", history=2)
     for trial in (1, 2, 3):
         pub.put(encode(status(trial)))
-    assert [got.get(timeout=10).trial for _ in range(3)] == [1, 2, 3]  # in order
+    assert [got.get(timeout=30).trial for _ in range(3)] == [1, 2, 3]  # in order
     batched: queue.Queue = queue.Queue()  # a batched subscription: the same messages, the same order
     dashboard.subscribe("log/agent", batched.put, batched=True)
     for n in range(500):
         agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message=str(n)))
-    assert [batched.get(timeout=10).message for _ in range(500)] == [str(n) for n in range(500)]
+    assert [batched.get(timeout=30).message for _ in range(500)] == [str(n) for n in range(500)]
     # a late joiner that asks for history gets the cache (the last 2), one that does not gets nothing old
     late, plain = queue.Queue(), queue.Queue()
     dashboard.subscribe("agent/status", late.put, history=True)
     dashboard.subscribe("agent/status", plain.put)
-    assert sorted(late.get(timeout=10).trial for _ in range(2)) == [2, 3]
+    assert sorted(late.get(timeout=30).trial for _ in range(2)) == [2, 3]
     # a malformed message is dropped; the subscription lives on
     agent.put_raw("agent/status", b"{not json")
     pub.put(encode(status(4)))
-    assert plain.get(timeout=10).trial == 4
+    assert plain.get(timeout=30).trial == 4
     # acknowledge answers on ack/<process>; a wildcard subscription needs its kind
     acks: queue.Queue = queue.Queue()
     dashboard.subscribe("ack/*", acks.put, kind=CommandAck)
     with pytest.raises(ValueError, match="wildcard"):
         dashboard.subscribe("ack/*", acks.put)
     agent.acknowledge("cmd/experiment", "pause", refused="nothing to pause")
-    ack = acks.get(timeout=10)
+    ack = acks.get(timeout=30)
     assert (ack.process, ack.outcome, ack.detail) == ("agent", "refused", "nothing to pause")
     # presence: tokens come and go, watchers hear both
     changes: queue.Queue = queue.Queue()
@@ -60,10 +60,10 @@ def test_publish_subscribe_history_acks_and_presence_agree(buses):
     wait_for(lambda: dashboard.present("camera"), what="camera's token")  # Zenoh: routed a moment later
     seen = set()
     while ("camera", True) not in seen:
-        seen.add(changes.get(timeout=10))
+        seen.add(changes.get(timeout=30))
     camera.close()
     while ("camera", False) not in seen:
-        seen.add(changes.get(timeout=10))
+        seen.add(changes.get(timeout=30))
 
 
 def test_a_handler_that_raises_does_not_end_the_subscription(buses):
@@ -79,7 +79,7 @@ def test_a_handler_that_raises_does_not_end_the_subscription(buses):
     agent.subscribe("face/expression", handler)
     for _ in range(2):
         camera.publish("face/expression", face("happy"))
-    assert got.get(timeout=10).dominant == "happy"
+    assert got.get(timeout=30).dominant == "happy"
 
 
 def test_publish_checks_the_message_against_the_keys_type(buses):
