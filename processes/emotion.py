@@ -49,8 +49,9 @@ def sanitized(emotion: Emotion) -> tuple[Emotion, bool]:
 class EmotionService:
     """One model, fed from `agent/step`, published on `emotion/state`."""
 
-    def __init__(self, bus: Bus, model: EmotionModel, model_name: str) -> None:
+    def __init__(self, bus: Bus, model: EmotionModel, model_name: str, *, cache: int = 1) -> None:
         self.bus = bus
+        self.cache = cache  # emotion/state samples kept for late joiners and a recorder's refill
         self.model = model
         self.model_name = model_name
         self.steps = 0  # transitions appraised
@@ -60,7 +61,9 @@ class EmotionService:
         self._notes = RateLimitedLog(log, PROBLEM_LOG_INTERVAL_S)
 
     def start(self) -> None:
-        self.bus.publisher(STATE_KEY, history=1)
+        # one state per agent step: cached as deep as the agent's steps (agent.step_cache), so a recorder that
+        # missed a burst refills it from here as it refills the steps (docs/recording.md)
+        self.bus.publisher(STATE_KEY, history=max(1, self.cache))
         self.model.reset()
         self.bus.publish(STATE_KEY, Emotion().to_message(self.model_name, time=now()))  # neutral until a step
         self.bus.subscribe(STEP_KEY, self.on_step)
@@ -107,7 +110,8 @@ def check(cfg: RigConfig) -> list[str]:
 class EmotionRun:
     def __init__(self, ctx: Context) -> None:
         cfg = ctx.cfg
-        self.service = EmotionService(ctx.bus, create_model(cfg.emotion.model, cfg.emotion.params), cfg.emotion.model)
+        self.service = EmotionService(ctx.bus, create_model(cfg.emotion.model, cfg.emotion.params), cfg.emotion.model,
+                                      cache=cfg.agent.step_cache)
         self.service.start()
         log.info("emotion model %r running on %s (rig %s)", cfg.emotion.model, cfg.rig.connect, cfg.rig.rig_id)
 
