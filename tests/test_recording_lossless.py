@@ -15,11 +15,6 @@ import uuid
 
 import pytest
 
-# Known to fail since the live agent steps on the CPU kernel (~5,000 steps/s): the recorder misses bursts
-# (emotion/state; steps across a kill -9) that its caches do not refill. Issue 22 stays open on it.
-pytestmark = pytest.mark.xfail(reason="the recorder misses bursts at the CPU kernel's step rate (issue 22)",
-                               strict=False)
-
 from bench.recording import Witness, burn, compare, recorder_pids
 from rig.messages import RecorderGap
 from rig.recording.check import check_recording
@@ -27,6 +22,11 @@ from rig.recording.cli import recording_main
 from rig.recording.reader import read_part
 from rig.recording.writer import part_paths
 from tests.conftest import free_port, rig_overrides, wait_for
+
+# Known to fail since the live agent steps on the CPU kernel (~5,000 steps/s): the recorder misses bursts
+# (emotion/state; steps across a kill -9) that its caches do not refill. Issue 22 stays open on it.
+pytestmark = pytest.mark.xfail(reason="the recorder misses bursts at the CPU kernel's step rate (issue 22)",
+                               strict=False)
 
 BEFORE_KILL_STEPS = 600  # steps recorded in the first part before its recorder is killed
 AFTER_RESTART_STEPS = 300  # live steps in the restarted recorder's part before the rig is stopped
