@@ -602,7 +602,8 @@ class Bus:
                 pass
         for token in self._tokens:
             token.undeclare()
-        self.session.close()
+        if self.session is not None:  # None: a LoopbackBus, whose hub is the transport
+            self.session.close()
 
     def __enter__(self) -> Bus:
         return self

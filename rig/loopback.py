@@ -18,7 +18,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import itertools
-import logging
 import queue
 import threading
 from collections.abc import Callable
@@ -254,14 +253,3 @@ class LoopbackBus(Bus):
         with self._lock:
             self._entities.append(watcher)
         return watcher
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        if self._log_handler is not None:
-            logging.getLogger().removeHandler(self._log_handler)
-        for entity in self._entities:
-            entity.undeclare()
-        for token in self._tokens:
-            token.undeclare()
