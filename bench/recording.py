@@ -207,18 +207,22 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
 
     steps = complete_steps(read_recording(session))  # as readers see it: refill repeats left out
     in_parts = complete_steps(read_recording(session, repeats=True))
-    witnessed = set()
-    for key, payload, _ in received:
+    witnessed: dict[tuple[int, int, int], int] = {}  # step -> when the emotion process's state on it went out
+    for key, payload, t in received:
         if key == "emotion/state":
             state = messages.decode(payload, messages.EmotionState)
             if state.step > 0:
-                witnessed.add((state.run, state.trial, state.step))
+                witnessed.setdefault((state.run, state.trial, state.step), t)
+    times = sorted(witnessed.values())
+    step_rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e9) if len(times) > 1 and times[-1] > times[0] else 0.0
+    missing = sorted(witnessed.keys() - steps)
     agent = [(key, payload, t) for key, payload, t in received if key.startswith("agent/")]
     check = check_recording(session)
     return {"parts": len(parts), "received": len(received), "live_missing": live_missing,
             "downtime": downtime, "downtime_refilled": downtime_refilled, "steps_recorded": len(steps),
-            "steps_witnessed": len(witnessed), "steps_missing": sorted(witnessed - steps),
-            "steps_missing_from_parts": sorted(witnessed - in_parts),
+            "steps_witnessed": len(witnessed), "steps_missing": missing,
+            "steps_missing_from_parts": sorted(witnessed.keys() - in_parts), "step_rate": step_rate,
+            "steps_missing_times_ns": sorted(witnessed[s] for s in missing),
             "trials": len(check.trials_expected or ()), "trials_missing": check.trials_missing,
             "last_agent_message_recorded": bool(agent) and (agent[-1][0], agent[-1][2], agent[-1][1]) in recorded,
             "gaps": check.gaps, "backwards": check.backwards, "torn": [p.torn for p in check.parts]}
@@ -357,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average before: {os.getloadavg()}; {args.burn} CPU-heavy process(es) beside the rig")
     with tempfile.TemporaryDirectory(prefix="earl-bench-recording-") as tmp:
         tmp = args.work or tmp
+        Path(tmp).mkdir(parents=True, exist_ok=True)
         for name in args.only.split(","):
             r = run(name, args.seconds, Path(tmp), args.rate, args.burn, args.kill_at if name == "witness" else None)
             print(f"\n== {name}: {r['span_s']:.0f} s recorded, {r['bytes'] / 1e6:.1f} MB, "

@@ -17,9 +17,10 @@ recording, counting what it drops; once there is room it goes on in a new part w
 gap (`gap_start`, `gap_end`, `gap_dropped`, `gap_reason`).
 
 Nothing that reaches the recorder is lost unnoticed: one advanced subscriber on `**` (`Bus.receive_all`)
-first fetches what the publishers' caches hold (so a restarted recorder refills what it missed), then takes
-live samples, and refills a gap from the publisher's cache when it sees one (kept keys, `agent/step`); what a
-cache no longer holds is written into the file as a `recorder/gap` record. Zenoh's threads only fill a FIFO
+takes live samples and refills a gap from the publisher's cache when it sees one (kept keys, `agent/step`,
+`emotion/state`); what a cache no longer holds is written into the file as a `recorder/gap` record. At
+start the recorder also asks every cache for what it holds (`Bus.fetch_cached`, twice), so a restarted
+recorder refills what it missed. Zenoh's threads only fill a FIFO
 (no Python lock needed); a receiving thread stamps each sample and moves it into a queue of
 `recorder.queue_messages`; what does not fit is counted and written as a `recorder/gap` (overflow). The
 writing loop writes, closes a chunk every `recorder.chunk_seconds` (fsync'd, so a `kill -9` loses at most
@@ -64,9 +65,10 @@ GAP_KEY = "recorder/gap"
 TRIAL_KEY = "agent/trial"
 # Keys received but not recorded: our own gap records come back from the bus (they are written directly).
 NOT_RECORDED = frozenset({GAP_KEY})
+REFILL_DONE = (None, None, None, 0, None)  # the queue item after the last cache fetch's replies
 RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
-REFILL_DELAY_S = 1.0  # the second history fetch starts this long after the stream's subscription...
-REFILL_S = 5.0  # ...and listens this long (its replies come within a second or two)
+REFILL_DELAY_S = 1.0  # the second cache fetch starts this long after the stream's subscription
+FETCH_TIMEOUT_S = 30.0  # a cache fetch's replies (tens of thousands at once) come within this
 STATUS_WAIT_S = 1.0  # at start, how long to wait for the agent's cached status before taking everything
 DRAIN_QUIET_S = 0.3  # at stop: what arrives until the bus has been quiet this long is still written...
 DRAIN_MAX_S = 3.0  # ...for at most this long
@@ -125,17 +127,17 @@ class RecorderService:
         self._stream = bus.receive_all("**", capacity=RECEIVE_FIFO, on_miss=self._on_miss)
         self._receiver = threading.Thread(target=self._receive, name="recorder-receive", daemon=True)
         self._receiver.start()
-        # The stream's history fetch and its first live samples can leave a sample between them (published
-        # after the caches answered, before the publisher knew of the new subscription): a second, plain
-        # history fetch REFILL_DELAY_S later takes what the caches hold from before then, for REFILL_S; what
-        # was published before that cutoff is written once, whichever way it came (_refilled).
+        # What the caches hold is fetched directly (Bus.fetch_cached), not only through the stream's own
+        # history: that came back without a busy agent's whole step cache. Two fetches: one now, one
+        # REFILL_DELAY_S later for a sample published after the caches answered and before the publisher
+        # knew of the new subscription (in neither otherwise). What was published before that cutoff is
+        # written once, whichever way it came (_refilled), until the second fetch's last reply is handled.
         self._refilled: set[tuple[str, int]] = set()
         self._refill_origin: collections.Counter = collections.Counter()
-        self._refill = None
-        self._refill_at: float | None = time.monotonic() + REFILL_DELAY_S
-        self._refill_until = 0.0
         self._refill_done = False
         self._refill_cutoff_ns = self._subscribed_ns + int(REFILL_DELAY_S * 1e9)
+        self._fetcher = threading.Thread(target=self._fetch_caches, name="recorder-fetch", daemon=True)
+        self._fetcher.start()
 
     # --- receiving: Zenoh's FIFO -> stamped -> the bounded queue (overflow counted) ---------------------
 
@@ -164,6 +166,22 @@ class RecorderService:
             pass
         self._status_seen.set()
 
+    def _fetch_caches(self) -> None:
+        """Fetch every cache on the rig now and REFILL_DELAY_S after subscribing, then mark the refill done
+        (a queue item after the last reply, so the writing loop has handled every reply before it)."""
+        fetched = []
+        for at in (0.0, REFILL_DELAY_S):
+            time.sleep(max(0.0, self._subscribed + at - time.time()))
+            try:
+                fetched.append(self.bus.fetch_cached("**", self._on_refill, timeout=FETCH_TIMEOUT_S))
+            except Exception as e:  # closing, or the router went away: the stream goes on
+                log.warning("fetching the publishers' caches failed: %s", e)
+        log.info("the publishers' caches answered %s samples", " and ".join(map(str, fetched)) or "no")
+        try:
+            self._queue.put(REFILL_DONE, timeout=FETCH_TIMEOUT_S)
+        except queue.Full:
+            self._refill_done = True  # a full queue: stop telling refills apart rather than grow the set
+
     def _on_refill(self, key: str, payload: bytes, publish_ns: int | None) -> None:
         if publish_ns is None or publish_ns >= self._refill_cutoff_ns:
             return  # live: the stream has it
@@ -186,7 +204,6 @@ class RecorderService:
                 item = self._queue.get(timeout=min(wait, 0.5))
             except queue.Empty:
                 self.write_gaps()
-                self._tend_refill()
                 continue
             self.handle(*item)
             self.check_disk()
@@ -196,23 +213,15 @@ class RecorderService:
                 except queue.Empty:
                     break
             self.write_gaps()
-            self._tend_refill()
 
-    def _tend_refill(self) -> None:
-        """Start the second history fetch when due, end it REFILL_S later."""
-        now = time.monotonic()
-        if self._refill_at is not None and now >= self._refill_at:
-            self._refill_at = None
-            self._refill_until = now + REFILL_S
-            self._refill = self.bus.subscribe_raw("**", self._on_refill, history=True, stamped=True)
-        elif self._refill is not None and now >= self._refill_until:
-            self.bus.undeclare(self._refill)  # from now on its every live sample would be a Python call
-            self._refill = None
-            self._refill_done = True  # one source again: nothing comes twice (a skewed remote clock
-            self._refilled.clear()  # must not grow the set either)
-            log.info("refilled %d messages published before this recorder subscribed (first brought by: %s)",
-                     sum(self._refill_origin.values()),
-                     ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-")
+    def _end_refill(self) -> None:
+        """The second cache fetch's replies are all handled: one source again, nothing comes twice (and a
+        skewed remote clock cannot grow the set)."""
+        self._refill_done = True
+        self._refilled.clear()
+        log.info("refilled %d messages published before this recorder subscribed (first brought by: %s)",
+                 sum(self._refill_origin.values()),
+                 ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-")
 
     def _flush_due(self) -> float:
         if self.writer is None:
@@ -224,8 +233,11 @@ class RecorderService:
             self._hold(f"flushing {self.writer.path} failed: {e}")
             return 0.5
 
-    def handle(self, key: str | None, payload: bytes, publish_ns: int | None, log_ns: int,
+    def handle(self, key: str | None, payload: bytes | None, publish_ns: int | None, log_ns: int,
                source: str | None = None) -> None:
+        if key is None and payload is None:
+            self._end_refill()
+            return
         if key is None or key == STATUS_KEY:
             self._follow_status(payload)
             if key is None:
@@ -246,7 +258,7 @@ class RecorderService:
                 return
             self._refilled.add((key, publish_ns))
             if publish_ns < self._subscribed_ns:
-                self._refill_origin["the stream" if source is not None else "the second fetch"] += 1
+                self._refill_origin["the stream" if source is not None else "a cache fetch"] += 1
         if key == TRIAL_KEY:  # a restarted agent's history cache sends the run's trials again: once is enough
             digest = hash(payload)
             if digest in self._trials_seen:

@@ -487,6 +487,27 @@ class Bus:
             self._entities += [listener, sub]
         return SampleStream(self, sub)
 
+    def fetch_cached(self, suffix: str, handler: Callable[[str, bytes, int | None], None], *,
+                     timeout: float = 30.0) -> int:
+        """Ask every advanced publisher's cache on `suffix` (wildcards allowed) for all it holds, directly:
+        one query on the caches' own keys (zenoh-ext serves a cache on `<key>/@adv/...`), its replies through
+        a Zenoh FIFO; `handler(key suffix, payload, Unix ns)` on this thread for each. Returns the count.
+        (An advanced subscriber's own history fetch was seen to come back without a busy publisher's whole
+        cache: 0 of 20,000 cached steps in 3 of 3 tries here, while this query brought all of them.)"""
+        self._check_open()
+        replies = self.session.get(f"{self.key(suffix)}/@adv/**", zenoh.handlers.FifoChannel(FETCH_CAPACITY),
+                                   consolidation=zenoh.ConsolidationMode.NONE,
+                                   accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout)
+        count = 0
+        for reply in replies:
+            sample = reply.ok
+            if sample is None:
+                continue
+            count += 1
+            key = self.suffix(sample.key_expr)
+            self._dispatch(key, handler, key, sample.payload.to_bytes(), _unix_ns(sample.timestamp))
+        return count
+
     def undeclare(self, entity: Any) -> None:
         """End one subscription of this bus before close() (a subscriber that was only needed a while)."""
         with self._lock:
@@ -613,6 +634,7 @@ class Bus:
 
 
 BATCHED_CAPACITY = 100_000  # samples a batched subscription holds before Zenoh's thread waits for it
+FETCH_CAPACITY = 100_000  # replies a cache fetch holds before Zenoh's thread waits for its consumer
 
 
 def _drain(channel: Any, on_sample: Callable) -> None:

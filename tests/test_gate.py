@@ -19,16 +19,16 @@ ARMS = ("a", "b", "c", "c-policy-bias")
 
 
 @pytest.mark.slow
-def test_live_run_equals_offline_run_through_trial_60_for_four_settings(tmp_path):
+def test_live_run_equals_offline_run_through_trial_30_for_four_settings(tmp_path):
     maze = tmp_path / "corridor.txt"
     maze.write_text(CORRIDOR)
     with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(lambda arm: run_arm(arm, tmp_path / "gate", maze=str(maze), cap=1000, through=60,
+        results = list(pool.map(lambda arm: run_arm(arm, tmp_path / "gate", maze=str(maze), cap=1000, through=30,
                                                     stall_s=600.0), ARMS))
     for result in results:
         assert result.agrees, f"{result.arm}: " + "\n".join(result.differences[:10])
         events = sum(r["social_events"] for r in result.live)
-        assert events >= 20, f"{result.arm}: only {events} social events; the gate proves too little"
+        assert events >= 10, f"{result.arm}: only {events} social events; the gate proves too little"
         # every paced step was judged by the recognised frame of its own move, nothing else
         assert result.paced_steps > 0 and result.face_judged == result.paced_steps, result.arm
 

@@ -73,6 +73,24 @@ def test_a_late_recorder_gets_the_caches_of_the_stream_its_reliable_lane_and_kep
     assert "log/test" not in seen
 
 
+def test_fetch_cached_brings_each_cache_whole_with_its_publish_times_and_nothing_uncached(bus_factory):
+    agent = bus_factory("agent")
+    agent.publisher("agent/step", history=2000)
+    for i in range(2500):  # more than the cache holds: the newest 2000 stay
+        agent.publish("agent/step", step(i))
+    agent.publish("agent/trial", trial(1))
+    agent.publish("log/test", note("a dropped stream: no cache"))
+    recorder = bus_factory("recorder")
+    got: list = []
+    count = recorder.fetch_cached("**", lambda key, payload, ns: got.append((key, payload, ns)))
+    assert count == len(got) == 2001
+    steps = [messages.decode(p, messages.AgentStep).step for k, p, _ in got if k == "agent/step"]
+    assert steps == list(range(500, 2500))  # in order, the cache's newest
+    assert [k for k, _, _ in got if k != "agent/step"] == ["agent/trial"]
+    stamps = [ns for k, _, ns in got if k == "agent/step"]
+    assert all(isinstance(ns, int) for ns in stamps) and stamps == sorted(stamps)
+
+
 def test_publish_time_is_the_zenoh_timestamp_to_the_nanosecond(bus_factory):
     publisher, subscriber = bus_factory("a"), bus_factory("b")
     stamps: queue.Queue = queue.Queue()

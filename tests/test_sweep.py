@@ -11,6 +11,9 @@ from rig.experiment import reproduce, sweep as sweep_cli, sweep_run
 from rig.experiment.sweep_config import SweepError, load_sweep, parse_sweep
 from rig.experiment.sweep_report import cell_rows
 
+# one local Ray at a time on this machine: the Ray tests share one pytest-xdist worker (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("ray")
+
 SETTINGS = """
 [non-social]
 [a]

@@ -10,7 +10,8 @@ import pytest
 from rig.experiment import sweep as sweep_cli, sweep_run
 from rig.experiment.sweep_config import parse_sweep
 
-pytestmark = pytest.mark.slow
+# one local Ray at a time on this machine: the Ray tests share one pytest-xdist worker (--dist loadgroup)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]
 
 SETTINGS = """
 [non-social]
