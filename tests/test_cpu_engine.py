@@ -98,3 +98,32 @@ def test_a_checkpoint_for_other_runs_is_refused(tmp_path):
 def test_another_observer_is_refused():
     with pytest.raises(TypeError, match="torch engine"):
         CpuRunner(MAZE, SPECS, observer=lambda x, y, h: torch.zeros_like(h))
+
+
+def test_float32_learns_as_float64_does():
+    # A short, weak form of bench/precision.py (200 runs, trials 181-200, TOST at +-5%): the same seeds in
+    # both precisions learn, and to the same mean steps within 10%, though the runs themselves part.
+    setting = get_setting("non-social")
+    specs = [RunSpec(setting, run, run) for run in range(16)]
+    steps = {}
+    for precision in ("float64", "float32"):
+        runner = CpuRunner(MAZE, specs, trials=40, precision=precision)
+        matrix = np.zeros((len(specs), 40))
+        for record in finish(runner, [5000]):
+            matrix[record.run, record.trial - 1] = record.steps
+        steps[precision] = matrix
+    for matrix in steps.values():
+        assert matrix[:, 20:].mean() < 0.8 * matrix[:, :5].mean(), "no learning: the check would say nothing"
+    assert not np.array_equal(steps["float32"], steps["float64"])
+    assert steps["float32"][:, 20:].mean() == pytest.approx(steps["float64"][:, 20:].mean(), rel=0.1)
+
+
+def test_a_checkpoint_of_the_other_precision_is_refused(tmp_path):
+    make(precision="float32").save(tmp_path / "cpu.pt")
+    with pytest.raises(CheckpointError, match="precision='float32', this engine has 'float64'"):
+        make().load(tmp_path / "cpu.pt")
+
+
+def test_an_unknown_precision_is_refused_with_the_allowed_ones():
+    with pytest.raises(ValueError, match="precision must be one of float64, float32, got 'float16'"):
+        make(precision="float16")

@@ -236,13 +236,13 @@ def test_look_ahead_matches_stepping_each_action():
 # seeds; the engine advances in uneven chunks on 2 threads, so neither changes a run's numbers.
 
 
-def run_cpu(variant, setting, *, runs, slot, steps, trials=200, cap=5000):
+def run_cpu(variant, setting, *, runs, slot, steps, trials=200, cap=5000, precision="float64"):
     reference, ref_actions, records = reference_run(variant, setting, runs=runs, slot=slot, steps=steps,
                                                     trials=trials, cap=cap, hooks=False)
     humans, _ = inputs(steps, runs, False)
     specs = [RunSpec(setting, k, 11 if k == slot else 100 + k) for k in range(runs)]
     engine = CpuRunner(MAZE, specs, variant=_variant(variant), trials=trials, cap=cap, humans=humans.T,
-                       threads=2, log_actions=steps)
+                       threads=2, log_actions=steps, precision=precision)
     engine_records, done = [], 0
     for chunk in itertools.cycle((1, 37, 150)):
         if done == steps:
@@ -271,6 +271,21 @@ def test_cpu_engine_same_actions_and_weights(variant, runs, slot):
     assert len(set(ref_actions)) == 5
     assert_same_weights(reference, engine, slot, atol=1e-10)
     assert_same_records(engine_records, records)
+
+
+@pytest.mark.parametrize("variant", ["default", "all-switches", "traced", "preference-traced"])
+def test_cpu_engine_float32_follows_reference(variant):
+    # float32 weights and arithmetic: the same actions as the float64 reference for a few hundred steps,
+    # weights to float32's rounding (grown by learning), and not float64's: the mode did run in float32.
+    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
+        variant, get_setting("non-social"), runs=3, slot=1, steps=400, precision="float32")
+    assert engine.w1.dtype == np.float32
+    assert engine_actions == ref_actions
+    assert len(set(ref_actions)) == 5
+    assert_same_weights(reference, engine, 1, atol=1e-4)
+    mine, theirs = reference.weights()["w1"], engine.weights(1)["w1"]
+    assert np.abs(mine - theirs).max() > 1e-9
+    assert [(r.trial, r.steps) for r in engine_records] == [(r.trial, r.steps) for r in records]
 
 
 def test_cpu_engine_same_with_the_schedule_switches():

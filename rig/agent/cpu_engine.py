@@ -9,8 +9,9 @@ The interface is `rig.agent.runner.BatchRunner`'s, so `earl reproduce` drives ei
 engine there is no lockstep batch: every run is resident (about 60 kB of float64 weights, 110 kB with the
 preference traces), each call advances each unfinished run by up to `max_steps` steps inside the numba
 kernel (`rig.agent.cpu_kernel`), and the runs are spread over `threads` cores. A run's seed alone fixes
-its numbers (float64, the reference learner's to rounding), whatever the thread count, the order runs
-are scheduled in, or how the steps are split into calls. The scripted observer runs inside the kernel as
+its numbers (float64, the reference learner's to rounding; or `precision="float32"`, faster, the
+reference's actions for the first few hundred steps and its learning statistically), whatever the thread
+count, the order runs are scheduled in, or how the steps are split into calls. The scripted observer runs inside the kernel as
 a precomputed table (`ScriptedObserver.reaction_table`); another observer cannot, and is refused.
 
 `state_dict()` / `load_state_dict()` resume exactly; `save(path)` / `load(path)` wrap them in a checkpoint.
@@ -46,6 +47,9 @@ STATE = ("w1", "b1", "w2", "b2", "tw1", "tb1", "tw2", "tb2", "ptw1", "ptb1", "pt
 # Arrays added since checkpoints were first written: a checkpoint without them is from runs that had no
 # participant and no credit channel, whose fresh zeros are exactly their state.
 LATER_STATE = ("pstate", "phistory", "credit_s", "credit_a")
+# The weights' precision (`precision=`): float64, the reference learner's to rounding, or float32, whose
+# weights (28 kB of w1 instead of 55 kB) stay in a core's L1 cache and whose vector loops are twice as wide.
+PRECISIONS = ("float64", "float32")
 
 
 def drop_stale_kernel_cache(cache_dir: Path, model_file: Path) -> bool:
@@ -107,6 +111,13 @@ def variant_params(variant: Variant, setting) -> np.ndarray:
     return p
 
 
+def check_precision(precision: str) -> np.dtype:
+    """The dtype of a precision's name; ValueError naming the allowed ones for anything else."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return np.dtype(precision)
+
+
 def _as_array(value) -> np.ndarray | None:
     """A checkpointed array as numpy: numpy since the CPU engine stopped using torch, torch tensors in
     checkpoints written before; None for anything else."""
@@ -147,19 +158,22 @@ class CpuRunner:
                  threads: int | None = None, stop_after_trial: int | None = None,
                  humans: np.ndarray | None = None, log_actions: int = 0,
                  participants: list[ParticipantParams] | None = None, pace_seconds: float = 1.0,
-                 log_paced: int = 0):
+                 log_paced: int = 0, precision: str = "float64"):
         """`stop_after_trial`: a run counts as finished after that trial (schedules still span `trials`).
         `humans` (runs, steps) replaces the observer: human[run, step counter] (the equivalence tests
         drive the reference learner with the same sequence). `log_actions` > 0 keeps the first that many
         actions of each run in `actions` (runs, log_actions). `participants` (one per spec) puts a virtual
         participant between the observer and the learner (`rig.participants`), at `pace_seconds` per paced
         step; `log_paced` > 0 keeps their first that many paced steps in `paced` (runs, log_paced, 2):
-        (the observer's judgement, the reading the learner took)."""
+        (the observer's judgement, the reading the learner took). `precision`: the weights' and the
+        kernel's arithmetic's, one of PRECISIONS (positions, rewards and schedules stay float64)."""
         if not specs:
             raise ValueError("CpuRunner needs at least one RunSpec")
         if observer is not None and not isinstance(observer, ScriptedObserver):
             raise TypeError("the CPU engine runs the scripted observer inside its kernel; another observer "
                             "needs the torch engine (BatchRunner)")
+        real = check_precision(precision)
+        self.precision = precision
         self.specs, self.trials, self.cap = list(specs), trials, cap
         self.last_trial = trials if stop_after_trial is None else min(stop_after_trial, trials)
         self.variant = get_variant(variant)
@@ -181,18 +195,18 @@ class CpuRunner:
         traced = any(v.preference_trace > 0 for v in self.run_variants)
         ptrace_runs = runs if traced else 1  # the kernel reads them only in runs that use them
         P = 2 * core.ACTIONS
-        self.w1 = np.zeros((runs, core.INPUTS, K.NH))
-        self.b1 = np.zeros((runs, K.NH))
-        self.w2 = np.zeros((runs, core.NETS, core.HIDDEN))
-        self.b2 = np.zeros((runs, core.NETS))
-        self.tw1 = np.zeros((runs, core.INPUTS, core.HIDDEN))
-        self.tb1 = np.zeros((runs, core.HIDDEN))
-        self.tw2 = np.zeros((runs, core.HIDDEN))
-        self.tb2 = np.zeros(runs)
-        self.ptw1 = np.zeros((ptrace_runs, core.INPUTS, P * core.HIDDEN))
-        self.ptb1 = np.zeros((ptrace_runs, P * core.HIDDEN))
-        self.ptw2 = np.zeros((ptrace_runs, P, core.HIDDEN))
-        self.ptb2 = np.zeros((ptrace_runs, P))
+        self.w1 = np.zeros((runs, core.INPUTS, K.NH), real)
+        self.b1 = np.zeros((runs, K.NH), real)
+        self.w2 = np.zeros((runs, core.NETS, core.HIDDEN), real)
+        self.b2 = np.zeros((runs, core.NETS), real)
+        self.tw1 = np.zeros((runs, core.INPUTS, core.HIDDEN), real)
+        self.tb1 = np.zeros((runs, core.HIDDEN), real)
+        self.tw2 = np.zeros((runs, core.HIDDEN), real)
+        self.tb2 = np.zeros(runs, real)
+        self.ptw1 = np.zeros((ptrace_runs, core.INPUTS, P * core.HIDDEN), real)
+        self.ptb1 = np.zeros((ptrace_runs, P * core.HIDDEN), real)
+        self.ptw2 = np.zeros((ptrace_runs, P, core.HIDDEN), real)
+        self.ptb2 = np.zeros((ptrace_runs, P), real)
         self.fstate = np.zeros((runs, K.FSTATE))
         self.istate = np.zeros((runs, K.ISTATE), dtype=np.int64)
         self.params = np.zeros((runs, K.PARAMS))
@@ -221,7 +235,7 @@ class CpuRunner:
                 self.pstate[r, K.PS_KEY] = person.key
         self.participants = participants
         credit_runs = runs if any(s.setting.feedback == "credit" for s in self.specs) else 1
-        self.credit_s = np.zeros((credit_runs, K.CREDIT_MAX, core.INPUTS))
+        self.credit_s = np.zeros((credit_runs, K.CREDIT_MAX, core.INPUTS), real)
         self.credit_a = np.zeros((credit_runs, K.CREDIT_MAX), dtype=np.int64)
         self.paced = np.zeros((runs if log_paced else 1, log_paced, 2), dtype=np.int64)
         self.trials_done = 0
@@ -289,7 +303,8 @@ class CpuRunner:
 
     def _config(self) -> dict:
         config = dict(trials=self.trials, cap=self.cap, last_trial=self.last_trial,
-                      variant=dataclasses.asdict(self.variant), maze=self.maze.render(), human_mode=self.human_mode)
+                      variant=dataclasses.asdict(self.variant), maze=self.maze.render(), human_mode=self.human_mode,
+                      precision=self.precision)
         if self.participants is not None:  # (absent before participants existed: those checkpoints had none)
             config["participants"] = [[int(k) for k in self.pstate[:, K.PS_KEY]], self.prow.tolist()]
         return config
@@ -307,10 +322,10 @@ class CpuRunner:
             raise ValueError("checkpoint was not made by the CPU engine")
         if state["specs"] != [_spec_key(s) for s in self.specs]:
             raise ValueError("checkpoint was made for a different list of runs (settings, run numbers or seeds)")
+        stored = {"precision": "float64", **state["config"]}  # checkpoints from before float32 were float64
         for name, value in self._config().items():
-            if state["config"].get(name) != value:
-                raise ValueError(f"checkpoint was made with {name}={state['config'].get(name)!r}, "
-                                 f"this engine has {value!r}")
+            if stored.get(name) != value:
+                raise ValueError(f"checkpoint was made with {name}={stored.get(name)!r}, this engine has {value!r}")
         for name in STATE:
             if name in LATER_STATE and name not in state:
                 continue

@@ -9,6 +9,10 @@ without reordering any sum: z[h] accumulates s[0] w[0, h] + s[1] w[1, h] + ... i
 every path (terms with an input exactly 0, most of the food and wall features, are left out: they add
 nothing and change nothing).
 
+The kernel is compiled once per precision of the arrays it is given (float64 or float32 weights, traces and
+scratch; positions, rewards and schedules stay float64): every scalar that enters a vector loop is cast to
+the weights' type (`_like`), so that a float32 loop is not widened to float64 by a constant.
+
 Compiled code is cached on disk (`cache=True`): in `rig/agent/__pycache__/` beside this file, or under
 $NUMBA_CACHE_DIR when that is set. The first call after an install or an edit compiles (about half a
 minute); later processes load it.
@@ -138,21 +142,60 @@ FAST = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 @intrinsic
 def _float_from_bits(typingctx, bits):
-    """The float64 whose bits are the int64 `bits` (a register move; numba has no scalar view)."""
-    if bits != types.int64:
+    """The float64 whose bits are the int64 `bits`, or the float32 of the int32 `bits` (a register move;
+    numba has no scalar view)."""
+    if bits == types.int64:
+        result, llvm_type = types.float64, ir.DoubleType()
+    elif bits == types.int32:
+        result, llvm_type = types.float32, ir.FloatType()
+    else:
         return None
 
     def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.DoubleType())
-    return types.float64(types.int64), codegen
+        return builder.bitcast(args[0], llvm_type)
+    return result(bits), codegen
+
+
+@intrinsic
+def _bits_of_float(typingctx, value):
+    """The int64 bits of a float64, the int32 bits of a float32 (`_float_from_bits` reversed)."""
+    if value == types.float64:
+        result, llvm_type = types.int64, ir.IntType(64)
+    elif value == types.float32:
+        result, llvm_type = types.int32, ir.IntType(32)
+    else:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], llvm_type)
+    return result(value), codegen
+
+
+# 2**k from the float k, in vector registers: k + 2**52 + 1023 holds k + 1023 in its low mantissa bits, which a
+# shift moves into the exponent field (x86 before AVX-512 has no vector float64-to-int64 conversion: through
+# an integer, every lane went out to a scalar register and back). float32: 2**23 + 127, shifted by 23.
+EXP2_SHIFT64 = 2.0 ** 52 + 1023
+
+
+# The float32 exp: the same reduction with float32's constants (ln 2 split so that k * LN2_HI32 is exact for
+# |k| < 2**7) and a degree-7 Taylor polynomial, whose error (r**8 / 8!, under 6e-9) is below float32's ulp.
+F32 = np.float32
+LOG2E32, LN2_HI32, LN2_LO32 = F32(LOG2E), F32(0.693359375), F32(-2.12194440e-4)
+EXP32_COEFFICIENTS = tuple(F32(1.0 / math.factorial(n)) for n in range(7, -1, -1))
+ONE32, HALF32, CLAMP32 = F32(1.0), F32(0.5), F32(87.0)  # exp(87) < float32's largest; 2**k stays normal
+EXP2_SHIFT32 = F32(2.0 ** 23 + 127)
 
 
 @njit(**FAST)
 def _sigmoid(z, lo, hi, out):
+    """out[h] = 1 / (1 + exp(-z[h])) for h in lo..hi-1, in the arrays' precision."""
+    if z.itemsize == 4:
+        _sigmoid32(z, lo, hi, out)
+        return
     # One loop, so that the divisions overlap the polynomials' multiply-adds.
     for h in range(lo, hi):
         x = min(max(-z[h], -700.0), 700.0)
-        k = math.floor(x * LOG2E + 0.5)
+        k = np.floor(x * LOG2E + 0.5)  # an integer-valued float
         r = (x - k * LN2_HI) - k * LN2_LO
         q = 1.0 / 6227020800.0
         q = q * r + 1.0 / 479001600.0
@@ -168,7 +211,18 @@ def _sigmoid(z, lo, hi, out):
         q = q * r + 0.5
         q = q * r + 1.0
         q = q * r + 1.0
-        out[h] = 1.0 / (1.0 + q * _float_from_bits((np.int64(k) + 1023) << 52))  # q * 2**k = exp(x)
+        out[h] = 1.0 / (1.0 + q * _float_from_bits(_bits_of_float(k + EXP2_SHIFT64) << 52))  # q * 2**k = exp(x)
+
+
+@njit(**FAST)
+def _sigmoid32(z, lo, hi, out):
+    c7, c6, c5, c4, c3, c2, c1, c0 = EXP32_COEFFICIENTS
+    for h in range(lo, hi):
+        x = min(max(-F32(z[h]), -CLAMP32), CLAMP32)
+        k = np.floor(x * LOG2E32 + HALF32)
+        r = (x - k * LN2_HI32) - k * LN2_LO32
+        q = ((((((c7 * r + c6) * r + c5) * r + c4) * r + c3) * r + c2) * r + c1) * r + c0
+        out[h] = ONE32 / (ONE32 + q * _float_from_bits(np.int32(_bits_of_float(k + EXP2_SHIFT32) << 23)))
 
 
 @njit(**FAST)
@@ -203,7 +257,7 @@ def _forward(w1, b1, s, first, last, z, hidden):
 
 @njit(**FAST)
 def _output(w2, b2, hidden, k):
-    total = 0.0
+    total = _like(hidden[0], 0.0)
     for j in range(H):
         total += w2[k, j] * hidden[k * H + j]
     return total + b2[k]
@@ -214,6 +268,7 @@ def _sgd_outputs(w2, b2, hidden, out, goals, rates, first, last, d):
     """The output layer's part of MLP.train for nets first..last-1 at once, given their hidden units and
     outputs on the input with the current weights: net k steps toward goals[k] at rates[k] (0: untouched).
     Leaves in d the hidden-layer step (rate times hidden error) for `_sgd_inputs`."""
+    one = _like(hidden[0], 1.0)  # in the weights' precision: a float64 1.0 would widen the loop below
     for k in range(first, last):
         base = k * H
         if rates[k] == 0.0:  # not trained (V under its trace, about half of Q and N): the step is 0
@@ -223,7 +278,7 @@ def _sgd_outputs(w2, b2, hidden, out, goals, rates, first, last, d):
         e = rates[k] * (out[k] - goals[k])
         for j in range(H):
             hj = hidden[base + j]
-            d[base + j] = e * w2[k, j] * hj * (1.0 - hj)  # with the output weights before this step
+            d[base + j] = e * w2[k, j] * hj * (one - hj)  # with the output weights before this step
         for j in range(H):
             w2[k, j] -= e * hidden[base + j]
         b2[k] -= e
@@ -288,7 +343,8 @@ def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_s
     for h in range(hi):
         b = b1[h] - d[h]
         if h < H:
-            b += value_step * tb1[h] if traced else 0.0
+            if traced:
+                b += value_step * tb1[h]
         elif preference_traced:
             b += preference_steps[h // H - Q0] * ptb1[h - H]
         b1[h] = b
@@ -343,9 +399,10 @@ Z_READY = 0
 SCRATCH_FLAGS = 1
 
 
-def new_scratch():
-    """The per-run scratch of `_act` / `_learn` (a tuple of arrays; `_run` makes its own)."""
-    return _scratch()
+def new_scratch(like):
+    """The per-run scratch of `_act` / `_learn` in the dtype of the array `like` (a tuple of arrays; `_run`
+    makes its own)."""
+    return _scratch(like)
 
 
 # The halves and the scratch are inlined into `_run` (numba IR inlining): as one function, as before the
@@ -355,11 +412,19 @@ INLINE = dict(FAST, inline="always")
 
 
 @njit(**INLINE)
-def _scratch():
-    return (np.empty(INPUTS), np.empty(INPUTS), np.empty(NH), np.empty(NH), np.empty(NH), np.empty(NH),
-            np.empty(NETS), np.empty(NETS), np.empty(NH), np.empty(A), np.empty(A), np.empty(NETS),
-            np.empty(NETS), np.empty(H), np.empty(2 * A * H), np.empty(2 * A), np.empty(NETS), np.zeros(NETS),
-            np.zeros(NETS), np.zeros(SCRATCH_FLAGS, dtype=np.int64))
+def _like(scalar, value):
+    """`value` as a number of `scalar`'s type (float32 or float64)."""
+    return type(scalar)(value)
+
+
+@njit(**INLINE)
+def _scratch(like):
+    """In `like`'s dtype (the weights'), so that every vector loop stays in one precision."""
+    f = like.dtype
+    return (np.empty(INPUTS, f), np.empty(INPUTS, f), np.empty(NH, f), np.empty(NH, f), np.empty(NH, f),
+            np.empty(NH, f), np.empty(NETS, f), np.empty(NETS, f), np.empty(NH, f), np.empty(A, f), np.empty(A, f),
+            np.empty(NETS, f), np.empty(NETS, f), np.empty(H, f), np.empty(2 * A * H, f), np.empty(2 * A, f),
+            np.empty(NETS, f), np.zeros(NETS, f), np.zeros(NETS, f), np.zeros(SCRATCH_FLAGS, dtype=np.int64))
 
 
 @njit(**INLINE)
@@ -490,6 +555,7 @@ def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, tria
     use_ptrace = ptrace > 0.0
     pr = r if use_ptrace else 0
     ptrace_w1, ptrace_b1, ptrace_w2, ptrace_b2 = ptw1[pr], ptb1[pr], ptw2[pr], ptb2[pr]
+    one = _like(wr1[0, 0], 1.0)  # scalars that enter vector loops are cast to the weights' precision
     x, y = fstate[r, F_X], fstate[r, F_Y]
     heading = istate[r, I_HEADING]
     z_ready = False
@@ -541,10 +607,10 @@ def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, tria
     value_rate = lr * value_lr_scale
     if value_trace > 0.0:
         # TD(lambda) for V: decay the trace and add this gradient (V's weights before this step).
-        decay = GAMMA * value_trace
+        decay = _like(one, GAMMA * value_trace)
         for j in range(H):
             hj = hidden[j]
-            grad[j] = wr2[V, j] * hj * (1.0 - hj)
+            grad[j] = wr2[V, j] * hj * (one - hj)
         for i in range(INPUTS):
             si = s[i]
             for j in range(H):
@@ -558,12 +624,12 @@ def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, tria
         goals[V] = target
     if use_ptrace:
         # Lambda-return for Q and N: gradients with the weights before this step; traces decay.
-        pdecay = GAMMA * ptrace
+        pdecay = _like(one, GAMMA * ptrace)
         for m in range(2 * A):
             k = Q0 + m
             for j in range(H):
                 hj = hidden[k * H + j]
-                pgrad[m * H + j] = wr2[k, j] * hj * (1.0 - hj)
+                pgrad[m * H + j] = wr2[k, j] * hj * (one - hj)
         for i in range(INPUTS):
             for c in range(2 * A * H):
                 ptrace_w1[i, c] = pdecay * ptrace_w1[i, c]
@@ -598,7 +664,7 @@ def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, tria
     else:
         _sgd_outputs(wr2, br2, hidden, out, goals, rates, 0, SOCIAL, d)
         # TD(lambda) for V and the lambda-returns for Q and N step along their traces by +-delta.
-        value_step = value_rate * delta if value_trace > 0.0 else 0.0
+        value_step = _like(one, value_rate * delta if value_trace > 0.0 else 0.0)
         trace_rate = lr * p[P_PTRACE_SCALE]
         for m in range(2 * A):
             psteps[m] = trace_rate * (1.0 if m < A else -1.0) * delta
@@ -693,7 +759,7 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
              credit_a)
     world = (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
              start_heading)
-    scratch = _scratch()
+    scratch = _scratch(w1)
     participant = human_mode == HUMAN_PARTICIPANT
     person = prow[r] if participant else prow[0]
     person_history = phistory[r] if participant else phistory[0]

@@ -106,7 +106,7 @@ class LiveRun:
                        r.istate, r.params, r.pstate, r.credit_s, r.credit_a)
         self._world = (t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
                        t.moves, t.start_x, t.start_y, t.start_heading)
-        self._scratch = K.new_scratch()
+        self._scratch = K.new_scratch(r.w1)
         self._clip = float(r.params[0, K.P_CLIP])
         K._begin(0, self._state, self._world, self._scratch)
 
