@@ -258,6 +258,29 @@ def test_the_torch_engine_runs_and_its_directory_is_its_own(tmp_path, settings_f
     assert main(tiny_args(out, settings_file, "--engine", "torch")) == 0
 
 
+def test_float32_runs_and_its_directory_keeps_its_precision(tmp_path, settings_file, capsys):
+    out = tmp_path / "float32"
+    assert main(tiny_args(out, settings_file, "--precision", "float32")) == 0
+    assert json.loads((out / "summary.json").read_text())["precision"] == "float32"
+    assert json.loads((out / "manifest.json").read_text())["protocol"]["precision"] == "float32"
+    assert len(rows(out)) == 9 * 6
+    capsys.readouterr()
+    assert main(tiny_args(out, settings_file)) == 2  # the cpu engine's default is float64: other rows
+    assert "--precision: DIR has 'float32', this command 'float64'" in capsys.readouterr().err
+    # A directory from before --precision existed was made in its engine's precision (the cpu engine's float64).
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["protocol"]["precision"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(tiny_args(out, settings_file, "--precision", "float32")) == 2
+    assert "--precision: DIR has 'float64', this command 'float32'" in capsys.readouterr().err
+
+
+def test_an_unknown_precision_is_refused_with_the_allowed_ones(tmp_path, settings_file, capsys):
+    assert main(tiny_args(tmp_path / "x", settings_file, "--precision", "float16")) == 2
+    assert "--precision: 'float16' is not a precision; allowed: float64, float32" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 def test_arms_and_pairs_choose_the_runs_and_the_summary_holds_the_paired_table(tmp_path, settings_file, reference):
     out = tmp_path / "arms"
     args = ["--out", str(out), "--arms", "c,a", "--pairs", "2", "--trials", "6", "--cap", "150", "--slots", "4",

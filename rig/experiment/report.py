@@ -52,7 +52,7 @@ def render_markdown(summary: dict) -> str:
         lines.append(f"| seed blocks | {len(blocks)} (block b: run ids b*{BLOCK_RUNS} + k; a verdict holds only "
                      "when the pooled test holds and every block points the same way) |")
     for key in ("variant", "variant_switches", "seed", "runs", "social_runs", "trials", "recorded_trials", "cap",
-                "maze", "settings_file", "device", "engine", "command"):
+                "maze", "settings_file", "device", "engine", "precision", "command"):
         if key in summary:
             value = summary[key]
             if isinstance(value, dict):  # the variant's switches

@@ -3,7 +3,8 @@
 Runs every setting of the settings file, or the arms named by `--arms` (non-social ones `--runs` times,
 social ones `--social-runs` times; `--pairs N` for N of each) with the scripted observer standing in for
 the human, on the CPU engine (`--engine cpu`, the default on CPU: every run on its own, float64) or the
-torch engine (`--engine torch`: lockstep batches, float32; the engine for `--device cuda`), then writes
+torch engine (`--engine torch`: lockstep batches, float32; the engine for `--device cuda`); `--precision`
+picks the other precision of either. Then it writes
 into DIR:
 trials.csv (appended and fsynced as trials finish) and trials.parquet, figure2.png, summary.md and
 summary.json. The runner's state is checkpointed atomically every few seconds and on SIGINT/SIGTERM;
@@ -39,7 +40,7 @@ from tqdm import tqdm
 
 from rig import checkpoint as checkpoints
 from rig.agent.core import run_seed
-from rig.agent.cpu_engine import CpuRunner, default_threads
+from rig.agent.cpu_engine import PRECISIONS, CpuRunner, default_threads
 from rig.agent.specs import RunSpec
 from rig.agent.variants import VARIANTS, Variant, get_variant
 from rig.checkpoint import CheckpointError
@@ -68,6 +69,7 @@ log = logging.getLogger("earl.reproduce")
 QUICK = {"runs": 16, "social_runs": 8, "trials": 200, "cap": 5000, "stop_after_trial": 50}
 FULL = {"runs": 200, "social_runs": 15, "trials": 200, "cap": 5000, "stop_after_trial": None}
 DEFAULT_SLOTS = 200
+ENGINE_PRECISION = {"cpu": "float64", "torch": "float32"}  # each engine's default --precision
 
 COLUMNS = TrialRecord.__struct_fields__  # trials.csv: one TrialRecord a row
 SCHEMA = pa.schema([(f.name, {str: pa.string(), int: pa.int64(), bool: pa.bool_(), float: pa.float64()}[f.type])
@@ -102,13 +104,14 @@ class Protocol:
     variant_switches: dict = dataclasses.field(default_factory=dict)  # what `variant` names (Variant.switches)
     population: str | None = None  # --population: {"name", "parameters"} as canonical JSON; None: the observer
     blocks: int = 1  # --blocks: disjoint seed blocks of runs each (rig.experiment.analysis.BLOCK_RUNS)
+    precision: str = "float64"  # --precision: the engine's weights and arithmetic (ENGINE_PRECISION: its default)
 
     # Flag that sets each field, for the refusal message.
     FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
              "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
              "stop_after_trial": "--stop-after-trial", "engine": "--engine",
              "maze_layout": "--maze", "settings": "--settings / --arms", "variant_switches": "--variant",
-             "population": "--population", "blocks": "--blocks"}
+             "population": "--population", "blocks": "--blocks", "precision": "--precision"}
 
     @property
     def recorded_trials(self) -> int:
@@ -126,6 +129,7 @@ class Protocol:
         # every variant as it was).
         switches = {**Variant().switches(), **stored.get("variant_switches", mine["variant_switches"])}
         stored = {"engine": "torch", "blocks": 1, **stored, "variant_switches": switches}
+        stored.setdefault("precision", ENGINE_PRECISION.get(stored["engine"]))  # made before --precision
         out = []
         for field, flag in self.FLAGS.items():
             if stored.get(field) != mine[field]:
@@ -310,10 +314,13 @@ class Reproduction:
         if p.engine == "cpu":
             return CpuRunner(self.maze, specs, trials=p.trials, cap=p.cap, variant=p.variant, observer=observer,
                              threads=self.threads, stop_after_trial=p.recorded_trials,
-                             participants=protocol_participants(p, specs))
+                             participants=protocol_participants(p, specs), precision=p.precision)
+        import torch
+
         from rig.agent.runner import BatchRunner
         return BatchRunner(self.maze, specs, slots=p.slots, trials=p.trials, cap=p.cap, variant=p.variant,
-                           device=p.device, observer=observer, horizon=p.recorded_trials)
+                           device=p.device, observer=observer, horizon=p.recorded_trials,
+                           dtype=getattr(torch, p.precision))
 
     def _loop(self, runner: BatchRunner | CpuRunner, rows_done: int, total: int) -> int:
         bar = tqdm(total=total, initial=rows_done, unit="trial", desc="reproduce", disable=not self.progress,
@@ -407,7 +414,8 @@ class Reproduction:
         meta = {"variant": p.variant, "variant_switches": p.variant_switches, "seed": p.seed, "runs": p.runs,
                 "social_runs": p.social_runs,
                 "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap, "slots": p.slots, "maze": p.maze, "settings_file": p.settings_file,
-                "device": p.device, "engine": p.engine, "baseline": self.baseline, "command": self.command,
+                "device": p.device, "engine": p.engine, "precision": p.precision, "baseline": self.baseline,
+                "command": self.command,
                 "population": json.loads(p.population)["name"] if p.population else None,
                 **({"blocks": block_summaries(blocks, p)} if p.blocks > 1 else {}),
                 "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
@@ -526,6 +534,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="cpu: each run on its own in a numba kernel, float64, runs spread over the cores "
                              "(default on CPU); torch: runs in float32 lockstep batches (default, and the only "
                              "choice, with --device cuda)")
+    parser.add_argument("--precision", default=None, metavar="P",
+                        help="the engine's weights and arithmetic: float64 or float32 (default: the engine's, "
+                             "float64 on the cpu engine, exact to the reference learner; float32 on torch). "
+                             "float32 on the cpu engine is faster and equals the reference statistically, not "
+                             "bit for bit (docs/experiments.md, Precision)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device (default cpu)")
     parser.add_argument("--maze", default="reference", metavar="NAME|FILE", help="maze name or file (default reference)")
     parser.add_argument("--settings", default=None, metavar="FILE", help="settings file (default: the shipped settings.toml)")
@@ -562,6 +575,9 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     values = {key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()}
     variant = get_variant(args.variant)
     engine = args.engine or ("torch" if args.device == "cuda" else "cpu")
+    precision = args.precision if args.precision is not None else ENGINE_PRECISION[engine]
+    if precision not in PRECISIONS:
+        raise ConfigError(f"--precision: {precision!r} is not a precision; allowed: {', '.join(PRECISIONS)}")
     if engine == "cpu" and args.device == "cuda":
         raise ConfigError("--engine cpu runs on the CPU; with --device cuda use --engine torch")
     if args.device == "cuda" and not __import__("torch").cuda.is_available():
@@ -610,7 +626,7 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed,
                         variant.name, args.device, slots, stop, str(args.maze), tuple(maze.render()),
                         "shipped settings.toml" if args.settings is None else settings_file, table, engine,
-                        variant.switches(), population, args.blocks)
+                        variant.switches(), population, args.blocks, precision)
     return protocol, maze, settings
 
 
