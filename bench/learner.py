@@ -9,7 +9,7 @@ runs and with trials.
 Each figure comes from its own subprocess (so each peak RSS is that engine's alone), one after the other,
 for `--seconds` of wall time after a warm-up: the reference learner on one agent; the torch engine
 through a BatchRunner (slots refilled, float32, as `--engine torch` runs); the CPU engine through a
-CpuRunner (float64) on 1 and on 2 threads. All run the default variant, non-social, 200 trials, cap 5000,
+CpuRunner in float64 and in float32 (`--precision float32`), each on 1 and on 2 threads. All run the default variant, non-social, 200 trials, cap 5000,
 on the reference maze, with spare runs so that no engine runs out of work. The machine's load average is
 printed with the figures: other processes on the same cores change them.
 
@@ -84,13 +84,13 @@ def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: s
     return clock.rates(lockstep * runs)
 
 
-def bench_cpu(runs: int, variant: str, seconds: float, threads: int) -> dict:
+def bench_cpu(runs: int, variant: str, seconds: float, threads: int, precision: str) -> dict:
     from rig.agent import cpu_kernel
     from rig.agent.cpu_engine import CpuRunner
     from rig.agent.specs import RunSpec
     setting = get_setting("non-social")
     runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
-                       variant=variant, threads=threads)
+                       variant=variant, threads=threads, precision=precision)
     runner.advance(10)  # warm-up (and the compiled kernel's load from the cache)
     before = int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
     clock = Clock()
@@ -143,8 +143,9 @@ def measure(kind: str, args: argparse.Namespace) -> dict:
         rates = bench_torch(int(kind.split(":")[1]), args.variant, args.seconds, args.torch_threads, args.device)
     elif kind.startswith("live"):
         rates = bench_live(kind.split(":")[1], args.seconds)
-    elif kind.startswith("cpu"):
-        rates = bench_cpu(args.cpu_runs, args.variant, args.seconds, int(kind.split(":")[1]))
+    elif kind.startswith("cpu"):  # cpu:threads:precision
+        _, threads, precision = kind.split(":")
+        rates = bench_cpu(args.cpu_runs, args.variant, args.seconds, int(threads), precision)
     else:  # protocol:runs:trials
         _, runs, trials = kind.split(":")
         seconds, steps = protocol_seconds(int(runs), int(trials), 2, args.variant)
@@ -182,14 +183,15 @@ def main(argv=None) -> int:
           f"200 trials, cap 5000, {args.seconds:g} s per figure")
     kinds = ([] if args.no_reference else [("reference", "reference (numpy, one agent, float64)")])
     kinds += [(f"torch:{r}", f"torch R={r}, {args.torch_threads} thread(s), float32") for r in args.torch_sizes]
-    kinds += [(f"cpu:{t}", f"cpu engine R={args.cpu_runs}, {t} thread(s), float64") for t in (1, 2)]
+    kinds += [(f"cpu:{t}:{p}", f"cpu engine R={args.cpu_runs}, {t} thread(s), {p}")
+              for p in ("float64", "float32") for t in (1, 2)]
     kinds += [("live:torch", "live run, torch engine R=1, float32"), ("live:cpu", "live run, CPU kernel, float64")]
     print(f"{'':<42} {'agent-steps/s':>13} {'per CPU-second':>15} {'peak RSS':>9}")
     figures = {}
     for kind, label in kinds:
         m = figures[kind] = in_subprocess(kind, argv)
         print(f"{label:<42} {m['rate']:>13,.0f} {m['cpu_rate']:>15,.0f} {m['rss']:>5.0f} MiB   (load {load()})")
-    cpu1, cpu2 = figures["cpu:1"], figures["cpu:2"]
+    cpu1, cpu2 = figures["cpu:1:float64"], figures["cpu:2:float64"]
     for kind in [k for k, _ in kinds if k.startswith("torch")]:
         base = figures[kind]
         print(f"cpu engine / {kind.replace(':', ' R=')} ({args.torch_threads} thread(s)): "
@@ -197,8 +199,14 @@ def main(argv=None) -> int:
               f" (per CPU-second {cpu1['cpu_rate'] / base['cpu_rate']:.1f}x)")
     print(f"live run (act + learn, no bus), kernel / torch engine: "
           f"{figures['live:cpu']['rate'] / figures['live:torch']['rate']:.1f}x")
-    print(f"cpu engine, 2 threads / 1 thread: {cpu2['rate'] / cpu1['rate']:.2f}x "
-          f"(per CPU-second {cpu2['cpu_rate'] / cpu1['cpu_rate']:.2f}: 1.00 would be perfect scaling)")
+    for p in ("float64", "float32"):
+        one, two = figures[f"cpu:1:{p}"], figures[f"cpu:2:{p}"]
+        print(f"cpu engine {p}, 2 threads / 1 thread: {two['rate'] / one['rate']:.2f}x "
+              f"(per CPU-second {two['cpu_rate'] / one['cpu_rate']:.2f}: 1.00 would be perfect scaling)")
+    for t in (1, 2):
+        print(f"cpu engine, {t} thread(s), float32 / float64: "
+              f"{figures[f'cpu:{t}:float32']['rate'] / figures[f'cpu:{t}:float64']['rate']:.2f}x "
+              f"(per CPU-second {figures[f'cpu:{t}:float32']['cpu_rate'] / figures[f'cpu:{t}:float64']['cpu_rate']:.2f}x)")
     if args.scaling:
         print("\nCPU engine, 2 threads, whole runs (non-social, every run to its last trial)")
         print(f"{'runs':>6} {'trials':>7} {'wall s':>8} {'agent-steps':>12} {'agent-steps/s':>14} {'peak RSS':>9}")
