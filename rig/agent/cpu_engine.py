@@ -131,7 +131,9 @@ def _as_array(value) -> np.ndarray | None:
 class _MazeTables:
     """The world as the kernel reads it: padded grids and the trigonometry tables of `rig.world.gridworld`."""
 
-    def __init__(self, maze: Maze, observer: ScriptedObserver | None):
+    def __init__(self, maze: Maze, observer: ScriptedObserver | None, consulted: bool = True):
+        """`consulted`: whether any run can ask the observer (one with a window); if none can, its table
+        (and the geodesic field it needs) is not built: a table of nothing but neutral answers stands in."""
         pad = gridworld.PAD
         self.grid = gridworld.feature_grid(maze)
         self.kind = np.pad(maze.kind, pad, constant_values=0).astype(np.int64)  # 0 = WALL
@@ -146,10 +148,10 @@ class _MazeTables:
         self.moves = gridworld.MOVES.copy()
         self.start_x, self.start_y = (float(v) for v in maze.start_pose())
         self.start_heading = gridworld.START_HEADING
-        if observer is None:
+        if observer is None or not consulted:
             self.human_table, self.resolution = np.zeros((1, 1, 16), dtype=np.int8), 1.0
         else:
-            self.human_table, self.resolution = observer.reaction_table(), observer.field.resolution
+            self.human_table, self.resolution = observer.reaction_table(), observer.resolution
 
 
 class CpuRunner:
@@ -179,7 +181,7 @@ class CpuRunner:
         self.variant = get_variant(variant)
         self.threads = default_threads() if threads is None else threads
         self.maze = maze
-        self.tables = _MazeTables(maze, observer)
+        self.tables = _MazeTables(maze, observer, consulted=any(s.setting.window is not None for s in self.specs))
         if participants is not None and (observer is None or humans is not None or len(participants) != len(specs)):
             raise ValueError("participants need the scripted observer (their judgements), one per RunSpec, "
                              "and no `humans`")

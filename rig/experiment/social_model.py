@@ -48,7 +48,7 @@ def quality(maze: Maze, runs: list[dict[str, np.ndarray]], magnitude: float, cen
     inputs = percepts_at(maze, cells, centre_inputs)
     values = np.stack([evaluate(w, inputs) for w in runs])  # (runs, cells, 16)
     observer = ScriptedObserver(maze)
-    table, resolution = observer.reaction_table(), observer.field.resolution  # e is social: the table is its answer
+    table, resolution = observer.reaction_table(), observer.resolution  # e is social: the table is its answer
     e_rows = [cells.index(c) for c in sorted(maze.social)]
     e_values, e_targets = [], []
     for row in e_rows:

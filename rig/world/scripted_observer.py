@@ -9,6 +9,7 @@ person. Results produced with it are always labelled "scripted", never presented
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -35,12 +36,18 @@ class ScriptedObserver:
 
     def __init__(self, maze: Maze, resolution: float = 1.0) -> None:
         self.maze = maze
-        self.field = geodesic_field(maze, resolution)
+        self.resolution = float(resolution)  # the raster's, in world units
         social = np.zeros((maze.height, maze.width), dtype=np.bool_)
         for i, j in maze.social:
             social[j, i] = True
         self._social = social  # numpy: the CPU engine and the table need no torch (a torch copy per call)
         self._table: np.ndarray | None = None  # reaction_table(), once `expression` needs it
+
+    @cached_property
+    def field(self):
+        """The maze's geodesic field, built on first use (about a second): a protocol without social runs
+        never asks the observer anything."""
+        return geodesic_field(self.maze, self.resolution)
 
     def __call__(self, x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Reactions (long tensor like `heading`) for agents at (x, y) with headings 0..15."""
