@@ -61,11 +61,12 @@ def learning(args: argparse.Namespace) -> None:
               f"{np.nanmean(window):.1f} (run means: median {np.nanmedian(window.mean(axis=1)):.1f})")
     d = paired_log_ratios(matrices["float32"], matrices["float64"], (first, last))
     p = equivalence_p(d, (1 - MARGIN, 1 + MARGIN))
+    same = int(np.sum(d == 0))  # runs whose window means are equal in both (their paths may still differ)
     low, high = np.exp(np.percentile(d, [5, 95]))
     print(f"float32 / float64, trials {first}-{last}, {len(d)} seed pairs: ratio of means "
           f"{np.nanmean(matrices['float32'][:, first - 1:last]) / np.nanmean(matrices['float64'][:, first - 1:last]):.3f}, "
           f"geometric mean of the run ratios {np.exp(d.mean()):.3f} (5th-95th percentile of the run ratios "
-          f"{low:.2f}-{high:.2f}); TOST at +-{MARGIN:.0%}: p = {p:.3g} -> "
+          f"{low:.2f}-{high:.2f}; {same} runs with equal means); TOST at +-{MARGIN:.0%}: p = {p:.3g} -> "
           + ("equivalent" if p is not None and p < 0.05 else "NOT shown equivalent"))
 
 
