@@ -101,7 +101,8 @@ def bench_cpu(runs: int, variant: str, seconds: float, threads: int, precision: 
 
 def bench_live(engine: str, seconds: float) -> dict:
     """One live run's act + learn (no bus), as the live agent steps it unpaced: the kernel (LiveRun) or the
-    torch engine at R = 1 (TorchLiveRun, the live agent's engine before the kernel)."""
+    torch engine at R = 1 (TorchLiveRun, the live agent's engine before the kernel). A run that finishes
+    its 200 trials is followed by the next seed's (its construction counts in the time)."""
     from rig.agent.live import LiveRun
     from rig.agent.live_torch import TorchLiveRun
 
@@ -112,11 +113,17 @@ def bench_live(engine: str, seconds: float) -> dict:
         run.learn(0.0)
     steps = 0
     clock = Clock()
+    seed = 0
     while clock.elapsed() < seconds:
+        if run.finished:  # the kernel steps a whole run (200 trials) in a few seconds: the next seed
+            seed += 1
+            run = make(load_maze("reference"), get_setting("non-social"), seed=seed)
         for _ in range(50):
             run.act()
             run.learn(0.0)
-        steps += 50
+            steps += 1
+            if run.finished:
+                break
     return clock.rates(steps)
 
 

@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/precision.py                 # learning: 200 runs x 200 trials in each precision
     .venv/bin/python bench/precision.py --paired        # also the recommended paired experiment in each
+    .venv/bin/python bench/precision.py --paired-only   # that alone
     .venv/bin/python bench/precision.py --runs 40 --trials 60 --window 41 60   # a shorter look
 
 Learning: `--runs` non-social runs of the default variant (run k seeded k, 200 trials, cap 5000, the
@@ -70,6 +71,21 @@ def learning(args: argparse.Namespace) -> None:
           + ("equivalent" if p is not None and p < 0.05 else "NOT shown equivalent"))
 
 
+def _verdict(window: dict | None) -> tuple:
+    """(verdict, ratio, primary p, p Holm) of a summary.json window; ("",) where it was not tested."""
+    if window is None:
+        return ("",)
+    p = window["p_equivalence"] if window["finding"] == 2 else window["p_paired"]
+    return window["verdict"], window["ratio"], p, window["p_holm"]
+
+
+def _said(verdict: tuple) -> str:
+    if len(verdict) == 1:
+        return "untested"
+    name, ratio, p, holm = verdict
+    return f"{name!r} (ratio {ratio:.3f}, p {p if p is None else f'{p:.3g}'}, p Holm {holm if holm is None else f'{holm:.3g}'})"
+
+
 def paired(args: argparse.Namespace) -> None:
     from rig.experiment import reproduce
 
@@ -84,13 +100,13 @@ def paired(args: argparse.Namespace) -> None:
             if status != 0:
                 sys.exit(f"earl reproduce --precision {precision} exited with {status}")
             summary = json.loads((out / "summary.json").read_text())
-            verdicts[precision] = {f"{arm} {window}": (w or {}).get("verdict")
+            verdicts[precision] = {f"{arm} {window}": _verdict(w)
                                    for arm, a in summary["arms"].items() for window, w in a["windows"].items()}
             print(f"paired experiment, {precision}: {time.perf_counter() - started:.0f} s wall")
     changed = {k: (v, verdicts["float32"].get(k)) for k, v in verdicts["float64"].items()
-               if verdicts["float32"].get(k) != v}
+               if verdicts["float32"].get(k, ("",))[0] != v[0]}
     print(f"paired experiment: {len(verdicts['float64'])} arm-window verdicts, "
-          f"{len(changed)} changed by float32" + "".join(f"\n  {k}: float64 {a!r}, float32 {b!r}"
+          f"{len(changed)} changed by float32" + "".join(f"\n  {k}: float64 {_said(a)}, float32 {_said(b)}"
                                                             for k, (a, b) in changed.items()))
 
 
@@ -100,10 +116,12 @@ def main(argv=None) -> int:
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--window", type=int, nargs=2, default=(181, 200), metavar=("FIRST", "LAST"))
     parser.add_argument("--paired", action="store_true", help="also the paired experiment in each precision")
+    parser.add_argument("--paired-only", action="store_true", help="the paired experiment alone")
     args = parser.parse_args(argv)
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; cpus: {os.cpu_count()}")
-    learning(args)
-    if args.paired:
+    if not args.paired_only:
+        learning(args)
+    if args.paired or args.paired_only:
         paired(args)
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0

@@ -9,8 +9,9 @@ The job is the one docs/learner.md measured (issue 26): `earl reproduce --out DI
 parquet file, the analysis, figure 2 and the summary; in each `--precision`. Each figure is the best of
 `--repeat` fresh processes (a new DIR each time), with the machine's load average: other processes on the
 same cores add to every figure. "in run" is the part `summary.json` times from the runner's construction
-to the last file (session_wall_seconds), "stepping" the part spent in the loop (compute_seconds); the
-rest of the wall time is the interpreter and the imports. Cold: NUMBA_CACHE_DIR set to an empty folder,
+to the summary (session_wall_seconds), "stepping" the part spent in the loop (compute_seconds, the
+compiled kernel's load from the cache included); the rest of the wall time is the interpreter, the
+imports and figure 2 (drawn after the summary). Cold: NUMBA_CACHE_DIR set to an empty folder,
 so the kernel is compiled in that process (a first run after an install or an edit of the kernel).
 """
 
