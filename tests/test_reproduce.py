@@ -275,6 +275,13 @@ def test_float32_runs_and_its_directory_keeps_its_precision(tmp_path, settings_f
     assert "--precision: DIR has 'float64', this command 'float32'" in capsys.readouterr().err
 
 
+def test_the_torch_engine_takes_the_other_precision_too(tmp_path, settings_file):
+    out = tmp_path / "torch64"
+    assert main(tiny_args(out, settings_file, "--engine", "torch", "--precision", "float64")) == 0
+    assert json.loads((out / "summary.json").read_text())["precision"] == "float64"
+    assert checkpoint.load(out / "checkpoint.pt", CHECKPOINT_KIND)["runner"]["engine"]["w1t"].dtype == torch.float64
+
+
 def test_an_unknown_precision_is_refused_with_the_allowed_ones(tmp_path, settings_file, capsys):
     assert main(tiny_args(tmp_path / "x", settings_file, "--precision", "float16")) == 2
     assert "--precision: 'float16' is not a precision; allowed: float64, float32" in capsys.readouterr().err
