@@ -69,6 +69,14 @@ def learning(args: argparse.Namespace) -> None:
           f"geometric mean of the run ratios {np.exp(d.mean()):.3f} (5th-95th percentile of the run ratios "
           f"{low:.2f}-{high:.2f}; {same} runs with equal means); TOST at +-{MARGIN:.0%}: p = {p:.3g} -> "
           + ("equivalent" if p is not None and p < 0.05 else "NOT shown equivalent"))
+    # Runs whose actions never parted count as pairs at ratio 1 and carry much of that p: the same test on
+    # the runs that differ says whether those agree as well.
+    differ = d[d != 0]
+    if len(differ) >= 2:
+        p_differ = equivalence_p(differ, (1 - MARGIN, 1 + MARGIN))
+        print(f"  the {len(differ)} runs whose means differ: geometric mean of their ratios "
+              f"{np.exp(differ.mean()):.3f}, TOST at +-{MARGIN:.0%}: p = {p_differ:.3g} -> "
+              + ("equivalent" if p_differ is not None and p_differ < 0.05 else "NOT shown equivalent"))
 
 
 def _verdict(window: dict | None) -> tuple:
