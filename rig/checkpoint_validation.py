@@ -270,14 +270,14 @@ def check_batch_runner_state(state: Any, runner, where: str = "runner") -> None:
 
 def check_cpu_runner_state(state: Any, runner, where: str = "runner") -> None:
     """`state` (CpuRunner.state_dict()) fits `runner`."""
-    from rig.agent.cpu_engine import STATE, _spec_key
+    from rig.agent.cpu_engine import STATE, _spec_key, stored_config
 
     state = _dict(state, where)
     if state.get("engine") != "cpu":
         raise _refuse(where, "not made by the CPU engine")
     if state.get("specs") != [_spec_key(s) for s in runner.specs]:
         raise _refuse(where, "made for a different list of runs (settings, run numbers or seeds)")
-    config = _dict(state.get("config"), f"{where}/config")
+    config = stored_config(_dict(state.get("config"), f"{where}/config"))
     for name, value in runner._config().items():
         if config.get(name) != value:
             raise _refuse(where, f"made with {name} = {_short(config.get(name))}, this engine has {_short(value)}")

@@ -118,6 +118,20 @@ def test_float32_learns_as_float64_does():
     assert steps["float32"][:, 20:].mean() == pytest.approx(steps["float64"][:, 20:].mean(), rel=0.1)
 
 
+def test_a_checkpoint_from_before_precisions_is_float64(tmp_path):
+    from rig.checkpoint_validation import check_cpu_runner_state
+    runner = make()
+    runner.advance(100)
+    state = runner.state_dict()
+    del state["config"]["precision"]
+    check_cpu_runner_state(state, make())  # raises where it does not fit
+    resumed = make()
+    resumed.load_state_dict(state)
+    assert np.array_equal(resumed.w1, runner.w1)
+    with pytest.raises(ValueError, match="precision='float64', this engine has 'float32'"):
+        make(precision="float32").load_state_dict(state)
+
+
 def test_a_checkpoint_of_the_other_precision_is_refused(tmp_path):
     make(precision="float32").save(tmp_path / "cpu.pt")
     with pytest.raises(CheckpointError, match="precision='float32', this engine has 'float64'"):

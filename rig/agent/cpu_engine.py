@@ -111,6 +111,11 @@ def variant_params(variant: Variant, setting) -> np.ndarray:
     return p
 
 
+def stored_config(config: dict) -> dict:
+    """A checkpoint's `config` with what checkpoints from before a key existed ran with: float64."""
+    return {"precision": "float64", **config}
+
+
 def check_precision(precision: str) -> np.dtype:
     """The dtype of a precision's name; ValueError naming the allowed ones for anything else."""
     if precision not in PRECISIONS:
@@ -324,7 +329,7 @@ class CpuRunner:
             raise ValueError("checkpoint was not made by the CPU engine")
         if state["specs"] != [_spec_key(s) for s in self.specs]:
             raise ValueError("checkpoint was made for a different list of runs (settings, run numbers or seeds)")
-        stored = {"precision": "float64", **state["config"]}  # checkpoints from before float32 were float64
+        stored = stored_config(state["config"])
         for name, value in self._config().items():
             if stored.get(name) != value:
                 raise ValueError(f"checkpoint was made with {name}={stored.get(name)!r}, this engine has {value!r}")
