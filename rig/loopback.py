@@ -223,6 +223,17 @@ class LoopbackBus(Bus):
             self._entities.append(sub)
         return sub
 
+    def fetch_cached(self, suffix: str, handler: Callable[[str, bytes, int | None], None], *,
+                     timeout: float = 30.0) -> int:
+        self._check_open()
+        expr = zenoh.KeyExpr(self.key(suffix))
+        with self.hub._lock:
+            held = [(c.key, payload) for c in self.hub._caches if c.cache.maxlen and expr.intersects(zenoh.KeyExpr(c.key))
+                    for payload in c.cache]
+        for key, payload in held:  # no Zenoh timestamps in process
+            self._dispatch(key, handler, self.suffix(key), payload, None)
+        return len(held)
+
     # --- presence ---------------------------------------------------------------------------------------
 
     def _declare_tokens(self) -> None:

@@ -40,6 +40,9 @@ def test_publish_subscribe_history_acks_and_presence_agree(buses):
     dashboard.subscribe("agent/status", late.put, history=True)
     dashboard.subscribe("agent/status", plain.put)
     assert sorted(late.get(timeout=30).trial for _ in range(2)) == [2, 3]
+    fetched: list = []  # a direct fetch of the caches: the same two, nothing of an uncached key
+    assert dashboard.fetch_cached("**", lambda key, payload, ns: fetched.append(key)) == 2
+    assert fetched == ["agent/status"] * 2
     # a malformed message is dropped; the subscription lives on
     agent.put_raw("agent/status", b"{not json")
     pub.put(encode(status(4)))
