@@ -65,7 +65,6 @@ GAP_KEY = "recorder/gap"
 TRIAL_KEY = "agent/trial"
 # Keys received but not recorded: our own gap records come back from the bus (they are written directly).
 NOT_RECORDED = frozenset({GAP_KEY})
-REFILL_DONE = (None, None, None, 0, None)  # the queue item after the last cache fetch's replies
 RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
 REFILL_DELAY_S = 1.0  # the second cache fetch starts this long after the stream's subscription
 FETCH_TIMEOUT_S = 30.0  # a cache fetch's replies (tens of thousands at once) come within this
@@ -131,10 +130,12 @@ class RecorderService:
         # history: that came back without a busy agent's whole step cache. Two fetches: one now, one
         # REFILL_DELAY_S later for a sample published after the caches answered and before the publisher
         # knew of the new subscription (in neither otherwise). What was published before that cutoff is
-        # written once, whichever way it came (_refilled), until the second fetch's last reply is handled.
+        # written once, whichever way it came (_refilled), until the second fetch's replies are all handled
+        # (the queue empty once `fetched` is set: they were all queued before it).
         self._refilled: set[tuple[str, int]] = set()
         self._refill_origin: collections.Counter = collections.Counter()
         self._refill_done = False
+        self.fetched = threading.Event()  # both cache fetches have answered
         self._refill_cutoff_ns = self._subscribed_ns + int(REFILL_DELAY_S * 1e9)
         self._fetcher = threading.Thread(target=self._fetch_caches, name="recorder-fetch", daemon=True)
         self._fetcher.start()
@@ -167,8 +168,7 @@ class RecorderService:
         self._status_seen.set()
 
     def _fetch_caches(self) -> None:
-        """Fetch every cache on the rig now and REFILL_DELAY_S after subscribing, then mark the refill done
-        (a queue item after the last reply, so the writing loop has handled every reply before it)."""
+        """Fetch every cache on the rig now and REFILL_DELAY_S after subscribing."""
         fetched = []
         for at in (0.0, REFILL_DELAY_S):
             time.sleep(max(0.0, self._subscribed + at - time.time()))
@@ -177,10 +177,7 @@ class RecorderService:
             except Exception as e:  # closing, or the router went away: the stream goes on
                 log.warning("fetching the publishers' caches failed: %s", e)
         log.info("the publishers' caches answered %s samples", " and ".join(map(str, fetched)) or "no")
-        try:
-            self._queue.put(REFILL_DONE, timeout=FETCH_TIMEOUT_S)
-        except queue.Full:
-            self._refill_done = True  # a full queue: stop telling refills apart rather than grow the set
+        self.fetched.set()
 
     def _on_refill(self, key: str, payload: bytes, publish_ns: int | None) -> None:
         if publish_ns is None or publish_ns >= self._refill_cutoff_ns:
@@ -204,6 +201,7 @@ class RecorderService:
                 item = self._queue.get(timeout=min(wait, 0.5))
             except queue.Empty:
                 self.write_gaps()
+                self._tend_refill()
                 continue
             self.handle(*item)
             self.check_disk()
@@ -213,10 +211,13 @@ class RecorderService:
                 except queue.Empty:
                     break
             self.write_gaps()
+            self._tend_refill()
 
-    def _end_refill(self) -> None:
-        """The second cache fetch's replies are all handled: one source again, nothing comes twice (and a
-        skewed remote clock cannot grow the set)."""
+    def _tend_refill(self) -> None:
+        """Once both cache fetches have answered and the queue has been empty (every reply handled): one
+        source again, nothing comes twice (and a skewed remote clock cannot grow the set)."""
+        if self._refill_done or not self.fetched.is_set() or not self._queue.empty():
+            return
         self._refill_done = True
         self._refilled.clear()
         log.info("refilled %d messages published before this recorder subscribed (first brought by: %s)",
@@ -233,11 +234,8 @@ class RecorderService:
             self._hold(f"flushing {self.writer.path} failed: {e}")
             return 0.5
 
-    def handle(self, key: str | None, payload: bytes | None, publish_ns: int | None, log_ns: int,
+    def handle(self, key: str | None, payload: bytes, publish_ns: int | None, log_ns: int,
                source: str | None = None) -> None:
-        if key is None and payload is None:
-            self._end_refill()
-            return
         if key is None or key == STATUS_KEY:
             self._follow_status(payload)
             if key is None:

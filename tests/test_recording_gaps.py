@@ -110,6 +110,7 @@ def recorder(bus_factory, tmp_path):
     cfg = build_config({"rig": {"session_dir": str(tmp_path)},
                         "recorder": {"chunk_seconds": 0.1, "queue_messages": 1000}})
     service = RecorderService(cfg, bus_factory("recorder"))
+    assert service.fetched.wait(30)  # its cache fetches are over (nothing cached yet): no refill below
     stop = threading.Event()
     thread = threading.Thread(target=service.run, args=(stop,), daemon=True)
 
@@ -141,6 +142,7 @@ def test_what_the_queue_had_no_room_for_is_counted_and_marked_in_the_file_and_on
         publisher.publish("log/test", note(str(i)))
     wait_for(lambda: recorder.overflowed + recorder._queue.qsize() >= 1501, 30, "every message received")
     recorder.start()
+    wait_for(lambda: not recorder._queue.full(), 30, "the writer to make room")  # "after" fits, then
     publisher.publish("log/test", note("after"))
     gap = announced.get(timeout=30)
     recorded = recorder.finish()
