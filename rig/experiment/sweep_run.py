@@ -41,7 +41,10 @@ def sweep_protocol(sweep: Sweep, settings: list, variant: str, population: str):
 
 def run_chunk(sweep: Sweep, chunk: Chunk, threads: int = 1) -> dict:
     """Compute one chunk on the CPU engine: its rows as columns, and where and how long it ran."""
-    os.environ["NUMBA_NUM_THREADS"] = str(threads)  # read once, when this worker first imports numba
+    if "numba" not in sys.modules:  # a fresh worker: numba reads it once, at import (and again at every
+        # compile, refusing a value that differs from its launched pool: so never once numba is in use here;
+        # CpuRunner(threads=) limits the runs' threads either way)
+        os.environ["NUMBA_NUM_THREADS"] = str(threads)
     from rig.agent.cpu_engine import CpuRunner
     from rig.experiment.analysis import BLOCK_RUNS
     from rig.experiment.reproduce import protocol_participants, protocol_specs
