@@ -1,4 +1,5 @@
-"""The camera process for real: a subprocess on a loopback router, talking over the bus."""
+"""The camera process for real: a subprocess on a loopback router, talking over the bus; the camera service's
+own logic (sources that vanish or end, odd frames, observer mode) in this process on the loopback bus."""
 
 import signal
 import subprocess
@@ -163,13 +164,13 @@ def write_video(path: Path, frames: int = 15) -> None:
 
 
 @pytest.fixture
-def service(bus_factory, tmp_path):
+def service(loop_factory, tmp_path):
     """start(**camera_values) runs a CameraService in this process on its own bus, in a thread."""
     running = []
 
     def start(**camera_values):
         cfg = build_config({"camera": {"calibration_dir": str(tmp_path / "calibration"), **camera_values}})
-        svc = CameraService(cfg, bus_factory("camera"))
+        svc = CameraService(cfg, loop_factory("camera", log_to_bus=True))  # its warnings on log/camera
         stop = threading.Event()
         svc.start()
         svc.thread = threading.Thread(target=svc.run, args=(stop,), daemon=True)
@@ -184,10 +185,10 @@ def service(bus_factory, tmp_path):
         svc.stop()
 
 
-def test_a_video_file_that_vanishes_is_reported_and_picked_up_again(service, bus_factory, tmp_path):
+def test_a_video_file_that_vanishes_is_reported_and_picked_up_again(service, loop_factory, tmp_path):
     video = tmp_path / "face.avi"
     write_video(video)
-    bus = bus_factory("test", log_to_bus=False)
+    bus = loop_factory("test", log_to_bus=False)
     expressions = Inbox(bus, "face/expression")
     logs = Inbox(bus, "log/camera")
     svc = service(source="file", file=str(video), retry_max_seconds=0.5)
@@ -203,10 +204,10 @@ def test_a_video_file_that_vanishes_is_reported_and_picked_up_again(service, bus
     assert svc.thread.is_alive()
 
 
-def test_a_file_that_ends_without_loop_reports_no_face(service, bus_factory, tmp_path):
+def test_a_file_that_ends_without_loop_reports_no_face(service, loop_factory, tmp_path):
     video = tmp_path / "short.avi"
     write_video(video, frames=5)
-    bus = bus_factory("test", log_to_bus=False)
+    bus = loop_factory("test", log_to_bus=False)
     expressions = Inbox(bus, "face/expression")
     logs = Inbox(bus, "log/camera")
     svc = service(source="file", file=str(video), loop=False)
@@ -216,8 +217,8 @@ def test_a_file_that_ends_without_loop_reports_no_face(service, bus_factory, tmp
     assert svc.thread.is_alive() and svc.grabber.ended
 
 
-def test_a_webcam_that_is_not_there_is_retried_without_dying(service, bus_factory, tmp_path):
-    bus = bus_factory("test", log_to_bus=False)
+def test_a_webcam_that_is_not_there_is_retried_without_dying(service, loop_factory, tmp_path):
+    bus = loop_factory("test", log_to_bus=False)
     expressions = Inbox(bus, "face/expression")
     logs = Inbox(bus, "log/camera")
     svc = service(source="webcam", device=str(tmp_path / "video9"), retry_max_seconds=0.5)
@@ -240,8 +241,8 @@ def test_a_webcam_camera_starts_without_torch(camera, bus_factory, tmp_path):
     assert "libtorch" not in maps and "/torch/" not in maps
 
 
-def test_observer_mode_face_follows_agent_steps(service, bus_factory):
-    bus = bus_factory("agent", log_to_bus=False)
+def test_observer_mode_face_follows_agent_steps(service, loop_factory):
+    bus = loop_factory("agent", log_to_bus=False)
     expressions = Inbox(bus, "face/expression")
     service()  # the defaults: synthetic source, observer driver, reference maze
     expressions.wait(lambda m: m.face_found and m.dominant == "neutral")
@@ -323,11 +324,11 @@ class OddFrames:
         pass
 
 
-def test_odd_frames_are_reported_as_no_face_and_the_loop_carries_on(bus_factory, tmp_path):
+def test_odd_frames_are_reported_as_no_face_and_the_loop_carries_on(loop_factory, tmp_path):
     cfg = build_config({"camera": {"calibration_dir": str(tmp_path), "source": "webcam"}})
-    watcher = bus_factory("test")
+    watcher = loop_factory("test")
     expressions = Inbox(watcher, "face/expression")
-    service = CameraService(cfg, bus_factory("camera", log_to_bus=False), source=OddFrames())
+    service = CameraService(cfg, loop_factory("camera", log_to_bus=False), source=OddFrames())
     assert isinstance(service.source, FrameSource)
     stop = threading.Event()
     service.start()

@@ -1,4 +1,5 @@
-"""The emotion process over a real router on loopback: in-process service and the real `earl-emotion`."""
+"""The emotion process: its service logic on the in-process loopback bus, the real `earl-emotion` over a real
+router on loopback."""
 
 import os
 import queue
@@ -60,10 +61,10 @@ def drain_run(states: "queue.Queue", run: int, count: int, timeout: float = 5.0)
 
 
 @pytest.mark.parametrize("name, model_class", [("rolls", RollsModel), ("tdrl", TDRLModel)])
-def test_service_publishes_the_models_emotion_and_resets_per_run(bus_factory, name, model_class):
-    service = EmotionService(bus_factory("emotion"), create_model(name), name)
+def test_service_publishes_the_models_emotion_and_resets_per_run(loop_factory, name, model_class):
+    service = EmotionService(loop_factory("emotion"), create_model(name), name)
     service.start()
-    agent, head = bus_factory("agent"), bus_factory("head")
+    agent, head = loop_factory("agent"), loop_factory("head")
     states: queue.Queue = queue.Queue()
     head.subscribe("emotion/state", states.put)
     probe_until_routed(agent, states)  # run 0 leaves the model excited: run 1 must start from neutral
@@ -82,10 +83,10 @@ def test_service_publishes_the_models_emotion_and_resets_per_run(bus_factory, na
     assert received[5].pleasure > received[4].pleasure
 
 
-def test_service_skips_provisional_steps(bus_factory):
-    service = EmotionService(bus_factory("emotion"), create_model("tdrl"), "tdrl")
+def test_service_skips_provisional_steps(loop_factory):
+    service = EmotionService(loop_factory("emotion"), create_model("tdrl"), "tdrl")
     service.start()
-    agent, head = bus_factory("agent"), bus_factory("head")
+    agent, head = loop_factory("agent"), loop_factory("head")
     states: queue.Queue = queue.Queue()
     head.subscribe("emotion/state", states.put)
     probe_until_routed(agent, states)
@@ -103,10 +104,10 @@ def test_service_skips_provisional_steps(bus_factory):
     assert service.steps == steps_before + 2
 
 
-def test_service_survives_malformed_and_extreme_steps(bus_factory):
-    service = EmotionService(bus_factory("emotion"), create_model("rolls"), "rolls")
+def test_service_survives_malformed_and_extreme_steps(loop_factory):
+    service = EmotionService(loop_factory("emotion"), create_model("rolls"), "rolls")
     service.start()
-    agent, head = bus_factory("agent"), bus_factory("head")
+    agent, head = loop_factory("agent"), loop_factory("head")
     states: queue.Queue = queue.Queue()
     head.subscribe("emotion/state", states.put)
     probe_until_routed(agent, states)
@@ -135,10 +136,10 @@ class Explodes:
         return Emotion(5.0, float("nan"), -3.0, {"rage": 7.0})
 
 
-def test_service_contains_a_broken_model(bus_factory, caplog):
-    service = EmotionService(bus_factory("emotion"), Explodes(), "explodes")
+def test_service_contains_a_broken_model(loop_factory, caplog):
+    service = EmotionService(loop_factory("emotion"), Explodes(), "explodes")
     service.start()
-    agent, head = bus_factory("agent"), bus_factory("head")
+    agent, head = loop_factory("agent"), loop_factory("head")
     states: queue.Queue = queue.Queue()
     head.subscribe("emotion/state", states.put)
     probe_until_routed(agent, states)

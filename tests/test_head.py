@@ -1,4 +1,5 @@
-"""The head: SerialHead over the emulator's pty, the head service on a real bus, the process itself."""
+"""The head: SerialHead over the emulator's pty, the head service on the loopback bus, the process itself
+over a real router."""
 
 import os
 import queue
@@ -90,17 +91,20 @@ def test_serial_head_on_a_missing_port_raises_a_typed_error(tmp_path):
 
 # --- the service on a real bus ------------------------------------------------------------------------
 
+NO_ROUTER = "tcp/127.0.0.1:1"  # the service tests run on the loopback bus: the config's endpoint is unused
+
+
 def head_config(router: str, port: str, **head):
     values = {"state_hz": 20.0, "reconnect_seconds": 0.1, "move_seconds": 0.05, **head}
     return build_config({"rig": {"connect": router}, "head": {"port": port, **values}})
 
 
 @pytest.fixture
-def service_factory(bus_factory):
+def service_factory(loop_factory):
     started = []
 
     def start(config):
-        service = HeadService(config, bus_factory("head"))
+        service = HeadService(config, loop_factory("head"))
         service.start()
         stop = threading.Event()
         thread = threading.Thread(target=service.run, args=(stop,), daemon=True)
@@ -114,11 +118,11 @@ def service_factory(bus_factory):
         thread.join(timeout=5)
 
 
-def test_emotion_drives_the_head_and_stop_goes_to_neutral(router, tmp_path, bus_factory, service_factory):
+def test_emotion_drives_the_head_and_stop_goes_to_neutral(tmp_path, loop_factory, service_factory):
     link = tmp_path / "head"
     with Emulator(link) as emulator:
-        service, stop, thread = service_factory(head_config(router, str(link)))
-        bus = bus_factory("emotion")
+        service, stop, thread = service_factory(head_config(NO_ROUTER, str(link)))
+        bus = loop_factory("emotion")
         states = States(bus)
         up = states.wait(lambda s: s.link == "up")
         assert "earl-head-emu" in up.firmware
@@ -136,11 +140,11 @@ def test_emotion_drives_the_head_and_stop_goes_to_neutral(router, tmp_path, bus_
         states.wait(lambda s: s.link == "down")
 
 
-def test_override_and_release(router, tmp_path, bus_factory, service_factory):
+def test_override_and_release(tmp_path, loop_factory, service_factory):
     link = tmp_path / "head"
     with Emulator(link) as emulator:
-        service_factory(head_config(router, str(link)))
-        bus = bus_factory("dashboard")
+        service_factory(head_config(NO_ROUTER, str(link)))
+        bus = loop_factory("dashboard")
         states = States(bus)
         happy = pad_to_pose(*EMOTIONS["happy"])
         states.wait(lambda s: s.commanded == happy.joints,
@@ -160,10 +164,10 @@ def test_override_and_release(router, tmp_path, bus_factory, service_factory):
                     poke=lambda: bus.publish("emotion/state", emotion("bored")))
 
 
-def test_waits_for_a_missing_port_and_recovers_from_an_unplug(router, tmp_path, bus_factory, service_factory):
+def test_waits_for_a_missing_port_and_recovers_from_an_unplug(tmp_path, loop_factory, service_factory):
     link = tmp_path / "head"
-    service, _, thread = service_factory(head_config(router, str(link)))
-    bus = bus_factory("emotion")
+    service, _, thread = service_factory(head_config(NO_ROUTER, str(link)))
+    bus = loop_factory("emotion")
     states = States(bus)
     states.wait(lambda s: s.link == "down")  # no emulator yet: the process waits, it does not die
     relaxed = pad_to_pose(*EMOTIONS["relaxed"])
@@ -182,11 +186,11 @@ def test_waits_for_a_missing_port_and_recovers_from_an_unplug(router, tmp_path, 
                                       for a in second.applied_poses()))
 
 
-def test_a_noisy_cable_is_survived(router, tmp_path, bus_factory, service_factory):
+def test_a_noisy_cable_is_survived(tmp_path, loop_factory, service_factory):
     link = tmp_path / "head"
     with Emulator(link, Faults(corrupt=0.01, seed=11)) as emulator:
-        service, _, _ = service_factory(head_config(router, str(link), reply_timeout_seconds=0.05))
-        bus = bus_factory("emotion")
+        service, _, _ = service_factory(head_config(NO_ROUTER, str(link), reply_timeout_seconds=0.05))
+        bus = loop_factory("emotion")
         states = States(bus)
         for name in ("happy", "angry", "bored"):
             pose = pad_to_pose(*EMOTIONS[name])
@@ -266,11 +270,11 @@ def test_serial_head_over_the_in_process_url_runs_the_firmware():
     assert emulated.applied_poses()[-1].positions == NEUTRAL_MILLI and not head.connected
 
 
-def test_a_stalled_host_resends_the_pose_after_the_watchdog_fired(router, tmp_path, bus_factory):
+def test_a_stalled_host_resends_the_pose_after_the_watchdog_fired(tmp_path, loop_factory):
     link = tmp_path / "head"
     with Emulator(link) as emulator:
-        config = head_config(router, str(link), watchdog_seconds=0.2, state_hz=10.0)
-        service = HeadService(config, bus_factory("head"))
+        config = head_config(NO_ROUTER, str(link), watchdog_seconds=0.2, state_hz=10.0)
+        service = HeadService(config, loop_factory("head"))
         service.on_emotion(emotion("happy"))
         happy = to_milli(pad_to_pose(*EMOTIONS["happy"]).joints)
         service.step(time.monotonic())  # connects and sends the pose
