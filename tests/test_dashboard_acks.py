@@ -1,7 +1,8 @@
 """Every command the dashboard sends is answered, and the answer reaches the screen.
 
 A real agent (`AgentService` serving in a thread), a real camera and head service (their command handlers
-only: no frames, an in-memory head) and the real dashboard under `run_test`, all on a loopback router.
+only: no frames, an in-memory head) and the real dashboard under `run_test`, all on the in-process loopback
+bus (rig.loopback).
 Each test presses one command's key and waits for its `ack/<process>` on screen: applied with what was done,
 or refused with why.
 """
@@ -28,23 +29,26 @@ from tests.test_agent_process import SOCIAL_SETTINGS as SETTINGS  # non-social, 
 SIZE = (150, 45)
 TIMEOUT = 20.0
 
+NO_ROUTER = "tcp/127.0.0.1:1"  # the config's endpoint: unused, every service here is on the loopback bus
+
 
 class Rig:
     """An agent serving on the bus, and the dashboard connected to it."""
 
-    def __init__(self, router, tmp_path, bus_factory, **agent):
+    def __init__(self, router, tmp_path, loop_factory, **agent):
         (tmp_path / "settings.toml").write_text(SETTINGS)
         self.cfg = build_config({
             "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
-            "agent": {"cap": 5000, "trials": 50, "pace_seconds": 0.01, "settings_file": str(tmp_path / "settings.toml"),
+            # a run far longer than any test: on this bus 50 trials of the CPU kernel end within a second
+            "agent": {"cap": 5000, "trials": 100000, "pace_seconds": 0.01, "settings_file": str(tmp_path / "settings.toml"),
                       "autostart": False, "status_every_seconds": 0.2, "setting": "non-social", **agent},
             "camera": {"calibration_dir": str(tmp_path / "calibration")}})
-        self.agent = AgentService(self.cfg, bus_factory("agent"))
+        self.agent = AgentService(self.cfg, loop_factory("agent"))
         self.thread = threading.Thread(target=self.agent.serve, daemon=True)
         self.thread.start()
         state = LiveState()
         # the dashboard's own settings are the shipped ones: what it offers must come from agent/status
-        self.app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
+        self.app = DashboardApp(link=RigLink(loop_factory("dashboard", log_to_bus=False), state), state=state,
                                 # an answer later than 3 s (a loaded machine) is still an answer here
                                 config=DashboardSection(refresh_hz=5, stale_seconds=30), setting="non-social",
                                 user="ana")
@@ -56,11 +60,11 @@ class Rig:
 
 
 @pytest.fixture
-def rig(router, tmp_path, bus_factory):
+def rig(tmp_path, loop_factory):
     made = []
 
     def make(**agent):
-        made.append(Rig(router, tmp_path, bus_factory, **agent))
+        made.append(Rig(NO_ROUTER, tmp_path, loop_factory, **agent))
         return made[-1]
 
     yield make
@@ -173,8 +177,8 @@ async def test_a_run_resumed_by_the_same_agent_shows_its_earlier_trials(rig):
     r = rig(cap=60)  # the same cap and trials as the session, or it would not be resumed
     async with r.app.run_test(size=SIZE) as pilot:
         await ready(pilot)
-        # choose early while the agent is idle (a non-social run of 50 trials of at most 60 steps would end
-        # within seconds on a quiet machine, and the picker would then not ask to replace it), then start
+        # choose early while the agent is idle (a non-social run would be running, and the picker would then
+        # ask to replace it), then start
         await pilot.press("t")
         await until_shown(pilot, "Setting for the next start")
         await pilot.press("down", "enter")
@@ -220,9 +224,9 @@ async def test_feedback_in_a_paced_step_is_applied(rig):
         await until_shown(pilot, "happy (cmd/feedback) applied", "counts for the paced step")
 
 
-async def test_calibration_commands_are_answered_in_the_wizard(rig, bus_factory):
+async def test_calibration_commands_are_answered_in_the_wizard(rig, loop_factory):
     r = rig()
-    camera = CameraService(r.cfg, bus_factory("camera"))
+    camera = CameraService(r.cfg, loop_factory("camera"))
     camera.bus.subscribe("cmd/calibrate", camera.on_calibrate)  # the command side of camera.start()
     async with r.app.run_test(size=SIZE) as pilot:
         await ready(pilot)
@@ -234,9 +238,9 @@ async def test_calibration_commands_are_answered_in_the_wizard(rig, bus_factory)
         await until_shown(pilot, "capture (cmd/calibrate) applied", "capturing for ana")
 
 
-async def test_head_override_is_answered_in_its_dialog(rig, bus_factory):
+async def test_head_override_is_answered_in_its_dialog(rig, loop_factory):
     r = rig()
-    head = HeadService(r.cfg, bus_factory("head"), head=SerialHead(serve(EmulatedHead())))
+    head = HeadService(r.cfg, loop_factory("head"), head=SerialHead(serve(EmulatedHead())))
     head.start()
     async with r.app.run_test(size=SIZE) as pilot:
         await ready(pilot)
@@ -247,9 +251,9 @@ async def test_head_override_is_answered_in_its_dialog(rig, bus_factory):
         await until_shown(pilot, "release (cmd/head) applied", "the emotion model drives the head again")
 
 
-async def test_a_command_nobody_answers_is_shown_as_unanswered(bus_factory):
+async def test_a_command_nobody_answers_is_shown_as_unanswered(loop_factory):
     state = LiveState()
-    app = DashboardApp(link=RigLink(bus_factory("dashboard", log_to_bus=False), state), state=state,
+    app = DashboardApp(link=RigLink(loop_factory("dashboard", log_to_bus=False), state), state=state,
                        config=DashboardSection(stale_seconds=0.5), setting="a", user="ana")
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("p")
