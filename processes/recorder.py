@@ -67,6 +67,7 @@ TRIAL_KEY = "agent/trial"
 NOT_RECORDED = frozenset({GAP_KEY})
 RECEIVE_FIFO = 100_000  # samples Zenoh's threads may hold for the receiving thread (a history refill at once)
 REFILL_DELAY_S = 1.0  # the second cache fetch starts this long after the stream's subscription
+REFILL_S = 5.0  # and the stream's own copies of what it fetched have reached the queue this long after it
 FETCH_TIMEOUT_S = 30.0  # a cache fetch's replies (tens of thousands at once) come within this
 STATUS_WAIT_S = 1.0  # at start, how long to wait for the agent's cached status before taking everything
 DRAIN_QUIET_S = 0.3  # at stop: what arrives until the bus has been quiet this long is still written...
@@ -131,11 +132,13 @@ class RecorderService:
         # REFILL_DELAY_S later for a sample published after the caches answered and before the publisher
         # knew of the new subscription (in neither otherwise). What was published before that cutoff is
         # written once, whichever way it came (_refilled), until the second fetch's replies are all handled
-        # (the queue empty once `fetched` is set: they were all queued before it).
+        # (the queue empty once `fetched` is set: they were all queued before it) and REFILL_S have passed
+        # (the stream's live copies of the same samples, behind in Zenoh's FIFO under load, are in too).
         self._refilled: set[tuple[str, int]] = set()
         self._refill_origin: collections.Counter = collections.Counter()
         self._refill_done = False
         self.fetched = threading.Event()  # both cache fetches have answered
+        self._fetched_at = 0.0
         self._refill_cutoff_ns = self._subscribed_ns + int(REFILL_DELAY_S * 1e9)
         self._fetcher = threading.Thread(target=self._fetch_caches, name="recorder-fetch", daemon=True)
         self._fetcher.start()
@@ -177,6 +180,7 @@ class RecorderService:
             except Exception as e:  # closing, or the router went away: the stream goes on
                 log.warning("fetching the publishers' caches failed: %s", e)
         log.info("the publishers' caches answered %s samples", " and ".join(map(str, fetched)) or "no")
+        self._fetched_at = time.monotonic()
         self.fetched.set()
 
     def _on_refill(self, key: str, payload: bytes, publish_ns: int | None) -> None:
@@ -214,9 +218,10 @@ class RecorderService:
             self._tend_refill()
 
     def _tend_refill(self) -> None:
-        """Once both cache fetches have answered and the queue has been empty (every reply handled): one
-        source again, nothing comes twice (and a skewed remote clock cannot grow the set)."""
-        if self._refill_done or not self.fetched.is_set() or not self._queue.empty():
+        """Once both cache fetches have answered, REFILL_S have passed and the queue has been empty (every
+        reply handled): one source again, nothing comes twice (and a skewed remote clock cannot grow the set)."""
+        if (self._refill_done or not self.fetched.is_set() or time.monotonic() - self._fetched_at < REFILL_S
+                or not self._queue.empty()):
             return
         self._refill_done = True
         self._refilled.clear()
