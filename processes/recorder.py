@@ -140,8 +140,7 @@ class RecorderService:
         self.fetched = threading.Event()  # both cache fetches have answered
         self._fetched_at = 0.0
         self._refill_cutoff_ns = self._subscribed_ns + int(REFILL_DELAY_S * 1e9)
-        self._fetcher = threading.Thread(target=self._fetch_caches, name="recorder-fetch", daemon=True)
-        self._fetcher.start()
+        threading.Thread(target=self._fetch_caches, name="recorder-fetch", daemon=True).start()
 
     # --- receiving: Zenoh's FIFO -> stamped -> the bounded queue (overflow counted) ---------------------
 

@@ -141,12 +141,14 @@ class LoopbackHub:
         subscriber = _Subscriber(zenoh.KeyExpr(key), on_sample, self)
         with self._lock:
             if history:
-                for cache in self._caches:
-                    if subscriber.key.intersects(zenoh.KeyExpr(cache.key)):
-                        for payload in cache.cache:
-                            self._deliveries.put((subscriber, _Sample(cache.key, _Payload(payload))))
+                for cached_key, payload in self._cached(subscriber.key):
+                    self._deliveries.put((subscriber, _Sample(cached_key, _Payload(payload))))
             self._subscribers.append(subscriber)
         return subscriber
+
+    def _cached(self, expr: zenoh.KeyExpr) -> list[tuple[str, bytes]]:
+        """(key, payload) of every cached sample on `expr`, cache by cache, oldest first (lock held)."""
+        return [(c.key, payload) for c in self._caches if expr.intersects(zenoh.KeyExpr(c.key)) for payload in c.cache]
 
     def _remove(self, subscriber: _Subscriber) -> None:
         with self._lock:
@@ -226,10 +228,8 @@ class LoopbackBus(Bus):
     def fetch_cached(self, suffix: str, handler: Callable[[str, bytes, int | None], None], *,
                      timeout: float = 30.0) -> int:
         self._check_open()
-        expr = zenoh.KeyExpr(self.key(suffix))
         with self.hub._lock:
-            held = [(c.key, payload) for c in self.hub._caches if c.cache.maxlen and expr.intersects(zenoh.KeyExpr(c.key))
-                    for payload in c.cache]
+            held = self.hub._cached(zenoh.KeyExpr(self.key(suffix)))
         for key, payload in held:  # no Zenoh timestamps in process
             self._dispatch(key, handler, self.suffix(key), payload, None)
         return len(held)
