@@ -24,7 +24,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 
 from rig import messages
-from rig.bus import Bus
+from rig.bus import KEPT, Bus
 from rig.recording.channels import IMAGE_SCHEMA_NAME
 from rig.recording.export import export
 from rig.recording.reader import read_metadata, read_part, read_recording
@@ -47,6 +47,9 @@ RECORDER_PREVIEW_HZ = 0.5
 CAMERA_PREVIEW_HZ = 8.0
 PREVIEWS = 4
 REACTIONS = 3  # complete paced steps in the first part
+# one xdist worker builds the module's rig once and runs every test on it (loadgroup would otherwise
+# hand tests to both workers and each would build a rig of its own)
+pytestmark = pytest.mark.xdist_group("recorder")
 
 
 class Counter:
@@ -71,6 +74,12 @@ class Counter:
 
 def decoded(payloads, kind):
     return [messages.decode(p, kind) for p in payloads]
+
+
+def in_order_within(part: list, whole: list) -> bool:
+    """Whether `part` is `whole` with some items left out (same order)."""
+    rest = iter(whole)
+    return all(item in rest for item in part)
 
 
 def recorded_by_key(path) -> dict[str, list]:
@@ -191,7 +200,12 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
     for key in ("agent/step", "agent/trial", "agent/status", "agent/reaction", "face/expression"):
         assert key in counts, f"the subscriber saw no {key}"
     previews = counts.pop("camera/preview")
-    assert {k: recorded.get(k) for k in counts} == counts
+    # a kept key is sent with blocking congestion control: the recording holds exactly what the watcher got;
+    # a stream (unpaced agent/step, face/expression) is sent with DROP, which the plain watcher may miss under
+    # load and the recorder's advanced subscriber recovers: at least as many (the next test: none missing)
+    assert {k: recorded.get(k) for k in counts if k.startswith(KEPT)} == {
+        k: n for k, n in counts.items() if k.startswith(KEPT)}
+    assert all(recorded.get(k, 0) >= n for k, n in counts.items()), (recorded, counts)
     # previews at the recorder's reduced rate: fewer than the camera sent, but some, and spaced by the rate
     assert 0 < recorded["camera/preview"] < previews
     gaps = [b - a for a, b in zip(preview_times, preview_times[1:])]
@@ -203,8 +217,19 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
 def test_payloads_are_the_subscribers_in_order_and_reactions_match_steps(rig):
     part0 = recorded_by_key(rig["session"] / "recording-000.mcap")
     for key, payloads in rig["part0_counts"].items():
-        if key != "camera/preview":
+        if key.startswith(KEPT):
             assert [m.payload for m in part0[key]] == payloads, key
+        elif key != "camera/preview":  # a DROP stream: everything the watcher got, in its order (see above)
+            assert in_order_within(payloads, [m.payload for m in part0[key]]), key
+    # every step from the agent's first to its last before the pause, once each
+    step_payloads = [m.payload for m in part0["agent/step"]]
+    assert len(set(step_payloads)) == len(step_payloads)
+    by_trial = defaultdict(list)
+    for s in decoded(step_payloads, messages.AgentStep):
+        if not s.provisional:
+            by_trial[s.trial].append(s.step)
+    assert sorted(by_trial) == list(range(1, len(by_trial) + 1))
+    assert all(sorted(n) == list(range(1, len(n) + 1)) for n in by_trial.values())
     steps = {(s.trial, s.step): s for s in decoded([m.payload for m in part0["agent/step"]], messages.AgentStep)
              if not s.provisional}
     reactions = decoded([m.payload for m in part0["agent/reaction"]], messages.AgentReaction)
