@@ -1,8 +1,11 @@
 """Shared fixtures: a real Zenoh router on a free loopback port (multicast scouting off) and clients."""
 
+import fcntl
 import socket
+import tempfile
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -29,17 +32,38 @@ def wait_for(condition: Callable[[], object], timeout: float = 30.0, what: str |
         time.sleep(interval)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def compiled_kernels() -> None:
-    """Compile the CPU kernel's live step once, here, before any test. Its disk cache then serves every
-    agent subprocess; on a fresh clone the first agent a test starts would otherwise compile it (half a
-    minute, minutes under load) while the test waits a few seconds for its first step."""
-    from rig.agent.live import LiveRun
+def compile_kernel(kernel: str) -> None:
+    """Run the CPU kernel's live step ("live") or its batch loop in one precision for a few steps: numba
+    compiles it (half a minute to a minute) or, when its disk cache has it, loads it (a second)."""
     from rig.settings import get_setting
     from rig.world.maze import load_maze
-    run = LiveRun(load_maze("reference"), get_setting("non-social"), trials=1, cap=2, seed=0)
-    run.act()
-    run.learn()
+    maze, setting = load_maze("reference"), get_setting("non-social")
+    if kernel == "live":
+        from rig.agent.live import LiveRun
+        run = LiveRun(maze, setting, trials=1, cap=2, seed=0)
+        run.act()
+        run.learn()
+    else:
+        from rig.agent.cpu_engine import CpuRunner
+        from rig.agent.runner import RunSpec
+        CpuRunner(maze, [RunSpec(setting, 1, 0)], trials=1, cap=5, precision=kernel, threads=1).advance(10)
+
+
+KERNELS = ("live", "float64", "float32")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels(worker_id: str) -> None:
+    """Compile the CPU kernels once, here, before any test; their disk cache then serves every test, agent
+    subprocess and Ray worker. On a fresh clone the first agent a test starts would otherwise compile inside
+    the test's wait for its first step, and each test worker and Ray worker would compile the same kernel
+    at once. One lock per kernel: the first worker to take it compiles, the next loads what it wrote; the
+    workers start from opposite ends, so that two cores compile two kernels at a time."""
+    order = KERNELS if worker_id in ("master", "gw0") else KERNELS[::-1]
+    for kernel in order:
+        with open(Path(tempfile.gettempdir()) / f"earl-tests-kernel-{kernel}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            compile_kernel(kernel)
 
 
 def free_port() -> int:

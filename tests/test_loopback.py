@@ -22,19 +22,38 @@ def status(trial: int) -> AgentStatus:
                        variant="default", trials_total=10, maze="reference", time=now())
 
 
+def routed(send, received: queue.Queue) -> None:
+    """Send probes until `received` gets one. Zenoh routes a new subscription to the publisher a moment
+    later and drops what is published before (on a loaded machine, seconds); the loopback bus at once."""
+    wait_for(lambda: send() or not received.empty(), what="the new subscription to be routed", interval=0.1)
+
+
+def real(received: queue.Queue, n: int, probe) -> list:
+    """The next `n` messages that are not probes."""
+    out: list = []
+    while len(out) < n:
+        message = received.get(timeout=30)
+        if not probe(message):
+            out.append(message)
+    return out
+
+
 def test_publish_subscribe_history_acks_and_presence_agree(buses):
     agent, dashboard = buses("agent"), buses("dashboard", log_to_bus=False)
     got: queue.Queue = queue.Queue()
     dashboard.subscribe("agent/status", got.put)
     pub = agent.publisher("agent/status", history=2)
+    routed(lambda: pub.put(encode(status(0))), got)  # trial 0: a probe
     for trial in (1, 2, 3):
         pub.put(encode(status(trial)))
-    assert [got.get(timeout=30).trial for _ in range(3)] == [1, 2, 3]  # in order
+    assert [s.trial for s in real(got, 3, lambda s: s.trial == 0)] == [1, 2, 3]  # in order
     batched: queue.Queue = queue.Queue()  # a batched subscription: the same messages, the same order
     dashboard.subscribe("log/agent", batched.put, batched=True)
+    routed(lambda: agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message="probe")),
+           batched)
     for n in range(500):
         agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message=str(n)))
-    assert [batched.get(timeout=30).message for _ in range(500)] == [str(n) for n in range(500)]
+    assert [r.message for r in real(batched, 500, lambda r: r.message == "probe")] == [str(n) for n in range(500)]
     # a late joiner that asks for history gets the cache (the last 2), one that does not gets nothing old
     late, plain = queue.Queue(), queue.Queue()
     dashboard.subscribe("agent/status", late.put, history=True)
@@ -44,15 +63,16 @@ def test_publish_subscribe_history_acks_and_presence_agree(buses):
     assert dashboard.fetch_cached("**", lambda key, payload, ns: fetched.append(key)) == 2
     assert fetched == ["agent/status"] * 2
     # a malformed message is dropped; the subscription lives on
+    routed(lambda: pub.put(encode(status(0))), plain)
     agent.put_raw("agent/status", b"{not json")
     pub.put(encode(status(4)))
-    assert plain.get(timeout=30).trial == 4
+    assert real(plain, 1, lambda s: s.trial == 0)[0].trial == 4
     # acknowledge answers on ack/<process>; a wildcard subscription needs its kind
     acks: queue.Queue = queue.Queue()
     dashboard.subscribe("ack/*", acks.put, kind=CommandAck)
     with pytest.raises(ValueError, match="wildcard"):
         dashboard.subscribe("ack/*", acks.put)
-    agent.acknowledge("cmd/experiment", "pause", refused="nothing to pause")
+    routed(lambda: agent.acknowledge("cmd/experiment", "pause", refused="nothing to pause"), acks)
     ack = acks.get(timeout=30)
     assert (ack.process, ack.outcome, ack.detail) == ("agent", "refused", "nothing to pause")
     # presence: tokens come and go, watchers hear both
@@ -80,9 +100,8 @@ def test_a_handler_that_raises_does_not_end_the_subscription(buses):
         got.put(reading)
 
     agent.subscribe("face/expression", handler)
-    for _ in range(2):
-        camera.publish("face/expression", face("happy"))
-    assert got.get(timeout=30).dominant == "happy"
+    routed(lambda: camera.publish("face/expression", face("happy")), got)  # the first one heard raised
+    assert len(calls) >= 2 and got.get().dominant == "happy"
 
 
 def test_publish_checks_the_message_against_the_keys_type(buses):

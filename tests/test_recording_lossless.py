@@ -26,6 +26,9 @@ from tests.conftest import free_port, rig_overrides, wait_for
 BEFORE_KILL_STEPS = 600  # steps recorded in the first part before its recorder is killed
 AFTER_RESTART_STEPS = 300  # live steps in the restarted recorder's part before the rig is stopped
 MAX_STEPS_MISSING_S = 1.0  # of steps across a kill -9, what a gap record may stand for (docs/recording.md)
+# one xdist worker builds the module's rig once for both tests (loadgroup would otherwise give each worker one
+# test and each would build a rig)
+pytestmark = pytest.mark.xdist_group("recording_lossless")
 
 
 @pytest.fixture(scope="module")
