@@ -446,7 +446,8 @@ def _build_section(name: str, kind: type[Section], values: Any, source: str,
     """msgspec stops at the first bad key: report it, drop it and try again, so one run names every one."""
     if not isinstance(values, dict):
         return kind(), [f"config section [{name}] must be a table, got {values!r}" + _where(source, False)]
-    values, problems = dict(values), []
+    values = dict(values)
+    problems: list[str] = []
     while True:
         try:
             return msgspec.convert(values, kind), problems

@@ -128,7 +128,7 @@ class Session:
     def all_in(root: str | Path) -> list[Session]:
         """Every readable session under `root`, oldest first (by directory name, which starts with time)."""
         root = Path(root).expanduser()
-        found = []
+        found: list[Session] = []
         if not root.is_dir():
             return found
         for meta in sorted(root.glob("*/session.json")):
@@ -173,7 +173,7 @@ class Session:
             os.fsync(f.fileno())
 
     def read_trials(self) -> list[dict[str, Any]]:
-        rows = []
+        rows: list[dict[str, Any]] = []
         path = self.path / "trials.jsonl"
         if not path.exists():
             return rows

@@ -30,6 +30,8 @@ def serve(head: EmulatedHead) -> str:
 
 
 class Serial(SerialBase):
+    is_open: bool  # SerialBase's, set in its __init__ (untyped there)
+
     def open(self) -> None:
         if self._port is None:
             raise SerialException("Port must be configured before it can be used.")

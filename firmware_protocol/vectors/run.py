@@ -34,7 +34,7 @@ class CDevice:
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self.proc.stdin.write(line + "\n")
         self.proc.stdin.flush()
-        events = []
+        events: list[dict] = []
         while True:
             answer = self.proc.stdout.readline()
             if not answer:

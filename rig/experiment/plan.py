@@ -100,7 +100,7 @@ def simulate_power(windows, sizes, simulations: int, seed: int = SIMULATION_SEED
     expected = [expected_verdict(finding, d) for _, _, finding, d in windows]
     pool = min(len(d) for *_, d in windows)
     rng = np.random.default_rng(seed)
-    hits = {(arm, window): {} for arm, window, _, _ in windows}
+    hits: dict[tuple, dict[int, float]] = {(arm, window): {} for arm, window, _, _ in windows}
     bar = tqdm(total=len(sizes) * simulations, unit="study", desc="power", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
     try:

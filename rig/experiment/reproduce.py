@@ -29,7 +29,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -238,7 +238,7 @@ class Reproduction:
                                      "by earl reproduce; choose a new or empty --out")
             self.out.mkdir(parents=True, exist_ok=True)
             atomic_write(self.manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
-        checkpoint = {}
+        checkpoint: dict[str, Any] = {}
         try:
             size = self.csv_path.stat().st_size if self.csv_path.exists() else 0
             fits = None if runner is None else (lambda state: check_reproduce_state(state, runner, size))

@@ -98,7 +98,8 @@ def analyse_cells(out: Path, sweep: Sweep, *, progress: bool = True) -> list[dic
             task = ray.remote(cell_summary).options(num_cpus=1, max_retries=2)
             sweep_ref = ray.put(sweep)
             limit = 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)
-            queue, inflight = list(reversed(cells)), {}
+            queue = list(reversed(cells))
+            inflight: dict = {}
             while queue or inflight:
                 while queue and len(inflight) < limit:
                     cell = queue.pop()

@@ -82,6 +82,8 @@ class ReplyPacketizer(Packetizer):
     """Device frames, decoded, onto the link's reply queue. Packetizer's own buffer would grow without
     bound on a stream with no delimiter; FrameSplitter cuts such a run at MAX_PACKET and resyncs."""
 
+    transport: ReaderThread | None  # pyserial's, set by the reader thread (untyped there)
+
     def __init__(self, link: HeadLink, replies: queue.Queue):
         super().__init__()
         self._link = link
@@ -115,6 +117,8 @@ class PortReader(ReaderThread):
     On a vanished pty or USB adapter the posix `in_waiting` raises OSError, not the SerialException that
     `ReaderThread.run` catches: the thread would die with a traceback and the link would learn of the
     loss only at the next request's timeout."""
+
+    protocol: ReplyPacketizer | None  # pyserial's, set in run() (untyped there)
 
     def run(self) -> None:
         try:

@@ -52,7 +52,7 @@ def calibrate_renders(render_expression: Renderer, tracker, rng: np.random.Gener
     """Prototypes averaged from `frames` completely tracked renders of each expression (each tracked cold)."""
     points = {}
     for expression in EXPRESSIONS:
-        samples = []
+        samples: list[np.ndarray] = []
         while len(samples) < frames:
             tracker.reset()
             constellation = tracker.track(render_expression(expression, rng))

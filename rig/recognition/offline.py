@@ -119,7 +119,7 @@ def write_table(rows: Iterator[dict], out: Path) -> int:
     tmp = out.with_name(out.name + ".tmp")
     count = 0
     if out.suffix == ".parquet":
-        table = {c: [] for c in columns}
+        table: dict[str, list] = {c: [] for c in columns}
         for r in rows:
             for c in columns:
                 table[c].append(r[c])
