@@ -43,19 +43,48 @@ def free_port() -> int:
 
 
 def step_message(n: int) -> AgentStep:
-    return AgentStep(session="bench", setting="non-social", run=0, trial=1, step=n, x=150.0, y=70.0, heading=8,
-                     cell=(7, 3), action=0, env_reward=0.0, social_reward=0.0, value=0.1, next_value=0.1,
-                     td_error=0.01, preferences=[0.1, 0.2, 0.3, 0.4, 0.5], in_social_cell=False, paced=False,
-                     time=time.time())
+    return AgentStep(
+        session="bench",
+        setting="non-social",
+        run=0,
+        trial=1,
+        step=n,
+        x=150.0,
+        y=70.0,
+        heading=8,
+        cell=(7, 3),
+        action=0,
+        env_reward=0.0,
+        social_reward=0.0,
+        value=0.1,
+        next_value=0.1,
+        td_error=0.01,
+        preferences=[0.1, 0.2, 0.3, 0.4, 0.5],
+        in_social_cell=False,
+        paced=False,
+        time=time.time(),
+    )
 
 
 def start_router(port: int) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "processes.router", "--set", f"router.listen=tcp/127.0.0.1:{port}",
-                             "--set", "rig.rig_id=bench"], cwd=ROOT, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "processes.router",
+            "--set",
+            f"router.listen=tcp/127.0.0.1:{port}",
+            "--set",
+            "rig.rig_id=bench",
+        ],
+        cwd=ROOT,
+        stderr=subprocess.DEVNULL,
+    )
     for _ in range(200):
         try:
-            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id="bench", announce=False,
-                        log_to_bus=False, timeout=0.5).close()
+            Bus.connect(
+                f"tcp/127.0.0.1:{port}", process="probe", rig_id="bench", announce=False, log_to_bus=False, timeout=0.5
+            ).close()
             return proc
         except Exception:
             time.sleep(0.05)
@@ -100,9 +129,11 @@ def latency(endpoint: str, count: int, rate: float) -> None:
         next_at += interval
     done.wait(10)
     lat_ms = [(got[n] - sent[n]) * 1000 for n in sent if n in got]
-    print(f"hop latency agent/step via router ({len(lat_ms)}/{count} received at {rate:.0f}/s): "
-          f"p50 {statistics.median(lat_ms):.3f} ms, p99 {percentile(lat_ms, 0.99):.3f} ms, "
-          f"max {max(lat_ms):.3f} ms")
+    print(
+        f"hop latency agent/step via router ({len(lat_ms)}/{count} received at {rate:.0f}/s): "
+        f"p50 {statistics.median(lat_ms):.3f} ms, p99 {percentile(lat_ms, 0.99):.3f} ms, "
+        f"max {max(lat_ms):.3f} ms"
+    )
 
     # throughput: as fast as the sender can go (reliable, blocking congestion control: nothing dropped)
     got.clear()
@@ -128,9 +159,11 @@ def latency(endpoint: str, count: int, rate: float) -> None:
     sent_s = time.perf_counter() - start
     done.wait(30)
     elapsed = counter["last"] - start
-    print(f"throughput agent/step via router: {counter['n']}/{total} delivered, "
-          f"{counter['n'] / elapsed:,.0f} msg/s delivered ({total / sent_s:,.0f} msg/s put), "
-          f"{len(payloads[0])} bytes each")
+    print(
+        f"throughput agent/step via router: {counter['n']}/{total} delivered, "
+        f"{counter['n'] / elapsed:,.0f} msg/s delivered ({total / sent_s:,.0f} msg/s put), "
+        f"{len(payloads[0])} bytes each"
+    )
     sender.close()
     receiver.close()
 
@@ -170,8 +203,12 @@ def learner_vs_agent(endpoint: str, seconds: float, rounds: int) -> None:
         core.learn(0.0)
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = build_config({"rig": {"connect": endpoint, "rig_id": "bench", "session_dir": tmp},
-                            "agent": {"cap": 5000, "autostart": False, "seed": 0}})
+        cfg = build_config(
+            {
+                "rig": {"connect": endpoint, "rig_id": "bench", "session_dir": tmp},
+                "agent": {"cap": 5000, "autostart": False, "seed": 0},
+            }
+        )
         bus = Bus.connect(cfg, process="agent", log_to_bus=False)
         # the subscriber that receives every step runs in its own process, so that its decoding is not
         # billed to the agent's CPU time
@@ -195,14 +232,20 @@ def learner_vs_agent(endpoint: str, seconds: float, rounds: int) -> None:
         trials = len(service.records)
         bus.close()
     (cn, cw, cc, ct), (an, aw, ac, at) = totals["core"], totals["agent"]
-    print(f"learning core alone (LiveRun act+learn): {cn / cw:,.0f} steps/s wall, {cn / ct:,.0f} steps per CPU s "
-          f"of the stepping thread, {cn / cc:,.0f} per CPU s of the process")
-    print(f"live agent unpaced, publishing every step: {an / aw:,.0f} steps/s wall, {an / at:,.0f} steps per CPU s "
-          f"of the stepping thread, {an / ac:,.0f} per CPU s of the process (Zenoh's I/O threads included); "
-          f"{got}/{sent} steps received by a subscriber process, {trials} trials finished")
-    print(f"live agent / learning core: {100 * (an / aw) / (cn / cw):.1f}% wall, "
-          f"{100 * (an / at) / (cn / ct):.1f}% stepping-thread CPU, {100 * (an / ac) / (cn / cc):.1f}% process CPU; "
-          f"{rounds} alternating rounds of {seconds:.1f} s each")
+    print(
+        f"learning core alone (LiveRun act+learn): {cn / cw:,.0f} steps/s wall, {cn / ct:,.0f} steps per CPU s "
+        f"of the stepping thread, {cn / cc:,.0f} per CPU s of the process"
+    )
+    print(
+        f"live agent unpaced, publishing every step: {an / aw:,.0f} steps/s wall, {an / at:,.0f} steps per CPU s "
+        f"of the stepping thread, {an / ac:,.0f} per CPU s of the process (Zenoh's I/O threads included); "
+        f"{got}/{sent} steps received by a subscriber process, {trials} trials finished"
+    )
+    print(
+        f"live agent / learning core: {100 * (an / aw) / (cn / cw):.1f}% wall, "
+        f"{100 * (an / at) / (cn / ct):.1f}% stepping-thread CPU, {100 * (an / ac) / (cn / cc):.1f}% process CPU; "
+        f"{rounds} alternating rounds of {seconds:.1f} s each"
+    )
 
 
 def main() -> int:

@@ -35,19 +35,45 @@ def main() -> None:
     parser.add_argument("--number", type=int, default=100_000)
     n = parser.parse_args().number
     samples = [
-        AgentStep(session="20261215T000000.000000Z-a-run0", setting="a", run=0, trial=1, step=1, x=1.0, y=2.0,
-                  heading=8, cell=(0, 0), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                  td_error=0.0, preferences=[0.1] * 5, in_social_cell=False, paced=False),
-        FaceExpression(frame=1, capture_time=1.0, latency_ms=1.0, face_found=True, dominant="fear",
-                       intensities={"neutral": 0.2, "happy": 0.3, "fear": 0.5}, points=[(0.1, 0.2)] * 9,
-                       point_names=["p"] * 9),
+        AgentStep(
+            session="20261215T000000.000000Z-a-run0",
+            setting="a",
+            run=0,
+            trial=1,
+            step=1,
+            x=1.0,
+            y=2.0,
+            heading=8,
+            cell=(0, 0),
+            action=0,
+            env_reward=0.0,
+            social_reward=0.0,
+            value=0.0,
+            next_value=0.0,
+            td_error=0.0,
+            preferences=[0.1] * 5,
+            in_social_cell=False,
+            paced=False,
+        ),
+        FaceExpression(
+            frame=1,
+            capture_time=1.0,
+            latency_ms=1.0,
+            face_found=True,
+            dominant="fear",
+            intensities={"neutral": 0.2, "happy": 0.3, "fear": 0.5},
+            points=[(0.1, 0.2)] * 9,
+            point_names=["p"] * 9,
+        ),
     ]
     for message in samples:
         payload, kind = messages.encode(message), type(message)
         bare = msgspec.json.Decoder(kind)
-        print(f"{messages.schema_of(kind):18s} {len(payload):4d} bytes: msgspec decode "
-              f"{per_call_us(lambda: bare.decode(payload), n):.2f} us, with the envelope check "
-              f"{per_call_us(lambda: messages.decode(payload, kind), n):.2f} us")
+        print(
+            f"{messages.schema_of(kind):18s} {len(payload):4d} bytes: msgspec decode "
+            f"{per_call_us(lambda: bare.decode(payload), n):.2f} us, with the envelope check "
+            f"{per_call_us(lambda: messages.decode(payload, kind), n):.2f} us"
+        )
     deep = b'{"schema":"cmd.experiment/1","action":"pause","x":' + b"[" * 2000 + b"]" * 2000 + b"}"
     future = b'{"schema":"cmd.experiment/99","action":"pause"}'
     deep_us = per_call_us(lambda: refuse(deep, ExperimentCommand), max(1, n // 100))

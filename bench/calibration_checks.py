@@ -47,30 +47,49 @@ def main(argv: list[str] | None = None) -> int:
     limits, w = CaptureLimits(), DEFAULT_WEIGHTS
     print(f"limits: {limits}")
     trackers = {
-        "stickers": (StickerTracker(), lambda seed: sticker_renderer(FaceIdentity.random(seed), args.motion, args.noise)),
-        "landmarks": (LandmarkTracker(detect_every=1), lambda seed: (lambda e, rng: render_photo(
-            {e: 1.0}, random_scene(rng, motion=args.motion, noise=args.noise), rng))),
+        "stickers": (
+            StickerTracker(),
+            lambda seed: sticker_renderer(FaceIdentity.random(seed), args.motion, args.noise),
+        ),
+        "landmarks": (
+            LandmarkTracker(detect_every=1),
+            lambda seed: (
+                lambda e, rng: render_photo({e: 1.0}, random_scene(rng, motion=args.motion, noise=args.noise), rng)
+            ),
+        ),
     }
     half = args.frames // 2
     for name, (tracker, make) in trackers.items():
         for seed in args.seeds:
             rng, render_expression = np.random.default_rng(seed), make(seed)
-            clean = {e: summarise(e, samples(render_expression, tracker, [e] * args.frames, rng), args.frames, w)
-                     for e in EXPRESSIONS}
-            straddle = summarise("happy", samples(render_expression, tracker,
-                                                  ["neutral"] * half + ["happy"] * (args.frames - half), rng),
-                                 args.frames, w)
-            separations = {f"{a}-{b}": weighted_distance(clean[a].prototype, clean[b].prototype, w)
-                           for a, b in (("neutral", "happy"), ("neutral", "fear"), ("happy", "fear"))}
+            clean = {
+                e: summarise(e, samples(render_expression, tracker, [e] * args.frames, rng), args.frames, w)
+                for e in EXPRESSIONS
+            }
+            straddle = summarise(
+                "happy",
+                samples(render_expression, tracker, ["neutral"] * half + ["happy"] * (args.frames - half), rng),
+                args.frames,
+                w,
+            )
+            separations = {
+                f"{a}-{b}": weighted_distance(clean[a].prototype, clean[b].prototype, w)
+                for a, b in (("neutral", "happy"), ("neutral", "fear"), ("happy", "fear"))
+            }
             refused_clean = [e for e, c in clean.items() if capture_problem(c, limits)] or (
-                [separation_problem(clean, limits, w)[0]] if separation_problem(clean, limits, w) else [])
-            print(f"{name:9} seed {seed}: clean spread "
-                  + " ".join(f"{c.spread:.3f}" for c in clean.values()) + "  drift "
-                  + " ".join(f"{c.drift:.3f}" for c in clean.values())
-                  + "  separation " + " ".join(f"{k} {v:.3f}" for k, v in separations.items())
-                  + f" | straddling: spread {straddle.spread:.3f} drift {straddle.drift:.3f}"
-                  + f" | refused: clean {refused_clean or 'none'}, straddling "
-                  + ("yes" if capture_problem(straddle, limits) else "NO"))
+                [separation_problem(clean, limits, w)[0]] if separation_problem(clean, limits, w) else []
+            )
+            print(
+                f"{name:9} seed {seed}: clean spread "
+                + " ".join(f"{c.spread:.3f}" for c in clean.values())
+                + "  drift "
+                + " ".join(f"{c.drift:.3f}" for c in clean.values())
+                + "  separation "
+                + " ".join(f"{k} {v:.3f}" for k, v in separations.items())
+                + f" | straddling: spread {straddle.spread:.3f} drift {straddle.drift:.3f}"
+                + f" | refused: clean {refused_clean or 'none'}, straddling "
+                + ("yes" if capture_problem(straddle, limits) else "NO")
+            )
     return 0
 
 

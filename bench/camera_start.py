@@ -53,10 +53,21 @@ def one_start(endpoint: str, bus: Bus, reported: threading.Event, folder: Path, 
         notify.bind(str(notify_path))
         notify.settimeout(timeout)
         reported.clear()
-        args = [sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{endpoint}'",
-                "--set", "camera.source='webcam'", "--set", f"camera.device='{folder / 'video9'}'",
-                "--set", f"camera.calibration_dir='{folder / 'calibration'}'",
-                "--set", f"rig.session_dir='{folder / 'sessions'}'"]  # its owner lock, apart from any rig's
+        args = [
+            sys.executable,
+            "-m",
+            "processes.camera",
+            "--set",
+            f"rig.connect='{endpoint}'",
+            "--set",
+            "camera.source='webcam'",
+            "--set",
+            f"camera.device='{folder / 'video9'}'",
+            "--set",
+            f"camera.calibration_dir='{folder / 'calibration'}'",
+            "--set",
+            f"rig.session_dir='{folder / 'sessions'}'",
+        ]  # its owner lock, apart from any rig's
         env = {**os.environ, "NOTIFY_SOCKET": str(notify_path)}
         start = time.monotonic()
         proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -66,8 +77,12 @@ def one_start(endpoint: str, bus: Bus, reported: threading.Event, folder: Path, 
             ready = time.monotonic() - start
             if not reported.wait(timeout):
                 raise RuntimeError("the camera did not report the vanished webcam")
-            result = {"ready_s": ready, "reported_s": time.monotonic() - start,
-                      "peak_mib": peak_rss_mib(proc.pid), "torch": maps_torch(proc.pid)}
+            result = {
+                "ready_s": ready,
+                "reported_s": time.monotonic() - start,
+                "peak_mib": peak_rss_mib(proc.pid),
+                "torch": maps_torch(proc.pid),
+            }
         finally:
             proc.terminate()
             proc.wait(30)
@@ -89,18 +104,22 @@ def main(argv: list[str] | None = None) -> int:
 
     results = []
     try:
-        with Bus.connect(endpoint, process="bench", log_to_bus=False) as bus, \
-                tempfile.TemporaryDirectory() as folder:
+        with Bus.connect(endpoint, process="bench", log_to_bus=False) as bus, tempfile.TemporaryDirectory() as folder:
             bus.subscribe("face/expression", on_expression)
             for run in range(args.runs):
                 results.append(one_start(endpoint, bus, reported, Path(folder), args.timeout))
                 r = results[-1]
-                print(f"run {run + 1}: ready {r['ready_s']:.2f} s, vanished webcam reported {r['reported_s']:.2f} s, "
-                      f"peak RSS {r['peak_mib']:.0f} MiB, torch loaded: {r['torch']}")
+                print(
+                    f"run {run + 1}: ready {r['ready_s']:.2f} s, vanished webcam reported {r['reported_s']:.2f} s, "
+                    f"peak RSS {r['peak_mib']:.0f} MiB, torch loaded: {r['torch']}"
+                )
     finally:
         router.close()
-    for key, what in (("ready_s", "to READY=1 (s)"), ("reported_s", "to the vanished-webcam report (s)"),
-                      ("peak_mib", "peak RSS (MiB)")):
+    for key, what in (
+        ("ready_s", "to READY=1 (s)"),
+        ("reported_s", "to the vanished-webcam report (s)"),
+        ("peak_mib", "peak RSS (MiB)"),
+    ):
         values = [r[key] for r in results]
         print(f"median {what}: {statistics.median(values):.2f} (min {min(values):.2f}, max {max(values):.2f})")
     print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

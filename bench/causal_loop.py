@@ -44,14 +44,35 @@ def measure(pace: float, paced_steps: int, out: Path, extra: list[str]) -> dict:
     port, rig_id = free_port(), f"bench{uuid.uuid4().hex[:6]}"
     settings = out / "settings.toml"
     settings.write_text(SETTINGS)
-    sets = {"rig.rig_id": f"'{rig_id}'", "rig.connect": f"'tcp/127.0.0.1:{port}'",
-            "router.listen": f"'tcp/127.0.0.1:{port}'", "rig.session_dir": f"'{out / f'sessions-{pace}'}'",
-            "agent.settings_file": f"'{settings}'", "agent.setting": "'always'", "agent.pace_seconds": pace,
-            "agent.cap": 400, "camera.calibration_dir": f"'{out / 'calibration'}'"}
+    sets = {
+        "rig.rig_id": f"'{rig_id}'",
+        "rig.connect": f"'tcp/127.0.0.1:{port}'",
+        "router.listen": f"'tcp/127.0.0.1:{port}'",
+        "rig.session_dir": f"'{out / f'sessions-{pace}'}'",
+        "agent.settings_file": f"'{settings}'",
+        "agent.setting": "'always'",
+        "agent.pace_seconds": pace,
+        "agent.cap": 400,
+        "camera.calibration_dir": f"'{out / 'calibration'}'",
+    }
     flags = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")] + extra
-    up = subprocess.Popen([sys.executable, "-m", "rig.cli", "up", "--headless", "--only", "camera,agent",
-                           "--log-dir", str(out / f"logs-{pace}"), *flags],
-                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rig.cli",
+            "up",
+            "--headless",
+            "--only",
+            "camera,agent",
+            "--log-dir",
+            str(out / f"logs-{pace}"),
+            *flags,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     reactions: queue.Queue = queue.Queue()
     loads = []
     try:
@@ -84,19 +105,33 @@ def measure(pace: float, paced_steps: int, out: Path, extra: list[str]) -> dict:
     finally:
         os.killpg(up.pid, signal.SIGTERM)
         up.wait(60)
-    own = [r for r in got if r.outcome == "face" and r.face is not None and r.face.move is not None
-           and tuple(r.face.move) == (r.session, r.trial, r.step)]
+    own = [
+        r
+        for r in got
+        if r.outcome == "face"
+        and r.face is not None
+        and r.face.move is not None
+        and tuple(r.face.move) == (r.session, r.trial, r.step)
+    ]
     for r in got:
         if r not in own:  # what the exceptions were, for whoever reads the numbers
             move = tuple(r.face.move) if r.face is not None and r.face.move is not None else None
-            print(f"pace {pace}: trial {r.trial} step {r.step}: {r.outcome}, reading rendered for {move}, "
-                  f"age {r.face_age_s}", file=sys.stderr)
+            print(
+                f"pace {pace}: trial {r.trial} step {r.step}: {r.outcome}, reading rendered for {move}, "
+                f"age {r.face_age_s}",
+                file=sys.stderr,
+            )
     latency = np.array([r.face_latency_s for r in got if r.face_latency_s is not None]) * 1000
     age = np.array([r.face_age_s for r in got if r.face_age_s is not None and r.outcome == "face"]) * 1000
-    return {"pace": pace, "paced": len(got), "own": len(own), "outcomes": collections.Counter(r.outcome for r in got),
-            "latency": np.percentile(latency, [50, 95, 99]) if latency.size else [np.nan] * 3,
-            "age": np.percentile(age, [50, 95, 99]) if age.size else [np.nan] * 3,
-            "load": (min(loads), max(loads)) if loads else (np.nan, np.nan)}
+    return {
+        "pace": pace,
+        "paced": len(got),
+        "own": len(own),
+        "outcomes": collections.Counter(r.outcome for r in got),
+        "latency": np.percentile(latency, [50, 95, 99]) if latency.size else [np.nan] * 3,
+        "age": np.percentile(age, [50, 95, 99]) if age.size else [np.nan] * 3,
+        "load": (min(loads), max(loads)) if loads else (np.nan, np.nan),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,14 +143,18 @@ def main(argv: list[str] | None = None) -> int:
     extra = [a for s in args.set for a in ("--set", s)]
     with tempfile.TemporaryDirectory(prefix="earl-causal-") as tmp:
         rows = [measure(p, args.paced_steps, Path(tmp), extra) for p in args.pace]
-    print(f"{'pace s':>6} {'paced':>5} {'own move':>9} {'latency ms p50/p95/p99':>24} {'age ms p50/p95/p99':>20} "
-          f"{'load':>9}  outcomes")
+    print(
+        f"{'pace s':>6} {'paced':>5} {'own move':>9} {'latency ms p50/p95/p99':>24} {'age ms p50/p95/p99':>20} "
+        f"{'load':>9}  outcomes"
+    )
     for r in rows:
         lat = "/".join(f"{v:.0f}" for v in r["latency"])
         age = "/".join(f"{v:.0f}" for v in r["age"])
         outcomes = ", ".join(f"{k} {v}" for k, v in r["outcomes"].most_common())
-        print(f"{r['pace']:>6.2f} {r['paced']:>5} {r['own'] / r['paced']:>9.1%} {lat:>24} {age:>20} "
-              f"{r['load'][0]:>4.1f}-{r['load'][1]:<4.1f}  {outcomes}")
+        print(
+            f"{r['pace']:>6.2f} {r['paced']:>5} {r['own'] / r['paced']:>9.1%} {lat:>24} {age:>20} "
+            f"{r['load'][0]:>4.1f}-{r['load'][1]:<4.1f}  {outcomes}"
+        )
     return 0
 
 

@@ -69,19 +69,26 @@ def code_payloads(marker: Path, kind: str) -> list[tuple[str, bytes]]:
     torch.save(evil, zipped)
     raw = pickle.dumps(_RunsCode(marker))
     import hashlib
+
     header = b"earl-checkpoint/1 " + hashlib.sha256(zipped.getvalue()).hexdigest().encode() + b"\n"
-    return [("pickle __reduce__ in a torch zip", zipped.getvalue()),
-            ("pickle __reduce__ behind a v1 header", header + zipped.getvalue()),
-            ("a bare pickle", raw)]
+    return [
+        ("pickle __reduce__ in a torch zip", zipped.getvalue()),
+        ("pickle __reduce__ behind a v1 header", header + zipped.getvalue()),
+        ("a bare pickle", raw),
+    ]
 
 
 def file_damage(good: bytes) -> list[tuple[str, bytes]]:
     """Torn, altered and malformed files (the hash or the container refuses them)."""
     altered = bytearray(good)
     altered[len(good) // 2] ^= 0xFF
-    out = [("empty file", b""), ("altered byte (hash mismatch)", bytes(altered)),
-           ("bad header", b"not a checkpoint\n" + good), ("2^60 header length", _wrap(b"\x00" * 7 + b"\x10" + b"{}")),
-           ("100k-deep metadata", _wrap_meta("[" * 100_000 + "]" * 100_000))]
+    out = [
+        ("empty file", b""),
+        ("altered byte (hash mismatch)", bytes(altered)),
+        ("bad header", b"not a checkpoint\n" + good),
+        ("2^60 header length", _wrap(b"\x00" * 7 + b"\x10" + b"{}")),
+        ("100k-deep metadata", _wrap_meta("[" * 100_000 + "]" * 100_000)),
+    ]
     for fraction in (0.1, 0.37, 0.5, 0.83, 0.99):
         out.append((f"cut at {fraction:.0%}", good[: int(len(good) * fraction)]))
     return out
@@ -90,12 +97,14 @@ def file_damage(good: bytes) -> list[tuple[str, bytes]]:
 def _wrap(body: bytes) -> bytes:
     """A body behind a correct v2 header: only what is inside can refuse it."""
     import hashlib
+
     return checkpoint.MAGIC + b" " + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
 
 
 def _wrap_meta(meta: str) -> bytes:
     import json
     import struct
+
     index = json.dumps({"__metadata__": {"earl": meta}}).encode()
     return _wrap(struct.pack("<Q", len(index)) + index)
 
@@ -175,6 +184,7 @@ def kernel_mutations(prefix: str) -> list[tuple[str, str, Any]]:
             t = t.copy()
             t[:, column] = value
             return t
+
         return change
 
     return [
@@ -243,8 +253,10 @@ def agent_mutations() -> list[tuple[str, str, Any]]:
 
 def crafted(good_state: dict, good_bytes: bytes, kind: str, mutations, marker: Path) -> list[tuple[str, bytes]]:
     files = [(name, checkpoint.encode(kind, _set(good_state, path, value))) for name, path, value in mutations]
-    files += [("another kind", checkpoint.encode("BatchRunner", good_state)),
-              ("state a list", _wrap_meta(f'{{"kind": "{kind}", "state": [1, 2]}}'))]
+    files += [
+        ("another kind", checkpoint.encode("BatchRunner", good_state)),
+        ("state a list", _wrap_meta(f'{{"kind": "{kind}", "state": [1, 2]}}')),
+    ]
     return files + file_damage(good_bytes) + code_payloads(marker, kind)
 
 
@@ -266,9 +278,19 @@ def agent_table(work: Path, limit: int | None = None) -> list[Outcome]:
     settings.write_text("[non-social]\n\n[early]\nmagnitude = 2.0\nwindow = [2, 3]\n")
 
     def config(root: Path):
-        return build_config({"rig": {"rig_id": "crafted", "connect": endpoint, "session_dir": str(root)},
-                             "agent": {"cap": 60, "trials": 20, "settings_file": str(settings), "setting": "early",
-                                       "autostart": False, "pace_seconds": 0.0}})
+        return build_config(
+            {
+                "rig": {"rig_id": "crafted", "connect": endpoint, "session_dir": str(root)},
+                "agent": {
+                    "cap": 60,
+                    "trials": 20,
+                    "settings_file": str(settings),
+                    "setting": "early",
+                    "autostart": False,
+                    "pace_seconds": 0.0,
+                },
+            }
+        )
 
     bus = Bus.connect(endpoint, process="agent", rig_id="crafted", log_to_bus=False)
     try:
@@ -294,8 +316,20 @@ def agent_table(work: Path, limit: int | None = None) -> list[Outcome]:
             (session_dir / "checkpoint.bin").write_bytes(data)
             if name.startswith("both files"):
                 (session_dir / "checkpoint.prev.bin").write_bytes(data)
-            outcomes.append(_agent_case(name, config(root), bus, session_dir, prev_trial, prev_bytes, marker,
-                                        AgentService, Session, check_session_state))
+            outcomes.append(
+                _agent_case(
+                    name,
+                    config(root),
+                    bus,
+                    session_dir,
+                    prev_trial,
+                    prev_bytes,
+                    marker,
+                    AgentService,
+                    Session,
+                    check_session_state,
+                )
+            )
         return outcomes
     finally:
         bus.close()
@@ -329,8 +363,10 @@ def _agent_case(name, cfg, bus, session_dir, prev_trial, prev_bytes, marker, Age
         def good(path: Path) -> bool:
             try:
                 data = path.read_bytes()
-                check(checkpoint.decode(data, SESSION_KIND), lambda: live_for_session(cfg, service.session.info,
-                                                                                      maze, setting))
+                check(
+                    checkpoint.decode(data, SESSION_KIND),
+                    lambda: live_for_session(cfg, service.session.info, maze, setting),
+                )
                 return data != crafted_bytes
             except checkpoint.CheckpointError:
                 return False
@@ -349,8 +385,10 @@ def _agent_case(name, cfg, bus, session_dir, prev_trial, prev_bytes, marker, Age
 
 # --- earl reproduce --------------------------------------------------------------------------------------
 
-TINY = "[non-social]\n[a]\nmagnitude = 0.5\nwindow = [2, 3]\n[c]\nmagnitude = 2.0\nwindow = [2, 4]\n" \
-       "learns_social_model = true\n"
+TINY = (
+    "[non-social]\n[a]\nmagnitude = 0.5\nwindow = [2, 3]\n[c]\nmagnitude = 2.0\nwindow = [2, 4]\n"
+    "learns_social_model = true\n"
+)
 
 
 def reproduce_table(work: Path, limit: int | None = None) -> list[Outcome]:
@@ -360,9 +398,29 @@ def reproduce_table(work: Path, limit: int | None = None) -> list[Outcome]:
     settings.write_text(TINY)
     outcomes = []
     for engine in ("cpu", "torch"):
+
         def args(out: Path) -> list[str]:
-            return ["--out", str(out), "--runs", "3", "--social-runs", "2", "--trials", "6", "--cap", "150",
-                    "--slots", "4", "--seed", "5", "--settings", str(settings), "--no-progress", "--engine", engine]
+            return [
+                "--out",
+                str(out),
+                "--runs",
+                "3",
+                "--social-runs",
+                "2",
+                "--trials",
+                "6",
+                "--cap",
+                "150",
+                "--slots",
+                "4",
+                "--seed",
+                "5",
+                "--settings",
+                str(settings),
+                "--no-progress",
+                "--engine",
+                engine,
+            ]
 
         reference = work / f"reference-{engine}"
         assert main(args(reference)) == 0
@@ -375,8 +433,7 @@ def reproduce_table(work: Path, limit: int | None = None) -> list[Outcome]:
 
         protocol, maze, tiny = protocol_from_args(build_parser().parse_args(args(template)))
         try:
-            Reproduction(template, protocol, maze, tiny, checkpoint_seconds=0.0001, progress=False,
-                         on_rows=crash).run()
+            Reproduction(template, protocol, maze, tiny, checkpoint_seconds=0.0001, progress=False, on_rows=crash).run()
         except KeyboardInterrupt:
             pass
         path = template / "checkpoint.pt"
@@ -401,12 +458,18 @@ def reproduce_table(work: Path, limit: int | None = None) -> list[Outcome]:
 
 def reproduce_mutations(engine: str) -> list[tuple[str, str, Any]]:
     common = [
-        ("csv_bytes = 'x'", "csv_bytes", "x"), ("csv_bytes = -1", "csv_bytes", -1),
+        ("csv_bytes = 'x'", "csv_bytes", "x"),
+        ("csv_bytes = -1", "csv_bytes", -1),
         ("csv_bytes = 10^15", "csv_bytes", 10**15),
-        ("compute_seconds = 'x'", "compute_seconds", "x"), ("compute_seconds NaN", "compute_seconds", float("nan")),
-        ("sessions = [1]", "sessions", [1]), ("sessions -1", "sessions", -1),
-        ("finished 'yes'", "finished", "yes"), ("runner = 5", "runner", 5), ("runner missing", "runner", _DROP),
-        ("trials_done = [1]", "runner/trials_done", [1]), ("specs altered", "runner/specs", lambda s: s[:-1]),
+        ("compute_seconds = 'x'", "compute_seconds", "x"),
+        ("compute_seconds NaN", "compute_seconds", float("nan")),
+        ("sessions = [1]", "sessions", [1]),
+        ("sessions -1", "sessions", -1),
+        ("finished 'yes'", "finished", "yes"),
+        ("runner = 5", "runner", 5),
+        ("runner missing", "runner", _DROP),
+        ("trials_done = [1]", "runner/trials_done", [1]),
+        ("specs altered", "runner/specs", lambda s: s[:-1]),
     ]
     if engine == "cpu":
         return common + [
@@ -462,10 +525,12 @@ def _reproduce_case(name: str, main: Callable, argv: list[str], out: Path, expec
 def summarise(title: str, outcomes: list[Outcome]) -> str:
     count = lambda r: sum(o.result == r for o in outcomes)  # noqa: E731
     other = [o for o in outcomes if o.result not in ("fallback", "refused")]
-    lines = [f"{title}: {len(outcomes)} files: code run {sum(o.code_ran for o in outcomes)}, "
-             f"tracebacks {count('traceback')}, fallbacks to the good file {count('fallback')}, "
-             f"clean refusals {count('refused')}, other {len(other)}, "
-             f"good previous file intact {sum(o.previous_intact for o in outcomes)}/{len(outcomes)}"]
+    lines = [
+        f"{title}: {len(outcomes)} files: code run {sum(o.code_ran for o in outcomes)}, "
+        f"tracebacks {count('traceback')}, fallbacks to the good file {count('fallback')}, "
+        f"clean refusals {count('refused')}, other {len(other)}, "
+        f"good previous file intact {sum(o.previous_intact for o in outcomes)}/{len(outcomes)}"
+    ]
     lines += [f"  {o.result:9s} {o.name}: {o.detail}" for o in other + [o for o in outcomes if not o.previous_intact]]
     return "\n".join(lines)
 

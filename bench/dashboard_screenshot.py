@@ -53,15 +53,21 @@ def ready(app: DashboardApp) -> bool:
     """A paced step inside the window, and every panel has something to show."""
     snap = app.state.snapshot()
     step = snap.step.value if snap.step else None
-    return (step is not None and step.paced and len(snap.curve) >= 12 and snap.expression is not None
-            and snap.preview is not None and snap.emotion is not None and snap.head is not None
-            and {"agent", "camera", "emotion", "head"} <= snap.alive)
+    return (
+        step is not None
+        and step.paced
+        and len(snap.curve) >= 12
+        and snap.expression is not None
+        and snap.preview is not None
+        and snap.emotion is not None
+        and snap.head is not None
+        and {"agent", "camera", "emotion", "head"} <= snap.alive
+    )
 
 
 async def shoot(bus: Bus, out: Path, size: tuple[int, int], timeout: float) -> None:
     state = LiveState()
-    app = DashboardApp(link=RigLink(bus, state), state=state, config=DashboardSection(),
-                       setting="a", user="default")
+    app = DashboardApp(link=RigLink(bus, state), state=state, config=DashboardSection(), setting="a", user="default")
     async with app.run_test(size=size) as pilot:
         deadline = time.monotonic() + timeout
         while not ready(app):
@@ -84,11 +90,29 @@ def main(argv: list[str] | None = None) -> int:
     port, rig_id = free_port(), f"shot{os.getpid()}"
     endpoint = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
-        overrides = [f"rig.rig_id={rig_id}", f"rig.connect={endpoint}", f"router.listen={endpoint}",
-                     f"rig.session_dir={tmp}/sessions", f"agent.setting={args.setting}"]
-        up = subprocess.Popen([sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", f"{tmp}/logs",
-                               *(a for o in overrides for a in ("--set", o))], cwd=ROOT,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        overrides = [
+            f"rig.rig_id={rig_id}",
+            f"rig.connect={endpoint}",
+            f"router.listen={endpoint}",
+            f"rig.session_dir={tmp}/sessions",
+            f"agent.setting={args.setting}",
+        ]
+        up = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "rig.cli",
+                "up",
+                "--headless",
+                "--log-dir",
+                f"{tmp}/logs",
+                *(a for o in overrides for a in ("--set", o)),
+            ],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         try:
             bus = connect(endpoint, rig_id, up, timeout=60)
             try:

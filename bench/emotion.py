@@ -25,12 +25,29 @@ def random_steps(count: int, seed: int) -> list[AgentStep]:
         food = rng.random() < 0.002
         social = rng.choice((-2.0, 0.0, 2.0)) if rng.random() < 0.05 else 0.0
         reward = (10.0 if food else 0.0) + social
-        steps.append(AgentStep(session="bench", setting="a", run=0, trial=1 + n // 1000, step=1 + n % 1000,
-                               x=0.0, y=0.0, heading=8, cell=(0, 0), action=0,
-                               env_reward=10.0 if food else 0.0,
-                               social_reward=social, value=value, next_value=next_value,
-                               td_error=reward + 0.99 * next_value - value, preferences=[0.0] * 5,
-                               in_social_cell=social != 0.0, paced=False, done=food))
+        steps.append(
+            AgentStep(
+                session="bench",
+                setting="a",
+                run=0,
+                trial=1 + n // 1000,
+                step=1 + n % 1000,
+                x=0.0,
+                y=0.0,
+                heading=8,
+                cell=(0, 0),
+                action=0,
+                env_reward=10.0 if food else 0.0,
+                social_reward=social,
+                value=value,
+                next_value=next_value,
+                td_error=reward + 0.99 * next_value - value,
+                preferences=[0.0] * 5,
+                in_social_cell=social != 0.0,
+                paced=False,
+                done=food,
+            )
+        )
     return steps
 
 

@@ -32,8 +32,16 @@ sys.path.insert(0, str(ROOT))
 
 from rig import messages  # noqa: E402
 from rig.bus import Bus  # noqa: E402
-from rig.messages import (AgentStatus, AgentStep, CalibrateCommand, EmotionState, ExperimentCommand,  # noqa: E402
-                          FeedbackCommand, HeadCommand, LogRecord)
+from rig.messages import (  # noqa: E402
+    AgentStatus,
+    AgentStep,
+    CalibrateCommand,
+    EmotionState,
+    ExperimentCommand,
+    FeedbackCommand,
+    HeadCommand,
+    LogRecord,
+)
 
 PROCESSES = ["router", "head-emulator", "recorder", "agent", "camera", "emotion", "head"]
 
@@ -46,25 +54,61 @@ def garbage(rng: random.Random) -> list[tuple[str, bytes]]:
     out = []
     for key in keys:
         kind = messages.KEYS.get(key)
-        out += [(key, os.urandom(rng.randint(1, 200))), (key, deep), (key, big),
-                (key, json.dumps({"schema": f"{messages.schema_of(kind).split('/')[0]}/9" if kind else "x/9"}
-                                 ).encode())]
+        out += [
+            (key, os.urandom(rng.randint(1, 200))),
+            (key, deep),
+            (key, big),
+            (key, json.dumps({"schema": f"{messages.schema_of(kind).split('/')[0]}/9" if kind else "x/9"}).encode()),
+        ]
     session = rng.choice(["../../escape", "/tmp/abs", "a\x00b", "x" * 300, f"fake-{rng.getrandbits(16)}"])
     hostile = [
         ("cmd/experiment", ExperimentCommand(action="setting", setting="s" * 30_000)),
         ("cmd/experiment", ExperimentCommand(action="start", setting=f"nope{rng.getrandbits(16)}")),
         ("cmd/experiment", ExperimentCommand(action=rng.choice(["pause", "resume"]))),
         ("cmd/feedback", FeedbackCommand(expression=rng.choice(["happy", "fear", "neutral"]))),
-        ("cmd/head", HeadCommand(action=rng.choice(["override", "release"]), pleasure=rng.uniform(-5, 5),
-                                 joints={f"j{rng.getrandbits(8)}": 1.0})),
-        ("cmd/calibrate", CalibrateCommand(action=rng.choice(["start", "capture", "cancel"]),
-                                           user="../" + "u" * rng.randint(1, 5000))),
-        ("agent/status", AgentStatus(session=session, setting="a", run=0, trial=1, state="running", paced=False,
-                                     replay=rng.random() < 0.5)),
-        ("agent/step", AgentStep(session=f"spoof-{rng.getrandbits(32)}", setting="a", run=rng.getrandbits(16),
-                                 trial=1, step=1, x=1.0, y=1.0, heading=0, cell=(0, 0), action=0, env_reward=0.0,
-                                 social_reward=0.0, value=0.0, next_value=0.0, td_error=float("nan"),
-                                 preferences=[0.0] * 5, in_social_cell=False, paced=False)),
+        (
+            "cmd/head",
+            HeadCommand(
+                action=rng.choice(["override", "release"]),
+                pleasure=rng.uniform(-5, 5),
+                joints={f"j{rng.getrandbits(8)}": 1.0},
+            ),
+        ),
+        (
+            "cmd/calibrate",
+            CalibrateCommand(
+                action=rng.choice(["start", "capture", "cancel"]), user="../" + "u" * rng.randint(1, 5000)
+            ),
+        ),
+        (
+            "agent/status",
+            AgentStatus(
+                session=session, setting="a", run=0, trial=1, state="running", paced=False, replay=rng.random() < 0.5
+            ),
+        ),
+        (
+            "agent/step",
+            AgentStep(
+                session=f"spoof-{rng.getrandbits(32)}",
+                setting="a",
+                run=rng.getrandbits(16),
+                trial=1,
+                step=1,
+                x=1.0,
+                y=1.0,
+                heading=0,
+                cell=(0, 0),
+                action=0,
+                env_reward=0.0,
+                social_reward=0.0,
+                value=0.0,
+                next_value=0.0,
+                td_error=float("nan"),
+                preferences=[0.0] * 5,
+                in_social_cell=False,
+                paced=False,
+            ),
+        ),
         ("emotion/state", EmotionState(model="x", pleasure=float("nan"), arousal=9.0, dominance=-9.0)),
         ("log/agent", LogRecord(process="agent", level="ERROR", message="spoofed " * 1000)),
     ]
@@ -102,12 +146,22 @@ def main() -> int:
     from tests.conftest import free_port  # one free-port helper
 
     rig_id, port = f"flood{uuid.uuid4().hex[:6]}", free_port()
-    sets = [f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}", f"router.listen=tcp/127.0.0.1:{port}",
-            f"rig.session_dir={work / 'sessions'}", "agent.cap=300", "agent.trials=20000"]
+    sets = [
+        f"rig.rig_id={rig_id}",
+        f"rig.connect=tcp/127.0.0.1:{port}",
+        f"router.listen=tcp/127.0.0.1:{port}",
+        f"rig.session_dir={work / 'sessions'}",
+        "agent.cap=300",
+        "agent.trials=20000",
+    ]
     flags = [a for s in sets for a in ("--set", s)]
     out = open(work / "up.out", "wb")
-    up = subprocess.Popen([sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", str(work / "logs"),
-                           *flags], stdout=out, stderr=subprocess.STDOUT, cwd=work)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", str(work / "logs"), *flags],
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        cwd=work,
+    )
     deadline = time.monotonic() + 180
     while b"running; Ctrl-C" not in (work / "up.out").read_bytes():
         if up.poll() is not None or time.monotonic() > deadline:
@@ -132,17 +186,31 @@ def main() -> int:
         up_code = "hung"
         up.kill()
     logs = {p.stem: p.read_text(errors="replace") for p in (work / "logs").glob("*.log")}
-    result = {"seconds": round(took, 1), "sent": sent, "rate": round(sent / took), "earl_up_exit": up_code,
-              "recording_growth_bytes": recorded_after - recorded_before, "processes": {}}
+    result = {
+        "seconds": round(took, 1),
+        "sent": sent,
+        "rate": round(sent / took),
+        "earl_up_exit": up_code,
+        "recording_growth_bytes": recorded_after - recorded_before,
+        "processes": {},
+    }
     for name in PROCESSES:
         b, a = before.get(name, (0, 0)), after.get(name, (0, 0))
-        result["processes"][name] = {"log_growth_bytes": a[0] - b[0], "log_growth_lines": a[1] - b[1],
-                                     "starts": starts.get(name, 0), "tracebacks": logs.get(name, "").count("Traceback")}
-    print(f"flood: {sent} messages in {took:.0f} s ({sent / took:.0f}/s) on rig {rig_id}; earl up exit {up_code}; "
-          f"recording grew {result['recording_growth_bytes']} bytes")
+        result["processes"][name] = {
+            "log_growth_bytes": a[0] - b[0],
+            "log_growth_lines": a[1] - b[1],
+            "starts": starts.get(name, 0),
+            "tracebacks": logs.get(name, "").count("Traceback"),
+        }
+    print(
+        f"flood: {sent} messages in {took:.0f} s ({sent / took:.0f}/s) on rig {rig_id}; earl up exit {up_code}; "
+        f"recording grew {result['recording_growth_bytes']} bytes"
+    )
     for name, r in result["processes"].items():
-        print(f"  {name:14s} log +{r['log_growth_bytes']:7d} bytes +{r['log_growth_lines']:4d} lines, "
-              f"started {r['starts']}x, tracebacks {r['tracebacks']}")
+        print(
+            f"  {name:14s} log +{r['log_growth_bytes']:7d} bytes +{r['log_growth_lines']:4d} lines, "
+            f"started {r['starts']}x, tracebacks {r['tracebacks']}"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0

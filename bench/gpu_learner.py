@@ -56,8 +56,11 @@ def measure(runs: int, device: torch.device, dtype: torch.dtype, variant: str, s
         steps += 20
         sync(device)
     wall = time.perf_counter() - start
-    memory = (torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda"
-              else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    memory = (
+        torch.cuda.max_memory_allocated(device) / 2**20
+        if device.type == "cuda"
+        else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    )
     return {"agent_steps": runs * steps / wall, "lockstep": steps / wall, "memory_mib": memory}
 
 
@@ -78,8 +81,10 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     dtype = torch.float64 if args.float64 else torch.float32
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} thread(s)"
-    print(f"torch {torch.__version__} on {name}; {dtype}, variant {args.variant}, non-social; "
-          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"torch {torch.__version__} on {name}; {dtype}, variant {args.variant}, non-social; "
+        f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     print(f"{'runs':>8} {'agent-steps/s':>15} {'lockstep steps/s':>17} {'peak memory':>12}")
     for runs in args.runs:
         try:

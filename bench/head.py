@@ -48,8 +48,10 @@ def latency(make, link_path: Path, count: int) -> None:
             link.request(message)
             samples.append((time.perf_counter() - start) * 1000)
     p50, p99 = np.percentile(samples, [50, 99])
-    print(f"command round trip over the pty ({count} SetPose->Ack): p50 {p50:.3f} ms, p99 {p99:.3f} ms, "
-          f"max {max(samples):.3f} ms")
+    print(
+        f"command round trip over the pty ({count} SetPose->Ack): p50 {p50:.3f} ms, p99 {p99:.3f} ms, "
+        f"max {max(samples):.3f} ms"
+    )
 
 
 def mapping_rate(seconds: float = 2.0) -> None:
@@ -58,7 +60,7 @@ def mapping_rate(seconds: float = 2.0) -> None:
     n = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
-        for p, a, d in pads[n % 90_000:n % 90_000 + 10_000]:
+        for p, a, d in pads[n % 90_000 : n % 90_000 + 10_000]:
             pad_to_pose(p, a, d)
         n += 10_000
     rate = n / (time.perf_counter() - start)
@@ -66,8 +68,10 @@ def mapping_rate(seconds: float = 2.0) -> None:
 
 
 def faults(make, link_path: Path, count: int, corrupt: float, seed: int) -> None:
-    with make(link_path, Faults(corrupt=corrupt, seed=seed)) as emulator, \
-            HeadLink(str(link_path), reply_timeout=0.05, tries=3) as link:
+    with (
+        make(link_path, Faults(corrupt=corrupt, seed=seed)) as emulator,
+        HeadLink(str(link_path), reply_timeout=0.05, tries=3) as link,
+    ):
         sent, acked = drive(link, count, seed)
         applied = [(a.positions, a.duration_ms) for a in emulator.applied_poses() if a.source == "host"]
         sent_set = set(sent)
@@ -76,11 +80,13 @@ def faults(make, link_path: Path, count: int, corrupt: float, seed: int) -> None
         unacked_but_applied = sum(1 for c in sent if c not in set(acked) and c in applied_set)
         corrupted = emulator.faults_injected()
         stats = link.stats
-    print(f"fault injection (seed {seed}), {corrupt:.1%} of bytes corrupted both ways ({corrupted} bytes hit): "
-          f"{count} commands, {stats.retries} retries, {len(sent) - len(acked)} lost after 3 tries "
-          f"({unacked_but_applied} of those applied anyway: ACK lost), {len(applied)} applied, "
-          f"{wrong} wrong poses applied, {len(applied) - len(set(applied))} applied twice, "
-          f"{stats.bad_frames} corrupt replies seen, {stats.stale_replies} stale replies dropped")
+    print(
+        f"fault injection (seed {seed}), {corrupt:.1%} of bytes corrupted both ways ({corrupted} bytes hit): "
+        f"{count} commands, {stats.retries} retries, {len(sent) - len(acked)} lost after 3 tries "
+        f"({unacked_but_applied} of those applied anyway: ACK lost), {len(applied)} applied, "
+        f"{wrong} wrong poses applied, {len(applied) - len(set(applied))} applied twice, "
+        f"{stats.bad_frames} corrupt replies seen, {stats.stale_replies} stale replies dropped"
+    )
 
 
 def unplug(make, link_path: Path, count: int) -> None:
@@ -110,9 +116,11 @@ def unplug(make, link_path: Path, count: int) -> None:
             time.sleep(0.01)  # what the head process's reconnect period does, faster
     emulator.stop()
     link.close()
-    print(f"unplug/replug: {count} commands, {lost} lost while unplugged (20 attempted during the outage), "
-          f"recovered {1000 * (recovered_at - replugged_at):.1f} ms after the replug by the same HeadLink "
-          f"(outage {1000 * (replugged_at - unplugged_at):.0f} ms)")
+    print(
+        f"unplug/replug: {count} commands, {lost} lost while unplugged (20 attempted during the outage), "
+        f"recovered {1000 * (recovered_at - replugged_at):.1f} ms after the replug by the same HeadLink "
+        f"(outage {1000 * (replugged_at - unplugged_at):.0f} ms)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -119,8 +119,10 @@ def main(argv: list[str] | None = None) -> int:
     largest = max(lines, key=lines.get)
     graph = package_graph(root)
     loops = cycles(graph)
-    print(f"modules: {len(found)}  source lines: {sum(lines.values())}  nodes: {len(graph)}  "
-          f"edges: {sum(len(v) for v in graph.values())}")
+    print(
+        f"modules: {len(found)}  source lines: {sum(lines.values())}  nodes: {len(graph)}  "
+        f"edges: {sum(len(v) for v in graph.values())}"
+    )
     print(f"largest module: {largest} ({lines[largest]} lines)")
     print(f"package-level cycles: {len(loops)}")
     for loop in loops:

@@ -42,14 +42,20 @@ from rig.recognition.synthetic import random_scene
 def renderer(motion: float, noise: float, amplitude: float):
     def render_expression(expression: str, rng: np.random.Generator) -> np.ndarray:
         return render_photo({expression: 1.0}, random_scene(rng, motion=motion, noise=noise), rng, amplitude)
+
     return render_expression
 
 
 def cuts(args, calibrated) -> None:
-    frames = cuts_and_jumps(lambda e, scene, rng: render_photo({e: 1.0}, scene, rng, args.amplitude),
-                            no_face_frame, np.random.default_rng(args.seed))
-    print(f"\nlandmarks tracker on a video with cuts and jumps ({len(frames)} frames, seed {args.seed}), "
-          f"detector every {args.detect_every} frames, calibrated prototypes:")
+    frames = cuts_and_jumps(
+        lambda e, scene, rng: render_photo({e: 1.0}, scene, rng, args.amplitude),
+        no_face_frame,
+        np.random.default_rng(args.seed),
+    )
+    print(
+        f"\nlandmarks tracker on a video with cuts and jumps ({len(frames)} frames, seed {args.seed}), "
+        f"detector every {args.detect_every} frames, calibrated prototypes:"
+    )
     for check in (False, True):
         tracker = LandmarkTracker(detect_every=args.detect_every, check_presence=check)
         result = evaluate_sequence(calibrated, frames, tracker)
@@ -72,18 +78,29 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
     tracker = LandmarkTracker(detect_every=1)
-    calibrated = calibrate_renders(renderer(args.calibration_motion, 0.5, args.amplitude), tracker,
-                                   np.random.default_rng(args.calibration_seed), args.calibration_frames)
+    calibrated = calibrate_renders(
+        renderer(args.calibration_motion, 0.5, args.amplitude),
+        tracker,
+        np.random.default_rng(args.calibration_seed),
+        args.calibration_frames,
+    )
     if args.cuts:
         cuts(args, calibrated)
         return 0
     for name, prototypes in (("calibrated", calibrated), ("built-in (sticker geometry)", Prototypes.built_in())):
-        result = evaluate_renders(prototypes, renderer(args.motion, args.noise, args.amplitude), tracker,
-                                  np.random.default_rng(args.seed), args.per_expression)
-        print(f"\nlandmarks tracker, {name} prototypes: astronaut photograph warped at amplitude {args.amplitude}, "
-              f"{args.per_expression} frames per expression, motion {args.motion}, noise {args.noise}, "
-              f"calibration {args.calibration_frames} frames per expression (seed {args.calibration_seed}), "
-              f"test seed {args.seed}:")
+        result = evaluate_renders(
+            prototypes,
+            renderer(args.motion, args.noise, args.amplitude),
+            tracker,
+            np.random.default_rng(args.seed),
+            args.per_expression,
+        )
+        print(
+            f"\nlandmarks tracker, {name} prototypes: astronaut photograph warped at amplitude {args.amplitude}, "
+            f"{args.per_expression} frames per expression, motion {args.motion}, noise {args.noise}, "
+            f"calibration {args.calibration_frames} frames per expression (seed {args.calibration_seed}), "
+            f"test seed {args.seed}:"
+        )
         print(result.table())
     return 0
 

@@ -53,6 +53,7 @@ class Clock:
 
 def bench_reference(variant: str, seconds: float) -> dict:
     from rig.agent.reference import ReferenceLearner
+
     learner = ReferenceLearner(load_maze("reference"), get_setting("non-social"), variant=variant, seed=0)
     steps = 0
     clock = Clock()
@@ -68,6 +69,7 @@ def bench_torch(runs: int, variant: str, seconds: float, threads: int, device: s
 
     from rig.agent.runner import BatchRunner
     from rig.agent.specs import RunSpec
+
     setting = get_setting("non-social")
     specs = [RunSpec(setting, run=k, seed=k) for k in range(runs * 3)]  # spare runs keep slots full
     runner = BatchRunner(load_maze("reference"), specs, slots=runs, variant=variant, device=device)
@@ -88,9 +90,15 @@ def bench_cpu(runs: int, variant: str, seconds: float, threads: int, precision: 
     from rig.agent import cpu_kernel
     from rig.agent.cpu_engine import CpuRunner
     from rig.agent.specs import RunSpec
+
     setting = get_setting("non-social")
-    runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
-                       variant=variant, threads=threads, precision=precision)
+    runner = CpuRunner(
+        load_maze("reference"),
+        [RunSpec(setting, run=k, seed=k) for k in range(runs)],
+        variant=variant,
+        threads=threads,
+        precision=precision,
+    )
     runner.advance(10)  # warm-up (and the compiled kernel's load from the cache)
     before = int(runner.istate[:, cpu_kernel.I_COUNTER].sum())
     clock = Clock()
@@ -132,9 +140,15 @@ def protocol_seconds(runs: int, trials: int, threads: int, variant: str) -> tupl
     from rig.agent import cpu_kernel
     from rig.agent.cpu_engine import CpuRunner
     from rig.agent.specs import RunSpec
+
     setting = get_setting("non-social")
-    runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
-                       variant=variant, threads=threads, trials=trials)
+    runner = CpuRunner(
+        load_maze("reference"),
+        [RunSpec(setting, run=k, seed=k) for k in range(runs)],
+        variant=variant,
+        threads=threads,
+        trials=trials,
+    )
     runner.advance(1)
     clock = Clock()
     while not runner.finished:
@@ -161,8 +175,7 @@ def measure(kind: str, args: argparse.Namespace) -> dict:
 
 
 def in_subprocess(kind: str, argv: list[str]) -> dict:
-    out = subprocess.run([sys.executable, __file__, *argv, "--one", kind], capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run([sys.executable, __file__, *argv, "--one", kind], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -186,12 +199,17 @@ def main(argv=None) -> int:
         print(json.dumps(measure(args.one, args)))
         return 0
     argv = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--scaling"]
-    print(f"load average before: {load()}; cpus: {os.cpu_count()}; variant {args.variant}, non-social, "
-          f"200 trials, cap 5000, {args.seconds:g} s per figure")
-    kinds = ([] if args.no_reference else [("reference", "reference (numpy, one agent, float64)")])
+    print(
+        f"load average before: {load()}; cpus: {os.cpu_count()}; variant {args.variant}, non-social, "
+        f"200 trials, cap 5000, {args.seconds:g} s per figure"
+    )
+    kinds = [] if args.no_reference else [("reference", "reference (numpy, one agent, float64)")]
     kinds += [(f"torch:{r}", f"torch R={r}, {args.torch_threads} thread(s), float32") for r in args.torch_sizes]
-    kinds += [(f"cpu:{t}:{p}", f"cpu engine R={args.cpu_runs}, {t} thread(s), {p}")
-              for p in ("float64", "float32") for t in (1, 2)]
+    kinds += [
+        (f"cpu:{t}:{p}", f"cpu engine R={args.cpu_runs}, {t} thread(s), {p}")
+        for p in ("float64", "float32")
+        for t in (1, 2)
+    ]
     kinds += [("live:torch", "live run, torch engine R=1, float32"), ("live:cpu", "live run, CPU kernel, float64")]
     print(f"{'':<42} {'agent-steps/s':>13} {'per CPU-second':>15} {'peak RSS':>9}")
     figures = {}
@@ -201,26 +219,36 @@ def main(argv=None) -> int:
     cpu1, cpu2 = figures["cpu:1:float64"], figures["cpu:2:float64"]
     for kind in [k for k, _ in kinds if k.startswith("torch")]:
         base = figures[kind]
-        print(f"cpu engine / {kind.replace(':', ' R=')} ({args.torch_threads} thread(s)): "
-              f"1 thread {cpu1['rate'] / base['rate']:.1f}x, 2 threads {cpu2['rate'] / base['rate']:.1f}x"
-              f" (per CPU-second {cpu1['cpu_rate'] / base['cpu_rate']:.1f}x)")
-    print(f"live run (act + learn, no bus), kernel / torch engine: "
-          f"{figures['live:cpu']['rate'] / figures['live:torch']['rate']:.1f}x")
+        print(
+            f"cpu engine / {kind.replace(':', ' R=')} ({args.torch_threads} thread(s)): "
+            f"1 thread {cpu1['rate'] / base['rate']:.1f}x, 2 threads {cpu2['rate'] / base['rate']:.1f}x"
+            f" (per CPU-second {cpu1['cpu_rate'] / base['cpu_rate']:.1f}x)"
+        )
+    print(
+        f"live run (act + learn, no bus), kernel / torch engine: "
+        f"{figures['live:cpu']['rate'] / figures['live:torch']['rate']:.1f}x"
+    )
     for p in ("float64", "float32"):
         one, two = figures[f"cpu:1:{p}"], figures[f"cpu:2:{p}"]
-        print(f"cpu engine {p}, 2 threads / 1 thread: {two['rate'] / one['rate']:.2f}x "
-              f"(per CPU-second {two['cpu_rate'] / one['cpu_rate']:.2f}: 1.00 would be perfect scaling)")
+        print(
+            f"cpu engine {p}, 2 threads / 1 thread: {two['rate'] / one['rate']:.2f}x "
+            f"(per CPU-second {two['cpu_rate'] / one['cpu_rate']:.2f}: 1.00 would be perfect scaling)"
+        )
     for t in (1, 2):
-        print(f"cpu engine, {t} thread(s), float32 / float64: "
-              f"{figures[f'cpu:{t}:float32']['rate'] / figures[f'cpu:{t}:float64']['rate']:.2f}x "
-              f"(per CPU-second {figures[f'cpu:{t}:float32']['cpu_rate'] / figures[f'cpu:{t}:float64']['cpu_rate']:.2f}x)")
+        print(
+            f"cpu engine, {t} thread(s), float32 / float64: "
+            f"{figures[f'cpu:{t}:float32']['rate'] / figures[f'cpu:{t}:float64']['rate']:.2f}x "
+            f"(per CPU-second {figures[f'cpu:{t}:float32']['cpu_rate'] / figures[f'cpu:{t}:float64']['cpu_rate']:.2f}x)"
+        )
     if args.scaling:
         print("\nCPU engine, 2 threads, whole runs (non-social, every run to its last trial)")
         print(f"{'runs':>6} {'trials':>7} {'wall s':>8} {'agent-steps':>12} {'agent-steps/s':>14} {'peak RSS':>9}")
         for runs, trials in ((25, 200), (50, 200), (100, 200), (200, 200), (100, 50), (100, 100)):
             m = in_subprocess(f"protocol:{runs}:{trials}", argv)
-            print(f"{runs:>6} {trials:>7} {m['seconds']:>8.1f} {m['steps']:>12,} {m['steps'] / m['seconds']:>14,.0f}"
-                  f" {m['rss']:>5.0f} MiB   (load {load()})")
+            print(
+                f"{runs:>6} {trials:>7} {m['seconds']:>8.1f} {m['steps']:>12,} {m['steps'] / m['seconds']:>14,.0f}"
+                f" {m['rss']:>5.0f} MiB   (load {load()})"
+            )
     print(f"load average after: {load()}")
     return 0
 

@@ -26,12 +26,21 @@ def main() -> None:
             read = np.array([person.dominant(int(j)) for j in judgements])
             shown = read != 0
             right = shown & ((read == judgements) | (read == previous))
-            rows.append((shown.mean(), (read == judgements)[judgements != 0].mean(),
-                         (shown & ~right).sum() / max(shown.sum(), 1), shown[:300].mean(), shown[-300:].mean()))
+            rows.append(
+                (
+                    shown.mean(),
+                    (read == judgements)[judgements != 0].mean(),
+                    (shown & ~right).sum() / max(shown.sum(), 1),
+                    shown[:300].mean(),
+                    shown[-300:].mean(),
+                )
+            )
         m = np.mean(rows, axis=0)
-        print(f"{name:12s} non-neutral readings {m[0]:.2f} | judgements read on their own step {m[1]:.2f} | "
-              f"non-neutral readings matching neither this nor the previous judgement {m[2]:.2f} | "
-              f"non-neutral in minutes 0-5 {m[3]:.2f}, 15-20 {m[4]:.2f}")
+        print(
+            f"{name:12s} non-neutral readings {m[0]:.2f} | judgements read on their own step {m[1]:.2f} | "
+            f"non-neutral readings matching neither this nor the previous judgement {m[2]:.2f} | "
+            f"non-neutral in minutes 0-5 {m[3]:.2f}, 15-20 {m[4]:.2f}"
+        )
 
 
 if __name__ == "__main__":

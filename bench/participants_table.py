@@ -32,8 +32,10 @@ def block_matrices(directory: Path) -> tuple[dict[str, np.ndarray], dict, dict[s
     table = pa_csv.read_csv(directory / "trials.csv")
     columns = {c: table.column(c).to_pylist() for c in ("setting", "run", "trial", "steps")}
     n = manifest["stop_after_trial"] or manifest["trials"]
-    matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name, n)
-                for name in settings}
+    matrices = {
+        name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name, n)
+        for name in settings
+    }
     return matrices, manifest, settings
 
 
@@ -50,8 +52,10 @@ def population_rows(blocks: list[Path]) -> tuple[list[dict], int]:
             if comparison is None or comparison.finding not in PRIMARY or PRIMARY[comparison.finding] != window:
                 continue
             trials = trial_windows(arm.setting, n_trials)[window]
-            ratios = [float(np.exp(paired_log_ratios(m[arm.setting.name], m[baseline], trials).mean()))
-                      for m, _, _ in per_block]
+            ratios = [
+                float(np.exp(paired_log_ratios(m[arm.setting.name], m[baseline], trials).mean()))
+                for m, _, _ in per_block
+            ]
             if comparison.verdict == "holds" and all(r < 1 for r in ratios):
                 claim = "holds"
             elif comparison.verdict == "reversed" and all(r > 1 for r in ratios):
@@ -60,10 +64,20 @@ def population_rows(blocks: list[Path]) -> tuple[list[dict], int]:
                 claim = f"not shown (pooled {comparison.verdict}, a block disagrees)"
             else:
                 claim = "not shown"
-            rows.append({"arm": arm.setting.name, "window": window, "trials": list(trials),
-                         "ratio": comparison.ratio, "ci": [comparison.ci_low, comparison.ci_high],
-                         "better": comparison.better, "pairs": comparison.pairs, "p_holm": comparison.p_holm,
-                         "blocks": ratios, "claim": claim})
+            rows.append(
+                {
+                    "arm": arm.setting.name,
+                    "window": window,
+                    "trials": list(trials),
+                    "ratio": comparison.ratio,
+                    "ci": [comparison.ci_low, comparison.ci_high],
+                    "better": comparison.better,
+                    "pairs": comparison.pairs,
+                    "p_holm": comparison.p_holm,
+                    "blocks": ratios,
+                    "claim": claim,
+                }
+            )
     return rows, len(blocks)
 
 
@@ -75,11 +89,14 @@ def main(argv: list[str] | None = None) -> int:
         if d.is_dir() and (d / "summary.json").exists():
             population, _, seed = d.name.rpartition("-")
             groups.setdefault(population, []).append(d)
-    order = [p for p in ("ideal", "typical", "tired", "inattentive") if p in groups] + \
-        sorted(set(groups) - {"ideal", "typical", "tired", "inattentive"})
+    order = [p for p in ("ideal", "typical", "tired", "inattentive") if p in groups] + sorted(
+        set(groups) - {"ideal", "typical", "tired", "inattentive"}
+    )
     results = {p: population_rows(groups[p])[0] for p in order}
-    lines = ["| arm | window | population | ratio | 95% CI | arm better | p Holm | blocks | claim |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| arm | window | population | ratio | 95% CI | arm better | p Holm | blocks | claim |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     arms = list(dict.fromkeys(r["arm"] for rows in results.values() for r in rows))
     for arm in arms:
         for population in order:
@@ -88,9 +105,11 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 p = "" if r["p_holm"] is None else f"{r['p_holm']:.2g}"
                 claim = f"**{r['claim']}**" if r["claim"] in ("holds", "reversed") else r["claim"]
-                lines.append(f"| {arm} | {r['window']} {r['trials'][0]}-{r['trials'][1]} | {population} | "
-                             f"{r['ratio']:.2f} | {r['ci'][0]:.2f}-{r['ci'][1]:.2f} | {r['better']}/{r['pairs']} | "
-                             f"{p} | {' / '.join(f'{b:.2f}' for b in r['blocks'])} | {claim} |")
+                lines.append(
+                    f"| {arm} | {r['window']} {r['trials'][0]}-{r['trials'][1]} | {population} | "
+                    f"{r['ratio']:.2f} | {r['ci'][0]:.2f}-{r['ci'][1]:.2f} | {r['better']}/{r['pairs']} | "
+                    f"{p} | {' / '.join(f'{b:.2f}' for b in r['blocks'])} | {claim} |"
+                )
     text = "\n".join(lines) + "\n"
     print(text)
     (root / "table.md").write_text(text)

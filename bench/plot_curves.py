@@ -1,6 +1,6 @@
 """Plot mean steps per trial (over runs, moving average of 6 trials) from bench/variants.py --csv files.
 
-    .venv/bin/python bench/plot_curves.py /tmp/final.csv --out docs/learner_curves.png
+.venv/bin/python bench/plot_curves.py /tmp/final.csv --out docs/learner_curves.png
 """
 
 from __future__ import annotations
@@ -23,8 +23,13 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="docs/learner_curves.png")
     parser.add_argument("--variants", nargs="*", default=None, help="only these variant names")
     parser.add_argument("--smooth", type=int, default=6)
-    parser.add_argument("--label", action="append", default=[], metavar="NAME=LABEL",
-                        help="legend label for a variant name (repeatable)")
+    parser.add_argument(
+        "--label",
+        action="append",
+        default=[],
+        metavar="NAME=LABEL",
+        help="legend label for a variant name (repeatable)",
+    )
     args = parser.parse_args(argv)
     labels = {}
     for item in args.label:

@@ -41,8 +41,12 @@ PAIRED_ARMS = "non-social,a,b,c,a-policy,b-policy,c-policy-bias,c-nomodel"
 def steps_matrix(runs: int, trials: int, precision: str) -> tuple[np.ndarray, float]:
     """(steps of run k in trial t, at [k, t - 1]; the wall seconds it took)."""
     setting = get_setting("non-social")
-    runner = CpuRunner(load_maze("reference"), [RunSpec(setting, run=k, seed=k) for k in range(runs)],
-                       trials=trials, precision=precision)
+    runner = CpuRunner(
+        load_maze("reference"),
+        [RunSpec(setting, run=k, seed=k) for k in range(runs)],
+        trials=trials,
+        precision=precision,
+    )
     steps = np.full((runs, trials), np.nan)
     started = time.perf_counter()
     while not runner.finished:
@@ -56,27 +60,33 @@ def learning(args: argparse.Namespace) -> None:
     matrices = {}
     for precision in ("float64", "float32"):
         matrices[precision], seconds = steps_matrix(args.runs, args.trials, precision)
-        window = matrices[precision][:, first - 1:last]
-        print(f"{precision}: {args.runs} runs x {args.trials} trials in {seconds:.0f} s wall "
-              f"({int(np.nansum(matrices[precision])):,} agent-steps); mean steps in trials {first}-{last} "
-              f"{np.nanmean(window):.1f} (run means: median {np.nanmedian(window.mean(axis=1)):.1f})")
+        window = matrices[precision][:, first - 1 : last]
+        print(
+            f"{precision}: {args.runs} runs x {args.trials} trials in {seconds:.0f} s wall "
+            f"({int(np.nansum(matrices[precision])):,} agent-steps); mean steps in trials {first}-{last} "
+            f"{np.nanmean(window):.1f} (run means: median {np.nanmedian(window.mean(axis=1)):.1f})"
+        )
     d = paired_log_ratios(matrices["float32"], matrices["float64"], (first, last))
     p = equivalence_p(d, (1 - MARGIN, 1 + MARGIN))
     same = int(np.sum(d == 0))  # runs whose window means are equal in both (their paths may still differ)
     low, high = np.exp(np.percentile(d, [5, 95]))
-    print(f"float32 / float64, trials {first}-{last}, {len(d)} seed pairs: ratio of means "
-          f"{np.nanmean(matrices['float32'][:, first - 1:last]) / np.nanmean(matrices['float64'][:, first - 1:last]):.3f}, "
-          f"geometric mean of the run ratios {np.exp(d.mean()):.3f} (5th-95th percentile of the run ratios "
-          f"{low:.2f}-{high:.2f}; {same} runs with equal means); TOST at +-{MARGIN:.0%}: p = {p:.3g} -> "
-          + ("equivalent" if p is not None and p < 0.05 else "NOT shown equivalent"))
+    print(
+        f"float32 / float64, trials {first}-{last}, {len(d)} seed pairs: ratio of means "
+        f"{np.nanmean(matrices['float32'][:, first - 1 : last]) / np.nanmean(matrices['float64'][:, first - 1 : last]):.3f}, "
+        f"geometric mean of the run ratios {np.exp(d.mean()):.3f} (5th-95th percentile of the run ratios "
+        f"{low:.2f}-{high:.2f}; {same} runs with equal means); TOST at +-{MARGIN:.0%}: p = {p:.3g} -> "
+        + ("equivalent" if p is not None and p < 0.05 else "NOT shown equivalent")
+    )
     # Runs whose actions never parted count as pairs at ratio 1 and carry much of that p: the same test on
     # the runs that differ says whether those agree as well.
     differ = d[d != 0]
     if len(differ) >= 2:
         p_differ = equivalence_p(differ, (1 - MARGIN, 1 + MARGIN))
-        print(f"  the {len(differ)} runs whose means differ: geometric mean of their ratios "
-              f"{np.exp(differ.mean()):.3f}, TOST at +-{MARGIN:.0%}: p = {p_differ:.3g} -> "
-              + ("equivalent" if p_differ is not None and p_differ < 0.05 else "NOT shown equivalent"))
+        print(
+            f"  the {len(differ)} runs whose means differ: geometric mean of their ratios "
+            f"{np.exp(differ.mean()):.3f}, TOST at +-{MARGIN:.0%}: p = {p_differ:.3g} -> "
+            + ("equivalent" if p_differ is not None and p_differ < 0.05 else "NOT shown equivalent")
+        )
 
 
 def _verdict(window: dict | None) -> tuple:
@@ -102,20 +112,42 @@ def paired(args: argparse.Namespace) -> None:
         for precision in ("float64", "float32"):
             out = Path(tmp) / precision
             started = time.perf_counter()
-            status = reproduce.main(["--out", str(out), "--variant", "default", "--pairs", "40",
-                                     "--stop-after-trial", "100", "--arms", PAIRED_ARMS, "--no-progress",
-                                     "--precision", precision])
+            status = reproduce.main(
+                [
+                    "--out",
+                    str(out),
+                    "--variant",
+                    "default",
+                    "--pairs",
+                    "40",
+                    "--stop-after-trial",
+                    "100",
+                    "--arms",
+                    PAIRED_ARMS,
+                    "--no-progress",
+                    "--precision",
+                    precision,
+                ]
+            )
             if status != 0:
                 sys.exit(f"earl reproduce --precision {precision} exited with {status}")
             summary = json.loads((out / "summary.json").read_text())
-            verdicts[precision] = {f"{arm} {window}": _verdict(w)
-                                   for arm, a in summary["arms"].items() for window, w in a["windows"].items()}
+            verdicts[precision] = {
+                f"{arm} {window}": _verdict(w)
+                for arm, a in summary["arms"].items()
+                for window, w in a["windows"].items()
+            }
             print(f"paired experiment, {precision}: {time.perf_counter() - started:.0f} s wall")
-    changed = {k: (v, verdicts["float32"].get(k)) for k, v in verdicts["float64"].items()
-               if verdicts["float32"].get(k, ("",))[0] != v[0]}
-    print(f"paired experiment: {len(verdicts['float64'])} arm-window verdicts, "
-          f"{len(changed)} changed by float32" + "".join(f"\n  {k}: float64 {_said(a)}, float32 {_said(b)}"
-                                                            for k, (a, b) in changed.items()))
+    changed = {
+        k: (v, verdicts["float32"].get(k))
+        for k, v in verdicts["float64"].items()
+        if verdicts["float32"].get(k, ("",))[0] != v[0]
+    }
+    print(
+        f"paired experiment: {len(verdicts['float64'])} arm-window verdicts, "
+        f"{len(changed)} changed by float32"
+        + "".join(f"\n  {k}: float64 {_said(a)}, float32 {_said(b)}" for k, (a, b) in changed.items())
+    )
 
 
 def main(argv=None) -> int:

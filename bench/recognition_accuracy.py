@@ -40,14 +40,18 @@ def main(argv: list[str] | None = None) -> int:
         calibrated = calibrate_synthetic(identity, rng, frames=args.calibration_frames)
         for name, prototypes in (("calibrated", calibrated), ("built-in", Prototypes.built_in())):
             result = evaluate(prototypes, identity, rng, args.per_expression, args.motion, args.noise)
-            print(f"user {user} (amplitude {identity.amplitude:.2f}), {name} prototypes: "
-                  f"{100 * result.accuracy:.1f}%")
+            print(f"user {user} (amplitude {identity.amplitude:.2f}), {name} prototypes: {100 * result.accuracy:.1f}%")
             previous = totals[name]
-            totals[name] = result if previous is None else AccuracyResult(
-                previous.confusion + result.confusion, previous.no_face + result.no_face)
+            totals[name] = (
+                result
+                if previous is None
+                else AccuracyResult(previous.confusion + result.confusion, previous.no_face + result.no_face)
+            )
     for name, result in totals.items():
-        print(f"\nall {args.users} users, {name} prototypes "
-              f"({args.per_expression} faces per expression per user, motion {args.motion}, noise {args.noise}):")
+        print(
+            f"\nall {args.users} users, {name} prototypes "
+            f"({args.per_expression} faces per expression per user, motion {args.motion}, noise {args.noise}):"
+        )
         print(result.table())
     return 0
 

@@ -82,8 +82,9 @@ def find_recorder(session_dir: Path, timeout: float = 60.0) -> int:
                 cmdline = (entry / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            recorder = (any(part.endswith(b"earl-recorder") for part in cmdline[:2])
-                        or b"processes.recorder" in cmdline[:3])
+            recorder = (
+                any(part.endswith(b"earl-recorder") for part in cmdline[:2]) or b"processes.recorder" in cmdline[:3]
+            )
             if recorder and str(session_dir).encode() in b" ".join(cmdline):
                 return int(entry.name)
         time.sleep(0.2)
@@ -114,18 +115,35 @@ def wait_for_traffic(endpoint: str, rig_id: str, keys: list[str], timeout: float
 def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> tuple[int, int]:
     """Publish agent/step and emotion/state at `rate` per second each, after an agent/status naming a session;
     returns the steps (numbered 1..N on both keys) and statuses sent."""
-    step = messages.AgentStep(session="flood", setting="non-social", run=0, trial=1, step=1, x=1.5, y=2.5,
-                              heading=3, cell=(1, 2), action=0, env_reward=0.0, social_reward=0.0, value=0.1234,
-                              next_value=0.1235, td_error=-0.0001, preferences=[0.21, 0.19, 0.2, 0.2, 0.2],
-                              in_social_cell=False, paced=False)
+    step = messages.AgentStep(
+        session="flood",
+        setting="non-social",
+        run=0,
+        trial=1,
+        step=1,
+        x=1.5,
+        y=2.5,
+        heading=3,
+        cell=(1, 2),
+        action=0,
+        env_reward=0.0,
+        social_reward=0.0,
+        value=0.1234,
+        next_value=0.1235,
+        td_error=-0.0001,
+        preferences=[0.21, 0.19, 0.2, 0.2, 0.2],
+        in_social_cell=False,
+        paced=False,
+    )
     with Bus.connect(endpoint, process="bench", rig_id=rig_id, log_to_bus=False) as bus:
         bus.publisher("agent/step", history=DEFAULTS.agent.step_cache)  # as the agent and emotion declare them
         bus.publisher("emotion/state", history=1)
         while "recorder" not in bus.alive(timeout=1.0):
             pass
         time.sleep(2.0)  # the recorder announces itself, then waits up to 1 s for a cached status, then subscribes
-        status = messages.AgentStatus(session="flood", setting="non-social", run=0, trial=1, state="running",
-                                      paced=False)
+        status = messages.AgentStatus(
+            session="flood", setting="non-social", run=0, trial=1, state="running", paced=False
+        )
         start, sent, statuses = time.monotonic(), 0, 0
         while (elapsed := time.monotonic() - start) < seconds:
             if elapsed >= statuses:  # once a second, as the agent does
@@ -136,9 +154,18 @@ def flood(endpoint: str, rig_id: str, seconds: float, rate: float) -> tuple[int,
                 step.step, step.time = sent + 1, time.time()
                 step.x = 1.5 + (sent % 97) * 0.01
                 bus.publish("agent/step", step)
-                bus.publish("emotion/state", messages.EmotionState(
-                    model="tdrl", pleasure=0.1, arousal=0.2, dominance=0.3, step=sent + 1, time=time.time(),
-                    intensities={"joy": 0.1, "distress": 0.0, "hope": 0.2, "fear": 0.0}))
+                bus.publish(
+                    "emotion/state",
+                    messages.EmotionState(
+                        model="tdrl",
+                        pleasure=0.1,
+                        arousal=0.2,
+                        dominance=0.3,
+                        step=sent + 1,
+                        time=time.time(),
+                        intensities={"joy": 0.1, "distress": 0.0, "hope": 0.2, "fear": 0.0},
+                    ),
+                )
                 sent += 1
             time.sleep(0.002)
         return sent, statuses
@@ -196,6 +223,7 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
         else:
             downtime[key] += 1
             downtime_refilled[key] += here
+
     def complete_steps(recorded_messages) -> set[tuple[int, int, int]]:
         found = set()
         for m in recorded_messages:
@@ -218,14 +246,25 @@ def compare(session: Path, received: list[tuple[str, bytes, int]]) -> dict:
     missing = sorted(witnessed.keys() - steps)
     agent = [(key, payload, t) for key, payload, t in received if key.startswith("agent/")]
     check = check_recording(session)
-    return {"parts": len(parts), "received": len(received), "live_missing": live_missing,
-            "downtime": downtime, "downtime_refilled": downtime_refilled, "steps_recorded": len(steps),
-            "steps_witnessed": len(witnessed), "steps_missing": missing,
-            "steps_missing_from_parts": sorted(witnessed.keys() - in_parts), "step_rate": step_rate,
-            "steps_missing_times_ns": sorted(witnessed[s] for s in missing),
-            "trials": len(check.trials_expected or ()), "trials_missing": check.trials_missing,
-            "last_agent_message_recorded": bool(agent) and (agent[-1][0], agent[-1][2], agent[-1][1]) in recorded,
-            "gaps": check.gaps, "backwards": check.backwards, "torn": [p.torn for p in check.parts]}
+    return {
+        "parts": len(parts),
+        "received": len(received),
+        "live_missing": live_missing,
+        "downtime": downtime,
+        "downtime_refilled": downtime_refilled,
+        "steps_recorded": len(steps),
+        "steps_witnessed": len(witnessed),
+        "steps_missing": missing,
+        "steps_missing_from_parts": sorted(witnessed.keys() - in_parts),
+        "step_rate": step_rate,
+        "steps_missing_times_ns": sorted(witnessed[s] for s in missing),
+        "trials": len(check.trials_expected or ()),
+        "trials_missing": check.trials_missing,
+        "last_agent_message_recorded": bool(agent) and (agent[-1][0], agent[-1][2], agent[-1][1]) in recorded,
+        "gaps": check.gaps,
+        "backwards": check.backwards,
+        "torn": [p.torn for p in check.parts],
+    }
 
 
 def burn(n: int) -> list[subprocess.Popen]:
@@ -236,8 +275,11 @@ def burn(n: int) -> list[subprocess.Popen]:
 def recorder_pids(up_log: Path) -> list[int]:
     """The pids `earl up` started the recorder with, in order (its `started recorder (pid N)` lines)."""
     text = up_log.read_text(errors="replace") if up_log.exists() else ""
-    return [int(line.rsplit("pid ", 1)[1].rstrip(")")) for line in text.splitlines()
-            if line.startswith("earl up: started recorder (pid ")]
+    return [
+        int(line.rsplit("pid ", 1)[1].rstrip(")"))
+        for line in text.splitlines()
+        if line.startswith("earl up: started recorder (pid ")
+    ]
 
 
 def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, kill_at: float | None = None) -> dict:
@@ -246,9 +288,15 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
     sessions = work / name / "sessions"
     settings = work / "settings.toml"
     settings.write_text(SETTINGS)
-    sets = {"rig.rig_id": rig_id, "rig.connect": endpoint, "router.listen": endpoint,
-            "rig.session_dir": str(sessions), "agent.settings_file": f"'{settings}'",
-            "agent.setting": "paced" if name == "paced" else "non-social", "agent.pace_seconds": "1.0"}
+    sets = {
+        "rig.rig_id": rig_id,
+        "rig.connect": endpoint,
+        "router.listen": endpoint,
+        "rig.session_dir": str(sessions),
+        "agent.settings_file": f"'{settings}'",
+        "agent.setting": "paced" if name == "paced" else "non-social",
+        "agent.pace_seconds": "1.0",
+    }
     args = [a for key, value in sets.items() for a in ("--set", f"{key}={value}")]
     if name == "flood":
         args += ["--only", "recorder"]
@@ -262,8 +310,12 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
     witness = None
     killed = sent = None
     with open(up_log, "wb") as out:
-        up = subprocess.Popen([sys.executable, "-m", "rig.up", "--headless", "--log-dir", str(work / name / "logs"),
-                               *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        up = subprocess.Popen(
+            [sys.executable, "-m", "rig.up", "--headless", "--log-dir", str(work / name / "logs"), *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     try:
         pid = find_recorder(sessions)
         if name == "flood":
@@ -303,9 +355,17 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
     for m in recorded:
         payload_bytes[m.key] += len(m.payload)
     steps = per_key.get("agent/step", 0)
-    result = {"name": name, "span_s": span, "bytes": size, "per_key": per_key, "steps_per_s": steps / span,
-              "payload_bytes": payload_bytes, "messages_per_s": len(recorded) / span,
-              "cpu": (cpu1 - cpu0) / (wall1 - wall0), "mb_per_hour": size / span * 3600 / 1e6}
+    result = {
+        "name": name,
+        "span_s": span,
+        "bytes": size,
+        "per_key": per_key,
+        "steps_per_s": steps / span,
+        "payload_bytes": payload_bytes,
+        "messages_per_s": len(recorded) / span,
+        "cpu": (cpu1 - cpu0) / (wall1 - wall0),
+        "mb_per_hour": size / span * 3600 / 1e6,
+    }
     if sent is not None:
         result["sent"] = sent
         result["flood_witness"] = compare(session, received)
@@ -331,22 +391,31 @@ def len_recorded(r: dict) -> int:
 def print_witness(r: dict) -> None:
     w = r["witness"]
     live = sum(w["live_missing"].values())
-    print(f"   witness: {w['received']} messages received; missing from the recording while a recorder ran: "
-          f"{live} {dict(w['live_missing']) if live else ''}")
+    print(
+        f"   witness: {w['received']} messages received; missing from the recording while a recorder ran: "
+        f"{live} {dict(w['live_missing']) if live else ''}"
+    )
     if w["downtime"]:
-        print(f"   while no recorder ran (kill to restart): {sum(w['downtime'].values())} received, "
-              f"{sum(w['downtime_refilled'].values())} refilled from caches; per key (received, refilled): "
-              + ", ".join(f"{k} {n} {w['downtime_refilled'][k]}" for k, n in sorted(w["downtime"].items())))
-    print(f"   steps the emotion process received: {w['steps_witnessed']}, missing from the recording: "
-          f"{len(w['steps_missing'])} (= {len(w['steps_missing']) / max(r['steps_per_s'], 1e-6):.2f} s at "
-          f"{r['steps_per_s']:.0f} steps/s)")
+        print(
+            f"   while no recorder ran (kill to restart): {sum(w['downtime'].values())} received, "
+            f"{sum(w['downtime_refilled'].values())} refilled from caches; per key (received, refilled): "
+            + ", ".join(f"{k} {n} {w['downtime_refilled'][k]}" for k, n in sorted(w["downtime"].items()))
+        )
+    print(
+        f"   steps the emotion process received: {w['steps_witnessed']}, missing from the recording: "
+        f"{len(w['steps_missing'])} (= {len(w['steps_missing']) / max(r['steps_per_s'], 1e-6):.2f} s at "
+        f"{r['steps_per_s']:.0f} steps/s)"
+    )
     print(f"   trials in trials.jsonl: {w['trials']}, missing from the recording: {len(w['trials_missing'])}")
-    print(f"   last agent message of the run in the file: {w['last_agent_message_recorded']}; parts {w['parts']} "
-          f"(torn: {[t for t in w['torn'] if t]}); log times going backwards: {w['backwards']}")
+    print(
+        f"   last agent message of the run in the file: {w['last_agent_message_recorded']}; parts {w['parts']} "
+        f"(torn: {[t for t in w['torn'] if t]}); log times going backwards: {w['backwards']}"
+    )
     print(f"   gap records: {len(w['gaps'])} " + "; ".join(f"{g.reason} {g.count} {g.key}" for g in w["gaps"][:10]))
     if "restart_s" in r:
-        print(f"   recorder restarts: {r['restarts']}; kill to the new recorder's first live message: "
-              f"{r['restart_s']} s")
+        print(
+            f"   recorder restarts: {r['restarts']}; kill to the new recorder's first live message: {r['restart_s']} s"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -364,25 +433,35 @@ def main(argv: list[str] | None = None) -> int:
         Path(tmp).mkdir(parents=True, exist_ok=True)
         for name in args.only.split(","):
             r = run(name, args.seconds, Path(tmp), args.rate, args.burn, args.kill_at if name == "witness" else None)
-            print(f"\n== {name}: {r['span_s']:.0f} s recorded, {r['bytes'] / 1e6:.1f} MB, "
-                  f"{r['bytes'] / r['span_s'] / 1e3:.1f} kB/s -> {r['mb_per_hour']:.0f} MB per hour")
-            print(f"   agent steps recorded: {r['steps_per_s']:.0f}/s; recorder CPU {r['cpu']:.2f} core(s) for "
-                  f"{r['messages_per_s']:.0f} messages/s: headroom {r['messages_per_s'] / max(r['cpu'], 1e-6):.0f} "
-                  "messages/s per core")
+            print(
+                f"\n== {name}: {r['span_s']:.0f} s recorded, {r['bytes'] / 1e6:.1f} MB, "
+                f"{r['bytes'] / r['span_s'] / 1e3:.1f} kB/s -> {r['mb_per_hour']:.0f} MB per hour"
+            )
+            print(
+                f"   agent steps recorded: {r['steps_per_s']:.0f}/s; recorder CPU {r['cpu']:.2f} core(s) for "
+                f"{r['messages_per_s']:.0f} messages/s: headroom {r['messages_per_s'] / max(r['cpu'], 1e-6):.0f} "
+                "messages/s per core"
+            )
             if "sent" in r:
-                print(f"   flood: {r['sent']} messages sent, {len_recorded(r)} recorded (gap records: "
-                      f"{r['per_key'].get('recorder/gap', 0)})")
+                print(
+                    f"   flood: {r['sent']} messages sent, {len_recorded(r)} recorded (gap records: "
+                    f"{r['per_key'].get('recorder/gap', 0)})"
+                )
                 for key, missing in r["missing_numbers"].items():
                     where = f" (first {missing[:5]}, last {missing[-5:]})" if missing else ""
                     print(f"   {key}: {len(missing)} step numbers missing{where}")
                 w = r["flood_witness"]
-                print(f"   an independent subscriber received {w['received']}; of those, missing from the recording: "
-                      f"{sum(w['live_missing'].values())} {dict(w['live_missing'])}")
+                print(
+                    f"   an independent subscriber received {w['received']}; of those, missing from the recording: "
+                    f"{sum(w['live_missing'].values())} {dict(w['live_missing'])}"
+                )
             if "witness" in r:
                 print_witness(r)
             raw = sum(r["payload_bytes"].values())
-            print(f"   payloads {raw / r['span_s'] / 1e3:.1f} kB/s before compression (file/payloads "
-                  f"{r['bytes'] / raw:.2f})")
+            print(
+                f"   payloads {raw / r['span_s'] / 1e3:.1f} kB/s before compression (file/payloads "
+                f"{r['bytes'] / raw:.2f})"
+            )
             for key, count in sorted(r["per_key"].items(), key=lambda kv: -kv[1]):
                 rate = r["payload_bytes"][key] / r["span_s"] / 1e3
                 print(f"   {key:<18} {count / r['span_s']:8.1f} msg/s {rate:8.1f} kB/s")

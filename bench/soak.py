@@ -76,8 +76,9 @@ class PlainSubscriber:
         while not self.stop.is_set():
             if bus is None:
                 try:
-                    bus = Bus.connect(self.endpoint, process="soak", rig_id=self.rig_id, announce=False,
-                                      log_to_bus=False)
+                    bus = Bus.connect(
+                        self.endpoint, process="soak", rig_id=self.rig_id, announce=False, log_to_bus=False
+                    )
                     bus.subscribe("agent/trial", lambda t: self.trials.append((t.session, t.trial)))
                 except BusError:
                     bus = None
@@ -98,14 +99,24 @@ def main() -> int:
     work = Path(args.dir or tempfile.mkdtemp(prefix="earl-soak-"))
     work.mkdir(parents=True, exist_ok=True)
     rig_id, port, token = f"soak{uuid.uuid4().hex[:6]}", free_port(), uuid.uuid4().hex
-    sets = [f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}", f"router.listen=tcp/127.0.0.1:{port}",
-            f"rig.session_dir={work / 'sessions'}", "agent.cap=300", "agent.trials=20000"]
+    sets = [
+        f"rig.rig_id={rig_id}",
+        f"rig.connect=tcp/127.0.0.1:{port}",
+        f"router.listen=tcp/127.0.0.1:{port}",
+        f"rig.session_dir={work / 'sessions'}",
+        "agent.cap=300",
+        "agent.trials=20000",
+    ]
     flags = [a for s in sets for a in ("--set", s)]
     cfg = load_config(None, sets)
     out = open(work / "up.out", "wb")
-    up = subprocess.Popen([sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", str(work / "logs"),
-                           *flags], stdout=out, stderr=subprocess.STDOUT, cwd=work,
-                          env=dict(os.environ, EARL_SOAK=token))
+    up = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", str(work / "logs"), *flags],
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        cwd=work,
+        env=dict(os.environ, EARL_SOAK=token),
+    )
     print(f"soak: rig {rig_id} in {work}, {args.minutes} min, kill -9 every {args.kill_every:.0f} s", flush=True)
     deadline = time.monotonic() + 120
     while b"running; Ctrl-C" not in (work / "up.out").read_bytes():
@@ -173,12 +184,20 @@ def main() -> int:
         jsonl = [r["trial"] for r in s.read_trials()]
         csv_rows, csv_problems = s.read_csv_rows()
         csv_trials = [int(r[3]) for r in csv_rows if len(r) > 3]
-        check = subprocess.run([sys.executable, "-m", "rig.cli", "sessions", "check", str(s.path)],
-                               capture_output=True, text=True, cwd=ROOT)
-        files[s.name] = {"trials": len(jsonl), "exactly_1_to_n": jsonl == list(range(1, len(jsonl) + 1)),
-                         "csv_equals_jsonl": csv_trials == jsonl and not csv_problems,
-                         "duplicates": len(jsonl) - len(set(jsonl)), "sessions_check": check.returncode,
-                         "state": s.state}
+        check = subprocess.run(
+            [sys.executable, "-m", "rig.cli", "sessions", "check", str(s.path)],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        files[s.name] = {
+            "trials": len(jsonl),
+            "exactly_1_to_n": jsonl == list(range(1, len(jsonl) + 1)),
+            "csv_equals_jsonl": csv_trials == jsonl and not csv_problems,
+            "duplicates": len(jsonl) - len(set(jsonl)),
+            "sessions_check": check.returncode,
+            "state": s.state,
+        }
     seen = collections.Counter(subscriber.trials)
     on_disk = {(s.name, r["trial"]) for s in sessions for r in s.read_trials()}
     finished_at = {(s.name, r["trial"]): r["time"] for s in sessions for r in s.read_trials()}
@@ -186,17 +205,28 @@ def main() -> int:
     missed = sorted(on_disk - set(seen))
     in_outage = [k for k in missed if any(a - 0.5 <= finished_at[k] <= b + margin for a, b in router_down)]
     result = {
-        "minutes": args.minutes, "seed": args.seed, "dir": str(work),
-        "kills": dict(kills), "router_outages": len(router_down), "storms": dict(storms), "starts": dict(starts),
-        "earl_up_exit": up_code, "orphans": len(orphans), "stop_bound_hits": bound_hits,
+        "minutes": args.minutes,
+        "seed": args.seed,
+        "dir": str(work),
+        "kills": dict(kills),
+        "router_outages": len(router_down),
+        "storms": dict(storms),
+        "starts": dict(starts),
+        "earl_up_exit": up_code,
+        "orphans": len(orphans),
+        "stop_bound_hits": bound_hits,
         "up_killed_on_stop": text.count("did not stop within"),
         "sessions": files,
-        "subscriber": {"received": sum(seen.values()), "distinct": len(seen),
-                       "delivered_twice": sum(1 for c in seen.values() if c > 1),
-                       "missed": len(missed), "missed_while_router_down": len(in_outage),
-                       "missed_otherwise": [k[1] for k in missed if k not in in_outage][:50],
-                       "router_down_s": round(sum(b - a for a, b in router_down), 1),
-                       "not_on_disk": len(set(seen) - on_disk)},
+        "subscriber": {
+            "received": sum(seen.values()),
+            "distinct": len(seen),
+            "delivered_twice": sum(1 for c in seen.values() if c > 1),
+            "missed": len(missed),
+            "missed_while_router_down": len(in_outage),
+            "missed_otherwise": [k[1] for k in missed if k not in in_outage][:50],
+            "router_down_s": round(sum(b - a for a, b in router_down), 1),
+            "not_on_disk": len(set(seen) - on_disk),
+        },
     }
     print(json.dumps(result, indent=2))
     if args.json:

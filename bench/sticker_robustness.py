@@ -42,8 +42,13 @@ def covered_sequence(identity: FaceIdentity, sticker: int, recognizer: Recognize
     for n in range(120):
         t = n / 30
         expression = EXPRESSIONS[(n // 30) % 3]
-        scene = FaceScene(center=(320 + 40 * np.sin(t), 250 + 20 * np.sin(1.3 * t)), roll_deg=10 * np.sin(0.8 * t),
-                          scale=1 + 0.1 * np.sin(0.5 * t), noise_sigma=3, identity=identity)
+        scene = FaceScene(
+            center=(320 + 40 * np.sin(t), 250 + 20 * np.sin(1.3 * t)),
+            roll_deg=10 * np.sin(0.8 * t),
+            scale=1 + 0.1 * np.sin(0.5 * t),
+            noise_sigma=3,
+            identity=identity,
+        )
         image, true = render({expression: 1.0}, scene, rng)
         if n >= 30:
             x, y = true[sticker]
@@ -75,17 +80,20 @@ def jpeg(image: np.ndarray, quality: int) -> np.ndarray:
     return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
 
 
-def jpeg_accuracy(identity: FaceIdentity, hue: int, quality: int, per_expression: int, rng, store_dir: str
-                  ) -> tuple[AccuracyResult, AccuracyResult, float | None, float]:
+def jpeg_accuracy(
+    identity: FaceIdentity, hue: int, quality: int, per_expression: int, rng, store_dir: str
+) -> tuple[AccuracyResult, AccuracyResult, float | None, float]:
     """(configured hue, learnt hue, learnt hue value, median hue of the compressed sticker pixels)."""
+
     def render_jpeg(expression: str, rng_, motion=1.0, noise=1.0) -> np.ndarray:
         scene = random_scene(rng_, motion=motion, noise=noise).with_(identity=identity, sticker_hue=hue)
         return jpeg(render({expression: 1.0}, scene, rng_)[0], quality)
 
     # The calibration wizard, as live: calm head, every frame compressed, colour learnt.
     settings = TrackerSettings()
-    session = CalibrationSession("jpeg", CalibrationStore(store_dir), frames_per_expression=10, settle_seconds=0.0,
-                                 stickers=settings)
+    session = CalibrationSession(
+        "jpeg", CalibrationStore(store_dir), frames_per_expression=10, settle_seconds=0.0, stickers=settings
+    )
     tracker = StickerTracker(settings)
     while session.active:
         session.capture()
@@ -104,7 +112,7 @@ def jpeg_accuracy(identity: FaceIdentity, hue: int, quality: int, per_expression
     learnt = evaluate_renders(prototypes, render_jpeg, StickerTracker(learnt_settings), rng, per_expression)
     image, true = render({"neutral": 1.0}, FaceScene(identity=identity, sticker_hue=hue), rng)
     hsv = cv2.cvtColor(jpeg(image, quality), cv2.COLOR_BGR2HSV)
-    pixels = np.concatenate([hsv[int(y) - 2:int(y) + 3, int(x) - 2:int(x) + 3, 0].ravel() for x, y in true])
+    pixels = np.concatenate([hsv[int(y) - 2 : int(y) + 3, int(x) - 2 : int(x) + 3, 0].ravel() for x, y in true])
     return plain, learnt, prototypes.sticker_hue, float(np.median(pixels))
 
 
@@ -133,20 +141,28 @@ def main(argv: list[str] | None = None) -> int:
             covered[sticker] += covered_sequence(identity, sticker, recognizer, rng)
         distractor_correct += distractor_frames(identity, recognizer, rng)
         distractor_total += 150
-        plain, learnt, learnt_hue, median_hue = jpeg_accuracy(identity, args.jpeg_hue, args.quality,
-                                                              args.per_expression, rng, args.store)
+        plain, learnt, learnt_hue, median_hue = jpeg_accuracy(
+            identity, args.jpeg_hue, args.quality, args.per_expression, rng, args.store
+        )
         plain_total, learnt_total = add(plain_total, plain), add(learnt_total, learnt)
-        print(f"user {user}: jpeg q{args.quality}, stickers at hue {args.jpeg_hue}: compressed median hue "
-              f"{median_hue:.0f}, learnt {learnt_hue}; configured hue {100 * plain.accuracy:.1f}%, "
-              f"learnt hue {100 * learnt.accuracy:.1f}%", flush=True)
-    print(f"\none sticker covered for 3 s (90 frames at 30 fps, head swaying, expression changing every second), "
-          f"{args.users} users x 9 stickers, calibrated prototypes:")
+        print(
+            f"user {user}: jpeg q{args.quality}, stickers at hue {args.jpeg_hue}: compressed median hue "
+            f"{median_hue:.0f}, learnt {learnt_hue}; configured hue {100 * plain.accuracy:.1f}%, "
+            f"learnt hue {100 * learnt.accuracy:.1f}%",
+            flush=True,
+        )
+    print(
+        f"\none sticker covered for 3 s (90 frames at 30 fps, head swaying, expression changing every second), "
+        f"{args.users} users x 9 stickers, calibrated prototypes:"
+    )
     for name, (correct, found, total) in zip(POINT_NAMES, covered):
         print(f"  {name:16} correct {correct}/{total} = {100 * correct / total:.1f}%   face found {found}/{total}")
     correct, found, total = covered.sum(axis=0)
     print(f"  all: correct {correct}/{total} = {100 * correct / total:.1f}%   face found {found}/{total}")
-    print(f"\nsticker-sized distractor + random head jumps (history kept): {distractor_correct}/{distractor_total} = "
-          f"{100 * distractor_correct / distractor_total:.1f}% correct")
+    print(
+        f"\nsticker-sized distractor + random head jumps (history kept): {distractor_correct}/{distractor_total} = "
+        f"{100 * distractor_correct / distractor_total:.1f}% correct"
+    )
     print(f"\nJPEG q{args.quality}, stickers at hue {args.jpeg_hue}, configured hue 110 +- 15:")
     print(plain_total.table())
     print("same frames, the hue learnt at calibration:")

@@ -87,17 +87,40 @@ def earl(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 def rig_flags(rig_id: str) -> list[str]:
     port = free_port()
-    return ["--set", f'rig.rig_id="{rig_id}"', "--set", f'rig.connect="tcp/127.0.0.1:{port}"',
-            "--set", f'router.listen="tcp/127.0.0.1:{port}"']
+    return [
+        "--set",
+        f'rig.rig_id="{rig_id}"',
+        "--set",
+        f'rig.connect="tcp/127.0.0.1:{port}"',
+        "--set",
+        f'router.listen="tcp/127.0.0.1:{port}"',
+    ]
 
 
 def run_visit(study: Path, pid: str, *, face_video: str, interrupt_after: int = 0, log=None) -> float:
     """`earl study run --all` for one participant; with interrupt_after, SIGTERM once their first condition
     has that many trials, then run again (it resumes). Returns the seconds taken."""
     started = time.monotonic()
-    command = [sys.executable, "-m", "rig.cli", "study", "run", str(study), pid, "--consent", "yes", "--face-video",
-               face_video, "--all", "--headless", "--only", "camera,agent,recorder", "--stall-seconds", "300",
-               *rig_flags(f"sim{pid.lower()}")]
+    command = [
+        sys.executable,
+        "-m",
+        "rig.cli",
+        "study",
+        "run",
+        str(study),
+        pid,
+        "--consent",
+        "yes",
+        "--face-video",
+        face_video,
+        "--all",
+        "--headless",
+        "--only",
+        "camera,agent,recorder",
+        "--stall-seconds",
+        "300",
+        *rig_flags(f"sim{pid.lower()}"),
+    ]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     interrupted = False
     for line in proc.stdout:
@@ -113,8 +136,11 @@ def run_visit(study: Path, pid: str, *, face_video: str, interrupt_after: int = 
         again = subprocess.run(command, capture_output=True, text=True)
         log.write(again.stdout + again.stderr)
         resumed = [line for line in again.stdout.splitlines() if "resuming condition" in line]
-        print(f"  {pid}: {resumed[0].split('earl study: ')[-1] if resumed else 'NO RESUME LINE'}; exit "
-              f"{again.returncode}", flush=True)
+        print(
+            f"  {pid}: {resumed[0].split('earl study: ')[-1] if resumed else 'NO RESUME LINE'}; exit "
+            f"{again.returncode}",
+            flush=True,
+        )
         code = again.returncode
     if code != 0:
         raise SystemExit(f"{pid}: earl study run exited {code}; see {log.name}")
@@ -124,6 +150,7 @@ def run_visit(study: Path, pid: str, *, face_video: str, interrupt_after: int = 
 def preview_frames(data: Path) -> dict[str, tuple[bool, int]]:
     """participant -> (consented to keep face video, camera/preview frames in their recordings)."""
     from mcap.reader import make_reader
+
     out = {}
     for consent in sorted(data.glob("participants/*/consent.json")):
         frames = 0
@@ -155,18 +182,35 @@ def main() -> int:
     settings.write_text(SETTINGS.format(magnitude=args.magnitude, first=first, last=last))
     (args.out / "consent.txt").write_text("Simulated participants: virtual, nobody's data.\n")
     study = args.out / "study.toml"
-    study.write_text(STUDY.format(participants=args.participants, trials=args.trials, cap=args.cap, first=first,
-                                  last=last, settings=settings, population=args.population))
+    study.write_text(
+        STUDY.format(
+            participants=args.participants,
+            trials=args.trials,
+            cap=args.cap,
+            first=first,
+            last=last,
+            settings=settings,
+            population=args.population,
+        )
+    )
     print(earl("check", str(study)).stdout, end="")
-    print(f"load {os.getloadavg()[0]:.1f}; {args.participants} participants, trials {args.trials}, cap {args.cap}, "
-          f"social window {first}-{last} magnitude {args.magnitude}, population {args.population}", flush=True)
+    print(
+        f"load {os.getloadavg()[0]:.1f}; {args.participants} participants, trials {args.trials}, cap {args.cap}, "
+        f"social window {first}-{last} magnitude {args.magnitude}, population {args.population}",
+        flush=True,
+    )
     started = time.monotonic()
     log = open(args.out / "runs.log", "w")
     ids = [earl("next", str(study)).stdout.split(":")[0] for _ in range(args.participants)]
     interrupt, withdraw = ids[4], ids[7]
     for k, pid in enumerate(ids):
-        seconds = run_visit(study, pid, face_video="no" if k % 2 else "yes",
-                            interrupt_after=max(2, args.trials // 2) if pid == interrupt else 0, log=log)
+        seconds = run_visit(
+            study,
+            pid,
+            face_video="no" if k % 2 else "yes",
+            interrupt_after=max(2, args.trials // 2) if pid == interrupt else 0,
+            log=log,
+        )
         print(f"{pid} done in {seconds:.0f} s (load {os.getloadavg()[0]:.1f})", flush=True)
     print(earl("withdraw", str(study), withdraw, "--yes").stdout, end="")
     replacement = earl("next", str(study)).stdout
@@ -178,12 +222,22 @@ def main() -> int:
     print(earl("analyse", str(study)).stdout, end="")
     print(earl("export", str(study)).stdout, end="")
     # names, and the text files (JSON, CSV, TOML, logs): a compressed recording's bytes can hold any 3 letters
-    leftovers = [str(p) for p in (args.out / "data").rglob("*") if withdraw in str(p.relative_to(args.out)) or (
-        p.is_file() and p.suffix not in (".mcap", ".bin", ".parquet", ".png") and withdraw.encode() in p.read_bytes())]
+    leftovers = [
+        str(p)
+        for p in (args.out / "data").rglob("*")
+        if withdraw in str(p.relative_to(args.out))
+        or (
+            p.is_file()
+            and p.suffix not in (".mcap", ".bin", ".parquet", ".png")
+            and withdraw.encode() in p.read_bytes()
+        )
+    ]
     print(f"files naming or holding {withdraw} after the withdrawal: {len(leftovers)} {leftovers[:3]}")
     frames = preview_frames(args.out / "data")
-    print("camera/preview frames recorded, by face-video consent: "
-          + ", ".join(f"{pid} {'yes' if kept else 'no'}:{n}" for pid, (kept, n) in frames.items()))
+    print(
+        "camera/preview frames recorded, by face-video consent: "
+        + ", ".join(f"{pid} {'yes' if kept else 'no'}:{n}" for pid, (kept, n) in frames.items())
+    )
     print(f"total {time.monotonic() - started:.0f} s, load now {os.getloadavg()[0]:.1f}")
     summary = json.loads((args.out / "data" / "analysis" / "summary.json").read_text())
     print(json.dumps(summary["model"], indent=1))

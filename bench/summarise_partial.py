@@ -39,10 +39,12 @@ def social_models(out: Path, settings: dict[str, Setting], protocol: dict) -> di
     for slot, index in enumerate(runner["slot_spec"]):
         setting = Setting.from_dict(specs[index][0]) if index >= 0 else None
         if setting is not None and setting.learns_social_model and setting.after_window(int(engine["trial"][slot])):
-            weights[index] = {"w1": engine["w1t"][slot][:, columns].T.double().numpy(),
-                              "b1": engine["b1"][slot][columns].double().numpy(),
-                              "w2": engine["w2"][slot][core.SOCIAL].double().numpy(),
-                              "b2": engine["b2"][slot][core.SOCIAL].double().numpy()}
+            weights[index] = {
+                "w1": engine["w1t"][slot][:, columns].T.double().numpy(),
+                "b1": engine["b1"][slot][columns].double().numpy(),
+                "w2": engine["w2"][slot][core.SOCIAL].double().numpy(),
+                "b2": engine["b2"][slot][core.SOCIAL].double().numpy(),
+            }
     maze = load_maze(protocol["maze"])
     centre = get_variant(protocol["variant"]).centre_inputs
     out_models = {}
@@ -66,14 +68,17 @@ def main() -> None:
         last[(name, run)] = max(last.get((name, run), 0), trial)
     expected = sum(protocol["social_runs"] if s.social else protocol["runs"] for s in settings.values())
     horizon = min(last.values()) if len(last) == expected else 0
-    matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name,
-                                   horizon) for name in settings}
+    matrices = {
+        name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name, horizon)
+        for name in settings
+    }
     baseline = next(name for name, s in settings.items() if not s.social)
     meta = {key: protocol[key] for key in ("variant", "seed", "runs", "social_runs", "trials", "cap", "maze")}
     meta["recorded_trials"] = horizon
     meta["command"] = f"partial: trials 1-{horizon} of every run, from {args.out}"
-    summary = build_summary(analyse(matrices, settings, baseline, horizon), meta, {},
-                            social_models(args.out, settings, protocol))
+    summary = build_summary(
+        analyse(matrices, settings, baseline, horizon), meta, {}, social_models(args.out, settings, protocol)
+    )
     atomic_write(args.out / "partial_summary.json", json.dumps(summary, indent=2, default=float) + "\n")
     atomic_write(args.out / "partial_summary.md", render_markdown(summary))
     print(f"trials 1-{horizon} of {len(last)} runs: {args.out / 'partial_summary.md'}")

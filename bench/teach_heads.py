@@ -38,8 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as directory:
         prototypes = calibrate_on_head(cfg.camera, CalibrationStore(directory))
     recognizer = make_recognizer(cfg.camera, prototypes)
-    shown = {"neutral": (0.0, 0.0, 0.0), **EMOTIONS, "parent joy": pure_emotion("joy"),
-             "parent fear": pure_emotion("fear")}
+    shown = {
+        "neutral": (0.0, 0.0, 0.0),
+        **EMOTIONS,
+        "parent joy": pure_emotion("joy"),
+        "parent fear": pure_emotion("fear"),
+    }
     tiles = []
     print("| shown | P, A, D | read neutral | read happy | read fear | no face |")
     print("|---|---|---|---|---|---|")
@@ -52,15 +56,17 @@ def main(argv: list[str] | None = None) -> int:
             reading = recognizer.recognise(tracker.track(frame.image))
             reads[reading.dominant if reading.found else "no face"] += 1
         share = {e: reads[e] / args.frames for e in ("neutral", "happy", "fear", "no face")}
-        print(f"| {name} | {pad[0]:+.2f}, {pad[1]:+.2f}, {pad[2]:+.2f} | {share['neutral']:.0%} | "
-              f"{share['happy']:.0%} | {share['fear']:.0%} | {share['no face']:.0%} |")
+        print(
+            f"| {name} | {pad[0]:+.2f}, {pad[1]:+.2f}, {pad[2]:+.2f} | {share['neutral']:.0%} | "
+            f"{share['happy']:.0%} | {share['fear']:.0%} | {share['no face']:.0%} |"
+        )
         image, _ = render_head(pose.joints, pose.rgb, rng=np.random.default_rng(0))
         tile = cv2.resize(image[60:440, 120:520], (240, 228), interpolation=cv2.INTER_AREA)
         dominant = max(("neutral", "happy", "fear"), key=lambda e: share[e])
         for y, text in ((18, name), (218, f"read {dominant} {share[dominant]:.0%}")):
             cv2.putText(tile, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(tile)
-    rows = [np.hstack(tiles[i:i + 3]) for i in range(0, len(tiles), 3)]
+    rows = [np.hstack(tiles[i : i + 3]) for i in range(0, len(tiles), 3)]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.out), np.vstack(rows))
     print(f"wrote {args.out}")

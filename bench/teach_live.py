@@ -43,6 +43,7 @@ feedback = "policy"
 
 def free_port() -> int:
     import socket
+
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -58,20 +59,57 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "settings.toml").write_text(SETTINGS)
     rig_id, port = f"live{uuid.uuid4().hex[:6]}", free_port()
-    shared = [a for s in (f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}",
-                          f"router.listen=tcp/127.0.0.1:{port}", f"rig.session_dir='{args.out / 'sessions'}'",
-                          f"agent.settings_file='{args.out / 'settings.toml'}'", "agent.setting=taught",
-                          f"camera.calibration_dir='{args.out / 'calibration'}'") for a in ("--set", s)]
-    cal = subprocess.run([sys.executable, "-m", "rig.cli", "calibrate", "--user", "head", "--auto", "--set",
-                          "camera.source=head", *shared], capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    shared = [
+        a
+        for s in (
+            f"rig.rig_id={rig_id}",
+            f"rig.connect=tcp/127.0.0.1:{port}",
+            f"router.listen=tcp/127.0.0.1:{port}",
+            f"rig.session_dir='{args.out / 'sessions'}'",
+            f"agent.settings_file='{args.out / 'settings.toml'}'",
+            "agent.setting=taught",
+            f"camera.calibration_dir='{args.out / 'calibration'}'",
+        )
+        for a in ("--set", s)
+    ]
+    cal = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rig.cli",
+            "calibrate",
+            "--user",
+            "head",
+            "--auto",
+            "--set",
+            "camera.source=head",
+            *shared,
+        ],
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     if cal.returncode != 0:
         print(cal.stdout, cal.stderr, file=sys.stderr)
         return 1
     print("calibrated the child on the head", flush=True)
     log = open(args.out / "teach.log", "wb")
-    up = subprocess.Popen([sys.executable, "-m", "rig.cli", "teach", args.parent, "--headless", "--log-dir",
-                           str(args.out / "logs"), *shared], stdout=log, stderr=subprocess.STDOUT,
-                          stdin=subprocess.DEVNULL)
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rig.cli",
+            "teach",
+            args.parent,
+            "--headless",
+            "--log-dir",
+            str(args.out / "logs"),
+            *shared,
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+    )
     pads = calibration_pads()
     emotions: dict = {}
     readings: dict = {}
@@ -84,8 +122,12 @@ def main(argv: list[str] | None = None) -> int:
     def on_face(f):
         if f.move is not None:
             with lock:
-                readings[(f.move[1], f.move[2])] = (f.dominant if f.face_found else "no face", time.time(),
-                                                    f.capture_time)
+                readings[(f.move[1], f.move[2])] = (
+                    f.dominant if f.face_found else "no face",
+                    time.time(),
+                    f.capture_time,
+                )
+
     bus = None
     deadline = time.monotonic() + args.timeout
     try:
@@ -118,10 +160,14 @@ def main(argv: list[str] | None = None) -> int:
     latency = np.array([r[1] - e[1] for e, r in pairs]) * 1000
     camera = np.array([r[2] - e[1] for e, r in pairs]) * 1000
     load = os.getloadavg()
-    result = {"moves": len(pairs), "wall_s": round(wall, 1), "load": load,
-              "confusion": [[m, r, n] for (m, r), n in sorted(confusion.items())],
-              "latency_ms": {q: round(float(np.percentile(latency, q)), 1) for q in (50, 90, 99)},
-              "to_capture_ms": {q: round(float(np.percentile(camera, q)), 1) for q in (50, 90, 99)}}
+    result = {
+        "moves": len(pairs),
+        "wall_s": round(wall, 1),
+        "load": load,
+        "confusion": [[m, r, n] for (m, r), n in sorted(confusion.items())],
+        "latency_ms": {q: round(float(np.percentile(latency, q)), 1) for q in (50, 90, 99)},
+        "to_capture_ms": {q: round(float(np.percentile(camera, q)), 1) for q in (50, 90, 99)},
+    }
     (args.out / "live.json").write_text(json.dumps(result, indent=1))
     print(json.dumps(result, indent=1))
     return 0

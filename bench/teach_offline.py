@@ -40,8 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     maze = load_maze(cfg.agent.maze)
     parent = load_parent(args.parent, maze)
     args.out.mkdir(parents=True, exist_ok=True)
-    prototypes = calibrate_on_head(cfg.camera, CalibrationStore(args.out / "calibration"),
-                                   params=dict(cfg.emotion.params) if cfg.emotion.model == "tdrl" else None)
+    prototypes = calibrate_on_head(
+        cfg.camera,
+        CalibrationStore(args.out / "calibration"),
+        params=dict(cfg.emotion.params) if cfg.emotion.model == "tdrl" else None,
+    )
     started = time.monotonic()
     rows = open(args.out / "trials.csv", "w", newline="")
     writer = csv.writer(rows)
@@ -52,19 +55,42 @@ def main(argv: list[str] | None = None) -> int:
         rows.flush()
 
     def progress(done, total):
-        print(f"{done}/{total} runs done after {time.monotonic() - started:.0f} s (load "
-              f"{os.getloadavg()[0]:.1f})", flush=True)
+        print(
+            f"{done}/{total} runs done after {time.monotonic() - started:.0f} s (load {os.getloadavg()[0]:.1f})",
+            flush=True,
+        )
 
-    result = run_offline(maze, parent, get_setting(args.setting), cfg.camera, runs=args.runs, trials=args.trials,
-                         base_seed=args.seed, prototypes=prototypes, progress=progress,
-                         on_trial=on_trial)
+    result = run_offline(
+        maze,
+        parent,
+        get_setting(args.setting),
+        cfg.camera,
+        runs=args.runs,
+        trials=args.trials,
+        base_seed=args.seed,
+        prototypes=prototypes,
+        progress=progress,
+        on_trial=on_trial,
+    )
     rows.close()
-    (args.out / "result.json").write_text(json.dumps({
-        "parent": str(args.parent), "setting": args.setting, "runs": args.runs, "trials": args.trials,
-        "seed": args.seed, "maze": cfg.agent.maze,
-        "confusion": [[m, r, n] for (m, r), n in sorted(result.confusion.items())],
-        "wire_meant": dict(result.wire_meant), "no_face": result.no_face, "seconds": round(result.seconds, 1),
-        "load_at_end": os.getloadavg()[0]}, indent=1))
+    (args.out / "result.json").write_text(
+        json.dumps(
+            {
+                "parent": str(args.parent),
+                "setting": args.setting,
+                "runs": args.runs,
+                "trials": args.trials,
+                "seed": args.seed,
+                "maze": cfg.agent.maze,
+                "confusion": [[m, r, n] for (m, r), n in sorted(result.confusion.items())],
+                "wire_meant": dict(result.wire_meant),
+                "no_face": result.no_face,
+                "seconds": round(result.seconds, 1),
+                "load_at_end": os.getloadavg()[0],
+            },
+            indent=1,
+        )
+    )
     print(f"done in {result.seconds:.0f} s; {args.out}", flush=True)
     return 0
 

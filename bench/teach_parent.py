@@ -25,8 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=7)
     args = parser.parse_args(argv)
     cfg = load_config(None, [])
-    run = LiveRun(load_maze(cfg.agent.maze), Setting(name="non-social", magnitude=0.0), trials=args.trials,
-                  seed=args.seed)
+    run = LiveRun(
+        load_maze(cfg.agent.maze), Setting(name="non-social", magnitude=0.0), trials=args.trials, seed=args.seed
+    )
     started = time.monotonic()
     while not run.finished:
         run.act()

@@ -37,6 +37,7 @@ def matrices(path: Path, runs: int, trials: int) -> dict[str, np.ndarray]:
 def curves(steps: dict[str, np.ndarray], out: Path, meta: dict) -> None:
     """Mean steps per trial over runs, moving average of 6 trials (as docs/design.md's curves), log scale."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -61,14 +62,27 @@ def main(argv: list[str] | None = None) -> int:
     plot = Path(argv[argv.index("--plot") + 1]) if "--plot" in argv else None
     done = directory / "result.json"
     # a run still going (or stopped) has no result.json yet: report the trials its rows hold
-    meta = json.loads(done.read_text()) if done.exists() else {
-        "runs": 20, "trials": 100, "setting": "a-policy", "parent": "?", "seconds": float("nan"), "confusion": [],
-        "wire_meant": {}}
+    meta = (
+        json.loads(done.read_text())
+        if done.exists()
+        else {
+            "runs": 20,
+            "trials": 100,
+            "setting": "a-policy",
+            "parent": "?",
+            "seconds": float("nan"),
+            "confusion": [],
+            "wire_meant": {},
+        }
+    )
     steps = matrices(directory / "trials.csv", meta["runs"], meta["trials"])
     reached = min(int((~np.isnan(m)).sum(axis=1).min()) for m in steps.values())
-    print(f"{meta['runs']} pairs, trials 1-{meta['trials']}, child setting {meta['setting']}, parent "
-          f"{meta['parent']}, {meta['seconds']:.0f} s" + ("" if done.exists() else
-          f"; PARTIAL: every run has reached trial {reached}, later trials are missing") + "\n")
+    print(
+        f"{meta['runs']} pairs, trials 1-{meta['trials']}, child setting {meta['setting']}, parent "
+        f"{meta['parent']}, {meta['seconds']:.0f} s"
+        + ("" if done.exists() else f"; PARTIAL: every run has reached trial {reached}, later trials are missing")
+        + "\n"
+    )
     print("| comparison | trials | pairs | ratio (geometric mean) | 95% CI | first arm better | p (Wilcoxon) |")
     print("|---|---|---|---|---|---|---|")
     for first, second in COMPARISONS:
@@ -78,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
             w = paired_window(name, steps[first], steps[second], (trials[0], min(trials[1], reached)), None)
             name = f"{name} (to {reached})" if trials[1] > reached else name
             p = "-" if w.p_paired is None else f"{w.p_paired:.3g}"
-            print(f"| {first} / {second} | {name} | {w.pairs} | {w.ratio:.3f} | {w.ci_low:.3f}-{w.ci_high:.3f} | "
-                  f"{w.better}/{w.pairs} | {p} |")
+            print(
+                f"| {first} / {second} | {name} | {w.pairs} | {w.ratio:.3f} | {w.ci_low:.3f}-{w.ci_high:.3f} | "
+                f"{w.better}/{w.pairs} | {p} |"
+            )
     if plot is not None:
         curves(steps, plot, meta)
     means = {arm: np.nanmean(m[:, 19:30]) for arm, m in steps.items()}
@@ -95,8 +111,10 @@ def main(argv: list[str] | None = None) -> int:
         share = row[reads.index(m)] / sum(row) if sum(row) else float("nan")
         print(f"| {m} | " + " | ".join(str(n) for n in row) + f" | {share:.1%} |")
     agree = sum(confusion.get((m, m), 0) for m in ("neutral", "happy", "fear"))
-    print(f"\noverall agreement {agree}/{total} = {agree / max(total, 1):.1%}; wire arm meant "
-          f"{meta['wire_meant']} over its paced steps")
+    print(
+        f"\noverall agreement {agree}/{total} = {agree / max(total, 1):.1%}; wire arm meant "
+        f"{meta['wire_meant']} over its paced steps"
+    )
     return 0
 
 

@@ -81,9 +81,11 @@ def main() -> int:
     for test, kinds in rows.items():
         if kinds:
             per_module[test.split("::")[0]] += 1
-    print(f"{len(rows)} tests; a subprocess: {sum('subprocess' in k for k in rows.values())}; a Zenoh session: "
-          f"{sum('zenoh' in k for k in rows.values())}; either: {sum(bool(k) for k in rows.values())}; "
-          f"neither: {sum(not k for k in rows.values())}")
+    print(
+        f"{len(rows)} tests; a subprocess: {sum('subprocess' in k for k in rows.values())}; a Zenoh session: "
+        f"{sum('zenoh' in k for k in rows.values())}; either: {sum(bool(k) for k in rows.values())}; "
+        f"neither: {sum(not k for k in rows.values())}"
+    )
     for module, n in per_module.most_common():
         print(f"  {module}: {n}")
     return 0

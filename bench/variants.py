@@ -63,7 +63,7 @@ def summarise(curves: dict[str, tuple[list[list[int]], list[list[bool]]]]) -> No
     for name, (steps, capped) in curves.items():
         table = np.array(steps)
         caps = np.array(capped, dtype=bool)
-        means = " ".join(f"{table[:, a - 1:b].mean():9.0f}" for a, b in windows)
+        means = " ".join(f"{table[:, a - 1 : b].mean():9.0f}" for a, b in windows)
         stuck = int(caps[:, -5:].all(axis=1).sum())
         good = int((table[:, -20:].mean(axis=1) < 150).sum())
         median = float(np.median(table[:, -20:]))
@@ -88,8 +88,10 @@ def paired(curves: dict[str, tuple[list[list[int]], list[list[bool]]]], base: st
         half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n) if n > 1 else float("nan")
         low, high = bootstrap_mean_ci(d)
         stuck = int(np.array(capped, dtype=bool)[:, -5:].all(axis=1).sum())
-        print(f"{name:<60} {n:>5} {d.mean():9.1f} {f'[{d.mean() - half:.1f}, {d.mean() + half:.1f}]':>17} "
-              f"{f'[{low:.1f}, {high:.1f}]':>17} {f'{stuck} vs {base_stuck}':>9}")
+        print(
+            f"{name:<60} {n:>5} {d.mean():9.1f} {f'[{d.mean() - half:.1f}, {d.mean() + half:.1f}]':>17} "
+            f"{f'[{low:.1f}, {high:.1f}]':>17} {f'{stuck} vs {base_stuck}':>9}"
+        )
 
 
 def read_csv(paths: list[str]) -> dict[str, tuple[list[list[int]], list[list[bool]]]]:
@@ -100,9 +102,13 @@ def read_csv(paths: list[str]) -> dict[str, tuple[list[list[int]], list[list[boo
             for row in csv.DictReader(f):
                 steps[row["variant"]][int(row["run"])][int(row["trial"])] = int(row["steps"])
                 capped[row["variant"]][int(row["run"])][int(row["trial"])] = row["capped"] == "1"
-    return {name: ([[r[t] for t in sorted(r)] for _, r in sorted(runs.items())],
-                   [[capped[name][k][t] for t in sorted(r)] for k, r in sorted(runs.items())])
-            for name, runs in steps.items()}
+    return {
+        name: (
+            [[r[t] for t in sorted(r)] for _, r in sorted(runs.items())],
+            [[capped[name][k][t] for t in sorted(r)] for k, r in sorted(runs.items())],
+        )
+        for name, runs in steps.items()
+    }
 
 
 def main(argv=None) -> int:
@@ -120,7 +126,9 @@ def main(argv=None) -> int:
     parser.add_argument("--csv", default=None)
     parser.add_argument("--progress", type=float, default=60.0, help="seconds between progress reports")
     parser.add_argument("--from-csv", nargs="+", default=None, help="only summarise these earlier --csv files")
-    parser.add_argument("--paired", default=None, metavar="BASE", help="also compare every variant with BASE, run by run")
+    parser.add_argument(
+        "--paired", default=None, metavar="BASE", help="also compare every variant with BASE, run by run"
+    )
     args = parser.parse_args(argv)
     if args.from_csv:
         curves = read_csv(args.from_csv)
@@ -131,8 +139,11 @@ def main(argv=None) -> int:
 
     variants = [parse_variant(v) for v in args.variants]
     setting = get_setting(args.setting)
-    specs = [RunSpec(setting, run=i * args.runs + k, seed=args.base_seed + k, variant=v)
-             for i, v in enumerate(variants) for k in range(args.runs)]
+    specs = [
+        RunSpec(setting, run=i * args.runs + k, seed=args.base_seed + k, variant=v)
+        for i, v in enumerate(variants)
+        for k in range(args.runs)
+    ]
     if args.engine == "cpu":
         runner = CpuRunner(load_maze(args.maze), specs, trials=args.trials, cap=args.cap, threads=args.threads)
     else:
@@ -148,25 +159,39 @@ def main(argv=None) -> int:
             total_steps += r.steps
         if time.perf_counter() - last > args.progress:
             last = time.perf_counter()
-            print(f"  ... {runner.runs_done}/{runner.runs_total} runs, {runner.trials_done} trials, "
-                  f"{total_steps / (last - start):,.0f} agent-steps/s", file=sys.stderr, flush=True)
+            print(
+                f"  ... {runner.runs_done}/{runner.runs_total} runs, {runner.trials_done} trials, "
+                f"{total_steps / (last - start):,.0f} agent-steps/s",
+                file=sys.stderr,
+                flush=True,
+            )
             for i, v in enumerate(variants):
                 runs = range(i * args.runs, (i + 1) * args.runs)
                 recent = [np.mean([steps[r][t] for t in sorted(steps[r])[-10:]]) for r in runs if steps[r]]
                 looping = sum(all(capped[r].get(t) for t in sorted(capped[r])[-3:]) for r in runs if capped[r])
                 done = int(np.median([len(steps[r]) for r in runs]))
-                print(f"      {v.name:<58} trial ~{done:3d}: last-10 mean {np.mean(recent):6.0f}, "
-                      f"last 3 capped in {looping} runs", file=sys.stderr, flush=True)
+                print(
+                    f"      {v.name:<58} trial ~{done:3d}: last-10 mean {np.mean(recent):6.0f}, "
+                    f"last 3 capped in {looping} runs",
+                    file=sys.stderr,
+                    flush=True,
+                )
     elapsed = time.perf_counter() - start
-    curves = {v.name: ([[steps[r][t] for t in range(1, args.trials + 1)] for r in range(i * args.runs, (i + 1) * args.runs)],
-                       [[capped[r][t] for t in range(1, args.trials + 1)] for r in range(i * args.runs, (i + 1) * args.runs)])
-              for i, v in enumerate(variants)}
+    curves = {
+        v.name: (
+            [[steps[r][t] for t in range(1, args.trials + 1)] for r in range(i * args.runs, (i + 1) * args.runs)],
+            [[capped[r][t] for t in range(1, args.trials + 1)] for r in range(i * args.runs, (i + 1) * args.runs)],
+        )
+        for i, v in enumerate(variants)
+    }
     summarise(curves)
     if args.paired:
         paired(curves, args.paired)
-    print(f"{args.runs} runs x {len(variants)} variants, {args.trials} trials, cap {args.cap}, {args.engine} engine: "
-          f"{elapsed:.0f} s, {total_steps / elapsed:,.0f} agent-steps/s, "
-          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    print(
+        f"{args.runs} runs x {len(variants)} variants, {args.trials} trials, cap {args.cap}, {args.engine} engine: "
+        f"{elapsed:.0f} s, {total_steps / elapsed:,.0f} agent-steps/s, "
+        f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB"
+    )
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             w = csv.writer(f)

@@ -26,10 +26,19 @@ import zenoh.ext
 WIDTH = 6  # trials in the moving average (the paper's smoothing)
 
 
-def client_config(endpoint: str, user: str | None, password: str | None, tls_ca: str | None = None,
-                  tls_cert: str | None = None, tls_key: str | None = None) -> zenoh.Config:
-    conf = {"mode": "client", "connect": {"endpoints": [endpoint], "timeout_ms": 5000, "exit_on_failure": True},
-            "scouting": {"multicast": {"enabled": False}}}
+def client_config(
+    endpoint: str,
+    user: str | None,
+    password: str | None,
+    tls_ca: str | None = None,
+    tls_cert: str | None = None,
+    tls_key: str | None = None,
+) -> zenoh.Config:
+    conf = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint], "timeout_ms": 5000, "exit_on_failure": True},
+        "scouting": {"multicast": {"enabled": False}},
+    }
     transport = {}
     if user:
         transport["auth"] = {"usrpwd": {"user": user, "password": password or ""}}
@@ -81,14 +90,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--plot", metavar="PNG", help="also save the curve as an image (needs matplotlib)")
     args = parser.parse_args(argv)
     if args.password_file:
-        parser.error("--password-file is gone: give --credentials FILE with user:password lines, as the rig's "
-                     "own tools take (a file holding just the password becomes 'analyst:PASSWORD')")
+        parser.error(
+            "--password-file is gone: give --credentials FILE with user:password lines, as the rig's "
+            "own tools take (a file holding just the password becomes 'analyst:PASSWORD')"
+        )
     user, password = args.user, args.password
     if args.credentials:
         user, password = login(args.credentials, args.user)
     try:
-        session = zenoh.open(client_config(args.connect, user, password, args.tls_ca, args.tls_cert,
-                                           args.tls_key))
+        session = zenoh.open(client_config(args.connect, user, password, args.tls_ca, args.tls_cert, args.tls_key))
     except zenoh.ZError as e:
         print(f"cannot connect to {args.connect}: {e} (right endpoint and credentials?)", file=sys.stderr)
         return 1
@@ -104,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
 
     key = f"earl/{args.rig_id}/agent/trial"
     subscriber = zenoh.ext.declare_advanced_subscriber(
-        session, key, on_trial, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+        session, key, on_trial, history=zenoh.ext.HistoryConfig(detect_late_publishers=True)
+    )
     deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
     runs: dict[str, dict[int, int]] = {}  # session -> trial -> steps (the cache may repeat or reorder)
     current = None
@@ -133,8 +144,10 @@ def main(argv: list[str] | None = None) -> int:
         session.close()
     if args.plot and current is not None:
         import matplotlib  # optional: only for --plot
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
         curve = runs[current]
         xs = sorted(curve)
         ys = [curve[n] for n in xs]

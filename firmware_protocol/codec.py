@@ -186,9 +186,17 @@ def _pack_fields(message: Message) -> bytes:
         case Status():
             if len(message.positions) != N_JOINTS:
                 raise EncodeError(f"Status needs {N_JOINTS} positions, got {len(message.positions)}")
-            return _STATUS.pack(*message.positions, *message.rgb, message.flags, message.rx_errors,
-                                message.limit_refused, message.last_seq, message.boot_count,
-                                message.reset_reason, message.uptime_ms)
+            return _STATUS.pack(
+                *message.positions,
+                *message.rgb,
+                message.flags,
+                message.rx_errors,
+                message.limit_refused,
+                message.last_seq,
+                message.boot_count,
+                message.reset_reason,
+                message.uptime_ms,
+            )
     raise EncodeError(f"not a protocol message: {message!r}")
 
 
@@ -214,8 +222,9 @@ def _unpack_payload(kind: int, payload: bytes, seq: int, accept: frozenset[int])
 
     def need(size: int) -> None:
         if len(payload) != size:
-            raise DecodeError(ErrorCode.BAD_LENGTH, f"type 0x{kind:02x} needs {size} payload bytes, "
-                              f"got {len(payload)}", seq)
+            raise DecodeError(
+                ErrorCode.BAD_LENGTH, f"type 0x{kind:02x} needs {size} payload bytes, got {len(payload)}", seq
+            )
 
     if kind == Hello.TYPE:
         need(2)
@@ -249,7 +258,7 @@ def _unpack_payload(kind: int, payload: bytes, seq: int, accept: frozenset[int])
     if kind == Status.TYPE:
         need(_STATUS.size)
         fields = _STATUS.unpack(payload)
-        return Status(tuple(fields[:N_JOINTS]), tuple(fields[N_JOINTS:N_JOINTS + 3]), *fields[N_JOINTS + 3:])
+        return Status(tuple(fields[:N_JOINTS]), tuple(fields[N_JOINTS : N_JOINTS + 3]), *fields[N_JOINTS + 3 :])
     raise DecodeError(ErrorCode.UNKNOWN_TYPE, f"unknown message type 0x{kind:02x}", seq)
 
 
@@ -300,7 +309,7 @@ class FrameSplitter:
                 continue
             self._buffer += chunk
             if len(self._buffer) > MAX_PACKET:
-                del self._buffer[MAX_PACKET + 1:]  # keep one byte too many: decode refuses it
+                del self._buffer[MAX_PACKET + 1 :]  # keep one byte too many: decode refuses it
                 self._overflowed = True
         return packets
 

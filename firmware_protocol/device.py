@@ -11,9 +11,28 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_protocol.codec import (
-    DELIMITER, HOST_TYPES, MAX_DURATION_MS, PROTOCOL_MAJOR, PROTOCOL_MINOR, Ack, DecodeError, ErrorCode,
-    FrameSplitter, GetStatus, Hello, HelloReply, Message, Nack, ResetReason, SetEyes, SetPose, SetWatchdog,
-    Status, StatusFlag, decode, encode,
+    DELIMITER,
+    HOST_TYPES,
+    MAX_DURATION_MS,
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
+    Ack,
+    DecodeError,
+    ErrorCode,
+    FrameSplitter,
+    GetStatus,
+    Hello,
+    HelloReply,
+    Message,
+    Nack,
+    ResetReason,
+    SetEyes,
+    SetPose,
+    SetWatchdog,
+    Status,
+    StatusFlag,
+    decode,
+    encode,
 )
 from firmware_protocol.joints import JOINTS, NEUTRAL_MILLI, NEUTRAL_RGB, within_limits
 
@@ -73,8 +92,14 @@ class Motion:
 
 
 class HeadFirmware:
-    def __init__(self, firmware: str = FIRMWARE_NAME, watchdog_ms: int = DEFAULT_WATCHDOG_MS, now_ms: int = 0,
-                 boot_count: int = 1, reset_reason: int = ResetReason.POWER_ON):
+    def __init__(
+        self,
+        firmware: str = FIRMWARE_NAME,
+        watchdog_ms: int = DEFAULT_WATCHDOG_MS,
+        now_ms: int = 0,
+        boot_count: int = 1,
+        reset_reason: int = ResetReason.POWER_ON,
+    ):
         self.firmware = firmware
         self.boot_watchdog_ms = watchdog_ms  # an accepted Hello restores it
         self.watchdog_ms = watchdog_ms
@@ -199,14 +224,35 @@ class HeadFirmware:
 
     def snapshot(self, now_ms: int) -> dict:
         """The state the vectors check (the C core prints the same fields)."""
-        return {"ready": self.ready, "watchdog_tripped": self.watchdog_tripped, "watchdog_armed": self.watchdog_armed,
-                "watchdog_ms": self.watchdog_ms, "rx_errors": self.rx_errors, "limit_refused": self.limit_refused,
-                "last_seq": self.last_seq, "applied_any": self.applied_any, "rgb": list(self.rgb),
-                "positions": list(self.positions(now_ms))}
+        return {
+            "ready": self.ready,
+            "watchdog_tripped": self.watchdog_tripped,
+            "watchdog_armed": self.watchdog_armed,
+            "watchdog_ms": self.watchdog_ms,
+            "rx_errors": self.rx_errors,
+            "limit_refused": self.limit_refused,
+            "last_seq": self.last_seq,
+            "applied_any": self.applied_any,
+            "rgb": list(self.rgb),
+            "positions": list(self.positions(now_ms)),
+        }
 
     def status(self, now_ms: int) -> Status:
-        flags = (StatusFlag.MOVING * self.motion.moving(now_ms) | StatusFlag.WATCHDOG * self.watchdog_tripped
-                 | StatusFlag.READY * self.ready | StatusFlag.APPLIED * self.applied_any)
+        flags = (
+            StatusFlag.MOVING * self.motion.moving(now_ms)
+            | StatusFlag.WATCHDOG * self.watchdog_tripped
+            | StatusFlag.READY * self.ready
+            | StatusFlag.APPLIED * self.applied_any
+        )
         uptime = (now_ms - self.boot_ms) & 0xFFFFFFFF
-        return Status(self.positions(now_ms), self.rgb, int(flags), self.rx_errors, self.limit_refused,
-                      self.last_seq, self.boot_count, int(self.reset_reason), uptime)
+        return Status(
+            self.positions(now_ms),
+            self.rgb,
+            int(flags),
+            self.rx_errors,
+            self.limit_refused,
+            self.last_seq,
+            self.boot_count,
+            int(self.reset_reason),
+            uptime,
+        )

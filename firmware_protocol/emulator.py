@@ -26,7 +26,11 @@ from pathlib import Path
 
 from firmware_protocol.codec import ResetReason
 from firmware_protocol.device import (
-    DEFAULT_WATCHDOG_MS, FIRMWARE_NAME, AppliedEyes, AppliedPose, HeadFirmware,
+    DEFAULT_WATCHDOG_MS,
+    FIRMWARE_NAME,
+    AppliedEyes,
+    AppliedPose,
+    HeadFirmware,
 )
 from firmware_protocol.vectors.run import parse_event, parse_state
 
@@ -93,15 +97,17 @@ class EmulatedHead:
     """The firmware model with fault injection and the logs that tests read, behind no port yet:
     `Emulator` serves it on a pty, `earlhead://` (firmware_protocol/urlhandler) as a pyserial URL."""
 
-    def __init__(self, faults: Faults = Faults(), watchdog_ms: int = DEFAULT_WATCHDOG_MS,
-                 firmware: str = FIRMWARE_NAME):
+    def __init__(
+        self, faults: Faults = Faults(), watchdog_ms: int = DEFAULT_WATCHDOG_MS, firmware: str = FIRMWARE_NAME
+    ):
         self.faults = faults
         self.watchdog_ms = watchdog_ms
         self.firmware_name = firmware
         self.firmware = HeadFirmware(firmware, watchdog_ms, now_ms())
         self.inbound = FaultInjector(faults)
-        self.outbound = FaultInjector(Faults(faults.drop, faults.corrupt, faults.delay_ms,
-                                             None if faults.seed is None else faults.seed + 1))
+        self.outbound = FaultInjector(
+            Faults(faults.drop, faults.corrupt, faults.delay_ms, None if faults.seed is None else faults.seed + 1)
+        )
         self.lock = threading.Lock()  # guards `firmware` between the port's thread and readers of its logs
 
     def receive(self, data: bytes, ms: int) -> bytes:
@@ -147,8 +153,13 @@ class EmulatedHead:
 class Emulator(EmulatedHead):
     """An EmulatedHead behind a pty. `start()` returns the pty path; `stop()` closes it (the 'unplug')."""
 
-    def __init__(self, link: Path | str | None = None, faults: Faults = Faults(),
-                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, firmware: str = FIRMWARE_NAME):
+    def __init__(
+        self,
+        link: Path | str | None = None,
+        faults: Faults = Faults(),
+        watchdog_ms: int = DEFAULT_WATCHDOG_MS,
+        firmware: str = FIRMWARE_NAME,
+    ):
         super().__init__(faults, watchdog_ms, firmware)
         self.link = Path(link) if link is not None else None
         self.path: str | None = None
@@ -244,8 +255,17 @@ def build_c_emulator() -> Path:
         if compiler is None:
             raise RuntimeError("the C emulator needs a C compiler (cc or gcc) and ideally make")
         C_BINARY.parent.mkdir(exist_ok=True)
-        command = [compiler, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(C_BINARY),
-                   *(str(C_DIR / name) for name in ("host_main.c", "proto.c", "head.c"))]
+        command = [
+            compiler,
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(C_BINARY),
+            *(str(C_DIR / name) for name in ("host_main.c", "proto.c", "head.c")),
+        ]
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"building the C emulator failed: {' '.join(command)}\n{done.stderr}")
@@ -253,8 +273,17 @@ def build_c_emulator() -> Path:
 
 
 def c_command(binary: Path, link: Path | None, faults: Faults, watchdog_ms: int) -> list[str]:
-    command = [str(binary), "--watchdog-ms", str(watchdog_ms), "--corrupt", str(faults.corrupt),
-               "--drop", str(faults.drop), "--seed", str(faults.seed or 0)]
+    command = [
+        str(binary),
+        "--watchdog-ms",
+        str(watchdog_ms),
+        "--corrupt",
+        str(faults.corrupt),
+        "--drop",
+        str(faults.drop),
+        "--seed",
+        str(faults.seed or 0),
+    ]
     return command + (["--link", str(link)] if link is not None else ["--no-link"])
 
 
@@ -262,8 +291,14 @@ class CEmulator:
     """`earl-head-c` (the C reference core) behind a pty, with the same test-facing calls as `Emulator`.
     The process prints each applied pose and colour; stdin asks it for its state or to reboot."""
 
-    def __init__(self, link: Path | str | None = None, faults: Faults = Faults(),
-                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, binary: Path | None = None, stderr=None):
+    def __init__(
+        self,
+        link: Path | str | None = None,
+        faults: Faults = Faults(),
+        watchdog_ms: int = DEFAULT_WATCHDOG_MS,
+        binary: Path | None = None,
+        stderr=None,
+    ):
         if faults.delay_ms:
             raise ValueError("the C emulator injects drops and corruption, not delays")
         self.link = Path(link) if link is not None else None
@@ -282,8 +317,9 @@ class CEmulator:
 
     def start(self) -> str:
         command = c_command(self.binary, self.link, self.faults, self.watchdog_ms)
-        self._proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      stderr=self.stderr, text=True, bufsize=1)
+        self._proc = subprocess.Popen(
+            command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr, text=True, bufsize=1
+        )
         assert self._proc.stdout is not None
         self.path = self._proc.stdout.readline().strip()
         if not self.path:
@@ -302,8 +338,9 @@ class CEmulator:
                 e = parse_event(words)
                 with self._lock:
                     if e["kind"] == "pose":
-                        self._poses.append(AppliedPose(int(words[1]), e["seq"], tuple(e["positions"]),
-                                                       e["duration_ms"], e["source"]))
+                        self._poses.append(
+                            AppliedPose(int(words[1]), e["seq"], tuple(e["positions"]), e["duration_ms"], e["source"])
+                        )
                     else:
                         self._eyes.append(AppliedEyes(int(words[1]), e["seq"], tuple(e["rgb"]), e["source"]))
             else:

@@ -58,8 +58,20 @@ from rig.agent.variants import VARIANTS, get_variant
 from rig.recording.replay import replay_playing
 from rig.emotion.feedback import NEUTRAL, Feedback, feedback
 from rig.settings import Setting, load_settings
-from rig.messages import (PACED_OUTCOMES, AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState,
-                          ExperimentCommand, FaceExpression, FeedbackCommand, HUMAN_VALUE, TrialRecord, now)
+from rig.messages import (
+    PACED_OUTCOMES,
+    AgentReaction,
+    AgentStatus,
+    AgentStep,
+    AgentTrial,
+    EmotionState,
+    ExperimentCommand,
+    FaceExpression,
+    FeedbackCommand,
+    HUMAN_VALUE,
+    TrialRecord,
+    now,
+)
 from rig.checkpoint import CheckpointError
 from rig.checkpoint_validation import check_session_state
 from rig.files import free_mb
@@ -86,8 +98,9 @@ def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.s
 class AgentService:
     """The live agent: session handling, the paced step loop, commands and bus traffic."""
 
-    def __init__(self, cfg: RigConfig, bus: Bus, *, new_session: bool = False,
-                 stop: threading.Event | None = None) -> None:
+    def __init__(
+        self, cfg: RigConfig, bus: Bus, *, new_session: bool = False, stop: threading.Event | None = None
+    ) -> None:
         self.cfg = cfg
         self.bus = bus
         self.maze = load_maze(cfg.agent.maze)
@@ -141,16 +154,18 @@ class AgentService:
         if pacing is None:
             self.bus.acknowledge("cmd/feedback", command.expression, refused=self._not_paced_reason())
         else:
-            self.bus.acknowledge("cmd/feedback", command.expression,
-                                 detail=f"counts for the paced step {pacing[1]} of trial {pacing[0]}")
+            self.bus.acknowledge(
+                "cmd/feedback", command.expression, detail=f"counts for the paced step {pacing[1]} of trial {pacing[0]}"
+            )
 
     def _not_paced_reason(self) -> str:
         setting = self.setting
         if not setting.social:
             return f"not in a paced step: setting {setting.name} has no social reward"
         first, last = setting.window
-        return (f"not in a paced step: manual feedback counts only while the agent waits in e "
-                f"during trials {first}-{last}")
+        return (
+            f"not in a paced step: manual feedback counts only while the agent waits in e during trials {first}-{last}"
+        )
 
     def _on_face(self, reading: FaceExpression) -> None:
         self.faces.put(reading)
@@ -169,14 +184,21 @@ class AgentService:
         if self._frame_per_move:
             got = self.faces.wait_for_move(move, a.frame_timeout_seconds, self._stop)
             if got is None and not self._stop.is_set():
-                log.warning("no camera frame for paced move %s within agent.frame_timeout_seconds = %s s; the "
-                            "step counts as no_fresh_reading", move, a.frame_timeout_seconds)
+                log.warning(
+                    "no camera frame for paced move %s within agent.frame_timeout_seconds = %s s; the "
+                    "step counts as no_fresh_reading",
+                    move,
+                    a.frame_timeout_seconds,
+                )
         else:
             if a.pace_seconds > 0:
                 self._stop.wait(max(0.0, move_time + a.pace_seconds - now()))
             fresh_from = move_time + a.min_reaction_seconds
-            got = self.faces.wait(lambda r: r.capture_time >= fresh_from,
-                                  a.reading_grace_seconds if not self._manual_given() else 0.0, self._stop)
+            got = self.faces.wait(
+                lambda r: r.capture_time >= fresh_from,
+                a.reading_grace_seconds if not self._manual_given() else 0.0,
+                self._stop,
+            )
             got = got or self.faces.latest
         with self._lock:
             manual, self._manual, self._pacing = self._manual, None, None  # later keys are answered "refused"
@@ -184,11 +206,22 @@ class AgentService:
         if self._frame_per_move:
             reaction = judge_frame(got, read_time=read_time)
         else:
-            reaction = judge(got, move_time=move_time, read_time=read_time, min_lag=a.min_reaction_seconds,
-                             stale_s=a.expression_stale_seconds, heard_since_move=self.faces.arrivals > heard_before)
+            reaction = judge(
+                got,
+                move_time=move_time,
+                read_time=read_time,
+                min_lag=a.min_reaction_seconds,
+                stale_s=a.expression_stale_seconds,
+                heard_since_move=self.faces.arrivals > heard_before,
+            )
         if manual is not None:
-            return dataclasses.replace(reaction, human=float(HUMAN_VALUE[manual.expression]), source="manual",
-                                       outcome="manual", manual=manual.expression)
+            return dataclasses.replace(
+                reaction,
+                human=float(HUMAN_VALUE[manual.expression]),
+                source="manual",
+                outcome="manual",
+                manual=manual.expression,
+            )
         return reaction
 
     def _manual_given(self) -> bool:
@@ -204,8 +237,15 @@ class AgentService:
 
     def _wanted(self, setting: Setting) -> SessionInfo:
         a = self.cfg.agent
-        return SessionInfo(setting=setting.name, base_seed=a.seed, variant=a.variant, maze=a.maze,
-                           trials=a.trials, cap=a.cap, variant_switches=get_variant(a.variant).switches())
+        return SessionInfo(
+            setting=setting.name,
+            base_seed=a.seed,
+            variant=a.variant,
+            maze=a.maze,
+            trials=a.trials,
+            cap=a.cap,
+            variant_switches=get_variant(a.variant).switches(),
+        )
 
     def begin(self, setting: Setting, *, by_command: bool = False) -> str:
         """Resume the newest unfinished session of `setting` (unless --new), else start a new one; says which."""
@@ -222,8 +262,11 @@ class AgentService:
                 if state is not None:
                     self._restore(live, state, session)
             except CheckpointError as e:
-                log.error("cannot resume session %s (%s); it is kept as it is, marked 'refused', and a new "
-                          "session starts", session.path, e)
+                log.error(
+                    "cannot resume session %s (%s); it is kept as it is, marked 'refused', and a new session starts",
+                    session.path,
+                    e,
+                )
                 session.mark("refused", reason=str(e))
                 session, state = None, None
         if session is None:
@@ -236,8 +279,11 @@ class AgentService:
         self.records = list(state["records"]) if state is not None else []
         self.manual_events = int(state.get("manual_events", 0)) if state is not None else 0
         saved = state.get("reactions") if state is not None else None
-        self.reactions = collections.Counter({o: n for o, n in saved.items() if o in PACED_OUTCOMES and
-                                              isinstance(n, int) and n >= 0} if isinstance(saved, dict) else {})
+        self.reactions = collections.Counter(
+            {o: n for o, n in saved.items() if o in PACED_OUTCOMES and isinstance(n, int) and n >= 0}
+            if isinstance(saved, dict)
+            else {}
+        )
         problems = session.verify(self.records)  # what `earl sessions check` reports
         if problems:
             log.warning("session %s: %s; repairing it", session.path, "; ".join(problems))
@@ -279,9 +325,15 @@ class AgentService:
     def checkpoint(self) -> None:
         if self.live is None or self.session is None:
             return
-        self.session.save_checkpoint({"live": self.live.state_dict(),
-                                      "records": self.records, "manual_events": self.manual_events,
-                                      "reactions": dict(self.reactions), "time": now()})
+        self.session.save_checkpoint(
+            {
+                "live": self.live.state_dict(),
+                "records": self.records,
+                "manual_events": self.manual_events,
+                "reactions": dict(self.reactions),
+                "time": now(),
+            }
+        )
 
     def end_session(self, state: str) -> None:
         if self.session is not None:
@@ -327,8 +379,9 @@ class AgentService:
 
     def finish_trial(self, record: TrialRecord) -> None:
         counts = {outcome: self.reactions[outcome] for outcome in PACED_OUTCOMES}
-        trial = AgentTrial.of(record, session=self.session.name, manual_events=self.manual_events, time=now(),
-                              reactions=counts)
+        trial = AgentTrial.of(
+            record, session=self.session.name, manual_events=self.manual_events, time=now(), reactions=counts
+        )
         row = trial.row()
         self.records.append(row)
         self.manual_events = 0
@@ -348,24 +401,46 @@ class AgentService:
     def _warn_unusable(self, trial: int, counts: dict[str, int]) -> None:
         unusable, paced = unusable_share(counts)
         if paced and unusable / paced > self.cfg.agent.reaction_warn_share:
-            why = ", ".join(f"{outcome} {n}" for outcome, n in counts.items()
-                            if n and outcome not in ("face", "manual"))
-            log.warning("trial %d: %d of %d paced steps had no usable face reading (%s), more than "
-                        "agent.reaction_warn_share = %s; they counted as neutral. Check the camera (frame rate, "
-                        "lighting, calibration) or agent.pace_seconds (docs/design.md, the causal live loop)",
-                        trial, unusable, paced, why, self.cfg.agent.reaction_warn_share)
+            why = ", ".join(
+                f"{outcome} {n}" for outcome, n in counts.items() if n and outcome not in ("face", "manual")
+            )
+            log.warning(
+                "trial %d: %d of %d paced steps had no usable face reading (%s), more than "
+                "agent.reaction_warn_share = %s; they counted as neutral. Check the camera (frame rate, "
+                "lighting, calibration) or agent.pace_seconds (docs/design.md, the causal live loop)",
+                trial,
+                unusable,
+                paced,
+                why,
+                self.cfg.agent.reaction_warn_share,
+            )
 
     def _publish_step(self, pending, result, *, paced: bool, source: str, provisional: bool = False) -> float:
         """Publish one agent/step; returns its time (for a provisional step: when the move was published)."""
         message = AgentStep(
-            session=self.session.name, setting=self.setting.name, run=self.session.info.run,
-            trial=pending.trial, step=pending.step, x=pending.x, y=pending.y, heading=pending.heading,
-            cell=pending.cell, action=pending.action,
-            env_reward=pending.env_reward, social_reward=result.social_reward if result else 0.0,
-            social_source=source, value=pending.value, next_value=result.next_value if result else 0.0,
-            td_error=result.td_error if result else 0.0, preferences=list(pending.preferences),
-            in_social_cell=pending.in_social_cell, paced=paced, done=pending.done, time=now(),
-            provisional=provisional)
+            session=self.session.name,
+            setting=self.setting.name,
+            run=self.session.info.run,
+            trial=pending.trial,
+            step=pending.step,
+            x=pending.x,
+            y=pending.y,
+            heading=pending.heading,
+            cell=pending.cell,
+            action=pending.action,
+            env_reward=pending.env_reward,
+            social_reward=result.social_reward if result else 0.0,
+            social_source=source,
+            value=pending.value,
+            next_value=result.next_value if result else 0.0,
+            td_error=result.td_error if result else 0.0,
+            preferences=list(pending.preferences),
+            in_social_cell=pending.in_social_cell,
+            paced=paced,
+            done=pending.done,
+            time=now(),
+            provisional=provisional,
+        )
         if provisional:  # the camera's face and the person react to this one: never dropped under load
             self.bus.publish_reliably("agent/step", message)
         else:
@@ -373,11 +448,25 @@ class AgentService:
         return message.time
 
     def _publish_reaction(self, pending, reaction: Reaction, result, *, paced: bool, move_time: float) -> None:
-        self.bus.publish("agent/reaction", AgentReaction(
-            session=self.session.name, run=self.session.info.run, trial=pending.trial, step=pending.step,
-            paced=paced, outcome=reaction.outcome, human=reaction.human, social_reward=result.social_reward,
-            face=reaction.face, face_age_s=reaction.face_age_s, face_latency_s=reaction.face_latency_s,
-            manual=reaction.manual, move_time=move_time, time=now()))
+        self.bus.publish(
+            "agent/reaction",
+            AgentReaction(
+                session=self.session.name,
+                run=self.session.info.run,
+                trial=pending.trial,
+                step=pending.step,
+                paced=paced,
+                outcome=reaction.outcome,
+                human=reaction.human,
+                social_reward=result.social_reward,
+                face=reaction.face,
+                face_age_s=reaction.face_age_s,
+                face_latency_s=reaction.face_latency_s,
+                manual=reaction.manual,
+                move_time=move_time,
+                time=now(),
+            ),
+        )
 
     # --- disk space -------------------------------------------------------------------------------
 
@@ -405,8 +494,11 @@ class AgentService:
     def hold_for_disk(self, why: str) -> None:
         if self.state is RunState.DISK_FULL:
             return
-        log.error("disk full: %s; the run is held (everything written so far is intact) and goes on by itself "
-                  "once space is freed", why)
+        log.error(
+            "disk full: %s; the run is held (everything written so far is intact) and goes on by itself "
+            "once space is freed",
+            why,
+        )
         self._held_from = self.state
         self.state = RunState.DISK_FULL
         self.publish_status()
@@ -433,8 +525,13 @@ class AgentService:
         """Apply one `cmd/experiment` and answer it on `ack/agent`: what was done, or why not."""
         refused, detail = self._apply(command)
         if refused is not None:  # logged at info: the sender sees the reason in the ack
-            notes.info("cmd/experiment refused", "cmd/experiment %s%s refused: %s", cut(command.action, 20),
-                       f" {cut(command.setting)}" if command.setting else "", refused)
+            notes.info(
+                "cmd/experiment refused",
+                "cmd/experiment %s%s refused: %s",
+                cut(command.action, 20),
+                f" {cut(command.setting)}" if command.setting else "",
+                refused,
+            )
         self.bus.acknowledge("cmd/experiment", command.action, refused=refused, detail=detail)
         self.publish_status()
 
@@ -448,8 +545,14 @@ class AgentService:
                 wanted = self.settings[command.setting]
                 unusable = BatchedLearner.refusal(wanted)
         trial = self.live.trial if self.live is not None else 0
-        decision = decide(command.action, self.state, setting=self.setting.name,
-                          wanted=wanted.name if wanted is not None else None, unusable=unusable, trial=trial)
+        decision = decide(
+            command.action,
+            self.state,
+            setting=self.setting.name,
+            wanted=wanted.name if wanted is not None else None,
+            unusable=unusable,
+            trial=trial,
+        )
         if decision.refused is not None:
             return decision.refused, ""
         effect = decision.effect
@@ -460,8 +563,11 @@ class AgentService:
             notes.info("setting", "setting for the next run: %s", wanted.name)
             detail = f"the next start runs setting {wanted.name}"
         elif effect is Effect.UNPAUSE:
-            detail = (f"resumed the run of {self.setting.name} at trial {trial}" if command.action == "start"
-                      else f"resumed at trial {trial}")
+            detail = (
+                f"resumed the run of {self.setting.name} at trial {trial}"
+                if command.action == "start"
+                else f"resumed at trial {trial}"
+            )
         elif effect is Effect.PAUSE:
             self.checkpoint()
             detail = f"paused at trial {trial} (checkpointed)"
@@ -478,12 +584,24 @@ class AgentService:
         live, session = self.live, self.session
         trial = live.trial if live is not None else (self.records[-1]["trial"] if self.records else 0)
         paced = live is not None and self.setting.paced(trial)
-        self.bus.publish("agent/status", AgentStatus(
-            session=session.name if session else "", setting=self.setting.name,
-            run=session.info.run if session else 0, trial=trial, state=self.state, paced=paced,
-            variant=self.cfg.agent.variant, trials_total=self.cfg.agent.trials, maze=self.cfg.agent.maze,
-            time=now(), definition=self.setting.as_dict(), next_setting=self.setting.name,
-            settings={name: s.as_dict() for name, s in self.settings.items()}))
+        self.bus.publish(
+            "agent/status",
+            AgentStatus(
+                session=session.name if session else "",
+                setting=self.setting.name,
+                run=session.info.run if session else 0,
+                trial=trial,
+                state=self.state,
+                paced=paced,
+                variant=self.cfg.agent.variant,
+                trials_total=self.cfg.agent.trials,
+                maze=self.cfg.agent.maze,
+                time=now(),
+                definition=self.setting.as_dict(),
+                next_setting=self.setting.name,
+                settings={name: s.as_dict() for name, s in self.settings.items()},
+            ),
+        )
 
     def serve(self, max_steps: int | None = None) -> int:
         """Run until stop() (or `max_steps` steps, for benchmarks); returns the number of steps taken."""
@@ -537,8 +655,11 @@ class AgentService:
             try:
                 self.checkpoint()
             except OSError as e:
-                log.error("cannot checkpoint session %s on the way out: %s; the previous checkpoint stands",
-                          self.session.path, e)
+                log.error(
+                    "cannot checkpoint session %s on the way out: %s; the previous checkpoint stands",
+                    self.session.path,
+                    e,
+                )
                 return
             log.info("checkpointed session %s at trial %d", self.session.path, self.live.trial)
 
@@ -557,29 +678,44 @@ def check(cfg: RigConfig) -> list[str]:
     try:
         get_variant(cfg.agent.variant)
     except ConfigError:
-        problems.append(f"config key agent.variant: {cfg.agent.variant!r} is not allowed; expected one of "
-                        f"{', '.join(VARIANTS)}")
+        problems.append(
+            f"config key agent.variant: {cfg.agent.variant!r} is not allowed; expected one of {', '.join(VARIANTS)}"
+        )
     if cfg.agent.device.startswith("cuda") and not torch.cuda.is_available():
-        problems.append(f"config key agent.device: {cfg.agent.device!r} is not allowed here: this torch "
-                        f"({torch.__version__}) sees no CUDA GPU; expected 'cpu'")
+        problems.append(
+            f"config key agent.device: {cfg.agent.device!r} is not allowed here: this torch "
+            f"({torch.__version__}) sees no CUDA GPU; expected 'cpu'"
+        )
     return problems
 
 
 def build(ctx: Context) -> AgentService:
     if replay_playing(ctx.bus):  # its steps and faces are the past: never learn from them as if live
-        raise BusError(f"a replay (earl replay) is playing on rig {ctx.cfg.rig.rig_id}; stop it, or run the "
-                       "live rig under another rig.rig_id")
+        raise BusError(
+            f"a replay (earl replay) is playing on rig {ctx.cfg.rig.rig_id}; stop it, or run the "
+            "live rig under another rig.rig_id"
+        )
     service = AgentService(ctx.cfg, ctx.bus, new_session=ctx.args.new, stop=ctx.stop)
-    log.info("agent up: setting %s, variant %s, sessions in %s", service.setting.name, ctx.cfg.agent.variant,
-             ctx.cfg.rig.session_dir)
+    log.info(
+        "agent up: setting %s, variant %s, sessions in %s",
+        service.setting.name,
+        ctx.cfg.agent.variant,
+        ctx.cfg.rig.session_dir,
+    )
     return service
 
 
 SERVICE = ServiceDefinition(
-    name="agent", description=__doc__.split("\n")[0], build=build, check=check,
-    add_arguments=lambda p: p.add_argument("--new", action="store_true",
-                                           help="start a new session instead of resuming one"),
-    stop_bound_s=10.0, owns_session_dir=True)
+    name="agent",
+    description=__doc__.split("\n")[0],
+    build=build,
+    check=check,
+    add_arguments=lambda p: p.add_argument(
+        "--new", action="store_true", help="start a new session instead of resuming one"
+    ),
+    stop_bound_s=10.0,
+    owns_session_dir=True,
+)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -31,8 +31,14 @@ from rig.service import Context, ServiceDefinition, run_service
 from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
 from rig.ratelimit import RateLimitedLog, shorten
 from rig.recognition.face_geometry import POINT_NAMES
-from rig.recognition.from_config import (check_tracker, load_prototypes, make_calibration, make_recognizer,
-                                         make_source, make_tracker)
+from rig.recognition.from_config import (
+    check_tracker,
+    load_prototypes,
+    make_calibration,
+    make_recognizer,
+    make_source,
+    make_tracker,
+)
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.prototypes import CalibrationStore, check_user
 from rig.recognition.recognizer import NO_FACE, Reading
@@ -71,10 +77,12 @@ class CameraService:
         if isinstance(self.source, SyntheticFaceSource) and self.camera.synthetic_driver == "observer":
             # imported here: a webcam never needs the observer (its geodesic field takes a second to build)
             from rig.recognition.observer_face import ObserverFace
+
             self.observer_face = ObserverFace(self.source, load_maze(config.agent.maze), participants(config))
         self.head_feed = None  # camera.source = "head": the child filming its parent's head (docs/teaching.md)
         if isinstance(self.source, HeadFilmSource):
             from rig.teach.head_feed import HeadFeed
+
             self.head_feed = HeadFeed(self.source, config.emotion.params)
         self.frame_per_move = config.agent.pacing == "frame_per_move"
         if self.frame_per_move and self.observer_face is None and self.head_feed is None:
@@ -124,10 +132,12 @@ class CameraService:
                 log.info("calibration started for %s", user)
                 detail = f"calibrating {user}"
             elif self.calibration is None:
-                notes.warning("calibrate", "cmd/calibrate %s without a calibration in progress; send start first",
-                              command.action)
-                self.bus.acknowledge("cmd/calibrate", command.action,
-                                     refused="no calibration in progress; send start first")
+                notes.warning(
+                    "calibrate", "cmd/calibrate %s without a calibration in progress; send start first", command.action
+                )
+                self.bus.acknowledge(
+                    "cmd/calibrate", command.action, refused="no calibration in progress; send start first"
+                )
                 return
             elif command.action == "capture":
                 self.calibration.capture()
@@ -146,8 +156,10 @@ class CameraService:
             session = self.calibration
             prompting = session is not None and session.active and session.expression is not None
             from rig.emotion.tdrl import calibration_pads
-            self.head_feed.prompt(self.bus, calibration_pads(self.config.emotion.params)[session.expression]
-                                  if prompting else None)
+
+            self.head_feed.prompt(
+                self.bus, calibration_pads(self.config.emotion.params)[session.expression] if prompting else None
+            )
             return
         if not isinstance(self.source, SyntheticFaceSource):
             return
@@ -169,9 +181,13 @@ class CameraService:
             else:
                 prototypes = self.recognizer.prototypes
                 stored = list(prototypes.points) if prototypes.user is not None else []
-                status = FaceCalibration(user=self.camera.user, file=str(self.store.path_for(self.camera.user)),
-                                         stored=stored, error=self.prototype_error,
-                                         prompt=None if stored else "using the built-in prototypes")
+                status = FaceCalibration(
+                    user=self.camera.user,
+                    file=str(self.store.path_for(self.camera.user)),
+                    stored=stored,
+                    error=self.prototype_error,
+                    prompt=None if stored else "using the built-in prototypes",
+                )
         self.bus.publish(CALIBRATION_KEY, status)
 
     # --- frame side ---------------------------------------------------------------------------------
@@ -223,8 +239,7 @@ class CameraService:
         with self._lock:
             reading = self.recognizer.recognise(constellation)
             session = self.calibration
-            calibration_changed = session is not None and session.feed(constellation, frame.capture_time,
-                                                                        frame.image)
+            calibration_changed = session is not None and session.feed(constellation, frame.capture_time, frame.image)
             if calibration_changed and session.result is not None:
                 self.recognizer = make_recognizer(self.camera, session.result)
                 self.prototype_error = None
@@ -245,19 +260,38 @@ class CameraService:
     def expression_message(self, frame: Frame, constellation: Constellation, reading: Reading) -> FaceExpression:
         present = constellation.present if constellation.found else np.zeros(len(POINT_NAMES), bool)
         return FaceExpression(
-            frame=frame.index, capture_time=frame.capture_time, latency_ms=(now() - frame.capture_time) * 1000,
-            face_found=reading.found, intensities=reading.intensities, dominant=reading.dominant,
+            frame=frame.index,
+            capture_time=frame.capture_time,
+            latency_ms=(now() - frame.capture_time) * 1000,
+            face_found=reading.found,
+            intensities=reading.intensities,
+            dominant=reading.dominant,
             confidence=reading.confidence,
             points=[(round(float(x), 4), round(float(y), 4)) for x, y in constellation.points[present]],
-            point_names=[name for name, p in zip(POINT_NAMES, present) if p], missing=constellation.missing,
-            user=self.recognizer.prototypes.user, source=self.source.name, move=frame.move)
+            point_names=[name for name, p in zip(POINT_NAMES, present) if p],
+            missing=constellation.missing,
+            user=self.recognizer.prototypes.user,
+            source=self.source.name,
+            move=frame.move,
+        )
 
     def publish_no_frame(self, move: tuple[str, int, int] | None = None) -> None:
         t = now()
-        self.bus.publish(EXPRESSION_KEY, FaceExpression(
-            frame=-1, capture_time=t, latency_ms=0.0, face_found=False, intensities=dict(NO_FACE),
-            dominant="neutral", confidence=0.0, user=self.recognizer.prototypes.user, source=self.source.name,
-            move=move))
+        self.bus.publish(
+            EXPRESSION_KEY,
+            FaceExpression(
+                frame=-1,
+                capture_time=t,
+                latency_ms=0.0,
+                face_found=False,
+                intensities=dict(NO_FACE),
+                dominant="neutral",
+                confidence=0.0,
+                user=self.recognizer.prototypes.user,
+                source=self.source.name,
+                move=move,
+            ),
+        )
 
 
 def participants(cfg: RigConfig):
@@ -285,7 +319,7 @@ def preview_jpeg(image: np.ndarray, constellation: Constellation, reading: Readi
     if constellation.found:
         for x, y in constellation.image_points[constellation.present]:
             cv2.circle(small, (round(x * factor), round(y * factor)), 5, (0, 255, 255), 1, cv2.LINE_AA)
-    text = (f"{reading.dominant} {reading.intensities[reading.dominant]:.2f}" if reading.found else "no face")
+    text = f"{reading.dominant} {reading.intensities[reading.dominant]:.2f}" if reading.found else "no face"
     cv2.putText(small, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 255, 0), 1, cv2.LINE_AA)
     ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
     return jpeg.tobytes() if ok else b""
@@ -294,16 +328,21 @@ def preview_jpeg(image: np.ndarray, constellation: Constellation, reading: Readi
 def check(cfg: RigConfig) -> list[str]:
     """Every problem of the camera's configuration (the checks that need the recognition package)."""
     problems = []
-    checks = [("camera.tracker", lambda: check_tracker(cfg.camera)),
-              ("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
-              ("camera.user", lambda: check_user(cfg.camera.user)),
-              ("camera.participant_population", lambda: check_participants(cfg))]
+    checks = [
+        ("camera.tracker", lambda: check_tracker(cfg.camera)),
+        ("camera.synthetic_script", lambda: parse_script(cfg.camera.synthetic_script)),
+        ("camera.user", lambda: check_user(cfg.camera.user)),
+        ("camera.participant_population", lambda: check_participants(cfg)),
+    ]
     if cfg.camera.source == "file":
         checks.append(("camera.file", lambda: _must_exist(cfg.camera.file)))
     if cfg.camera.source == "synthetic" and cfg.camera.synthetic_look == "photo":
         checks.append(("camera.synthetic_look", lambda: _photo_face_runs(cfg)))
-    if cfg.agent.pacing == "frame_per_move" and cfg.camera.source != "head" and (
-            cfg.camera.source, cfg.camera.synthetic_driver) != ("synthetic", "observer"):
+    if (
+        cfg.agent.pacing == "frame_per_move"
+        and cfg.camera.source != "head"
+        and (cfg.camera.source, cfg.camera.synthetic_driver) != ("synthetic", "observer")
+    ):
         problems.append(FRAME_PER_MOVE_NEEDS)
     for key, run in checks:
         try:
@@ -316,8 +355,10 @@ def check(cfg: RigConfig) -> list[str]:
     return problems
 
 
-FRAME_PER_MOVE_NEEDS = ("config key agent.pacing: 'frame_per_move' renders a simulated participant's face for each "
-                        "move; it needs camera.source = 'synthetic' and camera.synthetic_driver = 'observer'")
+FRAME_PER_MOVE_NEEDS = (
+    "config key agent.pacing: 'frame_per_move' renders a simulated participant's face for each "
+    "move; it needs camera.source = 'synthetic' and camera.synthetic_driver = 'observer'"
+)
 
 
 def _photo_face_runs(cfg: RigConfig) -> None:
@@ -344,20 +385,28 @@ class CameraRun:
         except MazeError as e:
             raise ConfigError(f"config key agent.maze: {e}") from e
         self.service.start()
-        log.info("camera running: source %s, user %s, on %s", self.service.source.name, ctx.cfg.camera.user,
-                 ctx.cfg.rig.connect)
+        log.info(
+            "camera running: source %s, user %s, on %s",
+            self.service.source.name,
+            ctx.cfg.camera.user,
+            ctx.cfg.rig.connect,
+        )
 
     def run(self, stop: threading.Event) -> None:
         self.service.run(stop)
 
     def close(self) -> None:
         self.service.stop()
-        log.info("stopping after %d frames (%d dropped as stale)", self.service.frames_processed,
-                 self.service.grabber.frames_dropped)
+        log.info(
+            "stopping after %d frames (%d dropped as stale)",
+            self.service.frames_processed,
+            self.service.grabber.frames_dropped,
+        )
 
 
-SERVICE = ServiceDefinition(name="camera", description=__doc__.split("\n\n")[0], build=CameraRun, check=check,
-                            stop_bound_s=10.0)
+SERVICE = ServiceDefinition(
+    name="camera", description=__doc__.split("\n\n")[0], build=CameraRun, check=check, stop_bound_s=10.0
+)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,8 +27,9 @@ log = logging.getLogger("processes.dashboard")
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="earl dashboard", description="the experimenter's dashboard")
     add_config_arguments(parser)
-    parser.add_argument("--connect", metavar="ENDPOINT",
-                        help="router endpoint, e.g. tcp/HOST:7447 (default: rig.connect)")
+    parser.add_argument(
+        "--connect", metavar="ENDPOINT", help="router endpoint, e.g. tcp/HOST:7447 (default: rig.connect)"
+    )
     add_login_arguments(parser)  # --credentials defaults to dashboard.credentials_file
     add_tls_arguments(parser)
     parser.add_argument("--observer", help="user name offered in the calibration wizard (default: camera.user)")
@@ -43,15 +44,23 @@ def main(argv: list[str] | None = None) -> int:
     watch_parent(lambda: os.kill(os.getpid(), signal.SIGTERM))  # under `earl up`: end with it
     try:
         config = load_config(args.config, args.set)
-        user, password = login_from_arguments(args, config, config.dashboard.credentials_file,
-                                              "dashboard.credentials_file")
+        user, password = login_from_arguments(
+            args, config, config.dashboard.credentials_file, "dashboard.credentials_file"
+        )
     except ConfigError as e:
         print(f"earl dashboard: {e}", file=sys.stderr)
         return 2
     endpoint = args.connect or config.rig.connect
     try:
-        bus = Bus.connect(endpoint, process="dashboard", rig_id=config.rig.rig_id, user=user,
-                          password=password, tls=tls_from_arguments(args), log_to_bus=False)
+        bus = Bus.connect(
+            endpoint,
+            process="dashboard",
+            rig_id=config.rig.rig_id,
+            user=user,
+            password=password,
+            tls=tls_from_arguments(args),
+            log_to_bus=False,
+        )
     except BusError as e:
         print(f"earl dashboard: {e}", file=sys.stderr)
         return 1
@@ -60,9 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger().addHandler(panel_log)
     try:
         link = RigLink(bus, state)
-        app = DashboardApp(link=link, state=state, config=config.dashboard, setting=config.agent.setting,
-                           user=args.observer or config.camera.user,
-                           reference=load_reference(config.dashboard.reference_results), handle_signals=True)
+        app = DashboardApp(
+            link=link,
+            state=state,
+            config=config.dashboard,
+            setting=config.agent.setting,
+            user=args.observer or config.camera.user,
+            reference=load_reference(config.dashboard.reference_results),
+            handle_signals=True,
+        )
         app.run()
         for record in state.snapshot().logs:  # what the panel showed last, for the shell's scrollback
             if record.process == "dashboard":

@@ -38,11 +38,13 @@ def _clamp(value: float, low: float, high: float) -> float:
 
 def sanitized(emotion: Emotion) -> tuple[Emotion, bool]:
     """The emotion with PAD clamped into [-1, 1] and intensities into [0, 1]; and whether it had to be."""
-    clean = Emotion(_clamp(emotion.pleasure, -1.0, 1.0), _clamp(emotion.arousal, -1.0, 1.0),
-                    _clamp(emotion.dominance, -1.0, 1.0),
-                    {str(k): _clamp(v, 0.0, 1.0) for k, v in emotion.intensities.items()})
-    changed = clean.pad != emotion.pad or any(clean.intensities[str(k)] != v
-                                              for k, v in emotion.intensities.items())
+    clean = Emotion(
+        _clamp(emotion.pleasure, -1.0, 1.0),
+        _clamp(emotion.arousal, -1.0, 1.0),
+        _clamp(emotion.dominance, -1.0, 1.0),
+        {str(k): _clamp(v, 0.0, 1.0) for k, v in emotion.intensities.items()},
+    )
+    changed = clean.pad != emotion.pad or any(clean.intensities[str(k)] != v for k, v in emotion.intensities.items())
     return clean, changed
 
 
@@ -75,16 +77,22 @@ class EmotionService:
             run = (step.session, step.setting, step.run)
             if run != self._run:
                 if self._run is not None:  # rate-limited: any local client can send steps of made-up runs
-                    self._notes.info("new run", "new run %s: resetting the %s model",
-                                     cut((step.session, step.setting, step.run)), self.model_name)
+                    self._notes.info(
+                        "new run",
+                        "new run %s: resetting the %s model",
+                        cut((step.session, step.setting, step.run)),
+                        self.model_name,
+                    )
                 self.model.reset()
                 self._run = run
             try:
                 emotion = self.model.step(Transition.from_step(step))
             except Exception as e:  # a plug-in bug must not stop the emotion slot
                 self.failures += 1
-                self._problem(f"model {self.model_name!r} failed on run {step.run} trial {step.trial} "
-                              f"step {step.step}: {e!r}; resetting it")
+                self._problem(
+                    f"model {self.model_name!r} failed on run {step.run} trial {step.trial} "
+                    f"step {step.step}: {e!r}; resetting it"
+                )
                 self.model.reset()
                 return
             emotion, clamped = sanitized(emotion)
@@ -92,8 +100,10 @@ class EmotionService:
                 self._problem(f"model {self.model_name!r} returned values out of range; clamped them")
             self.steps += 1
             # Published under the lock so that states leave in the order of the steps.
-            self.bus.publish(STATE_KEY, emotion.to_message(self.model_name, run=step.run, trial=step.trial,
-                                                           step=step.step, time=now()))
+            self.bus.publish(
+                STATE_KEY,
+                emotion.to_message(self.model_name, run=step.run, trial=step.trial, step=step.step, time=now()),
+            )
 
     def _problem(self, text: str) -> None:
         self._notes.warning("problem", "%s (%d failures so far)", text, self.failures)
@@ -110,8 +120,9 @@ def check(cfg: RigConfig) -> list[str]:
 class EmotionRun:
     def __init__(self, ctx: Context) -> None:
         cfg = ctx.cfg
-        self.service = EmotionService(ctx.bus, create_model(cfg.emotion.model, cfg.emotion.params), cfg.emotion.model,
-                                      cache=cfg.agent.step_cache)
+        self.service = EmotionService(
+            ctx.bus, create_model(cfg.emotion.model, cfg.emotion.params), cfg.emotion.model, cache=cfg.agent.step_cache
+        )
         self.service.start()
         log.info("emotion model %r running on %s (rig %s)", cfg.emotion.model, cfg.rig.connect, cfg.rig.rig_id)
 
@@ -122,8 +133,9 @@ class EmotionRun:
         log.info("stopping after %d steps", self.service.steps)
 
 
-SERVICE = ServiceDefinition(name="emotion", description=__doc__.split("\n\n")[0], build=EmotionRun, check=check,
-                            stop_bound_s=5.0)
+SERVICE = ServiceDefinition(
+    name="emotion", description=__doc__.split("\n\n")[0], build=EmotionRun, check=check, stop_bound_s=5.0
+)
 
 
 def main(argv: list[str] | None = None) -> int:

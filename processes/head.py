@@ -42,8 +42,14 @@ def head_port(config: RigConfig) -> str:
 
 def make_head(config: RigConfig) -> SerialHead:
     h = config.head
-    return SerialHead(head_port(config), h.baudrate, reply_timeout=h.reply_timeout_seconds, tries=h.tries,
-                      watchdog_s=h.watchdog_seconds, neutral_seconds=h.move_seconds)
+    return SerialHead(
+        head_port(config),
+        h.baudrate,
+        reply_timeout=h.reply_timeout_seconds,
+        tries=h.tries,
+        watchdog_s=h.watchdog_seconds,
+        neutral_seconds=h.move_seconds,
+    )
 
 
 def pose_for_override(command: HeadCommand) -> HeadPose:
@@ -101,8 +107,12 @@ class HeadService:
     def on_command(self, command: HeadCommand) -> None:
         unknown = set(command.joints) - set(NEUTRAL_POSE.joints)
         if unknown:
-            notes.warning("unknown joints", "cmd/head: unknown joint(s) %s ignored; joints are %s",
-                          cut(sorted(unknown)), sorted(NEUTRAL_POSE.joints))
+            notes.warning(
+                "unknown joints",
+                "cmd/head: unknown joint(s) %s ignored; joints are %s",
+                cut(sorted(unknown)),
+                sorted(NEUTRAL_POSE.joints),
+            )
         with self._lock:
             self._override = pose_for_override(command) if command.action == "override" else None
         notes.info("override", "head %s", "override" if command.action == "override" else "override released")
@@ -193,8 +203,9 @@ class HeadService:
         except HeadLinkError as e:
             self._failures += 1
             # the first failure is worth a warning; repeating it every second would bury other logs
-            (log.warning if self._failures == 1 else log.debug)("head not reachable: %s (retrying every %.1f s)",
-                                                                e, self.cfg.reconnect_seconds)
+            (log.warning if self._failures == 1 else log.debug)(
+                "head not reachable: %s (retrying every %.1f s)", e, self.cfg.reconnect_seconds
+            )
             self.link = "down"
             self._next_connect = now + self.cfg.reconnect_seconds
             return
@@ -214,10 +225,16 @@ class HeadService:
     def state(self) -> HeadState:
         with self._lock:
             override = self._override is not None
-        return HeadState(commanded=dict(self.commanded.joints), measured=dict(self.measured),
-                         eye_rgb=self.measured_rgb or self.commanded.rgb, link=self.link,
-                         firmware=self.head.firmware, faults=list(self.faults), override=override,
-                         time=time.time())
+        return HeadState(
+            commanded=dict(self.commanded.joints),
+            measured=dict(self.measured),
+            eye_rgb=self.measured_rgb or self.commanded.rgb,
+            link=self.link,
+            firmware=self.head.firmware,
+            faults=list(self.faults),
+            override=override,
+            time=time.time(),
+        )
 
     def publish_state(self) -> None:
         try:

@@ -33,10 +33,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--corrupt", type=float, default=0.0, help="probability of corrupting each byte")
     parser.add_argument("--delay-ms", type=float, default=0.0, help="replies are delayed by up to this much")
     parser.add_argument("--seed", type=int, default=None, help="seed for the fault injection")
-    parser.add_argument("--watchdog-ms", type=int, default=DEFAULT_WATCHDOG_MS,
-                        help="neutral after this much host silence (the host may change it)")
-    parser.add_argument("--impl", choices=("python", "c"), default="python",
-                        help="which device core serves the pty: firmware_protocol/device.py or the C reference")
+    parser.add_argument(
+        "--watchdog-ms",
+        type=int,
+        default=DEFAULT_WATCHDOG_MS,
+        help="neutral after this much host silence (the host may change it)",
+    )
+    parser.add_argument(
+        "--impl",
+        choices=("python", "c"),
+        default="python",
+        help="which device core serves the pty: firmware_protocol/device.py or the C reference",
+    )
 
 
 def link_of(args) -> Path | None:
@@ -54,8 +62,9 @@ class EmulatorRun:
 
     def __init__(self, ctx) -> None:
         args = ctx.args
-        self.emulator = Emulator(link_of(args), Faults(args.drop, args.corrupt, args.delay_ms, args.seed),
-                                 args.watchdog_ms)
+        self.emulator = Emulator(
+            link_of(args), Faults(args.drop, args.corrupt, args.delay_ms, args.seed), args.watchdog_ms
+        )
         try:
             path = self.emulator.start()
         except OSError as e:
@@ -83,9 +92,16 @@ def check_args(args) -> str | None:
     return None
 
 
-SERVICE = ServiceDefinition(name="head-emulator", description=__doc__.splitlines()[0], build=EmulatorRun,
-                            add_arguments=add_arguments, takes_config=False, on_bus=False, stop_bound_s=5.0,
-                            lock=link_lock)
+SERVICE = ServiceDefinition(
+    name="head-emulator",
+    description=__doc__.splitlines()[0],
+    build=EmulatorRun,
+    add_arguments=add_arguments,
+    takes_config=False,
+    on_bus=False,
+    stop_bound_s=5.0,
+    lock=link_lock,
+)
 
 
 def main(argv: list[str] | None = None) -> int:

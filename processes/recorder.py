@@ -80,10 +80,12 @@ MAX_JSON_BYTES = messages.MAX_PAYLOAD_BYTES
 MAX_IMAGE_BYTES = 1024 * 1024
 MAX_CHANNELS = 256  # distinct keys in one file: a flood of invented keys cannot grow it without bound
 DISK_CHECK_SECONDS = 1.0
-GAP_REASONS = {"missed": "a publisher's cache no longer held missed samples",
-               "overflow": "the recorder's queue was full (recorder.queue_messages)",
-               "disk-full": "the disk was full",
-               "restart": "the session's previous part ends torn (a killed recorder); what no cache held is lost"}
+GAP_REASONS = {
+    "missed": "a publisher's cache no longer held missed samples",
+    "overflow": "the recorder's queue was full (recorder.queue_messages)",
+    "disk-full": "the disk was full",
+    "restart": "the session's previous part ends torn (a killed recorder); what no cache held is lost",
+}
 
 
 class RecorderService:
@@ -219,14 +221,20 @@ class RecorderService:
     def _tend_refill(self) -> None:
         """Once both cache fetches have answered, REFILL_S have passed and the queue has been empty (every
         reply handled): one source again, nothing comes twice (and a skewed remote clock cannot grow the set)."""
-        if (self._refill_done or not self.fetched.is_set() or time.monotonic() - self._fetched_at < REFILL_S
-                or not self._queue.empty()):
+        if (
+            self._refill_done
+            or not self.fetched.is_set()
+            or time.monotonic() - self._fetched_at < REFILL_S
+            or not self._queue.empty()
+        ):
             return
         self._refill_done = True
         self._refilled.clear()
-        log.info("refilled %d messages published before this recorder subscribed (first brought by: %s)",
-                 sum(self._refill_origin.values()),
-                 ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-")
+        log.info(
+            "refilled %d messages published before this recorder subscribed (first brought by: %s)",
+            sum(self._refill_origin.values()),
+            ", ".join(f"{where} {n}" for where, n in self._refill_origin.items()) or "-",
+        )
 
     def _flush_due(self) -> float:
         if self.writer is None:
@@ -238,8 +246,9 @@ class RecorderService:
             self._hold(f"flushing {self.writer.path} failed: {e}")
             return 0.5
 
-    def handle(self, key: str | None, payload: bytes, publish_ns: int | None, log_ns: int,
-               source: str | None = None) -> None:
+    def handle(
+        self, key: str | None, payload: bytes, publish_ns: int | None, log_ns: int, source: str | None = None
+    ) -> None:
         if key is None or key == STATUS_KEY:
             self._follow_status(payload)
             if key is None:
@@ -271,8 +280,9 @@ class RecorderService:
                 return
             self._last_preview_ns = log_ns
         if self.writer is not None and not self.writer.has_channel(key) and self.writer.channel_count >= MAX_CHANNELS:
-            self._drop("channels", "a key beyond the first %d of this file (%s) is not recorded", MAX_CHANNELS,
-                       cut(key))
+            self._drop(
+                "channels", "a key beyond the first %d of this file (%s) is not recorded", MAX_CHANNELS, cut(key)
+            )
             return
         self._write(key, payload, publish_ns, log_ns)
 
@@ -280,8 +290,7 @@ class RecorderService:
         cap = MAX_IMAGE_BYTES if is_image(key) else MAX_JSON_BYTES
         if len(payload) <= cap:
             return False
-        self._drop("size", "a %d-byte message on %s is over the %d-byte cap: not recorded", len(payload),
-                   cut(key), cap)
+        self._drop("size", "a %d-byte message on %s is over the %d-byte cap: not recorded", len(payload), cut(key), cap)
         return True
 
     def _drop(self, why: str, fmt: str, *args: object) -> None:
@@ -295,18 +304,31 @@ class RecorderService:
             return  # recorded as it is (if under the cap); the bus's own subscribers log malformed payloads
         session, replay = status.session, bool(status.replay)
         if replay and not self._replay_alive:
-            self._notes.warning("replay-flag", "an agent/status with replay=true from a process without the "
-                                "replay token (alive/%s) is ignored: recording goes on", REPLAY_PROCESS)
+            self._notes.warning(
+                "replay-flag",
+                "an agent/status with replay=true from a process without the "
+                "replay token (alive/%s) is ignored: recording goes on",
+                REPLAY_PROCESS,
+            )
             replay = False
         if session and name_problem(session) is not None:
-            self._notes.warning("session-name", "agent/status names session %s: %s; not a directory name, "
-                                "ignored", cut(session), name_problem(session))
+            self._notes.warning(
+                "session-name",
+                "agent/status names session %s: %s; not a directory name, ignored",
+                cut(session),
+                name_problem(session),
+            )
             return
         root = Path(self.cfg.rig.session_dir).expanduser()
         if session and not replay and session != self.session and not (root / session / "session.json").is_file():
             # the agent writes session.json before it announces a session: anything else is made up
-            self._notes.warning("session-unknown", "agent/status names session %s, which has no session.json "
-                                "under %s: not a session of this rig's agent; ignored", cut(session), root)
+            self._notes.warning(
+                "session-unknown",
+                "agent/status names session %s, which has no session.json "
+                "under %s: not a session of this rig's agent; ignored",
+                cut(session),
+                root,
+            )
             return
         if replay != self._replaying:
             self._replaying = replay
@@ -328,10 +350,18 @@ class RecorderService:
             directory.mkdir(parents=True, exist_ok=True)
             number, path = next_part_path(directory)
             self.writer = RecordingWriter(
-                path, chunk_seconds=self.cfg.recorder.chunk_seconds, compression=self.cfg.recorder.compression,
-                metadata={"rig_id": self.bus.rig_id, "session": session, "part": str(number),
-                          "started": f"{time.time():.6f}", "subscribed": f"{self._subscribed:.6f}",
-                          **(gap or {})})
+                path,
+                chunk_seconds=self.cfg.recorder.chunk_seconds,
+                compression=self.cfg.recorder.compression,
+                metadata={
+                    "rig_id": self.bus.rig_id,
+                    "session": session,
+                    "part": str(number),
+                    "started": f"{time.time():.6f}",
+                    "subscribed": f"{self._subscribed:.6f}",
+                    **(gap or {}),
+                },
+            )
         except OSError as e:
             self._hold(f"opening a recording in {directory} failed: {e}")
             return
@@ -340,8 +370,11 @@ class RecorderService:
             self._mark_restart(directory, path)
         self._opened_any = True
         if self._preroll_dropped:
-            log.warning("%d messages from before the session were dropped (recorder.preroll_messages = %d)",
-                        self._preroll_dropped, self.cfg.recorder.preroll_messages)
+            log.warning(
+                "%d messages from before the session were dropped (recorder.preroll_messages = %d)",
+                self._preroll_dropped,
+                self.cfg.recorder.preroll_messages,
+            )
         while self._preroll and self.writer is not None:
             key, payload, publish_ns, log_ns = self._preroll.popleft()
             try:
@@ -376,8 +409,11 @@ class RecorderService:
 
     def _hold(self, why: str) -> None:
         if self._held is None:
-            log.error("disk full: %s; recording is held (what is on disk stays readable) and goes on in a new "
-                      "part once space is freed", why)
+            log.error(
+                "disk full: %s; recording is held (what is on disk stays readable) and goes on in a new "
+                "part once space is freed",
+                why,
+            )
             self._held = (time.time(), why)
             self._held_dropped = 0
         self._close_file()
@@ -402,10 +438,15 @@ class RecorderService:
             return
         since, why = self._held
         dropped, self._held = self._held_dropped, None
-        gap = {"gap_start": f"{since:.6f}", "gap_end": f"{time.time():.6f}", "gap_dropped": str(dropped),
-               "gap_reason": why[:200]}
-        log.warning("disk space is back (%.0f MB free): recording goes on; %d messages were not recorded", free,
-                    dropped)
+        gap = {
+            "gap_start": f"{since:.6f}",
+            "gap_end": f"{time.time():.6f}",
+            "gap_dropped": str(dropped),
+            "gap_reason": why[:200],
+        }
+        log.warning(
+            "disk space is back (%.0f MB free): recording goes on; %d messages were not recorded", free, dropped
+        )
         if self.session is not None:
             self._open_file(self.session, gap)
             self._gap(RecorderGap(reason="disk-full", count=dropped, start=since, end=time.time(), time=now()))
@@ -416,8 +457,17 @@ class RecorderService:
         """Write (and announce) a `recorder/gap` for each miss Zenoh reported and for a finished overflow."""
         while self._misses:
             source, count, when = self._misses.popleft()
-            self._gap(RecorderGap(reason="missed", count=count, key=self._sources.get(source, ""), source=source,
-                                  start=when, end=when, time=now()))
+            self._gap(
+                RecorderGap(
+                    reason="missed",
+                    count=count,
+                    key=self._sources.get(source, ""),
+                    source=source,
+                    start=when,
+                    end=when,
+                    time=now(),
+                )
+            )
         with self._lock:
             if not self._overflow or self._queue.full():
                 return
@@ -427,9 +477,15 @@ class RecorderService:
     def _gap(self, gap: RecorderGap) -> None:
         payload = messages.encode(gap)
         where = f" on {gap.key}" if gap.key else ""
-        self._notes.warning(f"gap-{gap.reason}", "%s: %d messages%s not recorded (%s); a %s record marks it in "
-                            "the file", GAP_REASONS[gap.reason], gap.count, where, gap.source or "this recorder",
-                            GAP_KEY)
+        self._notes.warning(
+            f"gap-{gap.reason}",
+            "%s: %d messages%s not recorded (%s); a %s record marks it in the file",
+            GAP_REASONS[gap.reason],
+            gap.count,
+            where,
+            gap.source or "this recorder",
+            GAP_KEY,
+        )
         self._write(GAP_KEY, payload, None, time.time_ns())
         try:
             self.bus.publish(GAP_KEY, gap)
@@ -481,6 +537,7 @@ def build(ctx: Context) -> RecorderService:
         # imported only when asked for: foxglove-sdk and the maze take a while, and a restarted recorder
         # must be back on the bus at once
         from rig.recording.foxglove_bridge import FoxgloveBridge, FoxgloveError
+
         try:
             bridge = FoxgloveBridge(port=cfg.recorder.foxglove_port, pose_hz=cfg.recorder.foxglove_pose_hz)
         except FoxgloveError as e:
@@ -489,8 +546,9 @@ def build(ctx: Context) -> RecorderService:
     return RecorderService(cfg, ctx.bus, bridge=bridge)
 
 
-SERVICE = ServiceDefinition(name="recorder", description=__doc__.split("\n\n")[0], build=build, stop_bound_s=10.0,
-                            owns_session_dir=True)
+SERVICE = ServiceDefinition(
+    name="recorder", description=__doc__.split("\n\n")[0], build=build, stop_bound_s=10.0, owns_session_dir=True
+)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -78,8 +78,12 @@ def access_control(cfg: RigConfig) -> dict[str, Any]:
     keys = rig_key_exprs(cfg.rig.rig_id)
     # Local users only through a loopback interface over the loopback endpoint's protocol: their password
     # is worth nothing from another machine, nor over the TLS endpoint.
-    local = {"id": "local-users", "usernames": list(router.local_users),
-             "interfaces": list(router.loopback_interfaces), "link_protocols": [protocol(router.listen)]}
+    local = {
+        "id": "local-users",
+        "usernames": list(router.local_users),
+        "interfaces": list(router.loopback_interfaces),
+        "link_protocols": [protocol(router.listen)],
+    }
     subjects, policies = [local], [{"id": "rig-processes", "rules": ["rig-full"], "subjects": ["local-users"]}]
     if router.remote_listen is not None:
         readonly: dict[str, Any] = {"id": "readonly-users", "usernames": list(router.readonly_users)}
@@ -88,21 +92,43 @@ def access_control(cfg: RigConfig) -> dict[str, Any]:
         if router.readonly_common_names:
             readonly["cert_common_names"] = list(router.readonly_common_names)
         subjects.append(readonly)
-        policies.append({"id": "analysis", "rules": ["read-only-ingress", "read-only-egress"],
-                         "subjects": ["readonly-users"]})
+        policies.append(
+            {"id": "analysis", "rules": ["read-only-ingress", "read-only-egress"], "subjects": ["readonly-users"]}
+        )
     rules = [
-        {"id": "rig-full", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"],
-         "permission": "allow", "key_exprs": keys},
-        {"id": "read-only-ingress", "messages": READ_INGRESS, "flows": ["ingress"],
-         "permission": "allow", "key_exprs": keys},
-        {"id": "read-only-egress", "messages": READ_EGRESS, "flows": ["egress"],
-         "permission": "allow", "key_exprs": keys},
+        {
+            "id": "rig-full",
+            "messages": ALL_MESSAGES,
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": keys,
+        },
+        {
+            "id": "read-only-ingress",
+            "messages": READ_INGRESS,
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": keys,
+        },
+        {
+            "id": "read-only-egress",
+            "messages": READ_EGRESS,
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": keys,
+        },
     ]
     if router.remote_listen is not None and not cfg.rig.keep_face_video:
         # no consent to keep face video: no camera frame leaves the machine (a deny outranks the allow)
-        rules.append({"id": "no-face-video", "messages": ["put", "reply"], "flows": ["egress"], "permission": "deny",
-                      "key_exprs": [f"earl/{cfg.rig.rig_id}/{key}{tail}" for key in IMAGE_KEYS
-                                    for tail in ("", "/@adv/**")]})
+        rules.append(
+            {
+                "id": "no-face-video",
+                "messages": ["put", "reply"],
+                "flows": ["egress"],
+                "permission": "deny",
+                "key_exprs": [f"earl/{cfg.rig.rig_id}/{key}{tail}" for key in IMAGE_KEYS for tail in ("", "/@adv/**")],
+            }
+        )
         policies.append({"id": "no-face-video-remote", "rules": ["no-face-video"], "subjects": ["readonly-users"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
@@ -121,8 +147,10 @@ def downsampling(cfg: RigConfig) -> list[dict[str, Any]]:
 
 def tls_config(cfg: RigConfig) -> dict[str, Any]:
     router = cfg.router
-    tls: dict[str, Any] = {"listen_certificate": _absolute(router.tls_certificate),
-                           "listen_private_key": _absolute(router.tls_private_key)}
+    tls: dict[str, Any] = {
+        "listen_certificate": _absolute(router.tls_certificate),
+        "listen_private_key": _absolute(router.tls_private_key),
+    }
     if router.tls_client_ca is not None:
         tls.update(root_ca_certificate=_absolute(router.tls_client_ca), enable_mtls=True)
     return tls
@@ -172,8 +200,10 @@ def check_credentials(cfg: RigConfig) -> None:
     except ConfigError as e:
         raise ConfigError(f"config key router.credentials_file: cannot use {router.credentials_file}: {e}") from e
     if not any(user in users for user in router.local_users):
-        raise ConfigError(f"config key router.local_users: none of {router.local_users} has a line in "
-                          f"{router.credentials_file}, so the rig's own processes could not log in")
+        raise ConfigError(
+            f"config key router.local_users: none of {router.local_users} has a line in "
+            f"{router.credentials_file}, so the rig's own processes could not log in"
+        )
 
 
 def open_router(cfg: RigConfig) -> zenoh.Session:
@@ -183,8 +213,10 @@ def open_router(cfg: RigConfig) -> zenoh.Session:
     try:
         return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
     except zenoh.ZError as e:
-        raise BusError(f"cannot open the router on {conf['listen']['endpoints']}: {zenoh_reason(e)}; "
-                       "is another router already listening there?") from e
+        raise BusError(
+            f"cannot open the router on {conf['listen']['endpoints']}: {zenoh_reason(e)}; "
+            "is another router already listening there?"
+        ) from e
 
 
 class RouterService:
@@ -201,14 +233,21 @@ class RouterService:
         self.session = open_router(self.cfg)
         # The router's own session counts as a local, fully trusted face: its token needs no login.
         self._tokens = declare_alive_tokens(self.session, self.cfg.rig.rig_id, "router")
-        log.info("router for rig %s listening on %s", self.cfg.rig.rig_id,
-                 ", ".join(filter(None, [self.cfg.router.listen, self.cfg.router.remote_listen])))
+        log.info(
+            "router for rig %s listening on %s",
+            self.cfg.rig.rig_id,
+            ", ".join(filter(None, [self.cfg.router.listen, self.cfg.router.remote_listen])),
+        )
         if self.cfg.router.remote_listen:
-            log.info("remote endpoint %s: usrpwd login required; read-only users %s",
-                     self.cfg.router.remote_listen, ", ".join(self.cfg.router.readonly_users))
+            log.info(
+                "remote endpoint %s: usrpwd login required; read-only users %s",
+                self.cfg.router.remote_listen,
+                ", ".join(self.cfg.router.readonly_users),
+            )
         elif self.cfg.router.require_credentials:
-            log.info("usrpwd login required on the loopback endpoint for users %s",
-                     ", ".join(self.cfg.router.local_users))
+            log.info(
+                "usrpwd login required on the loopback endpoint for users %s", ", ".join(self.cfg.router.local_users)
+            )
 
     def wait(self) -> None:
         self._stopped.wait()
@@ -228,8 +267,10 @@ class RouterService:
 def check(cfg: RigConfig) -> list[str]:
     problems = []
     if cfg.router.remote_listen and not cfg.router.readonly_users:
-        problems.append("config key router.readonly_users: [] is not allowed when router.remote_listen is set; "
-                        "expected at least one user name (the analysis machines' login)")
+        problems.append(
+            "config key router.readonly_users: [] is not allowed when router.remote_listen is set; "
+            "expected at least one user name (the analysis machines' login)"
+        )
     try:
         check_credentials(cfg)
     except ConfigError as e:
@@ -275,8 +316,9 @@ class RouterRun:
 def port_answers(cfg: RigConfig) -> bool:
     """Whether a Zenoh router already answers on router.listen (then we are a second one)."""
     try:
-        with Bus.connect(cfg.router.listen, process="probe", rig_id=cfg.rig.rig_id, announce=False,
-                         log_to_bus=False, timeout=1.0):
+        with Bus.connect(
+            cfg.router.listen, process="probe", rig_id=cfg.rig.rig_id, announce=False, log_to_bus=False, timeout=1.0
+        ):
             return True
     except BusError:
         return False
@@ -286,8 +328,16 @@ def lock(args: argparse.Namespace, cfg: RigConfig):
     return None if args.print_config or args.write_config else lock_path(cfg, "router")
 
 
-SERVICE = ServiceDefinition(name="router", description=__doc__.split("\n")[0], build=RouterRun, check=check,
-                            add_arguments=add_arguments, on_bus=False, stop_bound_s=5.0, lock=lock)
+SERVICE = ServiceDefinition(
+    name="router",
+    description=__doc__.split("\n")[0],
+    build=RouterRun,
+    check=check,
+    add_arguments=add_arguments,
+    on_bus=False,
+    stop_bound_s=5.0,
+    lock=lock,
+)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -75,19 +75,25 @@ class TeacherService:
             emotion = self.emotion.watch(before, after, step.env_reward, step.done, step.trial, step.step)
             self._pose, self._judged = (self.start_pose if step.done else after), move
             self.judged += 1
-            self.bus.publish("emotion/state", emotion.to_message(MODEL_NAME, run=step.run, trial=step.trial,
-                                                                 step=step.step, time=now()))
+            self.bus.publish(
+                "emotion/state",
+                emotion.to_message(MODEL_NAME, run=step.run, trial=step.trial, step=step.step, time=now()),
+            )
             if self.channel == "wire" and step.paced and step.in_social_cell:
                 self.wired += 1
-                self.bus.publish("face/expression", wire_reading(
-                    emotion.pad, self.pads, move if self.frame_per_move else None, self.wired))
+                self.bus.publish(
+                    "face/expression",
+                    wire_reading(emotion.pad, self.pads, move if self.frame_per_move else None, self.wired),
+                )
 
 
 def load(cfg: RigConfig) -> Parent:
     """The parent of `teacher.checkpoint`; ConfigError naming the key and the reason when unusable."""
     if not cfg.teacher.checkpoint:
-        raise ConfigError("config key teacher.checkpoint: empty; the teacher needs a finished run's checkpoint "
-                          "(`earl teach --teacher CHECKPOINT`, docs/teaching.md)")
+        raise ConfigError(
+            "config key teacher.checkpoint: empty; the teacher needs a finished run's checkpoint "
+            "(`earl teach --teacher CHECKPOINT`, docs/teaching.md)"
+        )
     try:
         return load_parent(cfg.teacher.checkpoint, load_maze(cfg.agent.maze))
     except MazeError as e:
@@ -111,8 +117,13 @@ class TeacherRun:
         parent = load(ctx.cfg)
         self.service = TeacherService(ctx.cfg, ctx.bus, parent)
         self.service.start()
-        log.info("teacher running: parent %s (%d trials) on maze %s, channel %s", parent.source,
-                 parent.trials_done, ctx.cfg.agent.maze, ctx.cfg.teacher.channel)
+        log.info(
+            "teacher running: parent %s (%d trials) on maze %s, channel %s",
+            parent.source,
+            parent.trials_done,
+            ctx.cfg.agent.maze,
+            ctx.cfg.teacher.channel,
+        )
 
     def run(self, stop: threading.Event) -> None:
         stop.wait()
@@ -121,8 +132,9 @@ class TeacherRun:
         log.info("stopping after judging %d moves (%d wire readings)", self.service.judged, self.service.wired)
 
 
-SERVICE = ServiceDefinition(name="teacher", description=__doc__.split("\n\n")[0], build=TeacherRun, check=check,
-                            stop_bound_s=5.0)
+SERVICE = ServiceDefinition(
+    name="teacher", description=__doc__.split("\n\n")[0], build=TeacherRun, check=check, stop_bound_s=5.0
+)
 
 
 def main(argv: list[str] | None = None) -> int:

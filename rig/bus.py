@@ -71,8 +71,10 @@ class ClientTLS:
 
     def __post_init__(self) -> None:
         if (self.certificate is None) != (self.private_key is None):
-            raise BusError("a TLS client certificate needs its private key and the other way round "
-                           "(--tls-cert and --tls-key together)")
+            raise BusError(
+                "a TLS client certificate needs its private key and the other way round "
+                "(--tls-cert and --tls-key together)"
+            )
         for path in (self.ca, self.certificate, self.private_key):
             if path is not None and not Path(path).expanduser().is_file():
                 raise BusError(f"TLS file {path} does not exist")
@@ -82,16 +84,20 @@ class ClientTLS:
         if self.ca is not None:
             conf["root_ca_certificate"] = str(Path(self.ca).expanduser())
         if self.certificate is not None:
-            conf.update(connect_certificate=str(Path(self.certificate).expanduser()),
-                        connect_private_key=str(Path(self.private_key).expanduser()), enable_mtls=True)
+            conf.update(
+                connect_certificate=str(Path(self.certificate).expanduser()),
+                connect_private_key=str(Path(self.private_key).expanduser()),
+                enable_mtls=True,
+            )
         return conf
 
 
 def add_tls_arguments(parser) -> None:
     """The TLS flags of every client tool (`earl status`, `earl tail`, `earl dashboard`)."""
     parser.add_argument("--tls-ca", metavar="PEM", help="CA certificate that signed the router's (tls/ endpoints)")
-    parser.add_argument("--tls-cert", metavar="PEM", help="this client's certificate, for a router that asks "
-                        "for one (mTLS)")
+    parser.add_argument(
+        "--tls-cert", metavar="PEM", help="this client's certificate, for a router that asks for one (mTLS)"
+    )
     parser.add_argument("--tls-key", metavar="PEM", help="the private key of --tls-cert")
 
 
@@ -101,8 +107,14 @@ def tls_from_arguments(args) -> ClientTLS | None:
     return ClientTLS(ca=args.tls_ca, certificate=args.tls_cert, private_key=args.tls_key)
 
 
-def client_config(endpoint: str, *, user: str | None = None, password: str | None = None,
-                  timeout_ms: int = 3000, tls: ClientTLS | None = None) -> zenoh.Config:
+def client_config(
+    endpoint: str,
+    *,
+    user: str | None = None,
+    password: str | None = None,
+    timeout_ms: int = 3000,
+    tls: ClientTLS | None = None,
+) -> zenoh.Config:
     """A client session to one router endpoint; usrpwd credentials and TLS settings when given."""
     # The router's side is processes/router.py's zenoh_config, for the rig and for tests alike.
     conf: dict[str, Any] = {
@@ -160,14 +172,18 @@ def login(path: str | os.PathLike | None, user: str | None = None, key: str = "-
 
 def add_login_arguments(parser) -> None:
     """The usrpwd flags of every client tool (`earl status`, `earl tail`, `earl dashboard`), one meaning each."""
-    parser.add_argument("--credentials", metavar="FILE", help="a credentials file (user:password lines, as the "
-                        "router's): --user's line, else the first")
+    parser.add_argument(
+        "--credentials",
+        metavar="FILE",
+        help="a credentials file (user:password lines, as the router's): --user's line, else the first",
+    )
     parser.add_argument("--user", help="usrpwd user (default: the first of --credentials)")
     parser.add_argument("--password", help="--user's password (visible in ps: prefer --credentials)")
 
 
-def login_from_arguments(args, cfg: RigConfig, credentials_file: str | None = None,
-                         credentials_key: str = "") -> tuple[str | None, str | None]:
+def login_from_arguments(
+    args, cfg: RigConfig, credentials_file: str | None = None, credentials_key: str = ""
+) -> tuple[str | None, str | None]:
     """Who a client tool logs in as: --user with --password; else from --credentials (else from
     `credentials_file`, the config key `credentials_key`); else, towards the rig's own router (no
     --connect), rig.user with its password from rig.credentials_file; else nobody."""
@@ -175,8 +191,9 @@ def login_from_arguments(args, cfg: RigConfig, credentials_file: str | None = No
         if args.user is None:
             raise ConfigError("--password needs --user")
         return args.user, args.password
-    credentials, key = ((args.credentials, "--credentials") if args.credentials is not None
-                        else (credentials_file, credentials_key))
+    credentials, key = (
+        (args.credentials, "--credentials") if args.credentials is not None else (credentials_file, credentials_key)
+    )
     if credentials is not None:
         return login(credentials, args.user, key=key)
     if args.user is not None:
@@ -207,8 +224,10 @@ def declare_alive_tokens(session: zenoh.Session, rig_id: str, process: str) -> l
     """A process's presence: alive/<process> is what `alive()` and `watch_alive()` see; alive/<process>/<session
     id> lets `instances()` (`earl status`) count two processes of one name (Zenoh answers one reply per key,
     not per token). Every announcer, the router's own session included, declares both through here."""
-    return [session.liveliness().declare_token(f"earl/{rig_id}/alive/{process}{suffix}")
-            for suffix in ("", f"/{session.zid()}")]
+    return [
+        session.liveliness().declare_token(f"earl/{rig_id}/alive/{process}{suffix}")
+        for suffix in ("", f"/{session.zid()}")
+    ]
 
 
 def _to_zenoh(conf: dict[str, Any]) -> zenoh.Config:
@@ -238,9 +257,16 @@ class BusLogHandler(logging.Handler):
             return  # a log line raised while publishing a log line: stop the loop here
         self._local.busy = True
         try:
-            self._bus.publish(f"log/{self._bus.process}", LogRecord(
-                process=self._bus.process, level=record.levelname, message=record.getMessage()[:LOG_CHARS],
-                logger=record.name, time=record.created))
+            self._bus.publish(
+                f"log/{self._bus.process}",
+                LogRecord(
+                    process=self._bus.process,
+                    level=record.levelname,
+                    message=record.getMessage()[:LOG_CHARS],
+                    logger=record.name,
+                    time=record.created,
+                ),
+            )
         except Exception:  # logging must never raise into the caller
             pass
         finally:
@@ -250,8 +276,15 @@ class BusLogHandler(logging.Handler):
 class Bus:
     """One Zenoh session of one process of one rig, with typed publish/subscribe."""
 
-    def __init__(self, session: zenoh.Session, *, process: str, rig_id: str = "rig0",
-                 announce: bool = True, log_to_bus: bool = True) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        *,
+        process: str,
+        rig_id: str = "rig0",
+        announce: bool = True,
+        log_to_bus: bool = True,
+    ) -> None:
         self.session = session
         self.process = process
         self.rig_id = rig_id
@@ -270,9 +303,19 @@ class Bus:
             logging.getLogger().addHandler(self._log_handler)
 
     @classmethod
-    def connect(cls, target: str | RigConfig, process: str, rig_id: str | None = None, *,
-                user: str | None = None, password: str | None = None, tls: ClientTLS | None = None,
-                announce: bool = True, log_to_bus: bool = True, timeout: float = 3.0) -> Bus:
+    def connect(
+        cls,
+        target: str | RigConfig,
+        process: str,
+        rig_id: str | None = None,
+        *,
+        user: str | None = None,
+        password: str | None = None,
+        tls: ClientTLS | None = None,
+        announce: bool = True,
+        log_to_bus: bool = True,
+        timeout: float = 3.0,
+    ) -> Bus:
         """Open a client session to the router at `target` (an endpoint or a RigConfig)."""
         if isinstance(target, RigConfig):
             endpoint, rig_id = target.rig.connect, rig_id or target.rig.rig_id
@@ -284,14 +327,16 @@ class Bus:
         else:
             endpoint = target
         try:
-            session = zenoh.open(client_config(endpoint, user=user, password=password,
-                                               timeout_ms=int(timeout * 1000), tls=tls))
+            session = zenoh.open(
+                client_config(endpoint, user=user, password=password, timeout_ms=int(timeout * 1000), tls=tls)
+            )
         except zenoh.ZError as e:
             hint = " and the TLS certificates" if endpoint.startswith("tls/") else ""
-            raise BusError(f"cannot reach the rig's router at {endpoint}: {zenoh_reason(e)}; is `earl-router` running "
-                           f"(or `earl up`), and are the credentials{hint} right?") from e
-        return cls(session, process=process, rig_id=rig_id or "rig0", announce=announce,
-                   log_to_bus=log_to_bus)
+            raise BusError(
+                f"cannot reach the rig's router at {endpoint}: {zenoh_reason(e)}; is `earl-router` running "
+                f"(or `earl up`), and are the credentials{hint} right?"
+            ) from e
+        return cls(session, process=process, rig_id=rig_id or "rig0", announce=announce, log_to_bus=log_to_bus)
 
     # --- keys ---------------------------------------------------------------------------------------
 
@@ -301,7 +346,7 @@ class Bus:
     def suffix(self, key_expr: Any) -> str:
         key = str(key_expr)
         prefix = f"earl/{self.rig_id}/"
-        return key[len(prefix):] if key.startswith(prefix) else key
+        return key[len(prefix) :] if key.startswith(prefix) else key
 
     # --- publishing ---------------------------------------------------------------------------------
 
@@ -323,9 +368,11 @@ class Bus:
         if known is not None:
             if self._options[name] != options:
                 was_history, was_block = self._options[name]
-                raise BusError(f"publisher({suffix!r}, history={history}, block={block}): this bus already "
-                               f"declared {suffix} with history={was_history}, block={was_block}; declare each "
-                               "key once, with the options it needs")
+                raise BusError(
+                    f"publisher({suffix!r}, history={history}, block={block}): this bus already "
+                    f"declared {suffix} with history={was_history}, block={was_block}; declare each "
+                    "key once, with the options it needs"
+                )
             return known
         pub = self._new_publisher(suffix, history, block, destination)
         self._publishers[name] = pub
@@ -336,16 +383,29 @@ class Bus:
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         if history > 0:
             pub = zenoh.ext.declare_advanced_publisher(
-                self.session, self.key(suffix), encoding=JSON, congestion_control=congestion,
+                self.session,
+                self.key(suffix),
+                encoding=JSON,
+                congestion_control=congestion,
                 # the cache's answers (a history fetch, a recovery) block on a full send queue, as kept keys
                 # do: dropped, a restarted recorder's refill of a busy stream came back empty under load
-                cache=zenoh.ext.CacheConfig(max_samples=history, replies_config=zenoh.ext.RepliesConfig(
-                    congestion_control=zenoh.CongestionControl.BLOCK)), publisher_detection=True,
+                cache=zenoh.ext.CacheConfig(
+                    max_samples=history,
+                    replies_config=zenoh.ext.RepliesConfig(congestion_control=zenoh.CongestionControl.BLOCK),
+                ),
+                publisher_detection=True,
                 # numbered (and announced) only where subscribers hear it live: a history-only cache's
                 # numbers would read as a gap to every subscriber
-                **({"sample_miss_detection": zenoh.ext.MissDetectionConfig(
-                    heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)} if destination is None
-                   else {"allowed_destination": destination}))
+                **(
+                    {
+                        "sample_miss_detection": zenoh.ext.MissDetectionConfig(
+                            heartbeat=None, sporadic_heartbeat=HEARTBEAT_S
+                        )
+                    }
+                    if destination is None
+                    else {"allowed_destination": destination}
+                ),
+            )
         else:
             pub = self.session.declare_publisher(self.key(suffix), encoding=JSON, congestion_control=congestion)
         return pub
@@ -355,8 +415,7 @@ class Bus:
         subscribers that ask for history, never a plain subscriber. For samples re-sent after a restart."""
         self._check_open()
         with self._lock:
-            return self._declare(f"{suffix}#history", suffix, history, False,
-                                 destination=zenoh.Locality.SESSION_LOCAL)
+            return self._declare(f"{suffix}#history", suffix, history, False, destination=zenoh.Locality.SESSION_LOCAL)
 
     def publish(self, suffix: str, message: Message) -> None:
         """Send `message` on `suffix` with the key's declared publisher (a plain DROP one if none was); a
@@ -393,8 +452,7 @@ class Bus:
             if stream is not None and stream[1]:  # the stream itself blocks: the same publisher keeps order
                 pub = self._publishers[suffix]
             else:
-                pub = self._declare(f"{suffix}#reliable", suffix, stream[0] if stream else 0, True,
-                                    destination=None)
+                pub = self._declare(f"{suffix}#reliable", suffix, stream[0] if stream else 0, True, destination=None)
         pub.put(messages.encode(message))
 
     def acknowledge(self, command: str, action: str, *, refused: str | None = None, detail: str = "") -> None:
@@ -403,9 +461,17 @@ class Bus:
         # one answer per command, never repeated: it waits for a full send queue (behind a flood of
         # agent/step on a loaded machine) rather than being dropped like a stream sample
         self._check_open()
-        self.publish(f"ack/{self.process}", messages.CommandAck(
-            process=self.process, command=command, action=action, outcome=outcome,
-            detail=refused if refused is not None else detail, time=messages.now()))
+        self.publish(
+            f"ack/{self.process}",
+            messages.CommandAck(
+                process=self.process,
+                command=command,
+                action=action,
+                outcome=outcome,
+                detail=refused if refused is not None else detail,
+                time=messages.now(),
+            ),
+        )
 
     def publish_image(self, suffix: str, jpeg: bytes) -> None:
         self._check_open()
@@ -418,8 +484,15 @@ class Bus:
 
     # --- subscribing --------------------------------------------------------------------------------
 
-    def subscribe(self, suffix: str, handler: Callable[[Message], None], *, history: bool = False,
-                  kind: type[Message] | None = None, batched: bool = False):
+    def subscribe(
+        self,
+        suffix: str,
+        handler: Callable[[Message], None],
+        *,
+        history: bool = False,
+        kind: type[Message] | None = None,
+        batched: bool = False,
+    ):
         """Call `handler(message)` for every valid message on `suffix` (wildcards allowed with `kind`).
 
         `history=True` also delivers what advanced publishers cached before we joined. `batched=True`
@@ -452,8 +525,7 @@ class Bus:
 
         return self._declare_subscriber(suffix, on_sample, False)
 
-    def subscribe_raw(self, suffix: str, handler: Callable[..., None], *, history: bool = False,
-                      stamped: bool = False):
+    def subscribe_raw(self, suffix: str, handler: Callable[..., None], *, history: bool = False, stamped: bool = False):
         """Undecoded samples as (key suffix, payload): `earl tail` and tools. `stamped=True` adds a third
         argument, the sample's Zenoh timestamp in Unix nanoseconds (the publisher's, else the router's)."""
         self._check_open()
@@ -475,9 +547,13 @@ class Bus:
         thread) is told of samples a cache could no longer refill."""
         self._check_open()
         sub = zenoh.ext.declare_advanced_subscriber(
-            self.session, self.key(suffix), zenoh.handlers.FifoChannel(capacity),
+            self.session,
+            self.key(suffix),
+            zenoh.handlers.FifoChannel(capacity),
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
-            recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True), subscriber_detection=True)
+            recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+            subscriber_detection=True,
+        )
 
         def missed(miss) -> None:
             self._dispatch("miss", on_miss, f"{miss.source.zid}/{miss.source.eid}", miss.nb)
@@ -487,17 +563,22 @@ class Bus:
             self._entities += [listener, sub]
         return SampleStream(self, sub)
 
-    def fetch_cached(self, suffix: str, handler: Callable[[str, bytes, int | None], None], *,
-                     timeout: float = 30.0) -> int:
+    def fetch_cached(
+        self, suffix: str, handler: Callable[[str, bytes, int | None], None], *, timeout: float = 30.0
+    ) -> int:
         """Ask every advanced publisher's cache on `suffix` (wildcards allowed) for all it holds, directly:
         one query on the caches' own keys (zenoh-ext serves a cache on `<key>/@adv/...`), its replies through
         a Zenoh FIFO; `handler(key suffix, payload, Unix ns)` on this thread for each. Returns the count.
         (An advanced subscriber's own history fetch was seen to come back without a busy publisher's whole
         cache: 0 of 20,000 cached steps in 3 of 3 tries here, while this query brought all of them.)"""
         self._check_open()
-        replies = self.session.get(f"{self.key(suffix)}/@adv/**", zenoh.handlers.FifoChannel(FETCH_CAPACITY),
-                                   consolidation=zenoh.ConsolidationMode.NONE,
-                                   accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout)
+        replies = self.session.get(
+            f"{self.key(suffix)}/@adv/**",
+            zenoh.handlers.FifoChannel(FETCH_CAPACITY),
+            consolidation=zenoh.ConsolidationMode.NONE,
+            accept_replies=zenoh.ReplyKeyExpr.ANY,
+            timeout=timeout,
+        )
         count = 0
         for reply in replies:
             sample = reply.ok
@@ -531,8 +612,8 @@ class Bus:
             threading.Thread(target=_drain, args=(sub.handler, on_sample), name=f"bus:{suffix}", daemon=True).start()
         elif history:
             sub = zenoh.ext.declare_advanced_subscriber(
-                self.session, self.key(suffix), on_sample,
-                history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+                self.session, self.key(suffix), on_sample, history=zenoh.ext.HistoryConfig(detect_late_publishers=True)
+            )
         else:
             sub = self.session.declare_subscriber(self.key(suffix), on_sample)
         with self._lock:

@@ -37,8 +37,16 @@ def _open(args: argparse.Namespace, process: str) -> Bus:
     endpoint = args.connect or cfg.rig.connect
     rig_id = args.rig_id or cfg.rig.rig_id
     user, password = login_from_arguments(args, cfg)
-    return Bus.connect(endpoint, process=process, rig_id=rig_id, user=user, password=password,
-                       tls=tls_from_arguments(args), announce=False, log_to_bus=False)
+    return Bus.connect(
+        endpoint,
+        process=process,
+        rig_id=rig_id,
+        user=user,
+        password=password,
+        tls=tls_from_arguments(args),
+        announce=False,
+        log_to_bus=False,
+    )
 
 
 def expected_processes() -> list[str]:
@@ -47,11 +55,14 @@ def expected_processes() -> list[str]:
 
 
 def status_main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl status", description="the rig's processes: live, missing, running twice")
+    parser = argparse.ArgumentParser(
+        prog="earl status", description="the rig's processes: live, missing, running twice"
+    )
     add_connection_arguments(parser)
     parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for answers at most (default 3)")
-    parser.add_argument("--json", action="store_true",
-                        help='print {"live": {name: sessions}, "missing": [...], "duplicated": [...]}')
+    parser.add_argument(
+        "--json", action="store_true", help='print {"live": {name: sessions}, "missing": [...], "duplicated": [...]}'
+    )
     args = parser.parse_args(argv)
     try:
         with _open(args, "status") as bus:
@@ -64,11 +75,16 @@ def status_main(argv: list[str] | None = None) -> int:
     missing = [name for name in expected if name not in live]
     duplicated = sorted(name for name, n in live.items() if n > 1)
     if args.json:
-        print(json.dumps({"live": dict(sorted(live.items())), "expected": expected, "missing": missing,
-                          "duplicated": duplicated}))
+        print(
+            json.dumps(
+                {"live": dict(sorted(live.items())), "expected": expected, "missing": missing, "duplicated": duplicated}
+            )
+        )
         return 0
-    print(f"rig {rig_id}: {sum(1 for n in expected if n in live)} of {len(expected)} expected process(es) live"
-          + (f", {len(duplicated)} running more than once" if duplicated else ""))
+    print(
+        f"rig {rig_id}: {sum(1 for n in expected if n in live)} of {len(expected)} expected process(es) live"
+        + (f", {len(duplicated)} running more than once" if duplicated else "")
+    )
     for name in expected + sorted(set(live) - set(expected)):
         n = live.get(name, 0)
         if n == 0:
@@ -117,8 +133,11 @@ def tail_key(key: str, rig_id: str) -> tuple[str, str, str | None]:
         return suffix, rig_id, None
     near = difflib.get_close_matches(suffix, KNOWN_PATTERNS, n=3, cutoff=0.6)
     hint = f"; did you mean {' or '.join(near)}?" if near else ""
-    return suffix, rig_id, (f"no schema knows the key {suffix!r}{hint} (known: {', '.join(KNOWN_PATTERNS)}); "
-                            "listening anyway")
+    return (
+        suffix,
+        rig_id,
+        (f"no schema knows the key {suffix!r}{hint} (known: {', '.join(KNOWN_PATTERNS)}); listening anyway"),
+    )
 
 
 def tail_main(argv: list[str] | None = None) -> int:

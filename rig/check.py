@@ -62,11 +62,13 @@ def check_warnings(cfg: RigConfig | None) -> list[str]:
 
     warnings = []
     if cfg is not None and cfg.agent.pacing == "realtime" and cfg.agent.pace_seconds < SHORTEST_ATTRIBUTABLE_PACE_S:
-        warnings.append(f"config key agent.pace_seconds: {cfg.agent.pace_seconds} s is below "
-                        f"{SHORTEST_ATTRIBUTABLE_PACE_S} s, the shortest pace at which at least 99% of paced steps "
-                        "were judged by a reading of their own move on the development machine "
-                        "(bench/causal_loop.py; docs/design.md section 4.1); expect before_move and no_fresh_reading "
-                        "outcomes (counted per trial)")
+        warnings.append(
+            f"config key agent.pace_seconds: {cfg.agent.pace_seconds} s is below "
+            f"{SHORTEST_ATTRIBUTABLE_PACE_S} s, the shortest pace at which at least 99% of paced steps "
+            "were judged by a reading of their own move on the development machine "
+            "(bench/causal_loop.py; docs/design.md section 4.1); expect before_move and no_fresh_reading "
+            "outcomes (counted per trial)"
+        )
     return warnings
 
 
@@ -81,8 +83,10 @@ def check_endpoints(cfg: RigConfig | None) -> list[str]:
     host = connect.partition("/")[2].rpartition(":")[0]
     if host.startswith("127.") or host in LOOPBACK_HOSTS:
         if endpoint_port(connect) != endpoint_port(listen):
-            return [f"config key rig.connect: {connect!r} does not reach router.listen {listen!r} (another "
-                    "port): the rig's processes would never find their router; give both the same port"]
+            return [
+                f"config key rig.connect: {connect!r} does not reach router.listen {listen!r} (another "
+                "port): the rig's processes would never find their router; give both the same port"
+            ]
     return []
 
 
@@ -94,8 +98,9 @@ def check_session_dir(cfg: RigConfig | None) -> list[str]:
     for parent in (path, *path.parents):
         if parent.exists():
             if not parent.is_dir():
-                return [f"config key rig.session_dir: {str(path)!r} is not allowed; {parent} is a file, not a "
-                        "directory"]
+                return [
+                    f"config key rig.session_dir: {str(path)!r} is not allowed; {parent} is a file, not a directory"
+                ]
             return []
     return []
 

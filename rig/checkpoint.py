@@ -74,8 +74,9 @@ def _split(value: Any, path: str, tensors: dict[str, np.ndarray]) -> Any:
         out = {}
         for key, item in value.items():
             if not isinstance(key, str) or key in (_TENSOR, _ARRAY, _TUPLE):
-                raise CheckpointError(f"{path}: key {key!r} cannot be checkpointed (keys are strings, not "
-                                      f"{_TENSOR}/{_ARRAY}/{_TUPLE})")
+                raise CheckpointError(
+                    f"{path}: key {key!r} cannot be checkpointed (keys are strings, not {_TENSOR}/{_ARRAY}/{_TUPLE})"
+                )
             out[key] = _split(item, f"{path}/{key}" if path else key, tensors)
         return out
     if isinstance(value, tuple):
@@ -86,8 +87,10 @@ def _split(value: Any, path: str, tensors: dict[str, np.ndarray]) -> Any:
         return value
     if isinstance(value, (np.integer, np.floating, np.bool_)):
         return value.item()
-    raise CheckpointError(f"{path}: a {type(value).__name__} cannot be checkpointed (tensors, arrays, dicts, "
-                          "lists, tuples, numbers, strings and None can)")
+    raise CheckpointError(
+        f"{path}: a {type(value).__name__} cannot be checkpointed (tensors, arrays, dicts, "
+        "lists, tuples, numbers, strings and None can)"
+    )
 
 
 def _join(value: Any, tensors: dict[str, np.ndarray]) -> Any:
@@ -156,12 +159,11 @@ def _check_hash(body: bytes, expected: bytes, source: str) -> None:
 def _decode_safetensors(body: bytes, source: str) -> tuple[str | None, Any]:
     try:
         (length,) = struct.unpack("<Q", body[:8])
-        index = json.loads(body[8:8 + length])
+        index = json.loads(body[8 : 8 + length])
         meta = json.loads(index["__metadata__"]["earl"])
         tensors = safetensors.numpy.load(body)
         return meta["kind"], _join(meta["state"], tensors)
-    except (struct.error, ValueError, KeyError, TypeError, RecursionError,
-            safetensors.SafetensorError) as e:
+    except (struct.error, ValueError, KeyError, TypeError, RecursionError, safetensors.SafetensorError) as e:
         raise CheckpointError(f"{source} is corrupt: {e}") from e
 
 
@@ -237,8 +239,9 @@ def load(path: str | os.PathLike, kind: str) -> dict[str, Any]:
     return decode(data, kind, source=f"checkpoint {path}")
 
 
-def load_latest(path: str | os.PathLike, kind: str,
-                check: Callable[[dict[str, Any]], None] | None = None) -> tuple[dict[str, Any], str | None] | None:
+def load_latest(
+    path: str | os.PathLike, kind: str, check: Callable[[dict[str, Any]], None] | None = None
+) -> tuple[dict[str, Any], str | None] | None:
     """(state, None) from `path`; or (state, why `path` was skipped) from its previous file when `path` is
     missing or unusable; None when neither exists; CheckpointError naming both problems when neither can
     be used. `check(state)` (one of `rig.checkpoint_validation`'s) raises CheckpointError for a state that

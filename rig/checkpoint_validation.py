@@ -84,8 +84,9 @@ def _tensor(value: Any, like: torch.Tensor, where: str, rows: int | None = None)
 
 def _within(tensor: torch.Tensor, where: str, low: float, high: float) -> None:
     if tensor.numel() and not bool(((tensor >= low) & (tensor <= high)).all()):
-        raise _refuse(where, f"holds values outside [{low}, {high}] "
-                             f"(from {tensor.min().item()} to {tensor.max().item()})")
+        raise _refuse(
+            where, f"holds values outside [{low}, {high}] (from {tensor.min().item()} to {tensor.max().item()})"
+        )
 
 
 def _variant(value: Any, where: str) -> Variant:
@@ -248,8 +249,9 @@ def check_batch_runner_state(state: Any, runner, where: str = "runner") -> None:
         raise _refuse(where, "made for a different list of runs (settings, run numbers or seeds)")
     slots = state.get("slot_spec")
     if not isinstance(slots, list) or not 1 <= len(slots) <= runner.engine.runs:
-        raise _refuse(f"{where}/slot_spec", f"expected a list of 1..{runner.engine.runs} run indices, "
-                                            f"found {_kind(slots)}")
+        raise _refuse(
+            f"{where}/slot_spec", f"expected a list of 1..{runner.engine.runs} run indices, found {_kind(slots)}"
+        )
     for k, index in enumerate(slots):
         _int(index, f"{where}/slot_spec/{k}", -1, specs - 1)
     _int(state.get("next_spec"), f"{where}/next_spec", 0, specs)
@@ -288,8 +290,9 @@ def check_cpu_runner_state(state: Any, runner, where: str = "runner") -> None:
         if _is_tensor(value):  # checkpoints from before the CPU engine stored numpy arrays
             value = value.numpy()
         if not isinstance(value, np.ndarray) or value.dtype != current.dtype or value.shape != current.shape:
-            raise _refuse(f"{where}/{name}", f"expected a {current.dtype} array of shape {current.shape}, "
-                                             f"found {_kind(value)}")
+            raise _refuse(
+                f"{where}/{name}", f"expected a {current.dtype} array of shape {current.shape}, found {_kind(value)}"
+            )
         if value.dtype.kind == "f" and not bool(np.isfinite(value).all()):
             raise _refuse(f"{where}/{name}", "holds NaN or infinite values")
         arrays[name] = value
@@ -298,16 +301,23 @@ def check_cpu_runner_state(state: Any, runner, where: str = "runner") -> None:
     from rig.agent import cpu_kernel as K
 
     fstate, istate, maze = arrays["fstate"], arrays["istate"], runner.maze
-    ranges = [("fstate x", fstate[:, K.F_X], 0, maze.width * CELL), ("fstate y", fstate[:, K.F_Y], 0, maze.height * CELL),
-              ("istate heading", istate[:, K.I_HEADING], 0, HEADINGS - 1),
-              ("istate trial", istate[:, K.I_TRIAL], 1, runner.trials + 1),
-              ("istate step", istate[:, K.I_STEP], 0, runner.cap), ("istate counter", istate[:, K.I_COUNTER], 0, 2**62),
-              ("istate events", istate[:, K.I_EVENTS], 0, runner.cap), ("istate key", istate[:, K.I_KEY], 0, 2**32 - 1),
-              ("pstate", arrays["pstate"], 0, 2**62), ("credit_a", arrays["credit_a"], 0, 4)]
+    ranges = [
+        ("fstate x", fstate[:, K.F_X], 0, maze.width * CELL),
+        ("fstate y", fstate[:, K.F_Y], 0, maze.height * CELL),
+        ("istate heading", istate[:, K.I_HEADING], 0, HEADINGS - 1),
+        ("istate trial", istate[:, K.I_TRIAL], 1, runner.trials + 1),
+        ("istate step", istate[:, K.I_STEP], 0, runner.cap),
+        ("istate counter", istate[:, K.I_COUNTER], 0, 2**62),
+        ("istate events", istate[:, K.I_EVENTS], 0, runner.cap),
+        ("istate key", istate[:, K.I_KEY], 0, 2**32 - 1),
+        ("pstate", arrays["pstate"], 0, 2**62),
+        ("credit_a", arrays["credit_a"], 0, 4),
+    ]
     for label, values, low, high in ranges:
         if values.size and not bool(((values >= low) & (values <= high)).all()):
-            raise _refuse(f"{where}/{label}", f"holds values outside [{low}, {high}] "
-                                              f"(from {values.min()} to {values.max()})")
+            raise _refuse(
+                f"{where}/{label}", f"holds values outside [{low}, {high}] (from {values.min()} to {values.max()})"
+            )
 
 
 def check_reproduce_state(state: Any, runner, csv_size: int = 2**62) -> None:

@@ -49,8 +49,9 @@ def endpoint_port(endpoint: str) -> int | None:
 
 def require_port(key: str, endpoint: str | None) -> None:
     if endpoint is not None:
-        require(endpoint_port(endpoint) != -1, key, "an endpoint with a port in 1..65535, like tcp/127.0.0.1:7447",
-                endpoint)
+        require(
+            endpoint_port(endpoint) != -1, key, "an endpoint with a port in 1..65535, like tcp/127.0.0.1:7447", endpoint
+        )
 
 
 # Constrained types shared by several keys. msgspec checks them when a config is built from TOML (not when
@@ -95,17 +96,30 @@ class RigSection(Section):
     def __post_init__(self) -> None:
         require_port("rig.connect", self.connect)
         if self.user is not None:
-            require(self.credentials_file is not None, "rig.credentials_file",
-                    "a usrpwd file with rig.user's password whenever rig.user is set", self.credentials_file)
+            require(
+                self.credentials_file is not None,
+                "rig.credentials_file",
+                "a usrpwd file with rig.user's password whenever rig.user is set",
+                self.credentials_file,
+            )
 
 
 class RouterSection(Section):
     # the loopback endpoint of the rig's own processes
-    listen: Annotated[str, Meta(pattern=r"^tcp/(127\.|\[::1\]|localhost)", description=
-                                "a loopback endpoint (use router.remote_listen for others)")] = "tcp/127.0.0.1:7447"
+    listen: Annotated[
+        str,
+        Meta(
+            pattern=r"^tcp/(127\.|\[::1\]|localhost)",
+            description="a loopback endpoint (use router.remote_listen for others)",
+        ),
+    ] = "tcp/127.0.0.1:7447"
     # Optional endpoint for analysis machines; requires usrpwd authentication (see docs/security.md).
-    remote_listen: Annotated[str, Meta(pattern=r"^(tcp|tls)/", description=
-                                       "a Zenoh endpoint like tls/0.0.0.0:7448 or tcp/0.0.0.0:7448")] | None = None
+    remote_listen: (
+        Annotated[
+            str, Meta(pattern=r"^(tcp|tls)/", description="a Zenoh endpoint like tls/0.0.0.0:7448 or tcp/0.0.0.0:7448")
+        ]
+        | None
+    ) = None
     credentials_file: str | None = None  # "user:password" lines for usrpwd
     readonly_users: Names = field(default_factory=lambda: ["analyst"])  # may subscribe, never put
     # Users with full access (the rig's own processes log in as one of these, see rig.user), and only
@@ -113,9 +127,10 @@ class RouterSection(Section):
     # connect but are denied everything.
     local_users: Names = field(default_factory=lambda: ["rig"])
     # Network interfaces through which local users are let in: the loopback interface ("lo0" on macOS).
-    loopback_interfaces: Annotated[list[Annotated[str, Meta(min_length=1)]], Meta(
-        min_length=1, description='a non-empty list of interface names such as ["lo"]')] = field(
-        default_factory=lambda: ["lo"])
+    loopback_interfaces: Annotated[
+        list[Annotated[str, Meta(min_length=1)]],
+        Meta(min_length=1, description='a non-empty list of interface names such as ["lo"]'),
+    ] = field(default_factory=lambda: ["lo"])
     # Ask for usrpwd credentials on the loopback endpoint even without a remote endpoint, so that other
     # OS users of the robot computer cannot command the rig (needs router.credentials_file and rig.user).
     require_credentials: bool = False
@@ -135,24 +150,40 @@ class RouterSection(Section):
         require_port("router.listen", self.listen)
         require_port("router.remote_listen", self.remote_listen)
         if self.remote_listen is not None:
-            require(self.credentials_file is not None, "router.credentials_file",
-                    "a usrpwd file whenever router.remote_listen is set", self.credentials_file)
+            require(
+                self.credentials_file is not None,
+                "router.credentials_file",
+                "a usrpwd file whenever router.remote_listen is set",
+                self.credentials_file,
+            )
         if self.require_credentials:
-            require(self.credentials_file is not None, "router.credentials_file",
-                    "a usrpwd file whenever router.require_credentials is true", self.credentials_file)
+            require(
+                self.credentials_file is not None,
+                "router.credentials_file",
+                "a usrpwd file whenever router.require_credentials is true",
+                self.credentials_file,
+            )
         tls = self.remote_listen is not None and self.remote_listen.startswith("tls/")
         for key in ("tls_certificate", "tls_private_key"):
             if tls:
-                require(getattr(self, key) is not None, f"router.{key}",
-                        "a PEM file whenever router.remote_listen is a tls/ endpoint", getattr(self, key))
+                require(
+                    getattr(self, key) is not None,
+                    f"router.{key}",
+                    "a PEM file whenever router.remote_listen is a tls/ endpoint",
+                    getattr(self, key),
+                )
         for key in ("tls_certificate", "tls_private_key", "tls_client_ca"):
             if getattr(self, key) is not None:
-                require(tls, f"router.{key}", "unset unless router.remote_listen is a tls/ endpoint",
-                        getattr(self, key))
+                require(
+                    tls, f"router.{key}", "unset unless router.remote_listen is a tls/ endpoint", getattr(self, key)
+                )
         if self.readonly_common_names:
-            require(self.tls_client_ca is not None, "router.readonly_common_names",
-                    "empty unless router.tls_client_ca is set (common names come from client certificates)",
-                    self.readonly_common_names)
+            require(
+                self.tls_client_ca is not None,
+                "router.readonly_common_names",
+                "empty unless router.tls_client_ca is set (common names come from client certificates)",
+                self.readonly_common_names,
+            )
         both = set(self.readonly_users) & set(self.local_users)
         require(not both, "router.readonly_users", "names that are not also in router.local_users", sorted(both))
 
@@ -219,7 +250,8 @@ class CameraSection(Section):
     # brows, mouth corners, upper and lower lip (the nose is every constellation's origin: its weight never
     # matters). The sum must be positive.
     point_weights: Annotated[list[Annotated[float, Meta(ge=0)]], Meta(min_length=9, max_length=9)] = field(
-        default_factory=lambda: [0.0, 1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.0, 1.0])
+        default_factory=lambda: [0.0, 1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.0, 1.0]
+    )
     # softmax temperature over prototype distances (normalised units)
     temperature: Annotated[float, Meta(gt=0, le=10)] = 0.03
     sticker_hue: Hue = 110  # OpenCV hue 0..179 the tracker looks for (blue)
@@ -245,7 +277,9 @@ class CameraSection(Section):
     synthetic_hue: Hue = 110  # the rendered stickers' hue (differs from sticker_hue to test a mismatch)
     # 0 clean .. 1 the accuracy benchmark's noise, blur and lighting range
     synthetic_noise: Annotated[float, Meta(ge=0, le=2)] = 0.5
-    synthetic_motion: Annotated[float, Meta(ge=0, le=2)] = 0.5  # 0 still head .. 1 the accuracy benchmark's head-motion range
+    synthetic_motion: Annotated[float, Meta(ge=0, le=2)] = (
+        0.5  # 0 still head .. 1 the accuracy benchmark's head-motion range
+    )
     # 0 = the average face (the built-in prototypes); N > 0 = simulated user N's face
     synthetic_face: Annotated[int, Meta(ge=0)] = 0
     # "stickers": the rendered face with 9 blue stickers; "photo": a real photograph warped to the expression
@@ -260,11 +294,18 @@ class CameraSection(Section):
     retry_max_seconds: Annotated[float, Meta(ge=0.1, le=300)] = 10.0
 
     def __post_init__(self) -> None:
-        require(sum(self.point_weights) > 0, "camera.point_weights",
-                "9 numbers >= 0 (nose, 4 brows, mouth corners, upper and lower lip) with a positive sum",
-                self.point_weights)
-        require(self.min_blob_area < self.max_blob_area, "camera.min_blob_area/max_blob_area",
-                "1 <= min_blob_area < max_blob_area", (self.min_blob_area, self.max_blob_area))
+        require(
+            sum(self.point_weights) > 0,
+            "camera.point_weights",
+            "9 numbers >= 0 (nose, 4 brows, mouth corners, upper and lower lip) with a positive sum",
+            self.point_weights,
+        )
+        require(
+            self.min_blob_area < self.max_blob_area,
+            "camera.min_blob_area/max_blob_area",
+            "1 <= min_blob_area < max_blob_area",
+            (self.min_blob_area, self.max_blob_area),
+        )
         if self.source == "file":
             require(self.file is not None, "camera.file", "a video path when camera.source = 'file'", self.file)
 
@@ -300,8 +341,12 @@ class HeadSection(Section):
     def __post_init__(self) -> None:
         # Each head/state read is a keep-alive: at least two per watchdog period, or a single lost
         # frame makes the firmware go neutral while the host is fine.
-        require(self.state_hz * self.watchdog_seconds >= 2, "head.state_hz",
-                "at least 2/head.watchdog_seconds", self.state_hz)
+        require(
+            self.state_hz * self.watchdog_seconds >= 2,
+            "head.state_hz",
+            "at least 2/head.watchdog_seconds",
+            self.state_hz,
+        )
 
 
 class RecorderSection(Section):
@@ -363,8 +408,12 @@ class RigConfig(msgspec.Struct, frozen=True, kw_only=True):
     def to_toml(self) -> str:
         """The config snapshot as TOML (tomli-w). A key that is None has no TOML form and is left out,
         which reads back as the same None."""
-        return tomli_w.dumps({section: {k: v for k, v in table.items() if v is not None}
-                              for section, table in self.to_toml_dict().items()})
+        return tomli_w.dumps(
+            {
+                section: {k: v for k, v in table.items() if v is not None}
+                for section, table in self.to_toml_dict().items()
+            }
+        )
 
 
 SECTIONS: dict[str, type[Section]] = {f.name: f.type for f in msgspec.structs.fields(RigConfig) if f.name != "source"}
@@ -385,7 +434,8 @@ def allowed(hint: Any) -> str:
         return meta.description or _bounded(allowed(args[0]), meta)
     if origin in (typing.Union, types.UnionType):
         return " or ".join(allowed(a) for a in args if a is not type(None)) + (
-            " or unset" if type(None) in args else "")
+            " or unset" if type(None) in args else ""
+        )
     if origin is Literal:
         words = [str(a) for a in args]
         return ", ".join(words[:-1]) + " or " + words[-1]
@@ -399,7 +449,7 @@ def allowed(hint: Any) -> str:
 def _plural(words: str) -> str:
     for one, many in (("an integer", "integers"), ("a number", "numbers"), ("a string", "strings")):
         if words.startswith(one):
-            return many + words[len(one):]
+            return many + words[len(one) :]
     return words
 
 
@@ -432,8 +482,10 @@ def _build(data: dict[str, Any], source: str, overridden: frozenset[str]) -> tup
     problems = []
     unknown, set_sections = sorted(set(data) - set(SECTIONS)), {k.split(".")[0] for k in overridden}
     if unknown:
-        problems.append(f"unknown config section(s) {unknown}; allowed: {sorted(SECTIONS)}"
-                        + _where(source, bool(set(unknown) & set_sections), bool(set(unknown) - set_sections)))
+        problems.append(
+            f"unknown config section(s) {unknown}; allowed: {sorted(SECTIONS)}"
+            + _where(source, bool(set(unknown) & set_sections), bool(set(unknown) - set_sections))
+        )
     built = {}
     for name, kind in SECTIONS.items():
         built[name], more = _build_section(name, kind, data.get(name, {}), source, overridden)
@@ -441,8 +493,9 @@ def _build(data: dict[str, Any], source: str, overridden: frozenset[str]) -> tup
     return RigConfig(**built, source=source), problems
 
 
-def _build_section(name: str, kind: type[Section], values: Any, source: str,
-                   overridden: frozenset[str]) -> tuple[Section, list[str]]:
+def _build_section(
+    name: str, kind: type[Section], values: Any, source: str, overridden: frozenset[str]
+) -> tuple[Section, list[str]]:
     """msgspec stops at the first bad key: report it, drop it and try again, so one run names every one."""
     if not isinstance(values, dict):
         return kind(), [f"config section [{name}] must be a table, got {values!r}" + _where(source, False)]
@@ -462,8 +515,9 @@ def _build_section(name: str, kind: type[Section], values: Any, source: str,
                 problem = f"config key {name}.{key}: {values[key]!r} is not allowed; expected {allowed(hint)}"
             else:
                 problem = text  # a check across keys (__post_init__) names its own key
-            from_set = f"{name}.{key}" in overridden if key is not None else any(
-                k.startswith(f"{name}.") for k in overridden)  # a check across keys: any of them
+            from_set = (
+                f"{name}.{key}" in overridden if key is not None else any(k.startswith(f"{name}.") for k in overridden)
+            )  # a check across keys: any of them
             problems.append(problem + _where(source, from_set, from_file=key is None or not from_set))
             if key not in values:
                 return kind(), problems
@@ -492,8 +546,9 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
     return config
 
 
-def load_config_problems(path: str | os.PathLike | None = None,
-                         overrides: list[str] | None = None) -> tuple[RigConfig | None, list[str]]:
+def load_config_problems(
+    path: str | os.PathLike | None = None, overrides: list[str] | None = None
+) -> tuple[RigConfig | None, list[str]]:
     """Every problem of the config, and a config to check further with (each bad key at its default; None
     if the file itself cannot be read): `earl check`."""
     try:
@@ -545,8 +600,12 @@ def _apply_override(data: dict[str, Any], item: str) -> str:
 
 def add_config_arguments(parser) -> None:
     """The `--config` and `--set` flags every process shares."""
-    parser.add_argument("--config", metavar="FILE",
-                        help="TOML config file (default: $EARL_CONFIG, else ./earl.toml, else "
-                             "~/.config/earl/earl.toml, else the embedded defaults)")
-    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override one config value (repeatable)")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML config file (default: $EARL_CONFIG, else ./earl.toml, else "
+        "~/.config/earl/earl.toml, else the embedded defaults)",
+    )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one config value (repeatable)"
+    )

@@ -76,8 +76,7 @@ def config_markdown() -> str:
         lines += [f"## [{name}]", "", "| key | allowed | default | meaning |", "|---|---|---|---|"]
         for field in msgspec.structs.fields(section_type):
             meaning = comments.get(field.name, "").replace("|", "\\|")
-            lines.append(f"| `{name}.{field.name}` | {allowed(field.type)} "
-                         f"| {_default(field)} | {meaning} |")
+            lines.append(f"| `{name}.{field.name}` | {allowed(field.type)} | {_default(field)} | {meaning} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -87,8 +86,14 @@ def schemas_markdown() -> str:
     prefixed = [(f"{prefix}<process>", kind) for prefix, kind in messages.PREFIX_KEYS.items()]
     for key, kind in [*messages.KEYS.items(), *prefixed]:
         schema = msgspec.json.schema(kind)
-        lines += [f"### `{key}` ({messages.schema_of(kind)})", "", "```json",
-                  json.dumps(schema, indent=2, sort_keys=True), "```", ""]
+        lines += [
+            f"### `{key}` ({messages.schema_of(kind)})",
+            "",
+            "```json",
+            json.dumps(schema, indent=2, sort_keys=True),
+            "```",
+            "",
+        ]
     return "\n".join(lines)
 
 

@@ -39,6 +39,7 @@ class _Payload:
 @dataclasses.dataclass(frozen=True)
 class _Sample:
     """What `Bus`'s sample handlers read of a `zenoh.Sample`."""
+
     key_expr: str
     payload: _Payload
     put: bool = True  # False: a presence token went away
@@ -199,8 +200,9 @@ class LoopbackHub:
 class LoopbackBus(Bus):
     """A `Bus` on a `LoopbackHub`: the same typed publish/subscribe/acknowledge/presence methods."""
 
-    def __init__(self, hub: LoopbackHub, *, process: str, rig_id: str = "rig0", announce: bool = True,
-                 log_to_bus: bool = False) -> None:
+    def __init__(
+        self, hub: LoopbackHub, *, process: str, rig_id: str = "rig0", announce: bool = True, log_to_bus: bool = False
+    ) -> None:
         self.hub = hub
         self._session_id = f"loop{next(hub._ids)}"
         super().__init__(None, process=process, rig_id=rig_id, announce=announce, log_to_bus=log_to_bus)
@@ -225,8 +227,9 @@ class LoopbackBus(Bus):
             self._entities.append(sub)
         return sub
 
-    def fetch_cached(self, suffix: str, handler: Callable[[str, bytes, int | None], None], *,
-                     timeout: float = 30.0) -> int:
+    def fetch_cached(
+        self, suffix: str, handler: Callable[[str, bytes, int | None], None], *, timeout: float = 30.0
+    ) -> int:
         self._check_open()
         with self.hub._lock:
             held = self.hub._cached(zenoh.KeyExpr(self.key(suffix)))
@@ -237,8 +240,10 @@ class LoopbackBus(Bus):
     # --- presence ---------------------------------------------------------------------------------------
 
     def _declare_tokens(self) -> None:
-        self._tokens = [self.hub._declare_token(self.key(f"alive/{self.process}{suffix}"))
-                        for suffix in ("", f"/{self._session_id}")]
+        self._tokens = [
+            self.hub._declare_token(self.key(f"alive/{self.process}{suffix}"))
+            for suffix in ("", f"/{self._session_id}")
+        ]
 
     def alive(self, timeout: float = 3.0) -> set[str]:
         self._check_open()
@@ -251,7 +256,8 @@ class LoopbackBus(Bus):
     def instances(self, timeout: float = 3.0) -> dict[str, int]:
         self._check_open()
         counts: collections.Counter[str] = collections.Counter(
-            key.rsplit("/", 2)[-2] for key in self.hub._alive_keys(self.key("alive/*/*")))
+            key.rsplit("/", 2)[-2] for key in self.hub._alive_keys(self.key("alive/*/*"))
+        )
         return dict(counts)
 
     def watch_alive(self, handler: Callable[[str, bool], None]):

@@ -46,16 +46,28 @@ class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=False):
 
 class FaceExpression(Message, kw_only=True):
     schema: str = "face.expression/1"
-    frame: Annotated[int, msgspec.Meta(description=(
-        "Which camera frame this is: counts the frames the source delivered since the camera process "
-        "started (1 = the first; a looping video file keeps counting; frames skipped as stale leave gaps); "
-        "-1 when no frame came (the source is lost or ended) and face_found is false."))]
-    capture_time: Annotated[float, msgspec.Meta(description=(
-        "Wall clock (Unix seconds, the camera computer's clock): the moment the frame's pixels show. A webcam "
-        "frame: when it was grabbed; a video file's frame: when it was read; the synthetic face: when its "
-        "expression was chosen and rendered (one stamp for both); a lost source: when that was reported. "
-        "latency_ms is publication minus this. The agent applies a reading to a paced move only when this is "
-        "after the move was published (docs/design.md, the causal live loop)."))]
+    frame: Annotated[
+        int,
+        msgspec.Meta(
+            description=(
+                "Which camera frame this is: counts the frames the source delivered since the camera process "
+                "started (1 = the first; a looping video file keeps counting; frames skipped as stale leave gaps); "
+                "-1 when no frame came (the source is lost or ended) and face_found is false."
+            )
+        ),
+    ]
+    capture_time: Annotated[
+        float,
+        msgspec.Meta(
+            description=(
+                "Wall clock (Unix seconds, the camera computer's clock): the moment the frame's pixels show. A webcam "
+                "frame: when it was grabbed; a video file's frame: when it was read; the synthetic face: when its "
+                "expression was chosen and rendered (one stamp for both); a lost source: when that was reported. "
+                "latency_ms is publication minus this. The agent applies a reading to a paced move only when this is "
+                "after the move was published (docs/design.md, the causal live loop)."
+            )
+        ),
+    ]
     latency_ms: float
     face_found: bool
     intensities: dict[str, float]  # keys: neutral, happy, fear; values sum to 1
@@ -159,11 +171,17 @@ class AgentTrial(TrialRecord, Message, kw_only=True, frozen=True):
     n_no_reading: Count = 0
 
     @classmethod
-    def of(cls, record: TrialRecord, *, session: str, manual_events: int = 0, time: float = 0.0,
-           reactions: dict[str, int] | None = None) -> AgentTrial:
+    def of(
+        cls,
+        record: TrialRecord,
+        *,
+        session: str,
+        manual_events: int = 0,
+        time: float = 0.0,
+        reactions: dict[str, int] | None = None,
+    ) -> AgentTrial:
         counts = {f"n_{outcome}": n for outcome, n in (reactions or {}).items()}
-        return cls(session=session, manual_events=manual_events, time=time, **counts,
-                   **msgspec.structs.asdict(record))
+        return cls(session=session, manual_events=manual_events, time=time, **counts, **msgspec.structs.asdict(record))
 
     def reactions(self) -> dict[str, int]:
         """{outcome: count} over PACED_OUTCOMES."""
@@ -203,8 +221,9 @@ class AgentStatus(Message, kw_only=True):
     replay: bool = False
 
 
-ReactionOutcome = Literal["face", "manual", "no_face", "stale", "before_move", "no_fresh_reading", "no_reading",
-                          "outside_window", "not_paced"]
+ReactionOutcome = Literal[
+    "face", "manual", "no_face", "stale", "before_move", "no_fresh_reading", "no_reading", "outside_window", "not_paced"
+]
 
 
 class AgentReaction(Message, kw_only=True):
@@ -436,5 +455,6 @@ def kind_for_key(suffix: str) -> type[Message]:
     try:
         return KEYS[suffix]
     except KeyError:
-        raise KeyError(f"no schema for key {suffix!r}; known: {sorted(KEYS)}, log/<process> and "
-                       "ack/<process>") from None
+        raise KeyError(
+            f"no schema for key {suffix!r}; known: {sorted(KEYS)}, log/<process> and ack/<process>"
+        ) from None

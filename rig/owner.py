@@ -28,6 +28,7 @@ EXIT_ALREADY_RUNNING = 3  # distinct from a bad configuration (2): `earl up` and
 class AlreadyRunning(RuntimeError):
     """This rig already has a process of this name: the message names it and how to stop it."""
 
+
 UP_NAME = "up"
 UP_PID_ENV = "EARL_UP_PID"  # set by `earl up` for its children: who started them
 
@@ -58,9 +59,11 @@ def acquire_directory(cfg: RigConfig, name: str) -> OwnerLock:
         info = holder(directory_lock_path(cfg, other)) if other != name else None
         if info and info.get("rig") not in (None, cfg.rig.rig_id):
             lock.release()
-            raise AlreadyRunning(f"{owners_dir(cfg)} is the session directory of rig {info['rig']}, whose "
-                                 f"{describe(info, other)}; give each rig its own rig.session_dir "
-                                 f"[lock {directory_lock_path(cfg, other)}]")
+            raise AlreadyRunning(
+                f"{owners_dir(cfg)} is the session directory of rig {info['rig']}, whose "
+                f"{describe(info, other)}; give each rig its own rig.session_dir "
+                f"[lock {directory_lock_path(cfg, other)}]"
+            )
     return lock
 
 
@@ -131,8 +134,10 @@ def acquire(path: Path, name: str, cfg: RigConfig | None) -> OwnerLock:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except (FileExistsError, NotADirectoryError) as e:  # a regular file where a directory should be
-        raise ConfigError(f"config key rig.session_dir: {path.parent} cannot be a directory ({e.strerror}: "
-                          f"{e.filename}); choose a directory path") from e
+        raise ConfigError(
+            f"config key rig.session_dir: {path.parent} cannot be a directory ({e.strerror}: "
+            f"{e.filename}); choose a directory path"
+        ) from e
     except PermissionError as e:
         raise ConfigError(f"config key rig.session_dir: {path.parent} is not writable ({e.strerror})") from e
     except OSError as e:
@@ -150,12 +155,19 @@ def acquire(path: Path, name: str, cfg: RigConfig | None) -> OwnerLock:
         rig = f"rig {cfg.rig.rig_id}" if cfg is not None else "this rig"
         other = info.get("rig")
         if cfg is not None and other is not None and other != cfg.rig.rig_id:  # the session directory's lock
-            raise AlreadyRunning(f"{owners_dir(cfg)} is the session directory of rig {other}, whose "
-                                 f"{describe(info, name)}; give each rig its own rig.session_dir "
-                                 f"[lock {path}]") from None
+            raise AlreadyRunning(
+                f"{owners_dir(cfg)} is the session directory of rig {other}, whose "
+                f"{describe(info, name)}; give each rig its own rig.session_dir "
+                f"[lock {path}]"
+            ) from None
         raise AlreadyRunning(f"{rig} already has a running {describe(info, name)} [lock {path}]") from None
-    info = {"pid": os.getpid(), "name": name, "started_by": started_by(),
-            "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cwd": os.getcwd()}
+    info = {
+        "pid": os.getpid(),
+        "name": name,
+        "started_by": started_by(),
+        "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cwd": os.getcwd(),
+    }
     if cfg is not None:
         info.update(rig=cfg.rig.rig_id, endpoint=cfg.rig.connect)
     try:

@@ -102,7 +102,7 @@ class StopSignals:
         threading.Thread(target=self._watch, name="stop-signals", daemon=True).start()
 
     def _handler(self, signum, frame) -> None:  # nothing: safe whatever the main thread was doing; the
-        pass                                     # wakeup fd has the signal already
+        pass  # wakeup fd has the signal already
 
     def _watch(self) -> None:
         while True:
@@ -184,8 +184,15 @@ def sd_notify(state: str) -> bool:
 # --- the bus ---------------------------------------------------------------------------------------
 
 
-def connect_with_retry(cfg: RigConfig, process: str, stop: threading.Event | None = None, *,
-                       seconds: float = CONNECT_SECONDS, announce: bool = True, log_to_bus: bool = True) -> Bus:
+def connect_with_retry(
+    cfg: RigConfig,
+    process: str,
+    stop: threading.Event | None = None,
+    *,
+    seconds: float = CONNECT_SECONDS,
+    announce: bool = True,
+    log_to_bus: bool = True,
+) -> Bus:
     """Connect to the router, retrying while it starts (systemd ordering, `earl up`); the last error is
     raised after `seconds`, or at once when `stop` is set."""
     deadline = time.monotonic() + seconds

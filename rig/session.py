@@ -47,6 +47,7 @@ def _checkpoint():
     """rig.checkpoint, imported when a checkpoint is read or written: it brings torch (seconds to import),
     which the recorder and the tools that only read session directories must not wait for."""
     from rig import checkpoint
+
     return checkpoint
 
 
@@ -232,8 +233,10 @@ class Session:
         if not csv_problems and [self._csv_line(r, self.csv_fields()) for r in rows] != csv_rows:
             problems.append(f"trials.csv ({len(csv_rows)} rows) differs from trials.jsonl ({len(rows)} rows)")
         if records is not None and [r["trial"] for r in records] != [r.get("trial") for r in rows]:
-            problems.append(f"the checkpoint holds trials 1..{len(records)}, trials.jsonl "
-                            f"{[r.get('trial') for r in rows][-3:]} at its end ({len(rows)} rows)")
+            problems.append(
+                f"the checkpoint holds trials 1..{len(records)}, trials.jsonl "
+                f"{[r.get('trial') for r in rows][-3:]} at its end ({len(rows)} rows)"
+            )
         return problems
 
     @staticmethod
@@ -251,8 +254,12 @@ class Session:
         have = {r.get("trial") for r in rows}
         missing = [r for r in records if r["trial"] not in have]
         if extra:
-            log.warning("%s: trials %s are past the checkpoint and will run again; their old rows move to "
-                        "trials.superseded.jsonl", self.name, [r.get("trial") for r in extra])
+            log.warning(
+                "%s: trials %s are past the checkpoint and will run again; their old rows move to "
+                "trials.superseded.jsonl",
+                self.name,
+                [r.get("trial") for r in extra],
+            )
             with open(self.path / "trials.superseded.jsonl", "a") as f:
                 f.writelines(json.dumps(r) + "\n" for r in extra)
         kept = [r for r in rows if r.get("trial") in done]
@@ -260,11 +267,18 @@ class Session:
         jsonl = self.path / "trials.jsonl"
         csv_rows, csv_problems = self.read_csv_rows()
         csv_whole = not csv_problems and csv_rows == [self._csv_line(r, self.csv_fields()) for r in rows]
-        if (extra or len(rows) != len(have) or not csv_whole
-                or (jsonl.read_text() if jsonl.exists() else "") != canonical):
+        if (
+            extra
+            or len(rows) != len(have)
+            or not csv_whole
+            or (jsonl.read_text() if jsonl.exists() else "") != canonical
+        ):
             if not csv_whole:
-                log.warning("%s: trials.csv disagrees with trials.jsonl (%s); rewriting it", self.name,
-                            "; ".join(csv_problems) or "different rows")
+                log.warning(
+                    "%s: trials.csv disagrees with trials.jsonl (%s); rewriting it",
+                    self.name,
+                    "; ".join(csv_problems) or "different rows",
+                )
             self._rewrite_trials(kept)  # also drops a line torn by a crash mid-write
         for row in missing:
             log.info("%s: restoring the row of trial %d from the checkpoint", self.name, row["trial"])
@@ -300,8 +314,9 @@ class Session:
         """Keep the last good checkpoint as `.prev`, then atomically write the new one."""
         _checkpoint().save(self.checkpoint_path, CHECKPOINT_KIND, state)
 
-    def load_checkpoint(self, check: Callable[[dict[str, Any]], None] | None = None, *,
-                        resuming: bool = False) -> dict[str, Any] | None:
+    def load_checkpoint(
+        self, check: Callable[[dict[str, Any]], None] | None = None, *, resuming: bool = False
+    ) -> dict[str, Any] | None:
         """The newest checkpoint that is readable and (given `check`, see `rig.checkpoint_validation`) fits
         the learner; None if the session has none yet. `resuming`: a newest file that was skipped is set
         aside (checkpoint.refused.bin), so the next save keeps the good one it fell back to as `.prev`.
@@ -318,8 +333,12 @@ class Session:
             return None
         state, skipped = found
         if skipped is not None:
-            log.warning("%s: resuming from the previous checkpoint %s (one trial older): %s", self.name,
-                        self.previous_checkpoint_path.name, skipped)
+            log.warning(
+                "%s: resuming from the previous checkpoint %s (one trial older): %s",
+                self.name,
+                self.previous_checkpoint_path.name,
+                skipped,
+            )
             if resuming:
                 moved = checkpoint.set_aside(self.checkpoint_path)
                 if moved is not None:

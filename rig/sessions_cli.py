@@ -43,8 +43,10 @@ def shown_states(sessions: list[Session], agent: dict | None) -> list[str]:
         since = _utc_seconds(agent.get("since"))
         candidates = [i for i, s in enumerate(sessions) if s.state == "running" and _touched(s) >= since - 1]
         live = candidates[-1] if candidates else None
-    return ["running" if i == live else "interrupted (resumable)" if state == "running" else state
-            for i, state in enumerate(states)]
+    return [
+        "running" if i == live else "interrupted (resumable)" if state == "running" else state
+        for i, state in enumerate(states)
+    ]
 
 
 def _touched(session: Session) -> float:
@@ -87,8 +89,11 @@ def checkpoint_records(session: Session, cfg: RigConfig) -> tuple[list[dict] | N
     if found is None:
         return None, [], False
     state, skipped = found
-    problems = [] if skipped is None else [
-        f"a resume would fall back to {session.previous_checkpoint_path.name} (one trial older): {skipped}"]
+    problems = (
+        []
+        if skipped is None
+        else [f"a resume would fall back to {session.previous_checkpoint_path.name} (one trial older): {skipped}"]
+    )
     return list(state["records"]), problems, skipped is not None
 
 

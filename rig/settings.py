@@ -38,8 +38,16 @@ FEEDBACK = ("reward", "policy", "credit")
 CREDIT_WINDOW = (1, 8)  # paced steps a reading is credited to (feedback "credit"), inclusive bounds
 MODEL_USE = ("reward", "shaping", "bias", "none")
 MODEL_TRAINING = ("window", "social-cell")
-KEYS = ("magnitude", "window", "learns_social_model", "feedback", "model_use", "bias_gain", "model_training",
-        "credit_window")
+KEYS = (
+    "magnitude",
+    "window",
+    "learns_social_model",
+    "feedback",
+    "model_use",
+    "bias_gain",
+    "model_training",
+    "credit_window",
+)
 
 
 @dataclass(frozen=True)
@@ -57,8 +65,9 @@ class Setting:
     def __post_init__(self) -> None:
         for key, allowed in (("feedback", FEEDBACK), ("model_use", MODEL_USE), ("model_training", MODEL_TRAINING)):
             if getattr(self, key) not in allowed:
-                raise ConfigError(f"setting {self.name!r}: {key} must be one of {', '.join(allowed)}; "
-                                  f"got {getattr(self, key)!r}")
+                raise ConfigError(
+                    f"setting {self.name!r}: {key} must be one of {', '.join(allowed)}; got {getattr(self, key)!r}"
+                )
         _check_credit_window(f"setting {self.name!r}", self.credit_window)
 
     @property
@@ -87,9 +96,16 @@ class Setting:
         return self.learns_social_model and self.model_use == use and self.after_window(trial)
 
     def as_dict(self) -> dict:
-        d = {"name": self.name, "magnitude": self.magnitude, "window": list(self.window) if self.window else None,
-             "learns_social_model": self.learns_social_model, "feedback": self.feedback,
-             "model_use": self.model_use, "bias_gain": self.bias_gain, "model_training": self.model_training}
+        d = {
+            "name": self.name,
+            "magnitude": self.magnitude,
+            "window": list(self.window) if self.window else None,
+            "learns_social_model": self.learns_social_model,
+            "feedback": self.feedback,
+            "model_use": self.model_use,
+            "bias_gain": self.bias_gain,
+            "model_training": self.model_training,
+        }
         if self.feedback == "credit":  # only where it acts: every other setting's dict stays as it was
             d["credit_window"] = self.credit_window
         return d
@@ -107,8 +123,9 @@ class Setting:
 def _check_credit_window(where: str, value) -> None:
     low, high = CREDIT_WINDOW
     if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ConfigError(f"{where}: credit_window must be an integer from {low} to {high} (paced steps); "
-                          f"got {value!r}")
+        raise ConfigError(
+            f"{where}: credit_window must be an integer from {low} to {high} (paced steps); got {value!r}"
+        )
 
 
 SETTING_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,39}$")
@@ -125,20 +142,28 @@ def load_settings(path: str | Path | None = None) -> dict[str, Setting]:
     settings = {}
     for name, values in table.items():
         if not SETTING_NAME.match(name):  # it becomes part of session directory names
-            raise ConfigError(f"settings file {p}: setting name {name[:60]!r} is not allowed; expected letters, "
-                              "digits, '-', '_', '.' or '+', starting with a letter or digit, at most 40")
+            raise ConfigError(
+                f"settings file {p}: setting name {name[:60]!r} is not allowed; expected letters, "
+                "digits, '-', '_', '.' or '+', starting with a letter or digit, at most 40"
+            )
         if not isinstance(values, dict):
             raise ConfigError(f"settings file {p}: {name} must be a table ([{name}]), not {type(values).__name__}")
         unknown = set(values) - set(KEYS)
         if unknown:
-            raise ConfigError(f"settings file {p}: setting {name!r} has unknown keys {sorted(unknown)}; "
-                              f"allowed: {', '.join(KEYS)}")
+            raise ConfigError(
+                f"settings file {p}: setting {name!r} has unknown keys {sorted(unknown)}; allowed: {', '.join(KEYS)}"
+            )
         window = values.get("window")
         if window is not None:
-            if not (isinstance(window, list) and len(window) == 2 and all(isinstance(t, int) for t in window)
-                    and 1 <= window[0] <= window[1]):
-                raise ConfigError(f"settings file {p}: {name}.window must be [first, last] trials, "
-                                  f"1 <= first <= last; got {window!r}")
+            if not (
+                isinstance(window, list)
+                and len(window) == 2
+                and all(isinstance(t, int) for t in window)
+                and 1 <= window[0] <= window[1]
+            ):
+                raise ConfigError(
+                    f"settings file {p}: {name}.window must be [first, last] trials, 1 <= first <= last; got {window!r}"
+                )
             window = (window[0], window[1])
         magnitude = values.get("magnitude", 0.0)
         if not isinstance(magnitude, (int, float)) or magnitude < 0:
@@ -147,17 +172,26 @@ def load_settings(path: str | Path | None = None) -> dict[str, Setting]:
         if not isinstance(gain, (int, float)) or gain < 0:
             raise ConfigError(f"settings file {p}: {name}.bias_gain must be a number >= 0; got {gain!r}")
         choices = {}
-        for key, allowed, default in (("feedback", FEEDBACK, "reward"), ("model_use", MODEL_USE, "reward"),
-                                      ("model_training", MODEL_TRAINING, "window")):
+        for key, allowed, default in (
+            ("feedback", FEEDBACK, "reward"),
+            ("model_use", MODEL_USE, "reward"),
+            ("model_training", MODEL_TRAINING, "window"),
+        ):
             value = values.get(key, default)
             if value not in allowed:
-                raise ConfigError(f"settings file {p}: {name}.{key} must be one of {', '.join(allowed)}; "
-                                  f"got {value!r}")
+                raise ConfigError(f"settings file {p}: {name}.{key} must be one of {', '.join(allowed)}; got {value!r}")
             choices[key] = value
         credit_window = values.get("credit_window", 2)
         _check_credit_window(f"settings file {p}: {name}", credit_window)
-        settings[name] = Setting(name, float(magnitude), window, bool(values.get("learns_social_model", False)),
-                                 bias_gain=float(gain), credit_window=credit_window, **choices)
+        settings[name] = Setting(
+            name,
+            float(magnitude),
+            window,
+            bool(values.get("learns_social_model", False)),
+            bias_gain=float(gain),
+            credit_window=credit_window,
+            **choices,
+        )
     return settings
 
 

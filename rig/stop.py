@@ -61,8 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     held = holders(cfg)
     if not held:
-        print(f"earl stop: nothing of rig {cfg.rig.rig_id} runs here (no lock held under "
-              f"{owner.owners_dir(cfg)})")
+        print(f"earl stop: nothing of rig {cfg.rig.rig_id} runs here (no lock held under {owner.owners_dir(cfg)})")
         return 0
     if owner.UP_NAME in held:
         left = signal_and_wait(cfg, [owner.UP_NAME], args.timeout)
@@ -73,9 +72,12 @@ def main(argv: list[str] | None = None) -> int:
             print("earl stop: systemctl failed; run `sudo systemctl stop earl-rig.target`", file=sys.stderr)
     else:
         names = list(held)
-        order = [[n for n in names if n in STOP_FIRST],
-                 [n for n in names if n not in STOP_FIRST + STOP_LATE + STOP_LAST],
-                 [n for n in names if n in STOP_LATE], [n for n in names if n in STOP_LAST]]
+        order = [
+            [n for n in names if n in STOP_FIRST],
+            [n for n in names if n not in STOP_FIRST + STOP_LATE + STOP_LAST],
+            [n for n in names if n in STOP_LATE],
+            [n for n in names if n in STOP_LAST],
+        ]
         for group in order:
             if group:
                 signal_and_wait(cfg, group, args.timeout / 2)

@@ -62,7 +62,6 @@ STOP_FIRST, STOP_LATE, STOP_LAST = ("head",), ("recorder", "head-emulator"), ("r
 RESTART_AT_ONCE = ("recorder",)
 
 
-
 class UpLog:
     """Where `say` goes besides stderr once the router answers: log/up, cached for the dashboard."""
 
@@ -73,8 +72,9 @@ class UpLog:
         if cls.bus is None:
             return
         try:
-            cls.bus.publish("log/up", LogRecord(process="up", level="WARNING", message=text, logger="earl.up",
-                                                time=time.time()))
+            cls.bus.publish(
+                "log/up", LogRecord(process="up", level="WARNING", message=text, logger="earl.up", time=time.time())
+            )
         except Exception:  # the dashboard's copy is a convenience; stderr has the line
             pass
 
@@ -117,15 +117,24 @@ class Supervisor:
         child.log_path.parent.mkdir(parents=True, exist_ok=True)
         if child.log_file is None:
             child.log_file = open(child.log_path, "ab", buffering=0)
-        env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_FD_ENV: str(self._parent_read),
-                                                       owner.UP_PID_ENV: str(os.getpid())})
+        env = dict(
+            os.environ,
+            PYTHONUNBUFFERED="1",
+            **{PARENT_FD_ENV: str(self._parent_read), owner.UP_PID_ENV: str(os.getpid())},
+        )
         env.pop("NOTIFY_SOCKET", None)  # readiness is ours to tell systemd, not each child's
         if child.spec.foreground:  # the dashboard owns this terminal
             child.proc = subprocess.Popen(child.argv, env=env, pass_fds=(self._parent_read,))
         else:
-            child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL, stdout=child.log_file,
-                                          stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                          pass_fds=(self._parent_read,))
+            child.proc = subprocess.Popen(
+                child.argv,
+                stdin=subprocess.DEVNULL,
+                stdout=child.log_file,
+                stderr=subprocess.STDOUT,
+                env=env,
+                start_new_session=True,
+                pass_fds=(self._parent_read,),
+            )
         child.started = time.monotonic()
         child.restart_at = None
         say(f"started {child.spec.name} (pid {child.proc.pid})")
@@ -163,8 +172,11 @@ class Supervisor:
                 continue
             code = child.proc.returncode
             if code in NO_RESTART:
-                self.leave_stopped(child, f"{child.spec.name} {NO_RESTART[code]} (exit {code}); not restarting "
-                                          f"it: {last_line(child.log_path)} (log: {child.log_path})")
+                self.leave_stopped(
+                    child,
+                    f"{child.spec.name} {NO_RESTART[code]} (exit {code}); not restarting "
+                    f"it: {last_line(child.log_path)} (log: {child.log_path})",
+                )
                 continue
             if child.restart_at is None:
                 if code > 0:
@@ -172,16 +184,22 @@ class Supervisor:
                 while child.crashes and now - child.crashes[0] > GIVE_UP_WINDOW_S:
                     child.crashes.popleft()
                 if len(child.crashes) >= GIVE_UP_AFTER:
-                    self.leave_stopped(child, f"{child.spec.name} failed {len(child.crashes)} times within "
-                                              f"{GIVE_UP_WINDOW_S:.0f} s (last exit {code}); gave up on it "
-                                              f"(log: {child.log_path})")
+                    self.leave_stopped(
+                        child,
+                        f"{child.spec.name} failed {len(child.crashes)} times within "
+                        f"{GIVE_UP_WINDOW_S:.0f} s (last exit {code}); gave up on it "
+                        f"(log: {child.log_path})",
+                    )
                     continue
                 if now - child.started >= STABLE_AFTER_S:
                     child.backoff = BACKOFF_FIRST_S
                 at_once = child.spec.name in RESTART_AT_ONCE and child.backoff == BACKOFF_FIRST_S
                 child.restart_at = now + (0.0 if at_once else child.backoff)
-                say(f"{child.spec.name} exited with code {code}; restarting in "
-                    f"{child.restart_at - now:.0f} s (log: {child.log_path})", warning=True)
+                say(
+                    f"{child.spec.name} exited with code {code}; restarting in "
+                    f"{child.restart_at - now:.0f} s (log: {child.log_path})",
+                    warning=True,
+                )
                 child.backoff = min(child.backoff * 2, BACKOFF_MAX_S)
             elif now >= child.restart_at:
                 child.restarts += 1
@@ -259,16 +277,21 @@ def wanted_specs(args: argparse.Namespace, cfg: RigConfig | None = None) -> list
         names = set(args.only.split(","))
         unknown = names - {s.name for s in PROCESSES}
         if unknown:
-            raise ConfigError(f"--only: unknown process(es) {sorted(unknown)}; known: "
-                              f"{', '.join(s.name for s in PROCESSES)}")
+            raise ConfigError(
+                f"--only: unknown process(es) {sorted(unknown)}; known: {', '.join(s.name for s in PROCESSES)}"
+            )
         wanted = [s for s in wanted if s.name in names or s.name == "router"]
     return wanted
 
 
 def check(args: argparse.Namespace, specs: list[ProcessSpec]) -> tuple[dict[str, str | None], list[str]]:
     """`earl check` in a child process: which modules import, and every configuration problem."""
-    out = subprocess.run([sys.executable, "-m", "rig.check", "--json", "--only", ",".join(s.name for s in specs),
-                          *config_args(args)], capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-m", "rig.check", "--json", "--only", ",".join(s.name for s in specs), *config_args(args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     try:
         result = json.loads(out.stdout.strip().splitlines()[-1])
         for warning in result.get("warnings", []):
@@ -278,8 +301,9 @@ def check(args: argparse.Namespace, specs: list[ProcessSpec]) -> tuple[dict[str,
         return {}, [f"the configuration check failed: {out.stderr.strip()[-500:]}"]
 
 
-def plan(cfg: RigConfig, args: argparse.Namespace,
-         imports: dict[str, str | None] | None = None) -> tuple[list[Child], list[str]]:
+def plan(
+    cfg: RigConfig, args: argparse.Namespace, imports: dict[str, str | None] | None = None
+) -> tuple[list[Child], list[str]]:
     """The children to run and notes on the processes left out."""
     wanted = wanted_specs(args, cfg)
     problems = imports if imports is not None else check(args, wanted)[0]
@@ -305,18 +329,26 @@ def already_up(cfg: RigConfig) -> str | None:
     held = owner.running(cfg, names, extra=emulator_lock(cfg) if cfg.head.port == "emulator" else None)
     lines = [f"  {owner.describe(info, name, how=False)}" for name, info in held.items()]
     try:
-        with Bus.connect(cfg.rig.connect, process="up", rig_id=cfg.rig.rig_id, announce=False,
-                         log_to_bus=False, timeout=1.0) as bus:
+        with Bus.connect(
+            cfg.rig.connect, process="up", rig_id=cfg.rig.rig_id, announce=False, log_to_bus=False, timeout=1.0
+        ) as bus:
             alive = sorted(bus.alive(timeout=1.5))
-        lines.append(f"  a router answers on {cfg.rig.connect}; alive there for rig {cfg.rig.rig_id}: "
-                     f"{', '.join(alive) or 'nothing (another rig, or a leftover router)'}")
+        lines.append(
+            f"  a router answers on {cfg.rig.connect}; alive there for rig {cfg.rig.rig_id}: "
+            f"{', '.join(alive) or 'nothing (another rig, or a leftover router)'}"
+        )
     except BusError:
         pass
     if not lines:
         return None
-    return "\n".join([f"rig {cfg.rig.rig_id} is already up (session directory "
-                      f"{Path(cfg.rig.session_dir).expanduser().resolve()}):", *lines,
-                      "stop it with `earl stop` (a systemd rig: `systemctl stop earl-rig.target`), then start again"])
+    return "\n".join(
+        [
+            f"rig {cfg.rig.rig_id} is already up (session directory "
+            f"{Path(cfg.rig.session_dir).expanduser().resolve()}):",
+            *lines,
+            "stop it with `earl stop` (a systemd rig: `systemctl stop earl-rig.target`), then start again",
+        ]
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -325,10 +357,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--headless", action="store_true", help="no dashboard (servers, scripts, tests)")
     parser.add_argument("--log-dir", default="logs", help="where each process's log file goes (default: logs)")
     parser.add_argument("--only", metavar="NAMES", help="comma-separated processes to run (the router always)")
-    parser.add_argument("--stop-timeout", type=float, default=10.0,
-                        help="seconds to wait after SIGTERM before SIGKILL (default 10)")
-    parser.add_argument("--teacher", metavar="CHECKPOINT",
-                        help="teaching loop: a trained parent agent teaches this rig's agent (docs/teaching.md)")
+    parser.add_argument(
+        "--stop-timeout", type=float, default=10.0, help="seconds to wait after SIGTERM before SIGKILL (default 10)"
+    )
+    parser.add_argument(
+        "--teacher",
+        metavar="CHECKPOINT",
+        help="teaching loop: a trained parent agent teaches this rig's agent (docs/teaching.md)",
+    )
     args = parser.parse_args(argv)
     if args.teacher:
         args.set = [*args.set, f"teacher.checkpoint={args.teacher}"]
@@ -367,8 +403,10 @@ def run(cfg: RigConfig, args: argparse.Namespace, imports: dict[str, str | None]
     supervisor = Supervisor(children, cfg, stop_timeout=args.stop_timeout)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: setattr(supervisor, "signalled", True))
-    say(f"rig {cfg.rig.rig_id} on {cfg.rig.connect}; logs in {Path(args.log_dir).expanduser().resolve()}/"
-        f"<process>.log; sessions in {Path(cfg.rig.session_dir).expanduser().resolve()}")
+    say(
+        f"rig {cfg.rig.rig_id} on {cfg.rig.connect}; logs in {Path(args.log_dir).expanduser().resolve()}/"
+        f"<process>.log; sessions in {Path(cfg.rig.session_dir).expanduser().resolve()}"
+    )
     foreground = next((c for c in children if c.spec.foreground), None)
     code = 0
     log_bus = None

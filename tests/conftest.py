@@ -16,8 +16,12 @@ from rig.bus import Bus, BusError
 from rig.config import build_config
 
 
-def wait_for(condition: Callable[[], object], timeout: float = 30.0, what: str | Callable[[], str] = "the condition",
-             interval: float = 0.02):
+def wait_for(
+    condition: Callable[[], object],
+    timeout: float = 30.0,
+    what: str | Callable[[], str] = "the condition",
+    interval: float = 0.02,
+):
     """Poll `condition` until it returns something true, and return that; fail the test after `timeout` s.
 
     The one way the tests wait for what gives them no event: a file, a counter, another process's state,
@@ -37,15 +41,18 @@ def compile_kernel(kernel: str) -> None:
     compiles it (half a minute to a minute) or, when its disk cache has it, loads it (a second)."""
     from rig.settings import get_setting
     from rig.world.maze import load_maze
+
     maze, setting = load_maze("reference"), get_setting("non-social")
     if kernel == "live":
         from rig.agent.live import LiveRun
+
         run = LiveRun(maze, setting, trials=1, cap=2, seed=0)
         run.act()
         run.learn()
     else:
         from rig.agent.cpu_engine import CpuRunner
         from rig.agent.runner import RunSpec
+
         CpuRunner(maze, [RunSpec(setting, 1, 0)], trials=1, cap=5, precision=kernel, threads=1).advance(10)
 
 
@@ -114,6 +121,7 @@ def loop_factory() -> Iterator[Callable[..., Bus]]:
     """`loop_factory("agent")`: a Bus on an in-process loopback hub (rig.loopback), for tests of a
     service's own logic; `loop_factory.hub.settle()` waits until everything published was delivered."""
     from rig.loopback import LoopbackHub
+
     hub, opened = LoopbackHub(), []
 
     def connect(process: str, rig_id: str = "rig0", **kwargs) -> Bus:
@@ -141,9 +149,11 @@ class Spawned:
     def start(self, name: str, args: list[str], **kwargs):
         import subprocess
         import sys
+
         log = open(self.log_dir / f"{name}.log", "ab")
-        proc = subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, **kwargs)
+        proc = subprocess.Popen(
+            [sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, **kwargs
+        )
         proc.log_path = self.log_dir / f"{name}.log"
         log.close()
         self.procs.append(proc)
@@ -167,8 +177,12 @@ def spawn(tmp_path) -> Iterator[Spawned]:
 
 def rig_overrides(rig_id: str, port: int, session_dir) -> list[str]:
     """`--set` flags for a rig of its own: unique id, its own router port and session directory."""
-    flags = [f"rig.rig_id={rig_id}", f"rig.connect=tcp/127.0.0.1:{port}", f"router.listen=tcp/127.0.0.1:{port}",
-             f"rig.session_dir={session_dir}"]
+    flags = [
+        f"rig.rig_id={rig_id}",
+        f"rig.connect=tcp/127.0.0.1:{port}",
+        f"router.listen=tcp/127.0.0.1:{port}",
+        f"rig.session_dir={session_dir}",
+    ]
     return [a for flag in flags for a in ("--set", flag)]
 
 
@@ -179,8 +193,9 @@ def start_router(spawn: Spawned, rig_id: str, port: int, session_dir, timeout: f
     def answers() -> bool:
         assert proc.poll() is None, proc.log_path.read_text()
         try:
-            Bus.connect(f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False,
-                        log_to_bus=False).close()
+            Bus.connect(
+                f"tcp/127.0.0.1:{port}", process="probe", rig_id=rig_id, announce=False, log_to_bus=False
+            ).close()
             return True
         except BusError:
             return False

@@ -17,8 +17,15 @@ from rig.agent.variants import VARIANTS
 from rig import messages
 from rig.bus import Bus
 from rig.config import build_config
-from rig.messages import (AgentStatus, AgentStep, EmotionState, ExperimentCommand, FaceExpression,
-                          FeedbackCommand, LogRecord)
+from rig.messages import (
+    AgentStatus,
+    AgentStep,
+    EmotionState,
+    ExperimentCommand,
+    FaceExpression,
+    FeedbackCommand,
+    LogRecord,
+)
 from rig.session import Session
 from tests.conftest import free_port, rig_overrides, start_router, wait_for
 
@@ -48,8 +55,16 @@ def drain_until(q: "queue.Queue", predicate, timeout: float = 20.0):
 
 
 def agent_args(rig_id, port, sessions, *extra):
-    return ["-m", "processes.agent", *rig_overrides(rig_id, port, sessions), "--set", "agent.cap=150",
-            "--set", "agent.trials=400", *extra]
+    return [
+        "-m",
+        "processes.agent",
+        *rig_overrides(rig_id, port, sessions),
+        "--set",
+        "agent.cap=150",
+        "--set",
+        "agent.trials=400",
+        *extra,
+    ]
 
 
 @pytest.mark.slow
@@ -117,11 +132,16 @@ def test_malformed_messages_on_every_subscribed_key_are_survived_and_logged(spaw
         agent = spawn.start("agent", agent_args(rig_id, port, sessions))
         drain_until(steps, lambda s: True)
         keys = ["cmd/experiment", "cmd/feedback", "face/expression", "emotion/state"]
-        bad = [b"not json", b"[1, 2]", b"\xff\xfe", b"{}",
-               b'{"schema": "cmd.experiment/1", "action": 7}',
-               b'{"schema": "face.expression/1", "frame": "x", "dominant": "angry"}',
-               b'{"schema": "emotion.state/1", "model": 1, "pleasure": "high"}',
-               b'{"schema": "cmd.feedback/1", "expression": "angry"}']
+        bad = [
+            b"not json",
+            b"[1, 2]",
+            b"\xff\xfe",
+            b"{}",
+            b'{"schema": "cmd.experiment/1", "action": 7}',
+            b'{"schema": "face.expression/1", "frame": "x", "dominant": "angry"}',
+            b'{"schema": "emotion.state/1", "model": 1, "pleasure": "high"}',
+            b'{"schema": "cmd.feedback/1", "expression": "angry"}',
+        ]
         warned = set()
         deadline = time.monotonic() + 20
         while warned != set(keys) and time.monotonic() < deadline:
@@ -153,20 +173,33 @@ def test_malformed_messages_on_every_subscribed_key_are_survived_and_logged(spaw
 def make_cfg(router, tmp_path, **agent):
     settings = tmp_path / "settings.toml"
     settings.write_text(SOCIAL_SETTINGS)
-    agent_section = {"cap": 200, "trials": 50, "pace_seconds": 0.01, "settings_file": str(settings),
-                     "expression_stale_seconds": 2.0, "autostart": False, **agent}
-    return build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
-                         "agent": agent_section})
+    agent_section = {
+        "cap": 200,
+        "trials": 50,
+        "pace_seconds": 0.01,
+        "settings_file": str(settings),
+        "expression_stale_seconds": 2.0,
+        "autostart": False,
+        **agent,
+    }
+    return build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")}, "agent": agent_section})
 
 
 def face(expression: str, age: float = 0.0, found: bool = True) -> FaceExpression:
     intensities = {e: (1.0 if e == expression else 0.0) for e in messages.EXPRESSIONS}
-    return FaceExpression(frame=1, capture_time=time.time() - age, latency_ms=5.0, face_found=found,
-                          intensities=intensities, dominant=expression)
+    return FaceExpression(
+        frame=1,
+        capture_time=time.time() - age,
+        latency_ms=5.0,
+        face_found=found,
+        intensities=intensities,
+        dominant=expression,
+    )
 
 
 def deliver(sender: Bus, key: str, message, service: AgentService, attribute: str, timeout: float = 30.0):
     """Publish until the service has stored it (routing a new subscription takes a moment)."""
+
     def stored() -> bool:
         sender.publish(key, message)
         with service._lock:
@@ -207,8 +240,11 @@ class FaceFeed:
         def arrived() -> bool:
             received = service.faces.latest
             got = received.reading if received is not None else None
-            return got is not None and (got.dominant, got.face_found) == (expression, found) and \
-                abs(time.time() - got.capture_time - age) < 1.0
+            return (
+                got is not None
+                and (got.dominant, got.face_found) == (expression, found)
+                and abs(time.time() - got.capture_time - age) < 1.0
+            )
 
         wait_for(arrived, 30, "the face reading to reach the agent", interval=0.01)
 
@@ -232,8 +268,12 @@ def test_social_reward_from_face_manual_and_stale(loop_factory, tmp_path):
         step = paced_step(service, steps)
         assert step.social_source == "face" and step.social_reward == 2.0 and step.in_social_cell
         # the paced step was announced first (provisional: same pose, no reward yet), then completed
-        wait_for(lambda: any((p.trial, p.step) == (step.trial, step.step) for p in provisional), 30,
-                 "the provisional step", interval=0.01)
+        wait_for(
+            lambda: any((p.trial, p.step) == (step.trial, step.step) for p in provisional),
+            30,
+            "the provisional step",
+            interval=0.01,
+        )
         match = next(p for p in provisional if (p.trial, p.step) == (step.trial, step.step))
         assert match.social_reward == 0.0 and (match.x, match.y) == (step.x, step.y)
 
@@ -280,8 +320,11 @@ def test_unpaced_outside_the_window_and_non_social(loop_factory, tmp_path):
     watcher.subscribe("agent/step", steps.put)
     service.begin(service.setting)
     camera = loop_factory("camera")
-    wait_for(lambda: camera.publish("face/expression", face("happy")) or service.faces.latest is not None, 30,
-             "face/expression to reach the agent")
+    wait_for(
+        lambda: camera.publish("face/expression", face("happy")) or service.faces.latest is not None,
+        30,
+        "face/expression to reach the agent",
+    )
     for _ in range(1500):
         service.step()
     got = []
@@ -344,16 +387,20 @@ def test_commands_pause_resume_stop_and_setting(loop_factory, tmp_path):
 
 def test_emotion_feedback_reaches_the_learner(loop_factory, tmp_path):
     """With emotion.as_meta_parameter on, a received emotion/state changes the learner's scales."""
-    cfg = build_config({"rig": {"connect": LOOP, "session_dir": str(tmp_path / "s")},
-                        "agent": {"autostart": False, "cap": 100},
-                        "emotion": {"as_meta_parameter": "beta", "meta_parameter_scale": 0.5,
-                                    "as_intrinsic_reward": True}})
+    cfg = build_config(
+        {
+            "rig": {"connect": LOOP, "session_dir": str(tmp_path / "s")},
+            "agent": {"autostart": False, "cap": 100},
+            "emotion": {"as_meta_parameter": "beta", "meta_parameter_scale": 0.5, "as_intrinsic_reward": True},
+        }
+    )
     service = AgentService(cfg, loop_factory("agent"))
     service.begin(service.setting)
     state = EmotionState(model="tdrl", pleasure=0.8, arousal=0.0, dominance=0.0)
     deliver(loop_factory("emotion"), "emotion/state", state, service, "_emotion")
     service.step()
     from rig.agent import cpu_kernel  # the live agent's learner runs the CPU kernel: beta's scale is a parameter
+
     assert float(service.live.runner.params[0, cpu_kernel.P_BETA_SCALE]) == pytest.approx(1.4)
     assert service.emotion_feedback().extra_reward == pytest.approx(0.1 * 0.8)
 
@@ -462,8 +509,9 @@ def test_a_setting_the_live_engine_cannot_run_is_refused_not_a_crash(loop_factor
     from processes.agent import check
     from rig.messages import ExperimentCommand
 
-    cfg = build_config({"rig": {"connect": LOOP, "session_dir": str(tmp_path / "sessions")},
-                        "agent": {"autostart": False, "cap": 50}})
+    cfg = build_config(
+        {"rig": {"connect": LOOP, "session_dir": str(tmp_path / "sessions")}, "agent": {"autostart": False, "cap": 50}}
+    )
     service = AgentService(cfg, loop_factory("agent"))
     for action in ("start", "setting"):
         refused, _ = service._apply(ExperimentCommand(action=action, setting="c-credit-bias"))

@@ -11,8 +11,17 @@ from rig.messages import AgentTrial, FeedbackCommand, LogRecord
 
 
 def trial(n: int) -> AgentTrial:
-    return AgentTrial(session="s", setting="a", run=0, trial=n, steps=100 + n, capped=False,
-                      env_reward=10.0, social_reward=0.0, social_events=0)
+    return AgentTrial(
+        session="s",
+        setting="a",
+        run=0,
+        trial=n,
+        steps=100 + n,
+        capped=False,
+        env_reward=10.0,
+        social_reward=0.0,
+        social_events=0,
+    )
 
 
 def wait_for(q: "queue.Queue", timeout: float = 5.0):
@@ -41,8 +50,14 @@ def test_malformed_payloads_are_dropped_and_logged(bus_factory, caplog):
     got: queue.Queue = queue.Queue()
     b.subscribe("cmd/feedback", got.put)
     good = messages.encode(FeedbackCommand(expression="fear"))
-    bad = [b"not json", b"{}", b'{"schema":"cmd.feedback/1","expression":"angry"}',
-           b'{"schema":"cmd.head/1","expression":"happy"}', b'[1,2]', b"\xff\xfe"]
+    bad = [
+        b"not json",
+        b"{}",
+        b'{"schema":"cmd.feedback/1","expression":"angry"}',
+        b'{"schema":"cmd.head/1","expression":"happy"}',
+        b"[1,2]",
+        b"\xff\xfe",
+    ]
     with caplog.at_level(logging.WARNING, logger="rig.bus"):
         for _ in range(50):
             for payload in bad:
@@ -136,5 +151,6 @@ def test_closed_bus_refuses_use(bus_factory):
 
 def test_unreachable_router_gives_clear_error():
     from tests.conftest import free_port
+
     with pytest.raises(BusError, match="cannot reach"):
         Bus.connect(f"tcp/127.0.0.1:{free_port()}", process="x", timeout=0.5)

@@ -10,8 +10,17 @@ from rig.messages import AgentTrial, FeedbackCommand, encode
 
 
 def trial(n: int) -> AgentTrial:
-    return AgentTrial(session="s", setting="a", run=0, trial=n, steps=50 + n, capped=False, env_reward=10.0,
-                      social_reward=0.0, social_events=0)
+    return AgentTrial(
+        session="s",
+        setting="a",
+        run=0,
+        trial=n,
+        steps=50 + n,
+        capped=False,
+        env_reward=10.0,
+        social_reward=0.0,
+        social_events=0,
+    )
 
 
 def test_status_lists_live_processes(bus_factory, router, capsys):
@@ -80,8 +89,9 @@ def test_tail_accepts_the_prefix_and_warns_on_an_unknown_key(bus_factory, router
     agent = bus_factory("agent")
     pub = agent.publisher("agent/trial", history=5)
     pub.put(encode(trial(1)))
-    assert tail_main(["earl/rig0/agent/trial", "--connect", router, "--history", "--count", "1",
-                      "--timeout", "10"]) == 0
+    assert (
+        tail_main(["earl/rig0/agent/trial", "--connect", router, "--history", "--count", "1", "--timeout", "10"]) == 0
+    )
     out = capsys.readouterr()
     assert json.loads(out.out)["key"] == "agent/trial" and out.err == ""
     assert tail_main(["agent/stpe", "--connect", router, "--timeout", "0.2"]) == 0

@@ -37,14 +37,24 @@ sys.exit(code)
 
 
 def trial(n: int) -> AgentTrial:
-    return AgentTrial(session="s1", setting="b", run=0, trial=n, steps=1000 - 10 * n, capped=False,
-                      env_reward=10.0, social_reward=0.0, social_events=0)
+    return AgentTrial(
+        session="s1",
+        setting="b",
+        run=0,
+        trial=n,
+        steps=1000 - 10 * n,
+        capped=False,
+        env_reward=10.0,
+        social_reward=0.0,
+        social_events=0,
+    )
 
 
 def test_example_imports_only_zenoh_and_the_standard_library():
     tree = ast.parse(EXAMPLE.read_text())
-    roots = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
-             for alias in node.names}
+    roots = {
+        alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names
+    }
     roots |= {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
     assert roots - set(sys.stdlib_module_names) == {"zenoh", "matplotlib"}  # matplotlib only for --plot
 
@@ -63,8 +73,12 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
     credentials = tmp_path / "users.txt"
     credentials.write_text("rig:pw-rig\nanalyst:pw-analyst\n")
     local, remote = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    cfg = build_config({"rig": {"rig_id": "ex", "connect": local},
-                        "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)}})
+    cfg = build_config(
+        {
+            "rig": {"rig_id": "ex", "connect": local},
+            "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)},
+        }
+    )
     router = RouterService(cfg)
     router.start()
     agent = Bus.connect(local, process="agent", rig_id="ex", user="rig", password="pw-rig", log_to_bus=False)
@@ -73,10 +87,31 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
         for n in range(1, 9):  # finished before the analyst connects: must come from the history cache
             publisher.put(encode(trial(n)))
         script = subprocess.Popen(
-            [sys.executable, "-c", RUNNER, str(EXAMPLE), "--connect", remote, "--rig-id", "ex", "--user", "analyst",
-             "--credentials", str(credentials), "--count", "10", "--timeout", "60",
-             "--plot", str(tmp_path / "curve.png")],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+            [
+                sys.executable,
+                "-c",
+                RUNNER,
+                str(EXAMPLE),
+                "--connect",
+                remote,
+                "--rig-id",
+                "ex",
+                "--user",
+                "analyst",
+                "--credentials",
+                str(credentials),
+                "--count",
+                "10",
+                "--timeout",
+                "60",
+                "--plot",
+                str(tmp_path / "curve.png"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=tmp_path,
+        )
         publisher.put(encode(trial(9)))  # two more trials while it runs, half a second apart as a rig's come
         time.sleep(0.5)
         publisher.put(encode(trial(10)))
@@ -95,20 +130,27 @@ def test_remote_learning_curve_as_a_readonly_user(tmp_path):
 
 def test_the_old_password_file_flag_says_what_replaced_it(tmp_path):
     (tmp_path / "pw.txt").write_text("pw-analyst\n")
-    out = subprocess.run([sys.executable, str(EXAMPLE), "--user", "analyst", "--password-file", str(tmp_path / "pw.txt")],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, str(EXAMPLE), "--user", "analyst", "--password-file", str(tmp_path / "pw.txt")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "--credentials FILE with user:password lines" in out.stderr, out.stderr
 
 
 def test_generated_docs_are_current():
-    assert (ROOT / "docs" / "bus.md").read_text() == docgen.bus_markdown(), \
+    assert (ROOT / "docs" / "bus.md").read_text() == docgen.bus_markdown(), (
         "docs/bus.md is out of date: run `python -m rig.docgen`"
-    assert (ROOT / "docs" / "config.md").read_text() == docgen.config_markdown(), \
+    )
+    assert (ROOT / "docs" / "config.md").read_text() == docgen.config_markdown(), (
         "docs/config.md is out of date: run `python -m rig.docgen`"
+    )
 
 
 def test_bus_doc_lists_every_key_and_schema():
     text = (ROOT / "docs" / "bus.md").read_text()
     from rig import messages
+
     for key, kind in messages.KEYS.items():
         assert f"`{key}`" in text and messages.schema_of(kind) in text

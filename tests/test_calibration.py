@@ -39,13 +39,16 @@ def test_save_and_load_round_trip(tmp_path):
     assert store.load("bob") is None
 
 
-@pytest.mark.parametrize("content, problem", [
-    ("{not json", "not readable JSON"),
-    ('["a list"]', "does not hold a JSON object"),
-    ('{"schema": "some.other/1", "user": "alice"}', "not an EARL calibration file"),
-    ('{"schema": "earl.calibration/9", "user": "alice"}', "version"),
-    ('{"schema": "earl.calibration/1", "user": "mallory"}', "belongs to user 'mallory'"),
-])
+@pytest.mark.parametrize(
+    "content, problem",
+    [
+        ("{not json", "not readable JSON"),
+        ('["a list"]', "does not hold a JSON object"),
+        ('{"schema": "some.other/1", "user": "alice"}', "not an EARL calibration file"),
+        ('{"schema": "earl.calibration/9", "user": "alice"}', "version"),
+        ('{"schema": "earl.calibration/1", "user": "mallory"}', "belongs to user 'mallory'"),
+    ],
+)
 def test_unusable_files_are_refused_with_the_reason(tmp_path, content, problem):
     (tmp_path / "alice.json").write_text(content)
     with pytest.raises(CalibrationFileError, match=problem) as info:
@@ -180,8 +183,9 @@ def test_wizard_learns_the_sticker_colour_after_jpeg_compression(tmp_path):
     """Stickers rendered at hue 122 and JPEG-compressed: the saved calibration holds their measured hue."""
     identity, rng = FaceIdentity.random(2), np.random.default_rng(3)
     settings = TrackerSettings()
-    session = CalibrationSession("kim", CalibrationStore(tmp_path), frames_per_expression=5, settle_seconds=0.0,
-                                 stickers=settings)
+    session = CalibrationSession(
+        "kim", CalibrationStore(tmp_path), frames_per_expression=5, settle_seconds=0.0, stickers=settings
+    )
     tracker = StickerTracker(settings)
     for expression in EXPRESSIONS:
         session.capture()
@@ -194,14 +198,26 @@ def test_wizard_learns_the_sticker_colour_after_jpeg_compression(tmp_path):
 
 
 def run_cli(args, **kwargs):
-    return subprocess.run([sys.executable, "-m", "rig.cli", "calibrate", *args], capture_output=True, text=True,
-                          timeout=90, **kwargs)
+    return subprocess.run(
+        [sys.executable, "-m", "rig.cli", "calibrate", *args], capture_output=True, text=True, timeout=90, **kwargs
+    )
 
 
 @pytest.mark.slow
 def test_earl_calibrate_auto_with_the_synthetic_face(tmp_path):
-    proc = run_cli(["--user", "erin", "--auto", "--set", f"camera.calibration_dir='{tmp_path}'",
-                    "--set", "camera.synthetic_face=4", "--set", "camera.calibration_frames=5"])
+    proc = run_cli(
+        [
+            "--user",
+            "erin",
+            "--auto",
+            "--set",
+            f"camera.calibration_dir='{tmp_path}'",
+            "--set",
+            "camera.synthetic_face=4",
+            "--set",
+            "camera.calibration_frames=5",
+        ]
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "saved to" in proc.stdout
     loaded = CalibrationStore(tmp_path).load("erin")
@@ -214,8 +230,10 @@ def test_earl_calibrate_auto_with_the_synthetic_face(tmp_path):
 @pytest.mark.slow
 def test_earl_calibrate_reads_enter_presses_from_a_pipe_and_warns_about_a_corrupt_file(tmp_path):
     (tmp_path / "frank.json").write_text("{broken")
-    proc = run_cli(["--user", "frank", "--set", f"camera.calibration_dir='{tmp_path}'",
-                    "--set", "camera.calibration_frames=3"], input="\n\n\n")
+    proc = run_cli(
+        ["--user", "frank", "--set", f"camera.calibration_dir='{tmp_path}'", "--set", "camera.calibration_frames=3"],
+        input="\n\n\n",
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "not readable JSON" in proc.stderr and "moved aside" in proc.stderr
     assert CalibrationStore(tmp_path).load("frank") is not None
@@ -237,8 +255,21 @@ def test_earl_calibrate_takes_space_on_a_real_terminal(tmp_path):
     """Through a pty, as a person at a terminal: one space per prompt."""
     pid, fd = pty.fork()
     if pid == 0:  # child: become `earl calibrate`
-        os.execv(sys.executable, [sys.executable, "-m", "rig.cli", "calibrate", "--user", "hana", "--set",
-                                  f"camera.calibration_dir='{tmp_path}'", "--set", "camera.calibration_frames=3"])
+        os.execv(
+            sys.executable,
+            [
+                sys.executable,
+                "-m",
+                "rig.cli",
+                "calibrate",
+                "--user",
+                "hana",
+                "--set",
+                f"camera.calibration_dir='{tmp_path}'",
+                "--set",
+                "camera.calibration_frames=3",
+            ],
+        )
     output = b""
     deadline = time.monotonic() + 60
     spaces = 0
@@ -264,8 +295,20 @@ def test_earl_calibrate_takes_space_on_a_real_terminal(tmp_path):
 
 
 def test_earl_calibrate_auto_refuses_a_webcam(tmp_path, capsys):
-    assert calibrate_main(["--user", "ivan", "--auto", "--set", "camera.source=webcam",
-                           "--set", f"camera.calibration_dir='{tmp_path}'"]) == 2
+    assert (
+        calibrate_main(
+            [
+                "--user",
+                "ivan",
+                "--auto",
+                "--set",
+                "camera.source=webcam",
+                "--set",
+                f"camera.calibration_dir='{tmp_path}'",
+            ]
+        )
+        == 2
+    )
     assert "--auto needs" in capsys.readouterr().err
 
 
@@ -277,12 +320,33 @@ def test_earl_calibrate_refuses_a_bad_user_name(capsys):
 def test_earl_calibrate_names_the_camera_process_that_holds_the_webcam(tmp_path, capsys):
     webcam = tmp_path / "video0"  # a stand-in device file, held open by a process named like the rig's camera
     webcam.write_bytes(b"")
-    holder = subprocess.Popen([sys.executable, "-c", "import signal, sys; f = open(sys.argv[1]); print(flush=True); "
-                               "signal.pause()", str(webcam), "processes.camera"], stdout=subprocess.PIPE)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import signal, sys; f = open(sys.argv[1]); print(flush=True); signal.pause()",
+            str(webcam),
+            "processes.camera",
+        ],
+        stdout=subprocess.PIPE,
+    )
     try:
         holder.stdout.readline()  # the file is open
-        assert calibrate_main(["--user", "ivan", "--set", "camera.source=webcam", "--set", f"camera.device='{webcam}'",
-                               "--set", f"camera.calibration_dir='{tmp_path}'"]) == 2
+        assert (
+            calibrate_main(
+                [
+                    "--user",
+                    "ivan",
+                    "--set",
+                    "camera.source=webcam",
+                    "--set",
+                    f"camera.device='{webcam}'",
+                    "--set",
+                    f"camera.calibration_dir='{tmp_path}'",
+                ]
+            )
+            == 2
+        )
     finally:
         holder.kill()
         holder.wait()

@@ -49,8 +49,9 @@ class Inbox:
                         return item
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise AssertionError(f"no {what} within {timeout} s; got {len(self.items)} messages, "
-                                         f"last: {self.items[-1:]!r}")
+                    raise AssertionError(
+                        f"no {what} within {timeout} s; got {len(self.items)} messages, last: {self.items[-1:]!r}"
+                    )
                 self._cond.wait(left)
 
     def clear(self):
@@ -65,9 +66,17 @@ def camera(router, tmp_path):
 
     def start(*overrides):
         log = open(tmp_path / f"camera{len(procs)}.log", "w+")
-        args = [sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{router}'",
-                "--set", f"rig.session_dir='{tmp_path / 'sessions'}'",  # its lock file too: not the checkout's
-                "--set", f"camera.calibration_dir='{tmp_path / 'calibration'}'"]
+        args = [
+            sys.executable,
+            "-m",
+            "processes.camera",
+            "--set",
+            f"rig.connect='{router}'",
+            "--set",
+            f"rig.session_dir='{tmp_path / 'sessions'}'",  # its lock file too: not the checkout's
+            "--set",
+            f"camera.calibration_dir='{tmp_path / 'calibration'}'",
+        ]
         for item in overrides:
             args += ["--set", item]
         proc = subprocess.Popen(args, stderr=log, stdout=log)
@@ -123,8 +132,12 @@ def test_calibration_over_the_bus(camera, bus_factory, tmp_path):
     expressions = Inbox(bus, "face/expression")
     (tmp_path / "calibration").mkdir()
     (tmp_path / "calibration" / "default.json").write_text("{half a file")
-    proc = camera("camera.synthetic_driver=script", "camera.synthetic_script='neutral:5'", "camera.synthetic_face=9",
-                  "camera.calibration_frames=5")
+    proc = camera(
+        "camera.synthetic_driver=script",
+        "camera.synthetic_script='neutral:5'",
+        "camera.synthetic_face=9",
+        "camera.calibration_frames=5",
+    )
     first = calibration.wait(lambda m: True)  # cached for late joiners: the state at start-up
     assert first.user == "default" and first.stored == [] and not first.active
     assert "not readable JSON" in first.error  # refused, and the built-in prototypes are used
@@ -142,11 +155,13 @@ def test_calibration_over_the_bus(camera, bus_factory, tmp_path):
     assert proc.poll() is None
     bus.publish("cmd/calibrate", CalibrateCommand(action="start", user="zoe"))
     for expression in ("neutral", "happy", "fear"):
-        calibration.wait(lambda m: m.user == "zoe" and m.active and m.expression == expression and m.progress == 0,
-                         what=expression)
+        calibration.wait(
+            lambda m: m.user == "zoe" and m.active and m.expression == expression and m.progress == 0, what=expression
+        )
         bus.publish("cmd/calibrate", CalibrateCommand(action="capture"))
-        calibration.wait(lambda m: m.user == "zoe" and m.expression == expression and m.progress > 0,
-                         what=f"{expression} progress")
+        calibration.wait(
+            lambda m: m.user == "zoe" and m.expression == expression and m.progress > 0, what=f"{expression} progress"
+        )
     done: FaceCalibration = calibration.wait(lambda m: not m.active and m.user == "zoe")
     assert done.stored == ["neutral", "happy", "fear"] and done.error is None
     assert Path(done.file) == tmp_path / "calibration" / "zoe.json"
@@ -248,7 +263,7 @@ def test_observer_mode_face_follows_agent_steps(service, loop_factory):
     expressions.wait(lambda m: m.face_found and m.dominant == "neutral")
     maze = load_maze("reference")
     observer = ScriptedObserver(maze)
-    (i, j), = maze.social
+    ((i, j),) = maze.social
     x, y = (i + 0.5) * CELL_SIZE, (j + 0.5) * CELL_SIZE
     by_expression = {observer.expression(x, y, h): h for h in range(16)}
     assert set(by_expression) == {"happy", "fear", "neutral"}
@@ -256,9 +271,26 @@ def test_observer_mode_face_follows_agent_steps(service, loop_factory):
     numbers = iter(range(1, 100))  # each message its own move, as the agent sends them
 
     def step(heading, paced=True, in_cell=True):
-        return AgentStep(session="t", setting="b", run=0, trial=21, step=next(numbers), x=x, y=y, heading=heading,
-                         cell=(i, j), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                         td_error=0.0, preferences=[0.0] * 5, in_social_cell=in_cell, paced=paced)
+        return AgentStep(
+            session="t",
+            setting="b",
+            run=0,
+            trial=21,
+            step=next(numbers),
+            x=x,
+            y=y,
+            heading=heading,
+            cell=(i, j),
+            action=0,
+            env_reward=0.0,
+            social_reward=0.0,
+            value=0.0,
+            next_value=0.0,
+            td_error=0.0,
+            preferences=[0.0] * 5,
+            in_social_cell=in_cell,
+            paced=paced,
+        )
 
     for expression in ("happy", "fear", "neutral", "happy"):
         bus.publish("agent/step", step(by_expression[expression]))
@@ -272,12 +304,15 @@ def test_observer_mode_face_follows_agent_steps(service, loop_factory):
     expressions.wait(lambda m: m.dominant == "neutral")
 
 
-@pytest.mark.parametrize("override, key", [
-    ("camera.point_weights=[1, 2]", "camera.point_weights"),
-    ("camera.synthetic_script='angry:1'", "camera.synthetic_script"),
-    ("camera.sticker_hue=200", "camera.sticker_hue"),
-    ("camera.user='a/b'", "camera.user"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("camera.point_weights=[1, 2]", "camera.point_weights"),
+        ("camera.synthetic_script='angry:1'", "camera.synthetic_script"),
+        ("camera.sticker_hue=200", "camera.sticker_hue"),
+        ("camera.user='a/b'", "camera.user"),
+    ],
+)
 def test_bad_config_fails_at_start_naming_the_key(override, key, capsys):
     assert camera_main(["--set", override]) == 2  # before any bus or camera is opened
     assert key in capsys.readouterr().err
@@ -349,11 +384,25 @@ def test_camera_waits_for_a_router_that_starts_later(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     log_path = tmp_path / "camera.log"
     with open(log_path, "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "processes.camera", "--set", f"rig.connect='{endpoint}'",
-                                 "--set", f"rig.session_dir='{tmp_path / 'sessions'}'",
-                                 "--set", "camera.synthetic_driver=script",
-                                 "--set", f"camera.calibration_dir='{tmp_path}'"], stdout=log, stderr=log)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "processes.camera",
+                "--set",
+                f"rig.connect='{endpoint}'",
+                "--set",
+                f"rig.session_dir='{tmp_path / 'sessions'}'",
+                "--set",
+                "camera.synthetic_driver=script",
+                "--set",
+                f"camera.calibration_dir='{tmp_path}'",
+            ],
+            stdout=log,
+            stderr=log,
+        )
     try:
+
         def waiting() -> bool:
             assert proc.poll() is None, log_path.read_text()
             return "router not reachable yet" in log_path.read_text()

@@ -28,18 +28,21 @@ def received(expression="happy", capture=MOVE + 0.1, found=True, arrival=None):
     return Received(reading, capture + 0.02 if arrival is None else arrival)
 
 
-@pytest.mark.parametrize("got, heard, read, lag, outcome, human", [
-    (None, False, MOVE + 1.0, 0.0, "no_reading", 0.0),
-    (received(capture=MOVE - 0.01), True, MOVE + 1.0, 0.0, "before_move", 0.0),  # pixels from before the move
-    (received(capture=MOVE - 0.01), False, MOVE + 1.0, 0.0, "no_fresh_reading", 0.0),  # camera went quiet
-    (received(capture=MOVE + 0.1), True, MOVE + 1.0, 0.2, "before_move", 0.0),  # sooner than a person reacts
-    (received(capture=MOVE + 0.3), True, MOVE + 0.6, 0.2, "face", 1.0),
-    (received("fear", capture=MOVE + 0.1), True, MOVE + 0.5, 0.0, "face", -1.0),
-    (received("neutral", capture=MOVE + 0.1), True, MOVE + 0.5, 0.0, "face", 0.0),
-    (received(capture=MOVE + 0.1, found=False), True, MOVE + 0.5, 0.0, "no_face", 0.0),
-    (received(capture=MOVE + 0.1), True, MOVE + 1.0, 0.0, "stale", 0.0),  # after the move, but 0.9 s old
-    (received(capture=MOVE + 0.1), False, MOVE + 0.5, 0.0, "face", 1.0),  # arrived before the wait began
-])
+@pytest.mark.parametrize(
+    "got, heard, read, lag, outcome, human",
+    [
+        (None, False, MOVE + 1.0, 0.0, "no_reading", 0.0),
+        (received(capture=MOVE - 0.01), True, MOVE + 1.0, 0.0, "before_move", 0.0),  # pixels from before the move
+        (received(capture=MOVE - 0.01), False, MOVE + 1.0, 0.0, "no_fresh_reading", 0.0),  # camera went quiet
+        (received(capture=MOVE + 0.1), True, MOVE + 1.0, 0.2, "before_move", 0.0),  # sooner than a person reacts
+        (received(capture=MOVE + 0.3), True, MOVE + 0.6, 0.2, "face", 1.0),
+        (received("fear", capture=MOVE + 0.1), True, MOVE + 0.5, 0.0, "face", -1.0),
+        (received("neutral", capture=MOVE + 0.1), True, MOVE + 0.5, 0.0, "face", 0.0),
+        (received(capture=MOVE + 0.1, found=False), True, MOVE + 0.5, 0.0, "no_face", 0.0),
+        (received(capture=MOVE + 0.1), True, MOVE + 1.0, 0.0, "stale", 0.0),  # after the move, but 0.9 s old
+        (received(capture=MOVE + 0.1), False, MOVE + 0.5, 0.0, "face", 1.0),  # arrived before the wait began
+    ],
+)
 def test_the_rule_uses_only_a_reading_captured_after_the_move(got, heard, read, lag, outcome, human):
     r = judge(got, move_time=MOVE, read_time=read, min_lag=lag, stale_s=0.5, heard_since_move=heard)
     assert (r.outcome, r.human, r.source) == (outcome, human, "face" if outcome == "face" else "none")
@@ -90,8 +93,13 @@ def test_readings_by_move_and_stop():
 def test_counts_and_share():
     counts = {o: 0 for o in PACED_OUTCOMES} | {"face": 7, "manual": 1, "stale": 2}
     assert unusable_share(counts) == (2, 10)
-    row = AgentTrial.of(TrialRecord(setting="a", run=0, trial=1, steps=5, capped=False, env_reward=10.0,
-                                    social_reward=0.0, social_events=0), session="s", reactions=counts).row()
+    row = AgentTrial.of(
+        TrialRecord(
+            setting="a", run=0, trial=1, steps=5, capped=False, env_reward=10.0, social_reward=0.0, social_events=0
+        ),
+        session="s",
+        reactions=counts,
+    ).row()
     assert all(field in TRIAL_ROW_FIELDS for field in REACTION_COUNT_FIELDS)
     assert totals([row, row, {"trial": 3}]) == {o: 2 * n for o, n in counts.items()}
 
@@ -128,9 +136,11 @@ def run_trial(service: AgentService) -> dict:
 
 
 def test_a_reading_from_before_the_move_is_never_applied_and_every_miss_is_counted(
-        bus_factory, router, tmp_path, caplog):
-    cfg = make_cfg(router, tmp_path, setting="early", pace_seconds=0.01, reading_grace_seconds=0.05,
-                   expression_stale_seconds=30.0)
+    bus_factory, router, tmp_path, caplog
+):
+    cfg = make_cfg(
+        router, tmp_path, setting="early", pace_seconds=0.01, reading_grace_seconds=0.05, expression_stale_seconds=30.0
+    )
     service = AgentService(cfg, bus_factory("agent"))
     watcher = bus_factory("watcher", log_to_bus=False)
     reactions: list = []
@@ -166,8 +176,11 @@ def test_a_reading_from_before_the_move_is_never_applied_and_every_miss_is_count
     def paced_of_last() -> list:
         return [r for r in list(reactions) if r.paced and r.trial == last["trial"]]
 
-    wait_for(lambda: len(paced_of_last()) == sum(last[f] for f in REACTION_COUNT_FIELDS), 30,
-             "every paced reaction of the last trial")
+    wait_for(
+        lambda: len(paced_of_last()) == sum(last[f] for f in REACTION_COUNT_FIELDS),
+        30,
+        "every paced reaction of the last trial",
+    )
     assert all(r.human == 0.0 and r.social_reward == 0.0 and r.move_time > 0 for r in reactions if r.paced)
     assert [r.outcome for r in paced_of_last()].count("no_fresh_reading") == last["n_no_fresh_reading"]
     with open(service.session.path / "trials.csv") as f:
@@ -197,8 +210,9 @@ def test_the_dashboard_counts_the_current_trials_paced_outcomes():
     from rig.messages import AgentReaction
 
     def reaction(trial, outcome, paced=True):
-        return AgentReaction(session="s", run=0, trial=trial, step=1, paced=paced, outcome=outcome, human=0.0,
-                             social_reward=0.0)
+        return AgentReaction(
+            session="s", run=0, trial=trial, step=1, paced=paced, outcome=outcome, human=0.0, social_reward=0.0
+        )
 
     state = LiveState()
     assert "none yet" in render_reactions_line(state.snapshot().reactions).plain
@@ -225,9 +239,27 @@ def test_the_observer_face_shows_the_virtual_participants_reaction_to_each_paced
     twin = VirtualParticipant(population.participant(2, 4), pace_seconds=1.0)  # run 2, seed 4
 
     def step(n, heading, provisional):
-        return AgentStep(session="s", setting="a", run=2, trial=21, step=n, x=70.0, y=70.0, heading=heading,
-                         cell=(3, 3), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                         td_error=0.0, preferences=[0.0] * 5, in_social_cell=True, paced=True, provisional=provisional)
+        return AgentStep(
+            session="s",
+            setting="a",
+            run=2,
+            trial=21,
+            step=n,
+            x=70.0,
+            y=70.0,
+            heading=heading,
+            cell=(3, 3),
+            action=0,
+            env_reward=0.0,
+            social_reward=0.0,
+            value=0.0,
+            next_value=0.0,
+            td_error=0.0,
+            preferences=[0.0] * 5,
+            in_social_cell=True,
+            paced=True,
+            provisional=provisional,
+        )
 
     shown = []
     for n in range(60):
@@ -246,8 +278,19 @@ def test_checkpoint_rows_from_before_the_counts_fit_and_bad_counts_are_refused()
     from rig.checkpoint import CheckpointError
     from rig.checkpoint_validation import check_records
 
-    old = {"session": "s", "setting": "a", "run": 0, "trial": 1, "steps": 10, "capped": False, "env_reward": 10.0,
-           "social_reward": 0.0, "social_events": 0, "manual_events": 0, "time": 0.0}
+    old = {
+        "session": "s",
+        "setting": "a",
+        "run": 0,
+        "trial": 1,
+        "steps": 10,
+        "capped": False,
+        "env_reward": 10.0,
+        "social_reward": 0.0,
+        "social_events": 0,
+        "manual_events": 0,
+        "time": 0.0,
+    }
     check_records([old])  # a session from before the reaction counts resumes
     check_records([{**old, "n_face": 3, "n_stale": 1}])
     with pytest.raises(CheckpointError):
@@ -265,10 +308,13 @@ def test_frame_per_move_renders_one_tagged_frame_for_each_paced_move(bus_factory
     from rig.config import build_config
     from rig.messages import AgentStep
 
-    cfg = build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
-                        "agent": {"pacing": "frame_per_move"},
-                        "camera": {"synthetic_look": look, "tracker": tracker,
-                                   "calibration_dir": str(tmp_path / "calibration")}})
+    cfg = build_config(
+        {
+            "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+            "agent": {"pacing": "frame_per_move"},
+            "camera": {"synthetic_look": look, "tracker": tracker, "calibration_dir": str(tmp_path / "calibration")},
+        }
+    )
     camera = CameraService(cfg, bus_factory("camera"))
     camera.start()
     stop = threading.Event()
@@ -279,10 +325,27 @@ def test_frame_per_move_renders_one_tagged_frame_for_each_paced_move(bus_factory
     watcher.subscribe("face/expression", readings.append)
 
     def move(n, paced=True, provisional=True):
-        return AgentStep(session="s", setting="a", run=0, trial=21, step=n, x=70.0, y=70.0, heading=11,
-                         cell=(3, 3), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                         td_error=0.0, preferences=[0.0] * 5, in_social_cell=True, paced=paced,
-                         provisional=provisional)
+        return AgentStep(
+            session="s",
+            setting="a",
+            run=0,
+            trial=21,
+            step=n,
+            x=70.0,
+            y=70.0,
+            heading=11,
+            cell=(3, 3),
+            action=0,
+            env_reward=0.0,
+            social_reward=0.0,
+            value=0.0,
+            next_value=0.0,
+            td_error=0.0,
+            preferences=[0.0] * 5,
+            in_social_cell=True,
+            paced=paced,
+            provisional=provisional,
+        )
 
     try:
         wait_for(lambda: readings, 120, "the camera's idle frames")  # it runs, and the subscriptions are routed

@@ -15,8 +15,16 @@ from rig.world.maze import load_maze
 MAZE = load_maze("reference")
 
 
-ALL_STATE = Variant("all-state", compensation=False, preference_clip=0.5, untrained_decay=0.1, beta_gain=1.2,
-                    value_trace=0.8, centre_inputs=True, preference_trace=0.7)  # every switch that keeps per-slot state
+ALL_STATE = Variant(
+    "all-state",
+    compensation=False,
+    preference_clip=0.5,
+    untrained_decay=0.1,
+    beta_gain=1.2,
+    value_trace=0.8,
+    centre_inputs=True,
+    preference_trace=0.7,
+)  # every switch that keeps per-slot state
 
 
 def make_runner(variant="default"):

@@ -78,12 +78,19 @@ def test_every_writer_writes_the_one_format(tmp_path):
     # one module, one error type
     assert importlib.util.find_spec("rig.agent.checkpoint") is None
     import rig.session
+
     assert rig.session.CheckpointError is CheckpointError
 
 
 def test_state_round_trips_exactly_and_the_previous_file_is_kept(tmp_path):
-    state = {"w": torch.arange(6.0).reshape(2, 3)[:, 1:], "counts": np.arange(4, dtype=np.int64),
-             "shape": (3, 4), "nested": [{"a": None, "b": True, "c": 1.5}], "seed": 2**70, "name": "x"}
+    state = {
+        "w": torch.arange(6.0).reshape(2, 3)[:, 1:],
+        "counts": np.arange(4, dtype=np.int64),
+        "shape": (3, 4),
+        "nested": [{"a": None, "b": True, "c": 1.5}],
+        "seed": 2**70,
+        "name": "x",
+    }
     path = tmp_path / "state.ckpt"
     checkpoint.save(path, "test", state)
     checkpoint.save(path, "test", {**state, "name": "y"})
@@ -112,8 +119,11 @@ def test_old_checkpoints_of_todays_formats_still_load(tmp_path):
         live.act()
         live.learn()
     session = Session.create(tmp_path / "sessions", INFO, "")
-    session.checkpoint_path.write_bytes(old_session_file(
-        {"format": "earl.agent.checkpoint/1", "live": live.state_dict(), "records": [], "manual_events": 2}))
+    session.checkpoint_path.write_bytes(
+        old_session_file(
+            {"format": "earl.agent.checkpoint/1", "live": live.state_dict(), "records": [], "manual_events": 2}
+        )
+    )
     state = session.load_checkpoint()
     assert state["manual_events"] == 2 and "format" not in state
     again = LiveRun(MAZE, get_setting("non-social"), trials=3, cap=50)

@@ -30,16 +30,29 @@ SETTINGS = "[non-social]\n\n[early]\nmagnitude = 2.0\nwindow = [2, 3]\n"
 AGENT = {"cap": 60, "trials": 20, "setting": "early", "autostart": False, "pace_seconds": 0.0}
 # The kinds that crashed the agent (traceback, exit 1) or were refused without trying the previous file.
 # (The live agent's LiveRun runs the CPU kernel now: the same kinds of damage on its state.)
-ISSUE_KINDS = ("fstate of shape 1x3", "fstate of shape 5x4", "position outside the maze", "istate an int",
-               "w1 as a list", "record missing fields", "manual_events = 'lots'", "records = 5",
-               "w1 NaN", "config variant unknown switch")
+ISSUE_KINDS = (
+    "fstate of shape 1x3",
+    "fstate of shape 5x4",
+    "position outside the maze",
+    "istate an int",
+    "w1 as a list",
+    "record missing fields",
+    "manual_events = 'lots'",
+    "records = 5",
+    "w1 NaN",
+    "config variant unknown switch",
+)
 
 
 def config(router, tmp_path):
     settings = tmp_path / "settings.toml"
     settings.write_text(SETTINGS)
-    return build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
-                         "agent": {**AGENT, "settings_file": str(settings)}})
+    return build_config(
+        {
+            "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+            "agent": {**AGENT, "settings_file": str(settings)},
+        }
+    )
 
 
 @pytest.fixture
@@ -62,7 +75,8 @@ def write_crafted(session_dir, name):
 
 @pytest.mark.parametrize("kind", ISSUE_KINDS)
 def test_a_checkpoint_that_does_not_fit_falls_back_to_the_good_previous_file(
-        kind, session_with_two_checkpoints, bus_factory, caplog):
+    kind, session_with_two_checkpoints, bus_factory, caplog
+):
     cfg, session_dir = session_with_two_checkpoints
     prev = (session_dir / "checkpoint.prev.bin").read_bytes()
     prev_trial = len(checkpoint.load(session_dir / "checkpoint.prev.bin", CHECKPOINT_KIND)["records"]) + 1
@@ -136,8 +150,9 @@ def test_a_failed_write_keeps_the_last_good_checkpoint_and_its_previous(tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.bin", "checkpoint.prev.bin"]
 
 
-def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(session_with_two_checkpoints, router,
-                                                                       spawn, bus_factory):
+def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(
+    session_with_two_checkpoints, router, spawn, bus_factory
+):
     """Before: a position of shape 1x3 (the torch state then) passed the load, crashed the first step (exit 1), and close() made
     the crafted state the previous file."""
     cfg, session_dir = session_with_two_checkpoints
@@ -147,8 +162,15 @@ def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(session_w
     steps: queue.Queue = queue.Queue()
     watcher = bus_factory("test", log_to_bus=False)
     watcher.subscribe("agent/step", steps.put)
-    flags = [f"rig.connect={router}", f"rig.session_dir={session_dir.parent}", "agent.cap=60", "agent.trials=20",
-             f"agent.settings_file={cfg.agent.settings_file}", "agent.setting=early", "agent.pace_seconds=0"]
+    flags = [
+        f"rig.connect={router}",
+        f"rig.session_dir={session_dir.parent}",
+        "agent.cap=60",
+        "agent.trials=20",
+        f"agent.settings_file={cfg.agent.settings_file}",
+        "agent.setting=early",
+        "agent.pace_seconds=0",
+    ]
     agent = spawn.start("agent", ["-m", "processes.agent", *[a for f in flags for a in ("--set", f)]])
     seen: list[AgentStep] = []
 
@@ -176,11 +198,26 @@ def test_the_agent_process_resumes_from_the_previous_file_and_stays_up(session_w
         check_session_state(checkpoint.decode(data, CHECKPOINT_KIND), learner)
 
 
-@pytest.mark.parametrize("path, value", [("csv_bytes", -1), ("csv_bytes", "x"), ("runner", 5), ("sessions", [1]),
-                                         ("runner/trials_done", [1]), ("compute_seconds", "x"),
-                                         ("runner/w1", lambda t: t.astype(np.float32))])
-def test_reproduce_falls_back_from_a_checkpoint_that_does_not_fit(path, value, tmp_path, settings_file, reference,  # noqa: F811
-                                                                  capsys):
+@pytest.mark.parametrize(
+    "path, value",
+    [
+        ("csv_bytes", -1),
+        ("csv_bytes", "x"),
+        ("runner", 5),
+        ("sessions", [1]),
+        ("runner/trials_done", [1]),
+        ("compute_seconds", "x"),
+        ("runner/w1", lambda t: t.astype(np.float32)),
+    ],
+)
+def test_reproduce_falls_back_from_a_checkpoint_that_does_not_fit(
+    path,
+    value,
+    tmp_path,
+    settings_file,  # noqa: F811 (a fixture imported above)
+    reference,  # noqa: F811
+    capsys,
+):
     """Before: a traceback (exit 1) for each, and csv_bytes = -1 silently dropped rows."""
     out = tmp_path / "out"
     protocol, maze, settings = protocol_from_args(build_parser().parse_args(tiny_args(out, settings_file)))
@@ -190,8 +227,7 @@ def test_reproduce_falls_back_from_a_checkpoint_that_does_not_fit(path, value, t
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        Reproduction(out, protocol, maze, settings, checkpoint_seconds=0.0001, progress=False,
-                     on_rows=interrupt).run()
+        Reproduction(out, protocol, maze, settings, checkpoint_seconds=0.0001, progress=False, on_rows=interrupt).run()
     state = checkpoint.load(out / "checkpoint.pt", REPRODUCE_KIND)
     (out / "checkpoint.pt").write_bytes(checkpoint.encode(REPRODUCE_KIND, _set(state, path, value)))
     assert reproduce_main(tiny_args(out, settings_file)) == 0

@@ -54,9 +54,11 @@ def test_earl_check_names_the_key_in_one_line(case, regular_file, binary_file, t
     assert "Traceback" not in done.stderr
 
 
-@pytest.mark.parametrize("case", ["config file is a binary", "binary settings file", "impossible port",
-                                  "session_dir under a file"] + (["cuda on a CPU-only torch"]
-                                                                 if not torch.cuda.is_available() else []))
+@pytest.mark.parametrize(
+    "case",
+    ["config file is a binary", "binary settings file", "impossible port", "session_dir under a file"]
+    + (["cuda on a CPU-only torch"] if not torch.cuda.is_available() else []),
+)
 def test_the_agent_refuses_to_start_with_one_line(case, regular_file, binary_file, tmp_path):
     flags, named = CASES[case]
     flags = [f.format(file=regular_file, binary=binary_file) for f in flags]

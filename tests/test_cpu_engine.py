@@ -15,10 +15,11 @@ from rig.world.maze import load_maze
 MAZE = load_maze("reference")
 OBSERVER = ScriptedObserver(MAZE)
 # Short windows in 150-step trials, so that a few hundred steps per run meet the observer and the model.
-SETTINGS = [get_setting("non-social"),
-            Setting("c-early", magnitude=2.0, window=(2, 5), learns_social_model=True),
-            Setting("bias-early", magnitude=2.0, window=(2, 4), feedback="policy", learns_social_model=True,
-                    model_use="bias")]
+SETTINGS = [
+    get_setting("non-social"),
+    Setting("c-early", magnitude=2.0, window=(2, 5), learns_social_model=True),
+    Setting("bias-early", magnitude=2.0, window=(2, 4), feedback="policy", learns_social_model=True, model_use="bias"),
+]
 SPECS = [RunSpec(setting, run, 40 + run) for setting in SETTINGS for run in range(4)]
 
 
@@ -120,6 +121,7 @@ def test_float32_learns_as_float64_does():
 
 def test_a_checkpoint_from_before_precisions_is_float64(tmp_path):
     from rig.checkpoint_validation import check_cpu_runner_state
+
     runner = make()
     runner.advance(100)
     state = runner.state_dict()

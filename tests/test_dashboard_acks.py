@@ -37,21 +37,36 @@ class Rig:
 
     def __init__(self, router, tmp_path, loop_factory, **agent):
         (tmp_path / "settings.toml").write_text(SETTINGS)
-        self.cfg = build_config({
-            "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
-            # a run far longer than any test: on this bus 50 trials of the CPU kernel end within a second
-            "agent": {"cap": 5000, "trials": 100000, "pace_seconds": 0.01, "settings_file": str(tmp_path / "settings.toml"),
-                      "autostart": False, "status_every_seconds": 0.2, "setting": "non-social", **agent},
-            "camera": {"calibration_dir": str(tmp_path / "calibration")}})
+        self.cfg = build_config(
+            {
+                "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+                # a run far longer than any test: on this bus 50 trials of the CPU kernel end within a second
+                "agent": {
+                    "cap": 5000,
+                    "trials": 100000,
+                    "pace_seconds": 0.01,
+                    "settings_file": str(tmp_path / "settings.toml"),
+                    "autostart": False,
+                    "status_every_seconds": 0.2,
+                    "setting": "non-social",
+                    **agent,
+                },
+                "camera": {"calibration_dir": str(tmp_path / "calibration")},
+            }
+        )
         self.agent = AgentService(self.cfg, loop_factory("agent"))
         self.thread = threading.Thread(target=self.agent.serve, daemon=True)
         self.thread.start()
         state = LiveState()
         # the dashboard's own settings are the shipped ones: what it offers must come from agent/status
-        self.app = DashboardApp(link=RigLink(loop_factory("dashboard", log_to_bus=False), state), state=state,
-                                # an answer later than 3 s (a loaded machine) is still an answer here
-                                config=DashboardSection(refresh_hz=5, stale_seconds=30), setting="non-social",
-                                user="ana")
+        self.app = DashboardApp(
+            link=RigLink(loop_factory("dashboard", log_to_bus=False), state),
+            state=state,
+            # an answer later than 3 s (a loaded machine) is still an answer here
+            config=DashboardSection(refresh_hz=5, stale_seconds=30),
+            setting="non-social",
+            user="ana",
+        )
 
     def close(self):
         self.agent.stop()
@@ -97,8 +112,7 @@ async def ready(pilot):
 
 
 async def started(pilot):
-    await until_shown(pilot, "start (cmd/experiment) applied", "started run 0 of non-social", "RUNNING",
-                      press="s")
+    await until_shown(pilot, "start (cmd/experiment) applied", "started run 0 of non-social", "RUNNING", press="s")
 
 
 async def test_start_pause_resume_and_a_second_start_are_answered(rig):
@@ -141,8 +155,9 @@ async def test_choosing_a_setting_is_answered_and_comes_from_the_agent(rig):
         picker = await until_shown(pilot, "Setting for the next start", "early: m = 2, trials 1-1000")
         assert "b: m = 2" not in picker  # the agent's settings file, not the shipped one
         await pilot.press("down", "enter")
-        await until_shown(pilot, "setting (cmd/experiment) applied", "the next start runs setting early",
-                          "next start: early")
+        await until_shown(
+            pilot, "setting (cmd/experiment) applied", "the next start runs setting early", "next start: early"
+        )
 
 
 async def test_a_new_setting_over_a_running_run_asks_and_replaces_it(rig):
@@ -206,8 +221,9 @@ async def test_feedback_outside_a_paced_step_says_so(rig):
         await ready(pilot)
         await started(pilot)
         await pilot.press("h")
-        await until_shown(pilot, "happy (cmd/feedback) refused",
-                          "not in a paced step: setting non-social has no social reward")
+        await until_shown(
+            pilot, "happy (cmd/feedback) refused", "not in a paced step: setting non-social has no social reward"
+        )
 
 
 async def test_feedback_in_a_paced_step_is_applied(rig):
@@ -230,8 +246,12 @@ async def test_calibration_commands_are_answered_in_the_wizard(rig, loop_factory
     camera.bus.subscribe("cmd/calibrate", camera.on_calibrate)  # the command side of camera.start()
     async with r.app.run_test(size=SIZE) as pilot:
         await ready(pilot)
-        await until_shown(pilot, "cancel (cmd/calibrate) refused", "no calibration in progress",
-                          press=lambda: r.app.link.calibrate("cancel", "ana"))  # routed to the camera
+        await until_shown(
+            pilot,
+            "cancel (cmd/calibrate) refused",
+            "no calibration in progress",
+            press=lambda: r.app.link.calibrate("cancel", "ana"),
+        )  # routed to the camera
         await pilot.press("c", "enter")
         await until_shown(pilot, "start (cmd/calibrate) applied", "calibrating ana")
         await pilot.press("space")
@@ -253,8 +273,13 @@ async def test_head_override_is_answered_in_its_dialog(rig, loop_factory):
 
 async def test_a_command_nobody_answers_is_shown_as_unanswered(loop_factory):
     state = LiveState()
-    app = DashboardApp(link=RigLink(loop_factory("dashboard", log_to_bus=False), state), state=state,
-                       config=DashboardSection(stale_seconds=0.5), setting="a", user="ana")
+    app = DashboardApp(
+        link=RigLink(loop_factory("dashboard", log_to_bus=False), state),
+        state=state,
+        config=DashboardSection(stale_seconds=0.5),
+        setting="a",
+        user="ana",
+    )
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("p")
         await until_shown(pilot, "no answer from agent to pause")

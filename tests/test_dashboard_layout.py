@@ -13,12 +13,22 @@ from rig.messages import CommandAck
 from tests.test_dashboard_snapshot import make_app, settled_text
 
 SIZES = [(80, 24), (120, 40), (200, 50)]
-LONG_ANSWER = ("nothing to resume: the agent is stopped; a stopped run is never resumed, start begins a new one "
-               "of the setting shown as next start")
+LONG_ANSWER = (
+    "nothing to resume: the agent is stopped; a stopped run is never resumed, start begins a new one "
+    "of the setting shown as next start"
+)
 
-FIRST_SCREEN = {"footer": "q quit", "maze": "████", "maze title": "reference", "curve": "steps per trial",
-                "curve axis": "trial", "process list": "● agent", "a gone process": "○ head gone",
-                "the run": "RUNNING", "the maze's legend": "b start e social F food"}
+FIRST_SCREEN = {
+    "footer": "q quit",
+    "maze": "████",
+    "maze title": "reference",
+    "curve": "steps per trial",
+    "curve axis": "trial",
+    "process list": "● agent",
+    "a gone process": "○ head gone",
+    "the run": "RUNNING",
+    "the maze's legend": "b start e social F food",
+}
 
 
 @pytest.mark.parametrize("size", [(80, 24), (120, 40), (200, 50)])
@@ -33,7 +43,7 @@ async def test_the_first_screen_shows_the_footer_maze_curve_and_processes(size):
 
 
 def footer_lines(app: DashboardApp, text: str) -> list[str]:
-    return text.splitlines()[-app.screen.query_one(KeyHints).size.height:]
+    return text.splitlines()[-app.screen.query_one(KeyHints).size.height :]
 
 
 def flat(text: str) -> str:
@@ -43,8 +53,9 @@ def flat(text: str) -> str:
 @pytest.mark.parametrize("size", SIZES)
 async def test_a_paced_step_shows_the_cue_the_maze_title_every_key_and_the_whole_answer(size):
     app = make_app()  # a paced moment of setting a
-    app.state.on_ack(CommandAck(process="agent", command="cmd/experiment", action="resume", outcome="refused",
-                                detail=LONG_ANSWER))
+    app.state.on_ack(
+        CommandAck(process="agent", command="cmd/experiment", action="resume", outcome="refused", detail=LONG_ANSWER)
+    )
     async with app.run_test(size=size) as pilot:
         text = await settled_text(pilot)
         lines = text.splitlines()
@@ -54,16 +65,20 @@ async def test_a_paced_step_shows_the_cue_the_maze_title_every_key_and_the_whole
         footer = flat("\n".join(footer_lines(app, text)))
         main = app.screen
         assert isinstance(main, MainScreen)
-        keys = [f"{b.key} {b.description}" for b in main.BINDINGS
-                if b.action != "page" and not (b.action.startswith("page(") and not main.layout_now.paged)]
+        keys = [
+            f"{b.key} {b.description}"
+            for b in main.BINDINGS
+            if b.action != "page" and not (b.action.startswith("page(") and not main.layout_now.paged)
+        ]
         hidden = [key for key in keys if key not in footer]
         assert not hidden, f"at {size} the footer hides {hidden}: {footer!r}"
         assert LONG_ANSWER in flat("\n".join(lines[1:4])), f"at {size} the answer is cut:\n{text}"
 
 
 @pytest.mark.parametrize("size", SIZES)
-@pytest.mark.parametrize("key, hint", [("t", "↑/↓ choose, enter select, escape back"),
-                                       ("x", "y: yes · n or escape: no")])
+@pytest.mark.parametrize(
+    "key, hint", [("t", "↑/↓ choose, enter select, escape back"), ("x", "y: yes · n or escape: no")]
+)
 async def test_the_dialogs_key_hints_show_at_every_size(size, key, hint):
     app = make_app()
     async with app.run_test(size=size) as pilot:
@@ -78,8 +93,14 @@ async def test_a_small_terminal_pages_the_other_panels():
     async with app.run_test(size=(80, 24)) as pilot:
         first = await settled_text(pilot)
         assert "Observer's face" not in first and "1 rig" in first
-        for key, shown in [("2", "Observer's face"), ("2", "camera preview"), ("3", "Agent's emotion"),
-                           ("3", "Head"), ("4", "Warnings and errors"), ("1", "steps per trial")]:
+        for key, shown in [
+            ("2", "Observer's face"),
+            ("2", "camera preview"),
+            ("3", "Agent's emotion"),
+            ("3", "Head"),
+            ("4", "Warnings and errors"),
+            ("1", "steps per trial"),
+        ]:
             await pilot.press(key)
             text = await settled_text(pilot)
             assert shown in text, f"page {key} lacks {shown!r}:\n{text}"

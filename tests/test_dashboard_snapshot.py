@@ -21,8 +21,17 @@ from rig.dashboard.reference import load_reference
 from rig.dashboard.screens import CalibrationScreen, HeadOverrideScreen, SettingScreen
 from rig.dashboard.state import LiveState
 from rig.settings import load_settings
-from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, EmotionState, FaceCalibration, FaceExpression,
-                          HeadState, LogRecord)
+from rig.messages import (
+    AgentReaction,
+    AgentStatus,
+    AgentStep,
+    AgentTrial,
+    EmotionState,
+    FaceCalibration,
+    FaceExpression,
+    HeadState,
+    LogRecord,
+)
 
 SNAPSHOTS = Path(__file__).with_name("snapshots")
 UPDATE = os.environ.get("EARL_UPDATE_SNAPSHOTS") == "1"
@@ -41,30 +50,105 @@ def rig_moment(clock: FixedClock) -> LiveState:
     """A plausible moment of a live run in setting a: trial 23, the agent paced in the social cell."""
     state = LiveState(clock=clock)
     settings = {name: s.as_dict() for name, s in load_settings().items()}  # what the agent sends
-    state.on_status(AgentStatus(session="2026-12-14T01", setting="a", run=2, trial=23, state="running",
-                                paced=True, trials_total=200, time=5.0, definition=settings["a"],
-                                settings=settings))
-    state.on_step(AgentStep(session="2026-12-14T01", setting="a", run=2, trial=23, step=140, x=72.0, y=66.0,
-                            heading=8, cell=(3, 3), action=1, env_reward=0.0, social_reward=0.5,
-                            social_source="face", value=1.2, next_value=1.3, td_error=0.1,
-                            preferences=[0.1, 0.2, 0.0, 0.3, 0.1], in_social_cell=True, paced=True))
+    state.on_status(
+        AgentStatus(
+            session="2026-12-14T01",
+            setting="a",
+            run=2,
+            trial=23,
+            state="running",
+            paced=True,
+            trials_total=200,
+            time=5.0,
+            definition=settings["a"],
+            settings=settings,
+        )
+    )
+    state.on_step(
+        AgentStep(
+            session="2026-12-14T01",
+            setting="a",
+            run=2,
+            trial=23,
+            step=140,
+            x=72.0,
+            y=66.0,
+            heading=8,
+            cell=(3, 3),
+            action=1,
+            env_reward=0.0,
+            social_reward=0.5,
+            social_source="face",
+            value=1.2,
+            next_value=1.3,
+            td_error=0.1,
+            preferences=[0.1, 0.2, 0.0, 0.3, 0.1],
+            in_social_cell=True,
+            paced=True,
+        )
+    )
     for n in range(1, 23):
         steps = 5000 if n == 2 else int(2600 - 90 * n + 300 * np.sin(n))
-        state.on_trial(AgentTrial(session="2026-12-14T01", setting="a", run=2, trial=n, steps=steps,
-                                  capped=n == 2, env_reward=10.0, social_reward=0.0, social_events=0))
-    state.on_expression(FaceExpression(frame=901, capture_time=1.0, latency_ms=14.0, face_found=True,
-                                       intensities={"neutral": 0.2, "happy": 0.7, "fear": 0.1}, dominant="happy",
-                                       confidence=8 / 9))
+        state.on_trial(
+            AgentTrial(
+                session="2026-12-14T01",
+                setting="a",
+                run=2,
+                trial=n,
+                steps=steps,
+                capped=n == 2,
+                env_reward=10.0,
+                social_reward=0.0,
+                social_events=0,
+            )
+        )
+    state.on_expression(
+        FaceExpression(
+            frame=901,
+            capture_time=1.0,
+            latency_ms=14.0,
+            face_found=True,
+            intensities={"neutral": 0.2, "happy": 0.7, "fear": 0.1},
+            dominant="happy",
+            confidence=8 / 9,
+        )
+    )
     for step, outcome in enumerate(["face"] * 6 + ["no_fresh_reading"], 134):
-        state.on_reaction(AgentReaction(session="2026-12-14T01", run=2, trial=23, step=step, paced=True,
-                                        outcome=outcome, human=1.0, social_reward=0.5))
-    state.on_calibration(FaceCalibration(user="ana", file="~/.local/share/earl/calibration/ana.json",
-                                         stored=["neutral", "happy", "fear"]))
-    state.on_emotion(EmotionState(model="tdrl", pleasure=0.4, arousal=-0.2, dominance=0.1,
-                                  intensities={"joy": 0.6, "hope": 0.3, "fear": 0.1, "distress": 0.0}))
-    state.on_head(HeadState(commanded={"eyes": 0.1, "ear_left": 0.5, "ear_right": 0.5, "lips": 0.3},
-                            measured={"eyes": 0.1, "ear_left": 0.45, "ear_right": 0.5, "lips": 0.28},
-                            eye_rgb=(255, 200, 0), link="up", firmware="1.2.0"))
+        state.on_reaction(
+            AgentReaction(
+                session="2026-12-14T01",
+                run=2,
+                trial=23,
+                step=step,
+                paced=True,
+                outcome=outcome,
+                human=1.0,
+                social_reward=0.5,
+            )
+        )
+    state.on_calibration(
+        FaceCalibration(
+            user="ana", file="~/.local/share/earl/calibration/ana.json", stored=["neutral", "happy", "fear"]
+        )
+    )
+    state.on_emotion(
+        EmotionState(
+            model="tdrl",
+            pleasure=0.4,
+            arousal=-0.2,
+            dominance=0.1,
+            intensities={"joy": 0.6, "hope": 0.3, "fear": 0.1, "distress": 0.0},
+        )
+    )
+    state.on_head(
+        HeadState(
+            commanded={"eyes": 0.1, "ear_left": 0.5, "ear_right": 0.5, "lips": 0.3},
+            measured={"eyes": 0.1, "ear_left": 0.45, "ear_right": 0.5, "lips": 0.28},
+            eye_rgb=(255, 200, 0),
+            link="up",
+            firmware="1.2.0",
+        )
+    )
     state.on_log(LogRecord(process="camera", level="WARNING", message="only 8 of 9 stickers found"))
     state.on_log(LogRecord(process="head", level="ERROR", message="no ack for seq 41; resent"))
     for name in ("agent", "camera", "emotion"):
@@ -79,8 +163,7 @@ def rig_moment(clock: FixedClock) -> LiveState:
 
 def make_app() -> DashboardApp:
     clock = FixedClock(1000.0)
-    return DashboardApp(link=None, state=rig_moment(clock), config=DashboardSection(),
-                        setting="a", user="ana")
+    return DashboardApp(link=None, state=rig_moment(clock), config=DashboardSection(), setting="a", user="ana")
 
 
 async def settled_text(pilot) -> str:
@@ -127,9 +210,17 @@ async def test_calibration_screen():
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("c", "enter")
         assert isinstance(app.screen, CalibrationScreen)
-        app.state.on_calibration(FaceCalibration(user="ana", file=None, stored=["neutral"], active=True,
-                                                 prompt="Smile (happy) and press space", expression="happy",
-                                                 progress=0.4))
+        app.state.on_calibration(
+            FaceCalibration(
+                user="ana",
+                file=None,
+                stored=["neutral"],
+                active=True,
+                prompt="Smile (happy) and press space",
+                expression="happy",
+                progress=0.4,
+            )
+        )
         check("calibration", await settled_text(pilot), app)
 
 

@@ -20,15 +20,42 @@ from rig.world.maze import load_maze
 
 
 def step(trial=1, n=1, run=0, session="s1", time=0.0, x=150.0, y=70.0, heading=8, paced=False):
-    return AgentStep(session=session, setting="a", run=run, trial=trial, step=n, x=x, y=y, heading=heading,
-                     cell=(int(x // 20), int(y // 20)), action=0, env_reward=0.0, social_reward=0.0, value=0.0,
-                     next_value=0.0, td_error=0.0, preferences=[0.0] * 5, in_social_cell=False, paced=paced,
-                     time=time)
+    return AgentStep(
+        session=session,
+        setting="a",
+        run=run,
+        trial=trial,
+        step=n,
+        x=x,
+        y=y,
+        heading=heading,
+        cell=(int(x // 20), int(y // 20)),
+        action=0,
+        env_reward=0.0,
+        social_reward=0.0,
+        value=0.0,
+        next_value=0.0,
+        td_error=0.0,
+        preferences=[0.0] * 5,
+        in_social_cell=False,
+        paced=paced,
+        time=time,
+    )
 
 
 def trial(n, steps, run=0, session="s1", capped=False, time=0.0):
-    return AgentTrial(session=session, setting="a", run=run, trial=n, steps=steps, capped=capped,
-                      env_reward=10.0, social_reward=0.0, social_events=0, time=time)
+    return AgentTrial(
+        session=session,
+        setting="a",
+        run=run,
+        trial=n,
+        steps=steps,
+        capped=capped,
+        env_reward=10.0,
+        social_reward=0.0,
+        social_events=0,
+        time=time,
+    )
 
 
 class Clock:
@@ -40,6 +67,7 @@ class Clock:
 
 
 # --- ordering -----------------------------------------------------------------------------------------
+
 
 def test_older_steps_of_the_same_session_are_ignored():
     state = LiveState()
@@ -127,8 +155,7 @@ def test_alive_and_gone():
 
 # --- reference curve ----------------------------------------------------------------------------------
 
-ROWS = [("non-social", 0, 1, 100), ("non-social", 1, 1, 300), ("non-social", 0, 2, 50),
-        ("a", 0, 1, 7)]
+ROWS = [("non-social", 0, 1, 100), ("non-social", 1, 1, 300), ("non-social", 0, 2, 50), ("a", 0, 1, 7)]
 
 
 def test_reference_from_csv(tmp_path):
@@ -142,19 +169,28 @@ def test_reference_from_csv(tmp_path):
 
 
 def test_reference_prefers_parquet(tmp_path):
-    table = pa.table({"setting": [r[0] for r in ROWS], "run": [r[1] for r in ROWS],
-                      "trial": [r[2] for r in ROWS], "steps": [r[3] * 2 for r in ROWS]})
+    table = pa.table(
+        {
+            "setting": [r[0] for r in ROWS],
+            "run": [r[1] for r in ROWS],
+            "trial": [r[2] for r in ROWS],
+            "steps": [r[3] * 2 for r in ROWS],
+        }
+    )
     pq.write_table(table, tmp_path / "trials.parquet")
     (tmp_path / "trials.csv").write_text("setting,run,trial,steps\nnon-social,0,1,1\n")
     assert load_reference(tmp_path).points == ((1, 400.0), (2, 100.0))
 
 
-@pytest.mark.parametrize("files", [
-    {},
-    {"trials.csv": "setting,run\nnon-social,0\n"},  # missing columns
-    {"trials.csv": "setting,run,trial,steps\na,0,1,5\n"},  # no non-social rows
-    {"trials.parquet": "definitely not parquet"},
-])
+@pytest.mark.parametrize(
+    "files",
+    [
+        {},
+        {"trials.csv": "setting,run\nnon-social,0\n"},  # missing columns
+        {"trials.csv": "setting,run,trial,steps\na,0,1,5\n"},  # no non-social rows
+        {"trials.parquet": "definitely not parquet"},
+    ],
+)
 def test_bad_reference_gives_a_note_not_an_exception(tmp_path, files):
     for name, content in files.items():
         (tmp_path / name).write_text(content)
@@ -175,6 +211,7 @@ def test_no_reference_configured():
 
 # --- panels and maze ----------------------------------------------------------------------------------
 
+
 def test_bars():
     assert panels.bar(0.5, width=10) == "█████·····"
     assert panels.bar(2.0, width=4) == "████"  # clamped
@@ -185,21 +222,30 @@ def test_bars():
 def test_face_panel_greys_out_when_stale():
     clock = Clock()
     state = LiveState(clock=clock)
-    state.on_expression(FaceExpression(frame=1, capture_time=1.0, latency_ms=12.0, face_found=True,
-                                       intensities={"neutral": 0.2, "happy": 0.7, "fear": 0.1}, dominant="happy"))
+    state.on_expression(
+        FaceExpression(
+            frame=1,
+            capture_time=1.0,
+            latency_ms=12.0,
+            face_found=True,
+            intensities={"neutral": 0.2, "happy": 0.7, "fear": 0.1},
+            dominant="happy",
+        )
+    )
     fresh = panels.render_face(state.snapshot(), clock(), stale_s=3.0)
     assert "happy" in fresh.plain and "0.70" in fresh.plain and "<1s ago" in fresh.plain
     clock.t += 10
     old = panels.render_face(state.snapshot(), clock(), stale_s=3.0)
     assert "10s ago" in old.plain
     assert any(span.style == panels.STALE for span in old.spans)
-    assert not any(span.style == panels.STALE for span in fresh.spans if "happy" in fresh.plain[span.start:span.end])
+    assert not any(span.style == panels.STALE for span in fresh.spans if "happy" in fresh.plain[span.start : span.end])
 
 
 def test_head_panel_survives_odd_values():
     state = LiveState()
-    state.on_head(HeadState(commanded={"eyes": 0.5}, measured={}, eye_rgb=(300, -5, 10), link="down",
-                            faults=["watchdog"]))
+    state.on_head(
+        HeadState(commanded={"eyes": 0.5}, measured={}, eye_rgb=(300, -5, 10), link="down", faults=["watchdog"])
+    )
     text = panels.render_head(state.snapshot(), 0.0, 3.0).plain
     assert "(255,0,10)" in text and "watchdog" in text and "down" in text
 
@@ -221,6 +267,7 @@ def test_maze_shows_the_agent_where_it_is():
 
 
 # --- preview ------------------------------------------------------------------------------------------
+
 
 def test_preview_half_blocks_keep_colours():
     img = np.zeros((40, 40, 3), np.uint8)
@@ -249,6 +296,7 @@ def test_fit_size_keeps_aspect():
 
 # --- config -------------------------------------------------------------------------------------------
 
+
 def test_dashboard_config_validation():
     config = load_config(None, ['dashboard.expected_processes=["agent"]', "dashboard.stale_seconds=1.5"])
     assert config.dashboard.expected_processes == ("agent",)
@@ -262,8 +310,13 @@ def test_a_setting_is_described_from_its_fields_including_ones_this_version_does
     from rig.dashboard.screens import describe_setting
     from rig.settings import Setting
 
-    fields = {"name": "d", "magnitude": 2.0, "window": [29, 45], "learns_social_model": True,
-              "channel": "policy"}  # e.g. from a newer agent
+    fields = {
+        "name": "d",
+        "magnitude": 2.0,
+        "window": [29, 45],
+        "learns_social_model": True,
+        "channel": "policy",
+    }  # e.g. from a newer agent
     setting = Setting.from_dict(fields)
     assert setting.window == (29, 45)
     assert describe_setting(setting, fields) == "d: m = 2, trials 29-45, then learned social model, channel policy"
@@ -275,8 +328,9 @@ def test_a_setting_is_described_from_its_fields_including_ones_this_version_does
 
 def test_the_status_line_names_one_trial_the_newest():
     state = LiveState(clock=Clock())
-    state.on_status(AgentStatus(session="s1", setting="a", run=0, trial=20, state="running", paced=False,
-                                trials_total=200))
+    state.on_status(
+        AgentStatus(session="s1", setting="a", run=0, trial=20, state="running", paced=False, trials_total=200)
+    )
     state.on_step(step(trial=21, n=76))
     text = panels.render_status(state.snapshot(), 100.0, 3.0, "a").plain
     assert "trial 21/200" in text and "step 76" in text and "trial 20" not in text and "(trial" not in text
@@ -294,8 +348,11 @@ def test_trial_ticks_are_whole_numbers_each_labelled_once():
 
 def test_a_replay_says_so_first_and_never_asks_to_react():
     state = LiveState(clock=Clock())
-    state.on_status(AgentStatus(session="s1", setting="a", run=0, trial=22, state="running", paced=True,
-                                trials_total=200, replay=True))
+    state.on_status(
+        AgentStatus(
+            session="s1", setting="a", run=0, trial=22, state="running", paced=True, trials_total=200, replay=True
+        )
+    )
     state.on_step(step(trial=22, n=7, paced=True))
     narrow = panels.render_status(state.snapshot(), 100.0, 3.0, "a", width=78).plain
     assert narrow.startswith(panels.REPLAY_BADGE) and "react now" not in narrow

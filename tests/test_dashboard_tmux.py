@@ -36,13 +36,28 @@ class TmuxPane:
         self.socket = str(tmp_path / f"{name}.tmux")  # a private server, its socket gone with tmp_path
         self.rc_file = tmp_path / f"{name}.rc"
         conf = tmp_path / "tmux.conf"
-        conf.write_text("set -g remain-on-exit on\nset -g default-terminal tmux-256color\n"
-                        f"set -g default-size {width}x{height}\nset -g status off\n")
+        conf.write_text(
+            "set -g remain-on-exit on\nset -g default-terminal tmux-256color\n"
+            f"set -g default-size {width}x{height}\nset -g status off\n"
+        )
         # the shell records the exit status itself: tmux does not always learn it (it may not reap the child)
         inner = shlex.join(["env", "-u", "EARL_CONFIG", f"PYTHONPATH={REPO}", *command])
         shell = f"{inner}; echo $? > {self.rc_file}"
-        self.tmux("-f", str(conf), "new-session", "-d", "-s", "dash", "-x", str(width), "-y", str(height),
-                  "-c", str(REPO), shlex.join(["sh", "-c", shell]))
+        self.tmux(
+            "-f",
+            str(conf),
+            "new-session",
+            "-d",
+            "-s",
+            "dash",
+            "-x",
+            str(width),
+            "-y",
+            str(height),
+            "-c",
+            str(REPO),
+            shlex.join(["sh", "-c", shell]),
+        )
 
     def command_pid(self) -> int:
         """The dashboard's pid: the only child of the pane's shell."""
@@ -52,13 +67,18 @@ class TmuxPane:
         return int(children[0])
 
     def exit_status(self, timeout: float) -> int:
-        written = wait_for(lambda: self.rc_file.is_file() and self.rc_file.read_text().strip(), timeout,
-                           lambda: f"the command to exit; the screen:\n{self.capture()}", interval=0.1)
+        written = wait_for(
+            lambda: self.rc_file.is_file() and self.rc_file.read_text().strip(),
+            timeout,
+            lambda: f"the command to exit; the screen:\n{self.capture()}",
+            interval=0.1,
+        )
         return int(written)
 
     def tmux(self, *args: str) -> str:
-        return subprocess.run(["tmux", "-S", self.socket, *args], check=True, capture_output=True, text=True,
-                              timeout=10).stdout
+        return subprocess.run(
+            ["tmux", "-S", self.socket, *args], check=True, capture_output=True, text=True, timeout=10
+        ).stdout
 
     def capture(self) -> str:
         return self.tmux("capture-pane", "-p", "-t", "dash")
@@ -68,6 +88,7 @@ class TmuxPane:
 
     def wait_for(self, condition, timeout: float, what: str) -> str:
         """The screen, once `condition(screen)` holds."""
+
         def shown() -> str:
             screen = self.capture()
             if condition(screen):
@@ -89,8 +110,11 @@ def shown_trial(screen: str) -> int | None:
 
 def check_live_dashboard(pane: TmuxPane, timeout: float) -> None:
     """The maze is drawn and the trial counter moves between two captures; SIGTERM ends it cleanly."""
-    first = pane.wait_for(lambda s: "maze reference" in s and "████" in s and shown_trial(s) is not None,
-                          timeout, "the maze and a trial counter")
+    first = pane.wait_for(
+        lambda s: "maze reference" in s and "████" in s and shown_trial(s) is not None,
+        timeout,
+        "the maze and a trial counter",
+    )
     start = shown_trial(first)
     pane.wait_for(lambda s: (shown_trial(s) or 0) > start, timeout, f"the trial counter to pass {start}")
     os.kill(pane.command_pid(), signal.SIGTERM)
@@ -103,22 +127,60 @@ def publish_a_run(bus: Bus, stop: threading.Event) -> None:
     trials = bus.publisher("agent/trial", history=200)
     trial = 1
     while not stop.is_set():
-        bus.publish("agent/status", AgentStatus(session="tmux", setting="non-social", run=0, trial=trial,
-                                                state="running", paced=False, time=time.time()))
+        bus.publish(
+            "agent/status",
+            AgentStatus(
+                session="tmux", setting="non-social", run=0, trial=trial, state="running", paced=False, time=time.time()
+            ),
+        )
         for n in range(1, 6):
-            bus.publish("agent/step", AgentStep(
-                session="tmux", setting="non-social", run=0, trial=trial, step=n, x=150.0 - 3 * n, y=70.0,
-                heading=8, cell=(7, 3), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                td_error=0.0, preferences=[0.0] * 5, in_social_cell=False, paced=False, time=time.time()))
+            bus.publish(
+                "agent/step",
+                AgentStep(
+                    session="tmux",
+                    setting="non-social",
+                    run=0,
+                    trial=trial,
+                    step=n,
+                    x=150.0 - 3 * n,
+                    y=70.0,
+                    heading=8,
+                    cell=(7, 3),
+                    action=0,
+                    env_reward=0.0,
+                    social_reward=0.0,
+                    value=0.0,
+                    next_value=0.0,
+                    td_error=0.0,
+                    preferences=[0.0] * 5,
+                    in_social_cell=False,
+                    paced=False,
+                    time=time.time(),
+                ),
+            )
             stop.wait(0.05)
-        trials.put(messages.encode(AgentTrial(session="tmux", setting="non-social", run=0, trial=trial,
-                                              steps=3000 - 10 * trial, capped=False, env_reward=10.0,
-                                              social_reward=0.0, social_events=0, time=time.time())))
+        trials.put(
+            messages.encode(
+                AgentTrial(
+                    session="tmux",
+                    setting="non-social",
+                    run=0,
+                    trial=trial,
+                    steps=3000 - 10 * trial,
+                    capped=False,
+                    env_reward=10.0,
+                    social_reward=0.0,
+                    social_events=0,
+                    time=time.time(),
+                )
+            )
+        )
         trial += 1
 
 
 def wait_for_agent(endpoint: str, rig_id: str, up: subprocess.Popen, timeout: float) -> None:
     """Until `earl up`'s router accepts clients and its agent is alive (the dashboard needs a router)."""
+
     def agent_alive() -> bool:
         assert up.poll() is None, f"earl up exited with {up.returncode}"
         try:
@@ -136,8 +198,11 @@ def test_dashboard_in_tmux_against_a_router_and_publisher(router, tmp_path):
     agent = Bus.connect(router, process="agent", rig_id="tmuxrig")
     publisher = threading.Thread(target=publish_a_run, args=(agent, stop), daemon=True)
     publisher.start()
-    pane = TmuxPane("router", [sys.executable, "-m", "processes.dashboard", "--connect", router,
-                               "--set", "rig.rig_id=tmuxrig"], tmp_path)
+    pane = TmuxPane(
+        "router",
+        [sys.executable, "-m", "processes.dashboard", "--connect", router, "--set", "rig.rig_id=tmuxrig"],
+        tmp_path,
+    )
     try:
         check_live_dashboard(pane, timeout=30)
     finally:
@@ -150,12 +215,34 @@ def test_dashboard_in_tmux_against_a_router_and_publisher(router, tmp_path):
 def publish_a_paced_step(bus: Bus, stop: threading.Event) -> None:
     """A stand-in agent held in the social cell during setting a's window: every step paced."""
     while not stop.is_set():
-        bus.publish("agent/status", AgentStatus(session="tmux", setting="a", run=0, trial=23, state="running",
-                                                paced=True, time=time.time()))
-        bus.publish("agent/step", AgentStep(
-            session="tmux", setting="a", run=0, trial=23, step=140, x=72.0, y=66.0, heading=8, cell=(3, 3),
-            action=1, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0, td_error=0.0,
-            preferences=[0.0] * 5, in_social_cell=True, paced=True, time=time.time()))
+        bus.publish(
+            "agent/status",
+            AgentStatus(session="tmux", setting="a", run=0, trial=23, state="running", paced=True, time=time.time()),
+        )
+        bus.publish(
+            "agent/step",
+            AgentStep(
+                session="tmux",
+                setting="a",
+                run=0,
+                trial=23,
+                step=140,
+                x=72.0,
+                y=66.0,
+                heading=8,
+                cell=(3, 3),
+                action=1,
+                env_reward=0.0,
+                social_reward=0.0,
+                value=0.0,
+                next_value=0.0,
+                td_error=0.0,
+                preferences=[0.0] * 5,
+                in_social_cell=True,
+                paced=True,
+                time=time.time(),
+            ),
+        )
         stop.wait(0.2)
 
 
@@ -169,11 +256,19 @@ def test_a_paced_step_in_tmux_shows_the_cue_and_every_key(size, router, tmp_path
     publisher = threading.Thread(target=publish_a_paced_step, args=(agent, stop), daemon=True)
     publisher.start()
     width, height = size
-    pane = TmuxPane("paced", [sys.executable, "-m", "processes.dashboard", "--connect", router,
-                              "--set", "rig.rig_id=pacedrig"], tmp_path, width=width, height=height)
+    pane = TmuxPane(
+        "paced",
+        [sys.executable, "-m", "processes.dashboard", "--connect", router, "--set", "rig.rig_id=pacedrig"],
+        tmp_path,
+        width=width,
+        height=height,
+    )
     try:
-        screen = pane.wait_for(lambda s: "◆ PACED: react now ◆" in s.splitlines()[0] and "● agent" in s, 60,
-                               f"the paced cue on the status line at {size}")
+        screen = pane.wait_for(
+            lambda s: "◆ PACED: react now ◆" in s.splitlines()[0] and "● agent" in s,
+            60,
+            f"the paced cue on the status line at {size}",
+        )
         assert "PACED" in next(line for line in screen.splitlines() if "╭─" in line and "reference" in line)
         assert "l log axis" in screen and "c calibrate" in screen and "o head" in screen, screen
         keep = os.environ.get("EARL_DASHBOARD_CAPTURE_DIR")
@@ -192,14 +287,32 @@ def test_dashboard_in_tmux_with_usrpwd_credentials(port, tmp_path):
     (tmp_path / "users").write_text("experimenter:correct-horse\n")
     (tmp_path / "credentials").write_text("experimenter:correct-horse\n")
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = open_test_router(endpoint, rig_id="authrig", require_credentials=True,
-                              credentials_file=str(tmp_path / "users"), local_users=["experimenter"])
+    router = open_test_router(
+        endpoint,
+        rig_id="authrig",
+        require_credentials=True,
+        credentials_file=str(tmp_path / "users"),
+        local_users=["experimenter"],
+    )
     stop = threading.Event()
     agent = Bus.connect(endpoint, process="agent", rig_id="authrig", user="experimenter", password="correct-horse")
     publisher = threading.Thread(target=publish_a_run, args=(agent, stop), daemon=True)
     publisher.start()
-    pane = TmuxPane("auth", [sys.executable, "-m", "processes.dashboard", "--connect", endpoint,
-                             "--credentials", str(tmp_path / "credentials"), "--set", "rig.rig_id=authrig"], tmp_path)
+    pane = TmuxPane(
+        "auth",
+        [
+            sys.executable,
+            "-m",
+            "processes.dashboard",
+            "--connect",
+            endpoint,
+            "--credentials",
+            str(tmp_path / "credentials"),
+            "--set",
+            "rig.rig_id=authrig",
+        ],
+        tmp_path,
+    )
     try:
         check_live_dashboard(pane, timeout=30)
     finally:
@@ -215,10 +328,23 @@ def test_dashboard_in_tmux_with_usrpwd_credentials(port, tmp_path):
 def test_dashboard_in_tmux_against_earl_up(port, tmp_path):
     rig_id = f"tmux{os.getpid()}"
     endpoint = f"tcp/127.0.0.1:{port}"
-    overrides = ["--set", f"rig.rig_id={rig_id}", "--set", f"rig.connect={endpoint}",
-                 "--set", f"router.listen={endpoint}", "--set", f"rig.session_dir={tmp_path / 'sessions'}"]
-    up = subprocess.Popen([sys.executable, "-m", "rig.cli", "up", "--headless", *overrides], cwd=REPO,
-                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    overrides = [
+        "--set",
+        f"rig.rig_id={rig_id}",
+        "--set",
+        f"rig.connect={endpoint}",
+        "--set",
+        f"router.listen={endpoint}",
+        "--set",
+        f"rig.session_dir={tmp_path / 'sessions'}",
+    ]
+    up = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "up", "--headless", *overrides],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     pane = None
     try:
         wait_for_agent(endpoint, rig_id, up, timeout=60)
@@ -263,13 +389,29 @@ def test_ctrl_c_or_q_in_the_dashboard_stops_all_of_earl_up(key, port, tmp_path):
     """`earl up` in a real terminal: the dashboard's Ctrl-C (a key in raw mode, not SIGINT) stops the rig as q does."""
     rig_id = f"cc{os.getpid()}{key[0]}"
     endpoint = f"tcp/127.0.0.1:{port}"
-    overrides = ["--set", f"rig.rig_id={rig_id}", "--set", f"rig.connect={endpoint}",
-                 "--set", f"router.listen={endpoint}", "--set", f"rig.session_dir={tmp_path / 'sessions'}"]
-    pane = TmuxPane("up", [sys.executable, "-m", "rig.cli", "up", "--log-dir", str(tmp_path / "logs"), *overrides],
-                    tmp_path, width=120, height=40)
+    overrides = [
+        "--set",
+        f"rig.rig_id={rig_id}",
+        "--set",
+        f"rig.connect={endpoint}",
+        "--set",
+        f"router.listen={endpoint}",
+        "--set",
+        f"rig.session_dir={tmp_path / 'sessions'}",
+    ]
+    pane = TmuxPane(
+        "up",
+        [sys.executable, "-m", "rig.cli", "up", "--log-dir", str(tmp_path / "logs"), *overrides],
+        tmp_path,
+        width=120,
+        height=40,
+    )
     try:
-        pane.wait_for(lambda s: "maze reference" in s and "● agent" in s and "q quit" in s, 120,
-                      "the dashboard of earl up with a live agent")
+        pane.wait_for(
+            lambda s: "maze reference" in s and "● agent" in s and "q quit" in s,
+            120,
+            "the dashboard of earl up with a live agent",
+        )
         rig = descendants(pane.command_pid()) | {pane.command_pid()}
         assert len(rig) >= 5, f"expected the router, the processes and the dashboard, found {rig}"
         pane.tmux("send-keys", "-t", "dash", key)

@@ -29,8 +29,9 @@ DISK_MB = 8
 def small_disk(tmp_path):
     mount = tmp_path / "disk"
     mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={DISK_MB}m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
+    made = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={DISK_MB}m", "tmpfs", str(mount)], capture_output=True, text=True
+    )
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
     try:
@@ -65,8 +66,7 @@ def test_a_full_disk_at_floor_zero_holds_every_process_and_they_go_on(small_disk
     watcher.subscribe("agent/trial", trials.append)
     try:
         agent = spawn.start("agent1", agent_args)
-        recorder = spawn.start("recorder", ["-m", "processes.recorder", *shared,
-                                            "--set", "recorder.chunk_seconds=0.2"])
+        recorder = spawn.start("recorder", ["-m", "processes.recorder", *shared, "--set", "recorder.chunk_seconds=0.2"])
         wait_for(lambda: len(trials) >= 3, 120, "three trials")
         fill(small_disk)
 
@@ -79,6 +79,7 @@ def test_a_full_disk_at_floor_zero_holds_every_process_and_they_go_on(small_disk
             return isinstance(latest, AgentStatus) and latest.state == "disk-full"
 
         wait_for(lambda: held(agent), 60, "the agent to hold on a full disk")
+
         def recorder_held() -> bool:  # traffic it cannot compress away, so its next chunk must hit the disk
             assert recorder.poll() is None, recorder.log_path.read_text()
             noise = LogRecord(process="watcher", level="INFO", message=base64.b64encode(os.urandom(30_000)).decode())
@@ -98,8 +99,11 @@ def test_a_full_disk_at_floor_zero_holds_every_process_and_they_go_on(small_disk
         done = len(trials)
         (small_disk / "filler").unlink()
         wait_for(lambda: agent.poll() is None and len(trials) >= done + 2, 120, "trials after space is back")
-        wait_for(lambda: recorder.poll() is None and "disk space is back" in recorder.log_path.read_text(), 60,
-                 "the recorder to go on")
+        wait_for(
+            lambda: recorder.poll() is None and "disk space is back" in recorder.log_path.read_text(),
+            60,
+            "the recorder to go on",
+        )
         agent.send_signal(signal.SIGTERM)
         recorder.send_signal(signal.SIGTERM)
         assert agent.wait(timeout=60) == 0 and recorder.wait(timeout=60) == 0
@@ -110,5 +114,4 @@ def test_a_full_disk_at_floor_zero_holds_every_process_and_they_go_on(small_disk
     (session,) = [p for p in sessions.iterdir() if p.is_dir()]
     gaps = [read_metadata(p) for p in part_paths(session) if "gap_dropped" in read_metadata(p)]
     assert gaps and float(gaps[0]["gap_end"]) > float(gaps[0]["gap_start"])
-    assert sessions_main(["check", str(session), *shared, "--set", "agent.cap=100", "--set",
-                          "agent.trials=2000"]) == 0
+    assert sessions_main(["check", str(session), *shared, "--set", "agent.cap=100", "--set", "agent.trials=2000"]) == 0

@@ -21,8 +21,12 @@ def protocol(sizes: dict) -> tuple[int, int, int, int]:
     settings = load_settings().values()
     non_social = sum(1 for s in settings if not s.social)
     social = sum(1 for s in settings if s.social)
-    return non_social * sizes["runs"], social, sizes["social_runs"], non_social * sizes["runs"] + social * sizes[
-        "social_runs"]
+    return (
+        non_social * sizes["runs"],
+        social,
+        sizes["social_runs"],
+        non_social * sizes["runs"] + social * sizes["social_runs"],
+    )
 
 
 def quoted(sizes: dict) -> str:
@@ -51,5 +55,6 @@ def test_every_protocol_size_in_the_docs_is_todays_or_says_it_was_then():
                     stale.append(f"{path.name}: {match.group(0)!r} in {line.strip()[:100]!r}")
                 if match.group(4) is not None and size in today:
                     assert int(match.group(4)) == size[0] + size[1] * size[2], line
-    assert not stale, "protocol sizes the settings file does not make (add 'at the time' if historical):\n" + \
-        "\n".join(stale)
+    assert not stale, "protocol sizes the settings file does not make (add 'at the time' if historical):\n" + "\n".join(
+        stale
+    )

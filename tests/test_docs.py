@@ -18,8 +18,12 @@ def tracked_text_files() -> list[Path]:
 def test_nothing_cites_a_design_document_outside_the_repository():
     # the words are split so that this file does not match itself
     stale = re.compile("DESIGN" + r" sections?|" + "shared" + "/reference|/work" + "/shared")
-    hits = [f"{f.relative_to(ROOT)}:{n}" for f in tracked_text_files()
-            for n, line in enumerate(f.read_text(errors="replace").splitlines(), 1) if stale.search(line)]
+    hits = [
+        f"{f.relative_to(ROOT)}:{n}"
+        for f in tracked_text_files()
+        for n, line in enumerate(f.read_text(errors="replace").splitlines(), 1)
+        if stale.search(line)
+    ]
     assert not hits, f"cite docs/design.md instead: {hits}"
 
 

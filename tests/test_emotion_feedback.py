@@ -39,8 +39,9 @@ def test_beta_follows_pleasure_and_learning_rate_follows_arousal():
 
 
 def test_bad_axes_are_made_safe():
-    cfg = EmotionSection(as_intrinsic_reward=True, intrinsic_reward_scale=1.0, as_meta_parameter="beta",
-                         meta_parameter_scale=1.0)
+    cfg = EmotionSection(
+        as_intrinsic_reward=True, intrinsic_reward_scale=1.0, as_meta_parameter="beta", meta_parameter_scale=1.0
+    )
     # Out of range (a sender not using this codebase) is clamped; nan reads as neutral.
     assert feedback(state(pleasure=7.0), cfg) == Feedback(extra_reward=1.0, beta_scale=2.0)
     assert feedback(state(pleasure=math.nan), cfg) == NEUTRAL
@@ -78,9 +79,16 @@ def drive(cfg: EmotionSection | None, steps: int = STEPS) -> tuple[list[int], di
             run.set_meta(beta_scale=fb.beta_scale, lr_scale=fb.lr_scale)
             pending = run.act()
             result = run.learn(0.0, extra_reward=fb.extra_reward)
-            emotion = model.step(Transition(env_reward=pending.env_reward, social_reward=result.social_reward,
-                                            value=result.value, next_value=result.next_value,
-                                            td_error=result.td_error, done=pending.done))
+            emotion = model.step(
+                Transition(
+                    env_reward=pending.env_reward,
+                    social_reward=result.social_reward,
+                    value=result.value,
+                    next_value=result.next_value,
+                    td_error=result.td_error,
+                    done=pending.done,
+                )
+            )
             latest = emotion.to_message(cfg.model)
         actions.append(pending.action)
     return actions, run.weights()
@@ -97,18 +105,23 @@ def same_weights(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
 
 @pytest.mark.parametrize("model", ["tdrl", "rolls"])
 def test_switched_off_is_identical_to_no_emotion_at_all(without_emotion, model):
-    actions, weights = drive(EmotionSection(model=model, as_expression=True, as_intrinsic_reward=False,
-                                            as_meta_parameter="none"))
+    actions, weights = drive(
+        EmotionSection(model=model, as_expression=True, as_intrinsic_reward=False, as_meta_parameter="none")
+    )
     assert actions == without_emotion[0]
     assert same_weights(weights, without_emotion[1])
 
 
-@pytest.mark.parametrize("cfg", [
-    EmotionSection(model="tdrl", as_intrinsic_reward=True, intrinsic_reward_scale=0.1),
-    EmotionSection(model="rolls", as_intrinsic_reward=True, intrinsic_reward_scale=0.1),
-    EmotionSection(model="rolls", as_meta_parameter="beta", meta_parameter_scale=1.0),
-    EmotionSection(model="rolls", as_meta_parameter="learning_rate", meta_parameter_scale=0.5),
-], ids=["intrinsic-tdrl", "intrinsic-rolls", "beta-rolls", "learning-rate-rolls"])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        EmotionSection(model="tdrl", as_intrinsic_reward=True, intrinsic_reward_scale=0.1),
+        EmotionSection(model="rolls", as_intrinsic_reward=True, intrinsic_reward_scale=0.1),
+        EmotionSection(model="rolls", as_meta_parameter="beta", meta_parameter_scale=1.0),
+        EmotionSection(model="rolls", as_meta_parameter="learning_rate", meta_parameter_scale=0.5),
+    ],
+    ids=["intrinsic-tdrl", "intrinsic-rolls", "beta-rolls", "learning-rate-rolls"],
+)
 def test_each_switch_changes_what_the_agent_does(without_emotion, cfg):
     actions, weights = drive(cfg)
     assert actions != without_emotion[0]

@@ -9,8 +9,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rig.config import ConfigError
-from rig.emotion import (ENTRY_POINT_GROUP, Emotion, RollsModel, TDRLModel, Transition, create_model,
-                         known_models, model_parameters, register, unregister)
+from rig.emotion import (
+    ENTRY_POINT_GROUP,
+    Emotion,
+    RollsModel,
+    TDRLModel,
+    Transition,
+    create_model,
+    known_models,
+    model_parameters,
+    register,
+    unregister,
+)
 from rig.emotion.dynamics import GEBHARD_PAD, accumulate, pad_from_intensities, squash
 from rig.messages import AgentStep
 
@@ -35,7 +45,7 @@ def test_rolls_reward_presented_gives_pleasure_that_decays():
     assert first.pleasure > 0
     for k in range(1, 6):
         later = model.step(QUIET)
-        assert later.intensities["pleasure"] == pytest.approx(g(10, 2) * 0.9 ** k)
+        assert later.intensities["pleasure"] == pytest.approx(g(10, 2) * 0.9**k)
     assert 0 < later.pleasure < first.pleasure
 
 
@@ -97,8 +107,9 @@ def test_rolls_trial_end_forgets_what_was_being_received():
 
 def test_rolls_negative_value_is_a_secondary_punisher():
     model = RollsModel(reward_scale=2.0)
-    assert model.step(Transition(value=0.0, next_value=-1.0, td_error=-0.99)).intensities["fear"] \
-        == pytest.approx(g(1, 2))
+    assert model.step(Transition(value=0.0, next_value=-1.0, td_error=-0.99)).intensities["fear"] == pytest.approx(
+        g(1, 2)
+    )
 
 
 # --- TDRL ------------------------------------------------------------------------------------------
@@ -111,7 +122,7 @@ def test_tdrl_positive_td_error_gives_joy_that_decays():
     assert first.intensities["distress"] == 0
     assert first.intensities["hope"] == first.intensities["fear"] == 0  # trial over: nothing to anticipate
     for k in range(1, 4):
-        assert model.step(QUIET).intensities["joy"] == pytest.approx(g(10, 1) * 0.8 ** k)
+        assert model.step(QUIET).intensities["joy"] == pytest.approx(g(10, 1) * 0.8**k)
 
 
 def test_tdrl_negative_td_error_gives_distress():
@@ -144,9 +155,27 @@ def test_reset_returns_to_neutral():
 
 
 def test_transition_from_agent_step():
-    step = AgentStep(session="s", setting="a", run=3, trial=21, step=7, x=1.0, y=2.0, heading=8,
-                     cell=(1, 2), action=0, env_reward=0.0, social_reward=2.0, value=1.5, next_value=2.0,
-                     td_error=2.48, preferences=[0.0] * 5, in_social_cell=True, paced=True, done=False)
+    step = AgentStep(
+        session="s",
+        setting="a",
+        run=3,
+        trial=21,
+        step=7,
+        x=1.0,
+        y=2.0,
+        heading=8,
+        cell=(1, 2),
+        action=0,
+        env_reward=0.0,
+        social_reward=2.0,
+        value=1.5,
+        next_value=2.0,
+        td_error=2.48,
+        preferences=[0.0] * 5,
+        in_social_cell=True,
+        paced=True,
+        done=False,
+    )
     t = Transition.from_step(step)
     assert (t.reward, t.value, t.next_value, t.td_error) == (2.0, 1.5, 2.0, 2.48)
     assert (t.run, t.trial, t.step) == (3, 21, 7)
@@ -157,10 +186,16 @@ def test_transition_from_agent_step():
 
 # --- bounds under random transitions ---------------------------------------------------------------
 
-numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
-                    st.floats(min_value=-20, max_value=20))
-transitions = st.builds(Transition, env_reward=numbers, social_reward=numbers, value=numbers,
-                        next_value=numbers, td_error=numbers, done=st.booleans())
+numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(min_value=-20, max_value=20))
+transitions = st.builds(
+    Transition,
+    env_reward=numbers,
+    social_reward=numbers,
+    value=numbers,
+    next_value=numbers,
+    td_error=numbers,
+    done=st.booleans(),
+)
 models = st.sampled_from(["rolls", "tdrl"])
 params = st.fixed_dictionaries({}, optional={"decay": st.floats(0, 0.999), "pad_gain": st.floats(0.01, 100)})
 
@@ -201,10 +236,15 @@ def test_unknown_model_names_the_key_and_lists_known_ones():
     assert "emotion.model" in text and "'plutchik'" in text and "rolls" in text and "tdrl" in text
 
 
-@pytest.mark.parametrize("params, key", [({"decay": 1.0}, "emotion.params.decay"),
-                                         ({"reward_scale": 0}, "emotion.params.reward_scale"),
-                                         ({"speed": 1.0}, "emotion.params.speed"),
-                                         ({"decay": "fast"}, "emotion.params.decay")])
+@pytest.mark.parametrize(
+    "params, key",
+    [
+        ({"decay": 1.0}, "emotion.params.decay"),
+        ({"reward_scale": 0}, "emotion.params.reward_scale"),
+        ({"speed": 1.0}, "emotion.params.speed"),
+        ({"decay": "fast"}, "emotion.params.decay"),
+    ],
+)
 def test_bad_parameters_name_the_key(params, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         create_model("rolls", params)
@@ -221,6 +261,7 @@ def scratch_names():
 
 def test_register_adds_a_model_without_editing_the_registry(scratch_names):
     scratch_names += ["test-constant"]
+
     @register("test-constant")
     class Constant:
         def __init__(self, level: float = 0.5) -> None:
@@ -249,7 +290,8 @@ def test_register_rejects_objects_that_are_not_models(scratch_names):
 
 def test_entry_point_plugins_are_discovered(tmp_path, monkeypatch):
     """A researcher's installed package (a real dist-info on sys.path) provides a model by entry point."""
-    (tmp_path / "earl_test_plugin.py").write_text(textwrap.dedent("""
+    (tmp_path / "earl_test_plugin.py").write_text(
+        textwrap.dedent("""
         from rig.emotion import Emotion
 
         class Gloomy:
@@ -259,13 +301,14 @@ def test_entry_point_plugins_are_discovered(tmp_path, monkeypatch):
                 pass
             def step(self, transition):
                 return Emotion(-self.depth, 0.0, 0.0, {"gloom": self.depth})
-        """))
+        """)
+    )
     dist = tmp_path / "earl_test_plugin-1.0.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: earl-test-plugin\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\n"
-                                           "gloomy = earl_test_plugin:Gloomy\n"
-                                           "broken = earl_test_plugin_missing:Nothing\n")
+    (dist / "entry_points.txt").write_text(
+        f"[{ENTRY_POINT_GROUP}]\ngloomy = earl_test_plugin:Gloomy\nbroken = earl_test_plugin_missing:Nothing\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     try:
         assert {"gloomy", "broken"} <= set(known_models())

@@ -20,9 +20,22 @@ ROOT = Path(__file__).resolve().parents[1]
 def agent_step(run: int, trial: int, step: int, **values) -> AgentStep:
     fields = dict(env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0, td_error=0.0, done=False)
     fields.update(values)
-    return AgentStep(session="test", setting="a", run=run, trial=trial, step=step, x=0.0, y=0.0,
-                     heading=8, cell=(0, 0), action=0, preferences=[0.0] * 5, in_social_cell=False,
-                     paced=False, **fields)
+    return AgentStep(
+        session="test",
+        setting="a",
+        run=run,
+        trial=trial,
+        step=step,
+        x=0.0,
+        y=0.0,
+        heading=8,
+        cell=(0, 0),
+        action=0,
+        preferences=[0.0] * 5,
+        in_social_cell=False,
+        paced=False,
+        **fields,
+    )
 
 
 # A run's opening: a happy face in the social cell, leaving it, a fearful face, then the food.
@@ -93,8 +106,7 @@ def test_service_skips_provisional_steps(loop_factory):
     steps_before = service.steps
     # A paced step: first provisional (no TD error yet), then complete.
     agent.publish("agent/step", agent_step(4, 1, 1, value=2.0, provisional=True))
-    agent.publish("agent/step", agent_step(4, 1, 1, value=2.0, next_value=3.0, social_reward=2.0,
-                                           td_error=2.97))
+    agent.publish("agent/step", agent_step(4, 1, 1, value=2.0, next_value=3.0, social_reward=2.0, td_error=2.97))
     agent.publish("agent/step", agent_step(4, 1, 2, value=3.0, next_value=3.0, td_error=-0.03))
     first, second = drain_run(states, 4, 2)
     assert (first.step, second.step) == (1, 2)
@@ -113,8 +125,10 @@ def test_service_survives_malformed_and_extreme_steps(loop_factory):
     probe_until_routed(agent, states)
     for payload in (b"not json", b"{}", b'{"schema":"agent.step/1","run":"x"}', b"\xff"):
         agent.put_raw("agent/step", payload)
-    agent.publish("agent/step", agent_step(2, 1, 1, env_reward=1e308, social_reward=1e308, value=-1e308,
-                                           next_value=-1e308, td_error=1e308))
+    agent.publish(
+        "agent/step",
+        agent_step(2, 1, 1, env_reward=1e308, social_reward=1e308, value=-1e308, next_value=-1e308, td_error=1e308),
+    )
     (state,) = drain_run(states, 2, 1)
     assert all(-1.0 <= axis <= 1.0 for axis in (state.pleasure, state.arousal, state.dominance))
     assert service.failures == 0
@@ -165,9 +179,23 @@ def test_earl_emotion_process_end_to_end(router, bus_factory):
     states: queue.Queue = queue.Queue()
     head.subscribe("emotion/state", states.put, history=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "processes.emotion", "--set", f'rig.connect="{router}"',
-                             "--set", 'emotion.model="tdrl"', "--set", "emotion.params={decay=0.5}"],
-                            cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "processes.emotion",
+            "--set",
+            f'rig.connect="{router}"',
+            "--set",
+            'emotion.model="tdrl"',
+            "--set",
+            "emotion.params={decay=0.5}",
+        ],
+        cwd=ROOT,
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         neutral = states.get(timeout=20)  # the cached neutral state, delivered to us as a late joiner
         assert (neutral.model, neutral.pleasure, neutral.step) == ("tdrl", 0.0, 0)
@@ -190,7 +218,12 @@ def test_earl_emotion_process_end_to_end(router, bus_factory):
 
 
 def test_earl_emotion_refuses_an_unknown_model():
-    done = subprocess.run([sys.executable, "-m", "processes.emotion", "--set", 'emotion.model="nope"'],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "processes.emotion", "--set", 'emotion.model="nope"'],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 2
     assert "emotion.model" in done.stderr and "rolls" in done.stderr and "tdrl" in done.stderr

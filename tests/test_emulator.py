@@ -12,7 +12,16 @@ import pytest
 import serial
 
 from firmware_protocol.codec import (
-    FrameSplitter, GetStatus, Hello, HelloReply, ResetReason, SetPose, SetWatchdog, Status, decode, encode,
+    FrameSplitter,
+    GetStatus,
+    Hello,
+    HelloReply,
+    ResetReason,
+    SetPose,
+    SetWatchdog,
+    Status,
+    decode,
+    encode,
 )
 from firmware_protocol.emulator import CEmulator, Emulator, Faults
 from rig.head.link import HeadLink, HeadLinkError
@@ -48,8 +57,7 @@ FAULTY = [(Faults(corrupt=0.01, seed=1), 200), (Faults(drop=0.01, seed=2), 200)]
 
 @pytest.mark.parametrize("faults, count", FAULTY, ids=["corrupt-1%", "drop-1%"])
 def test_faulty_link_never_applies_a_wrong_pose(link_path, make_emulator, faults, count):
-    with make_emulator(link_path, faults) as emulator, \
-            HeadLink(str(link_path), reply_timeout=0.06, tries=3) as link:
+    with make_emulator(link_path, faults) as emulator, HeadLink(str(link_path), reply_timeout=0.06, tries=3) as link:
         check_faulty_run(emulator, link, faults, count)
 
 
@@ -68,8 +76,10 @@ def check_faulty_run(emulator, link: HeadLink, faults: Faults, count: int) -> No
 
 def test_delayed_replies_are_retried_and_never_double_applied(link_path):
     # Replies held back longer than the host waits: every command times out at least once.
-    with Emulator(link_path, Faults(delay_ms=40, seed=5)) as emulator, \
-            HeadLink(str(link_path), reply_timeout=0.03, tries=4) as link:
+    with (
+        Emulator(link_path, Faults(delay_ms=40, seed=5)) as emulator,
+        HeadLink(str(link_path), reply_timeout=0.03, tries=4) as link,
+    ):
         sent, acked = drive(link, 20)
         applied = check_no_wrong_pose(emulator, sent, acked)
         assert len(applied) == len(set(applied))
@@ -119,8 +129,12 @@ def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path, i
     if impl == "c":
         request.getfixturevalue("c_head_binary")  # built before the clock of this test starts
     link = tmp_path / "earl-x-head"
-    proc = subprocess.Popen([sys.executable, "-m", "processes.head_emulator", "--link", str(link), "--impl", impl],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "processes.head_emulator", "--link", str(link), "--impl", impl],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         path = proc.stdout.readline().strip()
         assert path.startswith("/dev/pts/")
@@ -144,8 +158,9 @@ def test_command_line_emulator_prints_its_pty_links_it_and_cleans_up(tmp_path, i
 
 
 def test_command_line_rejects_bad_fault_rates():
-    proc = subprocess.run([sys.executable, "-m", "processes.head_emulator", "--corrupt", "2"],
-                          capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        [sys.executable, "-m", "processes.head_emulator", "--corrupt", "2"], capture_output=True, text=True, timeout=30
+    )
     assert proc.returncode == 2 and "corrupt must be in [0, 1]" in proc.stderr
 
 
@@ -165,16 +180,22 @@ def test_a_firmware_reboot_is_met_with_a_new_handshake(link_path, make_emulator)
 
 
 def test_command_line_rejects_a_bad_watchdog():
-    proc = subprocess.run([sys.executable, "-m", "processes.head_emulator", "--watchdog-ms", "5"],
-                          capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        [sys.executable, "-m", "processes.head_emulator", "--watchdog-ms", "5"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert proc.returncode == 2 and "--watchdog-ms must be in [100, 10000]" in proc.stderr
 
 
 def test_the_protocol_package_stands_alone_without_the_rig():
     """A firmware author takes firmware_protocol/ alone: importing all of it loads nothing of rig/ or processes/."""
-    code = ("import sys, pkgutil, importlib, firmware_protocol\n"
-            "for m in pkgutil.walk_packages(firmware_protocol.__path__, 'firmware_protocol.'):\n"
-            "    importlib.import_module(m.name)\n"
-            "print(sorted(n for n in sys.modules if n.split('.')[0] in ('rig', 'processes')))")
+    code = (
+        "import sys, pkgutil, importlib, firmware_protocol\n"
+        "for m in pkgutil.walk_packages(firmware_protocol.__path__, 'firmware_protocol.'):\n"
+        "    importlib.import_module(m.name)\n"
+        "print(sorted(n for n in sys.modules if n.split('.')[0] in ('rig', 'processes')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -47,8 +47,15 @@ def test_social_rewards_follow_the_observer_through_the_camera(spawn, tmp_path):
     rig_id, port, sessions = f"e{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "sessions"
     settings = tmp_path / "settings.toml"
     settings.write_text(SETTINGS)
-    shared = [*rig_overrides(rig_id, port, sessions), "--set", f"agent.settings_file='{settings}'",
-              "--set", "agent.setting=e2e", "--set", "agent.maze=reference"]
+    shared = [
+        *rig_overrides(rig_id, port, sessions),
+        "--set",
+        f"agent.settings_file='{settings}'",
+        "--set",
+        "agent.setting=e2e",
+        "--set",
+        "agent.maze=reference",
+    ]
     start_router(spawn, rig_id, port, sessions)
     with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False) as watcher:
         faces: queue.Queue = queue.Queue()
@@ -57,8 +64,20 @@ def test_social_rewards_follow_the_observer_through_the_camera(spawn, tmp_path):
         watcher.subscribe("agent/step", steps.put)
         spawn.start("camera", ["-m", "processes.camera", *shared, "--set", f"camera.calibration_dir='{tmp_path}'"])
         drain_until(faces, lambda m: m.face_found, timeout=60)  # the camera tracks before the agent moves
-        spawn.start("agent", ["-m", "processes.agent", *shared, "--set", "agent.pace_seconds=0.25",
-                              "--set", "agent.trials=400", "--set", "agent.cap=400"])
+        spawn.start(
+            "agent",
+            [
+                "-m",
+                "processes.agent",
+                *shared,
+                "--set",
+                "agent.pace_seconds=0.25",
+                "--set",
+                "agent.trials=400",
+                "--set",
+                "agent.cap=400",
+            ],
+        )
         paced = []
         while len(paced) < PACED_STEPS:
             step = drain_until(steps, lambda s: s.paced and not s.provisional, timeout=90)
@@ -67,8 +86,11 @@ def test_social_rewards_follow_the_observer_through_the_camera(spawn, tmp_path):
     expected = [observer.expression(s.x, s.y, s.heading) for s in paced]
     applied = [REWARD_EXPRESSION[s.social_reward] if s.social_source == "face" else "no reading" for s in paced]
     agree = sum(e == a for e, a in zip(expected, applied))
-    detail = "\n".join(f"trial {s.trial} step {s.step} heading {s.heading}: observer {e}, agent {a}"
-                       for s, e, a in zip(paced, expected, applied) if e != a)
+    detail = "\n".join(
+        f"trial {s.trial} step {s.step} heading {s.heading}: observer {e}, agent {a}"
+        for s, e, a in zip(paced, expected, applied)
+        if e != a
+    )
     assert agree >= 0.95 * len(paced), f"{agree}/{len(paced)} agree; disagreements:\n{detail}"
     assert len(set(expected)) >= 2, f"the agent only saw {set(expected)} faces; the test proves too little"
     assert all(s.in_social_cell for s in paced)

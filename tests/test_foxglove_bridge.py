@@ -23,9 +23,13 @@ class WebSocketClient:
     def __init__(self, port: int) -> None:
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
         key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                           f"Sec-WebSocket-Protocol: {PROTOCOLS}\r\n\r\n").encode())
+        self.sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: {PROTOCOLS}\r\n\r\n"
+            ).encode()
+        )
         head = b""
         while b"\r\n\r\n" not in head:
             head += self.sock.recv(1)
@@ -51,8 +55,11 @@ class WebSocketClient:
     def send_json(self, value: dict) -> None:
         payload = json.dumps(value).encode()
         mask = os.urandom(4)
-        header = bytes([0x81]) + (bytes([0x80 | len(payload)]) if len(payload) < 126
-                                  else bytes([0x80 | 126]) + struct.pack(">H", len(payload)))
+        header = bytes([0x81]) + (
+            bytes([0x80 | len(payload)])
+            if len(payload) < 126
+            else bytes([0x80 | 126]) + struct.pack(">H", len(payload))
+        )
         self.sock.sendall(header + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
 
     def close(self) -> None:
@@ -64,10 +71,28 @@ def status() -> bytes:
 
 
 def step(i: int) -> bytes:
-    return messages.encode(AgentStep(session="s", setting="a", run=0, trial=1, step=i, x=1.5 + i, y=2.5, heading=3,
-                                     cell=(1, 2), action=0, env_reward=0.0, social_reward=0.0, value=0.0,
-                                     next_value=0.0, td_error=0.0, preferences=[0.2] * 5, in_social_cell=False,
-                                     paced=False))
+    return messages.encode(
+        AgentStep(
+            session="s",
+            setting="a",
+            run=0,
+            trial=1,
+            step=i,
+            x=1.5 + i,
+            y=2.5,
+            heading=3,
+            cell=(1, 2),
+            action=0,
+            env_reward=0.0,
+            social_reward=0.0,
+            value=0.0,
+            next_value=0.0,
+            td_error=0.0,
+            preferences=[0.2] * 5,
+            in_social_cell=False,
+            paced=False,
+        )
+    )
 
 
 def test_bus_keys_and_scene_topics_reach_a_foxglove_client(tmp_path):
@@ -77,16 +102,22 @@ def test_bus_keys_and_scene_topics_reach_a_foxglove_client(tmp_path):
         now = time.time_ns()
         bridge.log("agent/status", status(), now)
         bridge.log("agent/step", step(0), now)
-        face = messages.encode(FaceExpression(frame=1, capture_time=1.0, latency_ms=3.0, face_found=True,
-                                              intensities={"neutral": 0.1, "happy": 0.8, "fear": 0.1},
-                                              dominant="happy"))
+        face = messages.encode(
+            FaceExpression(
+                frame=1,
+                capture_time=1.0,
+                latency_ms=3.0,
+                face_found=True,
+                intensities={"neutral": 0.1, "happy": 0.8, "fear": 0.1},
+                dominant="happy",
+            )
+        )
         bridge.log("face/expression", face, now)
         bridge.log("camera/preview", b"\xff\xd8jpeg", now)
         client = WebSocketClient(bridge.port)
         channels = {}
         deadline = time.monotonic() + 20
-        wanted = {"/agent/status", "/agent/step", "/face/expression", "/camera/preview", "/scene/maze",
-                  "/scene/agent"}
+        wanted = {"/agent/status", "/agent/step", "/face/expression", "/camera/preview", "/scene/maze", "/scene/agent"}
         while not wanted <= set(channels):
             assert time.monotonic() < deadline, f"advertised so far: {sorted(channels)}"
             opcode, data = client.frame()
@@ -123,6 +154,7 @@ def test_bus_keys_and_scene_topics_reach_a_foxglove_client(tmp_path):
 
 def test_a_busy_port_is_a_clear_error():
     from rig.recording.foxglove_bridge import FoxgloveError
+
     first = FoxgloveBridge(port=free_port())
     try:
         with pytest.raises(FoxgloveError, match="recorder.foxglove_port"):
@@ -135,9 +167,13 @@ def handshake(port: int, offered: str) -> bytes:
     """The status line the bridge answers a WebSocket upgrade offering `offered` with."""
     with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
         key = base64.b64encode(os.urandom(16)).decode()
-        sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                      f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                      f"Sec-WebSocket-Protocol: {offered}\r\n\r\n").encode())
+        sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: {offered}\r\n\r\n"
+            ).encode()
+        )
         head = b""
         while b"\r\n" not in head and (byte := sock.recv(1)):
             head += byte
@@ -149,10 +185,20 @@ def test_the_bridge_speaks_the_subprotocols_docs_name():
     # accept the older foxglove.websocket.v1; a client offering only that gets HTTP 400
     bridge = FoxgloveBridge(port=free_port(), pose_hz=10)
     try:
-        answers = {offered: handshake(bridge.port, offered).split()[1]
-                   for offered in ("foxglove.sdk.v1", "foxglove.sdk.v1.1", "foxglove.websocket.v1",
-                                   "foxglove.websocket.v1, foxglove.sdk.v1")}
+        answers = {
+            offered: handshake(bridge.port, offered).split()[1]
+            for offered in (
+                "foxglove.sdk.v1",
+                "foxglove.sdk.v1.1",
+                "foxglove.websocket.v1",
+                "foxglove.websocket.v1, foxglove.sdk.v1",
+            )
+        }
     finally:
         bridge.close()
-    assert answers == {"foxglove.sdk.v1": b"101", "foxglove.sdk.v1.1": b"101", "foxglove.websocket.v1": b"400",
-                       "foxglove.websocket.v1, foxglove.sdk.v1": b"101"}
+    assert answers == {
+        "foxglove.sdk.v1": b"101",
+        "foxglove.sdk.v1.1": b"101",
+        "foxglove.websocket.v1": b"400",
+        "foxglove.websocket.v1, foxglove.sdk.v1": b"101",
+    }

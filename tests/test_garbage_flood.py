@@ -36,4 +36,5 @@ def test_every_process_survives_a_garbage_flood_and_its_log_stays_small(spawn, t
         assert "Traceback" not in text
         assert grown[name] <= LOG_BOUND_BYTES, (name, grown[name], text[-3000:])
     assert sorted(p.name for p in sessions.iterdir() if p.is_dir()) == [
-        p.parent.name for p in sessions.glob("*/session.json")]  # no directory for a made-up session
+        p.parent.name for p in sessions.glob("*/session.json")
+    ]  # no directory for a made-up session

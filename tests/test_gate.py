@@ -23,8 +23,11 @@ def test_live_run_equals_offline_run_through_trial_30_for_four_settings(tmp_path
     maze = tmp_path / "corridor.txt"
     maze.write_text(CORRIDOR)
     with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(lambda arm: run_arm(arm, tmp_path / "gate", maze=str(maze), cap=1000, through=30,
-                                                    stall_s=600.0), ARMS))
+        results = list(
+            pool.map(
+                lambda arm: run_arm(arm, tmp_path / "gate", maze=str(maze), cap=1000, through=30, stall_s=600.0), ARMS
+            )
+        )
     for result in results:
         assert result.agrees, f"{result.arm}: " + "\n".join(result.differences[:10])
         events = sum(r["social_events"] for r in result.live)

@@ -35,13 +35,16 @@ def angle_gap(a: float, b: float) -> float:
     return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
 
 
-@pytest.mark.parametrize("point, distance, first_corner", [
-    ((150, 70), math.hypot(70, 10) + 2 * 20 * R2, (80, 80)),  # start: west, a little down to the corner
-    ((70, 70), math.hypot(10, 30) + 20 * R2, (60, 100)),  # social cell: down the corridor
-    ((110, 30), math.hypot(30, 10) + math.hypot(20, 60) + 20 * R2, (80, 40)),  # top corridor, left way round
-    ((110, 130), 70.0, (40, 130)),  # bottom corridor: straight west to the food cell's edge
-    ((50, 130), 10.0, (40, 130)),
-])
+@pytest.mark.parametrize(
+    "point, distance, first_corner",
+    [
+        ((150, 70), math.hypot(70, 10) + 2 * 20 * R2, (80, 80)),  # start: west, a little down to the corner
+        ((70, 70), math.hypot(10, 30) + 20 * R2, (60, 100)),  # social cell: down the corridor
+        ((110, 30), math.hypot(30, 10) + math.hypot(20, 60) + 20 * R2, (80, 40)),  # top corridor, left way round
+        ((110, 130), 70.0, (40, 130)),  # bottom corridor: straight west to the food cell's edge
+        ((50, 130), 10.0, (40, 130)),
+    ],
+)
 def test_exact_distance_and_direction_match_hand_computed_paths(field, point, distance, first_corner):
     d, a = field.exact(*point)
     assert d == pytest.approx(distance, abs=1e-9)
@@ -98,7 +101,10 @@ def test_distance_lies_between_straight_line_and_grid_path_lengths(field):
         if maze.cell_kind(i, j) == FOOD:
             continue
         cx, cy = (i + 0.5) * CELL_SIZE, (j + 0.5) * CELL_SIZE
-        nearest = (min(max(cx, fi * CELL_SIZE), (fi + 1) * CELL_SIZE), min(max(cy, fj * CELL_SIZE), (fj + 1) * CELL_SIZE))
+        nearest = (
+            min(max(cx, fi * CELL_SIZE), (fi + 1) * CELL_SIZE),
+            min(max(cy, fj * CELL_SIZE), (fj + 1) * CELL_SIZE),
+        )
         d, _ = field.exact(cx, cy)
         assert math.dist((cx, cy), nearest) - 1e-9 <= d <= cells * CELL_SIZE + 1e-9
 

@@ -61,6 +61,7 @@ def last_host_pose(emulator: Emulator):
 
 # --- SerialHead ------------------------------------------------------------------------------------------
 
+
 def test_serial_head_satisfies_the_interface_and_moves(tmp_path):
     link = tmp_path / "head"
     with Emulator(link) as emulator:
@@ -127,9 +128,10 @@ def test_emotion_drives_the_head_and_stop_goes_to_neutral(tmp_path, loop_factory
         up = states.wait(lambda s: s.link == "up")
         assert "earl-head-emu" in up.firmware
         afraid = pad_to_pose(*EMOTIONS["afraid"])
-        state = states.wait(lambda s: s.commanded == afraid.joints and s.measured
-                            and to_milli(s.measured) == to_milli(afraid.joints),
-                            poke=lambda: bus.publish("emotion/state", emotion("afraid")))
+        state = states.wait(
+            lambda s: s.commanded == afraid.joints and s.measured and to_milli(s.measured) == to_milli(afraid.joints),
+            poke=lambda: bus.publish("emotion/state", emotion("afraid")),
+        )
         assert state.eye_rgb == afraid.rgb and not state.override
         assert last_host_pose(emulator).positions == to_milli(afraid.joints)
         stop.set()
@@ -147,8 +149,7 @@ def test_override_and_release(tmp_path, loop_factory, service_factory):
         bus = loop_factory("dashboard")
         states = States(bus)
         happy = pad_to_pose(*EMOTIONS["happy"])
-        states.wait(lambda s: s.commanded == happy.joints,
-                    poke=lambda: bus.publish("emotion/state", emotion("happy")))
+        states.wait(lambda s: s.commanded == happy.joints, poke=lambda: bus.publish("emotion/state", emotion("happy")))
         override = HeadCommand(action="override", pleasure=-0.5, joints={"lips": -1.0, "nose": 1.0})
         state = states.wait(lambda s: s.override, poke=lambda: bus.publish("cmd/head", override))
         assert state.commanded["lips"] == -1.0
@@ -160,8 +161,7 @@ def test_override_and_release(tmp_path, loop_factory, service_factory):
             held = states.wait(lambda s: True)
             assert held.override and held.commanded == state.commanded
         states.wait(lambda s: not s.override, poke=lambda: bus.publish("cmd/head", HeadCommand(action="release")))
-        states.wait(lambda s: s.commanded == bored.joints,
-                    poke=lambda: bus.publish("emotion/state", emotion("bored")))
+        states.wait(lambda s: s.commanded == bored.joints, poke=lambda: bus.publish("emotion/state", emotion("bored")))
 
 
 def test_waits_for_a_missing_port_and_recovers_from_an_unplug(tmp_path, loop_factory, service_factory):
@@ -173,8 +173,10 @@ def test_waits_for_a_missing_port_and_recovers_from_an_unplug(tmp_path, loop_fac
     relaxed = pad_to_pose(*EMOTIONS["relaxed"])
     bus.publish("emotion/state", emotion("relaxed"))
     with Emulator(link) as first:
-        states.wait(lambda s: s.link == "up" and s.commanded == relaxed.joints,
-                    poke=lambda: bus.publish("emotion/state", emotion("relaxed")))
+        states.wait(
+            lambda s: s.link == "up" and s.commanded == relaxed.joints,
+            poke=lambda: bus.publish("emotion/state", emotion("relaxed")),
+        )
         wait_for(lambda: last_host_pose(first).positions == to_milli(relaxed.joints))
     unplugged = states.wait(lambda s: s.link == "down")
     assert unplugged.measured == {}  # nothing is known about a head that is not there
@@ -182,8 +184,9 @@ def test_waits_for_a_missing_port_and_recovers_from_an_unplug(tmp_path, loop_fac
     with Emulator(link) as second:  # plugged back in: same host process, no restart
         states.wait(lambda s: s.link == "up")
         # the new device starts neutral; the service sends the current pose again
-        wait_for(lambda: any(a.source == "host" and a.positions == to_milli(relaxed.joints)
-                                      for a in second.applied_poses()))
+        wait_for(
+            lambda: any(a.source == "host" and a.positions == to_milli(relaxed.joints) for a in second.applied_poses())
+        )
 
 
 def test_a_noisy_cable_is_survived(tmp_path, loop_factory, service_factory):
@@ -194,8 +197,10 @@ def test_a_noisy_cable_is_survived(tmp_path, loop_factory, service_factory):
         states = States(bus)
         for name in ("happy", "angry", "bored"):
             pose = pad_to_pose(*EMOTIONS[name])
-            states.wait(lambda s: s.link == "up" and s.measured and to_milli(s.measured) == to_milli(pose.joints),
-                        poke=lambda: bus.publish("emotion/state", emotion(name)))
+            states.wait(
+                lambda s: s.link == "up" and s.measured and to_milli(s.measured) == to_milli(pose.joints),
+                poke=lambda: bus.publish("emotion/state", emotion(name)),
+            )
         sent = {to_milli(pad_to_pose(*EMOTIONS[n]).joints) for n in ("happy", "angry", "bored")}
         assert {a.positions for a in emulator.applied_poses() if a.source == "host"} <= sent | {NEUTRAL_MILLI}
         assert service.connects == 1  # a lost command is retried next cycle, not taken for an unplug
@@ -210,11 +215,27 @@ def test_bad_head_config_names_the_key():
 
 # --- the process --------------------------------------------------------------------------------------------
 
+
 def start_process(router: str, rig_id: str, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "processes.head", "--set", f"rig.connect={router}", "--set", f"rig.rig_id={rig_id}",
-         "--set", "head.port=emulator", "--set", "head.reconnect_seconds=0.1", *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "processes.head",
+            "--set",
+            f"rig.connect={router}",
+            "--set",
+            f"rig.rig_id={rig_id}",
+            "--set",
+            "head.port=emulator",
+            "--set",
+            "head.reconnect_seconds=0.1",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_process_sigterm_sends_neutral_and_a_crash_is_caught_by_the_watchdog(router, bus_factory):
@@ -250,8 +271,9 @@ def test_process_sigterm_sends_neutral_and_a_crash_is_caught_by_the_watchdog(rou
 
 
 def test_process_refuses_bad_config_with_the_key():
-    proc = subprocess.run([sys.executable, "-m", "processes.head", "--set", "head.tries=0"],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "processes.head", "--set", "head.tries=0"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2 and "head.tries" in proc.stderr
 
 

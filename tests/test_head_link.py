@@ -8,7 +8,17 @@ import pytest
 import serial
 
 from firmware_protocol.codec import (
-    DELIMITER, MAX_PACKET, Ack, DecodeError, ErrorCode, GetStatus, Packet, SetPose, SetWatchdog, Status, encode,
+    DELIMITER,
+    MAX_PACKET,
+    Ack,
+    DecodeError,
+    ErrorCode,
+    GetStatus,
+    Packet,
+    SetPose,
+    SetWatchdog,
+    Status,
+    encode,
 )
 from firmware_protocol.emulator import EmulatedHead, Faults
 from firmware_protocol.urlhandler.protocol_earlhead import serve
@@ -26,8 +36,11 @@ def test_clean_link_applies_every_pose_once():
     assert link.stats.retries == 0 and link.stats.bad_frames == 0
 
 
-@pytest.mark.parametrize("faults", [Faults(corrupt=0.01, seed=11), Faults(drop=0.01, seed=12),
-                                    Faults(corrupt=0.01, drop=0.01, seed=13)], ids=["corrupt", "drop", "both"])
+@pytest.mark.parametrize(
+    "faults",
+    [Faults(corrupt=0.01, seed=11), Faults(drop=0.01, seed=12), Faults(corrupt=0.01, drop=0.01, seed=13)],
+    ids=["corrupt", "drop", "both"],
+)
 def test_faulty_line_is_retried_and_never_applies_a_wrong_pose(faults):
     head = EmulatedHead(faults)
     with HeadLink(serve(head), reply_timeout=0.03, tries=4) as link:

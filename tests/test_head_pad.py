@@ -38,8 +38,9 @@ def test_neutral_pad_is_the_firmware_neutral():
 
 
 def test_expressions_read_the_right_way():
-    happy, bored, afraid, surprised = (pad_to_pose(*EMOTIONS[name])
-                                       for name in ("happy", "bored", "afraid", "surprised"))
+    happy, bored, afraid, surprised = (
+        pad_to_pose(*EMOTIONS[name]) for name in ("happy", "bored", "afraid", "surprised")
+    )
     assert happy.joints["lips"] > 0.5 > -0.5 > afraid.joints["lips"]  # smile / frown
     assert bored.joints["left_eyelid"] < 0 < surprised.joints["left_eyelid"]  # droopy / wide
     assert bored.joints["left_ear"] < 0 < happy.joints["left_ear"]

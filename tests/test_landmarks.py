@@ -45,12 +45,15 @@ def test_the_detector_runs_every_n_frames_and_landmarks_follow_the_head_in_betwe
     assert worst < 3.0  # pixels: tracking in a carried box finds the same points as a fresh detection
 
 
-@pytest.mark.parametrize("image", [
-    np.zeros((480, 640, 3), np.uint8),
-    np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8),
-    np.zeros((0, 0, 3), np.uint8),
-    np.zeros((480, 640), np.uint8),
-])
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.zeros((480, 640, 3), np.uint8),
+        np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8),
+        np.zeros((0, 0, 3), np.uint8),
+        np.zeros((480, 640), np.uint8),
+    ],
+)
 def test_no_face_and_garbage_frames_give_no_face(image):
     assert not LandmarkTracker().track(image).found
 
@@ -69,8 +72,14 @@ def test_cuts_to_no_face_frames_and_head_jumps_on_a_landmark_video(check):
     read as expressions, and after a jump wrong landmarks were tracked until the next detection."""
     rng = np.random.default_rng(2027)
     prototypes = calibrate_renders(photo_renderer(0.3, 0.5), LandmarkTracker(detect_every=1), rng, frames=3)
-    frames = cuts_and_jumps(lambda e, scene, r: render_photo({e: 1.0}, scene, r), no_face_frame, rng,
-                            segments=6, per_segment=22, cut_frames=6)
+    frames = cuts_and_jumps(
+        lambda e, scene, r: render_photo({e: 1.0}, scene, r),
+        no_face_frame,
+        rng,
+        segments=6,
+        per_segment=22,
+        cut_frames=6,
+    )
     result = evaluate_sequence(prototypes, frames, LandmarkTracker(detect_every=10, check_presence=check))
     if check:
         assert result.no_face_read == 0 and result.face_missed == 0, result.line()
@@ -82,8 +91,7 @@ def test_cuts_to_no_face_frames_and_head_jumps_on_a_landmark_video(check):
 def test_calibrated_landmarks_recognise_warped_expressions_under_head_motion_and_noise():
     tracker = LandmarkTracker(detect_every=1)
     prototypes = calibrate_renders(photo_renderer(0.3, 0.5), tracker, np.random.default_rng(1), frames=5)
-    result = evaluate_renders(prototypes, photo_renderer(1.0, 1.0), tracker, np.random.default_rng(2),
-                              per_expression=8)
+    result = evaluate_renders(prototypes, photo_renderer(1.0, 1.0), tracker, np.random.default_rng(2), per_expression=8)
     assert result.no_face == 0 and result.accuracy >= 0.9, result.table()
 
 
@@ -94,8 +102,10 @@ def test_the_camera_builds_the_tracker_named_by_the_config():
 
 
 def test_the_sticker_camera_does_not_load_dlib():
-    code = ("import sys, processes.camera, rig.recognition.from_config as f, rig.config as c; "
-            "f.make_tracker(c.build_config({}).camera); print('dlib' in sys.modules)")
+    code = (
+        "import sys, processes.camera, rig.recognition.from_config as f, rig.config as c; "
+        "f.make_tracker(c.build_config({}).camera); print('dlib' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr
 
@@ -106,5 +116,5 @@ def test_the_photograph_is_warped_only_where_the_expression_moves_the_face():
     neutral = render_photo({"neutral": 1.0}, FaceScene(center=(256, 256), width=512, height=512, scale=1 / 1.8))
     difference = np.abs(happy.astype(int) - neutral.astype(int)).sum(axis=2)
     mouth = landmarks[48:68].mean(axis=0).astype(int)
-    assert difference[mouth[1] - 10:mouth[1] + 10, mouth[0] - 30:mouth[0] + 30].mean() > 5
+    assert difference[mouth[1] - 10 : mouth[1] + 10, mouth[0] - 30 : mouth[0] + 30].mean() > 5
     assert difference[:40].mean() < 1  # the top of the image (background) did not move

@@ -21,13 +21,25 @@ MAZE = load_maze("reference")
 SOCIAL_C = Setting("c-early", magnitude=2.0, window=(2, 5), learns_social_model=True)
 
 
-ALL_SWITCHES = Variant("all-switches", compensation=True, preference_clip=0.4, value_lr_scale=2.0,
-                       untrained_decay=0.2, beta_gain=1.5, actor_critic=True)
+ALL_SWITCHES = Variant(
+    "all-switches",
+    compensation=True,
+    preference_clip=0.4,
+    value_lr_scale=2.0,
+    untrained_decay=0.2,
+    beta_gain=1.5,
+    actor_critic=True,
+)
 
 
 def _variant(variant):
-    return {"all-switches": ALL_SWITCHES, "traced": TRACED, "centred": CENTRED,
-            "preference-traced": PREFERENCE_TRACED, "scheduled": SCHEDULED}.get(variant, variant)
+    return {
+        "all-switches": ALL_SWITCHES,
+        "traced": TRACED,
+        "centred": CENTRED,
+        "preference-traced": PREFERENCE_TRACED,
+        "scheduled": SCHEDULED,
+    }.get(variant, variant)
 
 
 def inputs(steps, runs, hooks):
@@ -57,8 +69,9 @@ def reference_run(variant, setting, *, runs, slot, steps, trials, cap, hooks):
 def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials=200, cap=5000, hooks=False):
     """Step the reference and slot `slot` of an R-run engine with the same inputs; returns both plus the
     action lists and the reference's trial records."""
-    reference, ref_actions, records = reference_run(variant, setting, runs=runs, slot=slot, steps=steps,
-                                                    trials=trials, cap=cap, hooks=hooks)
+    reference, ref_actions, records = reference_run(
+        variant, setting, runs=runs, slot=slot, steps=steps, trials=trials, cap=cap, hooks=hooks
+    )
     variant = _variant(variant)
     engine = BatchedLearner(MAZE, runs, variant=variant, trials=trials, cap=cap, dtype=dtype)
     for k in range(runs):
@@ -84,20 +97,36 @@ def assert_same_weights(reference, engine, slot, atol, rtol=0.0):
 TRACED = Variant("traced", compensation=False, preference_clip=0.5, value_lr_scale=1.5, value_trace=0.8)
 CENTRED = Variant("centred", compensation=False, preference_clip=0.5, centre_inputs=True, value_trace=0.5)
 # Every switch that can go with preference_trace (which excludes compensation and actor_critic).
-PREFERENCE_TRACED = Variant("preference-traced", compensation=False, preference_clip=0.5, value_lr_scale=0.5,
-                            value_trace=0.8, untrained_decay=0.2, beta_gain=1.5, centre_inputs=True,
-                            preference_trace=0.9, preference_trace_scale=2.0)
+PREFERENCE_TRACED = Variant(
+    "preference-traced",
+    compensation=False,
+    preference_clip=0.5,
+    value_lr_scale=0.5,
+    value_trace=0.8,
+    untrained_decay=0.2,
+    beta_gain=1.5,
+    centre_inputs=True,
+    preference_trace=0.9,
+    preference_trace_scale=2.0,
+)
 # The schedule switches (they act from the second trial on: the tests using it run trials of <= 60 steps).
-SCHEDULED = Variant("scheduled", compensation=False, preference_clip=0.5, value_lr_scale=0.5, value_trace=0.8,
-                    beta_end=30.0, lr_end=0.05)
+SCHEDULED = Variant(
+    "scheduled",
+    compensation=False,
+    preference_clip=0.5,
+    value_lr_scale=0.5,
+    value_trace=0.8,
+    beta_end=30.0,
+    lr_end=0.05,
+)
 
 
-@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred",
-                                     "preference-traced"])
+@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred", "preference-traced"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_same_actions_and_weights(variant, runs, slot):
     reference, engine, ref_actions, engine_actions, _ = run_both(
-        variant, get_setting("non-social"), runs=runs, slot=slot, steps=400)
+        variant, get_setting("non-social"), runs=runs, slot=slot, steps=400
+    )
     assert engine_actions == ref_actions
     assert len(set(ref_actions)) == 5  # the test exercised every action
     assert_same_weights(reference, engine, slot, atol=1e-10)
@@ -110,7 +139,8 @@ def test_same_through_social_window_and_social_model(variant):
     # Trials of 150 steps, window on trials 2-5: in-window social reward and R_social training, then the
     # learned social reward after the window; trial ends also reset the value trace.
     reference, engine, ref_actions, engine_actions, records = run_both(
-        variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
+        variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     # Over 900 steps rounding differences (summation order) grow, about 1e-16 -> 1e-12 -> 1e-9 at steps
     # 300 / 600 / 900 for "traced"; a real difference would be of the size of a learning step (1e-3).
@@ -123,25 +153,36 @@ def test_same_through_social_window_and_social_model(variant):
 def test_same_with_the_schedule_switches():
     # 400 steps of trials capped at 60 out of 10: beta and the learning rate move on every trial end.
     reference, engine, ref_actions, engine_actions, records = run_both(
-        "scheduled", get_setting("non-social"), runs=3, slot=1, steps=400, trials=10, cap=60)
+        "scheduled", get_setting("non-social"), runs=3, slot=1, steps=400, trials=10, cap=60
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-10)
     assert len(records) >= 6
-    plain = reference_run(SCHEDULED.with_changes(beta_end=6.0, lr_end=0.001), get_setting("non-social"),
-                          runs=3, slot=1, steps=400, trials=10, cap=60, hooks=False)[1]
+    plain = reference_run(
+        SCHEDULED.with_changes(beta_end=6.0, lr_end=0.001),
+        get_setting("non-social"),
+        runs=3,
+        slot=1,
+        steps=400,
+        trials=10,
+        cap=60,
+        hooks=False,
+    )[1]
     assert plain != ref_actions  # the switches changed the run: an engine that ignored them would fail
 
 
 def test_same_with_emotion_hooks():
     reference, engine, ref_actions, engine_actions, _ = run_both(
-        "default", get_setting("non-social"), runs=3, slot=1, steps=300, hooks=True)
+        "default", get_setting("non-social"), runs=3, slot=1, steps=300, hooks=True
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-10)
 
 
 def test_float32_engine_follows_reference():
     reference, engine, ref_actions, engine_actions, _ = run_both(
-        "default", get_setting("non-social"), runs=8, slot=3, steps=300, dtype=torch.float32)
+        "default", get_setting("non-social"), runs=8, slot=3, steps=300, dtype=torch.float32
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 3, atol=1e-4)
 
@@ -161,11 +202,24 @@ def test_action_uniforms_agree_between_numpy_and_torch():
 # and the use of the learned model after it.
 CHANNELS = {
     "policy": Setting("policy", magnitude=2.0, window=(2, 5), feedback="policy"),
-    "policy-bias": Setting("policy-bias", magnitude=2.0, window=(2, 5), feedback="policy",
-                           learns_social_model=True, model_use="bias", bias_gain=0.25),
+    "policy-bias": Setting(
+        "policy-bias",
+        magnitude=2.0,
+        window=(2, 5),
+        feedback="policy",
+        learns_social_model=True,
+        model_use="bias",
+        bias_gain=0.25,
+    ),
     "shaping": Setting("shaping", magnitude=2.0, window=(2, 5), learns_social_model=True, model_use="shaping"),
-    "policy-reward-cell": Setting("policy-reward-cell", magnitude=2.0, window=(2, 5), feedback="policy",
-                                  learns_social_model=True, model_training="social-cell"),
+    "policy-reward-cell": Setting(
+        "policy-reward-cell",
+        magnitude=2.0,
+        window=(2, 5),
+        feedback="policy",
+        learns_social_model=True,
+        model_training="social-cell",
+    ),
     "none": Setting("none", magnitude=2.0, window=(2, 5), learns_social_model=True, model_use="none"),
 }
 
@@ -175,7 +229,8 @@ CHANNELS = {
 def test_same_through_every_social_channel(variant, channel):
     setting = CHANNELS[channel]
     reference, engine, ref_actions, engine_actions, records = run_both(
-        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150)
+        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-7)
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
@@ -186,11 +241,11 @@ def test_same_through_every_social_channel(variant, channel):
 
 def test_policy_channel_with_actor_critic_and_compensation():
     # Q_a <- Q_a(s) + delta + r_human under actor_critic (all-switches itself never reaches `e` in 900 steps).
-    variant = Variant("actor-critic", compensation=True, preference_clip=0.5, actor_critic=True,
-                      untrained_decay=0.2)
+    variant = Variant("actor-critic", compensation=True, preference_clip=0.5, actor_critic=True, untrained_decay=0.2)
     setting = Setting("policy-first", magnitude=2.0, window=(1, 5), feedback="policy")
     reference, engine, ref_actions, engine_actions, records = run_both(
-        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150)
+        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-7)
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
@@ -201,8 +256,7 @@ def test_the_channels_change_learning_where_they_should():
     # changes only the choice after the window, and every channel differs from the paper's.
     results = {}
     for name, setting in {"reward": SOCIAL_C, **CHANNELS}.items():
-        reference, _, actions, _, records = run_both("default", setting, runs=1, slot=0, steps=900, trials=10,
-                                                     cap=150)
+        reference, _, actions, _, records = run_both("default", setting, runs=1, slot=0, steps=900, trials=10, cap=150)
         results[name] = (actions, reference.weights(), records)
     paper_actions = results["reward"][0]
     for name in CHANNELS:
@@ -218,6 +272,7 @@ def test_the_channels_change_learning_where_they_should():
 def test_look_ahead_matches_stepping_each_action():
     from rig.world.batched_world import BatchedWorld
     from rig.world.gridworld import World
+
     world, batched = World(MAZE), BatchedWorld(MAZE, 2)
     rng = np.random.default_rng(3)
     for _ in range(60):  # wander, so that some look-aheads run into walls
@@ -237,12 +292,22 @@ def test_look_ahead_matches_stepping_each_action():
 
 
 def run_cpu(variant, setting, *, runs, slot, steps, trials=200, cap=5000, precision="float64"):
-    reference, ref_actions, records = reference_run(variant, setting, runs=runs, slot=slot, steps=steps,
-                                                    trials=trials, cap=cap, hooks=False)
+    reference, ref_actions, records = reference_run(
+        variant, setting, runs=runs, slot=slot, steps=steps, trials=trials, cap=cap, hooks=False
+    )
     humans, _ = inputs(steps, runs, False)
     specs = [RunSpec(setting, k, 11 if k == slot else 100 + k) for k in range(runs)]
-    engine = CpuRunner(MAZE, specs, variant=_variant(variant), trials=trials, cap=cap, humans=humans.T,
-                       threads=2, log_actions=steps, precision=precision)
+    engine = CpuRunner(
+        MAZE,
+        specs,
+        variant=_variant(variant),
+        trials=trials,
+        cap=cap,
+        humans=humans.T,
+        threads=2,
+        log_actions=steps,
+        precision=precision,
+    )
     engine_records, done = [], 0
     for chunk in itertools.cycle((1, 37, 150)):
         if done == steps:
@@ -254,19 +319,20 @@ def run_cpu(variant, setting, *, runs, slot, steps, trials=200, cap=5000, precis
 
 
 def assert_same_records(engine_records, records):
-    assert [(r.trial, r.steps, r.capped, r.social_events) for r in engine_records] == \
-        [(r.trial, r.steps, r.capped, r.social_events) for r in records]
+    assert [(r.trial, r.steps, r.capped, r.social_events) for r in engine_records] == [
+        (r.trial, r.steps, r.capped, r.social_events) for r in records
+    ]
     for mine, theirs in zip(engine_records, records):
         assert mine.env_reward == theirs.env_reward
         assert mine.social_reward == pytest.approx(theirs.social_reward, abs=1e-9)
 
 
-@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred",
-                                     "preference-traced"])
+@pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred", "preference-traced"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_cpu_engine_same_actions_and_weights(variant, runs, slot):
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, get_setting("non-social"), runs=runs, slot=slot, steps=400)
+        variant, get_setting("non-social"), runs=runs, slot=slot, steps=400
+    )
     assert engine_actions == ref_actions
     assert len(set(ref_actions)) == 5
     assert_same_weights(reference, engine, slot, atol=1e-10)
@@ -278,7 +344,8 @@ def test_cpu_engine_float32_follows_reference(variant):
     # float32 weights and arithmetic: the same actions as the float64 reference for a few hundred steps,
     # weights to float32's rounding (grown by learning), and not float64's: the mode did run in float32.
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, get_setting("non-social"), runs=3, slot=1, steps=400, precision="float32")
+        variant, get_setting("non-social"), runs=3, slot=1, steps=400, precision="float32"
+    )
     assert engine.w1.dtype == np.float32
     assert engine_actions == ref_actions
     assert len(set(ref_actions)) == 5
@@ -290,7 +357,8 @@ def test_cpu_engine_float32_follows_reference(variant):
 
 def test_cpu_engine_same_with_the_schedule_switches():
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        "scheduled", get_setting("non-social"), runs=3, slot=1, steps=400, trials=10, cap=60)
+        "scheduled", get_setting("non-social"), runs=3, slot=1, steps=400, trials=10, cap=60
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-10)
     assert_same_records(engine_records, records)
@@ -300,7 +368,8 @@ def test_cpu_engine_same_with_the_schedule_switches():
 @pytest.mark.parametrize("variant", ["paper", "traced"])
 def test_cpu_engine_same_through_social_window_and_social_model(variant):
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150)
+        variant, SOCIAL_C, runs=4, slot=2, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 2, atol=1e-10)
     assert_same_records(engine_records, records)
@@ -311,7 +380,8 @@ def test_cpu_engine_same_through_social_window_and_social_model(variant):
 @pytest.mark.parametrize("channel", list(CHANNELS))
 def test_cpu_engine_same_through_every_social_channel(variant, channel):
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, CHANNELS[channel], runs=3, slot=1, steps=900, trials=10, cap=150)
+        variant, CHANNELS[channel], runs=3, slot=1, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-10)
     assert_same_records(engine_records, records)
@@ -322,8 +392,15 @@ def test_cpu_engine_same_through_every_social_channel(variant, channel):
 # the torch engine refuses it.
 CREDIT = {
     "credit-2": Setting("credit-2", magnitude=2.0, window=(1, 6), feedback="credit", credit_window=2),
-    "credit-4-bias": Setting("credit-4-bias", magnitude=2.0, window=(1, 6), feedback="credit", credit_window=4,
-                             learns_social_model=True, model_use="bias"),
+    "credit-4-bias": Setting(
+        "credit-4-bias",
+        magnitude=2.0,
+        window=(1, 6),
+        feedback="credit",
+        credit_window=4,
+        learns_social_model=True,
+        model_use="bias",
+    ),
 }
 
 
@@ -331,7 +408,8 @@ CREDIT = {
 @pytest.mark.parametrize("channel", list(CREDIT))
 def test_cpu_engine_same_through_the_credit_channel(variant, channel):
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, CREDIT[channel], runs=3, slot=1, steps=900, trials=10, cap=150)
+        variant, CREDIT[channel], runs=3, slot=1, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-10)
     assert_same_records(engine_records, records)
@@ -352,17 +430,18 @@ def test_credit_changes_learning_and_a_window_of_one_is_the_policy_channel():
 
 def test_the_torch_engine_refuses_the_credit_channel():
     from rig.config import ConfigError
+
     engine = BatchedLearner(MAZE, 1, variant="default")
     with pytest.raises(ConfigError, match="credit"):
         engine.load_run(0, 1, CREDIT["credit-2"])
 
 
 def test_cpu_engine_policy_channel_with_actor_critic_and_compensation():
-    variant = Variant("actor-critic", compensation=True, preference_clip=0.5, actor_critic=True,
-                      untrained_decay=0.2)
+    variant = Variant("actor-critic", compensation=True, preference_clip=0.5, actor_critic=True, untrained_decay=0.2)
     setting = Setting("policy-first", magnitude=2.0, window=(1, 5), feedback="policy")
     reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150)
+        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150
+    )
     assert engine_actions == ref_actions
     assert_same_weights(reference, engine, 1, atol=1e-10)
     assert_same_records(engine_records, records)

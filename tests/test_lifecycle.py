@@ -35,24 +35,37 @@ def earl(*args, timeout=120, env=None) -> subprocess.CompletedProcess:
 
 def start_up(tmp_path, rig_id, port, token, only, name="up"):
     out = tmp_path / f"{name}.out"
-    args = [*EARL, "up", "--headless", "--log-dir", str(tmp_path / "logs"), "--only", only,
-            *rig_overrides(rig_id, port, tmp_path / "sessions")]
+    args = [
+        *EARL,
+        "up",
+        "--headless",
+        "--log-dir",
+        str(tmp_path / "logs"),
+        "--only",
+        only,
+        *rig_overrides(rig_id, port, tmp_path / "sessions"),
+    ]
     with open(out, "wb") as f:
-        proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT,
-                                env=dict(os.environ, EARL_UP_TEST=token))
+        proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, EARL_UP_TEST=token))
     return proc, out
 
 
 def wait_alive(port, rig_id, names, timeout=90):
-    with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
-                     log_to_bus=False) as bus:
-        wait_for(lambda: set(names) <= bus.alive(), timeout,
-                 lambda: f"{sorted(names)} alive (alive: {bus.alive()})", interval=0.2)
+    with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False, log_to_bus=False) as bus:
+        wait_for(
+            lambda: set(names) <= bus.alive(),
+            timeout,
+            lambda: f"{sorted(names)} alive (alive: {bus.alive()})",
+            interval=0.2,
+        )
 
 
 def no_processes_left(token, timeout=20):
-    wait_for(lambda: not processes_with_token(token), timeout,
-             lambda: f"no process left running (left: {processes_with_token(token)})")
+    wait_for(
+        lambda: not processes_with_token(token),
+        timeout,
+        lambda: f"no process left running (left: {processes_with_token(token)})",
+    )
 
 
 # --- item 1 (and 5, earl stop): one owner --------------------------------------------------------
@@ -73,11 +86,13 @@ def test_a_second_rig_is_refused_and_earl_stop_stops_head_before_emulator(tmp_pa
         assert re.search(r"agent \(pid \d+, started by earl up", second.stderr)
         assert not (tmp_path / "logs2").exists()  # nothing was started
         # the processes one by one (what a systemd unit would start beside it): refused too
-        agent = subprocess.run([sys.executable, "-m", "processes.agent", *overrides], capture_output=True,
-                               text=True, timeout=120)
+        agent = subprocess.run(
+            [sys.executable, "-m", "processes.agent", *overrides], capture_output=True, text=True, timeout=120
+        )
         assert agent.returncode == 3 and "already has a running agent" in agent.stderr, agent.stderr
-        router = subprocess.run([sys.executable, "-m", "processes.router", *overrides], capture_output=True,
-                                text=True, timeout=60)
+        router = subprocess.run(
+            [sys.executable, "-m", "processes.router", *overrides], capture_output=True, text=True, timeout=60
+        )
         assert router.returncode == 3, router.stderr
         assert len([p for p in (tmp_path / "sessions").iterdir() if p.is_dir()]) == 1  # one session only
         # `earl stop` stops it cleanly, the head reaching neutral while the emulator still runs
@@ -101,8 +116,15 @@ def test_a_second_rig_is_refused_and_earl_stop_stops_head_before_emulator(tmp_pa
 def test_a_leftover_router_is_named_and_earl_up_refuses(spawn, tmp_path):
     rig_id, port, sessions = f"own{uuid.uuid4().hex[:6]}", free_port(), tmp_path / "sessions"
     start_router(spawn, rig_id, port, sessions)
-    other = earl("up", "--headless", "--log-dir", str(tmp_path / "logs"), "--only", "emotion",
-                 *rig_overrides(rig_id, port, sessions))
+    other = earl(
+        "up",
+        "--headless",
+        "--log-dir",
+        str(tmp_path / "logs"),
+        "--only",
+        "emotion",
+        *rig_overrides(rig_id, port, sessions),
+    )
     assert other.returncode == 3, other.stderr
     assert "router (pid" in other.stderr and f"alive there for rig {rig_id}: router" in other.stderr
 
@@ -116,9 +138,15 @@ def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_pat
     binary_maze.write_bytes(bytes(range(256)))
     credentials = tmp_path / "credentials"
     credentials.write_text("rig:secret\nanalyst:pw\n")
-    bad = ["agent.setting=z", "emotion.model=foo", "agent.variant=fancy", f"agent.maze={binary_maze}",
-           "router.readonly_users=[]", f'router.remote_listen="tcp/127.0.0.1:{free_port()}"',
-           f"router.credentials_file={credentials}"]
+    bad = [
+        "agent.setting=z",
+        "emotion.model=foo",
+        "agent.variant=fancy",
+        f"agent.maze={binary_maze}",
+        "router.readonly_users=[]",
+        f'router.remote_listen="tcp/127.0.0.1:{free_port()}"',
+        f"router.credentials_file={credentials}",
+    ]
     flags = [*rig_overrides(rig_id, port, tmp_path / "sessions"), *[a for b in bad for a in ("--set", b)]]
     up = earl("up", "--headless", "--log-dir", str(tmp_path / "logs"), *flags)
     assert up.returncode == 2, up.stderr
@@ -140,8 +168,13 @@ def test_bad_values_stop_everything_at_start_with_exit_2_naming_each_key(tmp_pat
 def test_earl_check_names_a_login_the_processes_could_not_use(tmp_path, capsys):
     rig_id, port = f"cfg{uuid.uuid4().hex[:6]}", free_port()
     credentials = tmp_path / "credentials"
-    flags = [*rig_overrides(rig_id, port, tmp_path / "sessions"), "--set", "rig.user='rig'",
-             "--set", f"rig.credentials_file='{credentials}'"]
+    flags = [
+        *rig_overrides(rig_id, port, tmp_path / "sessions"),
+        "--set",
+        "rig.user='rig'",
+        "--set",
+        f"rig.credentials_file='{credentials}'",
+    ]
     assert check_main(flags) == 2  # no such file
     assert f"config key rig.credentials_file: cannot read credentials file {credentials}" in capsys.readouterr().err
     credentials.write_text("analyst:pw\n")
@@ -161,8 +194,11 @@ def test_a_storm_of_sigterm_and_sigint_stops_a_process_cleanly(spawn, router, tm
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(notify))
     sock.settimeout(60)
-    proc = spawn.start("proc", ["-m", module, *rig_overrides("rig0", port, tmp_path / "sessions")],
-                       env=dict(os.environ, NOTIFY_SOCKET=str(notify)))
+    proc = spawn.start(
+        "proc",
+        ["-m", module, *rig_overrides("rig0", port, tmp_path / "sessions")],
+        env=dict(os.environ, NOTIFY_SOCKET=str(notify)),
+    )
     try:
         assert sock.recv(64) == b"READY=1"  # systemd readiness (Type=notify), once it serves
     finally:
@@ -198,9 +234,22 @@ def test_kill_9_of_earl_up_leaves_no_process_behind(tmp_path):
 
 
 def rows(n):
-    return [{"session": "s", "setting": "non-social", "run": 0, "trial": t, "steps": 10 + t, "capped": False,
-             "env_reward": 1.0, "social_reward": 0.0, "social_events": 0, "manual_events": 0, "time": 1.5 + t}
-            for t in range(1, n + 1)]
+    return [
+        {
+            "session": "s",
+            "setting": "non-social",
+            "run": 0,
+            "trial": t,
+            "steps": 10 + t,
+            "capped": False,
+            "env_reward": 1.0,
+            "social_reward": 0.0,
+            "social_events": 0,
+            "manual_events": 0,
+            "time": 1.5 + t,
+        }
+        for t in range(1, n + 1)
+    ]
 
 
 def test_a_torn_csv_is_found_and_repaired_against_the_jsonl(tmp_path, capsys):
@@ -296,11 +345,15 @@ def test_a_restarted_agent_resends_no_trial_to_a_plain_subscriber(spawn, tmp_pat
 def test_earl_ups_refusals_and_restarts_go_to_the_dashboards_warnings(bus_factory, tmp_path):
     from rig.config import build_config
     from rig.up import Supervisor, UpLog
+
     up_bus, dashboard = bus_factory("up", announce=False, log_to_bus=False), bus_factory("dashboard")
     up_bus.publisher("log/up", history=50)
     UpLog.bus = up_bus
-    supervisor = Supervisor([child(tmp_path, "misconfigured", "import sys; print('config key x.y: bad'); "
-                                                               "sys.exit(2)")], build_config({}), stop_timeout=5)
+    supervisor = Supervisor(
+        [child(tmp_path, "misconfigured", "import sys; print('config key x.y: bad'); sys.exit(2)")],
+        build_config({}),
+        stop_timeout=5,
+    )
     try:
         supervisor.spawn(supervisor.children[0])
         supervisor.children[0].proc.wait(timeout=30)

@@ -18,18 +18,19 @@ def loaded_after(statement: str) -> set[str]:
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
-@pytest.mark.parametrize("module", ["rig.world.gym_env", "rig.agent.reference", "processes.dashboard",
-                                    "processes.camera"])
+@pytest.mark.parametrize(
+    "module", ["rig.world.gym_env", "rig.agent.reference", "processes.dashboard", "processes.camera"]
+)
 def test_numpy_only_paths_load_no_torch_or_scipy(module):
     assert loaded_after(f"import {module}") == set()
 
 
 def test_the_cpu_engine_and_reproduce_load_no_torch_scipy_stats_or_matplotlib():
     # numba itself imports the scipy package when it is installed (for its linear algebra), not scipy.stats
-    assert loaded_after("import rig.experiment.reproduce, rig.agent.cpu_engine, rig.world.scripted_observer") \
-        <= {"scipy"}
+    assert loaded_after("import rig.experiment.reproduce, rig.agent.cpu_engine, rig.world.scripted_observer") <= {
+        "scipy"
+    }
 
 
 def test_the_cli_help_loads_nothing_heavy():
     assert loaded_after("from rig import cli\ncli.usage()") == set()
-

@@ -29,8 +29,9 @@ def play(run, human_in_cell=0.0):
 
 def test_matches_the_batch_runner_for_the_same_seed():
     setting = get_setting("non-social")
-    runner = BatchRunner(MAZE, [RunSpec(setting, 0, 21), RunSpec(setting, 1, 22), RunSpec(setting, 2, 23)],
-                         slots=2, trials=3, cap=120)
+    runner = BatchRunner(
+        MAZE, [RunSpec(setting, 0, 21), RunSpec(setting, 1, 22), RunSpec(setting, 2, 23)], slots=2, trials=3, cap=120
+    )
     batch = []
     while not runner.finished:
         batch += runner.advance(500)
@@ -110,8 +111,9 @@ def test_records_do_not_depend_on_slots_or_shrinking():
 
 def test_a_face_drives_the_policy_bias_channel_and_it_resumes_exactly(tmp_path):
     # The live agent runs the batched engine, so every channel is there; its checkpoint keeps the setting.
-    setting = Setting("early-policy-bias", magnitude=2.0, window=(1, 1), feedback="policy",
-                      learns_social_model=True, model_use="bias")
+    setting = Setting(
+        "early-policy-bias", magnitude=2.0, window=(1, 1), feedback="policy", learns_social_model=True, model_use="bias"
+    )
     whole, _ = play(LiveRun(MAZE, setting, trials=4, cap=150, seed=3), human_in_cell=1.0)
     first = LiveRun(MAZE, setting, trials=4, cap=150, seed=3)
     records = []
@@ -171,11 +173,18 @@ def test_the_live_run_takes_the_torch_engines_actions_and_publishes_what_it_did(
     kernel, torch_run = LiveRun(MAZE, EARLY, seed=11), TorchLiveRun(MAZE, EARLY, seed=11)
     for _ in range(300):
         a, b = kernel.act(), torch_run.act()
-        assert (a.action, a.trial, a.step, a.cell, a.in_social_cell, a.in_window) == \
-               (b.action, b.trial, b.step, b.cell, b.in_social_cell, b.in_window)
+        assert (a.action, a.trial, a.step, a.cell, a.in_social_cell, a.in_window) == (
+            b.action,
+            b.trial,
+            b.step,
+            b.cell,
+            b.in_social_cell,
+            b.in_window,
+        )
         assert (a.x, a.y, a.heading) == pytest.approx((b.x, b.y, b.heading), abs=1e-4)
         assert a.preferences == pytest.approx(b.preferences, abs=1e-4) and a.value == pytest.approx(b.value, abs=1e-4)
         human = 1.0 if a.in_social_cell else 0.0
         x, y = kernel.learn(human, extra_reward=0.25), torch_run.learn(human, extra_reward=0.25)
         assert (x.target, x.td_error, x.next_value, x.social_reward) == pytest.approx(
-            (y.target, y.td_error, y.next_value, y.social_reward), abs=1e-4)
+            (y.target, y.td_error, y.next_value, y.social_reward), abs=1e-4
+        )

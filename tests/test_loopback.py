@@ -18,8 +18,18 @@ def buses(request):
 
 
 def status(trial: int) -> AgentStatus:
-    return AgentStatus(session="s", setting="a", run=1, trial=trial, state="running", paced=False,
-                       variant="default", trials_total=10, maze="reference", time=now())
+    return AgentStatus(
+        session="s",
+        setting="a",
+        run=1,
+        trial=trial,
+        state="running",
+        paced=False,
+        variant="default",
+        trials_total=10,
+        maze="reference",
+        time=now(),
+    )
 
 
 def routed(send, received: queue.Queue) -> None:
@@ -49,8 +59,9 @@ def test_publish_subscribe_history_acks_and_presence_agree(buses):
     assert [s.trial for s in real(got, 3, lambda s: s.trial == 0)] == [1, 2, 3]  # in order
     batched: queue.Queue = queue.Queue()  # a batched subscription: the same messages, the same order
     dashboard.subscribe("log/agent", batched.put, batched=True)
-    routed(lambda: agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message="probe")),
-           batched)
+    routed(
+        lambda: agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message="probe")), batched
+    )
     for n in range(500):
         agent.publish_reliably("log/agent", LogRecord(process="agent", level="INFO", message=str(n)))
     assert [r.message for r in real(batched, 500, lambda r: r.message == "probe")] == [str(n) for n in range(500)]

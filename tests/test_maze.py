@@ -8,7 +8,9 @@ import pytest
 from rig.world.maze import FOOD, PATH, WALL, MazeError, load_maze, parse_maze
 
 # the reference maze as the design first gave it: a `2` on the path at line 7, column 4 (docs/decisions.md)
-VERBATIM_REFERENCE = (Path(__file__).parents[1] / "rig/world/mazes/reference.txt").read_text().replace("#F....####", "#F.2..####")
+VERBATIM_REFERENCE = (
+    (Path(__file__).parents[1] / "rig/world/mazes/reference.txt").read_text().replace("#F....####", "#F.2..####")
+)
 
 
 def test_reference_maze_loads():
@@ -27,16 +29,19 @@ def test_verbatim_reference_is_refused_at_the_2():
         parse_maze(VERBATIM_REFERENCE)
 
 
-@pytest.mark.parametrize("text,message", [
-    ("#####\n#b.F#\n#.x.#\n#####\n", r"line 3, column 3: unknown character 'x'; allowed: '#' wall"),
-    ("", r"the maze is empty"),
-    ("\n\n  \n", r"the maze is empty"),
-    ("#####\n#..F#\n#####\n", r"no start cell 'b'"),
-    ("#####\n#b.F#\n#..b#\n", r"2 start cells 'b' \(line 2, column 2, line 3, column 4\); exactly one"),
-    ("#####\n#b..#\n#####\n", r"no food cell 'F'"),
-    ("######\n#b.#e#\n#F.###\n", r"line 2, column 5: social cell 'e' is not reachable"),
-    ("######\n#b.#F#\n#..###\n", r"line 2, column 5: no food cell is reachable"),
-])
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("#####\n#b.F#\n#.x.#\n#####\n", r"line 3, column 3: unknown character 'x'; allowed: '#' wall"),
+        ("", r"the maze is empty"),
+        ("\n\n  \n", r"the maze is empty"),
+        ("#####\n#..F#\n#####\n", r"no start cell 'b'"),
+        ("#####\n#b.F#\n#..b#\n", r"2 start cells 'b' \(line 2, column 2, line 3, column 4\); exactly one"),
+        ("#####\n#b..#\n#####\n", r"no food cell 'F'"),
+        ("######\n#b.#e#\n#F.###\n", r"line 2, column 5: social cell 'e' is not reachable"),
+        ("######\n#b.#F#\n#..###\n", r"line 2, column 5: no food cell is reachable"),
+    ],
+)
 def test_refusals_name_the_place(text, message):
     with pytest.raises(MazeError, match=message):
         parse_maze(text, "m")

@@ -43,8 +43,9 @@ def video(tmp_path_factory):
 
 
 def earl(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=120,
-                          cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=120, cwd=cwd
+    )
 
 
 def test_recognise_processes_every_frame_and_twice_gives_identical_output(video, tmp_path):
@@ -89,8 +90,22 @@ class Result:
 
 
 def calibrate(video, tmp_path, neutral, happy, fear, capsys):
-    code = calibrate_main(["--user", "vera", "--from-video", str(video), "--neutral", neutral, "--happy", happy,
-                           "--fear", fear, "--set", f"camera.calibration_dir='{tmp_path}'"])
+    code = calibrate_main(
+        [
+            "--user",
+            "vera",
+            "--from-video",
+            str(video),
+            "--neutral",
+            neutral,
+            "--happy",
+            happy,
+            "--fear",
+            fear,
+            "--set",
+            f"camera.calibration_dir='{tmp_path}'",
+        ]
+    )
     return Result(code, capsys.readouterr())
 
 
@@ -103,8 +118,7 @@ def test_calibration_from_video_ranges_is_saved(video, tmp_path, capsys):
     assert prototypes.sticker_hue is not None and abs(prototypes.sticker_hue - 110) < 25
 
 
-def test_a_calibration_range_straddling_two_expressions_is_refused_with_the_command_to_redo_it(video, tmp_path,
-                                                                                             capsys):
+def test_a_calibration_range_straddling_two_expressions_is_refused_with_the_command_to_redo_it(video, tmp_path, capsys):
     proc = calibrate(video, tmp_path, "10-190", "300-500", "510-590", capsys)  # "happy" is half happy, half fear
     assert proc.returncode == 1, proc.stdout
     assert "refused: --happy 300-500" in proc.stdout and "straddles" in proc.stdout
@@ -135,12 +149,15 @@ def test_a_range_past_the_end_of_the_video_is_an_error(video, tmp_path, capsys):
     assert proc.returncode == 2 and "only 600 frames" in proc.stderr
 
 
-@pytest.mark.parametrize("text, fps, expected", [
-    ("120-180", 30, FrameRange(120, 180)),
-    ("4-6s", 30, FrameRange(120, 180)),
-    ("4s-6s", 25, FrameRange(100, 150)),
-    ("0.5-1.25s", 30, FrameRange(15, 37)),
-])
+@pytest.mark.parametrize(
+    "text, fps, expected",
+    [
+        ("120-180", 30, FrameRange(120, 180)),
+        ("4-6s", 30, FrameRange(120, 180)),
+        ("4s-6s", 25, FrameRange(100, 150)),
+        ("0.5-1.25s", 30, FrameRange(15, 37)),
+    ],
+)
 def test_ranges_are_frames_or_seconds(text, fps, expected):
     assert parse_range(text, fps) == expected
 
@@ -167,8 +184,9 @@ def test_an_every_frame_file_source_loses_no_frame_behind_a_slow_consumer(video)
 
 
 def test_a_file_source_paced_at_camera_fps_reports_the_file_position(video):
-    source = make_source(build_config({"camera": {"source": "file", "file": str(video), "file_pace": "fps",
-                                                  "fps": 240.0}}).camera)
+    source = make_source(
+        build_config({"camera": {"source": "file", "file": str(video), "file_pace": "fps", "fps": 240.0}}).camera
+    )
     source.open()
     try:
         frames = [source.read() for _ in range(3)]

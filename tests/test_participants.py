@@ -11,8 +11,14 @@ from rig.agent.core import run_seed
 from rig.agent.cpu_engine import CpuRunner
 from rig.agent.runner import RunSpec
 from rig.experiment import reproduce
-from rig.participants import (PARAMETERS, PopulationError, VirtualParticipant, dominant_expression,
-                              load_population, shipped_populations)
+from rig.participants import (
+    PARAMETERS,
+    PopulationError,
+    VirtualParticipant,
+    dominant_expression,
+    load_population,
+    shipped_populations,
+)
 from rig.settings import Setting
 from rig.world.maze import load_maze
 from rig.world.scripted_observer import ScriptedObserver
@@ -58,15 +64,18 @@ def test_a_participant_depends_on_population_seed_and_index_only():
     assert faces(typical.participant(3, seed=4), JUDGEMENTS) == again
 
 
-@pytest.mark.parametrize("body,message", [
-    ("[parameters]\nattention = 1.5\n", "parameters.attention .* must be a number in \\[0, 1\\]"),
-    ("[parameters]\nattention = [0.9, 0.1]\n", "parameters.attention = \\[0.9, 0.1\\] has low > high"),
-    ("[parameters]\nattentoin = 1.0\n", "unknown keys \\['attentoin'\\]"),
-    ("[parameters]\nattention = 1.0\n", "lacks consistency"),
-    ("[parameters]\nfatigue_half_life_min = 0\n", "fatigue_half_life_min .* must be a number > 0"),
-    ("colour = 1\n[parameters]\n", "unknown keys \\['colour'\\]"),
-    ("[parameters\n", "population file"),
-])
+@pytest.mark.parametrize(
+    "body,message",
+    [
+        ("[parameters]\nattention = 1.5\n", "parameters.attention .* must be a number in \\[0, 1\\]"),
+        ("[parameters]\nattention = [0.9, 0.1]\n", "parameters.attention = \\[0.9, 0.1\\] has low > high"),
+        ("[parameters]\nattentoin = 1.0\n", "unknown keys \\['attentoin'\\]"),
+        ("[parameters]\nattention = 1.0\n", "lacks consistency"),
+        ("[parameters]\nfatigue_half_life_min = 0\n", "fatigue_half_life_min .* must be a number > 0"),
+        ("colour = 1\n[parameters]\n", "unknown keys \\['colour'\\]"),
+        ("[parameters\n", "population file"),
+    ],
+)
 def test_bad_population_files_name_the_key_and_what_is_allowed(tmp_path, body, message):
     base = {k: (1.0 if k in ("attention", "consistency") else v[0]) for k, v in IDEAL.ranges.items()}
     lines = body.split("\n")
@@ -84,7 +93,8 @@ def test_bad_population_files_name_the_key_and_what_is_allowed(tmp_path, body, m
 
 def test_ideal_shows_every_judgement_at_once():
     assert faces(IDEAL.participant(7, seed=2), JUDGEMENTS) == [
-        ({1: "happy", -1: "fear", 0: "neutral"}[j], 1.0 if j else 0.0) for j in JUDGEMENTS]
+        ({1: "happy", -1: "fear", 0: "neutral"}[j], 1.0 if j else 0.0) for j in JUDGEMENTS
+    ]
 
 
 def test_a_delay_moves_the_reading_to_the_step_it_lands_on():
@@ -154,8 +164,9 @@ def test_the_live_class_shows_what_the_kernel_read():
     population = load_population("typical")
     specs = [RunSpec(setting, k, run_seed(0, k)) for k in range(3)]
     people = [population.participant(k, seed=0) for k in range(3)]
-    runner = CpuRunner(MAZE, specs, observer=ScriptedObserver(MAZE), trials=10, cap=300, participants=people,
-                       log_paced=5000, threads=2)
+    runner = CpuRunner(
+        MAZE, specs, observer=ScriptedObserver(MAZE), trials=10, cap=300, participants=people, log_paced=5000, threads=2
+    )
     while not runner.finished:
         runner.advance(500)
     for k in range(3):
@@ -167,8 +178,17 @@ def test_the_live_class_shows_what_the_kernel_read():
 
 
 def test_reproduce_with_the_ideal_population_gives_the_observers_rows(tmp_path):
-    common = ["--arms", "a,c-credit-bias", "--pairs", "2", "--stop-after-trial", "31", "--no-progress",
-              "--threads", "2"]
+    common = [
+        "--arms",
+        "a,c-credit-bias",
+        "--pairs",
+        "2",
+        "--stop-after-trial",
+        "31",
+        "--no-progress",
+        "--threads",
+        "2",
+    ]
     assert reproduce.main(["--out", str(tmp_path / "observer"), *common]) == 0
     assert reproduce.main(["--out", str(tmp_path / "ideal"), *common, "--population", "ideal"]) == 0
     assert reproduce.main(["--out", str(tmp_path / "typical"), *common, "--population", "typical"]) == 0
@@ -186,20 +206,37 @@ def test_reproduce_with_the_ideal_population_gives_the_observers_rows(tmp_path):
 
 
 def test_reproduce_refuses_participants_and_credit_on_the_torch_engine(tmp_path, capsys):
-    assert reproduce.main(["--out", str(tmp_path / "x"), "--arms", "a", "--pairs", "2", "--engine", "torch",
-                           "--population", "typical"]) == 2
+    assert (
+        reproduce.main(
+            [
+                "--out",
+                str(tmp_path / "x"),
+                "--arms",
+                "a",
+                "--pairs",
+                "2",
+                "--engine",
+                "torch",
+                "--population",
+                "typical",
+            ]
+        )
+        == 2
+    )
     assert "CPU engine only" in capsys.readouterr().err
-    assert reproduce.main(["--out", str(tmp_path / "y"), "--arms", "c-credit-bias", "--pairs", "2",
-                           "--engine", "torch"]) == 2
+    assert (
+        reproduce.main(["--out", str(tmp_path / "y"), "--arms", "c-credit-bias", "--pairs", "2", "--engine", "torch"])
+        == 2
+    )
     assert "CPU engine only" in capsys.readouterr().err
-    assert reproduce.main(["--out", str(tmp_path / "z"), "--arms", "a", "--pairs", "2",
-                           "--population", "nobody"]) == 2
+    assert reproduce.main(["--out", str(tmp_path / "z"), "--arms", "a", "--pairs", "2", "--population", "nobody"]) == 2
     assert "not a shipped population" in capsys.readouterr().err
 
 
 def test_the_participant_model_imports_no_torch():
     import subprocess
     import sys
+
     code = "import sys, rig.participants; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "False"
@@ -211,8 +248,9 @@ def test_a_checkpoint_with_participants_and_credit_resumes_exactly(tmp_path):
     people = [load_population("typical").participant(k, seed=0) for k in range(3)]
 
     def make(participants=people):
-        return CpuRunner(MAZE, specs, observer=ScriptedObserver(MAZE), trials=8, cap=300, participants=participants,
-                         threads=2)
+        return CpuRunner(
+            MAZE, specs, observer=ScriptedObserver(MAZE), trials=8, cap=300, participants=participants, threads=2
+        )
 
     def finish(runner):
         records = []
@@ -235,6 +273,7 @@ def test_a_checkpoint_with_participants_and_credit_resumes_exactly(tmp_path):
 
 def test_the_kernel_cache_is_dropped_when_the_participant_model_changes(tmp_path):
     from rig.agent.cpu_engine import drop_stale_kernel_cache
+
     model = tmp_path / "model.py"
     model.write_text("version 1")
     cached = [tmp_path / "cpu_kernel.advance-1.py311.nbi", tmp_path / "cpu_kernel._run-2.py311.1.nbc"]
@@ -258,7 +297,8 @@ def test_a_directory_names_the_population_it_was_made_with():
     plain = reproduce.build_parser().parse_args(["--out", "x", "--arms", "a", "--pairs", "2"])
     other = reproduce.protocol_from_args(plain)[0]
     [message] = protocol.differences(other.to_json())
-    assert message.startswith("--population: DIR was made with the scripted observer, this command with "
-                              "population 'tired'")
+    assert message.startswith(
+        "--population: DIR was made with the scripted observer, this command with population 'tired'"
+    )
     assert protocol.differences(protocol.to_json()) == []
     assert reproduce.population_of(protocol).participant(2, 0) == load_population("tired").participant(2, 0)

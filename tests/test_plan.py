@@ -11,8 +11,10 @@ from rig.experiment.analysis import wilcoxon_p
 
 def test_power_grows_with_n_for_a_real_effect_and_stays_low_without_one():
     rng = np.random.default_rng(2)
-    windows = [("helps", "after", 3, rng.normal(-0.3, 0.4, 60)),   # ratio about 0.74
-               ("nothing", "during", 1, rng.normal(0.0, 0.4, 60))]
+    windows = [
+        ("helps", "after", 3, rng.normal(-0.3, 0.4, 60)),  # ratio about 0.74
+        ("nothing", "during", 1, rng.normal(0.0, 0.4, 60)),
+    ]
     power = plan.simulate_power(windows, (4, 12, 40), simulations=200, progress=False)
     helps, nothing = power[("helps", "after")], power[("nothing", "during")]
     assert helps[4] == 0.0  # Wilcoxon with 4 pairs cannot reach p < 0.05 (two-sided exact minimum 0.125)
@@ -38,8 +40,25 @@ def test_a_study_without_ties_gets_the_exact_test_of_earl_reproduce():
 
 def test_earl_plan_end_to_end(tmp_path):
     out = tmp_path / "plan"
-    argv = ["--out", str(out), "--arms", "a-policy", "--population", "typical", "--pool", "4", "--sizes", "4",
-            "--simulations", "10", "--stop-after-trial", "32", "--threads", "2", "--no-progress"]
+    argv = [
+        "--out",
+        str(out),
+        "--arms",
+        "a-policy",
+        "--population",
+        "typical",
+        "--pool",
+        "4",
+        "--sizes",
+        "4",
+        "--simulations",
+        "10",
+        "--stop-after-trial",
+        "32",
+        "--threads",
+        "2",
+        "--no-progress",
+    ]
     assert plan.main(argv) == 0
     summary = json.loads((out / "plan.json").read_text())
     assert [(w["arm"], w["window"]) for w in summary["windows"]] == [("a-policy", "during"), ("a-policy", "post")]

@@ -9,8 +9,24 @@ from hypothesis import strategies as st
 
 import firmware_protocol
 from firmware_protocol.codec import (
-    HOST_TYPES, MAX_PACKET, Ack, DecodeError, EncodeError, ErrorCode, FrameSplitter, GetStatus, Hello, HelloReply,
-    Nack, Packet, SetEyes, SetPose, SetWatchdog, Status, decode, encode,
+    HOST_TYPES,
+    MAX_PACKET,
+    Ack,
+    DecodeError,
+    EncodeError,
+    ErrorCode,
+    FrameSplitter,
+    GetStatus,
+    Hello,
+    HelloReply,
+    Nack,
+    Packet,
+    SetEyes,
+    SetPose,
+    SetWatchdog,
+    Status,
+    decode,
+    encode,
 )
 from firmware_protocol.crc import crc16_ccitt_false, crc16_reference
 from firmware_protocol.joints import JOINTS, clamp_milli, from_milli, to_milli, within_limits
@@ -127,8 +143,18 @@ messages = st.one_of(
     st.just(Ack()),
     st.builds(Nack, u8),
     st.builds(HelloReply, u8, u8, u8, printable),
-    st.builds(Status, positions, rgb, u8, st.integers(0, 65535), st.integers(0, 65535), u8, st.integers(0, 65535),
-              u8, st.integers(0, 2**32 - 1)),
+    st.builds(
+        Status,
+        positions,
+        rgb,
+        u8,
+        st.integers(0, 65535),
+        st.integers(0, 65535),
+        u8,
+        st.integers(0, 65535),
+        u8,
+        st.integers(0, 2**32 - 1),
+    ),
 )
 
 
@@ -166,7 +192,7 @@ def test_resynchronises_after_garbage(garbage, seq, message, cut):
     splitter = FrameSplitter()
     packets = []
     for start in range(0, len(wire), cut):
-        packets += splitter.feed(wire[start:start + cut])
+        packets += splitter.feed(wire[start : start + cut])
     assert decode(packets[-1]) == Packet(seq, message)
 
 
@@ -181,6 +207,7 @@ def test_splitter_bounds_memory_and_recovers():
 
 
 # --- joint limits on the host side ---------------------------------------------------------------------
+
 
 def test_host_clamps_into_the_joint_limits():
     wire = to_milli({"eyes": 5.0, "lips": -3.0, "left_ear": 0.25})

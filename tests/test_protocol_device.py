@@ -8,8 +8,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_protocol.codec import (ALL_TYPES, ErrorCode, GetStatus, Hello, ResetReason, SetEyes, SetPose,
-                                     SetWatchdog, StatusFlag, decode, encode)
+from firmware_protocol.codec import (
+    ALL_TYPES,
+    ErrorCode,
+    GetStatus,
+    Hello,
+    ResetReason,
+    SetEyes,
+    SetPose,
+    SetWatchdog,
+    StatusFlag,
+    decode,
+    encode,
+)
 from firmware_protocol.device import DEFAULT_WATCHDOG_MS, HeadFirmware
 from firmware_protocol.emulator import EmulatedHead
 from firmware_protocol.joints import JOINTS
@@ -27,8 +38,9 @@ def device(request):
 
 
 def test_the_vectors_are_what_make_vectors_writes():
-    assert VECTORS.read_text() == make_vectors.render(make_vectors.device_vectors()), \
+    assert VECTORS.read_text() == make_vectors.render(make_vectors.device_vectors()), (
         "device.json is stale: python -m firmware_protocol.vectors.make_vectors"
+    )
     frames = VECTORS.with_name("frames.json")
     assert frames.read_text() == make_vectors.render(make_vectors.frame_vectors())
 
@@ -47,8 +59,16 @@ def test_a_wrong_expectation_is_caught(device):
 
 def random_stream(rng: random.Random, chunks: int) -> list[tuple[int, bytes]]:
     """Valid requests, mutated requests, garbage and delimiters, at random times: (at_ms, bytes)."""
-    requests = [Hello(), GetStatus(), SetEyes((1, 2, 3)), SetWatchdog(100), SetWatchdog(5),
-                SetPose((0, 0, 0, 0, 0, 0), 0), SetPose((1001, 0, 0, 0, 0, 0), 0), SetPose((500, -500, 0, 0, 0, 0), 20_000)]
+    requests = [
+        Hello(),
+        GetStatus(),
+        SetEyes((1, 2, 3)),
+        SetWatchdog(100),
+        SetWatchdog(5),
+        SetPose((0, 0, 0, 0, 0, 0), 0),
+        SetPose((1001, 0, 0, 0, 0, 0), 0),
+        SetPose((500, -500, 0, 0, 0, 0), 20_000),
+    ]
     stream, now = [], 0
     for _ in range(chunks):
         now += rng.choice((0, 1, 3, 10, 40, 300))
@@ -58,7 +78,7 @@ def random_stream(rng: random.Random, chunks: int) -> list[tuple[int, bytes]]:
         if rng.random() < 0.2:
             frame = bytearray(rng.randbytes(rng.randrange(90)))
         if rng.random() < 0.2:
-            frame = frame[:rng.randrange(len(frame) + 1)]
+            frame = frame[: rng.randrange(len(frame) + 1)]
         pose = tuple(rng.randint(-1000, 1000) for _ in JOINTS)
         if rng.random() < 0.2:
             frame = bytearray(b"\x00" + encode(rng.randrange(256), SetPose(pose, rng.randrange(600))))
@@ -101,11 +121,19 @@ def section_0() -> str:
     return " ".join(text.split("## 0.")[1].split("## 1.")[0].split())
 
 
-@pytest.mark.parametrize("change", [
-    "move_ms = max(D, need[0..5])", "BAD_FRAME always carries seq 0", "BAD_VALUE before JOINT_LIMIT",
-    "An accepted Hello restores the boot watchdog period on the device", "The watchdog firing forgets the "
-    "remembered command", "a refused one no longer clears it", "are one clock", "reports `boot_count` 1 and "
-    "`reset_reason` POWER_ON"])
+@pytest.mark.parametrize(
+    "change",
+    [
+        "move_ms = max(D, need[0..5])",
+        "BAD_FRAME always carries seq 0",
+        "BAD_VALUE before JOINT_LIMIT",
+        "An accepted Hello restores the boot watchdog period on the device",
+        "The watchdog firing forgets the remembered command",
+        "a refused one no longer clears it",
+        "are one clock",
+        "reports `boot_count` 1 and `reset_reason` POWER_ON",
+    ],
+)
 def test_spec_section_0_names_each_change_from_1_0(change):
     assert change in section_0()
 

@@ -30,9 +30,20 @@ LOOP = "tcp/127.0.0.1:7447"  # rig.connect of a service on the loopback bus (nev
 def service_for(router, tmp_path, bus_factory, setting: str) -> AgentService:
     settings = tmp_path / "settings.toml"
     settings.write_text(SETTINGS)
-    cfg = build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
-                        "agent": {"cap": 200, "trials": 50, "pace_seconds": 0.01, "settings_file": str(settings),
-                                  "expression_stale_seconds": 30.0, "autostart": False, "setting": setting}})
+    cfg = build_config(
+        {
+            "rig": {"connect": router, "session_dir": str(tmp_path / "sessions")},
+            "agent": {
+                "cap": 200,
+                "trials": 50,
+                "pace_seconds": 0.01,
+                "settings_file": str(settings),
+                "expression_stale_seconds": 30.0,
+                "autostart": False,
+                "setting": setting,
+            },
+        }
+    )
     service = AgentService(cfg, bus_factory("agent"))
     service.begin(service.setting)
     return service
@@ -62,8 +73,12 @@ def test_each_paced_step_says_which_reading_it_used_or_why_none(loop_factory, tm
     assert (r.outcome, r.face, r.human, r.social_reward) == ("no_reading", None, 0.0, 0.0) and r.paced
     camera = FaceFeed(loop_factory("camera"))
     try:
-        for shown, outcome, reward in [(("happy",), "face", 2.0), (("fear",), "face", -2.0),
-                                       (("happy", 100.0), "before_move", 0.0), (("happy", 0.0, False), "no_face", 0.0)]:
+        for shown, outcome, reward in [
+            (("happy",), "face", 2.0),
+            (("fear",), "face", -2.0),
+            (("happy", 100.0), "before_move", 0.0),
+            (("happy", 0.0, False), "no_face", 0.0),
+        ]:
             camera.show(service, *shown)
             step = paced_step(service, steps)
             r = reaction_for(reactions, step)

@@ -24,8 +24,11 @@ def test_labels_match_the_true_stickers_under_head_motion_and_noise():
     worst = 0.0
     for n in range(40):
         identity = FaceIdentity.random(n)
-        image, true = render({"happy": rng.random(), "fear": rng.random(), "neutral": rng.random()},
-                             random_scene(rng).with_(identity=identity), rng)
+        image, true = render(
+            {"happy": rng.random(), "fear": rng.random(), "neutral": rng.random()},
+            random_scene(rng).with_(identity=identity),
+            rng,
+        )
         tracker.reset()
         c = tracker.track(image)
         assert c.complete and c.confidence == 1.0
@@ -102,8 +105,12 @@ def test_a_covered_sticker_is_survived_for_seconds_while_the_head_moves():
     for n in range(90):
         t = n / 30
         expression = EXPRESSIONS[(n // 30) % 3]
-        scene = FaceScene(center=(320 + 40 * np.sin(t), 250 + 20 * np.sin(1.3 * t)), roll_deg=10 * np.sin(0.8 * t),
-                          scale=1 + 0.1 * np.sin(0.5 * t), noise_sigma=3)
+        scene = FaceScene(
+            center=(320 + 40 * np.sin(t), 250 + 20 * np.sin(1.3 * t)),
+            roll_deg=10 * np.sin(0.8 * t),
+            scale=1 + 0.1 * np.sin(0.5 * t),
+            noise_sigma=3,
+        )
         image, true = render({expression: 1.0}, scene, rng)
         cover(image, true[2])
         c = tracker.track(image)
@@ -152,13 +159,16 @@ def test_a_sticker_sized_distractor_is_rejected_by_matching_the_last_face():
     np.testing.assert_allclose(c.image_points, true, atol=0.6)
 
 
-@pytest.mark.parametrize("image", [
-    np.zeros((480, 640, 3), np.uint8),
-    np.full((480, 640, 3), (255, 60, 20), np.uint8),  # the whole frame is blue
-    np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8),
-    np.zeros((0, 0, 3), np.uint8),
-    np.zeros((480, 640), np.uint8),  # grey, not BGR
-])
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.zeros((480, 640, 3), np.uint8),
+        np.full((480, 640, 3), (255, 60, 20), np.uint8),  # the whole frame is blue
+        np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8),
+        np.zeros((0, 0, 3), np.uint8),
+        np.zeros((480, 640), np.uint8),  # grey, not BGR
+    ],
+)
 def test_garbage_frames_give_no_face_not_an_exception(image):
     c = StickerTracker().track(image)
     assert not c.found

@@ -101,15 +101,44 @@ def rig(tmp_path_factory):
     rig_id, port, sessions = f"r{uuid.uuid4().hex[:8]}", free_port(), tmp / "sessions"
     settings = tmp / "settings.toml"
     settings.write_text(SETTINGS)
-    shared = [*rig_overrides(rig_id, port, sessions), "--set", f"agent.settings_file='{settings}'",
-              "--set", "agent.setting=rec"]
-    agent_args = ["-m", "processes.agent", *shared, "--set", "agent.pace_seconds=0.02",
-                  "--set", "agent.status_every_seconds=60",
-                  "--set", "agent.trials=400", "--set", "agent.cap=150"]
-    recorder_args = ["-m", "processes.recorder", *shared, "--set", f"recorder.chunk_seconds={CHUNK_SECONDS}",
-                     "--set", f"recorder.preview_hz={RECORDER_PREVIEW_HZ}"]
-    camera_args = ["-m", "processes.camera", *shared, "--set", f"camera.calibration_dir='{tmp}'",
-                   "--set", f"camera.preview_hz={CAMERA_PREVIEW_HZ}"]
+    shared = [
+        *rig_overrides(rig_id, port, sessions),
+        "--set",
+        f"agent.settings_file='{settings}'",
+        "--set",
+        "agent.setting=rec",
+    ]
+    agent_args = [
+        "-m",
+        "processes.agent",
+        *shared,
+        "--set",
+        "agent.pace_seconds=0.02",
+        "--set",
+        "agent.status_every_seconds=60",
+        "--set",
+        "agent.trials=400",
+        "--set",
+        "agent.cap=150",
+    ]
+    recorder_args = [
+        "-m",
+        "processes.recorder",
+        *shared,
+        "--set",
+        f"recorder.chunk_seconds={CHUNK_SECONDS}",
+        "--set",
+        f"recorder.preview_hz={RECORDER_PREVIEW_HZ}",
+    ]
+    camera_args = [
+        "-m",
+        "processes.camera",
+        *shared,
+        "--set",
+        f"camera.calibration_dir='{tmp}'",
+        "--set",
+        f"camera.preview_hz={CAMERA_PREVIEW_HZ}",
+    ]
     result = {"tmp": tmp, "rig_id": rig_id, "port": port}
     try:
         start_router(spawn, rig_id, port, sessions)
@@ -126,19 +155,31 @@ def rig(tmp_path_factory):
         def from_faces() -> int:
             return sum(b'"outcome":"face"' in p for p in counter.snapshot().get("agent/reaction", []))
 
-        wait_for(lambda: from_faces() >= REACTIONS and counter.count("agent/trial") >= 1
-                 and counter.count("camera/preview") >= PREVIEWS, 120,
-                 f"{REACTIONS} reactions to a face reading, a trial and {PREVIEWS} previews")
+        wait_for(
+            lambda: (
+                from_faces() >= REACTIONS
+                and counter.count("agent/trial") >= 1
+                and counter.count("camera/preview") >= PREVIEWS
+            ),
+            120,
+            f"{REACTIONS} reactions to a face reading, a trial and {PREVIEWS} previews",
+        )
         # quiet the rig: no camera, the agent paused (and no periodic status, see agent_args)
         stop(camera)
         watcher.publish("cmd/experiment", messages.ExperimentCommand(action="pause"))
-        wait_for(lambda: any(b'"state":"paused"' in p for p in counter.snapshot().get("agent/status", [])), 30,
-                 "the agent to pause")
+        wait_for(
+            lambda: any(b'"state":"paused"' in p for p in counter.snapshot().get("agent/status", [])),
+            30,
+            "the agent to pause",
+        )
         (session,) = [p for p in sessions.iterdir() if p.is_dir()]
         # a marker after the last message of the agent and camera: once it is in the file, so is the rest
         watcher.put_raw("test/marker", b'{"marker": 1}')
-        wait_for(lambda: any(m.key == "test/marker" for m in read_part(session / "recording-000.mcap")), 30,
-                 "the marker in part 000")
+        wait_for(
+            lambda: any(m.key == "test/marker" for m in read_part(session / "recording-000.mcap")),
+            30,
+            "the marker in part 000",
+        )
         result["part0_counts"] = counter.snapshot()
         stop(recorder)
 
@@ -147,16 +188,22 @@ def rig(tmp_path_factory):
         part1 = session / "recording-001.mcap"
         wait_for(lambda: part1.exists(), 60, "part 001")
         watcher.publish("cmd/experiment", messages.ExperimentCommand(action="resume"))
-        wait_for(lambda: len({m.log_time_ns // int(CHUNK_SECONDS * 1e9) for m in read_part(part1)}) >= 4, 60,
-                 "a second of chunks in part 001")
+        wait_for(
+            lambda: len({m.log_time_ns // int(CHUNK_SECONDS * 1e9) for m in read_part(part1)}) >= 4,
+            60,
+            "a second of chunks in part 001",
+        )
         result["killed"] = time.time()
         stop(recorder, signal.SIGKILL)
 
         # part 002: a new recorder continues the same session
         recorder = spawn.start("recorder3", recorder_args)
         part2 = session / "recording-002.mcap"
-        wait_for(lambda: part2.exists() and any(m.key == "agent/step" for m in read_part(part2)), 60,
-                 "agent steps in part 002")
+        wait_for(
+            lambda: part2.exists() and any(m.key == "agent/step" for m in read_part(part2)),
+            60,
+            "agent steps in part 002",
+        )
         stop(recorder)
         watcher.close()
         result["session"] = session
@@ -187,8 +234,9 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
                 assert schema.name == messages.schema_of(kind) and schema.encoding == "jsonschema"
                 assert json.loads(schema.data)["type"] == "object"
             assert channel.message_encoding == "json"
-        recorded = {by_topic_name: summary.statistics.channel_message_counts[c.id]
-                    for by_topic_name, c in by_topic.items()}
+        recorded = {
+            by_topic_name: summary.statistics.channel_message_counts[c.id] for by_topic_name, c in by_topic.items()
+        }
         last: dict[str, int] = {}
         preview_times = []
         for _, channel, message in reader.iter_messages(log_time_order=False):
@@ -204,7 +252,8 @@ def test_recording_holds_what_a_subscriber_counted_with_schemas_and_ordered_time
     # a stream (unpaced agent/step, face/expression) is sent with DROP, which the plain watcher may miss under
     # load and the recorder's advanced subscriber recovers: at least as many (the next test: none missing)
     assert {k: recorded.get(k) for k in counts if k.startswith(KEPT)} == {
-        k: n for k, n in counts.items() if k.startswith(KEPT)}
+        k: n for k, n in counts.items() if k.startswith(KEPT)
+    }
     assert all(recorded.get(k, 0) >= n for k, n in counts.items()), (recorded, counts)
     # previews at the recorder's reduced rate: fewer than the camera sent, but some, and spaced by the rate
     assert 0 < recorded["camera/preview"] < previews
@@ -230,8 +279,11 @@ def test_payloads_are_the_subscribers_in_order_and_reactions_match_steps(rig):
             by_trial[s.trial].append(s.step)
     assert sorted(by_trial) == list(range(1, len(by_trial) + 1))
     assert all(sorted(n) == list(range(1, len(n) + 1)) for n in by_trial.values())
-    steps = {(s.trial, s.step): s for s in decoded([m.payload for m in part0["agent/step"]], messages.AgentStep)
-             if not s.provisional}
+    steps = {
+        (s.trial, s.step): s
+        for s in decoded([m.payload for m in part0["agent/step"]], messages.AgentStep)
+        if not s.provisional
+    }
     reactions = decoded([m.payload for m in part0["agent/reaction"]], messages.AgentReaction)
     assert len(reactions) >= REACTIONS
     for r in reactions:
@@ -248,8 +300,7 @@ def test_payloads_are_the_subscribers_in_order_and_reactions_match_steps(rig):
 @pytest.mark.slow
 def test_a_killed_recorder_leaves_a_readable_file_and_the_next_continues_the_session(rig):
     session = rig["session"]
-    assert [p.name for p in part_paths(session)] == ["recording-000.mcap", "recording-001.mcap",
-                                                      "recording-002.mcap"]
+    assert [p.name for p in part_paths(session)] == ["recording-000.mcap", "recording-001.mcap", "recording-002.mcap"]
     killed = list(read_part(session / "recording-001.mcap"))
     independent, ended = 0, None
     with open(session / "recording-001.mcap", "rb") as f:  # the mcap package's own sequential reader
@@ -287,13 +338,18 @@ def test_replay_gives_a_subscriber_the_same_payloads(rig):
     target = f"{rig['rig_id']}-replay"
     endpoint = f"tcp/127.0.0.1:{rig['port']}"
     received = Counter()
-    with Bus.connect(endpoint, process="viewer", rig_id=target, log_to_bus=False) as viewer, \
-            Bus.connect(endpoint, process="replay", rig_id=target, log_to_bus=False) as player:
+    with (
+        Bus.connect(endpoint, process="viewer", rig_id=target, log_to_bus=False) as viewer,
+        Bus.connect(endpoint, process="replay", rig_id=target, log_to_bus=False) as player,
+    ):
         viewer.subscribe_raw("**", received)
         # The player sends the marker: its session drops a put while it does not yet know of the viewer's
         # subscription (Zenoh filters writes without a matching subscriber), so the player must know first.
-        wait_for(lambda: player.put_raw("test/ready", b"1") or received.count("test/ready"), 10,
-                 "the viewer's subscription, known to the player")
+        wait_for(
+            lambda: player.put_raw("test/ready", b"1") or received.count("test/ready"),
+            10,
+            "the viewer's subscription, known to the player",
+        )
         sent = replay(player, source, speed=10.0)
         player.put_raw("test/done", b"1")
         wait_for(lambda: received.count("test/done"), 30, "the end of the replay")
@@ -321,12 +377,14 @@ def test_export_writes_one_flat_parquet_table_per_key(rig, tmp_path):
     steps = pq.read_table(tmp_path / "agent.step.parquet")
     assert steps.num_rows == counts["agent/step"]
     assert {"log_time_ns", "publish_time_ns", "x", "y", "heading", "preferences", "provisional"} <= set(
-        steps.column_names)
+        steps.column_names
+    )
     assert steps.column("x").type == "double" and len(steps.column("preferences")[0]) == 5
     faces = pq.read_table(tmp_path / "face.expression.parquet")
     assert {"intensities.happy", "intensities.fear", "intensities.neutral", "confidence"} <= set(faces.column_names)
     reactions = pq.read_table(tmp_path / "agent.reaction.parquet")
     assert {"outcome", "face_age_s", "social_reward", "face.frame", "face.intensities.happy"} <= set(
-        reactions.column_names)
+        reactions.column_names
+    )
     previews = pq.read_table(tmp_path / "camera.preview.parquet").column("jpeg").to_pylist()
     assert previews and all(p[:2] == b"\xff\xd8" for p in previews)  # JPEG bytes again

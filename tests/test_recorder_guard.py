@@ -15,8 +15,9 @@ from tests.conftest import wait_for
 
 
 def status(session: str, replay: bool = False) -> bytes:
-    return messages.encode(AgentStatus(session=session, setting="a", run=0, trial=1, state="running", paced=False,
-                                       replay=replay))
+    return messages.encode(
+        AgentStatus(session=session, setting="a", run=0, trial=1, state="running", paced=False, replay=replay)
+    )
 
 
 def note(text: str) -> bytes:
@@ -24,7 +25,8 @@ def note(text: str) -> bytes:
 
 
 def test_hostile_statuses_and_payloads_neither_kill_the_recorder_nor_escape_the_session_dir(
-        router, spawn, bus_factory, tmp_path):
+    router, spawn, bus_factory, tmp_path
+):
     sessions = tmp_path / "a" / "b" / "sessions"
     flags = [f"rig.connect={router}", f"rig.session_dir={sessions}", "recorder.chunk_seconds=0.1"]
     recorder = spawn.start("recorder", ["-m", "processes.recorder", *[a for f in flags for a in ("--set", f)]])
@@ -37,16 +39,24 @@ def test_hostile_statuses_and_payloads_neither_kill_the_recorder_nor_escape_the_
             assert recorder.poll() is None, recorder.log_path.read_text()
             client.put_raw(key, payload)
             return path.exists()
+
         wait_for(there, 30, f"{path}", interval=0.2)
 
     good.mkdir(parents=True)
     (good / "session.json").write_text("{}")  # as the agent makes it before it announces the session
     put_until(good / "recording-000.mcap", status("good"))
     outside = [tmp_path / "a" / "escape", tmp_path / "absolute"]
-    hostile = [status("../../escape"), status(str(tmp_path / "absolute")), status("a\x00b"), status("x" * 300),
-               status(".."), status("made-up"),
-               b'{"schema":"agent.status/1","session":' + b"[" * 100_000 + b"]" * 100_000 + b"}",
-               b"\xff\xfe not json", json.dumps({"session": "../../escape"}).encode()]
+    hostile = [
+        status("../../escape"),
+        status(str(tmp_path / "absolute")),
+        status("a\x00b"),
+        status("x" * 300),
+        status(".."),
+        status("made-up"),
+        b'{"schema":"agent.status/1","session":' + b"[" * 100_000 + b"]" * 100_000 + b"}",
+        b"\xff\xfe not json",
+        json.dumps({"session": "../../escape"}).encode(),
+    ]
     big = b'{"schema":"log.record/1","message":"' + b"x" * 10_000_000 + b'"}'
     recorder_log = recorder.log_path
 

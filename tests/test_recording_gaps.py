@@ -20,15 +20,41 @@ from tests.conftest import wait_for
 
 
 def trial(n: int) -> AgentTrial:
-    return AgentTrial(session="s1", setting="a", run=0, trial=n, steps=10, capped=False, env_reward=1.0,
-                      social_reward=0.0, social_events=0)
+    return AgentTrial(
+        session="s1",
+        setting="a",
+        run=0,
+        trial=n,
+        steps=10,
+        capped=False,
+        env_reward=1.0,
+        social_reward=0.0,
+        social_events=0,
+    )
 
 
 def step(n: int, provisional: bool = False) -> messages.AgentStep:
-    return messages.AgentStep(session="s1", setting="a", run=0, trial=1, step=n, x=1.0, y=2.0, heading=0,
-                              cell=(1, 2), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                              td_error=0.0, preferences=[0.2] * 5, in_social_cell=False, paced=False,
-                              provisional=provisional)
+    return messages.AgentStep(
+        session="s1",
+        setting="a",
+        run=0,
+        trial=1,
+        step=n,
+        x=1.0,
+        y=2.0,
+        heading=0,
+        cell=(1, 2),
+        action=0,
+        env_reward=0.0,
+        social_reward=0.0,
+        value=0.0,
+        next_value=0.0,
+        td_error=0.0,
+        preferences=[0.2] * 5,
+        in_social_cell=False,
+        paced=False,
+        provisional=provisional,
+    )
 
 
 def note(text: str) -> LogRecord:
@@ -107,8 +133,9 @@ def test_publish_time_is_the_zenoh_timestamp_to_the_nanosecond(bus_factory):
 def recorder(bus_factory, tmp_path):
     (tmp_path / "s1").mkdir()
     (tmp_path / "s1" / "session.json").write_text("{}")
-    cfg = build_config({"rig": {"session_dir": str(tmp_path)},
-                        "recorder": {"chunk_seconds": 0.1, "queue_messages": 1000}})
+    cfg = build_config(
+        {"rig": {"session_dir": str(tmp_path)}, "recorder": {"chunk_seconds": 0.1, "queue_messages": 1000}}
+    )
     service = RecorderService(cfg, bus_factory("recorder"))
     assert service.fetched.wait(30)  # its cache fetches are over (nothing cached yet): no refill below
     stop = threading.Event()
@@ -136,8 +163,9 @@ def test_what_the_queue_had_no_room_for_is_counted_and_marked_in_the_file_and_on
     announced: queue.Queue = queue.Queue()
     watcher.subscribe(GAP_KEY, announced.put)
     publisher.publisher("log/test", block=True)  # the writer is not running yet: the queue fills
-    publisher.publish("agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running",
-                                                  paced=False))
+    publisher.publish(
+        "agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running", paced=False)
+    )
     for i in range(1500):
         publisher.publish("log/test", note(str(i)))
     wait_for(lambda: recorder.overflowed + recorder._queue.qsize() >= 1501, 30, "every message received")
@@ -149,8 +177,11 @@ def test_what_the_queue_had_no_room_for_is_counted_and_marked_in_the_file_and_on
     assert gap.reason == "overflow" and gap.count == recorder.overflowed > 0 and gap.end >= gap.start
     assert gaps(recorded) == [gap]
     # (the warnings of this process go out on every bus's log/<process> too: logger set, so left aside)
-    notes = [r.message for r in (messages.decode(m.payload, LogRecord) for m in recorded if m.key == "log/test")
-             if not r.logger]
+    notes = [
+        r.message
+        for r in (messages.decode(m.payload, LogRecord) for m in recorded if m.key == "log/test")
+        if not r.logger
+    ]
     # every note is recorded or counted (the count may hold a few other keys' messages too), in order
     assert len(notes) < 1501 <= len(notes) + gap.count and notes[-1] == "after"
     assert [int(n) for n in notes[:-1]] == sorted(int(n) for n in notes[:-1])
@@ -162,8 +193,9 @@ def test_samples_a_cache_could_not_refill_become_a_gap_on_their_key(recorder, bu
     publisher = bus_factory("test")
     publisher.publisher("emotion/state", history=1)
     recorder.start()
-    publisher.publish("agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running",
-                                                  paced=False))
+    publisher.publish(
+        "agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running", paced=False)
+    )
     publisher.publish("emotion/state", messages.EmotionState(model="m", pleasure=0, arousal=0, dominance=0))
     wait_for(lambda: "emotion/state" in recorder._sources.values(), 30, "a sample from the cached publisher")
     source = next(s for s, key in recorder._sources.items() if key == "emotion/state")
@@ -183,8 +215,10 @@ def test_earl_up_stops_the_recorder_after_every_process_it_records(tmp_path):
         def poll(self):
             return None
 
-    children = [Child(SPECS[name], [], tmp_path / name) for name in
-                ("router", "head-emulator", "recorder", "agent", "camera", "emotion", "head")]
+    children = [
+        Child(SPECS[name], [], tmp_path / name)
+        for name in ("router", "head-emulator", "recorder", "agent", "camera", "emotion", "head")
+    ]
     for child in children:
         child.proc = Running()
     groups = [[c.spec.name for c in group] for group in Supervisor(children, build_config({})).stop_groups()]
@@ -195,7 +229,12 @@ def test_processes_publish_through_the_bus_not_through_raw_publishers():
     # one way to publish (rig.bus.Bus): a raw `.put` on a declared publisher bypasses the key's options
     root = Path(__file__).parents[1]
     raw = re.compile(r"publisher\([^)]*\)\.put\(|\.put\(encode\(|_pub\.put\(")
-    found = [f"{path.relative_to(root)}:{n}" for folder in ("rig", "processes")
-             for path in sorted((root / folder).rglob("*.py")) if path.name != "bus.py"
-             for n, line in enumerate(path.read_text().splitlines(), 1) if raw.search(line)]
+    found = [
+        f"{path.relative_to(root)}:{n}"
+        for folder in ("rig", "processes")
+        for path in sorted((root / folder).rglob("*.py"))
+        if path.name != "bus.py"
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if raw.search(line)
+    ]
     assert not found, found

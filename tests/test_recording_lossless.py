@@ -37,10 +37,26 @@ def run(tmp_path_factory):
     rig_id, port = f"ll{uuid.uuid4().hex[:6]}", free_port()
     sessions = tmp / "sessions"
     up_log = tmp / "up.log"
-    args = [sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", str(tmp / "logs"),
-            "--only", "recorder,agent,emotion", *rig_overrides(rig_id, port, sessions),
-            "--set", "agent.setting=non-social", "--set", "agent.trials=100000", "--set", "agent.cap=150",
-            "--set", "recorder.chunk_seconds=0.25"]
+    args = [
+        sys.executable,
+        "-m",
+        "rig.cli",
+        "up",
+        "--headless",
+        "--log-dir",
+        str(tmp / "logs"),
+        "--only",
+        "recorder,agent,emotion",
+        *rig_overrides(rig_id, port, sessions),
+        "--set",
+        "agent.setting=non-social",
+        "--set",
+        "agent.trials=100000",
+        "--set",
+        "agent.cap=150",
+        "--set",
+        "recorder.chunk_seconds=0.25",
+    ]
     heavy = burn(1)
     witness = up = None
     try:
@@ -52,17 +68,26 @@ def run(tmp_path_factory):
         def steps_in(part) -> int:
             return sum(m.key == "agent/step" for m in read_part(part)) if part.exists() else 0
 
-        session = wait_for(lambda: next((p for p in sessions.iterdir() if p.is_dir()), None)
-                           if sessions.exists() else None, 120, "the agent's session", interval=0.2)
+        session = wait_for(
+            lambda: next((p for p in sessions.iterdir() if p.is_dir()), None) if sessions.exists() else None,
+            120,
+            "the agent's session",
+            interval=0.2,
+        )
         first = session / "recording-000.mcap"
-        wait_for(lambda: witness.count("emotion/state") and steps_in(first) >= BEFORE_KILL_STEPS, 120,
-                 f"{BEFORE_KILL_STEPS} steps in the first part", interval=0.3)
+        wait_for(
+            lambda: witness.count("emotion/state") and steps_in(first) >= BEFORE_KILL_STEPS,
+            120,
+            f"{BEFORE_KILL_STEPS} steps in the first part",
+            interval=0.3,
+        )
         (pid,) = recorder_pids(up_log)
         subprocess.run(["kill", "-9", str(pid)], check=True)
         second = session / "recording-001.mcap"
         wait_for(lambda: len(recorder_pids(up_log)) == 2, 60, "earl up to restart the recorder", interval=0.1)
-        wait_for(lambda: steps_in(second) >= AFTER_RESTART_STEPS, 120, "steps in the restarted recorder's part",
-                 interval=0.3)
+        wait_for(
+            lambda: steps_in(second) >= AFTER_RESTART_STEPS, 120, "steps in the restarted recorder's part", interval=0.3
+        )
         up.send_signal(signal.SIGTERM)
         assert up.wait(timeout=120) == 0, up_log.read_text()[-2000:]
         received = witness.close()

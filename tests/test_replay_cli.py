@@ -17,9 +17,26 @@ STEPS = 20
 
 
 def step(i: int) -> AgentStep:
-    return AgentStep(session="s", setting="a", run=0, trial=1, step=i, x=1.5 + i, y=2.5, heading=3, cell=(1, 2),
-                     action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0, td_error=0.0,
-                     preferences=[0.2] * 5, in_social_cell=False, paced=False)
+    return AgentStep(
+        session="s",
+        setting="a",
+        run=0,
+        trial=1,
+        step=i,
+        x=1.5 + i,
+        y=2.5,
+        heading=3,
+        cell=(1, 2),
+        action=0,
+        env_reward=0.0,
+        social_reward=0.0,
+        value=0.0,
+        next_value=0.0,
+        td_error=0.0,
+        preferences=[0.2] * 5,
+        in_social_cell=False,
+        paced=False,
+    )
 
 
 @pytest.fixture
@@ -28,8 +45,11 @@ def recording(tmp_path):
     path.parent.mkdir()
     writer = RecordingWriter(path, metadata={"rig_id": "rig0", "session": "s", "part": "0"})
     t = time.time_ns()
-    writer.write("agent/status", messages.encode(AgentStatus(session="s", setting="a", run=0, trial=1,
-                                                             state="running", paced=False)), log_time_ns=t)
+    writer.write(
+        "agent/status",
+        messages.encode(AgentStatus(session="s", setting="a", run=0, trial=1, state="running", paced=False)),
+        log_time_ns=t,
+    )
     for i in range(1, STEPS + 1):
         writer.write("agent/step", messages.encode(step(i)), log_time_ns=t + i * 1_000_000)
     writer.write("cmd/experiment", b'{"schema": "cmd.experiment/1", "action": "stop"}', log_time_ns=t + 10**8)
@@ -91,7 +111,11 @@ def test_replay_refuses_a_rig_with_a_live_agent(recording, router, bus_factory):
 @pytest.mark.slow
 def test_the_agent_refuses_to_start_while_a_replay_plays(router, bus_factory, tmp_path):
     bus_factory("replay")  # holds alive/replay on rig0, as `earl replay` does
-    agent = subprocess.run([sys.executable, "-m", "processes.agent", *connection(router),
-                            "--set", f"rig.session_dir='{tmp_path}'"], capture_output=True, text=True, timeout=120)
+    agent = subprocess.run(
+        [sys.executable, "-m", "processes.agent", *connection(router), "--set", f"rig.session_dir='{tmp_path}'"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert agent.returncode == 1 and "replay" in agent.stderr
     assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # no session begun

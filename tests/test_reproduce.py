@@ -15,8 +15,7 @@ import torch
 
 from rig import checkpoint
 from rig.agent.variants import VARIANTS
-from rig.experiment.reproduce import (CHECKPOINT_KIND, INTERRUPTED, Reproduction, build_parser, main,
-                                      protocol_from_args)
+from rig.experiment.reproduce import CHECKPOINT_KIND, INTERRUPTED, Reproduction, build_parser, main, protocol_from_args
 from tests.conftest import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,8 +44,26 @@ def settings_file(tmp_path_factory) -> Path:
 
 
 def tiny_args(out: Path, settings_file: Path, *extra: str) -> list[str]:
-    return ["--out", str(out), "--runs", "3", "--social-runs", "2", "--trials", "6", "--cap", "150",
-            "--slots", "4", "--seed", "5", "--settings", str(settings_file), "--no-progress", *extra]
+    return [
+        "--out",
+        str(out),
+        "--runs",
+        "3",
+        "--social-runs",
+        "2",
+        "--trials",
+        "6",
+        "--cap",
+        "150",
+        "--slots",
+        "4",
+        "--seed",
+        "5",
+        "--settings",
+        str(settings_file),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def rows(out: Path) -> list[tuple]:
@@ -131,8 +148,12 @@ def test_sigint_stops_cleanly_and_the_same_command_continues(tmp_path, settings_
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: process.poll() is not None or ((out / "trials.csv").exists() and len(rows(out)) >= 1), 60,
-                 "a first trial row", interval=0.02)
+        wait_for(
+            lambda: process.poll() is not None or ((out / "trials.csv").exists() and len(rows(out)) >= 1),
+            60,
+            "a first trial row",
+            interval=0.02,
+        )
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=60)
     finally:
@@ -167,16 +188,17 @@ def test_a_directory_made_with_other_arguments_is_refused(reference, settings_fi
     assert "--trials: DIR has 6, this command 7" in err and "--seed: DIR has 5, this command 6" in err
 
 
-def test_a_directory_made_when_its_variant_had_other_switches_is_refused(tmp_path, settings_file, reference,
-                                                                       capsys):
+def test_a_directory_made_when_its_variant_had_other_switches_is_refused(tmp_path, settings_file, reference, capsys):
     out = tmp_path / "older"
     shutil.copytree(reference, out)
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["protocol"]["variant_switches"]["preference_clip"] = 0.25  # "default" meant another learner
     (out / "manifest.json").write_text(json.dumps(manifest))
     assert main(tiny_args(out, settings_file)) == 2
-    assert "--variant: DIR's variant 'default' had other switches than 'default' has now (preference_clip)" \
+    assert (
+        "--variant: DIR's variant 'default' had other switches than 'default' has now (preference_clip)"
         in capsys.readouterr().err
+    )
     manifest["protocol"]["variant_switches"]["preference_clip"] = VARIANTS["default"].preference_clip
     del manifest["protocol"]["variant_switches"]["preference_trace_scale"]  # a switch added since, at its default
     (out / "manifest.json").write_text(json.dumps(manifest))
@@ -192,13 +214,16 @@ def test_a_foreign_non_empty_directory_is_refused(tmp_path, settings_file, capsy
     assert "was not made by earl reproduce" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--variant", "nope"], "unknown learner variant 'nope'"),
-    (["--maze", "nowhere"], "no maze named 'nowhere'"),
-    (["--checkpoint-seconds", "0"], "--checkpoint-seconds must be > 0"),
-    (["--arms", "a,zz"], "--arms: unknown arm(s) zz; allowed: non-social, a, b, c"),
-    (["--pairs", "3"], "--pairs N sets --runs and --social-runs to N"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--variant", "nope"], "unknown learner variant 'nope'"),
+        (["--maze", "nowhere"], "no maze named 'nowhere'"),
+        (["--checkpoint-seconds", "0"], "--checkpoint-seconds must be > 0"),
+        (["--arms", "a,zz"], "--arms: unknown arm(s) zz; allowed: non-social, a, b, c"),
+        (["--pairs", "3"], "--pairs N sets --runs and --social-runs to N"),
+    ],
+)
 def test_bad_values_are_named(tmp_path, settings_file, capsys, flags, message):
     assert main(tiny_args(tmp_path / "x", settings_file, *flags)) == 2
     assert message in capsys.readouterr().err
@@ -228,7 +253,7 @@ def test_stop_after_trial_records_the_first_trials_of_the_full_schedule(tmp_path
     # All 9 runs in one batch of 9 slots (the reference used 4): the per-run seed alone fixes the rows.
     out = tmp_path / "first3"
     args = tiny_args(out, settings_file, "--stop-after-trial", "3")
-    args[args.index("--slots"):args.index("--slots") + 2] = []
+    args[args.index("--slots") : args.index("--slots") + 2] = []
     assert main(args) == 0
     expected = [r for r in rows(reference) if int(r[2]) <= 3]
     assert sorted(rows(out)) == sorted(expected)
@@ -290,8 +315,25 @@ def test_an_unknown_precision_is_refused_with_the_allowed_ones(tmp_path, setting
 
 def test_arms_and_pairs_choose_the_runs_and_the_summary_holds_the_paired_table(tmp_path, settings_file, reference):
     out = tmp_path / "arms"
-    args = ["--out", str(out), "--arms", "c,a", "--pairs", "2", "--trials", "6", "--cap", "150", "--slots", "4",
-            "--seed", "5", "--settings", str(settings_file), "--no-progress"]
+    args = [
+        "--out",
+        str(out),
+        "--arms",
+        "c,a",
+        "--pairs",
+        "2",
+        "--trials",
+        "6",
+        "--cap",
+        "150",
+        "--slots",
+        "4",
+        "--seed",
+        "5",
+        "--settings",
+        str(settings_file),
+        "--no-progress",
+    ]
     assert main(args) == 0
     got = rows(out)
     assert {r[0] for r in got} == {"non-social", "a", "c"}  # the baseline is added

@@ -72,8 +72,10 @@ def test_a_full_disk_refuses_every_command_before_anything_else():
 
 def test_an_unusable_setting_is_refused_with_its_reason_in_any_other_state():
     for state in set(RunState) - {S.DISK_FULL}:
-        assert decide("start", state, setting="a", unusable="the live agent cannot run 'credit'").refused \
+        assert (
+            decide("start", state, setting="a", unusable="the live agent cannot run 'credit'").refused
             == "the live agent cannot run 'credit'"
+        )
 
 
 def test_refusals_say_why_and_what_to_do():

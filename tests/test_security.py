@@ -10,8 +10,16 @@ from processes.agent import AgentService
 from processes.router import RouterService
 from rig.bus import Bus, BusError
 from rig.config import build_config
-from rig.messages import (AgentStep, AgentTrial, EmotionState, ExperimentCommand, FaceExpression, FeedbackCommand,
-                          HeadCommand, encode)
+from rig.messages import (
+    AgentStep,
+    AgentTrial,
+    EmotionState,
+    ExperimentCommand,
+    FaceExpression,
+    FeedbackCommand,
+    HeadCommand,
+    encode,
+)
 from tests.conftest import free_port, wait_for
 
 RIG = "sec"
@@ -23,19 +31,27 @@ def secured(tmp_path):
     credentials = tmp_path / "users.txt"
     credentials.write_text("rig:local-secret\nanalyst:read-secret\nstranger:other-secret\n")
     local, remote = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    cfg = build_config({
-        "rig": {"rig_id": RIG, "connect": local, "user": "rig", "credentials_file": str(credentials),
-                "session_dir": str(tmp_path / "sessions")},
-        "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)},
-        "agent": {"cap": 200, "autostart": True},
-    })
+    cfg = build_config(
+        {
+            "rig": {
+                "rig_id": RIG,
+                "connect": local,
+                "user": "rig",
+                "credentials_file": str(credentials),
+                "session_dir": str(tmp_path / "sessions"),
+            },
+            "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)},
+            "agent": {"cap": 200, "autostart": True},
+        }
+    )
     router = RouterService(cfg)
     router.start()
     opened: list[Bus] = []
 
     def connect(endpoint, process, user, password, **kwargs):
-        bus = Bus.connect(endpoint, process=process, rig_id=RIG, user=user, password=password, log_to_bus=False,
-                          **kwargs)
+        bus = Bus.connect(
+            endpoint, process=process, rig_id=RIG, user=user, password=password, log_to_bus=False, **kwargs
+        )
         opened.append(bus)
         return bus
 
@@ -73,18 +89,54 @@ def test_readonly_analyst_receives_but_cannot_put(secured):
     stranger.subscribe_raw("**", lambda k, p: stranger_got.put(k))
     trials = rig.publisher("agent/trial", history=10)
     for n in range(1, 4):
-        trials.put(encode(AgentTrial(session="s", setting="a", run=0, trial=n, steps=n, capped=False,
-                                     env_reward=10.0, social_reward=0.0, social_events=0)))
+        trials.put(
+            encode(
+                AgentTrial(
+                    session="s",
+                    setting="a",
+                    run=0,
+                    trial=n,
+                    steps=n,
+                    capped=False,
+                    env_reward=10.0,
+                    social_reward=0.0,
+                    social_events=0,
+                )
+            )
+        )
 
-    step = AgentStep(session="s", setting="a", run=0, trial=1, step=1, x=1.0, y=2.0, heading=8, cell=(0, 0),
-                     action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0, td_error=0.0,
-                     preferences=[0.0] * 5, in_social_cell=False, paced=False)
+    step = AgentStep(
+        session="s",
+        setting="a",
+        run=0,
+        trial=1,
+        step=1,
+        x=1.0,
+        y=2.0,
+        heading=8,
+        cell=(0, 0),
+        action=0,
+        env_reward=0.0,
+        social_reward=0.0,
+        value=0.0,
+        next_value=0.0,
+        td_error=0.0,
+        preferences=[0.0] * 5,
+        in_social_cell=False,
+        paced=False,
+    )
     evil = {
         "cmd/experiment": ExperimentCommand(action="stop"),
         "cmd/feedback": FeedbackCommand(expression="fear"),
         "cmd/head": HeadCommand(action="override"),
-        "face/expression": FaceExpression(frame=1, capture_time=time.time(), latency_ms=1.0, face_found=True,
-                                          intensities={"neutral": 0.0, "happy": 0.0, "fear": 1.0}, dominant="fear"),
+        "face/expression": FaceExpression(
+            frame=1,
+            capture_time=time.time(),
+            latency_ms=1.0,
+            face_found=True,
+            intensities={"neutral": 0.0, "happy": 0.0, "fear": 1.0},
+            dominant="fear",
+        ),
         "agent/step": step,
         "emotion/state": EmotionState(model="evil", pleasure=1.0, arousal=1.0, dominance=1.0),
     }

@@ -33,12 +33,16 @@ def pki(tmp_path_factory):
     ca, other = CertificateAuthority(directory, "rig"), CertificateAuthority(directory, "other")
     analyst = ca.issue("analyst-laptop", server=False)
     intruder = other.issue("intruder", server=False)
-    return SimpleNamespace(ca=ca, other=other, server=ca.issue("localhost", server=True),
-                           analyst=ClientTLS(ca=str(ca.path), certificate=str(analyst.certificate),
-                                             private_key=str(analyst.private_key)),
-                           intruder=ClientTLS(ca=str(ca.path), certificate=str(intruder.certificate),
-                                              private_key=str(intruder.private_key)),
-                           files=analyst)
+    return SimpleNamespace(
+        ca=ca,
+        other=other,
+        server=ca.issue("localhost", server=True),
+        analyst=ClientTLS(ca=str(ca.path), certificate=str(analyst.certificate), private_key=str(analyst.private_key)),
+        intruder=ClientTLS(
+            ca=str(ca.path), certificate=str(intruder.certificate), private_key=str(intruder.private_key)
+        ),
+        files=analyst,
+    )
 
 
 @pytest.fixture
@@ -52,22 +56,32 @@ def rig(tmp_path, pki):
         local = f"tcp/127.0.0.1:{free_port()}"
         section = {"listen": local, "credentials_file": str(credentials), **router}
         if remote:
-            section.update(remote_listen=f"tls/127.0.0.1:{free_port()}", tls_certificate=str(pki.server.certificate),
-                           tls_private_key=str(pki.server.private_key), tls_client_ca=str(pki.ca.path))
-        cfg = build_config({"rig": {"rig_id": RIG, "connect": local, "user": "rig",
-                                    "credentials_file": str(credentials)}, "router": section})
+            section.update(
+                remote_listen=f"tls/127.0.0.1:{free_port()}",
+                tls_certificate=str(pki.server.certificate),
+                tls_private_key=str(pki.server.private_key),
+                tls_client_ca=str(pki.ca.path),
+            )
+        cfg = build_config(
+            {
+                "rig": {"rig_id": RIG, "connect": local, "user": "rig", "credentials_file": str(credentials)},
+                "router": section,
+            }
+        )
         service = RouterService(cfg)
         service.start()
         routers.append(service)
 
         def connect(endpoint, user, password, tls=None, process="client", **kwargs):
-            bus = Bus.connect(endpoint, process=process, rig_id=RIG, user=user, password=password, tls=tls,
-                              log_to_bus=False, **kwargs)
+            bus = Bus.connect(
+                endpoint, process=process, rig_id=RIG, user=user, password=password, tls=tls, log_to_bus=False, **kwargs
+            )
             buses.append(bus)
             return bus
 
-        return SimpleNamespace(cfg=cfg, local=local, remote=section.get("remote_listen"), connect=connect,
-                               credentials=credentials)
+        return SimpleNamespace(
+            cfg=cfg, local=local, remote=section.get("remote_listen"), connect=connect, credentials=credentials
+        )
 
     try:
         yield start
@@ -116,8 +130,15 @@ def test_a_tls_client_with_a_certificate_from_another_ca_is_refused(rig, pki):
     with pytest.raises(BusError, match="cannot reach"):  # mTLS: no client certificate at all
         r.connect(r.remote, "analyst", "read-secret", tls=ClientTLS(ca=str(pki.ca.path)), timeout=1.0)
     with pytest.raises(BusError, match="cannot reach"):  # a router whose certificate the client cannot verify
-        r.connect(r.remote, "analyst", "read-secret", timeout=1.0, tls=ClientTLS(
-            ca=str(pki.other.path), certificate=pki.analyst.certificate, private_key=pki.analyst.private_key))
+        r.connect(
+            r.remote,
+            "analyst",
+            "read-secret",
+            timeout=1.0,
+            tls=ClientTLS(
+                ca=str(pki.other.path), certificate=pki.analyst.certificate, private_key=pki.analyst.private_key
+            ),
+        )
     with pytest.raises(BusError, match="cannot reach"):  # the right certificate, the wrong password
         r.connect(r.remote, "analyst", "wrong", tls=pki.analyst, timeout=1.0)
     r.connect(r.remote, "analyst", "read-secret", tls=pki.analyst)
@@ -128,9 +149,12 @@ def test_readonly_common_names_pin_the_analysts_certificate(rig, pki):
     agent = r.connect(r.local, "rig", "local-secret", process="agent")
     analyst = r.connect(r.remote, "analyst", "read-secret", tls=pki.analyst)  # CN analyst-laptop
     control = rig(readonly_common_names=["analyst-laptop"])
-    assert delivered(control.connect(control.local, "rig", "local-secret"),
-                     control.connect(control.remote, "analyst", "read-secret", tls=pki.analyst),
-                     "agent/step", timeout=10)
+    assert delivered(
+        control.connect(control.local, "rig", "local-secret"),
+        control.connect(control.remote, "analyst", "read-secret", tls=pki.analyst),
+        "agent/step",
+        timeout=10,
+    )
     assert not delivered(agent, analyst, "agent/step", timeout=1)
 
 
@@ -155,13 +179,27 @@ def test_remote_streams_are_capped_per_session(rig, pki):
     for _ in range(200):
         agent.put_raw("agent/step", STEP)
     elapsed = time.monotonic() - started
-    trial = encode(AgentTrial(session="s", setting="a", run=0, trial=1, steps=1, capped=False, env_reward=1.0,
-                              social_reward=0.0, social_events=0))
+    trial = encode(
+        AgentTrial(
+            session="s",
+            setting="a",
+            run=0,
+            trial=1,
+            steps=1,
+            capped=False,
+            env_reward=1.0,
+            social_reward=0.0,
+            social_events=0,
+        )
+    )
     agent.put_raw("agent/trial", trial)  # trials are not capped: this marks the end
     received = wait_for(lambda: trial in remote_got and list(remote_got), 10, "the closing trial")
     steps_remote = sum(p == STEP for p in received)
-    wait_for(lambda: local_got.count(STEP) >= 150, 10,  # the local view gets (nearly) all of them ...
-             lambda: f"150 of the 200 steps on the local view (got {local_got.count(STEP)})")
+    wait_for(
+        lambda: local_got.count(STEP) >= 150,
+        10,  # the local view gets (nearly) all of them ...
+        lambda: f"150 of the 200 steps on the local view (got {local_got.count(STEP)})",
+    )
     assert steps_remote <= 2 + 5.0 * elapsed + 1  # ... the remote session at most 5 a second
 
 
@@ -180,8 +218,9 @@ def test_loopback_login_without_a_remote_endpoint(rig):
 
 
 def earl(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
+    )
 
 
 def test_client_tools_connect_over_mtls(rig, pki, tmp_path):
@@ -189,38 +228,86 @@ def test_client_tools_connect_over_mtls(rig, pki, tmp_path):
     agent = r.connect(r.local, "rig", "local-secret", process="agent")
     trials = agent.publisher("agent/trial", history=10)
     for n in (1, 2):
-        trials.put(encode(AgentTrial(session="s", setting="a", run=0, trial=n, steps=10 * n, capped=False,
-                                     env_reward=1.0, social_reward=0.0, social_events=0)))
-    tls = ["--tls-ca", str(pki.ca.path), "--tls-cert", str(pki.files.certificate), "--tls-key",
-           str(pki.files.private_key)]
+        trials.put(
+            encode(
+                AgentTrial(
+                    session="s",
+                    setting="a",
+                    run=0,
+                    trial=n,
+                    steps=10 * n,
+                    capped=False,
+                    env_reward=1.0,
+                    social_reward=0.0,
+                    social_events=0,
+                )
+            )
+        )
+    tls = [
+        "--tls-ca",
+        str(pki.ca.path),
+        "--tls-cert",
+        str(pki.files.certificate),
+        "--tls-key",
+        str(pki.files.private_key),
+    ]
     login = ["--connect", r.remote, "--rig-id", RIG, "--user", "analyst", "--credentials", str(r.credentials)]
     status = earl("status", *login, *tls, "--json")
     assert status.returncode == 0 and "agent" in json.loads(status.stdout)["live"], status.stderr
     tail = earl("tail", "agent/trial", "--history", *login, *tls, "--count", "2", "--timeout", "30")
     assert tail.returncode == 0 and tail.stdout.count('"agent.trial/1"') == 2, tail.stderr
     example = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "remote_learning_curve.py"), *login, *tls, "--count", "2",
-         "--timeout", "30"],
-        capture_output=True, text=True, timeout=60)
+        [
+            sys.executable,
+            str(ROOT / "examples" / "remote_learning_curve.py"),
+            *login,
+            *tls,
+            "--count",
+            "2",
+            "--timeout",
+            "30",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert example.returncode == 0 and len(example.stdout.splitlines()) == 3, example.stderr
     # the dashboard takes the same flags: a certificate of another CA is refused before the UI starts
     (tmp_path / "creds").write_text("analyst:read-secret\n")
-    dashboard = earl("dashboard", "--connect", r.remote, "--credentials", str(tmp_path / "creds"),
-                     "--set", f"rig.rig_id={RIG}", "--tls-ca", str(pki.ca.path), "--tls-cert",
-                     pki.intruder.certificate, "--tls-key", pki.intruder.private_key)
+    dashboard = earl(
+        "dashboard",
+        "--connect",
+        r.remote,
+        "--credentials",
+        str(tmp_path / "creds"),
+        "--set",
+        f"rig.rig_id={RIG}",
+        "--tls-ca",
+        str(pki.ca.path),
+        "--tls-cert",
+        pki.intruder.certificate,
+        "--tls-key",
+        pki.intruder.private_key,
+    )
     assert dashboard.returncode == 1 and "TLS certificates" in dashboard.stderr
     with pytest.raises(BusError, match="private key"):  # what every tool says for --tls-cert without --tls-key
         ClientTLS(certificate=pki.intruder.certificate)
 
 
-@pytest.mark.parametrize("router, key", [
-    ({"remote_listen": "tls/0.0.0.0:7448", "credentials_file": "u"}, "router.tls_certificate"),
-    ({"remote_listen": "tls/0.0.0.0:7448", "credentials_file": "u", "tls_certificate": "c"}, "router.tls_private_key"),
-    ({"remote_listen": "tcp/0.0.0.0:7448", "credentials_file": "u", "tls_client_ca": "ca"}, "router.tls_client_ca"),
-    ({"readonly_common_names": ["x"]}, "router.readonly_common_names"),
-    ({"require_credentials": True}, "router.credentials_file"),
-    ({"loopback_interfaces": []}, "router.loopback_interfaces"),
-])
+@pytest.mark.parametrize(
+    "router, key",
+    [
+        ({"remote_listen": "tls/0.0.0.0:7448", "credentials_file": "u"}, "router.tls_certificate"),
+        (
+            {"remote_listen": "tls/0.0.0.0:7448", "credentials_file": "u", "tls_certificate": "c"},
+            "router.tls_private_key",
+        ),
+        ({"remote_listen": "tcp/0.0.0.0:7448", "credentials_file": "u", "tls_client_ca": "ca"}, "router.tls_client_ca"),
+        ({"readonly_common_names": ["x"]}, "router.readonly_common_names"),
+        ({"require_credentials": True}, "router.credentials_file"),
+        ({"loopback_interfaces": []}, "router.loopback_interfaces"),
+    ],
+)
 def test_tls_and_login_settings_are_checked(router, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         build_config({"router": router})
@@ -229,9 +316,16 @@ def test_tls_and_login_settings_are_checked(router, key):
 def test_tls_files_are_checked_at_start(tmp_path):
     credentials = tmp_path / "users.txt"
     credentials.write_text("rig:pw\n")
-    cfg = build_config({"router": {"remote_listen": f"tls/127.0.0.1:{free_port()}", "credentials_file": str(credentials),
-                                   "tls_certificate": str(tmp_path / "missing.pem"),
-                                   "tls_private_key": str(tmp_path / "missing.key")}})
+    cfg = build_config(
+        {
+            "router": {
+                "remote_listen": f"tls/127.0.0.1:{free_port()}",
+                "credentials_file": str(credentials),
+                "tls_certificate": str(tmp_path / "missing.pem"),
+                "tls_private_key": str(tmp_path / "missing.key"),
+            }
+        }
+    )
     with pytest.raises(ConfigError, match="router.tls_certificate"):
         RouterService(cfg).start()
 
@@ -239,8 +333,12 @@ def test_tls_files_are_checked_at_start(tmp_path):
 def test_local_users_are_bound_to_the_loopback_interface_in_the_written_config(tmp_path):
     """With a plain tcp remote endpoint the two endpoints differ only by interface: local users must come in
     through loopback (a test on one machine cannot reach the router through another interface)."""
-    cfg = build_config({"rig": {"rig_id": RIG}, "router": {
-        "remote_listen": "tcp/0.0.0.0:7448", "credentials_file": str(tmp_path / "u.txt")}})
+    cfg = build_config(
+        {
+            "rig": {"rig_id": RIG},
+            "router": {"remote_listen": "tcp/0.0.0.0:7448", "credentials_file": str(tmp_path / "u.txt")},
+        }
+    )
     subjects = {s["id"]: s for s in zenoh_config(cfg)["access_control"]["subjects"]}
     assert subjects["local-users"]["interfaces"] == ["lo"] and subjects["local-users"]["link_protocols"] == ["tcp"]
     assert "interfaces" not in subjects["readonly-users"]

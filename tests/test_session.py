@@ -14,8 +14,19 @@ INFO = SessionInfo(setting="a", base_seed=0, variant="default", maze="reference"
 
 
 def row(n: int) -> dict:
-    return {"session": "s", "setting": "a", "run": 0, "trial": n, "steps": 100 + n, "capped": False,
-            "env_reward": 10.0, "social_reward": 0.0, "social_events": 0, "manual_events": 0, "time": 0.0}
+    return {
+        "session": "s",
+        "setting": "a",
+        "run": 0,
+        "trial": n,
+        "steps": 100 + n,
+        "capped": False,
+        "env_reward": 10.0,
+        "social_reward": 0.0,
+        "social_events": 0,
+        "manual_events": 0,
+        "time": 0.0,
+    }
 
 
 def test_checkpoint_round_trip_and_every_kind_of_damage():
@@ -100,11 +111,21 @@ def test_a_session_written_before_the_variant_switches_reads_back(tmp_path):
     # As the agent wrote them before session.json held the variant's switches; the row layout is unchanged.
     path = tmp_path / "20261201T000000.000000Z-a-run0"
     path.mkdir()
-    info = {"setting": "a", "base_seed": 0, "variant": "default", "maze": "reference", "trials": 200, "cap": 5000,
-            "run": 0, "seed": 0}
+    info = {
+        "setting": "a",
+        "base_seed": 0,
+        "variant": "default",
+        "maze": "reference",
+        "trials": 200,
+        "cap": 5000,
+        "run": 0,
+        "seed": 0,
+    }
     (path / "session.json").write_text(json.dumps({"info": info, "state": "running", "updated": 0.0}))
-    (path / "trials.csv").write_text("session,setting,run,trial,steps,capped,env_reward,social_reward,"
-                                     "social_events,manual_events,time\n" + "s,a,0,1,101,False,10.0,0.0,0,0,0.0\n")
+    (path / "trials.csv").write_text(
+        "session,setting,run,trial,steps,capped,env_reward,social_reward,"
+        "social_events,manual_events,time\n" + "s,a,0,1,101,False,10.0,0.0,0,0,0.0\n"
+    )
     (path / "trials.jsonl").write_text(json.dumps(row(1)) + "\n")
     (session,) = Session.all_in(tmp_path)
     assert session.info.variant_switches == {} and session.info.same_run_as(INFO)

@@ -20,8 +20,7 @@ def test_a_second_rig_on_the_same_session_dir_is_refused(spawn, tmp_path):
     agent_a = spawn.start("agent-a", ["-m", "processes.agent", *rig_overrides(first, port_a, sessions), *limits])
     wait_for(lambda: any(sessions.glob("*/trials.jsonl")), 60, "the first rig's session")
     for name in ("agent", "recorder"):
-        proc = spawn.start(f"{name}-b", ["-m", f"processes.{name}", *rig_overrides(second, port_b, sessions),
-                                         *limits])
+        proc = spawn.start(f"{name}-b", ["-m", f"processes.{name}", *rig_overrides(second, port_b, sessions), *limits])
         assert proc.wait(timeout=60) == EXIT_ALREADY_RUNNING
         text = proc.log_path.read_text()
         assert f"session directory of rig {first}" in text and "rig.session_dir" in text, text

@@ -54,7 +54,7 @@ def test_every_problem_names_its_key_and_what_is_allowed(tmp_path):
     text = TEMPLATE.format(name="demo", file="demo.toml")
     text = text.replace('design = "within"', 'design = "crossover"').replace('setting = "a"', 'setting = "zz"')
     text = text.replace('version = "2026-01"', 'version = ""').replace("break_minutes = 5", "break_mins = 5")
-    text += '\n[config.agent]\nseed = 4\npace_seconds = -1\n[config.rig]\nkeep_face_video = true\n'
+    text += "\n[config.agent]\nseed = 4\npace_seconds = -1\n[config.rig]\nkeep_face_video = true\n"
     found = "\n".join(problems_of(write_study(tmp_path, text)))
     assert "study.design: 'crossover' is not allowed; expected within or between" in found
     assert "conditions[2].setting: 'zz' is not allowed; expected one of non-social, a," in found
@@ -97,8 +97,9 @@ def test_between_blocks_are_balanced_after_each_block_and_seeded():
 
 
 def study_store(tmp_path, participants=4, design="within"):
-    path = write_study(tmp_path, **{"participants = 12": f"participants = {participants}",
-                                    'design = "within"': f'design = "{design}"'})
+    path = write_study(
+        tmp_path, **{"participants = 12": f"participants = {participants}", 'design = "within"': f'design = "{design}"'}
+    )
     study = load_study(path)
     return study, StudyStore(study)
 
@@ -124,8 +125,9 @@ def test_consent_is_asked_on_the_terminal_and_asked_again_for_a_new_text_version
     study, store = study_store(tmp_path)
     p = store.enrol()
     out = io.StringIO()
-    record = consent.ask(study, p.id, agree=None, face_video=None, stdin=io.StringIO("maybe\nyes\nno\n"), stdout=out,
-                         interactive=True)
+    record = consent.ask(
+        study, p.id, agree=None, face_video=None, stdin=io.StringIO("maybe\nyes\nno\n"), stdout=out, interactive=True
+    )
     assert (record.agreed, record.face_video, record.version) == (True, False, "2026-01")
     assert "please answer yes or no" in out.getvalue() and "Consent to take part" in out.getvalue()
     consent.record(store, p.id, record)
@@ -139,8 +141,9 @@ def test_consent_is_asked_on_the_terminal_and_asked_again_for_a_new_text_version
 def test_a_run_config_carries_the_consent_and_the_study_keys_nobody_can_override(tmp_path):
     study, store = study_store(tmp_path)
     p = store.enrol()
-    record = consent.ask(study, p.id, agree="yes", face_video="no", stdin=io.StringIO(), stdout=io.StringIO(),
-                         interactive=False)
+    record = consent.ask(
+        study, p.id, agree="yes", face_video="no", stdin=io.StringIO(), stdout=io.StringIO(), interactive=False
+    )
     base = {"rig": {"session_dir": "/elsewhere", "keep_face_video": True}, "agent": {"seed": 99, "trials": 7}}
     data = run_config(study, store, p, "social", record, base, break_at=123.0)
     cfg = build_config(data)
@@ -166,13 +169,25 @@ def fake_visit(store, p, steps_of):
         logs = store.logs_dir(p.id, condition)
         logs.mkdir(parents=True)
         (logs / "agent.log").write_text(f"user {p.id} seed {p.seed}\n")
-        info = SessionInfo(setting="x", base_seed=p.seed, variant="default", maze="reference", trials=3, cap=10,
-                           seed=p.seed)
+        info = SessionInfo(
+            setting="x", base_seed=p.seed, variant="default", maze="reference", trials=3, cap=10, seed=p.seed
+        )
         session = Session.create(store.sessions_dir(p.id, condition), info, "[rig]\n")
         for trial in (1, 2, 3):
-            session.append_trial(AgentTrial(session=session.name, setting="x", run=0, trial=trial,
-                                            steps=steps_of(condition, trial), capped=False, env_reward=1.0,
-                                            social_reward=0.0, social_events=0, time=1000.0 + trial).row())
+            session.append_trial(
+                AgentTrial(
+                    session=session.name,
+                    setting="x",
+                    run=0,
+                    trial=trial,
+                    steps=steps_of(condition, trial),
+                    capped=False,
+                    env_reward=1.0,
+                    social_reward=0.0,
+                    social_events=0,
+                    time=1000.0 + trial,
+                ).row()
+            )
         session.save_checkpoint({"trial": 3})
         (session.path / "recording-000.mcap").write_bytes(b"face frames of " + p.id.encode())
         session.mark("finished")
@@ -180,8 +195,9 @@ def fake_visit(store, p, steps_of):
 
 def test_withdrawal_leaves_nothing_of_the_participant_on_disk(tmp_path):
     study, store = study_store(tmp_path, participants=2)
-    study = load_study(write_study(tmp_path, **{"participants = 12": "participants = 2",
-                                                "# window = [20, 30]": "window = [1, 3]"}))
+    study = load_study(
+        write_study(tmp_path, **{"participants = 12": "participants = 2", "# window = [20, 30]": "window = [1, 3]"})
+    )
     store = StudyStore(study)
     leaving, staying = store.enrol(), store.enrol()
     for p in (leaving, staying):
@@ -221,8 +237,11 @@ def hand_made(effect: float, *, people=16, design="within", seed=1):
     rows = []
     for i in range(people):
         pid, u = f"P{i + 1:02d}", rng.normal(0, 0.5)
-        conditions = (("control", "social") if i % 2 == 0 else ("social", "control")) if design == "within" else (
-            ("control",) if i % 2 == 0 else ("social",))
+        conditions = (
+            (("control", "social") if i % 2 == 0 else ("social", "control"))
+            if design == "within"
+            else (("control",) if i % 2 == 0 else ("social",))
+        )
         for period, c in enumerate(conditions, 1):
             run = u + rng.normal(0, 0.1) + (effect if c == "social" else 0.0)
             for trial in range(1, 13):
@@ -236,8 +255,9 @@ DATASETS = 10  # hand-made data sets per check: a 95% CI holds the truth in abou
 
 def fitted(effect, design, seed):
     people = 16 if design == "within" else 24
-    return analyse_rows(hand_made(effect, design=design, people=people, seed=seed), (1, 12), ("control", "social"),
-                        design)
+    return analyse_rows(
+        hand_made(effect, design=design, people=people, seed=seed), (1, 12), ("control", "social"), design
+    )
 
 
 @pytest.mark.parametrize("design", ["within", "between"])
@@ -265,6 +285,7 @@ def test_with_no_effect_the_ci_holds_zero(design):
 
 def test_export_has_pseudonymous_rows_no_times_and_a_codebook_from_the_schemas(tmp_path):
     import pyarrow.parquet as pq
+
     study = load_study(write_study(tmp_path, **{"# window = [20, 30]": "window = [1, 3]"}))
     store = StudyStore(study)
     for _ in range(2):
@@ -295,8 +316,13 @@ async def test_the_dashboard_shows_the_study_line_and_a_due_break():
 
     line = "study demo · participant P03 · condition 2/2: social (a) · plan: calibration → control ✓ → [social]"
     for break_at, due in ((time.time() + 3600, False), (time.time() - 1, True)):
-        app = DashboardApp(link=None, state=LiveState(), config=DashboardSection(study_line=line, study_break_at=break_at),
-                           setting="a", user="P03")
+        app = DashboardApp(
+            link=None,
+            state=LiveState(),
+            config=DashboardSection(study_line=line, study_break_at=break_at),
+            setting="a",
+            user="P03",
+        )
         async with app.run_test(size=(150, 45)) as pilot:
             await pilot.pause(0.2)
             text = screen_text(app)
@@ -308,8 +334,12 @@ async def test_the_dashboard_shows_the_study_line_and_a_due_break():
 
 
 def test_data_without_any_variance_is_reported_not_a_crash():
-    rows = [{"participant": f"P{i}", "condition": c, "period": k, "trial": t, "steps": 500, "capped": True}
-            for i in range(6) for k, c in enumerate(("control", "social"), 1) for t in range(1, 6)]
+    rows = [
+        {"participant": f"P{i}", "condition": c, "period": k, "trial": t, "steps": 500, "capped": True}
+        for i in range(6)
+        for k, c in enumerate(("control", "social"), 1)
+        for t in range(1, 6)
+    ]
     result = analyse_rows(rows, (1, 5), ("control", "social"), "within")
     assert result["capped"] == {"control": [30, 30], "social": [30, 30]}
     assert result["paired"][0]["ratio"] == 1.0 and result["paired"][0]["p_wilcoxon"] is None

@@ -38,16 +38,19 @@ class BridgeTap:
 def test_the_recorder_writes_and_bridges_no_preview_without_video_consent(bus_factory, tmp_path, keep):
     (tmp_path / "s1").mkdir()
     (tmp_path / "s1" / "session.json").write_text("{}")
-    cfg = build_config({"rig": {"session_dir": str(tmp_path), "keep_face_video": keep},
-                        "recorder": {"chunk_seconds": 0.1, "preview_hz": 30.0, "compression": "none"}})
+    cfg = build_config(
+        {
+            "rig": {"session_dir": str(tmp_path), "keep_face_video": keep},
+            "recorder": {"chunk_seconds": 0.1, "preview_hz": 30.0, "compression": "none"},
+        }
+    )
     bridge = BridgeTap()
     service = RecorderService(cfg, bus_factory("recorder"), bridge=bridge)
     stop = threading.Event()
     thread = threading.Thread(target=service.run, args=(stop,), daemon=True)
     thread.start()
     camera = bus_factory("camera")
-    camera.publish("agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running",
-                                               paced=False))
+    camera.publish("agent/status", AgentStatus(session="s1", setting="a", run=0, trial=1, state="running", paced=False))
     wait_for(lambda: service.writer is not None, what="the recorder to open s1")
     for _ in range(5):
         camera.publish_image("camera/preview", JPEG)
@@ -74,21 +77,32 @@ def remote_rig(tmp_path):
         credentials = tmp_path / "users.txt"
         credentials.write_text("rig:local-secret\nanalyst:read-secret\n")
         local, remote = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-        cfg = build_config({
-            "rig": {"rig_id": "priv", "connect": local, "user": "rig", "credentials_file": str(credentials),
-                    "keep_face_video": keep},
-            "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)}})
+        cfg = build_config(
+            {
+                "rig": {
+                    "rig_id": "priv",
+                    "connect": local,
+                    "user": "rig",
+                    "credentials_file": str(credentials),
+                    "keep_face_video": keep,
+                },
+                "router": {"listen": local, "remote_listen": remote, "credentials_file": str(credentials)},
+            }
+        )
         router = RouterService(cfg)
         router.start()
         opened.append(router)
 
         def connect(endpoint, process, user, password):
-            bus = Bus.connect(endpoint, process=process, rig_id="priv", user=user, password=password,
-                              log_to_bus=False)
+            bus = Bus.connect(endpoint, process=process, rig_id="priv", user=user, password=password, log_to_bus=False)
             opened.append(bus)
             return bus
-        return (connect(local, "camera", "rig", "local-secret"), connect(local, "dashboard", "rig", "local-secret"),
-                connect(remote, "analysis", "analyst", "read-secret"))
+
+        return (
+            connect(local, "camera", "rig", "local-secret"),
+            connect(local, "dashboard", "rig", "local-secret"),
+            connect(remote, "analysis", "analyst", "read-secret"),
+        )
 
     yield start
     for thing in reversed(opened):

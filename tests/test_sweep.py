@@ -37,11 +37,21 @@ def settings_file(tmp_path_factory) -> Path:
 
 
 def sweep_file(directory: Path, settings_file: Path, bias_gain=(1.0,), **changes) -> Path:
-    values = {"seed": 5, "blocks": 2, "pairs": 3, "trials": 6, "cap": 1000, "chunk_runs": 3,
-              "settings": str(settings_file), **changes}
+    values = {
+        "seed": 5,
+        "blocks": 2,
+        "pairs": 3,
+        "trials": 6,
+        "cap": 1000,
+        "chunk_runs": 3,
+        "settings": str(settings_file),
+        **changes,
+    }
     text = "".join(f"{k} = {json.dumps(v)}\n" for k, v in values.items())
-    text += (f'[grid]\narms = ["a", "c-bias"]\nbias_gain = {json.dumps(list(bias_gain))}\n'
-             'populations = ["observer", "typical"]\n')
+    text += (
+        f'[grid]\narms = ["a", "c-bias"]\nbias_gain = {json.dumps(list(bias_gain))}\n'
+        'populations = ["observer", "typical"]\n'
+    )
     path = directory / "SWEEP.toml"
     path.write_text(text)
     return path
@@ -51,6 +61,7 @@ def sweep_file(directory: Path, settings_file: Path, bias_gain=(1.0,), **changes
 def local_ray():
     sweep_run.start_ray(None, cpus=1, object_store_mb=100)  # one worker: its imports are most of the cost
     import ray
+
     yield
     ray.shutdown()
 
@@ -78,9 +89,16 @@ def test_the_grid_makes_a_cell_per_combination_where_the_parameter_acts(tmp_path
     sweep = load_sweep(sweep_file(tmp_path, settings_file, bias_gain=(0.25, 1.0), chunk_runs=2))
     ids = [c.id for c in sweep.cells()]
     # bias_gain (k) acts only in the bias arm: a has one cell per population, c-bias two.
-    assert sorted(ids) == sorted(["a~m2~k-~w-~default~observer", "a~m2~k-~w-~default~typical",
-                                  "c-bias~m2~k0.25~w-~default~observer", "c-bias~m2~k1~w-~default~observer",
-                                  "c-bias~m2~k0.25~w-~default~typical", "c-bias~m2~k1~w-~default~typical"])
+    assert sorted(ids) == sorted(
+        [
+            "a~m2~k-~w-~default~observer",
+            "a~m2~k-~w-~default~typical",
+            "c-bias~m2~k0.25~w-~default~observer",
+            "c-bias~m2~k1~w-~default~observer",
+            "c-bias~m2~k0.25~w-~default~typical",
+            "c-bias~m2~k1~w-~default~typical",
+        ]
+    )
     # Baselines once per population, then every cell; 2 blocks of 3 runs in chunks of 2 runs.
     assert len(sweep.chunks()) == (2 + 6) * 2 * 2
 
@@ -107,9 +125,32 @@ def test_a_cell_has_the_rows_and_summary_of_earl_reproduce(resumed, settings_fil
     settings = tmp_path / "k1.toml"
     settings.write_text(SETTINGS.replace('model_use = "bias"', 'model_use = "bias"\nbias_gain = 1.0'))
     target = tmp_path / "reproduce"
-    assert reproduce.main(["--out", str(target), "--arms", "c-bias", "--pairs", "3", "--blocks", "2", "--trials",
-                           "6", "--cap", "1000", "--seed", "5", "--population", "typical", "--settings",
-                           str(settings), "--no-progress"]) == 0
+    assert (
+        reproduce.main(
+            [
+                "--out",
+                str(target),
+                "--arms",
+                "c-bias",
+                "--pairs",
+                "3",
+                "--blocks",
+                "2",
+                "--trials",
+                "6",
+                "--cap",
+                "1000",
+                "--seed",
+                "5",
+                "--population",
+                "typical",
+                "--settings",
+                str(settings),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     expected = pq.read_table(target / "trials.parquet").sort_by(ORDER)
     got = cell_rows(out, sweep, cell).drop_columns(["block"]).sort_by(ORDER)
     assert got.equals(expected)
@@ -134,7 +175,9 @@ def test_the_report_covers_every_cell_with_its_blocks(resumed):
     assert (out / "grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = pq.ParquetDataset(out / "rows").read()  # the dataset reads whole, partitioned by cell
     assert set(rows.column("cell").to_pylist()) == {c.id for c in sweep.cells()} | {
-        "baseline~default~observer", "baseline~default~typical"}
+        "baseline~default~observer",
+        "baseline~default~typical",
+    }
 
 
 def test_a_directory_is_continued_only_with_the_same_protocol(resumed, tmp_path, settings_file):
@@ -152,23 +195,26 @@ def test_a_directory_is_continued_only_with_the_same_protocol(resumed, tmp_path,
 GOOD = {"pairs": 3, "grid": {"arms": ["a"]}}
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"pair": 3}, "unknown key(s) pair; allowed: seed, blocks"),
-    ({"pairs": 1}, "pairs must be an integer >= 2; got 1"),
-    ({"pairs": None, "runs": 3}, "say how many runs"),
-    ({"runs": 3}, "give either pairs or those two"),
-    ({"blocks": 101}, "blocks must be at most 100"),
-    ({"cap": "5000"}, "cap must be an integer >= 1; got '5000'"),
-    ({"grid": None}, "missing [grid] table"),
-    ({"grid": {"arms": ["non-social"]}}, "grid.arms: non-social is not a social setting"),
-    ({"grid": {"arms": ["a"], "magnitude": [0]}}, "grid.magnitude must be a list of numbers > 0"),
-    ({"grid": {"arms": ["a"], "m": [1]}}, "unknown key(s) grid.m; allowed: arms, magnitude, bias_gain"),
-    ({"grid": {"arms": ["a"], "variants": ["fast"]}}, "grid.variants: unknown fast; allowed: "),
-    ({"grid": {"arms": ["a"], "populations": ["nobody"]}}, "grid.populations: "),
-    ({"grid": {"arms": ["a"], "credit_window": [9]}}, "grid.credit_window must be a list of integers 1..8"),
-    ({"grid": {"arms": "a"}}, "grid.arms must be a list of social setting names"),
-    ({"maze": "nowhere"}, "maze: "),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"pair": 3}, "unknown key(s) pair; allowed: seed, blocks"),
+        ({"pairs": 1}, "pairs must be an integer >= 2; got 1"),
+        ({"pairs": None, "runs": 3}, "say how many runs"),
+        ({"runs": 3}, "give either pairs or those two"),
+        ({"blocks": 101}, "blocks must be at most 100"),
+        ({"cap": "5000"}, "cap must be an integer >= 1; got '5000'"),
+        ({"grid": None}, "missing [grid] table"),
+        ({"grid": {"arms": ["non-social"]}}, "grid.arms: non-social is not a social setting"),
+        ({"grid": {"arms": ["a"], "magnitude": [0]}}, "grid.magnitude must be a list of numbers > 0"),
+        ({"grid": {"arms": ["a"], "m": [1]}}, "unknown key(s) grid.m; allowed: arms, magnitude, bias_gain"),
+        ({"grid": {"arms": ["a"], "variants": ["fast"]}}, "grid.variants: unknown fast; allowed: "),
+        ({"grid": {"arms": ["a"], "populations": ["nobody"]}}, "grid.populations: "),
+        ({"grid": {"arms": ["a"], "credit_window": [9]}}, "grid.credit_window must be a list of integers 1..8"),
+        ({"grid": {"arms": "a"}}, "grid.arms must be a list of social setting names"),
+        ({"maze": "nowhere"}, "maze: "),
+    ],
+)
 def test_a_bad_sweep_file_names_the_key_and_what_is_allowed(change, message):
     table = {**GOOD, **change}
     table = {k: v for k, v in table.items() if v is not None}

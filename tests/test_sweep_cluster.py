@@ -28,6 +28,7 @@ def cluster():
     sweep_run.ray_env()
     import ray
     from ray.cluster_utils import Cluster
+
     cluster = Cluster(initialize_head=True, head_node_args={**NODE, "num_cpus": 0, "include_dashboard": False})
     nodes = [cluster.add_node(**NODE) for _ in range(2)]
     cluster.wait_for_nodes()
@@ -40,8 +41,18 @@ def test_two_worker_nodes_give_the_rows_of_one(cluster, tmp_path):
     cluster, _ = cluster
     settings = tmp_path / "settings.toml"
     settings.write_text(SETTINGS)
-    sweep = parse_sweep({"seed": 3, "blocks": 1, "pairs": 2, "trials": 5, "cap": 800, "chunk_runs": 1,
-                         "settings": str(settings), "grid": {"arms": ["a"]}})
+    sweep = parse_sweep(
+        {
+            "seed": 3,
+            "blocks": 1,
+            "pairs": 2,
+            "trials": 5,
+            "cap": 800,
+            "chunk_runs": 1,
+            "settings": str(settings),
+            "grid": {"arms": ["a"]},
+        }
+    )
     out = tmp_path / "out"
     sweep_cli.prepare(out, sweep, "test")
     assert sweep_cli.run(out, sweep, address=cluster.address, progress=False) == 0
@@ -53,6 +64,7 @@ def test_two_worker_nodes_give_the_rows_of_one(cluster, tmp_path):
     for chunk in chunks:
         alone = sweep_run.run_chunk(sweep, chunk)["columns"]
         got = pq.read_table(sweep_run.chunk_file(out, chunk)).drop_columns(["block"])
-        assert got.sort_by(ORDER).equals(pa.table({f.name: pa.array(alone[f.name], f.type) for f in got.schema})
-                                         .sort_by(ORDER))
+        assert got.sort_by(ORDER).equals(
+            pa.table({f.name: pa.array(alone[f.name], f.type) for f in got.schema}).sort_by(ORDER)
+        )
     assert (out / "summary.md").exists()

@@ -94,10 +94,13 @@ def test_random_identities_differ_and_never_let_stickers_touch():
             assert gaps[np.triu_indices(9, 1)].min() >= MIN_STICKER_GAP
 
 
-@pytest.mark.parametrize("text, expected", [
-    ("neutral:2,happy:1.5", [({"neutral": 1.0}, 2.0), ({"happy": 1.0}, 1.5)]),
-    ("happy=0.7+fear=0.3:1", [({"happy": 0.7, "fear": 0.3}, 1.0)]),
-])
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("neutral:2,happy:1.5", [({"neutral": 1.0}, 2.0), ({"happy": 1.0}, 1.5)]),
+        ("happy=0.7+fear=0.3:1", [({"happy": 0.7, "fear": 0.3}, 1.0)]),
+    ],
+)
 def test_expression_scripts_parse(text, expected):
     assert parse_script(text) == expected
 

@@ -44,8 +44,14 @@ def test_target_groups_every_unit_and_units_restart_on_failure():
             continue
         text = (UNITS / spec.unit).read_text()
         assert spec.unit in target
-        for line in ("Restart=on-failure", "User=earl", "NoNewPrivileges=yes", "ProtectSystem=strict",
-                     "PartOf=earl-rig.target", "WantedBy=earl-rig.target"):
+        for line in (
+            "Restart=on-failure",
+            "User=earl",
+            "NoNewPrivileges=yes",
+            "ProtectSystem=strict",
+            "PartOf=earl-rig.target",
+            "WantedBy=earl-rig.target",
+        ):
             assert line in text.splitlines(), f"{spec.unit}: missing {line}"
     assert "SupplementaryGroups=video" in (UNITS / "earl-camera.service").read_text()
     assert "SupplementaryGroups=dialout" in (UNITS / "earl-head.service").read_text()
@@ -63,8 +69,9 @@ def test_systemd_analyze_verify(tmp_path):
     for spec in PROCESSES:
         assert spec.foreground or (Path(venv_bin) / spec.script).exists(), f"{spec.script} is not installed"
     units = sorted(str(p) for p in tmp_path.iterdir())
-    out = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True,
-                         timeout=120, cwd=tmp_path)
+    out = subprocess.run(
+        ["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     problems = [line for line in (out.stdout + out.stderr).splitlines() if "earl-" in line]
     assert not problems, "\n".join(problems)

@@ -91,6 +91,7 @@ def test_a_parent_from_another_maze_an_unfinished_or_a_corrupt_one_is_refused(tm
     unfinished = tmp_path / "unfinished.bin"
     from rig.agent.live import LiveRun
     from rig.settings import Setting
+
     LiveRun(reference, Setting(name="non-social", magnitude=0.0), trials=3, cap=40, seed=3).save(unfinished)
     with pytest.raises(CheckpointError, match="unfinished run"):
         load_parent(unfinished, reference)
@@ -111,9 +112,22 @@ def test_the_teacher_process_refuses_a_foreign_parent_at_start_with_the_reason(t
     maze_file.write_text(OTHER_MAZE)
     other = tmp_path / "other.bin"
     make_parent(other, parse_maze(OTHER_MAZE, "other"))
-    out = subprocess.run([sys.executable, "-m", "processes.teacher", "--set", f"teacher.checkpoint='{other}'",
-                          "--set", "agent.maze=reference", "--set", f"rig.session_dir='{tmp_path}'"],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "processes.teacher",
+            "--set",
+            f"teacher.checkpoint='{other}'",
+            "--set",
+            "agent.maze=reference",
+            "--set",
+            f"rig.session_dir='{tmp_path}'",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2, out.stderr
     assert "teacher.checkpoint" in out.stderr and "another maze" in out.stderr
 
@@ -146,8 +160,13 @@ def test_on_the_wire_the_parent_sends_what_it_means_for_each_paced_move(bus_fact
 
     parent_path = tmp_path / "parent.bin"
     make_parent(parent_path, load_maze("reference"), value_bias=-40.0)
-    cfg = build_config({"rig": {"connect": router}, "agent": {"pacing": "frame_per_move"},
-                        "teacher": {"checkpoint": str(parent_path), "channel": "wire"}})
+    cfg = build_config(
+        {
+            "rig": {"connect": router},
+            "agent": {"pacing": "frame_per_move"},
+            "teacher": {"checkpoint": str(parent_path), "channel": "wire"},
+        }
+    )
     teacher = TeacherService(cfg, bus_factory("teacher"), load_parent(parent_path, load_maze("reference")))
     teacher.start()
     agent, watcher = bus_factory("agent"), bus_factory("watcher", log_to_bus=False)
@@ -156,10 +175,27 @@ def test_on_the_wire_the_parent_sends_what_it_means_for_each_paced_move(bus_fact
     watcher.subscribe("emotion/state", emotions.append, history=True)
 
     def step(n, paced, provisional):
-        return AgentStep(session="s", setting="taught", run=0, trial=2, step=n, x=70.0, y=70.0 + n, heading=11,
-                         cell=(3, 3), action=0, env_reward=0.0, social_reward=0.0, value=0.0, next_value=0.0,
-                         td_error=0.0, preferences=[0.0] * 5, in_social_cell=paced, paced=paced,
-                         provisional=provisional)
+        return AgentStep(
+            session="s",
+            setting="taught",
+            run=0,
+            trial=2,
+            step=n,
+            x=70.0,
+            y=70.0 + n,
+            heading=11,
+            cell=(3, 3),
+            action=0,
+            env_reward=0.0,
+            social_reward=0.0,
+            value=0.0,
+            next_value=0.0,
+            td_error=0.0,
+            preferences=[0.0] * 5,
+            in_social_cell=paced,
+            paced=paced,
+            provisional=provisional,
+        )
 
     wait_for(lambda: emotions, 60, "the teacher's first emotion/state")  # neutral until a step
     for n in range(1, 6):
@@ -186,16 +222,53 @@ def test_the_child_receives_the_parents_valence_in_its_window(spawn, tmp_path, c
     parent = tmp_path / "parent.bin"
     # V = -40 everywhere: the parent fears for the child (and its TD errors are small joys): it means fear
     make_parent(parent, load_maze("reference"), value_bias=-40.0)
-    shared = [*rig_overrides(rig_id, port, sessions), "--set", f"agent.settings_file='{settings}'",
-              "--set", "agent.setting=taught", "--set", "agent.trials=400", "--set", "agent.cap=400",
-              "--set", f"camera.calibration_dir='{tmp_path / 'calibration'}'"]
+    shared = [
+        *rig_overrides(rig_id, port, sessions),
+        "--set",
+        f"agent.settings_file='{settings}'",
+        "--set",
+        "agent.setting=taught",
+        "--set",
+        "agent.trials=400",
+        "--set",
+        "agent.cap=400",
+        "--set",
+        f"camera.calibration_dir='{tmp_path / 'calibration'}'",
+    ]
     if channel == "face":  # the child calibrates on the head's own neutral, joy and fear poses
-        calibrated = subprocess.run([sys.executable, "-m", "rig.cli", "calibrate", "--user", "head", "--auto",
-                                     "--set", "camera.source=head", *shared], capture_output=True, text=True,
-                                    timeout=300, stdin=subprocess.DEVNULL)
+        calibrated = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rig.cli",
+                "calibrate",
+                "--user",
+                "head",
+                "--auto",
+                "--set",
+                "camera.source=head",
+                *shared,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            stdin=subprocess.DEVNULL,
+        )
         assert calibrated.returncode == 0, calibrated.stdout + calibrated.stderr
-    up = spawn.start("teach", ["-m", "rig.cli", "teach", str(parent), "--headless", *(["--wire"] if channel == "wire" else []),
-                               "--log-dir", str(tmp_path / "logs"), *shared])
+    up = spawn.start(
+        "teach",
+        [
+            "-m",
+            "rig.cli",
+            "teach",
+            str(parent),
+            "--headless",
+            *(["--wire"] if channel == "wire" else []),
+            "--log-dir",
+            str(tmp_path / "logs"),
+            *shared,
+        ],
+    )
     rewarded: list = []
 
     def connect():
@@ -203,14 +276,19 @@ def test_the_child_receives_the_parents_valence_in_its_window(spawn, tmp_path, c
             return Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, log_to_bus=False)
         except Exception:
             return None
+
     bus = wait_for(connect, 180, "the router of earl teach", interval=0.5)
     try:
         sources: set = set()
         bus.subscribe("agent/step", lambda s: rewarded.append(s) if s.paced and not s.provisional else None)
         bus.subscribe("face/expression", lambda m: sources.add(m.source))
-        wait_for(lambda: sum(s.social_reward != 0 for s in rewarded) >= 10, 400,
-                 lambda: f"10 non-neutral social rewards (paced so far {len(rewarded)}; log "
-                         f"{(tmp_path / 'logs').glob('*.log')})")
+        wait_for(
+            lambda: sum(s.social_reward != 0 for s in rewarded) >= 10,
+            400,
+            lambda: (
+                f"10 non-neutral social rewards (paced so far {len(rewarded)}; log {(tmp_path / 'logs').glob('*.log')})"
+            ),
+        )
         assert up.poll() is None, up.log_path.read_text()
         nonzero = [s.social_reward for s in rewarded if s.social_reward != 0]
         assert all(r == -2.0 for r in nonzero), nonzero
@@ -235,7 +313,12 @@ def test_a_child_calibrated_on_the_head_reads_its_neutral_joy_and_fear(tmp_path)
     recognizer = make_recognizer(DEFAULTS.camera, prototypes)
     for expression, pad in calibration_pads().items():
         pose = pad_to_pose(*pad)
-        source, tracker = head_source(DEFAULTS.camera, seed=5), StickerTracker(tracker_settings(DEFAULTS.camera, prototypes))
-        reads = [recognizer.recognise(tracker.track(source.film(pose.joints, pose.rgb, t=0.7 * i).image)).dominant
-                 for i in range(5)]
+        source, tracker = (
+            head_source(DEFAULTS.camera, seed=5),
+            StickerTracker(tracker_settings(DEFAULTS.camera, prototypes)),
+        )
+        reads = [
+            recognizer.recognise(tracker.track(source.film(pose.joints, pose.rgb, t=0.7 * i).image)).dominant
+            for i in range(5)
+        ]
         assert reads == [expression] * 5

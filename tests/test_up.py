@@ -45,8 +45,18 @@ def wait_for_line(path: Path, pattern: str, proc: subprocess.Popen, timeout: flo
 def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
     rig_id, port, token = f"up{uuid.uuid4().hex[:8]}", free_port(), uuid.uuid4().hex
     out = tmp_path / "up.out"
-    args = [sys.executable, "-m", "rig.cli", "up", "--headless", "--log-dir", str(tmp_path / "logs"),
-            *rig_overrides(rig_id, port, tmp_path / "sessions"), "--set", "agent.cap=300"]
+    args = [
+        sys.executable,
+        "-m",
+        "rig.cli",
+        "up",
+        "--headless",
+        "--log-dir",
+        str(tmp_path / "logs"),
+        *rig_overrides(rig_id, port, tmp_path / "sessions"),
+        "--set",
+        "agent.cap=300",
+    ]
     with open(out, "wb") as f:
         up = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, EARL_UP_TEST=token))
     try:
@@ -56,18 +66,24 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
         assert {"router", "agent"} <= started
         assert "dashboard" not in started  # headless
         on_bus = {name for name in started if SPECS[name].on_bus}
-        with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
-                         log_to_bus=False) as bus:
-            wait_for(lambda: on_bus <= bus.alive(), 60,
-                     lambda: f"{on_bus} alive (alive: {bus.alive()})\n{out.read_text()}", interval=0.2)
+        with Bus.connect(
+            f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False, log_to_bus=False
+        ) as bus:
+            wait_for(
+                lambda: on_bus <= bus.alive(),
+                60,
+                lambda: f"{on_bus} alive (alive: {bus.alive()})\n{out.read_text()}",
+                interval=0.2,
+            )
         assert len(processes_with_token(token)) > len(started)  # earl up itself, plus each child
         # a crashed process is restarted (after a backoff) and comes back on the bus
         agent_pid = int(re.search(r"started agent \(pid (\d+)\)", text).group(1))
         os.kill(agent_pid, signal.SIGKILL)
         text = wait_for_line(out, r"agent exited with code -9; restarting in 1 s", up, timeout=30)
         text = wait_for_line(out, rf"started agent \(pid (?!{agent_pid}\))\d+\)", up, timeout=30)
-        with Bus.connect(f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False,
-                         log_to_bus=False) as bus:
+        with Bus.connect(
+            f"tcp/127.0.0.1:{port}", process="test", rig_id=rig_id, announce=False, log_to_bus=False
+        ) as bus:
             steps = []
             bus.subscribe("agent/step", steps.append)
             wait_for(lambda: steps, 60, "a step of the restarted agent")
@@ -78,8 +94,11 @@ def test_up_headless_brings_up_the_rig_and_ctrl_c_stops_everything(tmp_path):
             up.kill()
             up.wait()
     assert "stopped" in out.read_text()
-    wait_for(lambda: not processes_with_token(token), 10,  # no orphans
-             lambda: f"no process left running (left: {processes_with_token(token)})")
+    wait_for(
+        lambda: not processes_with_token(token),
+        10,  # no orphans
+        lambda: f"no process left running (left: {processes_with_token(token)})",
+    )
     assert (tmp_path / "logs" / "agent.log").exists()
 
 
@@ -87,8 +106,13 @@ def test_stopping_says_so_before_it_waits(tmp_path, capsys):
     """Ctrl-C under load took 12-16 s with no word: the "stopping" line comes before any wait."""
     from rig.config import build_config
     from rig.up import Supervisor
-    slow = child(tmp_path, "slow", "import signal, time; signal.signal(signal.SIGTERM, lambda *_: time.sleep(1)"
-                                   " or exit(0)); print('ready', flush=True); signal.pause()")
+
+    slow = child(
+        tmp_path,
+        "slow",
+        "import signal, time; signal.signal(signal.SIGTERM, lambda *_: time.sleep(1)"
+        " or exit(0)); print('ready', flush=True); signal.pause()",
+    )
     supervisor = Supervisor([slow], build_config({}), stop_timeout=20)
     supervisor.spawn(slow)
     wait_for(lambda: "ready" in (tmp_path / "slow.log").read_text(), 30, "the child to start")
@@ -101,6 +125,7 @@ def test_stopping_says_so_before_it_waits(tmp_path, capsys):
 def child(tmp_path, name: str, code: str):
     from rig.launch import ProcessSpec
     from rig.up import Child
+
     spec = ProcessSpec(name, f"earl-{name}", f"x.{name}:main")
     return Child(spec, [sys.executable, "-c", code], tmp_path / f"{name}.log")
 
@@ -108,6 +133,7 @@ def child(tmp_path, name: str, code: str):
 def test_supervisor_restarts_crashes_with_backoff_but_not_config_errors(tmp_path, capsys):
     from rig.config import build_config
     from rig.up import BACKOFF_FIRST_S, Supervisor
+
     crashing = child(tmp_path, "crasher", "import sys; print('up'); sys.exit(1)")
     misconfigured = child(tmp_path, "misconfigured", "import sys; sys.exit(2)")
     steady = child(tmp_path, "steady", "import signal; signal.pause()")

@@ -25,16 +25,19 @@ def test_unknown_name_lists_allowed():
         get_variant("nope")
 
 
-@pytest.mark.parametrize("changes,key", [
-    (dict(preference_clip=-1), "preference_clip"),
-    (dict(value_lr_scale=0), "value_lr_scale"),
-    (dict(untrained_decay=2), "untrained_decay"),
-    (dict(beta_gain=0), "beta_gain"),
-    (dict(value_trace=1.0, compensation=False), "value_trace"),
-    (dict(value_trace=0.5), "needs compensation = False"),
-    (dict(beta_end=0), "beta_end"),
-    (dict(lr_end=0), "lr_end"),
-])
+@pytest.mark.parametrize(
+    "changes,key",
+    [
+        (dict(preference_clip=-1), "preference_clip"),
+        (dict(value_lr_scale=0), "value_lr_scale"),
+        (dict(untrained_decay=2), "untrained_decay"),
+        (dict(beta_gain=0), "beta_gain"),
+        (dict(value_trace=1.0, compensation=False), "value_trace"),
+        (dict(value_trace=0.5), "needs compensation = False"),
+        (dict(beta_end=0), "beta_end"),
+        (dict(lr_end=0), "lr_end"),
+    ],
+)
 def test_bad_switches_are_refused_by_name(changes, key):
     with pytest.raises(ConfigError, match=key):
         Variant("bad", **changes)

@@ -37,7 +37,7 @@ class Serial(SerialBase):
             raise SerialException("Port must be configured before it can be used.")
         if self.is_open:
             raise SerialException("Port is already open.")
-        head = _heads.get(self._port[len(SCHEME):]) if self._port.startswith(SCHEME) else None
+        head = _heads.get(self._port[len(SCHEME) :]) if self._port.startswith(SCHEME) else None
         if head is None:
             raise SerialException(f"no emulated head at {self._port!r} (protocol_earlhead.serve makes one)")
         self._head = head

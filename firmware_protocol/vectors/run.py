@@ -27,8 +27,7 @@ class CDevice:
     """`earl-head-c --stdio`: one process, re-initialised for every case."""
 
     def __init__(self, binary: str | Path):
-        self.proc = subprocess.Popen([str(binary), "--stdio"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     text=True)
+        self.proc = subprocess.Popen([str(binary), "--stdio"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
     def _call(self, line: str) -> tuple[list[dict], str]:
         assert self.proc.stdin is not None and self.proc.stdout is not None
@@ -67,8 +66,13 @@ def parse_event(words: list[str]) -> dict:
     """`pose <ms> <seq|-> p0..p5 <duration> <source>` or `eyes <ms> <seq|-> r g b <source>`."""
     seq = None if words[2] == "-" else int(words[2])
     if words[0] == "pose":
-        return {"kind": "pose", "seq": seq, "positions": [int(w) for w in words[3:9]], "duration_ms": int(words[9]),
-                "source": words[10]}
+        return {
+            "kind": "pose",
+            "seq": seq,
+            "positions": [int(w) for w in words[3:9]],
+            "duration_ms": int(words[9]),
+            "source": words[10],
+        }
     return {"kind": "eyes", "seq": seq, "rgb": [int(w) for w in words[3:6]], "source": words[6]}
 
 
@@ -90,13 +94,23 @@ class PyDevice:
 
     def boot(self, at_ms: int, watchdog_ms: int, boot_count: int, reset_reason: int, firmware: str) -> None:
         from firmware_protocol.device import HeadFirmware
+
         self.fw = HeadFirmware(firmware, watchdog_ms, at_ms, boot_count, reset_reason)
 
     def _events_since(self, poses: int, eyes: int) -> list[dict]:
-        events = [{"kind": "pose", "seq": p.seq, "positions": list(p.positions), "duration_ms": p.duration_ms,
-                   "source": p.source} for p in self.fw.applied[poses:]]
-        return events + [{"kind": "eyes", "seq": e.seq, "rgb": list(e.rgb), "source": e.source}
-                         for e in self.fw.eyes[eyes:]]
+        events = [
+            {
+                "kind": "pose",
+                "seq": p.seq,
+                "positions": list(p.positions),
+                "duration_ms": p.duration_ms,
+                "source": p.source,
+            }
+            for p in self.fw.applied[poses:]
+        ]
+        return events + [
+            {"kind": "eyes", "seq": e.seq, "rgb": list(e.rgb), "source": e.source} for e in self.fw.eyes[eyes:]
+        ]
 
     def send(self, at_ms: int, data: bytes) -> tuple[bytes, list[dict]]:
         before = len(self.fw.applied), len(self.fw.eyes)
@@ -130,7 +144,9 @@ def run_case(device, case: dict) -> list[str]:
         if "send" in step:
             reply, events = device.send(step["at_ms"], bytes.fromhex(step["send"]))
             if reply.hex() != step["expect"]:
-                failures.append(f"{where}: replied {reply.hex() or '(nothing)'}, expected {step['expect'] or '(nothing)'}")
+                failures.append(
+                    f"{where}: replied {reply.hex() or '(nothing)'}, expected {step['expect'] or '(nothing)'}"
+                )
         elif "tick" in step:
             events = device.tick(step["at_ms"])
         else:

@@ -56,7 +56,7 @@ def _hash32_torch(x: torch.Tensor) -> torch.Tensor:
 def action_uniforms(keys: torch.Tensor, counters: torch.Tensor) -> torch.Tensor:
     """Batched `core.action_uniform`: keys, counters (R,) int64 -> (R,) float64."""
     h = _hash32_torch(_hash32_torch(counters) ^ keys)
-    return (h >> 8).to(torch.float64) * 2.0 ** -24
+    return (h >> 8).to(torch.float64) * 2.0**-24
 
 
 @dataclass
@@ -85,9 +85,16 @@ class EndedTrial(NamedTuple):
     social_events: int
 
     def record(self, setting: str, run: int) -> TrialRecord:
-        return TrialRecord(setting=setting, run=run, trial=self.trial, steps=self.steps, capped=self.capped,
-                           env_reward=self.env_reward, social_reward=self.social_reward,
-                           social_events=self.social_events)
+        return TrialRecord(
+            setting=setting,
+            run=run,
+            trial=self.trial,
+            steps=self.steps,
+            capped=self.capped,
+            env_reward=self.env_reward,
+            social_reward=self.social_reward,
+            social_events=self.social_events,
+        )
 
 
 @dataclass
@@ -102,9 +109,18 @@ class Learned:
 
 
 class BatchedLearner:
-    def __init__(self, maze: Maze, runs: int, *, variant: str | Variant = "default", trials: int = 200,
-                 cap: int = 5000, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
-                 threads: int | None = 1):
+    def __init__(
+        self,
+        maze: Maze,
+        runs: int,
+        *,
+        variant: str | Variant = "default",
+        trials: int = 200,
+        cap: int = 5000,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        threads: int | None = 1,
+    ):
         # The ops here are small: more than one intra-op thread mostly waits on the others, and on a
         # shared 2-core machine a busy neighbour makes OpenMP spin-waits ten times slower. `threads` sets
         # torch's (process-wide) intra-op thread count; None leaves it alone.
@@ -252,9 +268,11 @@ class BatchedLearner:
     def refusal(setting: Setting) -> str | None:
         """Why this engine (and so the live agent) cannot run `setting`; None when it can."""
         if setting.feedback == "credit":
-            return (f"setting {setting.name!r}: feedback \"credit\" runs in earl reproduce on the CPU engine only "
-                    "(--engine cpu); the torch engine does not implement its credit assignment, and the live agent "
-                    "does not offer it yet")
+            return (
+                f'setting {setting.name!r}: feedback "credit" runs in earl reproduce on the CPU engine only '
+                "(--engine cpu); the torch engine does not implement its credit assignment, and the live agent "
+                "does not offer it yet"
+            )
         return None
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
@@ -298,8 +316,9 @@ class BatchedLearner:
         self._update_schedules()
         if self.uniform_column < UNIFORM_BLOCK:
             ahead = torch.arange(UNIFORM_BLOCK - self.uniform_column, device=self.device)
-            self.uniforms[slot, self.uniform_column:] = action_uniforms(
-                self.key[slot].expand(len(ahead)), ahead).to(self.dtype)
+            self.uniforms[slot, self.uniform_column :] = action_uniforms(self.key[slot].expand(len(ahead)), ahead).to(
+                self.dtype
+            )
 
     def deactivate(self, slot: int) -> None:
         """A slot with no run: it keeps stepping (the batch stays one shape) but learns nothing."""
@@ -330,8 +349,9 @@ class BatchedLearner:
                 if self.centre_any:
                     ahead = ahead * self.input_scale[:, None, None] + self.input_shift[:, None, None]
                 z_ahead = torch.baddbmm(self.b1[:, None, SOCIAL_COLUMNS], ahead, self.w1t[:, :, SOCIAL_COLUMNS])
-                social_ahead = (torch.sigmoid(z_ahead) * self.w2[:, None, core.SOCIAL]).sum(dim=2) \
-                    + self.b2[:, core.SOCIAL, None]
+                social_ahead = (torch.sigmoid(z_ahead) * self.w2[:, None, core.SOCIAL]).sum(dim=2) + self.b2[
+                    :, core.SOCIAL, None
+                ]
                 choice = preferences + torch.where(biased[:, None], self.bias_gain[:, None] * social_ahead, 0.0)
         logits = beta[:, None] * choice
         weights = torch.exp(logits - logits.max(dim=1, keepdim=True).values)
@@ -348,8 +368,9 @@ class BatchedLearner:
         hidden_next, out_next = self.outputs(z_next)
         in_social = self.social_table[self.world.padded_cell_index()]
         in_window = (self.trial >= self.window_first) & (self.trial <= self.window_last)
-        self.pending = Pending(action, env_reward, food, in_social, in_window, preferences, out[:, core.V],
-                               out_next[:, core.V])
+        self.pending = Pending(
+            action, env_reward, food, in_social, in_window, preferences, out[:, core.V], out_next[:, core.V]
+        )
         self._pending_next = (hidden, out, s_next, z_next, hidden_next, out_next)
         return self.pending
 
@@ -375,8 +396,9 @@ class BatchedLearner:
         if extra_reward is not None:
             r = r + extra_reward.to(dt)
         v_next = torch.where(p.food, 0.0, out_next[:, core.V])
-        target = torch.minimum(torch.maximum(r + core.GAMMA * v_next, torch.minimum(r, v_next)),
-                               torch.maximum(r, v_next))
+        target = torch.minimum(
+            torch.maximum(r + core.GAMMA * v_next, torch.minimum(r, v_next)), torch.maximum(r, v_next)
+        )
         if self.shaping_any:
             shaping = after_window & (self.model_use == MODEL_USE.index("shaping"))
             phi_next = torch.where(p.food, 0.0, out_next[:, core.SOCIAL])
@@ -491,15 +513,29 @@ class BatchedLearner:
         return z_next
 
     def _clear_traces(self, slots) -> None:
-        for trace in (self.trace_w1, self.trace_b1, self.trace_w2, self.trace_b2,
-                      self.ptrace_w1, self.ptrace_b1, self.ptrace_w2, self.ptrace_b2):
+        for trace in (
+            self.trace_w1,
+            self.trace_b1,
+            self.trace_w2,
+            self.trace_b2,
+            self.ptrace_w1,
+            self.ptrace_b1,
+            self.ptrace_w2,
+            self.ptrace_b2,
+        ):
             trace[slots] = 0.0
 
     def _end_trials(self, ended: torch.Tensor, food: torch.Tensor) -> list[EndedTrial]:
         slots = ended.nonzero().squeeze(1)
-        rows = zip(slots.tolist(), self.trial[slots].tolist(), self.step_in_trial[slots].tolist(),
-                   (~food[slots]).tolist(), self.env_total[slots].tolist(), self.social_total[slots].tolist(),
-                   self.social_events[slots].tolist())
+        rows = zip(
+            slots.tolist(),
+            self.trial[slots].tolist(),
+            self.step_in_trial[slots].tolist(),
+            (~food[slots]).tolist(),
+            self.env_total[slots].tolist(),
+            self.social_total[slots].tolist(),
+            self.social_events[slots].tolist(),
+        )
         records = [EndedTrial(*row) for row in rows if bool(self.active[row[0]])]
         self.trial += ended.long()
         self._update_schedules()
@@ -515,19 +551,63 @@ class BatchedLearner:
 
     def weights(self, slot: int) -> dict[str, np.ndarray]:
         """One run's weights in `core.initial_weights` layout, float64 numpy."""
-        return {"w1": self.w1t[slot].T.reshape(core.NETS, core.HIDDEN, core.INPUTS).double().cpu().numpy(),
-                "b1": self.b1[slot].reshape(core.NETS, core.HIDDEN).double().cpu().numpy(),
-                "w2": self.w2[slot].double().cpu().numpy(), "b2": self.b2[slot].double().cpu().numpy()}
+        return {
+            "w1": self.w1t[slot].T.reshape(core.NETS, core.HIDDEN, core.INPUTS).double().cpu().numpy(),
+            "b1": self.b1[slot].reshape(core.NETS, core.HIDDEN).double().cpu().numpy(),
+            "w2": self.w2[slot].double().cpu().numpy(),
+            "b2": self.b2[slot].double().cpu().numpy(),
+        }
 
     # --- checkpoints ----------------------------------------------------------------------------------
 
-    TENSORS = ("w1t", "b1", "w2", "b2", "key", "counter", "trial", "step_in_trial", "magnitude", "window_first",
-               "window_last", "learns_social", "policy_feedback", "model_use", "bias_gain", "train_everywhere",
-               "active", "beta_scale", "lr_scale", "env_total", "social_total",
-               "social_events", "s", "z", "rate_table", "goal_table", "clip", "compensation", "beta_gain",
-               "keep_table", "trace_decay", "trace_scale", "input_scale", "input_shift", "trace_w1", "trace_b1",
-               "trace_w2", "trace_b2", "ptrace_decay", "ptrace_scale", "ptrace_w1", "ptrace_b1", "ptrace_w2",
-               "ptrace_b2", "beta_end", "lr_end")  # every per-slot tensor (leading dimension R)
+    TENSORS = (
+        "w1t",
+        "b1",
+        "w2",
+        "b2",
+        "key",
+        "counter",
+        "trial",
+        "step_in_trial",
+        "magnitude",
+        "window_first",
+        "window_last",
+        "learns_social",
+        "policy_feedback",
+        "model_use",
+        "bias_gain",
+        "train_everywhere",
+        "active",
+        "beta_scale",
+        "lr_scale",
+        "env_total",
+        "social_total",
+        "social_events",
+        "s",
+        "z",
+        "rate_table",
+        "goal_table",
+        "clip",
+        "compensation",
+        "beta_gain",
+        "keep_table",
+        "trace_decay",
+        "trace_scale",
+        "input_scale",
+        "input_shift",
+        "trace_w1",
+        "trace_b1",
+        "trace_w2",
+        "trace_b2",
+        "ptrace_decay",
+        "ptrace_scale",
+        "ptrace_w1",
+        "ptrace_b1",
+        "ptrace_w2",
+        "ptrace_b2",
+        "beta_end",
+        "lr_end",
+    )  # every per-slot tensor (leading dimension R)
 
     # Tensors added after checkpoints existed: one from before them keeps what load_run() set.
     LATER_TENSORS = ("policy_feedback", "model_use", "bias_gain", "train_everywhere", "beta_end", "lr_end")
@@ -550,16 +630,26 @@ class BatchedLearner:
         self.uniform_column = UNIFORM_BLOCK
 
     def _config(self) -> dict:
-        return dict(runs=self.runs, trials=self.trials, cap=self.cap, variant=dataclasses.asdict(self.variant),
-                    dtype=str(self.dtype), maze=self.maze.render())
+        return dict(
+            runs=self.runs,
+            trials=self.trials,
+            cap=self.cap,
+            variant=dataclasses.asdict(self.variant),
+            dtype=str(self.dtype),
+            maze=self.maze.render(),
+        )
 
     def state_dict(self) -> dict:
         """Everything that determines the future of every slot (tensors on CPU, plain values otherwise)."""
         if self.pending is not None:
             raise RuntimeError("state_dict() between act() and learn(); checkpoint after learn()")
         state = {name: getattr(self, name).cpu().clone() for name in self.TENSORS}
-        state.update(slot_variant=[dataclasses.asdict(v) for v in self.slot_variant], world_position=self.world.position.cpu().clone(), world_heading=self.world.heading.cpu().clone(),
-                     config=self._config())
+        state.update(
+            slot_variant=[dataclasses.asdict(v) for v in self.slot_variant],
+            world_position=self.world.position.cpu().clone(),
+            world_heading=self.world.heading.cpu().clone(),
+            config=self._config(),
+        )
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -580,8 +670,10 @@ class BatchedLearner:
                 continue
             value = state[name]
             if not isinstance(value, torch.Tensor) or value.shape != current.shape or value.dtype != current.dtype:
-                raise ValueError(f"checkpoint tensor {name} is {tuple(value.shape)} {value.dtype}, "
-                                 f"expected {tuple(current.shape)} {current.dtype}")
+                raise ValueError(
+                    f"checkpoint tensor {name} is {tuple(value.shape)} {value.dtype}, "
+                    f"expected {tuple(current.shape)} {current.dtype}"
+                )
             setattr(self, name, value.to(self.device).clone())
         self.world.position = state["world_position"].to(self.device).clone()
         self.slot_variant = [Variant(**v) for v in state["slot_variant"]]

@@ -63,7 +63,7 @@ def seed_key(seed: int) -> int:
 def action_uniform(key: int, counter: int) -> float:
     """The uniform in [0, 1) that picks the action at step `counter` (0, 1, ... over the whole run)."""
     h = _hash32_np(_hash32_np(np.uint64(counter & _MASK32)) ^ np.uint64(key))
-    return float(h >> np.uint64(8)) * 2.0 ** -24
+    return float(h >> np.uint64(8)) * 2.0**-24
 
 
 def pick_action(probabilities: np.ndarray, u: float) -> int:

@@ -42,8 +42,27 @@ from rig.world import gridworld
 from rig.world.maze import Maze
 
 RECORDS_PER_CALL = 32  # finished trials a run may report per call; a run whose buffer is full waits
-STATE = ("w1", "b1", "w2", "b2", "tw1", "tb1", "tw2", "tb2", "ptw1", "ptb1", "ptw2", "ptb2", "fstate", "istate",
-         "params", "pstate", "phistory", "credit_s", "credit_a")  # every per-run array (leading dimension: runs)
+STATE = (
+    "w1",
+    "b1",
+    "w2",
+    "b2",
+    "tw1",
+    "tb1",
+    "tw2",
+    "tb2",
+    "ptw1",
+    "ptb1",
+    "ptw2",
+    "ptb2",
+    "fstate",
+    "istate",
+    "params",
+    "pstate",
+    "phistory",
+    "credit_s",
+    "credit_a",
+)  # every per-run array (leading dimension: runs)
 # Arrays added since checkpoints were first written: a checkpoint without them is from runs that had no
 # participant and no credit channel, whose fresh zeros are exactly their state.
 LATER_STATE = ("pstate", "phistory", "credit_s", "credit_a")
@@ -160,12 +179,24 @@ class _MazeTables:
 
 
 class CpuRunner:
-    def __init__(self, maze: Maze, specs: list[RunSpec], *, trials: int = 200, cap: int = 5000,
-                 variant: str | Variant = "default", observer: ScriptedObserver | None = None,
-                 threads: int | None = None, stop_after_trial: int | None = None,
-                 humans: np.ndarray | None = None, log_actions: int = 0,
-                 participants: list[ParticipantParams] | None = None, pace_seconds: float = 1.0,
-                 log_paced: int = 0, precision: str = "float64"):
+    def __init__(
+        self,
+        maze: Maze,
+        specs: list[RunSpec],
+        *,
+        trials: int = 200,
+        cap: int = 5000,
+        variant: str | Variant = "default",
+        observer: ScriptedObserver | None = None,
+        threads: int | None = None,
+        stop_after_trial: int | None = None,
+        humans: np.ndarray | None = None,
+        log_actions: int = 0,
+        participants: list[ParticipantParams] | None = None,
+        pace_seconds: float = 1.0,
+        log_paced: int = 0,
+        precision: str = "float64",
+    ):
         """`stop_after_trial`: a run counts as finished after that trial (schedules still span `trials`).
         `humans` (runs, steps) replaces the observer: human[run, step counter] (the equivalence tests
         drive the reference learner with the same sequence). `log_actions` > 0 keeps the first that many
@@ -177,8 +208,10 @@ class CpuRunner:
         if not specs:
             raise ValueError("CpuRunner needs at least one RunSpec")
         if observer is not None and not isinstance(observer, ScriptedObserver):
-            raise TypeError("the CPU engine runs the scripted observer inside its kernel; another observer "
-                            "needs the torch engine (BatchRunner)")
+            raise TypeError(
+                "the CPU engine runs the scripted observer inside its kernel; another observer "
+                "needs the torch engine (BatchRunner)"
+            )
         real = check_precision(precision)
         self.precision = precision
         self.specs, self.trials, self.cap = list(specs), trials, cap
@@ -188,8 +221,9 @@ class CpuRunner:
         self.maze = maze
         self.tables = _MazeTables(maze, observer, consulted=any(s.setting.window is not None for s in self.specs))
         if participants is not None and (observer is None or humans is not None or len(participants) != len(specs)):
-            raise ValueError("participants need the scripted observer (their judgements), one per RunSpec, "
-                             "and no `humans`")
+            raise ValueError(
+                "participants need the scripted observer (their judgements), one per RunSpec, and no `humans`"
+            )
         if humans is not None:
             self.human_mode, self.humans = K.HUMAN_SEQUENCE, np.ascontiguousarray(humans, dtype=np.float64)
         elif participants is not None:
@@ -269,13 +303,56 @@ class CpuRunner:
         threads = min(self.threads, default_threads())
         numba.set_num_threads(threads)
         try:
-            K.advance(active, self.w1, self.b1, self.w2, self.b2, self.tw1, self.tb1, self.tw2, self.tb2,
-                      self.ptw1, self.ptb1, self.ptw2, self.ptb2, self.fstate, self.istate, self.params,
-                      t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
-                      t.moves, t.start_x, t.start_y, t.start_heading, self.human_mode, t.human_table,
-                      t.social_cells, t.resolution, self.humans, self.prow, self.pstate, self.phistory,
-                      self.credit_s, self.credit_a, self.trials, self.last_trial, self.cap, int(max_steps),
-                      self._rec_i, self._rec_f, self._rec_n, self.actions, self.paced, threads)
+            K.advance(
+                active,
+                self.w1,
+                self.b1,
+                self.w2,
+                self.b2,
+                self.tw1,
+                self.tb1,
+                self.tw2,
+                self.tb2,
+                self.ptw1,
+                self.ptb1,
+                self.ptw2,
+                self.ptb2,
+                self.fstate,
+                self.istate,
+                self.params,
+                t.grid,
+                t.kind,
+                t.social_padded,
+                t.step_dx,
+                t.step_dy,
+                t.sensor_dx,
+                t.sensor_dy,
+                t.turn,
+                t.moves,
+                t.start_x,
+                t.start_y,
+                t.start_heading,
+                self.human_mode,
+                t.human_table,
+                t.social_cells,
+                t.resolution,
+                self.humans,
+                self.prow,
+                self.pstate,
+                self.phistory,
+                self.credit_s,
+                self.credit_a,
+                self.trials,
+                self.last_trial,
+                self.cap,
+                int(max_steps),
+                self._rec_i,
+                self._rec_f,
+                self._rec_n,
+                self.actions,
+                self.paced,
+                threads,
+            )
         finally:
             numba.set_num_threads(previous)
         records = []
@@ -284,17 +361,29 @@ class CpuRunner:
             for k in range(self._rec_n[r]):
                 trial, steps, capped, events = (int(v) for v in self._rec_i[r, k])
                 env, social = (float(v) for v in self._rec_f[r, k])
-                records.append(TrialRecord(setting=spec.setting.name, run=spec.run, trial=trial, steps=steps,
-                                           capped=bool(capped), env_reward=env, social_reward=social,
-                                           social_events=events))
+                records.append(
+                    TrialRecord(
+                        setting=spec.setting.name,
+                        run=spec.run,
+                        trial=trial,
+                        steps=steps,
+                        capped=bool(capped),
+                        env_reward=env,
+                        social_reward=social,
+                        social_events=events,
+                    )
+                )
         self.trials_done += len(records)
         return records
 
     def weights(self, run: int) -> dict[str, np.ndarray]:
         """Run `run`'s weights in `core.initial_weights` layout."""
-        return {"w1": self.w1[run].T.reshape(core.NETS, core.HIDDEN, core.INPUTS).copy(),
-                "b1": self.b1[run].reshape(core.NETS, core.HIDDEN).copy(),
-                "w2": self.w2[run].copy(), "b2": self.b2[run].copy()}
+        return {
+            "w1": self.w1[run].T.reshape(core.NETS, core.HIDDEN, core.INPUTS).copy(),
+            "b1": self.b1[run].reshape(core.NETS, core.HIDDEN).copy(),
+            "w2": self.w2[run].copy(),
+            "b2": self.b2[run].copy(),
+        }
 
     def social_models(self) -> dict[int, dict[str, np.ndarray]]:
         """R_social weights (w1 (24, 24), b1, w2, b2) of every run that learns one and is past its window
@@ -309,9 +398,15 @@ class CpuRunner:
     # --- checkpoints ----------------------------------------------------------------------------------
 
     def _config(self) -> dict:
-        config = dict(trials=self.trials, cap=self.cap, last_trial=self.last_trial,
-                      variant=dataclasses.asdict(self.variant), maze=self.maze.render(), human_mode=self.human_mode,
-                      precision=self.precision)
+        config = dict(
+            trials=self.trials,
+            cap=self.cap,
+            last_trial=self.last_trial,
+            variant=dataclasses.asdict(self.variant),
+            maze=self.maze.render(),
+            human_mode=self.human_mode,
+            precision=self.precision,
+        )
         if self.participants is not None:  # (absent before participants existed: those checkpoints had none)
             config["participants"] = [[int(k) for k in self.pstate[:, K.PS_KEY]], self.prow.tolist()]
         return config
@@ -319,8 +414,9 @@ class CpuRunner:
     def state_dict(self) -> dict:
         """Every run's state (numpy arrays sharing nothing with the engine) and what it was built with."""
         state = {name: getattr(self, name).copy() for name in STATE}
-        state.update(engine="cpu", trials_done=self.trials_done, config=self._config(),
-                     specs=[_spec_key(s) for s in self.specs])
+        state.update(
+            engine="cpu", trials_done=self.trials_done, config=self._config(), specs=[_spec_key(s) for s in self.specs]
+        )
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -337,8 +433,13 @@ class CpuRunner:
             if name in LATER_STATE and name not in state:
                 continue
             current, value = getattr(self, name), _as_array(state[name])
-            if name == "params" and value is not None and value.ndim == 2 \
-                    and value.shape[0] == current.shape[0] and value.shape[1] < current.shape[1]:
+            if (
+                name == "params"
+                and value is not None
+                and value.ndim == 2
+                and value.shape[0] == current.shape[0]
+                and value.shape[1] < current.shape[1]
+            ):
                 # Columns added since (the credit window) are 0 in runs from before: their settings had none.
                 value = np.pad(value, ((0, 0), (0, current.shape[1] - value.shape[1])))
             if value is None or value.shape != current.shape:

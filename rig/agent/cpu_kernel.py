@@ -41,8 +41,7 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 # unless NUMBA_CPU_NAME / NUMBA_CPU_FEATURES say otherwise, and before anything is compiled. The features
 # are part of numba's cache key, so a cache made here is not loaded on a CPU without them.
 _HOST_FEATURES = get_host_cpu_features()
-if (numba.config.CPU_NAME is None and numba.config.CPU_FEATURES is None
-        and "+avx512f" in _HOST_FEATURES.split(",")):
+if numba.config.CPU_NAME is None and numba.config.CPU_FEATURES is None and "+avx512f" in _HOST_FEATURES.split(","):
     numba.config.CPU_FEATURES = _HOST_FEATURES + ",-prefer-256-bit"
 
 from rig.agent import core
@@ -98,7 +97,7 @@ _hash32 = participant_model.hash32  # lowbias32, as core._hash32_np
 def action_uniform(key, counter):
     """core.action_uniform, compiled."""
     h = _hash32(_hash32(np.uint64(counter) & MASK32) ^ np.uint64(key))
-    return float(h >> np.uint64(8)) * 2.0 ** -24
+    return float(h >> np.uint64(8)) * 2.0**-24
 
 
 @njit(cache=True)
@@ -126,8 +125,12 @@ def _percept(x, y, heading, centre, grid, sensor_dx, sensor_dy, out):
         a = u - i0
         b = v - j0
         for f in range(3):
-            value = ((1 - a) * (1 - b) * grid[f, j0, i0] + a * (1 - b) * grid[f, j0, i0 + 1]
-                     + (1 - a) * b * grid[f, j0 + 1, i0] + a * b * grid[f, j0 + 1, i0 + 1])
+            value = (
+                (1 - a) * (1 - b) * grid[f, j0, i0]
+                + a * (1 - b) * grid[f, j0, i0 + 1]
+                + (1 - a) * b * grid[f, j0 + 1, i0]
+                + a * b * grid[f, j0 + 1, i0 + 1]
+            )
             out[f * 8 + k] = 2.0 * value - 1.0 if centre else value
 
 
@@ -153,6 +156,7 @@ def _float_from_bits(typingctx, bits):
 
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], llvm_type)
+
     return result(bits), codegen
 
 
@@ -168,13 +172,14 @@ def _bits_of_float(typingctx, value):
 
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], llvm_type)
+
     return result(value), codegen
 
 
 # 2**k from the float k, in vector registers: k + 2**52 + 1023 holds k + 1023 in its low mantissa bits, which a
 # shift moves into the exponent field (x86 before AVX-512 has no vector float64-to-int64 conversion: through
 # an integer, every lane went out to a scalar register and back). float32: 2**23 + 127, shifted by 23.
-EXP2_SHIFT64 = 2.0 ** 52 + 1023
+EXP2_SHIFT64 = 2.0**52 + 1023
 
 
 # The float32 exp: the same reduction with float32's constants (ln 2 split so that k * LN2_HI32 is exact for
@@ -183,7 +188,7 @@ F32 = np.float32
 LOG2E32, LN2_HI32, LN2_LO32 = F32(LOG2E), F32(0.693359375), F32(-2.12194440e-4)
 EXP32_COEFFICIENTS = tuple(F32(1.0 / math.factorial(n)) for n in range(7, -1, -1))
 ONE32, HALF32, CLAMP32 = F32(1.0), F32(0.5), F32(87.0)  # exp(87) < float32's largest; 2**k stays normal
-EXP2_SHIFT32 = F32(2.0 ** 23 + 127)
+EXP2_SHIFT32 = F32(2.0**23 + 127)
 
 
 @njit(**FAST)
@@ -303,8 +308,9 @@ def _sgd(w1, b1, w2, b2, s, hidden, out, goals, rates, first, last, d):
 
 
 @njit(**FAST)
-def _update_and_forward(w1, b1, s, s_next, d, value_step, tw1, tb1, preference_steps, ptw1, ptb1, traced,
-                        preference_traced, z):
+def _update_and_forward(
+    w1, b1, s, s_next, d, value_step, tw1, tb1, preference_steps, ptw1, ptb1, traced, preference_traced, z
+):
     """The hidden layers of nets V, Q, N in one pass: the SGD step on s (-d s^T), then V's trace step and
     the preference traces' steps, in the reference's order; and, from the new weights as they are
     written, the pre-activations on s' that the next step starts from (one read of w1 instead of two)."""
@@ -360,6 +366,7 @@ def _claim(typingctx, counter):
     def codegen(context, builder, signature, args):
         array = context.make_array(signature.args[0])(context, builder, args[0])
         return builder.atomic_rmw("add", array.data, context.get_constant(types.int64, 1), "monotonic")
+
     return types.int64(counter), codegen
 
 
@@ -421,21 +428,72 @@ def _like(scalar, value):
 def _scratch(like):
     """In `like`'s dtype (the weights'), so that every vector loop stays in one precision."""
     f = like.dtype
-    return (np.empty(INPUTS, f), np.empty(INPUTS, f), np.empty(NH, f), np.empty(NH, f), np.empty(NH, f),
-            np.empty(NH, f), np.empty(NETS, f), np.empty(NETS, f), np.empty(NH, f), np.empty(A, f), np.empty(A, f),
-            np.empty(NETS, f), np.empty(NETS, f), np.empty(H, f), np.empty(2 * A * H, f), np.empty(2 * A, f),
-            np.empty(NETS, f), np.zeros(NETS, f), np.zeros(NETS, f), np.zeros(SCRATCH_FLAGS, dtype=np.int64))
+    return (
+        np.empty(INPUTS, f),
+        np.empty(INPUTS, f),
+        np.empty(NH, f),
+        np.empty(NH, f),
+        np.empty(NH, f),
+        np.empty(NH, f),
+        np.empty(NETS, f),
+        np.empty(NETS, f),
+        np.empty(NH, f),
+        np.empty(A, f),
+        np.empty(A, f),
+        np.empty(NETS, f),
+        np.empty(NETS, f),
+        np.empty(H, f),
+        np.empty(2 * A * H, f),
+        np.empty(2 * A, f),
+        np.empty(NETS, f),
+        np.zeros(NETS, f),
+        np.zeros(NETS, f),
+        np.zeros(SCRATCH_FLAGS, dtype=np.int64),
+    )
 
 
 @njit(**INLINE)
 def _begin(r, state, world, scratch):
     """s from run r's pose (at the start of a call, or after a checkpoint): the next step starts from it."""
-    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
-     credit_a) = state
-    (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
-     start_heading) = world
-    (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
-     pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
+    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s, credit_a) = (
+        state
+    )
+    (
+        grid,
+        kind,
+        social_padded,
+        step_dx,
+        step_dy,
+        sensor_dx,
+        sensor_dy,
+        turn,
+        moves,
+        start_x,
+        start_y,
+        start_heading,
+    ) = world
+    (
+        s,
+        s_next,
+        z,
+        hidden,
+        z_next,
+        hidden_next,
+        out,
+        out_next,
+        d,
+        probabilities,
+        preferences,
+        goals,
+        rates,
+        grad,
+        pgrad,
+        psteps,
+        credit_out,
+        credit_goals,
+        credit_rates,
+        flags,
+    ) = scratch
     p = params[r]
     _percept(fstate[r, F_X], fstate[r, F_Y], istate[r, I_HEADING], p[P_CENTRE] != 0.0, grid, sensor_dx, sensor_dy, s)
     flags[Z_READY] = 0
@@ -445,12 +503,45 @@ def _begin(r, state, world, scratch):
 def _act(r, state, world, scratch, trials):
     """The first half of a step of run r: the nets on s, the Boltzmann choice, the move, s'. Returns (action,
     food reached, env reward, counter, trial, lr, in the window, in a social cell, past the window)."""
-    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
-     credit_a) = state
-    (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
-     start_heading) = world
-    (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
-     pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
+    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s, credit_a) = (
+        state
+    )
+    (
+        grid,
+        kind,
+        social_padded,
+        step_dx,
+        step_dy,
+        sensor_dx,
+        sensor_dy,
+        turn,
+        moves,
+        start_x,
+        start_y,
+        start_heading,
+    ) = world
+    (
+        s,
+        s_next,
+        z,
+        hidden,
+        z_next,
+        hidden_next,
+        out,
+        out_next,
+        d,
+        probabilities,
+        preferences,
+        goals,
+        rates,
+        grad,
+        pgrad,
+        psteps,
+        credit_out,
+        credit_goals,
+        credit_rates,
+        flags,
+    ) = scratch
     p = params[r]
     wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
     clip = p[P_CLIP]
@@ -523,17 +614,69 @@ def _act(r, state, world, scratch, trials):
 
 
 @njit(**INLINE)
-def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, trial, lr, in_window, in_social_cell,
-           after_window, human, extra_reward, rec_i, rec_f, n_records):
+def _learn(
+    r,
+    state,
+    world,
+    scratch,
+    trials,
+    cap,
+    action,
+    food,
+    env_reward,
+    trial,
+    lr,
+    in_window,
+    in_social_cell,
+    after_window,
+    human,
+    extra_reward,
+    rec_i,
+    rec_f,
+    n_records,
+):
     """The second half of `_act`'s step: `human` (-1, 0, +1) counts when the step is paced (in the window, in
     a social cell), `extra_reward` is added to r (the emotion model's hook). Returns (records in rec_i/rec_f[r]
     now, T, T - V(s), the social reward applied, V(s') before learning)."""
-    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
-     credit_a) = state
-    (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
-     start_heading) = world
-    (s, s_next, z, hidden, z_next, hidden_next, out, out_next, d, probabilities, preferences, goals, rates, grad,
-     pgrad, psteps, credit_out, credit_goals, credit_rates, flags) = scratch
+    (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s, credit_a) = (
+        state
+    )
+    (
+        grid,
+        kind,
+        social_padded,
+        step_dx,
+        step_dy,
+        sensor_dx,
+        sensor_dy,
+        turn,
+        moves,
+        start_x,
+        start_y,
+        start_heading,
+    ) = world
+    (
+        s,
+        s_next,
+        z,
+        hidden,
+        z_next,
+        hidden_next,
+        out,
+        out_next,
+        d,
+        probabilities,
+        preferences,
+        goals,
+        rates,
+        grad,
+        pgrad,
+        psteps,
+        credit_out,
+        credit_goals,
+        credit_rates,
+        flags,
+    ) = scratch
     p = params[r]
     wr1, br1, wr2, br2 = w1[r], b1[r], w2[r], b2[r]
     compensation = p[P_COMPENSATION] != 0.0
@@ -668,8 +811,22 @@ def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, tria
         trace_rate = lr * p[P_PTRACE_SCALE]
         for m in range(2 * A):
             psteps[m] = trace_rate * (1.0 if m < A else -1.0) * delta
-        _update_and_forward(wr1, br1, s, s_next, d, value_step, trace_w1, trace_b1, psteps, ptrace_w1,
-                            ptrace_b1, value_trace > 0.0, use_ptrace, z)
+        _update_and_forward(
+            wr1,
+            br1,
+            s,
+            s_next,
+            d,
+            value_step,
+            trace_w1,
+            trace_b1,
+            psteps,
+            ptrace_w1,
+            ptrace_b1,
+            value_trace > 0.0,
+            use_ptrace,
+            z,
+        )
         z_ready = True
     if value_trace > 0.0:
         for j in range(H):
@@ -749,16 +906,90 @@ def _learn(r, state, world, scratch, trials, cap, action, food, env_reward, tria
 
 
 @njit(**FAST)
-def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
-         grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
-         start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-         prow, pstate, phistory, credit_s, credit_a, trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n,
-         action_log, paced_log):
+def _run(
+    r,
+    w1,
+    b1,
+    w2,
+    b2,
+    tw1,
+    tb1,
+    tw2,
+    tb2,
+    ptw1,
+    ptb1,
+    ptw2,
+    ptb2,
+    fstate,
+    istate,
+    params,
+    grid,
+    kind,
+    social_padded,
+    step_dx,
+    step_dy,
+    sensor_dx,
+    sensor_dy,
+    turn,
+    moves,
+    start_x,
+    start_y,
+    start_heading,
+    human_mode,
+    human_table,
+    social_cells,
+    resolution,
+    human_seq,
+    prow,
+    pstate,
+    phistory,
+    credit_s,
+    credit_a,
+    trials,
+    last_trial,
+    cap,
+    max_steps,
+    rec_i,
+    rec_f,
+    rec_n,
+    action_log,
+    paced_log,
+):
     """Advance run r (its rows of every array) by up to max_steps steps, or until its record buffer fills."""
-    state = (w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params, pstate, credit_s,
-             credit_a)
-    world = (grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves, start_x, start_y,
-             start_heading)
+    state = (
+        w1,
+        b1,
+        w2,
+        b2,
+        tw1,
+        tb1,
+        tw2,
+        tb2,
+        ptw1,
+        ptb1,
+        ptw2,
+        ptb2,
+        fstate,
+        istate,
+        params,
+        pstate,
+        credit_s,
+        credit_a,
+    )
+    world = (
+        grid,
+        kind,
+        social_padded,
+        step_dx,
+        step_dy,
+        sensor_dx,
+        sensor_dy,
+        turn,
+        moves,
+        start_x,
+        start_y,
+        start_heading,
+    )
     scratch = _scratch(w1)
     participant = human_mode == HUMAN_PARTICIPANT
     person = prow[r] if participant else prow[0]
@@ -771,7 +1002,8 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
         if istate[r, I_TRIAL] > last_trial or n_records == buffer:
             break
         action, food, env_reward, counter, trial, lr, in_window, in_social_cell, after_window = _act(
-            r, state, world, scratch, trials)
+            r, state, world, scratch, trials
+        )
         if counter < action_log.shape[1]:
             action_log[r, counter] = action
         human = 0.0
@@ -784,23 +1016,86 @@ def _run(r, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, 
                 human = human_seq[r, counter]
             elif participant:
                 judgement = int(_human_at(x, y, heading, human_table, social_cells, resolution))
-                shown, intensity = participant_model.react(person, person_key, paced_index, person_history,
-                                                           judgement)
+                shown, intensity = participant_model.react(person, person_key, paced_index, person_history, judgement)
                 human = float(participant_model.dominant(shown, intensity))
                 if paced_index < paced_log.shape[1]:
                     paced_log[r, paced_index, 0] = judgement
                     paced_log[r, paced_index, 1] = int(human)
-        n_records = _learn(r, state, world, scratch, trials, cap, action, food, env_reward, trial, lr, in_window,
-                           in_social_cell, after_window, human, 0.0, rec_i, rec_f, n_records)[0]
+        n_records = _learn(
+            r,
+            state,
+            world,
+            scratch,
+            trials,
+            cap,
+            action,
+            food,
+            env_reward,
+            trial,
+            lr,
+            in_window,
+            in_social_cell,
+            after_window,
+            human,
+            0.0,
+            rec_i,
+            rec_f,
+            n_records,
+        )[0]
     rec_n[r] = n_records
 
 
 @njit(parallel=True, **FAST)
-def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
-            grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
-            start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-            prow, pstate, phistory, credit_s, credit_a, trials, last_trial, cap, max_steps, rec_i, rec_f, rec_n,
-            action_log, paced_log, threads):
+def advance(
+    active,
+    w1,
+    b1,
+    w2,
+    b2,
+    tw1,
+    tb1,
+    tw2,
+    tb2,
+    ptw1,
+    ptb1,
+    ptw2,
+    ptb2,
+    fstate,
+    istate,
+    params,
+    grid,
+    kind,
+    social_padded,
+    step_dx,
+    step_dy,
+    sensor_dx,
+    sensor_dy,
+    turn,
+    moves,
+    start_x,
+    start_y,
+    start_heading,
+    human_mode,
+    human_table,
+    social_cells,
+    resolution,
+    human_seq,
+    prow,
+    pstate,
+    phistory,
+    credit_s,
+    credit_a,
+    trials,
+    last_trial,
+    cap,
+    max_steps,
+    rec_i,
+    rec_f,
+    rec_n,
+    action_log,
+    paced_log,
+    threads,
+):
     """Runs `active` (indices into the arrays' rows), up to max_steps steps each, each stopping after trial
     `last_trial` (schedules span `trials`); run r's finished trials go to rec_i/rec_f[r, :rec_n[r]].
     action_log[r, counter] gets the action of step `counter` where the log is that long (tests), and with a
@@ -815,8 +1110,52 @@ def advance(active, w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, 
             q = _claim(next_run)
             if q >= active.shape[0]:
                 break
-            _run(active[q], w1, b1, w2, b2, tw1, tb1, tw2, tb2, ptw1, ptb1, ptw2, ptb2, fstate, istate, params,
-                 grid, kind, social_padded, step_dx, step_dy, sensor_dx, sensor_dy, turn, moves,
-                 start_x, start_y, start_heading, human_mode, human_table, social_cells, resolution, human_seq,
-                 prow, pstate, phistory, credit_s, credit_a, trials, last_trial, cap, max_steps, rec_i, rec_f,
-                 rec_n, action_log, paced_log)
+            _run(
+                active[q],
+                w1,
+                b1,
+                w2,
+                b2,
+                tw1,
+                tb1,
+                tw2,
+                tb2,
+                ptw1,
+                ptb1,
+                ptw2,
+                ptb2,
+                fstate,
+                istate,
+                params,
+                grid,
+                kind,
+                social_padded,
+                step_dx,
+                step_dy,
+                sensor_dx,
+                sensor_dy,
+                turn,
+                moves,
+                start_x,
+                start_y,
+                start_heading,
+                human_mode,
+                human_table,
+                social_cells,
+                resolution,
+                human_seq,
+                prow,
+                pstate,
+                phistory,
+                credit_s,
+                credit_a,
+                trials,
+                last_trial,
+                cap,
+                max_steps,
+                rec_i,
+                rec_f,
+                rec_n,
+                action_log,
+                paced_log,
+            )

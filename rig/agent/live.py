@@ -72,8 +72,18 @@ KERNEL_FORMAT = "cpu-kernel"  # `state_dict()["format"]`; a state without it is 
 
 
 class LiveRun:
-    def __init__(self, maze: Maze, setting: Setting, *, variant: str | Variant = "default", trials: int = 200,
-                 cap: int = 5000, seed: int = 0, device: str = "cpu", run: int = 0):
+    def __init__(
+        self,
+        maze: Maze,
+        setting: Setting,
+        *,
+        variant: str | Variant = "default",
+        trials: int = 200,
+        cap: int = 5000,
+        seed: int = 0,
+        device: str = "cpu",
+        run: int = 0,
+    ):
         self.maze, self.setting, self.seed, self.run = maze, setting, seed, run
         self.variant = get_variant(variant)
         self._args = dict(variant=self.variant, trials=trials, cap=cap, seed=seed, run=run)
@@ -87,8 +97,9 @@ class LiveRun:
         from rig.agent.specs import RunSpec
 
         self._K = K
-        self.runner = CpuRunner(maze, [RunSpec(setting, run, seed)], trials=trials, cap=cap, variant=self.variant,
-                                threads=1)
+        self.runner = CpuRunner(
+            maze, [RunSpec(setting, run, seed)], trials=trials, cap=cap, variant=self.variant, threads=1
+        )
         self._bind()
 
     def _use_torch(self, device: str, dtype: str) -> None:
@@ -102,10 +113,40 @@ class LiveRun:
         """Tie the kernel's argument tuples to the runner's arrays (again after a load replaced them), and
         start from s at the run's pose."""
         K, r, t = self._K, self.runner, self.runner.tables
-        self._state = (r.w1, r.b1, r.w2, r.b2, r.tw1, r.tb1, r.tw2, r.tb2, r.ptw1, r.ptb1, r.ptw2, r.ptb2, r.fstate,
-                       r.istate, r.params, r.pstate, r.credit_s, r.credit_a)
-        self._world = (t.grid, t.kind, t.social_padded, t.step_dx, t.step_dy, t.sensor_dx, t.sensor_dy, t.turn,
-                       t.moves, t.start_x, t.start_y, t.start_heading)
+        self._state = (
+            r.w1,
+            r.b1,
+            r.w2,
+            r.b2,
+            r.tw1,
+            r.tb1,
+            r.tw2,
+            r.tb2,
+            r.ptw1,
+            r.ptb1,
+            r.ptw2,
+            r.ptb2,
+            r.fstate,
+            r.istate,
+            r.params,
+            r.pstate,
+            r.credit_s,
+            r.credit_a,
+        )
+        self._world = (
+            t.grid,
+            t.kind,
+            t.social_padded,
+            t.step_dx,
+            t.step_dy,
+            t.sensor_dx,
+            t.sensor_dy,
+            t.turn,
+            t.moves,
+            t.start_x,
+            t.start_y,
+            t.start_heading,
+        )
         self._scratch = K.new_scratch(r.w1)
         self._clip = float(r.params[0, K.P_CLIP])
         K._begin(0, self._state, self._world, self._scratch)
@@ -165,10 +206,24 @@ class LiveRun:
             preferences = [min(max(v, -clip), clip) for v in preferences]
         fstate, istate = self.runner.fstate[0].tolist(), self.runner.istate[0].tolist()
         x, y, heading = fstate[K.F_X], fstate[K.F_Y], istate[K.I_HEADING]
-        self._pending = (took, PendingStep(
-            trial=int(trial), step=istate[K.I_STEP], x=x, y=y, heading=heading, cell=cell_of(x, y),
-            action=int(action), env_reward=float(env_reward), done=bool(food), in_social_cell=bool(in_social_cell),
-            in_window=bool(in_window), preferences=tuple(preferences), value=out[core.V]))
+        self._pending = (
+            took,
+            PendingStep(
+                trial=int(trial),
+                step=istate[K.I_STEP],
+                x=x,
+                y=y,
+                heading=heading,
+                cell=cell_of(x, y),
+                action=int(action),
+                env_reward=float(env_reward),
+                done=bool(food),
+                in_social_cell=bool(in_social_cell),
+                in_window=bool(in_window),
+                preferences=tuple(preferences),
+                value=out[core.V],
+            ),
+        )
         return self._pending[1]
 
     def learn(self, human: float = 0.0, extra_reward: float = 0.0) -> StepResult:
@@ -181,17 +236,48 @@ class LiveRun:
         K, r = self._K, self.runner
         (action, food, env_reward, _, trial, lr, in_window, in_social_cell, after_window), pending = self._pending
         records, target, delta, social_reward, next_value = K._learn(
-            0, self._state, self._world, self._scratch, r.trials, r.cap, action, food, env_reward, trial, lr,
-            in_window, in_social_cell, after_window, float(human), float(extra_reward), r._rec_i, r._rec_f, 0)
+            0,
+            self._state,
+            self._world,
+            self._scratch,
+            r.trials,
+            r.cap,
+            action,
+            food,
+            env_reward,
+            trial,
+            lr,
+            in_window,
+            in_social_cell,
+            after_window,
+            float(human),
+            float(extra_reward),
+            r._rec_i,
+            r._rec_f,
+            0,
+        )
         self._pending = None
         record = None
         if records:
             trial, steps, capped, events = (int(v) for v in r._rec_i[0, 0])
-            record = TrialRecord(setting=self.setting.name, run=self.run, trial=trial, steps=steps,
-                                 capped=bool(capped), env_reward=float(r._rec_f[0, 0, K.R_ENV]),
-                                 social_reward=float(r._rec_f[0, 0, K.R_SOCIAL_REWARD]), social_events=events)
-        return StepResult(value=pending.value, next_value=float(next_value), target=float(target),
-                          td_error=float(delta), social_reward=float(social_reward), trial_record=record)
+            record = TrialRecord(
+                setting=self.setting.name,
+                run=self.run,
+                trial=trial,
+                steps=steps,
+                capped=bool(capped),
+                env_reward=float(r._rec_f[0, 0, K.R_ENV]),
+                social_reward=float(r._rec_f[0, 0, K.R_SOCIAL_REWARD]),
+                social_events=events,
+            )
+        return StepResult(
+            value=pending.value,
+            next_value=float(next_value),
+            target=float(target),
+            td_error=float(delta),
+            social_reward=float(social_reward),
+            trial_record=record,
+        )
 
     def set_meta(self, beta_scale: float = 1.0, lr_scale: float = 1.0) -> None:
         """Multipliers on this run's Boltzmann beta and MLP learning rate (the emotion model's hooks)."""
@@ -211,8 +297,14 @@ class LiveRun:
             return self._torch.state_dict()
         if self._pending is not None:
             raise RuntimeError("state_dict() between act() and learn(); checkpoint after learn()")
-        return {"format": KERNEL_FORMAT, "kernel": self.runner.state_dict(), "seed": self.seed, "run": self.run,
-                "setting": self.setting.as_dict(), "variant": dataclasses.asdict(self.variant)}
+        return {
+            "format": KERNEL_FORMAT,
+            "kernel": self.runner.state_dict(),
+            "seed": self.seed,
+            "run": self.run,
+            "setting": self.setting.as_dict(),
+            "variant": dataclasses.asdict(self.variant),
+        }
 
     def load_state_dict(self, d: dict) -> None:
         """Restore `state_dict()` output (or a torch-engine LiveRun's, which moves this run onto that engine)."""
@@ -239,8 +331,16 @@ class LiveRun:
         try:
             setting = Setting.from_dict(d["setting"])
             config = d["kernel" if d.get("format") == KERNEL_FORMAT else "engine"]["config"]
-            run = cls(maze, setting, variant=Variant(**d["variant"]), trials=config["trials"], cap=config["cap"],
-                      seed=d["seed"], device=device, run=d["run"])
+            run = cls(
+                maze,
+                setting,
+                variant=Variant(**d["variant"]),
+                trials=config["trials"],
+                cap=config["cap"],
+                seed=d["seed"],
+                device=device,
+                run=d["run"],
+            )
             run.load_state_dict(d)
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise CheckpointError(f"checkpoint {path} does not hold a usable LiveRun: {e}") from e
@@ -251,5 +351,13 @@ def live_for_session(cfg, info, maze: Maze, setting: Setting) -> LiveRun:
     """The learner the live agent runs for a session (`rig.session.SessionInfo`) on `cfg`'s device (a
     RigConfig): what its checkpoints must fit (the agent's resume and `earl sessions check` build it alike;
     the agent resumes only sessions whose variant, trials and cap are its config's)."""
-    return LiveRun(maze, setting, variant=info.variant, trials=info.trials, cap=info.cap, seed=info.seed,
-                   device=cfg.agent.device, run=info.run)
+    return LiveRun(
+        maze,
+        setting,
+        variant=info.variant,
+        trials=info.trials,
+        cap=info.cap,
+        seed=info.seed,
+        device=cfg.agent.device,
+        run=info.run,
+    )

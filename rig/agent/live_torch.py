@@ -34,13 +34,22 @@ from rig.world.maze import Maze
 
 
 class TorchLiveRun:
-    def __init__(self, maze: Maze, setting: Setting, *, variant: str | Variant = "default", trials: int = 200,
-                 cap: int = 5000, seed: int = 0, device: str = "cpu", run: int = 0,
-                 dtype: torch.dtype = torch.float32):
+    def __init__(
+        self,
+        maze: Maze,
+        setting: Setting,
+        *,
+        variant: str | Variant = "default",
+        trials: int = 200,
+        cap: int = 5000,
+        seed: int = 0,
+        device: str = "cpu",
+        run: int = 0,
+        dtype: torch.dtype = torch.float32,
+    ):
         self.maze, self.setting, self.seed, self.run = maze, setting, seed, run
         self.variant = get_variant(variant)
-        self.engine = BatchedLearner(maze, 1, variant=self.variant, trials=trials, cap=cap, device=device,
-                                     dtype=dtype)
+        self.engine = BatchedLearner(maze, 1, variant=self.variant, trials=trials, cap=cap, device=device, dtype=dtype)
         self.engine.load_run(0, seed, setting)
         self._pending: PendingStep | None = None
 
@@ -76,10 +85,20 @@ class TorchLiveRun:
         p = self.engine.act()
         x, y, heading = self.pose
         self._pending = PendingStep(
-            trial=self.trial, step=self.step + 1, x=x, y=y, heading=heading, cell=cell_of(x, y),
-            action=int(p.action[0]), env_reward=float(p.env_reward[0]), done=bool(p.food[0]),
-            in_social_cell=bool(p.in_social_cell[0]), in_window=bool(p.in_window[0]),
-            preferences=tuple(float(v) for v in p.preferences[0]), value=float(p.value[0]))
+            trial=self.trial,
+            step=self.step + 1,
+            x=x,
+            y=y,
+            heading=heading,
+            cell=cell_of(x, y),
+            action=int(p.action[0]),
+            env_reward=float(p.env_reward[0]),
+            done=bool(p.food[0]),
+            in_social_cell=bool(p.in_social_cell[0]),
+            in_window=bool(p.in_window[0]),
+            preferences=tuple(float(v) for v in p.preferences[0]),
+            value=float(p.value[0]),
+        )
         return self._pending
 
     def learn(self, human: float = 0.0, extra_reward: float = 0.0) -> StepResult:
@@ -89,14 +108,20 @@ class TorchLiveRun:
         engine = self.engine
         next_value = float(engine.pending.next_value[0])
         dt, dev = engine.dtype, engine.device
-        learned = engine.learn(torch.tensor([human], dtype=dt, device=dev),
-                               torch.tensor([extra_reward], dtype=dt, device=dev))
+        learned = engine.learn(
+            torch.tensor([human], dtype=dt, device=dev), torch.tensor([extra_reward], dtype=dt, device=dev)
+        )
         pending, self._pending = self._pending, None
         ended = learned.ended_trials
         record = ended[0].record(self.setting.name, self.run) if ended else None
-        return StepResult(value=pending.value, next_value=next_value, target=float(learned.target[0]),
-                          td_error=float(learned.td_error[0]), social_reward=float(learned.social_reward[0]),
-                          trial_record=record)
+        return StepResult(
+            value=pending.value,
+            next_value=next_value,
+            target=float(learned.target[0]),
+            td_error=float(learned.td_error[0]),
+            social_reward=float(learned.social_reward[0]),
+            trial_record=record,
+        )
 
     def set_meta(self, beta_scale: float = 1.0, lr_scale: float = 1.0) -> None:
         """Multipliers on this run's Boltzmann beta and MLP learning rate (the emotion model's hooks)."""
@@ -112,10 +137,15 @@ class TorchLiveRun:
         if self._pending is not None:
             raise RuntimeError("state_dict() between act() and learn(); checkpoint after learn()")
         s = self.setting
-        return {"engine": self.engine.state_dict(), "seed": self.seed, "run": self.run,
-                "setting": s.as_dict(),
-                "variant": dataclasses.asdict(self.variant), "device": str(self.engine.device),
-                "dtype": str(self.engine.dtype)}
+        return {
+            "engine": self.engine.state_dict(),
+            "seed": self.seed,
+            "run": self.run,
+            "setting": s.as_dict(),
+            "variant": dataclasses.asdict(self.variant),
+            "device": str(self.engine.device),
+            "dtype": str(self.engine.dtype),
+        }
 
     def load_state_dict(self, d: dict) -> None:
         self.engine.load_state_dict(d["engine"])
@@ -133,8 +163,17 @@ class TorchLiveRun:
             setting = Setting.from_dict(d["setting"])
             config = d["engine"]["config"]
             dtype = {"torch.float32": torch.float32, "torch.float64": torch.float64}[d["dtype"]]
-            run = cls(maze, setting, variant=Variant(**d["variant"]), trials=config["trials"], cap=config["cap"],
-                      seed=d["seed"], device=device or d["device"], run=d["run"], dtype=dtype)
+            run = cls(
+                maze,
+                setting,
+                variant=Variant(**d["variant"]),
+                trials=config["trials"],
+                cap=config["cap"],
+                seed=d["seed"],
+                device=device or d["device"],
+                run=d["run"],
+                dtype=dtype,
+            )
             run.load_state_dict(d)
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not hold a usable LiveRun: {e}") from e

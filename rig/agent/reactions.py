@@ -82,20 +82,24 @@ class FaceReadings:
         with self._condition:
             return self._arrivals
 
-    def wait(self, wanted: Callable[[FaceExpression], bool], timeout: float,
-             stop: threading.Event | None = None) -> Received | None:
+    def wait(
+        self, wanted: Callable[[FaceExpression], bool], timeout: float, stop: threading.Event | None = None
+    ) -> Received | None:
         """The newest reading if `wanted` holds for it, waiting up to `timeout` s for one that does;
         else None (also when `stop` is set meanwhile)."""
-        return self._wait(lambda: self._latest if self._latest and wanted(self._latest.reading) else None,
-                          timeout, stop)
+        return self._wait(
+            lambda: self._latest if self._latest and wanted(self._latest.reading) else None, timeout, stop
+        )
 
-    def wait_for_move(self, move: tuple[str, int, int], timeout: float,
-                      stop: threading.Event | None = None) -> Received | None:
+    def wait_for_move(
+        self, move: tuple[str, int, int], timeout: float, stop: threading.Event | None = None
+    ) -> Received | None:
         """The reading of the frame rendered for `move` (frame per move), waiting up to `timeout` s."""
         return self._wait(lambda: self._by_move.get(move), timeout, stop)
 
-    def _wait(self, found: Callable[[], Received | None], timeout: float,
-              stop: threading.Event | None) -> Received | None:
+    def _wait(
+        self, found: Callable[[], Received | None], timeout: float, stop: threading.Event | None
+    ) -> Received | None:
         deadline = time.monotonic() + timeout
         with self._condition:
             while True:
@@ -106,8 +110,9 @@ class FaceReadings:
                 self._condition.wait(min(left, WAIT_SLICE_S))
 
 
-def judge(got: Received | None, *, move_time: float, read_time: float, min_lag: float, stale_s: float,
-          heard_since_move: bool) -> Reaction:
+def judge(
+    got: Received | None, *, move_time: float, read_time: float, min_lag: float, stale_s: float, heard_since_move: bool
+) -> Reaction:
     """The reaction a paced move gets from the newest reading `got` at `read_time` (the manual key is
     the caller's: it comes first). `heard_since_move`: a reading arrived after the move was published."""
     if got is None:  # no camera has been heard since the agent started

@@ -90,8 +90,16 @@ class MLP:
 class ReferenceLearner:
     """One run: a world, eleven nets (plus R_social), and the trial counters."""
 
-    def __init__(self, maze: Maze, setting: Setting, *, variant: str | Variant = "paper", seed: int = 0,
-                 trials: int = 200, cap: int = 5000):
+    def __init__(
+        self,
+        maze: Maze,
+        setting: Setting,
+        *,
+        variant: str | Variant = "paper",
+        seed: int = 0,
+        trials: int = 200,
+        cap: int = 5000,
+    ):
         self.maze, self.setting, self.variant = maze, setting, get_variant(variant)
         self.seed, self.trials, self.cap = seed, trials, cap
         w = core.initial_weights(seed)
@@ -130,8 +138,9 @@ class ReferenceLearner:
             p = np.clip(p, -self.variant.preference_clip, self.variant.preference_clip)
         return p
 
-    def step(self, human: float = 0.0, extra_reward: float = 0.0, beta_scale: float = 1.0,
-             lr_scale: float = 1.0) -> TrialRecord | None:
+    def step(
+        self, human: float = 0.0, extra_reward: float = 0.0, beta_scale: float = 1.0, lr_scale: float = 1.0
+    ) -> TrialRecord | None:
         """One action and one learning step; the finished trial's record when this step ended it."""
         t = self.trial - 1
         beta = core.beta_at(t, self.trials, self.variant.beta_end) * self.variant.beta_gain * beta_scale
@@ -141,7 +150,8 @@ class ReferenceLearner:
         preferences = self.preferences(s)
         if self.setting.uses_model("bias", self.trial):
             preferences = preferences + self.setting.bias_gain * np.array(
-                [self.social(s_a) for s_a in self.look_ahead()])
+                [self.social(s_a) for s_a in self.look_ahead()]
+            )
         probabilities = np.exp(beta * (preferences - preferences.max()))
         probabilities /= probabilities.sum()
         action = core.pick_action(probabilities, core.action_uniform(self.key, self.counter))
@@ -220,8 +230,9 @@ class ReferenceLearner:
             # Each Q_a / N_b moves along its (decayed) trace by +delta / -delta, then adds this step's gradient
             # to its trace if it was trained toward T / -T now.
             trace_rate = learning_rate * self.variant.preference_trace_scale
-            for j, (net, trace, gradient) in enumerate(zip(preference_nets, self.preference_traces,
-                                                           preference_gradients)):
+            for j, (net, trace, gradient) in enumerate(
+                zip(preference_nets, self.preference_traces, preference_gradients)
+            ):
                 sign = 1.0 if j < core.ACTIONS else -1.0
                 net.add({k: trace_rate * sign * preference_delta * e for k, e in trace.items()})
                 trained_now = (j == action) if j < core.ACTIONS else (j - core.ACTIONS != action)
@@ -234,8 +245,11 @@ class ReferenceLearner:
             if r_human != 0.0:
                 for s_j, a_j in reversed(self.credit_history):
                     self.q[a_j].train(s_j, self.q[a_j](s_j) + share, learning_rate)
-            self.credit_history = (self.credit_history + [(s.copy(), action)])[-(self.setting.credit_window - 1):] \
-                if self.setting.credit_window > 1 else []
+            self.credit_history = (
+                (self.credit_history + [(s.copy(), action)])[-(self.setting.credit_window - 1) :]
+                if self.setting.credit_window > 1
+                else []
+            )
         self.paced += int(paced)
 
         self.env_reward += env_reward
@@ -245,9 +259,16 @@ class ReferenceLearner:
         capped = not reached_food and self.step_in_trial >= self.cap
         if not (reached_food or capped):
             return None
-        record = TrialRecord(setting=self.setting.name, run=0, trial=self.trial, steps=self.step_in_trial,
-                             capped=capped, env_reward=self.env_reward, social_reward=self.social_reward,
-                             social_events=self.social_events)
+        record = TrialRecord(
+            setting=self.setting.name,
+            run=0,
+            trial=self.trial,
+            steps=self.step_in_trial,
+            capped=capped,
+            env_reward=self.env_reward,
+            social_reward=self.social_reward,
+            social_events=self.social_events,
+        )
         self.trial += 1
         self.step_in_trial = 0
         self._new_trial_totals()
@@ -267,8 +288,12 @@ class ReferenceLearner:
         return states
 
     def _zero_trace(self) -> dict[str, np.ndarray]:
-        return {"w1": np.zeros_like(self.value.w1), "b1": np.zeros_like(self.value.b1),
-                "w2": np.zeros_like(self.value.w2), "b2": np.array(0.0)}
+        return {
+            "w1": np.zeros_like(self.value.w1),
+            "b1": np.zeros_like(self.value.b1),
+            "w2": np.zeros_like(self.value.w2),
+            "b2": np.array(0.0),
+        }
 
     def _zero_preference_traces(self) -> list[dict[str, np.ndarray]]:
         return [self._zero_trace() for _ in range(2 * core.ACTIONS)]
@@ -276,5 +301,9 @@ class ReferenceLearner:
     def weights(self) -> dict[str, np.ndarray]:
         """All 12 nets' weights in `core.initial_weights` layout (for comparing with the batched engine)."""
         nets = [self.value, *self.q, *self.n, self.social]
-        return {"w1": np.stack([m.w1 for m in nets]), "b1": np.stack([m.b1 for m in nets]),
-                "w2": np.stack([m.w2 for m in nets]), "b2": np.array([m.b2 for m in nets])}
+        return {
+            "w1": np.stack([m.w1 for m in nets]),
+            "b1": np.stack([m.b1 for m in nets]),
+            "w2": np.stack([m.w2 for m in nets]),
+            "b2": np.array([m.b2 for m in nets]),
+        }

@@ -16,12 +16,13 @@ from rig.ratelimit import cut
 
 class RunState(enum.StrEnum):
     """What `agent/status.state` says (the values of `AgentStatus.state`)."""
-    IDLE = "idle"              # no run yet (autostart off)
+
+    IDLE = "idle"  # no run yet (autostart off)
     RUNNING = "running"
-    PAUSED = "paused"          # checkpointed, waiting for resume or start
-    STOPPED = "stopped"        # ended by the experimenter; never resumed, start begins a new run
-    FINISHED = "finished"      # every trial done
-    DISK_FULL = "disk-full"    # held below rig.min_free_mb; goes on by itself once space is freed
+    PAUSED = "paused"  # checkpointed, waiting for resume or start
+    STOPPED = "stopped"  # ended by the experimenter; never resumed, start begins a new run
+    FINISHED = "finished"  # every trial done
+    DISK_FULL = "disk-full"  # held below rig.min_free_mb; goes on by itself once space is freed
 
     @property
     def active(self) -> bool:
@@ -31,6 +32,7 @@ class RunState(enum.StrEnum):
 
 class Effect(enum.Enum):
     """What the service does for an applied command."""
+
     CHOOSE_SETTING = "choose the setting of the next start"
     BEGIN = "start or resume the newest unfinished run of the setting"
     UNPAUSE = "go on with the paused run"
@@ -43,16 +45,23 @@ ACTIONS = ("start", "pause", "resume", "stop", "setting")
 
 @dataclasses.dataclass(frozen=True)
 class Decision:
-    refused: str | None = None     # why not (the ack's detail), or None when applied
-    effect: Effect | None = None   # what to do when applied
+    refused: str | None = None  # why not (the ack's detail), or None when applied
+    effect: Effect | None = None  # what to do when applied
     state: RunState | None = None  # the state after the effect (None: the effect decides, as BEGIN does)
 
 
 DISK_FULL_REFUSAL = "the disk is full (rig.min_free_mb); the run goes on by itself once space is freed"
 
 
-def decide(action: str, state: RunState, *, setting: str, wanted: str | None = None,
-           unusable: str | None = None, trial: int = 0) -> Decision:
+def decide(
+    action: str,
+    state: RunState,
+    *,
+    setting: str,
+    wanted: str | None = None,
+    unusable: str | None = None,
+    trial: int = 0,
+) -> Decision:
     """The answer to `cmd/experiment {action} [wanted]` in `state`, with `setting` the current one and
     `trial` the run's trial. `unusable` is why the named setting cannot run (unknown, or its engine refuses
     it), None when it can or none was named."""
@@ -60,7 +69,7 @@ def decide(action: str, state: RunState, *, setting: str, wanted: str | None = N
         return Decision(refused=DISK_FULL_REFUSAL)
     if unusable is not None:
         return Decision(refused=unusable)
-    current = (f"a run of {setting} is {state} at trial {trial}" if state.active else f"the agent is {state}")
+    current = f"a run of {setting} is {state} at trial {trial}" if state.active else f"the agent is {state}"
     other = wanted is not None and wanted != setting
     if action == "setting":
         if wanted is None:

@@ -36,9 +36,20 @@ Observer = Callable[[Tensor, Tensor, Tensor], Tensor]  # (x (R,), y (R,), headin
 
 
 class BatchRunner:
-    def __init__(self, maze: Maze, specs: list[RunSpec], *, slots: int = 200, trials: int = 200, cap: int = 5000,
-                 variant: str | Variant = "default", device: str = "cpu", observer: Observer | None = None,
-                 dtype: torch.dtype = torch.float32, horizon: int | None = None):
+    def __init__(
+        self,
+        maze: Maze,
+        specs: list[RunSpec],
+        *,
+        slots: int = 200,
+        trials: int = 200,
+        cap: int = 5000,
+        variant: str | Variant = "default",
+        device: str = "cpu",
+        observer: Observer | None = None,
+        dtype: torch.dtype = torch.float32,
+        horizon: int | None = None,
+    ):
         """`horizon`: a run ends after its trial `horizon` (its schedules still span `trials`), so its slot
         goes to the next run or idles instead of stepping trials nobody records."""
         if not specs:
@@ -49,8 +60,9 @@ class BatchRunner:
         self.trials = trials
         self.horizon = trials if horizon is None else min(horizon, trials)
         self.observer = observer
-        self.engine = BatchedLearner(maze, min(slots, len(self.specs)), variant=variant, trials=trials, cap=cap,
-                                     device=device, dtype=dtype)
+        self.engine = BatchedLearner(
+            maze, min(slots, len(self.specs)), variant=variant, trials=trials, cap=cap, device=device, dtype=dtype
+        )
         self.slot_spec: list[int | None] = [None] * self.engine.runs  # index into specs, None = idle
         self.next_spec = 0
         self.runs_done = 0
@@ -113,8 +125,11 @@ class BatchRunner:
         (R_social is frozen then): spec index -> weights, for finished runs and runs still in slots."""
         models = dict(self.finished_models)
         for slot, index in enumerate(self.slot_spec):
-            if index is not None and self.specs[index].setting.learns_social_model \
-                    and self.specs[index].setting.after_window(int(self.engine.trial[slot])):
+            if (
+                index is not None
+                and self.specs[index].setting.learns_social_model
+                and self.specs[index].setting.after_window(int(self.engine.trial[slot]))
+            ):
                 models[index] = self._social_weights(slot)
         return models
 
@@ -127,10 +142,15 @@ class BatchRunner:
             self.slot_spec = [self.slot_spec[slot] for slot in busy]
 
     def state_dict(self) -> dict:
-        return {"engine": self.engine.state_dict(), "slot_spec": [-1 if i is None else i for i in self.slot_spec],
-                "next_spec": self.next_spec, "runs_done": self.runs_done, "trials_done": self.trials_done,
-                "finished_models": {str(k): v for k, v in self.finished_models.items()},
-                "specs": [_spec_key(s) for s in self.specs]}
+        return {
+            "engine": self.engine.state_dict(),
+            "slot_spec": [-1 if i is None else i for i in self.slot_spec],
+            "next_spec": self.next_spec,
+            "runs_done": self.runs_done,
+            "trials_done": self.trials_done,
+            "finished_models": {str(k): v for k, v in self.finished_models.items()},
+            "specs": [_spec_key(s) for s in self.specs],
+        }
 
     def load_state_dict(self, state: dict) -> None:
         if state["specs"] != [_spec_key(s) for s in self.specs]:

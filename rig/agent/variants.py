@@ -66,7 +66,9 @@ class Variant:
 
     def __post_init__(self) -> None:
         if self.preference_clip < 0:
-            raise ConfigError(f"variant {self.name}: preference_clip must be >= 0 (0 = off), got {self.preference_clip}")
+            raise ConfigError(
+                f"variant {self.name}: preference_clip must be >= 0 (0 = off), got {self.preference_clip}"
+            )
         if self.value_lr_scale <= 0:
             raise ConfigError(f"variant {self.name}: value_lr_scale must be > 0, got {self.value_lr_scale}")
         if not 0 <= self.value_trace < 1:
@@ -74,11 +76,17 @@ class Variant:
         if self.value_trace > 0 and self.compensation:
             raise ConfigError(f"variant {self.name}: value_trace needs compensation = False")
         if not 0 <= self.preference_trace < 1:
-            raise ConfigError(f"variant {self.name}: preference_trace (lambda) must be in [0, 1), got {self.preference_trace}")
+            raise ConfigError(
+                f"variant {self.name}: preference_trace (lambda) must be in [0, 1), got {self.preference_trace}"
+            )
         if self.preference_trace > 0 and (self.compensation or self.actor_critic):
-            raise ConfigError(f"variant {self.name}: preference_trace needs compensation = False and actor_critic = False")
+            raise ConfigError(
+                f"variant {self.name}: preference_trace needs compensation = False and actor_critic = False"
+            )
         if self.preference_trace_scale <= 0:
-            raise ConfigError(f"variant {self.name}: preference_trace_scale must be > 0, got {self.preference_trace_scale}")
+            raise ConfigError(
+                f"variant {self.name}: preference_trace_scale must be > 0, got {self.preference_trace_scale}"
+            )
         if self.beta_gain <= 0:
             raise ConfigError(f"variant {self.name}: beta_gain must be > 0, got {self.beta_gain}")
         if self.beta_end <= 0:

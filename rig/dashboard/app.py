@@ -199,9 +199,17 @@ class DashboardApp(App):
     # Ctrl-C quits like q (Textual binds it to copy); in a raw-mode terminal it is a key, not SIGINT
     BINDINGS = [Binding("ctrl+c", "quit", "quit", show=False, priority=True)]
 
-    def __init__(self, *, link: RigLink | None, state: LiveState, config: DashboardSection,
-                 setting: str, user: str,
-                 reference: ReferenceCurve | None = None, handle_signals: bool = False) -> None:
+    def __init__(
+        self,
+        *,
+        link: RigLink | None,
+        state: LiveState,
+        config: DashboardSection,
+        setting: str,
+        user: str,
+        reference: ReferenceCurve | None = None,
+        handle_signals: bool = False,
+    ) -> None:
         super().__init__()
         self.link = link
         self.state = state
@@ -260,8 +268,10 @@ class DashboardApp(App):
         status = snap.status.value if snap.status else None
         next_start = self.picked or self.default_setting  # shown until the agent's status names its own
         status_box = main.query_one("#status", Static)
-        show(status_box, panels.render_status(snap, now, stale_s, next_start,
-                                              status_box.content_size.width or self.size.width - 2))
+        show(
+            status_box,
+            panels.render_status(snap, now, stale_s, next_start, status_box.content_size.width or self.size.width - 2),
+        )
         if self.config.study_line:
             show(main.query_one("#study", Static), study_text(self.config, time.time()))
         show(main.query_one("#ack", Static), panels.render_ack(self.sent, snap.ack, now, stale_s))
@@ -343,8 +353,15 @@ class DashboardApp(App):
             self.sent = panels.Sent(what, process, at)
         else:
             self.sent = None
-            self.state.on_ack(CommandAck(process="dashboard", command="cmd", action=what, outcome="refused",
-                                         detail="could not send it: the bus is gone (see log)"))
+            self.state.on_ack(
+                CommandAck(
+                    process="dashboard",
+                    command="cmd",
+                    action=what,
+                    outcome="refused",
+                    detail="could not send it: the bus is gone (see log)",
+                )
+            )
         self.refresh_from_state()
 
     def _active_run(self) -> AgentStatus | None:
@@ -355,17 +372,24 @@ class DashboardApp(App):
     def action_experiment(self, action: str) -> None:
         run = self._active_run()
         if action == "stop" and run is not None:
-            self._confirm(lambda snap: f"End the run of {run.setting} at trial {panels.current_trial(snap)}? A "
-                          "stopped run is kept on disk but cannot be resumed: s then starts a new run.",
-                          lambda: self._experiment("stop"))
+            self._confirm(
+                lambda snap: (
+                    f"End the run of {run.setting} at trial {panels.current_trial(snap)}? A "
+                    "stopped run is kept on disk but cannot be resumed: s then starts a new run."
+                ),
+                lambda: self._experiment("stop"),
+            )
         elif action == "start" and run is not None and self.picked not in (None, run.setting):
             self._replace_run(run, self.picked)
         else:
             self._experiment(action, self.picked if action == "start" else None)
 
     def _experiment(self, action: str, setting: str | None = None) -> None:
-        self._send(action + (f" {setting}" if setting else ""), "agent",
-                   lambda: self.link.experiment(action, setting) if self.link else False)
+        self._send(
+            action + (f" {setting}" if setting else ""),
+            "agent",
+            lambda: self.link.experiment(action, setting) if self.link else False,
+        )
 
     def _replace_run(self, run: AgentStatus, setting: str) -> None:
         def replace() -> None:
@@ -377,13 +401,23 @@ class DashboardApp(App):
 
         # the agent resumes an unfinished run of the setting if it has one (one cut short by a crash or a
         # restart), else begins a new one: the question says both, the answer line says which it was
-        self._confirm(lambda snap: f"A run of {run.setting} is {run.state} at trial {panels.current_trial(snap)}. "
-                      f"End it and start {setting}? The agent resumes its newest unfinished run of {setting} if "
-                      "there is one, else begins a new run; the answer line says which. The ended run cannot "
-                      "be resumed.", replace, keep)
+        self._confirm(
+            lambda snap: (
+                f"A run of {run.setting} is {run.state} at trial {panels.current_trial(snap)}. "
+                f"End it and start {setting}? The agent resumes its newest unfinished run of {setting} if "
+                "there is one, else begins a new run; the answer line says which. The ended run cannot "
+                "be resumed."
+            ),
+            replace,
+            keep,
+        )
 
-    def _confirm(self, question: str | Callable[[Snapshot], str], then: Callable[[], None],
-                 otherwise: Callable[[], None] = lambda: None) -> None:
+    def _confirm(
+        self,
+        question: str | Callable[[Snapshot], str],
+        then: Callable[[], None],
+        otherwise: Callable[[], None] = lambda: None,
+    ) -> None:
         self.push_screen(ConfirmScreen(question, self.state.snapshot()), lambda yes: then() if yes else otherwise())
 
     def action_feedback(self, expression: str) -> None:
@@ -402,8 +436,11 @@ class DashboardApp(App):
                 self._experiment("setting", name)
 
         snap = self.state.snapshot()
-        title = ("Setting for the next start" if run is None else
-                 f"Setting to start next (the run of {run.setting} at trial {panels.current_trial(snap)} would end)")
+        title = (
+            "Setting for the next start"
+            if run is None
+            else f"Setting to start next (the run of {run.setting} at trial {panels.current_trial(snap)} would end)"
+        )
         current = self.picked or (snap.status.value.next_setting if snap.status else "") or self.default_setting
         definitions = snap.status.value.settings if snap.status else {}
         self.push_screen(SettingScreen(self.known_settings(snap), current, title, definitions), chosen)

@@ -43,7 +43,7 @@ def round_ticks(lo: float, hi: float, most: int = 6, whole: bool = False) -> lis
     if hi <= lo:
         return [lo]
     first = 0 if whole else math.floor(math.log10(hi - lo)) - 1
-    for step in (m * 10 ** k for k in range(first, 12) for m in (1, 2, 5)):
+    for step in (m * 10**k for k in range(first, 12) for m in (1, 2, 5)):
         ticks = [t * step for t in range(math.ceil(lo / step), math.floor(hi / step) + 1)]
         if len(ticks) <= most:
             return [float(t) for t in ticks]
@@ -53,8 +53,9 @@ def round_ticks(lo: float, hi: float, most: int = 6, whole: bool = False) -> lis
 def log_ticks(lo: float, hi: float) -> list[float]:
     """1, 2, 5 x 10^k from the one at or below lo (>= 1) up to hi, thinned to whole decades when many."""
     lo, hi = max(lo, 1.0), max(hi, lo, 1.0)
-    candidates = [m * 10.0 ** k for k in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
-                  for m in LOG_TICKS]
+    candidates = [
+        m * 10.0**k for k in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1) for m in LOG_TICKS
+    ]
     floor = max([t for t in candidates if t <= lo], default=lo)
     ticks = [t for t in candidates if floor <= t <= hi]
     return ticks if len(ticks) <= 7 else [t for t in ticks if math.log10(t).is_integer()] or ticks

@@ -6,8 +6,16 @@ import logging
 
 from rig.bus import Bus
 from rig.dashboard.state import LiveState
-from rig.messages import (CalibrateCommand, CommandAck, ExperimentCommand, FeedbackCommand, HeadCommand, LogRecord,
-                          Message, now)
+from rig.messages import (
+    CalibrateCommand,
+    CommandAck,
+    ExperimentCommand,
+    FeedbackCommand,
+    HeadCommand,
+    LogRecord,
+    Message,
+    now,
+)
 
 log = logging.getLogger(__name__)
 
@@ -51,5 +59,6 @@ class RigLink:
         return self.send("cmd/feedback", FeedbackCommand(expression=expression, time=now()))
 
     def head(self, action: str, pleasure: float = 0.0, arousal: float = 0.0, dominance: float = 0.0) -> bool:
-        return self.send("cmd/head", HeadCommand(action=action, pleasure=pleasure, arousal=arousal,
-                                                 dominance=dominance))
+        return self.send(
+            "cmd/head", HeadCommand(action=action, pleasure=pleasure, arousal=arousal, dominance=dominance)
+        )

@@ -38,8 +38,9 @@ def agent_place(step: AgentStep, cell: tuple[int, int] = (CELL_COLUMNS, CELL_ROW
     return column, line
 
 
-def render_maze(maze: Maze, step: AgentStep | None, *, stale: bool = False,
-                cell: tuple[int, int] = (CELL_COLUMNS, CELL_ROWS)) -> Text:
+def render_maze(
+    maze: Maze, step: AgentStep | None, *, stale: bool = False, cell: tuple[int, int] = (CELL_COLUMNS, CELL_ROWS)
+) -> Text:
     """The maze, the social cell highlighted (brighter while the agent is paced), the agent if known.
 
     `cell` is (characters, lines) per maze cell."""

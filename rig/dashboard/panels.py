@@ -12,8 +12,16 @@ from rich.style import Style
 from rich.text import Text
 
 from rig.dashboard.state import Snapshot, Stamped
-from rig.messages import (EXPRESSIONS, AgentStatus, AgentStep, CommandAck, EmotionState, FaceCalibration,
-                          FaceExpression, HeadState)
+from rig.messages import (
+    EXPRESSIONS,
+    AgentStatus,
+    AgentStep,
+    CommandAck,
+    EmotionState,
+    FaceCalibration,
+    FaceExpression,
+    HeadState,
+)
 
 STALE = Style(color="grey42")
 EXPRESSION_COLOURS = {"neutral": "steel_blue", "happy": "green3", "fear": "red3"}
@@ -83,8 +91,7 @@ def current_trial(snap: Snapshot) -> int:
     return status.trial if status is not None else 0
 
 
-def render_status(snap: Snapshot, now: float, stale_s: float, default_setting: str,
-                  width: int | None = None) -> Text:
+def render_status(snap: Snapshot, now: float, stale_s: float, default_setting: str, width: int | None = None) -> Text:
     """One line: whether the agent is paced (first, so no width cuts it), the experiment's state, where the
     run is. Parts that do not fit `width` are left out whole, the least important first."""
     status: AgentStatus | None = snap.status.value if snap.status else None
@@ -101,12 +108,24 @@ def render_status(snap: Snapshot, now: float, stale_s: float, default_setting: s
         parts.append((1, Text("agent: no status yet", STALE)))
     else:
         style = STALE if is_stale(snap.status, now, stale_s * 10) else Style(bold=True)
-        parts += [(1, Text(f"{status.state.upper()}", style)), (2, Text(f"  setting {status.setting}")),
-                  (4, Text(f"  run {status.run}")), (2, Text(f"  trial {trial}/{status.trials_total}")),
-                  (6, Text(f"  variant {status.variant}"))]
+        parts += [
+            (1, Text(f"{status.state.upper()}", style)),
+            (2, Text(f"  setting {status.setting}")),
+            (4, Text(f"  run {status.run}")),
+            (2, Text(f"  trial {trial}/{status.trials_total}")),
+            (6, Text(f"  variant {status.variant}")),
+        ]
     if step is not None:
-        parts.append((3, Text(f"  │ step {step.step}" + ("" if status is not None else f" (trial {step.trial})")
-                              + (" (paced)" if replay and paced else ""))))
+        parts.append(
+            (
+                3,
+                Text(
+                    f"  │ step {step.step}"
+                    + ("" if status is not None else f" (trial {step.trial})")
+                    + (" (paced)" if replay and paced else "")
+                ),
+            )
+        )
     next_start = status.next_setting if status is not None and status.next_setting else default_setting
     parts.append((5, Text(f"  │ next start: {next_start}", "grey62")))
     return fit(parts, width)
@@ -128,8 +147,11 @@ def render_ack(sent: Sent | None, stamped: Stamped | None, now: float, timeout_s
     ack: CommandAck | None = stamped.value if stamped is not None else None
     if sent is not None and (ack is None or stamped.received < sent.at):
         if now - sent.at > timeout_s:
-            return text.append(f"✘ no answer from {sent.process} to {sent.what} after {timeout_s:.0f} s: "
-                               f"is it running? (see Processes)", "bold red")
+            return text.append(
+                f"✘ no answer from {sent.process} to {sent.what} after {timeout_s:.0f} s: "
+                f"is it running? (see Processes)",
+                "bold red",
+            )
         return text.append(f"… sent {sent.what}, waiting for {sent.process}", "yellow")
     if ack is None:
         # every key is in the footer; this line only says what it will show, and the one rule of h/f/n
@@ -159,15 +181,24 @@ def render_face(snap: Snapshot, now: float, stale_s: float) -> Text:
             text.append(bar(value), style)
             text.append(f" {value:4.2f}\n", style)
         found = "face found" if expr.face_found else "NO FACE"
-        text.append(f"dominant {expr.dominant}  {found}  latency {expr.latency_ms:.0f} ms  "
-                    f"stickers {expr.confidence:.0%}\n", STALE if stale else Style())
+        text.append(
+            f"dominant {expr.dominant}  {found}  latency {expr.latency_ms:.0f} ms  stickers {expr.confidence:.0%}\n",
+            STALE if stale else Style(),
+        )
     text.append_text(render_reactions_line(snap.reactions))
     text.append_text(render_calibration_line(snap.calibration.value if snap.calibration else None))
     return text
 
 
-REACTION_LABELS = {"face": "face", "manual": "key", "no_face": "no face", "stale": "stale",
-                   "before_move": "before move", "no_fresh_reading": "no fresh", "no_reading": "no camera"}
+REACTION_LABELS = {
+    "face": "face",
+    "manual": "key",
+    "no_face": "no face",
+    "stale": "stale",
+    "before_move": "before move",
+    "no_fresh_reading": "no fresh",
+    "no_reading": "no camera",
+}
 
 
 def render_reactions_line(reactions: tuple[tuple[str, int, int], dict[str, int]] | None) -> Text:

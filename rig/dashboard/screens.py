@@ -54,8 +54,11 @@ def describe_setting(setting: Setting, fields: dict[str, Any] | None = None) -> 
     are listed by name when they differ from their default, so a new field shows without code here."""
     defaults = {f.name: f.default for f in dataclasses.fields(Setting)}
     values = {**dataclasses.asdict(setting), **(fields or {})}
-    extra = "".join(f", {k.replace('_', ' ')} {v}" for k, v in values.items()
-                    if k not in KNOWN_FIELDS and v != defaults.get(k, dataclasses.MISSING))
+    extra = "".join(
+        f", {k.replace('_', ' ')} {v}"
+        for k, v in values.items()
+        if k not in KNOWN_FIELDS and v != defaults.get(k, dataclasses.MISSING)
+    )
     if not setting.social:
         return f"{setting.name}: no social reward{extra}"
     first, last = setting.window
@@ -97,8 +100,13 @@ class SettingScreen(Dialog):
 
     BINDINGS = [Binding("escape", "dismiss_none", "back")]
 
-    def __init__(self, settings: dict[str, Setting], current: str, title: str = "Setting for the next start",
-                 definitions: dict[str, dict[str, Any]] | None = None) -> None:
+    def __init__(
+        self,
+        settings: dict[str, Setting],
+        current: str,
+        title: str = "Setting for the next start",
+        definitions: dict[str, dict[str, Any]] | None = None,
+    ) -> None:
         super().__init__()
         self.settings = settings
         self.definitions = definitions or {}  # each setting's fields as agent/status carries them
@@ -108,13 +116,20 @@ class SettingScreen(Dialog):
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
             yield Label(self.heading, classes="title")
-            options = OptionList(*(Option(describe_setting(s, self.definitions.get(name)), id=name)
-                                   for name, s in self.settings.items()),
-                                 id="settings")
+            options = OptionList(
+                *(
+                    Option(describe_setting(s, self.definitions.get(name)), id=name)
+                    for name, s in self.settings.items()
+                ),
+                id="settings",
+            )
             yield options
-            yield Static("↑/↓ choose, enter select, escape back\nm: the social reward, +m for a happy face and "
-                         "-m for fear, while the agent is in e during the window's trials", classes="help",
-                         markup=False)
+            yield Static(
+                "↑/↓ choose, enter select, escape back\nm: the social reward, +m for a happy face and "
+                "-m for fear, while the agent is in e during the window's trials",
+                classes="help",
+                markup=False,
+            )
 
     def on_mount(self) -> None:
         options = self.query_one(OptionList)
@@ -149,8 +164,11 @@ class CalibrationScreen(Dialog):
             yield Input(value=self.user, placeholder="user name", id="user")
             yield Static("", id="calibration-state")
             yield Static("", id="dialog-ack")
-            yield Static("enter: start for this user · space: capture (hold the expression) · "
-                         "escape: cancel", classes="help", markup=False)
+            yield Static(
+                "enter: start for this user · space: capture (hold the expression) · escape: cancel",
+                classes="help",
+                markup=False,
+            )
 
     def on_mount(self) -> None:
         self.query_one(Input).focus()
@@ -214,11 +232,14 @@ class HeadOverrideScreen(Dialog):
     DEFAULT_CSS = MODAL_CSS
     STEP = 0.25
     BINDINGS = [
-        Binding("left", "nudge('pleasure', -1)", "P-"), Binding("right", "nudge('pleasure', 1)", "P+"),
-        Binding("down", "nudge('arousal', -1)", "A-"), Binding("up", "nudge('arousal', 1)", "A+"),
+        Binding("left", "nudge('pleasure', -1)", "P-"),
+        Binding("right", "nudge('pleasure', 1)", "P+"),
+        Binding("down", "nudge('arousal', -1)", "A-"),
+        Binding("up", "nudge('arousal', 1)", "A+"),
         Binding("left_square_bracket", "nudge('dominance', -1)", "D-"),
         Binding("right_square_bracket", "nudge('dominance', 1)", "D+"),
-        Binding("r", "release", "release"), Binding("escape", "close", "close"),
+        Binding("r", "release", "release"),
+        Binding("escape", "close", "close"),
     ]
 
     def __init__(self, link: RigLink | None) -> None:
@@ -232,8 +253,12 @@ class HeadOverrideScreen(Dialog):
             yield Label("Head override (pleasure / arousal / dominance)", classes="title")
             yield Static(self._pad_text(), id="pad")
             yield Static("", id="dialog-ack")
-            yield Static("←/→ pleasure · ↓/↑ arousal · [/] dominance · r release · escape close "
-                         "(the override stays until released)", classes="help", markup=False)
+            yield Static(
+                "←/→ pleasure · ↓/↑ arousal · [/] dominance · r release · escape close "
+                "(the override stays until released)",
+                classes="help",
+                markup=False,
+            )
 
     def action_nudge(self, axis: str, direction: int) -> None:
         self.pad[axis] = round(max(-1.0, min(1.0, self.pad[axis] + direction * self.STEP)), 2)
@@ -258,6 +283,8 @@ class HeadOverrideScreen(Dialog):
         text = Text()
         for axis, value in self.pad.items():
             text.append(f"{axis:<10} {bar(value, -1.0, 1.0, 24)} {value:+.2f}\n")
-        text.append("override ACTIVE" if self.overriding else "not overriding (the emotion model drives)",
-                    "bold magenta" if self.overriding else "grey62")
+        text.append(
+            "override ACTIVE" if self.overriding else "not overriding (the emotion model drives)",
+            "bold magenta" if self.overriding else "grey62",
+        )
         return text

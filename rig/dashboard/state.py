@@ -18,8 +18,18 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from rig.messages import (AgentReaction, AgentStatus, AgentStep, AgentTrial, CommandAck, EmotionState,
-                          FaceCalibration, FaceExpression, HeadState, LogRecord)
+from rig.messages import (
+    AgentReaction,
+    AgentStatus,
+    AgentStep,
+    AgentTrial,
+    CommandAck,
+    EmotionState,
+    FaceCalibration,
+    FaceExpression,
+    HeadState,
+    LogRecord,
+)
 
 LOG_LINES = 50  # warnings/errors kept for the log panel
 RESTART_GRACE_S = 2.0  # a step this much newer in wall-clock time wins even if its counters went back
@@ -168,16 +178,25 @@ class LiveState:
             key = self._current_run()
             trials = self._trials.get(key, {}) if key else {}
             return Snapshot(
-                step=self._latest.get("step"), status=self._latest.get("status"),
-                expression=self._latest.get("expression"), calibration=self._latest.get("calibration"),
-                emotion=self._latest.get("emotion"), head=self._latest.get("head"),
-                preview=self._latest.get("preview"), ack=self._latest.get("ack"),
-                curve=tuple((n, trials[n].steps) for n in sorted(trials)), curve_key=key,
+                step=self._latest.get("step"),
+                status=self._latest.get("status"),
+                expression=self._latest.get("expression"),
+                calibration=self._latest.get("calibration"),
+                emotion=self._latest.get("emotion"),
+                head=self._latest.get("head"),
+                preview=self._latest.get("preview"),
+                ack=self._latest.get("ack"),
+                curve=tuple((n, trials[n].steps) for n in sorted(trials)),
+                curve_key=key,
                 capped=frozenset(n for n, t in trials.items() if t.capped),
-                alive=frozenset(self._alive), gone=frozenset(self._gone), logs=tuple(self._logs),
-                steps_received=self._steps_received, steps_ignored=self._steps_ignored,
+                alive=frozenset(self._alive),
+                gone=frozenset(self._gone),
+                logs=tuple(self._logs),
+                steps_received=self._steps_received,
+                steps_ignored=self._steps_ignored,
                 reactions=(self._reactions[0], dict(self._reactions[1])) if self._reactions else None,
-                versions=dict(self._versions))
+                versions=dict(self._versions),
+            )
 
     def _current_run(self) -> tuple[str, int] | None:
         """The run the curve shows: the agent's announced one, else the one with the newest trial."""
@@ -208,7 +227,14 @@ class StateLogHandler(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            self._state.on_log(LogRecord(process=self._process, level=record.levelname,
-                                         message=record.getMessage(), logger=record.name, time=record.created))
+            self._state.on_log(
+                LogRecord(
+                    process=self._process,
+                    level=record.levelname,
+                    message=record.getMessage(),
+                    logger=record.name,
+                    time=record.created,
+                )
+            )
         except Exception:  # logging must never raise into the caller
             self.handleError(record)

@@ -49,8 +49,7 @@ def follow(previous: float, target: float, decay: float) -> float:
     return decay * previous + (1.0 - decay) * target
 
 
-def pad_from_intensities(intensities: Mapping[str, float], vectors: Mapping[str, PAD],
-                         gain: float) -> PAD:
+def pad_from_intensities(intensities: Mapping[str, float], vectors: Mapping[str, PAD], gain: float) -> PAD:
     """PAD = tanh(gain * sum_i I_i * v_i): a continuous blend of each emotion's PAD centre.
 
     tanh keeps every axis inside (-1, 1) and is near-linear for one mild emotion, so the head moves

@@ -31,11 +31,18 @@ class Emotion:
     def pad(self) -> PAD:
         return (self.pleasure, self.arousal, self.dominance)
 
-    def to_message(self, model: str, *, run: int = 0, trial: int = 0, step: int = 0,
-                   time: float = 0.0) -> EmotionState:
-        return EmotionState(model=model, pleasure=self.pleasure, arousal=self.arousal,
-                            dominance=self.dominance, intensities=dict(self.intensities),
-                            run=run, trial=trial, step=step, time=time)
+    def to_message(self, model: str, *, run: int = 0, trial: int = 0, step: int = 0, time: float = 0.0) -> EmotionState:
+        return EmotionState(
+            model=model,
+            pleasure=self.pleasure,
+            arousal=self.arousal,
+            dominance=self.dominance,
+            intensities=dict(self.intensities),
+            run=run,
+            trial=trial,
+            step=step,
+            time=time,
+        )
 
 
 @runtime_checkable

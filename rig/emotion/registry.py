@@ -74,20 +74,26 @@ def _factory(name: str) -> ModelFactory:
         return _registered[name]
     ep = _entry_points().get(name)
     if ep is None:
-        raise ConfigError(f"config key emotion.model: {name!r} is not a known emotion model; "
-                          f"expected one of {known_models()}")
+        raise ConfigError(
+            f"config key emotion.model: {name!r} is not a known emotion model; expected one of {known_models()}"
+        )
     try:
         return ep.load()
     except Exception as e:  # a broken plug-in package: say which one, at start
-        raise ConfigError(f"config key emotion.model: {name!r} comes from entry point {ep.value!r} "
-                          f"(group {ENTRY_POINT_GROUP}), which failed to load: {e!r}") from e
+        raise ConfigError(
+            f"config key emotion.model: {name!r} comes from entry point {ep.value!r} "
+            f"(group {ENTRY_POINT_GROUP}), which failed to load: {e!r}"
+        ) from e
 
 
 def model_parameters(name: str) -> dict[str, Any]:
     """The parameters model `name` accepts, with their defaults (for docs, `--help` and errors)."""
     factory = _factory(name)
-    return {p.name: p.default for p in inspect.signature(factory).parameters.values()
-            if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+    return {
+        p.name: p.default
+        for p in inspect.signature(factory).parameters.values()
+        if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+    }
 
 
 def create_model(name: str, params: Mapping[str, Any] | None = None) -> EmotionModel:
@@ -97,13 +103,14 @@ def create_model(name: str, params: Mapping[str, Any] | None = None) -> EmotionM
     allowed = model_parameters(name)
     for key, value in params.items():
         if key not in allowed:
-            raise ConfigError(f"unknown config key emotion.params.{key} for emotion model {name!r}; "
-                              f"allowed: {sorted(allowed)}")
+            raise ConfigError(
+                f"unknown config key emotion.params.{key} for emotion model {name!r}; allowed: {sorted(allowed)}"
+            )
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"config key emotion.params.{key}: {value!r} has the wrong type; "
-                              "expected a number")
+            raise ConfigError(f"config key emotion.params.{key}: {value!r} has the wrong type; expected a number")
     model = factory(**params)
     if not isinstance(model, EmotionModel):
-        raise ConfigError(f"config key emotion.model: {name!r} built {type(model).__name__}, which lacks "
-                          "reset() and step(transition)")
+        raise ConfigError(
+            f"config key emotion.model: {name!r} built {type(model).__name__}, which lacks reset() and step(transition)"
+        )
     return model

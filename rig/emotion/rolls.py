@@ -60,8 +60,7 @@ class RollsModel(IntensityModel):
             "relief": omitted_punisher + terminated_punisher,
         }
         for name, size in impulses.items():
-            self.intensities[name] = accumulate(self.intensities[name], squash(size, self.reward_scale),
-                                                self.decay)
+            self.intensities[name] = accumulate(self.intensities[name], squash(size, self.reward_scale), self.decay)
         # A trial's end moves the agent back to the start: nothing it was receiving carries over.
         self.last_reward, self.last_punisher = (0.0, 0.0) if t.done else (reward, punisher)
         return self.emotion()

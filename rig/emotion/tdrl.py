@@ -28,8 +28,14 @@ class TDRLModel(IntensityModel):
         "fear": GEBHARD_PAD["fear"],
     }
 
-    def __init__(self, decay: float = 0.9, anticipation_decay: float = 0.5, td_scale: float = 1.0,
-                 value_scale: float = 5.0, pad_gain: float = 2.0) -> None:
+    def __init__(
+        self,
+        decay: float = 0.9,
+        anticipation_decay: float = 0.5,
+        td_scale: float = 1.0,
+        value_scale: float = 5.0,
+        pad_gain: float = 2.0,
+    ) -> None:
         check_decay("decay", decay)
         check_decay("anticipation_decay", anticipation_decay)
         check_positive("td_scale", td_scale)

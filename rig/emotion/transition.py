@@ -70,6 +70,14 @@ class Transition:
 
     @classmethod
     def from_step(cls, step: AgentStep) -> Transition:
-        return cls(env_reward=step.env_reward, social_reward=step.social_reward, value=step.value,
-                   next_value=step.next_value, td_error=step.td_error, done=step.done,
-                   run=step.run, trial=step.trial, step=step.step)
+        return cls(
+            env_reward=step.env_reward,
+            social_reward=step.social_reward,
+            value=step.value,
+            next_value=step.next_value,
+            td_error=step.td_error,
+            done=step.done,
+            run=step.run,
+            trial=step.trial,
+            step=step.step,
+        )

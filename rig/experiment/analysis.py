@@ -36,8 +36,9 @@ BOOTSTRAP = 10_000  # resamples of the pairs for the ratio's CI
 BOOTSTRAP_SEED = 0
 
 
-def steps_matrix(settings: list[str], runs: list[int], trials: list[int], steps: list[float],
-                 setting: str, n_trials: int) -> np.ndarray:
+def steps_matrix(
+    settings: list[str], runs: list[int], trials: list[int], steps: list[float], setting: str, n_trials: int
+) -> np.ndarray:
     """(runs, n_trials) steps of one setting, NaN where a trial has no row (yet); rows sorted by run id."""
     s = np.asarray(settings)
     mask = s == setting
@@ -87,6 +88,7 @@ def learning_curve(matrix: np.ndarray, width: int = SMOOTHING) -> Curve:
         squares = np.where(present, (smoothed - mean) ** 2, 0.0).sum(axis=0)
         sd = np.sqrt(squares / (n - 1))
         from scipy import special  # stats.t.ppf is special.stdtrit; scipy.stats alone takes 0.7 s to import
+
         half = special.stdtrit(np.maximum(n - 1, 1), 0.5 + CONFIDENCE / 2) * sd / np.sqrt(n)
     half = np.where(n > 1, half, np.nan)
     return Curve(mean, mean - half, mean + half, n)
@@ -99,14 +101,18 @@ def trial_windows(setting: Setting, n_trials: int) -> dict[str, tuple[int, int] 
     if setting.window is None:
         return {name: None for name in WINDOW_NAMES}
     first, last = setting.window
-    ranges = {"before": (1, first - 1), "during": (first, last), "post": (last + 1, last + POST_TRIALS),
-              "after": (last + 1, n_trials)}
+    ranges = {
+        "before": (1, first - 1),
+        "during": (first, last),
+        "post": (last + 1, last + POST_TRIALS),
+        "after": (last + 1, n_trials),
+    }
     return {name: (lo, min(hi, n_trials)) if lo <= min(hi, n_trials) else None for name, (lo, hi) in ranges.items()}
 
 
 def window_means(matrix: np.ndarray, trials: tuple[int, int]) -> np.ndarray:
     """Each run's mean steps over the inclusive trial range (runs with no trial there are dropped)."""
-    block = matrix[:, trials[0] - 1:trials[1]]
+    block = matrix[:, trials[0] - 1 : trials[1]]
     present = ~np.isnan(block).all(axis=1)
     with np.errstate(invalid="ignore"):
         return np.nanmean(block[present], axis=1) if present.any() else np.zeros(0)
@@ -163,8 +169,8 @@ def paired_log_ratios(arm: np.ndarray, non_social: np.ndarray, trials: tuple[int
     """d_k = log(window mean of arm run k / window mean of non-social run k), for the runs both have.
     Rows are runs in run-id order (`steps_matrix`); the arm's run k is paired with non-social run k."""
     n = min(len(arm), len(non_social))
-    a = arm[:n, trials[0] - 1:trials[1]]
-    b = non_social[:n, trials[0] - 1:trials[1]]
+    a = arm[:n, trials[0] - 1 : trials[1]]
+    b = non_social[:n, trials[0] - 1 : trials[1]]
     keep = ~(np.isnan(a).all(axis=1) | np.isnan(b).all(axis=1))
     with np.errstate(invalid="ignore"):
         return np.log(np.nanmean(a[keep], axis=1) / np.nanmean(b[keep], axis=1)) if keep.any() else np.zeros(0)
@@ -182,8 +188,9 @@ def wilcoxon_p(d: np.ndarray, alternative: str = "two-sided", method: str = "aut
     return _p(stats.wilcoxon(d, alternative=alternative, method=method).pvalue)
 
 
-def bootstrap_mean_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
-                      confidence: float = CONFIDENCE) -> tuple[float, float]:
+def bootstrap_mean_ci(
+    d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED, confidence: float = CONFIDENCE
+) -> tuple[float, float]:
     """Percentile bootstrap CI of mean d, resampling pairs (fixed seed: the summary is reproducible)."""
     d = np.asarray(d, dtype=np.float64)
     if len(d) < 2:
@@ -195,8 +202,9 @@ def bootstrap_mean_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOO
     return float(low), float(high)
 
 
-def bootstrap_ratio_ci(d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
-                       confidence: float = CONFIDENCE) -> tuple[float, float]:
+def bootstrap_ratio_ci(
+    d: np.ndarray, resamples: int = BOOTSTRAP, seed: int = BOOTSTRAP_SEED, confidence: float = CONFIDENCE
+) -> tuple[float, float]:
     """Percentile bootstrap CI of exp(mean d), resampling pairs (fixed seed: the summary is reproducible)."""
     low, high = bootstrap_mean_ci(d, resamples, seed, confidence)
     return float(np.exp(low)), float(np.exp(high))
@@ -254,15 +262,28 @@ class PairedWindow:
         return {**asdict(self), "trials": list(self.trials)}
 
 
-def paired_window(name: str, arm: np.ndarray, non_social: np.ndarray, trials: tuple[int, int],
-                  finding: int | None) -> PairedWindow:
+def paired_window(
+    name: str, arm: np.ndarray, non_social: np.ndarray, trials: tuple[int, int], finding: int | None
+) -> PairedWindow:
     d = paired_log_ratios(arm, non_social, trials)
     ratio = float(np.exp(d.mean())) if len(d) else float("nan")
     low, high = bootstrap_ratio_ci(d)
     unpaired = compare(arm, non_social, trials)
-    return PairedWindow(name, trials, len(d), ratio, low, high, int(np.sum(d < 0)), wilcoxon_p(d),
-                        equivalence_p(d) if finding == 2 else None, unpaired.mean_social,
-                        unpaired.mean_non_social, unpaired.p_two_sided, finding)
+    return PairedWindow(
+        name,
+        trials,
+        len(d),
+        ratio,
+        low,
+        high,
+        int(np.sum(d < 0)),
+        wilcoxon_p(d),
+        equivalence_p(d) if finding == 2 else None,
+        unpaired.mean_social,
+        unpaired.mean_non_social,
+        unpaired.p_two_sided,
+        finding,
+    )
 
 
 def primary_p(w: PairedWindow) -> float | None:
@@ -292,16 +313,19 @@ class ArmAnalysis:
     windows: dict[str, PairedWindow | None]
 
 
-def analyse(matrices: dict[str, np.ndarray], settings: dict[str, Setting], baseline: str,
-            n_trials: int) -> list[ArmAnalysis]:
+def analyse(
+    matrices: dict[str, np.ndarray], settings: dict[str, Setting], baseline: str, n_trials: int
+) -> list[ArmAnalysis]:
     """Every social arm against the baseline, window by window, paired; Holm over all primary tests."""
     arms = []
     for name, setting in settings.items():
         if not setting.social or name not in matrices:
             continue
         roles = ROLES[setting.learns_social_model]
-        windows = {w: (paired_window(w, matrices[name], matrices[baseline], r, roles.get(w)) if r is not None
-                       else None) for w, r in trial_windows(setting, n_trials).items()}
+        windows = {
+            w: (paired_window(w, matrices[name], matrices[baseline], r, roles.get(w)) if r is not None else None)
+            for w, r in trial_windows(setting, n_trials).items()
+        }
         arms.append(ArmAnalysis(setting, windows))
     primary = [(a, w) for a in arms for w, c in a.windows.items() if c is not None and c.finding is not None]
     adjusted = holm([primary_p(a.windows[w]) for a, w in primary])
@@ -351,8 +375,15 @@ def block_run_ids(blocks: int, runs: int) -> list[int]:
     return [b * BLOCK_RUNS + k for b in range(blocks) for k in range(runs)]
 
 
-def pooled_matrix(settings: list[str], runs: list[int], trials: list[int], steps: list[float], setting: str,
-                  n_trials: int, ids: list[int]) -> np.ndarray:
+def pooled_matrix(
+    settings: list[str],
+    runs: list[int],
+    trials: list[int],
+    steps: list[float],
+    setting: str,
+    n_trials: int,
+    ids: list[int],
+) -> np.ndarray:
     """`steps_matrix` with one row per run id in `ids` (NaN rows where the setting has no such run): every
     arm's matrix over the same ids keeps pairs aligned by run id when arms have different run counts."""
     matrix = np.full((len(ids), n_trials), np.nan)
@@ -390,9 +421,13 @@ def block_agreement(pooled: PairedWindow, blocks: list[PairedWindow | None]) -> 
     return f"{outcome} (pooled {v}; block {against} the other way)"
 
 
-def analyse_blocks(pooled: dict[str, np.ndarray], per_block: list[dict[str, np.ndarray]],
-                   settings: dict[str, Setting], baseline: str, n_trials: int
-                   ) -> tuple[list[ArmAnalysis], list[list[ArmAnalysis]]]:
+def analyse_blocks(
+    pooled: dict[str, np.ndarray],
+    per_block: list[dict[str, np.ndarray]],
+    settings: dict[str, Setting],
+    baseline: str,
+    n_trials: int,
+) -> tuple[list[ArmAnalysis], list[list[ArmAnalysis]]]:
     """`analyse` on the pooled pairs and on each block alone (each with its own Holm correction); the
     pooled verdicts then pass `block_agreement`. Returns (pooled arms, arms of each block)."""
     arms = analyse(pooled, settings, baseline, n_trials)
@@ -400,6 +435,5 @@ def analyse_blocks(pooled: dict[str, np.ndarray], per_block: list[dict[str, np.n
     for k, a in enumerate(arms):
         for w, c in a.windows.items():
             if c is not None and blocks:
-                a.windows[w] = dataclasses.replace(
-                    c, verdict=block_agreement(c, [b[k].windows.get(w) for b in blocks]))
+                a.windows[w] = dataclasses.replace(c, verdict=block_agreement(c, [b[k].windows.get(w) for b in blocks]))
     return arms, blocks

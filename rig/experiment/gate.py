@@ -95,9 +95,19 @@ def compare(live: list[dict], offline: list[dict], through: int) -> list[str]:
     return out
 
 
-def offline_rows(arm: str, *, settings_file: str | None, maze: str, seed: int, trials: int, cap: int,
-                 through: int, engine: str = "cpu", population: str | None = None,
-                 pace_seconds: float = 1.0) -> list[dict]:
+def offline_rows(
+    arm: str,
+    *,
+    settings_file: str | None,
+    maze: str,
+    seed: int,
+    trials: int,
+    cap: int,
+    through: int,
+    engine: str = "cpu",
+    population: str | None = None,
+    pace_seconds: float = 1.0,
+) -> list[dict]:
     """Run 0 of `arm` under `seed` offline, as `earl reproduce` runs it: the scripted observer wired in (and
     participant 0 of `population` drawn with `seed` between it and the learner)."""
     from rig.agent.core import run_seed
@@ -111,40 +121,82 @@ def offline_rows(arm: str, *, settings_file: str | None, maze: str, seed: int, t
     specs = [RunSpec(setting, 0, run_seed(seed, 0))]
     if engine == "torch":
         from rig.agent.runner import BatchRunner
-        runner = BatchRunner(loaded, specs, slots=1, trials=trials, cap=cap, observer=ScriptedObserver(loaded),
-                             horizon=through)
+
+        runner = BatchRunner(
+            loaded, specs, slots=1, trials=trials, cap=cap, observer=ScriptedObserver(loaded), horizon=through
+        )
     else:
         from rig.agent.cpu_engine import CpuRunner
         from rig.participants import load_population
+
         people = [load_population(population).participant(0, seed)] if population else None
-        runner = CpuRunner(loaded, specs, trials=trials, cap=cap, observer=ScriptedObserver(loaded),
-                           stop_after_trial=through, threads=1, participants=people, pace_seconds=pace_seconds)
+        runner = CpuRunner(
+            loaded,
+            specs,
+            trials=trials,
+            cap=cap,
+            observer=ScriptedObserver(loaded),
+            stop_after_trial=through,
+            threads=1,
+            participants=people,
+            pace_seconds=pace_seconds,
+        )
     records = []
     while not runner.finished:
         records += runner.advance(10_000)
     return [msgspec.structs.asdict(r) for r in sorted(records, key=lambda r: r.trial) if r.trial <= through]
 
 
-def live_rows(arm: str, out: Path, *, settings_file: str | None, maze: str, seed: int, trials: int, cap: int,
-              through: int, stall_s: float, extra: list[str],
-              population: str | None = None) -> tuple[list[dict], float]:
+def live_rows(
+    arm: str,
+    out: Path,
+    *,
+    settings_file: str | None,
+    maze: str,
+    seed: int,
+    trials: int,
+    cap: int,
+    through: int,
+    stall_s: float,
+    extra: list[str],
+    population: str | None = None,
+) -> tuple[list[dict], float]:
     """Trials 1..through of a real rig's run of `arm` (frame per move), and how long they took."""
     port, rig_id = free_port(), f"gate{uuid.uuid4().hex[:8]}"
     here = out / f"{arm}-seed{seed}"
     sessions = here / "sessions"
     overrides = {
-        "rig.rig_id": rig_id, "rig.connect": f"tcp/127.0.0.1:{port}", "router.listen": f"tcp/127.0.0.1:{port}",
-        "rig.session_dir": str(sessions), "agent.setting": arm, "agent.pacing": "frame_per_move",
-        "agent.maze": maze, "agent.seed": seed, "agent.trials": trials, "agent.cap": cap,
-        "camera.source": "synthetic", "camera.synthetic_driver": "observer",
+        "rig.rig_id": rig_id,
+        "rig.connect": f"tcp/127.0.0.1:{port}",
+        "router.listen": f"tcp/127.0.0.1:{port}",
+        "rig.session_dir": str(sessions),
+        "agent.setting": arm,
+        "agent.pacing": "frame_per_move",
+        "agent.maze": maze,
+        "agent.seed": seed,
+        "agent.trials": trials,
+        "agent.cap": cap,
+        "camera.source": "synthetic",
+        "camera.synthetic_driver": "observer",
         "camera.calibration_dir": str(out / "calibration"),  # the built-in prototypes, nobody's calibration
         "camera.participant_population": population or "",
     }
     if settings_file is not None:
         overrides["agent.settings_file"] = settings_file
     flags = [a for key, value in overrides.items() for a in ("--set", f"{key}={json.dumps(value)}")]
-    command = [sys.executable, "-m", "rig.cli", "up", "--headless", "--only", "camera,agent",
-               "--log-dir", str(here / "logs"), *flags, *extra]
+    command = [
+        sys.executable,
+        "-m",
+        "rig.cli",
+        "up",
+        "--headless",
+        "--only",
+        "camera,agent",
+        "--log-dir",
+        str(here / "logs"),
+        *flags,
+        *extra,
+    ]
     up = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
     started = time.monotonic()
     rows: list[dict] = []
@@ -161,8 +213,10 @@ def live_rows(arm: str, out: Path, *, settings_file: str | None, maze: str, seed
                     bar.update(min(len(got), through) - len(rows))
                     rows, last_change = got, time.monotonic()
                 elif time.monotonic() - last_change > stall_s:
-                    raise GateError(f"arm {arm}: no trial finished for {stall_s:.0f} s after trial {len(rows)}; "
-                                    f"logs in {here / 'logs'}")
+                    raise GateError(
+                        f"arm {arm}: no trial finished for {stall_s:.0f} s after trial {len(rows)}; "
+                        f"logs in {here / 'logs'}"
+                    )
                 time.sleep(POLL_S)
         return rows[:through], time.monotonic() - started
     finally:
@@ -192,42 +246,115 @@ def _stop(up: subprocess.Popen) -> None:
             up.wait()
 
 
-def run_arm(arm: str, out: Path, *, settings_file: str | None = None, maze: str = "reference", seed: int = 0,
-            trials: int = 200, cap: int = 5000, through: int = 60, stall_s: float = 300.0,
-            extra: list[str] | None = None, engine: str = "cpu", population: str | None = None) -> ArmResult:
-    live, seconds = live_rows(arm, out, settings_file=settings_file, maze=maze, seed=seed, trials=trials, cap=cap,
-                              through=through, stall_s=stall_s, extra=extra or [], population=population)
+def run_arm(
+    arm: str,
+    out: Path,
+    *,
+    settings_file: str | None = None,
+    maze: str = "reference",
+    seed: int = 0,
+    trials: int = 200,
+    cap: int = 5000,
+    through: int = 60,
+    stall_s: float = 300.0,
+    extra: list[str] | None = None,
+    engine: str = "cpu",
+    population: str | None = None,
+) -> ArmResult:
+    live, seconds = live_rows(
+        arm,
+        out,
+        settings_file=settings_file,
+        maze=maze,
+        seed=seed,
+        trials=trials,
+        cap=cap,
+        through=through,
+        stall_s=stall_s,
+        extra=extra or [],
+        population=population,
+    )
     with _OFFLINE_TURN:
-        offline = offline_rows(arm, settings_file=settings_file, maze=maze, seed=seed, trials=trials, cap=cap,
-                               through=through, engine=engine, population=population)
+        offline = offline_rows(
+            arm,
+            settings_file=settings_file,
+            maze=maze,
+            seed=seed,
+            trials=trials,
+            cap=cap,
+            through=through,
+            engine=engine,
+            population=population,
+        )
     paced = sum(sum(int(r.get(f"n_{o}", 0)) for o in PACED_OUTCOMES) for r in live)
-    return ArmResult(arm, seed, live, offline, compare(live, offline, through), seconds, paced,
-                     sum(int(r.get("n_face", 0)) for r in live))
+    return ArmResult(
+        arm,
+        seed,
+        live,
+        offline,
+        compare(live, offline, through),
+        seconds,
+        paced,
+        sum(int(r.get("n_face", 0)) for r in live),
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="earl gate", description=__doc__.split("\n")[0])
-    parser.add_argument("--arms", default="a,b,c,c-policy-bias", metavar="A,B,...",
-                        help="settings to check (default a,b,c,c-policy-bias)")
+    parser.add_argument(
+        "--arms",
+        default="a,b,c,c-policy-bias",
+        metavar="A,B,...",
+        help="settings to check (default a,b,c,c-policy-bias)",
+    )
     parser.add_argument("--through", type=int, default=60, metavar="N", help="compare trials 1..N (default 60)")
-    parser.add_argument("--trials", type=int, default=200, metavar="N",
-                        help="trials of the run's schedules (default 200)")
+    parser.add_argument(
+        "--trials", type=int, default=200, metavar="N", help="trials of the run's schedules (default 200)"
+    )
     parser.add_argument("--cap", type=int, default=5000, metavar="N", help="step cap per trial (default 5000)")
-    parser.add_argument("--seeds", type=seed_list, default=[0], metavar="A-B|A,B,...",
-                        help="base seeds; run 0 of each is compared (default 0)")
-    parser.add_argument("--population", default=None, metavar="NAME|FILE",
-                        help="a virtual participant instead of the ideal observer, live and offline")
+    parser.add_argument(
+        "--seeds",
+        type=seed_list,
+        default=[0],
+        metavar="A-B|A,B,...",
+        help="base seeds; run 0 of each is compared (default 0)",
+    )
+    parser.add_argument(
+        "--population",
+        default=None,
+        metavar="NAME|FILE",
+        help="a virtual participant instead of the ideal observer, live and offline",
+    )
     parser.add_argument("--maze", default="reference", metavar="NAME|FILE")
     parser.add_argument("--settings", default=None, metavar="FILE", help="settings file (default the shipped one)")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help="where the rigs' sessions and logs go (default a temporary directory, kept)")
-    parser.add_argument("--stall-seconds", type=float, default=300.0, metavar="S",
-                        help="give up on an arm when no trial finishes for this long (default 300)")
-    parser.add_argument("--engine", choices=("cpu", "torch"), default="cpu",
-                        help="offline engine: cpu (earl reproduce's default) or torch (the live agent's own)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="where the rigs' sessions and logs go (default a temporary directory, kept)",
+    )
+    parser.add_argument(
+        "--stall-seconds",
+        type=float,
+        default=300.0,
+        metavar="S",
+        help="give up on an arm when no trial finishes for this long (default 300)",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=("cpu", "torch"),
+        default="cpu",
+        help="offline engine: cpu (earl reproduce's default) or torch (the live agent's own)",
+    )
     parser.add_argument("--parallel", type=int, default=1, metavar="N", help="rigs at once (default 1)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="further config overrides for the rig (e.g. camera.synthetic_noise=1.0)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="further config overrides for the rig (e.g. camera.synthetic_noise=1.0)",
+    )
     return parser
 
 
@@ -270,9 +397,11 @@ def window_effects(results: list[ArmResult], settings: dict, through: int) -> li
         offline = np.array([window_mean(runs[k].offline, first, last) for k in seeds])
         same = sum(runs[k].agrees for k in seeds)
         p = wilcoxon(live, offline).pvalue if np.any(live != offline) else 1.0
-        line = (f"{arm} trials {first}-{last}, {len(seeds)} participants ({same} with identical rows): mean log "
-                f"steps live {live.mean():.3f}, offline {offline.mean():.3f}; live - offline "
-                f"{(live - offline).mean():+.3f}, Wilcoxon signed-rank p = {p:.3f}")
+        line = (
+            f"{arm} trials {first}-{last}, {len(seeds)} participants ({same} with identical rows): mean log "
+            f"steps live {live.mean():.3f}, offline {offline.mean():.3f}; live - offline "
+            f"{(live - offline).mean():+.3f}, Wilcoxon signed-rank p = {p:.3f}"
+        )
         if baseline is not None and set(seeds) <= set(by_arm[baseline]):
             base = by_arm[baseline]
             base_live = np.array([window_mean(base[k].live, first, last) for k in seeds])
@@ -305,22 +434,38 @@ def main(argv: list[str] | None = None) -> int:
     arms = [a for a in args.arms.split(",") if a]
     unknown = [a for a in arms if a not in settings]
     if unknown or not arms or args.through < 1 or args.through > args.trials:
-        why = (f"--arms: unknown {', '.join(unknown)}; allowed: {', '.join(settings)}" if unknown or not arms
-               else f"--through must be 1..--trials ({args.trials}), got {args.through}")
+        why = (
+            f"--arms: unknown {', '.join(unknown)}; allowed: {', '.join(settings)}"
+            if unknown or not arms
+            else f"--through must be 1..--trials ({args.trials}), got {args.through}"
+        )
         print(f"earl gate: {why}", file=sys.stderr)
         return 2
     out = args.out or Path(tempfile.mkdtemp(prefix="earl-gate-"))
     extra = [a for s in args.set for a in ("--set", s)]
     who = f"population {args.population}" if args.population else "the ideal observer"
-    print(f"earl gate: {len(arms)} arm(s) x {len(args.seeds)} seed(s), {who}, through trial {args.through}, "
-          f"cap {args.cap}; rigs in {out}")
+    print(
+        f"earl gate: {len(arms)} arm(s) x {len(args.seeds)} seed(s), {who}, through trial {args.through}, "
+        f"cap {args.cap}; rigs in {out}"
+    )
 
     def one(job: tuple[str, int]) -> ArmResult | GateError:
         arm, seed = job
         try:
-            return run_arm(arm, out, settings_file=args.settings, maze=args.maze, seed=seed, trials=args.trials,
-                           cap=args.cap, through=args.through, stall_s=args.stall_seconds, extra=extra,
-                           engine=args.engine, population=args.population)
+            return run_arm(
+                arm,
+                out,
+                settings_file=args.settings,
+                maze=args.maze,
+                seed=seed,
+                trials=args.trials,
+                cap=args.cap,
+                through=args.through,
+                stall_s=args.stall_seconds,
+                extra=extra,
+                engine=args.engine,
+                population=args.population,
+            )
         except GateError as e:
             return e
 
@@ -336,8 +481,10 @@ def main(argv: list[str] | None = None) -> int:
         agree &= result.agrees
         events = sum(r["social_events"] for r in result.live)
         verdict = "EQUAL" if result.agrees else f"DIFFERENT ({len(result.differences)} trials)"
-        print(f"{arm:<16} seed {seed:<3} {verdict:<22} live {result.live_seconds:6.1f} s  paced steps "
-              f"{result.paced_steps}  judged by their own frame {result.face_judged}  social events {events}")
+        print(
+            f"{arm:<16} seed {seed:<3} {verdict:<22} live {result.live_seconds:6.1f} s  paced steps "
+            f"{result.paced_steps}  judged by their own frame {result.face_judged}  social events {events}"
+        )
         for line in result.differences[:3]:
             print(f"    {line}")
     done = [r for r in results if isinstance(r, ArmResult)]

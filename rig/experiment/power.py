@@ -69,10 +69,20 @@ def does_not_hold_notes(arms: dict[str, dict], tests: int) -> list[dict]:
             if c is None or c.get("finding") is None or c.get("verdict") != "does not hold":
                 continue
             dz = effect_size(c["pairs"], c["ratio"], c["ci_low"], c["ci_high"])
-            notes.append({"arm": name, "window": window, "finding": c["finding"], "pairs": c["pairs"],
-                          "ratio": c["ratio"], "effect_size": dz, "alpha": alpha, "power_target": POWER,
-                          "power": power_of(dz, c["pairs"], alpha) if dz is not None else None,
-                          "pairs_needed": pairs_needed(dz, alpha) if dz is not None else None})
+            notes.append(
+                {
+                    "arm": name,
+                    "window": window,
+                    "finding": c["finding"],
+                    "pairs": c["pairs"],
+                    "ratio": c["ratio"],
+                    "effect_size": dz,
+                    "alpha": alpha,
+                    "power_target": POWER,
+                    "power": power_of(dz, c["pairs"], alpha) if dz is not None else None,
+                    "pairs_needed": pairs_needed(dz, alpha) if dz is not None else None,
+                }
+            )
     return notes
 
 

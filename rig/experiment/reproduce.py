@@ -46,8 +46,16 @@ from rig.agent.variants import VARIANTS, Variant, get_variant
 from rig.checkpoint import CheckpointError
 from rig.checkpoint_validation import LOAD_ERRORS, check_reproduce_state
 from rig.config import ConfigError
-from rig.experiment.analysis import (BLOCK_RUNS, MAX_BLOCKS, analyse, analyse_blocks, block_of, block_run_ids,
-                                     pooled_matrix, steps_matrix)
+from rig.experiment.analysis import (
+    BLOCK_RUNS,
+    MAX_BLOCKS,
+    analyse,
+    analyse_blocks,
+    block_of,
+    block_run_ids,
+    pooled_matrix,
+    steps_matrix,
+)
 from rig.participants import ParticipantParams, Population, load_population
 from rig.world.scripted_observer import ScriptedObserver
 from rig.experiment.report import build_summary, write_summary
@@ -72,8 +80,12 @@ DEFAULT_SLOTS = 200
 ENGINE_PRECISION = {"cpu": "float64", "torch": "float32"}  # each engine's default --precision
 
 COLUMNS = TrialRecord.__struct_fields__  # trials.csv: one TrialRecord a row
-SCHEMA = pa.schema([(f.name, {str: pa.string(), int: pa.int64(), bool: pa.bool_(), float: pa.float64()}[f.type])
-                    for f in msgspec.structs.fields(TrialRecord)])
+SCHEMA = pa.schema(
+    [
+        (f.name, {str: pa.string(), int: pa.int64(), bool: pa.bool_(), float: pa.float64()}[f.type])
+        for f in msgspec.structs.fields(TrialRecord)
+    ]
+)
 INTERRUPTED = 130  # exit status after SIGINT/SIGTERM with everything saved (the shell's 128 + SIGINT)
 CHECKPOINT_KIND = "earl reproduce"
 ADVANCE_SECONDS = 0.5  # target length of one `advance` call: how quickly a signal or the progress bar is served
@@ -107,11 +119,24 @@ class Protocol:
     precision: str = "float64"  # --precision: the engine's weights and arithmetic (ENGINE_PRECISION: its default)
 
     # Flag that sets each field, for the refusal message.
-    FLAGS = {"runs": "--runs", "social_runs": "--social-runs", "trials": "--trials", "cap": "--cap",
-             "seed": "--seed", "variant": "--variant", "device": "--device", "slots": "--slots",
-             "stop_after_trial": "--stop-after-trial", "engine": "--engine",
-             "maze_layout": "--maze", "settings": "--settings / --arms", "variant_switches": "--variant",
-             "population": "--population", "blocks": "--blocks", "precision": "--precision"}
+    FLAGS = {
+        "runs": "--runs",
+        "social_runs": "--social-runs",
+        "trials": "--trials",
+        "cap": "--cap",
+        "seed": "--seed",
+        "variant": "--variant",
+        "device": "--device",
+        "slots": "--slots",
+        "stop_after_trial": "--stop-after-trial",
+        "engine": "--engine",
+        "maze_layout": "--maze",
+        "settings": "--settings / --arms",
+        "variant_switches": "--variant",
+        "population": "--population",
+        "blocks": "--blocks",
+        "precision": "--precision",
+    }
 
     @property
     def recorded_trials(self) -> int:
@@ -134,21 +159,29 @@ class Protocol:
         for field, flag in self.FLAGS.items():
             if stored.get(field) != mine[field]:
                 if field == "maze_layout":
-                    out.append(f"--maze: DIR has maze {stored.get('maze')!r}, this command {self.maze!r} "
-                               "(a different layout)")
+                    out.append(
+                        f"--maze: DIR has maze {stored.get('maze')!r}, this command {self.maze!r} (a different layout)"
+                    )
                 elif field == "variant_switches":
                     if stored.get("variant") != mine["variant"]:
                         continue  # said by --variant already
-                    changed = sorted(k for k in {**stored[field], **mine[field]}
-                                     if stored[field].get(k) != mine[field].get(k))
-                    out.append(f"--variant: DIR's variant {stored.get('variant')!r} had other switches than "
-                               f"{self.variant!r} has now ({', '.join(changed)})")
+                    changed = sorted(
+                        k for k in {**stored[field], **mine[field]} if stored[field].get(k) != mine[field].get(k)
+                    )
+                    out.append(
+                        f"--variant: DIR's variant {stored.get('variant')!r} had other switches than "
+                        f"{self.variant!r} has now ({', '.join(changed)})"
+                    )
                 elif field == "population":
-                    out.append(f"--population: DIR was made with {_watcher(stored.get(field))}, this command "
-                               f"with {_watcher(mine[field])}")
+                    out.append(
+                        f"--population: DIR was made with {_watcher(stored.get(field))}, this command "
+                        f"with {_watcher(mine[field])}"
+                    )
                 elif field == "settings":
-                    out.append(f"--settings / --arms: DIR was made with other arms or settings (from "
-                               f"{stored.get('settings_file')!r}) than this command's (from {self.settings_file!r})")
+                    out.append(
+                        f"--settings / --arms: DIR was made with other arms or settings (from "
+                        f"{stored.get('settings_file')!r}) than this command's (from {self.settings_file!r})"
+                    )
                 else:
                     out.append(f"{flag}: DIR has {stored.get(field)!r}, this command {mine[field]!r}")
         return out
@@ -196,16 +229,28 @@ def baseline_name(settings: dict[str, Setting], settings_file: str) -> str:
     for name, setting in settings.items():
         if not setting.social:
             return name
-    raise ConfigError(f"settings file {settings_file}: no non-social setting (one without a window) "
-                      "to compare the social settings with")
+    raise ConfigError(
+        f"settings file {settings_file}: no non-social setting (one without a window) "
+        "to compare the social settings with"
+    )
 
 
 class Reproduction:
     """One output directory: prepares or resumes it, runs the protocol, writes the results."""
 
-    def __init__(self, out: Path, protocol: Protocol, maze: Maze, settings: dict[str, Setting], *,
-                 checkpoint_seconds: float = 5.0, progress: bool = True, command: str = "",
-                 on_rows=None, threads: int | None = None) -> None:
+    def __init__(
+        self,
+        out: Path,
+        protocol: Protocol,
+        maze: Maze,
+        settings: dict[str, Setting],
+        *,
+        checkpoint_seconds: float = 5.0,
+        progress: bool = True,
+        command: str = "",
+        on_rows=None,
+        threads: int | None = None,
+    ) -> None:
         self.out = Path(out)
         self.protocol, self.maze, self.settings = protocol, maze, settings
         self.baseline = baseline_name(settings, protocol.settings_file)
@@ -229,13 +274,17 @@ class Reproduction:
             stored = json.loads(self.manifest_path.read_text())
             differences = self.protocol.differences(stored.get("protocol", {}))
             if differences:
-                raise ReproduceError(f"{self.out} was made with different arguments, so it cannot be continued:\n  "
-                                     + "\n  ".join(differences)
-                                     + "\nrerun with the arguments it was made with, or choose another --out")
+                raise ReproduceError(
+                    f"{self.out} was made with different arguments, so it cannot be continued:\n  "
+                    + "\n  ".join(differences)
+                    + "\nrerun with the arguments it was made with, or choose another --out"
+                )
         else:
             if self.out.exists() and any(self.out.iterdir()):
-                raise ReproduceError(f"{self.out} exists, is not empty and has no manifest.json: it was not made "
-                                     "by earl reproduce; choose a new or empty --out")
+                raise ReproduceError(
+                    f"{self.out} exists, is not empty and has no manifest.json: it was not made "
+                    "by earl reproduce; choose a new or empty --out"
+                )
             self.out.mkdir(parents=True, exist_ok=True)
             atomic_write(self.manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
         checkpoint: dict[str, Any] = {}
@@ -244,8 +293,10 @@ class Reproduction:
             fits = None if runner is None else (lambda state: check_reproduce_state(state, runner, size))
             found = checkpoints.load_latest(self.checkpoint_path, CHECKPOINT_KIND, check=fits)
         except CheckpointError as e:
-            raise ReproduceError(f"{e}; without it the runs in flight cannot be continued: start a new --out (or "
-                                 "delete checkpoint*.pt and trials.csv to start this one over)") from e
+            raise ReproduceError(
+                f"{e}; without it the runs in flight cannot be continued: start a new --out (or "
+                "delete checkpoint*.pt and trials.csv to start this one over)"
+            ) from e
         if found is not None:
             checkpoint, skipped = found
             if skipped is not None:  # the rows past the older checkpoint are cut and computed again
@@ -259,15 +310,19 @@ class Reproduction:
         header = (",".join(COLUMNS) + "\n").encode()
         if not self.csv_path.exists() or self.csv_path.stat().st_size == 0:
             if committed > len(header):
-                raise ReproduceError(f"{self.csv_path} is missing or empty but the checkpoint covers "
-                                     f"{committed} bytes of it; the directory is damaged, start a new --out")
+                raise ReproduceError(
+                    f"{self.csv_path} is missing or empty but the checkpoint covers "
+                    f"{committed} bytes of it; the directory is damaged, start a new --out"
+                )
             atomic_write(self.csv_path, header)
             return
         size = self.csv_path.stat().st_size
         committed = max(committed, len(header))
         if size < committed:
-            raise ReproduceError(f"{self.csv_path} has {size} bytes but the checkpoint covers {committed}: "
-                                 "rows were lost; the directory is damaged, start a new --out")
+            raise ReproduceError(
+                f"{self.csv_path} has {size} bytes but the checkpoint covers {committed}: "
+                "rows were lost; the directory is damaged, start a new --out"
+            )
         if size > committed:
             with open(self.csv_path, "r+b") as f:
                 f.truncate(committed)
@@ -285,8 +340,7 @@ class Reproduction:
             try:
                 runner.load_state_dict(checkpoint["runner"])
             except LOAD_ERRORS as e:  # e.g. a variant whose switches changed since
-                raise ReproduceError(f"{self.checkpoint_path} does not fit this command: {e}; "
-                                     "start a new --out") from e
+                raise ReproduceError(f"{self.checkpoint_path} does not fit this command: {e}; start a new --out") from e
         self.compute_seconds = float(checkpoint.get("compute_seconds", 0.0))
         self.sessions = int(checkpoint.get("sessions", 0)) + (0 if checkpoint.get("finished") else 1)
         rows_done = self._rows_written()
@@ -297,8 +351,9 @@ class Reproduction:
         previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             if not self._done(runner):
-                log.info("%s %s: %d of %d trials done", "resuming" if checkpoint else "starting", self.out,
-                         rows_done, total)
+                log.info(
+                    "%s %s: %d of %d trials done", "resuming" if checkpoint else "starting", self.out, rows_done, total
+                )
                 status = self._loop(runner, rows_done, total)
                 if status != 0:
                     return status
@@ -312,19 +367,45 @@ class Reproduction:
         p = self.protocol
         specs, observer = protocol_specs(p, self.settings), ScriptedObserver(self.maze)
         if p.engine == "cpu":
-            return CpuRunner(self.maze, specs, trials=p.trials, cap=p.cap, variant=p.variant, observer=observer,
-                             threads=self.threads, stop_after_trial=p.recorded_trials,
-                             participants=protocol_participants(p, specs), precision=p.precision)
+            return CpuRunner(
+                self.maze,
+                specs,
+                trials=p.trials,
+                cap=p.cap,
+                variant=p.variant,
+                observer=observer,
+                threads=self.threads,
+                stop_after_trial=p.recorded_trials,
+                participants=protocol_participants(p, specs),
+                precision=p.precision,
+            )
         import torch
 
         from rig.agent.runner import BatchRunner
-        return BatchRunner(self.maze, specs, slots=p.slots, trials=p.trials, cap=p.cap, variant=p.variant,
-                           device=p.device, observer=observer, horizon=p.recorded_trials,
-                           dtype=getattr(torch, p.precision))
+
+        return BatchRunner(
+            self.maze,
+            specs,
+            slots=p.slots,
+            trials=p.trials,
+            cap=p.cap,
+            variant=p.variant,
+            device=p.device,
+            observer=observer,
+            horizon=p.recorded_trials,
+            dtype=getattr(torch, p.precision),
+        )
 
     def _loop(self, runner: BatchRunner | CpuRunner, rows_done: int, total: int) -> int:
-        bar = tqdm(total=total, initial=rows_done, unit="trial", desc="reproduce", disable=not self.progress,
-                   file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(
+            total=total,
+            initial=rows_done,
+            unit="trial",
+            desc="reproduce",
+            disable=not self.progress,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
         mark = time.monotonic()
         last_checkpoint = -math.inf  # the first call is checkpointed at once, however quick it was
         max_steps = 50
@@ -357,8 +438,11 @@ class Reproduction:
             bar.close()
         if self._stop_signal is not None:
             name = signal.Signals(self._stop_signal).name
-            print(f"earl reproduce: stopped by {name} after {rows_done} of {total} trials; everything is saved. "
-                  f"Rerun the same command to continue.", file=sys.stderr)
+            print(
+                f"earl reproduce: stopped by {name} after {rows_done} of {total} trials; everything is saved. "
+                f"Rerun the same command to continue.",
+                file=sys.stderr,
+            )
             return INTERRUPTED
         return 0
 
@@ -366,6 +450,7 @@ class Reproduction:
         if self.protocol.engine == "cpu":
             return self.threads if self.threads is not None else default_threads()
         import torch
+
         return torch.get_num_threads()
 
     @staticmethod
@@ -385,8 +470,14 @@ class Reproduction:
         self._stop_signal = signum
 
     def _checkpoint(self, runner: BatchRunner | CpuRunner, csv_bytes: int) -> None:
-        state = {"runner": runner.state_dict(), "csv_bytes": csv_bytes, "compute_seconds": self.compute_seconds,
-                 "sessions": self.sessions, "finished": self._done(runner), "protocol": self.protocol.to_json()}
+        state = {
+            "runner": runner.state_dict(),
+            "csv_bytes": csv_bytes,
+            "compute_seconds": self.compute_seconds,
+            "sessions": self.sessions,
+            "finished": self._done(runner),
+            "protocol": self.protocol.to_json(),
+        }
         checkpoints.save(self.checkpoint_path, CHECKPOINT_KIND, state)
 
     def _rows_written(self) -> int:
@@ -411,34 +502,60 @@ class Reproduction:
         columns = {name: table.column(name).to_pylist() for name in ("setting", "run", "trial", "steps", "capped")}
         matrices, analyses, blocks = analyse_rows(columns, self.settings, self.baseline, p)
         steps = int(np.sum(columns["steps"]))
-        meta = {"variant": p.variant, "variant_switches": p.variant_switches, "seed": p.seed, "runs": p.runs,
-                "social_runs": p.social_runs,
-                "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap, "slots": p.slots, "maze": p.maze, "settings_file": p.settings_file,
-                "device": p.device, "engine": p.engine, "precision": p.precision, "baseline": self.baseline,
-                "command": self.command,
-                "population": json.loads(p.population)["name"] if p.population else None,
-                **({"blocks": block_summaries(blocks, p)} if p.blocks > 1 else {}),
-                "timing": {"compute_seconds": self.compute_seconds, "sessions": self.sessions, "agent_steps": steps,
-                           "steps_per_second": steps / self.compute_seconds if self.compute_seconds else 0.0,
-                           "session_wall_seconds": time.monotonic() - self.session_started,
-                           "threads": self._threads_used()}}
+        meta = {
+            "variant": p.variant,
+            "variant_switches": p.variant_switches,
+            "seed": p.seed,
+            "runs": p.runs,
+            "social_runs": p.social_runs,
+            "trials": p.trials,
+            "recorded_trials": p.recorded_trials,
+            "cap": p.cap,
+            "slots": p.slots,
+            "maze": p.maze,
+            "settings_file": p.settings_file,
+            "device": p.device,
+            "engine": p.engine,
+            "precision": p.precision,
+            "baseline": self.baseline,
+            "command": self.command,
+            "population": json.loads(p.population)["name"] if p.population else None,
+            **({"blocks": block_summaries(blocks, p)} if p.blocks > 1 else {}),
+            "timing": {
+                "compute_seconds": self.compute_seconds,
+                "sessions": self.sessions,
+                "agent_steps": steps,
+                "steps_per_second": steps / self.compute_seconds if self.compute_seconds else 0.0,
+                "session_wall_seconds": time.monotonic() - self.session_started,
+                "threads": self._threads_used(),
+            },
+        }
         capped = {}
         for name in self.settings:
             chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
             capped[name] = {"capped": int(sum(chosen)), "trials": len(chosen)}
         write_summary(self.out, build_summary(analyses, meta, capped, self._social_models(runner)))
-        trials = f"{p.trials} trials" if p.recorded_trials == p.trials else f"trials 1-{p.recorded_trials} of {p.trials}"
-        runs = f"{p.runs} non-social / {p.social_runs} social runs" + (f" in each of {p.blocks} seed blocks"
-                                                                       if p.blocks > 1 else "")
-        title = (f"variant {p.variant}, seed {p.seed}, {runs}, "
-                 f"{trials}, cap {p.cap}, maze {p.maze}; "
-                 + (f"virtual participants: {json.loads(p.population)['name']} (not human data)" if p.population
-                    else "observer: scripted (not human data)"))
+        trials = (
+            f"{p.trials} trials" if p.recorded_trials == p.trials else f"trials 1-{p.recorded_trials} of {p.trials}"
+        )
+        runs = f"{p.runs} non-social / {p.social_runs} social runs" + (
+            f" in each of {p.blocks} seed blocks" if p.blocks > 1 else ""
+        )
+        title = f"variant {p.variant}, seed {p.seed}, {runs}, {trials}, cap {p.cap}, maze {p.maze}; " + (
+            f"virtual participants: {json.loads(p.population)['name']} (not human data)"
+            if p.population
+            else "observer: scripted (not human data)"
+        )
         from rig.experiment.figure import plot_figure2
-        plot_figure2(self.out / "figure2.png", matrices, self.settings, self.baseline, title)
-        log.info("wrote %s (%d trials, %.1f s of compute, %.0f steps/s)", self.out, table.num_rows,
-                 self.compute_seconds, meta["timing"]["steps_per_second"])
 
+        plot_figure2(self.out / "figure2.png", matrices, self.settings, self.baseline, title)
+        log.info(
+            "wrote %s (%d trials, %.1f s of compute, %.0f steps/s)",
+            self.out,
+            table.num_rows,
+            self.compute_seconds,
+            meta["timing"]["steps_per_second"],
+        )
 
     def _social_models(self, runner: BatchRunner | CpuRunner) -> dict:
         """R_social's quality per arm that learns one (`rig.experiment.social_model`)."""
@@ -446,10 +563,14 @@ class Reproduction:
         centre = get_variant(self.protocol.variant).centre_inputs
         out = {}
         for name, setting in self.settings.items():
-            runs = [{k: np.asarray(v) for k, v in w.items()} for i, w in sorted(weights.items())
-                    if runner.specs[i].setting.name == name]
+            runs = [
+                {k: np.asarray(v) for k, v in w.items()}
+                for i, w in sorted(weights.items())
+                if runner.specs[i].setting.name == name
+            ]
             if runs:
                 from rig.experiment import social_model  # torch: only for arms that learned a model
+
                 out[name] = social_model.quality(self.maze, runs, setting.magnitude, centre)
         return out
 
@@ -460,19 +581,27 @@ def analyse_rows(columns: dict[str, list], settings: dict[str, Setting], baselin
     aligned by id), analysed pooled and block by block (`analyse_blocks`)."""
     n = p.recorded_trials
     if p.blocks == 1:
-        matrices = {name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"],
-                                       name, n) for name in settings}
+        matrices = {
+            name: steps_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name, n)
+            for name in settings
+        }
         return matrices, analyse(matrices, settings, baseline, n), []
     ids = block_run_ids(p.blocks, max(p.runs, p.social_runs))
-    pooled = {name: pooled_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name,
-                                  n, ids) for name in settings}
+    pooled = {
+        name: pooled_matrix(columns["setting"], columns["run"], columns["trial"], columns["steps"], name, n, ids)
+        for name in settings
+    }
     blocks = np.array([block_of(r) for r in columns["run"]])
     per_block = []
     for b in range(p.blocks):
         keep = np.flatnonzero(blocks == b)
         picked = {k: [columns[k][i] for i in keep] for k in ("setting", "run", "trial", "steps")}
-        per_block.append({name: steps_matrix(picked["setting"], picked["run"], picked["trial"], picked["steps"],
-                                             name, n) for name in settings})
+        per_block.append(
+            {
+                name: steps_matrix(picked["setting"], picked["run"], picked["trial"], picked["steps"], name, n)
+                for name in settings
+            }
+        )
     arms, block_arms = analyse_blocks(pooled, per_block, settings, baseline, n)
     return pooled, arms, block_arms
 
@@ -481,15 +610,30 @@ def block_summaries(block_arms: list, p: Protocol) -> list[dict]:
     """Per block: its run ids and, per arm and window, what that block alone shows (summary.json "blocks")."""
     out = []
     for b, arms in enumerate(block_arms):
-        out.append({"block": b + 1, "runs": [b * BLOCK_RUNS, b * BLOCK_RUNS + max(p.runs, p.social_runs) - 1],
-                    "arms": {a.setting.name: {w: (c.as_dict() if c is not None else None)
-                                              for w, c in a.windows.items()} for a in arms}})
+        out.append(
+            {
+                "block": b + 1,
+                "runs": [b * BLOCK_RUNS, b * BLOCK_RUNS + max(p.runs, p.social_runs) - 1],
+                "arms": {
+                    a.setting.name: {w: (c.as_dict() if c is not None else None) for w, c in a.windows.items()}
+                    for a in arms
+                },
+            }
+        )
     return out
 
 
 def _row(record: TrialRecord) -> list:
-    return [record.setting, record.run, record.trial, record.steps, "true" if record.capped else "false",
-            repr(float(record.env_reward)), repr(float(record.social_reward)), record.social_events]
+    return [
+        record.setting,
+        record.run,
+        record.trial,
+        record.steps,
+        "true" if record.capped else "false",
+        repr(float(record.env_reward)),
+        repr(float(record.social_reward)),
+        record.social_events,
+    ]
 
 
 # --- command line -------------------------------------------------------------------------------------
@@ -504,6 +648,7 @@ def _count(minimum: int):
         if value < minimum:
             raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
         return value
+
     return parse
 
 
@@ -512,56 +657,115 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="earl reproduce",
         description="Run the paper's protocol with the scripted observer and write trials, figure 2 and "
-                    "statistics into --out. Interrupt it at any time; rerun the same command to continue.")
-    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created; reused to resume)")
-    parser.add_argument("--arms", metavar="A,B,...",
-                        help="the settings to run, by name (default: every setting in the settings file); the "
-                             "non-social baseline is added when missing")
-    parser.add_argument("--pairs", metavar="N", type=_count(2),
-                        help="N runs of every arm (the same as --runs N --social-runs N): N seed-paired comparisons")
-    parser.add_argument("--runs", metavar="N", type=_count(1), help=f"runs of each non-social setting (default {FULL['runs']})")
-    parser.add_argument("--social-runs", metavar="N", type=_count(0),
-                        help=f"runs of each social setting; 0 runs only non-social (default {FULL['social_runs']})")
+        "statistics into --out. Interrupt it at any time; rerun the same command to continue.",
+    )
+    parser.add_argument(
+        "--out", required=True, type=Path, metavar="DIR", help="output directory (created; reused to resume)"
+    )
+    parser.add_argument(
+        "--arms",
+        metavar="A,B,...",
+        help="the settings to run, by name (default: every setting in the settings file); the "
+        "non-social baseline is added when missing",
+    )
+    parser.add_argument(
+        "--pairs",
+        metavar="N",
+        type=_count(2),
+        help="N runs of every arm (the same as --runs N --social-runs N): N seed-paired comparisons",
+    )
+    parser.add_argument(
+        "--runs", metavar="N", type=_count(1), help=f"runs of each non-social setting (default {FULL['runs']})"
+    )
+    parser.add_argument(
+        "--social-runs",
+        metavar="N",
+        type=_count(0),
+        help=f"runs of each social setting; 0 runs only non-social (default {FULL['social_runs']})",
+    )
     parser.add_argument("--trials", metavar="N", type=_count(1), help=f"trials per run (default {FULL['trials']})")
     parser.add_argument("--cap", metavar="N", type=_count(1), help=f"step cap per trial (default {FULL['cap']})")
-    parser.add_argument("--seed", metavar="N", type=_count(0), default=0, help="base seed; run k gets its own (default 0)")
-    parser.add_argument("--blocks", metavar="B", type=_count(1), default=1,
-                        help=f"disjoint seed blocks, each with the runs above (block b: run ids b*{BLOCK_RUNS} + k, "
-                             f"at most {MAX_BLOCKS}); a verdict holds only when the pooled test holds and every "
-                             "block points the same way (default 1: the protocol as it always was)")
+    parser.add_argument(
+        "--seed", metavar="N", type=_count(0), default=0, help="base seed; run k gets its own (default 0)"
+    )
+    parser.add_argument(
+        "--blocks",
+        metavar="B",
+        type=_count(1),
+        default=1,
+        help=f"disjoint seed blocks, each with the runs above (block b: run ids b*{BLOCK_RUNS} + k, "
+        f"at most {MAX_BLOCKS}); a verdict holds only when the pooled test holds and every "
+        "block points the same way (default 1: the protocol as it always was)",
+    )
     parser.add_argument("--variant", default="default", metavar="NAME", help=f"learner variant: {', '.join(VARIANTS)}")
-    parser.add_argument("--engine", choices=("cpu", "torch"), default=None,
-                        help="cpu: each run on its own in a numba kernel, float64, runs spread over the cores "
-                             "(default on CPU); torch: runs in float32 lockstep batches (default, and the only "
-                             "choice, with --device cuda)")
-    parser.add_argument("--precision", default=None, metavar="P",
-                        help="the engine's weights and arithmetic: float64 or float32 (default: the engine's, "
-                             "float64 on the cpu engine, exact to the reference learner; float32 on torch). "
-                             "float32 on the cpu engine is faster and equals the reference statistically, not "
-                             "bit for bit (docs/experiments.md, Precision)")
+    parser.add_argument(
+        "--engine",
+        choices=("cpu", "torch"),
+        default=None,
+        help="cpu: each run on its own in a numba kernel, float64, runs spread over the cores "
+        "(default on CPU); torch: runs in float32 lockstep batches (default, and the only "
+        "choice, with --device cuda)",
+    )
+    parser.add_argument(
+        "--precision",
+        default=None,
+        metavar="P",
+        help="the engine's weights and arithmetic: float64 or float32 (default: the engine's, "
+        "float64 on the cpu engine, exact to the reference learner; float32 on torch). "
+        "float32 on the cpu engine is faster and equals the reference statistically, not "
+        "bit for bit (docs/experiments.md, Precision)",
+    )
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device (default cpu)")
-    parser.add_argument("--maze", default="reference", metavar="NAME|FILE", help="maze name or file (default reference)")
-    parser.add_argument("--settings", default=None, metavar="FILE", help="settings file (default: the shipped settings.toml)")
-    parser.add_argument("--stop-after-trial", metavar="N", type=_count(1),
-                        help="record only each run's trials 1..N, with the schedules of the full --trials "
-                             "(every run then shares one batch)")
-    parser.add_argument("--slots", metavar="N", type=_count(1),
-                        help=f"runs in lockstep per batch (default {DEFAULT_SLOTS}, or every run with "
-                             "--stop-after-trial)")
-    parser.add_argument("--checkpoint-seconds", type=float, metavar="S", default=5.0,
-                        help="seconds between checkpoints (default 5; also on SIGINT/SIGTERM)")
-    parser.add_argument("--quick", action="store_true",
-                        help=f"the first 50 trials of the protocol for fewer runs, 31 s to 3 minutes on 2 CPU "
-                             f"cores by load (docs/experiments.md; {quick}); explicit flags still win")
-    parser.add_argument("--threads", metavar="N", type=_count(1), default=None,
-                        help="CPU threads: the cpu engine's (default: every core) or torch's (default 1: the "
-                             "lockstep ops are small, and on a busy 2-core machine more torch threads made "
-                             "each step slower; see docs/experiments.md)")
-    parser.add_argument("--population", metavar="NAME|FILE", default=None,
-                        help="virtual participants between the scripted observer and the learner: a shipped "
-                             "population (ideal, typical, tired, inattentive) or a population file; run k of "
-                             "every arm is watched by participant k (default: the observer itself, which is what "
-                             "`ideal` reproduces; CPU engine only)")
+    parser.add_argument(
+        "--maze", default="reference", metavar="NAME|FILE", help="maze name or file (default reference)"
+    )
+    parser.add_argument(
+        "--settings", default=None, metavar="FILE", help="settings file (default: the shipped settings.toml)"
+    )
+    parser.add_argument(
+        "--stop-after-trial",
+        metavar="N",
+        type=_count(1),
+        help="record only each run's trials 1..N, with the schedules of the full --trials "
+        "(every run then shares one batch)",
+    )
+    parser.add_argument(
+        "--slots",
+        metavar="N",
+        type=_count(1),
+        help=f"runs in lockstep per batch (default {DEFAULT_SLOTS}, or every run with --stop-after-trial)",
+    )
+    parser.add_argument(
+        "--checkpoint-seconds",
+        type=float,
+        metavar="S",
+        default=5.0,
+        help="seconds between checkpoints (default 5; also on SIGINT/SIGTERM)",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"the first 50 trials of the protocol for fewer runs, 31 s to 3 minutes on 2 CPU "
+        f"cores by load (docs/experiments.md; {quick}); explicit flags still win",
+    )
+    parser.add_argument(
+        "--threads",
+        metavar="N",
+        type=_count(1),
+        default=None,
+        help="CPU threads: the cpu engine's (default: every core) or torch's (default 1: the "
+        "lockstep ops are small, and on a busy 2-core machine more torch threads made "
+        "each step slower; see docs/experiments.md)",
+    )
+    parser.add_argument(
+        "--population",
+        metavar="NAME|FILE",
+        default=None,
+        help="virtual participants between the scripted observer and the learner: a shipped "
+        "population (ideal, typical, tired, inattentive) or a population file; run k of "
+        "every arm is watched by participant k (default: the observer itself, which is what "
+        "`ideal` reproduces; CPU engine only)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -581,8 +785,9 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
     if engine == "cpu" and args.device == "cuda":
         raise ConfigError("--engine cpu runs on the CPU; with --device cuda use --engine torch")
     if args.device == "cuda" and not __import__("torch").cuda.is_available():
-        raise ConfigError("--device cuda: no CUDA device is available here (torch.cuda.is_available() is False); "
-                          "use --device cpu")
+        raise ConfigError(
+            "--device cuda: no CUDA device is available here (torch.cuda.is_available() is False); use --device cpu"
+        )
     if not args.checkpoint_seconds > 0:
         raise ConfigError(f"--checkpoint-seconds must be > 0, got {args.checkpoint_seconds}")
     maze = load_maze(args.maze)
@@ -593,40 +798,65 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
         names = [name.strip() for name in args.arms.split(",") if name.strip()]
         unknown = [name for name in names if name not in settings]
         if unknown or not names:
-            raise ConfigError(f"--arms: unknown arm(s) {', '.join(unknown) or '(none given)'}; allowed: "
-                              f"{', '.join(settings)}")
+            raise ConfigError(
+                f"--arms: unknown arm(s) {', '.join(unknown) or '(none given)'}; allowed: {', '.join(settings)}"
+            )
         if not any(not settings[name].social for name in names):
             names.insert(0, baseline)
         settings = {name: settings[name] for name in dict.fromkeys(names)}
     table = tuple(json.dumps(s.as_dict(), sort_keys=True) for s in settings.values())
     credit = [name for name, s in settings.items() if s.feedback == "credit"]
     if credit and engine == "torch":
-        raise ConfigError(f"--arms: {', '.join(credit)} use feedback \"credit\", which runs on the CPU engine "
-                          "only; use --engine cpu (the default on CPU)")
+        raise ConfigError(
+            f'--arms: {", ".join(credit)} use feedback "credit", which runs on the CPU engine '
+            "only; use --engine cpu (the default on CPU)"
+        )
     population = None
     if args.population is not None:
         if engine == "torch":
             raise ConfigError("--population: virtual participants run inside the CPU engine only; use --engine cpu")
         population = population_json(args.population)
     if args.blocks > MAX_BLOCKS:
-        raise ConfigError(f"--blocks: at most {MAX_BLOCKS} seed blocks (their seeds must stay clear of the next "
-                          f"--seed's), got {args.blocks}")
+        raise ConfigError(
+            f"--blocks: at most {MAX_BLOCKS} seed blocks (their seeds must stay clear of the next "
+            f"--seed's), got {args.blocks}"
+        )
     if args.blocks > 1 and max(values["runs"], values["social_runs"]) > BLOCK_RUNS:
-        raise ConfigError(f"--blocks {args.blocks}: a block holds at most {BLOCK_RUNS} runs of each arm, got "
-                          f"{max(values['runs'], values['social_runs'])}; use more blocks instead")
+        raise ConfigError(
+            f"--blocks {args.blocks}: a block holds at most {BLOCK_RUNS} runs of each arm, got "
+            f"{max(values['runs'], values['social_runs'])}; use more blocks instead"
+        )
     runs_total = args.blocks * sum(values["social_runs"] if s.social else values["runs"] for s in settings.values())
     stop = values["stop_after_trial"]
     if stop is not None and stop >= values["trials"]:
         stop = None  # every trial is recorded anyway
     slots = args.slots if args.slots is not None else (runs_total if stop is not None else DEFAULT_SLOTS)
     if engine == "torch" and stop is not None and slots < runs_total:
-        raise ConfigError(f"--stop-after-trial {stop}: every run must share one batch (runs only start when "
-                          f"others finish all {values['trials']} trials), so --slots must be >= {runs_total}, "
-                          f"got {slots}")
-    protocol = Protocol(values["runs"], values["social_runs"], values["trials"], values["cap"], args.seed,
-                        variant.name, args.device, slots, stop, str(args.maze), tuple(maze.render()),
-                        "shipped settings.toml" if args.settings is None else settings_file, table, engine,
-                        variant.switches(), population, args.blocks, precision)
+        raise ConfigError(
+            f"--stop-after-trial {stop}: every run must share one batch (runs only start when "
+            f"others finish all {values['trials']} trials), so --slots must be >= {runs_total}, "
+            f"got {slots}"
+        )
+    protocol = Protocol(
+        values["runs"],
+        values["social_runs"],
+        values["trials"],
+        values["cap"],
+        args.seed,
+        variant.name,
+        args.device,
+        slots,
+        stop,
+        str(args.maze),
+        tuple(maze.render()),
+        "shipped settings.toml" if args.settings is None else settings_file,
+        table,
+        engine,
+        variant.switches(),
+        population,
+        args.blocks,
+        precision,
+    )
     return protocol, maze, settings
 
 
@@ -637,12 +867,20 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging()
     try:
         protocol, maze, settings = protocol_from_args(args)
-        reproduction = Reproduction(args.out, protocol, maze, settings, checkpoint_seconds=args.checkpoint_seconds,
-                                    progress=not args.no_progress,
-                                    command=shlex.join(["earl", "reproduce", *argv]), threads=args.threads)
+        reproduction = Reproduction(
+            args.out,
+            protocol,
+            maze,
+            settings,
+            checkpoint_seconds=args.checkpoint_seconds,
+            progress=not args.no_progress,
+            command=shlex.join(["earl", "reproduce", *argv]),
+            threads=args.threads,
+        )
         if protocol.engine != "torch":  # the CPU engine runs without torch (a fast start)
             return reproduction.run()
         import torch
+
         threads = torch.get_num_threads()
         torch.set_num_threads(args.threads if args.threads is not None else 1)
         try:
@@ -653,8 +891,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"earl reproduce: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, without a final checkpoint
-        print("earl reproduce: stopped at once; rerunning the same command continues from the last checkpoint",
-              file=sys.stderr)
+        print(
+            "earl reproduce: stopped at once; rerunning the same command continues from the last checkpoint",
+            file=sys.stderr,
+        )
         return INTERRUPTED
 
 

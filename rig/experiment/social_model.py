@@ -68,7 +68,15 @@ def quality(maze: Maze, runs: list[dict[str, np.ndarray]], magnitude: float, cen
         grid[j][i] = float(v)
     text = ["".join("   #" if v is None else f"{round(100 * v):+4d}" for v in row) for row in grid]
     per_run = values.mean(axis=(1, 2))
-    return {"runs": len(runs), "maze_mean": float(per_cell.mean()), "maze_mean_per_run_min": float(per_run.min()),
-            "maze_mean_per_run_max": float(per_run.max()), "e_happy": mean_where(target > 0),
-            "e_fear": mean_where(target < 0), "e_neutral": mean_where(target == 0),
-            "e_rmse": float(np.sqrt(np.mean((at_e - target) ** 2))), "map": grid, "map_text": text}
+    return {
+        "runs": len(runs),
+        "maze_mean": float(per_cell.mean()),
+        "maze_mean_per_run_min": float(per_run.min()),
+        "maze_mean_per_run_max": float(per_run.max()),
+        "e_happy": mean_where(target > 0),
+        "e_fear": mean_where(target < 0),
+        "e_neutral": mean_where(target == 0),
+        "e_rmse": float(np.sqrt(np.mean((at_e - target) ** 2))),
+        "map": grid,
+        "map_text": text,
+    }

@@ -38,17 +38,41 @@ from pathlib import Path
 from rig.config import ConfigError
 from rig.settings import DEFAULT_FILE, Setting, load_settings
 
-TOP_KEYS = {"seed": "an integer >= 0", "blocks": "an integer >= 1", "pairs": "an integer >= 2",
-            "runs": "an integer >= 1", "social_runs": "an integer >= 1", "trials": "an integer >= 1",
-            "cap": "an integer >= 1", "stop_after_trial": "an integer >= 1", "maze": "a maze name or file",
-            "settings": "a settings file", "chunk_runs": "an integer >= 1", "threads_per_task": "an integer >= 1",
-            "out": "an output directory", "grid": "a table ([grid])"}
-GRID_KEYS = {"arms": "a list of social setting names", "magnitude": "a list of numbers > 0 (m)",
-             "bias_gain": "a list of numbers >= 0 (k)", "credit_window": "a list of integers 1..8",
-             "variants": "a list of learner variant names", "populations": "a list of population names or files, "
-             "or \"observer\""}
-DEFAULTS = {"seed": 0, "blocks": 3, "trials": 200, "cap": 5000, "stop_after_trial": None, "maze": "reference",
-            "settings": None, "chunk_runs": 8, "threads_per_task": 1}
+TOP_KEYS = {
+    "seed": "an integer >= 0",
+    "blocks": "an integer >= 1",
+    "pairs": "an integer >= 2",
+    "runs": "an integer >= 1",
+    "social_runs": "an integer >= 1",
+    "trials": "an integer >= 1",
+    "cap": "an integer >= 1",
+    "stop_after_trial": "an integer >= 1",
+    "maze": "a maze name or file",
+    "settings": "a settings file",
+    "chunk_runs": "an integer >= 1",
+    "threads_per_task": "an integer >= 1",
+    "out": "an output directory",
+    "grid": "a table ([grid])",
+}
+GRID_KEYS = {
+    "arms": "a list of social setting names",
+    "magnitude": "a list of numbers > 0 (m)",
+    "bias_gain": "a list of numbers >= 0 (k)",
+    "credit_window": "a list of integers 1..8",
+    "variants": "a list of learner variant names",
+    "populations": 'a list of population names or files, or "observer"',
+}
+DEFAULTS = {
+    "seed": 0,
+    "blocks": 3,
+    "trials": 200,
+    "cap": 5000,
+    "stop_after_trial": None,
+    "maze": "reference",
+    "settings": None,
+    "chunk_runs": 8,
+    "threads_per_task": 1,
+}
 OBSERVER = "observer"
 BASELINE = "baseline"  # the `arm` of the baseline's group
 
@@ -155,8 +179,10 @@ class Sweep:
             ms = self.magnitude or (s.magnitude,)
             ks = (self.bias_gain or (s.bias_gain,)) if acts(s, "bias_gain") else (None,)
             ws = (self.credit_window or (s.credit_window,)) if acts(s, "credit_window") else (None,)
-            out += [Cell(arm, float(m), k if k is None else float(k), w, variant, population)
-                    for m, k, w in itertools.product(ms, ks, ws)]
+            out += [
+                Cell(arm, float(m), k if k is None else float(k), w, variant, population)
+                for m, k, w in itertools.product(ms, ks, ws)
+            ]
         return list(dict.fromkeys(out))
 
     def cell_setting(self, cell: Cell) -> Setting:
@@ -181,17 +207,31 @@ class Sweep:
 
     def _split(self, partition: str, setting: Setting, variant: str, population: str, runs: int) -> list[Chunk]:
         people = dict(self.population_params).get(population)
-        return [Chunk(partition, setting.as_dict(), variant, population, b, start, min(start + self.chunk_runs, runs),
-                      people) for b in range(self.blocks) for start in range(0, runs, self.chunk_runs)]
+        return [
+            Chunk(
+                partition, setting.as_dict(), variant, population, b, start, min(start + self.chunk_runs, runs), people
+            )
+            for b in range(self.blocks)
+            for start in range(0, runs, self.chunk_runs)
+        ]
 
     def fixed(self) -> dict:
         """What every chunk's rows depend on besides its own cell: a directory is only continued with these
         unchanged (the grid may grow: new cells run, finished ones are kept)."""
         from rig.world.maze import load_maze
-        return {"seed": self.seed, "blocks": self.blocks, "runs": self.runs, "social_runs": self.social_runs,
-                "trials": self.trials, "cap": self.cap, "stop_after_trial": self.stop_after_trial,
-                "maze_layout": list(load_maze(self.maze).render()), "chunk_runs": self.chunk_runs,
-                "settings": {n: s.as_dict() for n, s in self.settings().items()}}
+
+        return {
+            "seed": self.seed,
+            "blocks": self.blocks,
+            "runs": self.runs,
+            "social_runs": self.social_runs,
+            "trials": self.trials,
+            "cap": self.cap,
+            "stop_after_trial": self.stop_after_trial,
+            "maze_layout": list(load_maze(self.maze).render()),
+            "chunk_runs": self.chunk_runs,
+            "settings": {n: s.as_dict() for n, s in self.settings().items()},
+        }
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.fixed(), sort_keys=True).encode()).hexdigest()[:16]
@@ -228,9 +268,18 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None
     if unknown:
         raise SweepError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(TOP_KEYS)}")
     values = {**DEFAULTS, **{k: v for k, v in table.items() if k != "grid"}}
-    for key, minimum in (("seed", 0), ("blocks", 1), ("trials", 1), ("cap", 1), ("chunk_runs", 1),
-                         ("threads_per_task", 1), ("pairs", 2), ("runs", 1), ("social_runs", 1),
-                         ("stop_after_trial", 1)):
+    for key, minimum in (
+        ("seed", 0),
+        ("blocks", 1),
+        ("trials", 1),
+        ("cap", 1),
+        ("chunk_runs", 1),
+        ("threads_per_task", 1),
+        ("pairs", 2),
+        ("runs", 1),
+        ("social_runs", 1),
+        ("stop_after_trial", 1),
+    ):
         if key in values and values[key] is not None:
             _integer(where, key, values[key], minimum)
     if "pairs" in values and ("runs" in values or "social_runs" in values):
@@ -238,9 +287,12 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None
     runs = values.get("pairs", values.get("runs"))
     social_runs = values.get("pairs", values.get("social_runs"))
     if runs is None or social_runs is None:
-        raise SweepError(f"{where}: say how many runs: pairs = N (N of each arm and of the baseline per block), "
-                         "or runs and social_runs")
+        raise SweepError(
+            f"{where}: say how many runs: pairs = N (N of each arm and of the baseline per block), "
+            "or runs and social_runs"
+        )
     from rig.experiment.analysis import BLOCK_RUNS, MAX_BLOCKS
+
     if values["blocks"] > MAX_BLOCKS:
         raise SweepError(f"{where}: blocks must be at most {MAX_BLOCKS}; got {values['blocks']}")
     if max(runs, social_runs) > BLOCK_RUNS:
@@ -252,8 +304,7 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None
         values["settings"] = str(base / values["settings"])
     grid = table.get("grid")
     if not isinstance(grid, dict):
-        raise SweepError(f"{where}: missing [grid] table; it takes {', '.join(GRID_KEYS)} "
-                         "(arms is required)")
+        raise SweepError(f"{where}: missing [grid] table; it takes {', '.join(GRID_KEYS)} (arms is required)")
     unknown = sorted(set(grid) - set(GRID_KEYS))
     if unknown:
         raise SweepError(f"{where}: unknown key(s) grid.{', grid.'.join(unknown)}; allowed: {', '.join(GRID_KEYS)}")
@@ -271,8 +322,10 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None
     social = [n for n, s in settings.items() if s.social]
     bad = [a for a in arms if a not in social]
     if bad:
-        raise SweepError(f"{where}: grid.arms: {', '.join(map(str, bad))} is not a social setting of "
-                         f"{settings_file or 'the shipped settings.toml'}; allowed: {', '.join(social)}")
+        raise SweepError(
+            f"{where}: grid.arms: {', '.join(map(str, bad))} is not a social setting of "
+            f"{settings_file or 'the shipped settings.toml'}; allowed: {', '.join(social)}"
+        )
     magnitude = grid.get("magnitude")
     if magnitude is not None and not all(_number(m) and m > 0 for m in magnitude):
         raise SweepError(f"{where}: grid.magnitude must be {GRID_KEYS['magnitude']}; got {magnitude!r}")
@@ -283,13 +336,17 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None
     if credit is not None and not all(isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= 8 for w in credit):
         raise SweepError(f"{where}: grid.credit_window must be {GRID_KEYS['credit_window']}; got {credit!r}")
     from rig.agent.variants import VARIANTS
+
     variants = grid.get("variants", ["default"])
     bad = [v for v in variants if v not in VARIANTS]
     if bad:
         raise SweepError(f"{where}: grid.variants: unknown {', '.join(map(str, bad))}; allowed: {', '.join(VARIANTS)}")
-    populations = [str(base / p) if base is not None and isinstance(p, str) and p.endswith(".toml") else p
-                   for p in grid.get("populations", [OBSERVER])]
+    populations = [
+        str(base / p) if base is not None and isinstance(p, str) and p.endswith(".toml") else p
+        for p in grid.get("populations", [OBSERVER])
+    ]
     from rig.experiment.reproduce import population_json
+
     params = []
     for name in populations:
         if not isinstance(name, str):
@@ -301,15 +358,33 @@ def parse_sweep(table: dict, where: str = "SWEEP.toml", base: Path | None = None
                 raise SweepError(f"{where}: grid.populations: {e}") from e
     if values["maze"] is not None:
         from rig.world.maze import MazeError, load_maze
+
         try:
             load_maze(values["maze"])
         except MazeError as e:
             raise SweepError(f"{where}: maze: {e}") from e
     tup = lambda v: tuple(dict.fromkeys(v)) if v is not None else None  # noqa: E731  (order kept, repeats dropped)
-    return Sweep(values["seed"], values["blocks"], runs, social_runs, values["trials"], values["cap"],
-                 values["stop_after_trial"], values["maze"], settings_file, values["chunk_runs"],
-                 values["threads_per_task"], tup(arms), tup(magnitude), tup(bias_gain), tup(credit), tup(variants),
-                 tup(populations), values.get("out"), tuple(params))
+    return Sweep(
+        values["seed"],
+        values["blocks"],
+        runs,
+        social_runs,
+        values["trials"],
+        values["cap"],
+        values["stop_after_trial"],
+        values["maze"],
+        settings_file,
+        values["chunk_runs"],
+        values["threads_per_task"],
+        tup(arms),
+        tup(magnitude),
+        tup(bias_gain),
+        tup(credit),
+        tup(variants),
+        tup(populations),
+        values.get("out"),
+        tuple(params),
+    )
 
 
 def _integer(where: str, key: str, value, minimum: int) -> None:

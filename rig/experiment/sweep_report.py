@@ -33,6 +33,7 @@ def cell_rows(out: Path, sweep: Sweep, cell: Cell, chunks: list | None = None):
     `chunks`: the sweep's, when the caller has them already."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     partitions = {cell.id, base_group(cell.variant, cell.population)}
     tables = [pq.read_table(chunk_file(out, c)) for c in (chunks or sweep.chunks()) if c.partition in partitions]
     table = pa.concat_tables(tables)
@@ -44,17 +45,31 @@ def cell_summary(sweep: Sweep, cell: Cell, table) -> tuple[dict, dict]:
     No files: it runs as a Ray task wherever there is a free core."""
     from rig.experiment.report import build_summary
     from rig.experiment.reproduce import analyse_rows, block_summaries
+
     p = cell_protocol(sweep, cell)
     base_name, setting = sweep.baseline(), sweep.cell_setting(cell)
     settings = {base_name: sweep.settings()[base_name], setting.name: setting}
     columns = {name: table.column(name).to_pylist() for name in ("setting", "run", "trial", "steps", "capped")}
     _, arms, blocks = analyse_rows(columns, settings, base_name, p)
-    meta = {"variant": p.variant, "variant_switches": p.variant_switches, "seed": p.seed, "runs": p.runs,
-            "social_runs": p.social_runs, "trials": p.trials, "recorded_trials": p.recorded_trials, "cap": p.cap,
-            "maze": p.maze, "settings_file": p.settings_file, "device": "cpu", "engine": "cpu",
-            "baseline": base_name, "population": None if cell.population == "observer" else cell.population,
-            "command": f"earl sweep (cell {cell.id})", "cell": cell_coordinates(cell),
-            **({"blocks": block_summaries(blocks, p)} if p.blocks > 1 else {})}
+    meta = {
+        "variant": p.variant,
+        "variant_switches": p.variant_switches,
+        "seed": p.seed,
+        "runs": p.runs,
+        "social_runs": p.social_runs,
+        "trials": p.trials,
+        "recorded_trials": p.recorded_trials,
+        "cap": p.cap,
+        "maze": p.maze,
+        "settings_file": p.settings_file,
+        "device": "cpu",
+        "engine": "cpu",
+        "baseline": base_name,
+        "population": None if cell.population == "observer" else cell.population,
+        "command": f"earl sweep (cell {cell.id})",
+        "cell": cell_coordinates(cell),
+        **({"blocks": block_summaries(blocks, p)} if p.blocks > 1 else {}),
+    }
     capped = {}
     for name in settings:
         chosen = [c for s, c in zip(columns["setting"], columns["capped"]) if s == name]
@@ -62,13 +77,26 @@ def cell_summary(sweep: Sweep, cell: Cell, table) -> tuple[dict, dict]:
     summary = build_summary(arms, meta, capped)
     window = PRIMARY[setting.learns_social_model]
     primary = summary["arms"][setting.name]["windows"].get(window)
-    line = {"cell": cell.id, **cell_coordinates(cell), "window": window, "finding": None, "ratio": None,
-            "ci_low": None, "ci_high": None, "p_holm": None, "pairs": 0, "verdict": "not testable",
-            "block_ratios": []}
+    line = {
+        "cell": cell.id,
+        **cell_coordinates(cell),
+        "window": window,
+        "finding": None,
+        "ratio": None,
+        "ci_low": None,
+        "ci_high": None,
+        "p_holm": None,
+        "pairs": 0,
+        "verdict": "not testable",
+        "block_ratios": [],
+    }
     if primary is not None:
         line.update({k: primary[k] for k in ("finding", "ratio", "ci_low", "ci_high", "p_holm", "pairs", "verdict")})
-        line["block_ratios"] = [b["arms"][setting.name][window]["ratio"] for b in summary.get("blocks", [])
-                                if b["arms"][setting.name].get(window) is not None]
+        line["block_ratios"] = [
+            b["arms"][setting.name][window]["ratio"]
+            for b in summary.get("blocks", [])
+            if b["arms"][setting.name].get(window) is not None
+        ]
     return summary, line
 
 
@@ -78,9 +106,9 @@ def analyse_cells(out: Path, sweep: Sweep, *, progress: bool = True) -> list[dic
     import ray
     from tqdm import tqdm
     from rig.experiment.report import write_summary
+
     cells, chunks = sweep.cells(), sweep.chunks()
-    bar = tqdm(total=len(cells), unit="cell", desc="analyse", disable=not progress, file=sys.stderr,
-               dynamic_ncols=True)
+    bar = tqdm(total=len(cells), unit="cell", desc="analyse", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     lines: dict[str, dict] = {}
 
     def keep(cell: Cell, summary: dict, line: dict) -> None:
@@ -113,43 +141,78 @@ def analyse_cells(out: Path, sweep: Sweep, *, progress: bool = True) -> list[dic
 
 
 def cell_coordinates(cell: Cell) -> dict:
-    return {"arm": cell.arm, "magnitude": cell.magnitude, "bias_gain": cell.bias_gain,
-            "credit_window": cell.credit_window, "variant": cell.variant, "population": cell.population}
+    return {
+        "arm": cell.arm,
+        "magnitude": cell.magnitude,
+        "bias_gain": cell.bias_gain,
+        "credit_window": cell.credit_window,
+        "variant": cell.variant,
+        "population": cell.population,
+    }
 
 
 def write_report(out: Path, sweep: Sweep, *, progress: bool = True, timing: dict | None = None) -> list[dict]:
     """Every cell's summary, then DIR/summary.{md,json} and DIR/grid.png; returns the grid's lines."""
     from rig.files import atomic_write
+
     lines = analyse_cells(out, sweep, progress=progress)
-    data = {"schema": 1, "tool": "earl sweep", "observer": "scripted (not human data)", "seed": sweep.seed,
-            "blocks": sweep.blocks, "runs": sweep.runs, "social_runs": sweep.social_runs, "trials": sweep.trials,
-            "recorded_trials": sweep.recorded_trials, "cap": sweep.cap, "maze": sweep.maze,
-            "timing": timing or {}, "cells": lines}
+    data = {
+        "schema": 1,
+        "tool": "earl sweep",
+        "observer": "scripted (not human data)",
+        "seed": sweep.seed,
+        "blocks": sweep.blocks,
+        "runs": sweep.runs,
+        "social_runs": sweep.social_runs,
+        "trials": sweep.trials,
+        "recorded_trials": sweep.recorded_trials,
+        "cap": sweep.cap,
+        "maze": sweep.maze,
+        "timing": timing or {},
+        "cells": lines,
+    }
     atomic_write(out / "summary.json", json.dumps(_finite(data), indent=1, allow_nan=False) + "\n")
     atomic_write(out / "summary.md", render_grid(data))
-    plot_grid(out / "grid.png", lines, f"earl sweep: {len(lines)} cells, {sweep.blocks} seed block(s) of "
-              f"{sweep.social_runs} pairs, trials 1-{sweep.recorded_trials}; scripted observer (not human data)")
+    plot_grid(
+        out / "grid.png",
+        lines,
+        f"earl sweep: {len(lines)} cells, {sweep.blocks} seed block(s) of "
+        f"{sweep.social_runs} pairs, trials 1-{sweep.recorded_trials}; scripted observer (not human data)",
+    )
     return lines
 
 
 def render_grid(data: dict) -> str:
     t = data.get("timing") or {}
-    out = ["# Sweep", "", f"{len(data['cells'])} cells; seed {data['seed']}, {data['blocks']} seed block(s) of "
-           f"{data['social_runs']} arm runs / {data['runs']} baseline runs, trials 1-{data['recorded_trials']} of "
-           f"{data['trials']}, cap {data['cap']}, maze {data['maze']}. Observer: {data['observer']}.", ""]
+    out = [
+        "# Sweep",
+        "",
+        f"{len(data['cells'])} cells; seed {data['seed']}, {data['blocks']} seed block(s) of "
+        f"{data['social_runs']} arm runs / {data['runs']} baseline runs, trials 1-{data['recorded_trials']} of "
+        f"{data['trials']}, cap {data['cap']}, maze {data['maze']}. Observer: {data['observer']}.",
+        "",
+    ]
     if t:
-        out += [f"Chunks: {t.get('chunks')} ({t.get('ran')} run in the last session, {t.get('wall_seconds', 0):.1f} s "
-                f"wall on {t.get('cpus')} CPU(s)).", ""]
-    out += ["Each cell is its own `earl reproduce --arms ARM --blocks B` (its summary: cells/<cell>/summary.md); "
-            "the window shown is the one testing the arm's finding (1: during, 3: after). Holm is within a cell, "
-            "not across the grid.", "",
-            "| cell | arm | m | k | credit | variant | population | window | ratio | 95% CI | p Holm | blocks | verdict |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        out += [
+            f"Chunks: {t.get('chunks')} ({t.get('ran')} run in the last session, {t.get('wall_seconds', 0):.1f} s "
+            f"wall on {t.get('cpus')} CPU(s)).",
+            "",
+        ]
+    out += [
+        "Each cell is its own `earl reproduce --arms ARM --blocks B` (its summary: cells/<cell>/summary.md); "
+        "the window shown is the one testing the arm's finding (1: during, 3: after). Holm is within a cell, "
+        "not across the grid.",
+        "",
+        "| cell | arm | m | k | credit | variant | population | window | ratio | 95% CI | p Holm | blocks | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for c in data["cells"]:
         blocks = ", ".join(_r(r) for r in c["block_ratios"]) or "-"
-        out.append(f"| {c['cell']} | {c['arm']} | {c['magnitude']:g} | {_v(c['bias_gain'])} | {_v(c['credit_window'])} "
-                   f"| {c['variant']} | {c['population']} | {c['window']} | {_r(c['ratio'])} "
-                   f"| {_r(c['ci_low'])}-{_r(c['ci_high'])} | {_p(c['p_holm'])} | {blocks} | **{c['verdict']}** |")
+        out.append(
+            f"| {c['cell']} | {c['arm']} | {c['magnitude']:g} | {_v(c['bias_gain'])} | {_v(c['credit_window'])} "
+            f"| {c['variant']} | {c['population']} | {c['window']} | {_r(c['ratio'])} "
+            f"| {_r(c['ci_low'])}-{_r(c['ci_high'])} | {_p(c['p_holm'])} | {blocks} | **{c['verdict']}** |"
+        )
     return "\n".join(out) + "\n"
 
 
@@ -158,10 +221,13 @@ def plot_grid(path: Path, lines: list[dict], title: str) -> None:
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
     ms = sorted({c["magnitude"] for c in lines})
+
     def row_of(c: dict) -> str:  # the coordinates other than m, leaving out parameters that do not act
-        acting = "".join(f"  {k}={c[key]:g}" for k, key in (("k", "bias_gain"), ("w", "credit_window"))
-                         if c[key] is not None)
+        acting = "".join(
+            f"  {k}={c[key]:g}" for k, key in (("k", "bias_gain"), ("w", "credit_window")) if c[key] is not None
+        )
         return f"{c['arm']}{acting}  {c['variant']} / {c['population']}"
 
     rows = list(dict.fromkeys(row_of(c) for c in lines))
@@ -172,7 +238,9 @@ def plot_grid(path: Path, lines: list[dict], title: str) -> None:
         ratio = c["ratio"]
         if ratio is not None and math.isfinite(ratio) and ratio > 0:
             values[i, j] = math.log2(ratio)
-        labels[i, j] = f"{_r(ratio)}\n{SHORT.get(c['verdict'], 'blocks' if 'block' in c['verdict'] else c['verdict'][:8])}"
+        labels[i, j] = (
+            f"{_r(ratio)}\n{SHORT.get(c['verdict'], 'blocks' if 'block' in c['verdict'] else c['verdict'][:8])}"
+        )
     figure = Figure(figsize=(2.2 + 1.1 * len(ms) + 2.5, 1.2 + 0.42 * len(rows)), layout="constrained")
     FigureCanvasAgg(figure)
     ax = figure.subplots()
@@ -182,8 +250,12 @@ def plot_grid(path: Path, lines: list[dict], title: str) -> None:
     ax.set_xticks(range(len(ms)), [f"m={m:g}" for m in ms])
     ax.set_yticks(range(len(rows)), rows, fontsize=7)
     ax.set_title(title, fontsize=8)
-    figure.colorbar(image, ax=ax, label="log2 ratio (arm / baseline steps); n.s.: does not hold, "
-                                        "blocks: pooled test holds, a block disagrees", shrink=0.8)
+    figure.colorbar(
+        image,
+        ax=ax,
+        label="log2 ratio (arm / baseline steps); n.s.: does not hold, blocks: pooled test holds, a block disagrees",
+        shrink=0.8,
+    )
     figure.savefig(path, dpi=110)
 
 

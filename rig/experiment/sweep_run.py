@@ -31,12 +31,28 @@ def sweep_protocol(sweep: Sweep, settings: list, variant: str, population: str):
     from rig.experiment.reproduce import Protocol
     from rig.agent.variants import get_variant
     from rig.world.maze import load_maze
+
     v = get_variant(variant)
     table = tuple(json.dumps(s.as_dict(), sort_keys=True) for s in settings)
-    return Protocol(sweep.runs, sweep.social_runs, sweep.trials, sweep.cap, sweep.seed, v.name, "cpu", 1,
-                    sweep.stop_after_trial, sweep.maze, tuple(load_maze(sweep.maze).render()),
-                    sweep.settings_file or "shipped settings.toml", table, "cpu", v.switches(),
-                    dict(sweep.population_params).get(population), sweep.blocks)
+    return Protocol(
+        sweep.runs,
+        sweep.social_runs,
+        sweep.trials,
+        sweep.cap,
+        sweep.seed,
+        v.name,
+        "cpu",
+        1,
+        sweep.stop_after_trial,
+        sweep.maze,
+        tuple(load_maze(sweep.maze).render()),
+        sweep.settings_file or "shipped settings.toml",
+        table,
+        "cpu",
+        v.switches(),
+        dict(sweep.population_params).get(population),
+        sweep.blocks,
+    )
 
 
 def run_chunk(sweep: Sweep, chunk: Chunk, threads: int = 1) -> dict:
@@ -58,23 +74,39 @@ def run_chunk(sweep: Sweep, chunk: Chunk, threads: int = 1) -> dict:
     wanted = set(chunk.run_ids(BLOCK_RUNS))
     specs = [s for s in protocol_specs(protocol, {setting.name: setting}) if s.run in wanted]
     maze = load_maze(sweep.maze)
-    runner = CpuRunner(maze, specs, trials=protocol.trials, cap=protocol.cap, variant=protocol.variant,
-                       observer=ScriptedObserver(maze), threads=threads, stop_after_trial=protocol.recorded_trials,
-                       participants=protocol_participants(protocol, specs))
+    runner = CpuRunner(
+        maze,
+        specs,
+        trials=protocol.trials,
+        cap=protocol.cap,
+        variant=protocol.variant,
+        observer=ScriptedObserver(maze),
+        threads=threads,
+        stop_after_trial=protocol.recorded_trials,
+        participants=protocol_participants(protocol, specs),
+    )
     records = []
     while not runner.finished:
         records += [r for r in runner.advance(ADVANCE_STEPS) if r.trial <= protocol.recorded_trials]
     records.sort(key=lambda r: (r.run, r.trial))
-    columns = {name: [getattr(r, name) for r in records]
-               for name in ("setting", "run", "trial", "steps", "capped", "env_reward", "social_reward",
-                            "social_events")}
-    return {"columns": columns, "seconds": time.monotonic() - started, "node": socket.gethostname(),
-            "node_id": _ray_node_id(), "pid": os.getpid(), "steps": int(sum(columns["steps"]))}
+    columns = {
+        name: [getattr(r, name) for r in records]
+        for name in ("setting", "run", "trial", "steps", "capped", "env_reward", "social_reward", "social_events")
+    }
+    return {
+        "columns": columns,
+        "seconds": time.monotonic() - started,
+        "node": socket.gethostname(),
+        "node_id": _ray_node_id(),
+        "pid": os.getpid(),
+        "steps": int(sum(columns["steps"])),
+    }
 
 
 def _ray_node_id() -> str | None:
     """The Ray node this runs on (None outside Ray): nodes of one machine share a host name."""
     import ray
+
     return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
 
 
@@ -96,8 +128,11 @@ def finished(out: Path, chunk: Chunk) -> bool:
         data = chunk_file(out, chunk).read_bytes()
     except (OSError, ValueError):
         return False
-    return (manifest.get("chunk") == chunk_key(chunk) and manifest.get("bytes") == len(data)
-            and manifest.get("sha256") == hashlib.sha256(data).hexdigest())
+    return (
+        manifest.get("chunk") == chunk_key(chunk)
+        and manifest.get("bytes") == len(data)
+        and manifest.get("sha256") == hashlib.sha256(data).hexdigest()
+    )
 
 
 def chunk_key(chunk: Chunk) -> dict:
@@ -111,6 +146,7 @@ def write_chunk(out: Path, sweep: Sweep, chunk: Chunk, result: dict) -> None:
     import pyarrow.parquet as pq
     from rig.experiment.reproduce import SCHEMA
     from rig.files import atomic_write
+
     n = len(result["columns"]["run"])
     table = pa.table({f.name: pa.array(result["columns"][f.name], f.type) for f in SCHEMA})
     table = table.append_column("block", pa.array([chunk.block] * n, pa.int64()))
@@ -120,9 +156,20 @@ def write_chunk(out: Path, sweep: Sweep, chunk: Chunk, result: dict) -> None:
     pq.write_table(table, sink)
     data = sink.getvalue().to_pybytes()
     atomic_write(path, data)
-    manifest = {"schema": 1, "tool": "earl sweep", "chunk": chunk_key(chunk), "rows": n, "bytes": len(data),
-                "sha256": hashlib.sha256(data).hexdigest(), "seconds": result["seconds"], "node": result["node"],
-                "node_id": result.get("node_id"), "pid": result["pid"], "steps": result["steps"], "sweep": sweep.fingerprint()}
+    manifest = {
+        "schema": 1,
+        "tool": "earl sweep",
+        "chunk": chunk_key(chunk),
+        "rows": n,
+        "bytes": len(data),
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "seconds": result["seconds"],
+        "node": result["node"],
+        "node_id": result.get("node_id"),
+        "pid": result["pid"],
+        "steps": result["steps"],
+        "sweep": sweep.fingerprint(),
+    }
     manifest_file(out, chunk).parent.mkdir(parents=True, exist_ok=True)
     atomic_write(manifest_file(out, chunk), (json.dumps(manifest, indent=1) + "\n").encode())
 
@@ -141,14 +188,20 @@ def start_ray(address: str | None, cpus: int | None, object_store_mb: int) -> bo
     """Join the cluster at `address` or start a local one on loopback; True when this call started it."""
     ray_env()
     import ray
+
     if ray.is_initialized():
         return False
     if address is not None:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 logging_level="WARNING")
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
         return True
-    ray.init(num_cpus=cpus or os.cpu_count(), object_store_memory=object_store_mb * 2**20,
-             include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False, logging_level="WARNING")
+    ray.init(
+        num_cpus=cpus or os.cpu_count(),
+        object_store_memory=object_store_mb * 2**20,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        log_to_driver=False,
+        logging_level="WARNING",
+    )
     return True
 
 
@@ -157,13 +210,21 @@ def execute(out: Path, sweep: Sweep, chunks: list[Chunk], *, progress: bool = Tr
     KeyboardInterrupt cancels the tasks in flight (finished chunks are kept) and propagates."""
     import ray
     from tqdm import tqdm
+
     todo = [c for c in chunks if not finished(out, c)]
     cpus = max(int(ray.cluster_resources().get("CPU", 1)), 1)
     task = ray.remote(run_chunk).options(num_cpus=sweep.threads_per_task, max_retries=2)
     limit = max(INFLIGHT_PER_CPU * cpus // sweep.threads_per_task, 1)
     sweep_ref = ray.put(sweep)
-    bar = tqdm(total=len(chunks), initial=len(chunks) - len(todo), unit="chunk", desc="sweep",
-               disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    bar = tqdm(
+        total=len(chunks),
+        initial=len(chunks) - len(todo),
+        unit="chunk",
+        desc="sweep",
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
     inflight: dict = {}
     done = 0
     queue = list(reversed(todo))

@@ -75,16 +75,28 @@ class FaultTracker:
 
 
 def reading_of(status: Status, tracker: FaultTracker) -> HeadReading:
-    return HeadReading(from_milli(status.positions), status.rgb, bool(status.flags & StatusFlag.MOVING),
-                       tracker.faults(status), status.rx_errors)
+    return HeadReading(
+        from_milli(status.positions),
+        status.rgb,
+        bool(status.flags & StatusFlag.MOVING),
+        tracker.faults(status),
+        status.rx_errors,
+    )
 
 
 class SerialHead:
     """`Head` over a serial port speaking the firmware protocol."""
 
-    def __init__(self, port: str, baudrate: int = DEFAULTS.head.baudrate, *,
-                 reply_timeout: float = DEFAULTS.head.reply_timeout_seconds, tries: int = DEFAULTS.head.tries,
-                 watchdog_s: float = DEFAULTS.head.watchdog_seconds, neutral_seconds: float = 0.5):
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = DEFAULTS.head.baudrate,
+        *,
+        reply_timeout: float = DEFAULTS.head.reply_timeout_seconds,
+        tries: int = DEFAULTS.head.tries,
+        watchdog_s: float = DEFAULTS.head.watchdog_seconds,
+        neutral_seconds: float = 0.5,
+    ):
         self.link = HeadLink(port, baudrate, reply_timeout=reply_timeout, tries=tries)
         self.watchdog_s = watchdog_s
         self.neutral_seconds = neutral_seconds

@@ -22,8 +22,20 @@ import serial
 from serial.threaded import Packetizer, ReaderThread
 
 from firmware_protocol.codec import (
-    DELIMITER, PROTOCOL_MAJOR, Ack, DecodeError, ErrorCode, FrameSplitter, Hello, HelloReply, Message, Nack,
-    Packet, SetWatchdog, decode, encode,
+    DELIMITER,
+    PROTOCOL_MAJOR,
+    Ack,
+    DecodeError,
+    ErrorCode,
+    FrameSplitter,
+    Hello,
+    HelloReply,
+    Message,
+    Nack,
+    Packet,
+    SetWatchdog,
+    decode,
+    encode,
 )
 
 from rig.config import DEFAULTS
@@ -131,8 +143,13 @@ class PortReader(ReaderThread):
 
 
 class HeadLink:
-    def __init__(self, port: str, baudrate: int = _HEAD.baudrate, reply_timeout: float = _HEAD.reply_timeout_seconds,
-                 tries: int = _HEAD.tries):
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = _HEAD.baudrate,
+        reply_timeout: float = _HEAD.reply_timeout_seconds,
+        tries: int = _HEAD.tries,
+    ):
         self.port = port
         self.baudrate = baudrate
         self.reply_timeout = reply_timeout
@@ -161,8 +178,9 @@ class HeadLink:
             self._serial = serial.serial_for_url(self.port, self.baudrate, timeout=None, write_timeout=1.0)
         except (serial.SerialException, OSError) as e:
             self._serial = None
-            raise HeadLinkError(f"cannot open {self.port}: {e}; is the head plugged in "
-                                f"(or the emulator running)?") from e
+            raise HeadLinkError(
+                f"cannot open {self.port}: {e}; is the head plugged in (or the emulator running)?"
+            ) from e
         self._lost = None
         self._watchdog = None
         self._replies = queue.Queue()
@@ -194,8 +212,11 @@ class HeadLink:
         if not isinstance(reply, HelloReply):
             raise HeadLinkError(f"{self.port}: expected a hello reply, got {reply!r}")
         if reply.major != PROTOCOL_MAJOR:
-            raise HeadRefused(f"{self.port}: firmware speaks protocol {reply.major}.{reply.minor}, "
-                              f"this host speaks {PROTOCOL_MAJOR}.x", ErrorCode.VERSION_MISMATCH)
+            raise HeadRefused(
+                f"{self.port}: firmware speaks protocol {reply.major}.{reply.minor}, "
+                f"this host speaks {PROTOCOL_MAJOR}.x",
+                ErrorCode.VERSION_MISMATCH,
+            )
         self.firmware = reply
         if self._watchdog is not None:  # a Hello restores the boot period: give the device ours again
             restored = self._exchange(self._watchdog)
@@ -245,8 +266,7 @@ class HeadLink:
 
     def _refused(self, message: Message, reply: Nack) -> None:
         self.stats.refused += 1
-        raise HeadRefused(f"head on {self.port} refused {type(message).__name__}: {_code_name(reply.code)}",
-                          reply.code)
+        raise HeadRefused(f"head on {self.port} refused {type(message).__name__}: {_code_name(reply.code)}", reply.code)
 
     def _exchange(self, message: Message) -> Message:
         """One request, stop-and-wait: its reply (a Nack included), or HeadTimeout after every try.

@@ -80,8 +80,9 @@ def eye_colour(pleasure: float, arousal: float, dominance: float) -> tuple[int, 
     brightness = 0.3 + 0.7 * (arousal + 1) / 2  # calm eyes glow dimly, aroused ones shine
     rgb = colorsys.hsv_to_rgb(hue / 360.0, saturation, brightness)
     # Blend from the neutral dim white so that PAD = 0 gives exactly the firmware's neutral colour.
-    r, g, b = (int(round(min(1.0, max(0.0, (1 - strength) * n / 255 + strength * c)) * 255))
-               for n, c in zip(NEUTRAL_RGB, rgb))
+    r, g, b = (
+        int(round(min(1.0, max(0.0, (1 - strength) * n / 255 + strength * c)) * 255)) for n, c in zip(NEUTRAL_RGB, rgb)
+    )
     return r, g, b
 
 

@@ -25,16 +25,41 @@ import numpy as np
 from numba import njit
 
 # One participant's parameters (a float64 row).
-(P_ATTENTION, P_CONSISTENCY, P_FATIGUE_HALF_LIFE, P_DELAY_MEDIAN, P_DELAY_SIGMA, P_DELAY_MAX, P_ONSET, P_HOLD,
- P_OFFSET, P_INTENSITY_MEAN, P_INTENSITY_SPREAD, P_SPONTANEOUS, P_SPONTANEOUS_HAPPY, P_POSITIVITY, P_PACE) = range(15)
+(
+    P_ATTENTION,
+    P_CONSISTENCY,
+    P_FATIGUE_HALF_LIFE,
+    P_DELAY_MEDIAN,
+    P_DELAY_SIGMA,
+    P_DELAY_MAX,
+    P_ONSET,
+    P_HOLD,
+    P_OFFSET,
+    P_INTENSITY_MEAN,
+    P_INTENSITY_SPREAD,
+    P_SPONTANEOUS,
+    P_SPONTANEOUS_HAPPY,
+    P_POSITIVITY,
+    P_PACE,
+) = range(15)
 PARAMS = 15
 HISTORY = 32  # judgements kept: a participant's reaction must be over within HISTORY - 1 paced steps
 NEUTRAL, HAPPY, FEAR = 0, 1, -1  # expression codes, the judgement's values
 DOMINANT_ABOVE = 0.5  # the learner takes the shown expression when its intensity is above this, else neutral
 
 # Slots of the random stream at one paced step (one uniform each).
-(S_ATTEND, S_CONSISTENT, S_POSITIVITY, S_DELAY_1, S_DELAY_2, S_INTENSITY, S_SPONTANEOUS, S_SPONTANEOUS_HAPPY,
- S_SPONTANEOUS_TIME, S_SPONTANEOUS_INTENSITY) = range(10)
+(
+    S_ATTEND,
+    S_CONSISTENT,
+    S_POSITIVITY,
+    S_DELAY_1,
+    S_DELAY_2,
+    S_INTENSITY,
+    S_SPONTANEOUS,
+    S_SPONTANEOUS_HAPPY,
+    S_SPONTANEOUS_TIME,
+    S_SPONTANEOUS_INTENSITY,
+) = range(10)
 MASK32 = np.uint64(0xFFFFFFFF)
 
 
@@ -59,7 +84,7 @@ def participant_key(seed, index):
 def uniform(key, step, slot):
     """A uniform in (0, 1), a function of (key, paced step, slot) only."""
     h = hash32(hash32(hash32(np.uint64(step) & MASK32) ^ np.uint64(key)) ^ np.uint64(slot + 1))
-    return (float(h >> np.uint64(8)) + 0.5) * 2.0 ** -24
+    return (float(h >> np.uint64(8)) + 0.5) * 2.0**-24
 
 
 @njit(cache=True)
@@ -125,7 +150,8 @@ def _reaction(p, key, step, judgement):
     delay = 0.0
     if p[P_DELAY_MEDIAN] > 0.0:  # log-normal: median * exp(sigma * z), cut at the longest delay
         z = math.sqrt(-2.0 * math.log(uniform(key, step, S_DELAY_1))) * math.cos(
-            2.0 * math.pi * uniform(key, step, S_DELAY_2))
+            2.0 * math.pi * uniform(key, step, S_DELAY_2)
+        )
         delay = min(p[P_DELAY_MEDIAN] * math.exp(p[P_DELAY_SIGMA] * z), p[P_DELAY_MAX])
     return valence, step * p[P_PACE] + delay, _intensity(p, uniform(key, step, S_INTENSITY))
 
@@ -137,8 +163,11 @@ def _spontaneous(p, key, step):
     if uniform(key, step, S_SPONTANEOUS) >= 1.0 - math.exp(-p[P_SPONTANEOUS] * pace / 60.0):
         return NEUTRAL, 0.0, 0.0
     valence = HAPPY if uniform(key, step, S_SPONTANEOUS_HAPPY) < p[P_SPONTANEOUS_HAPPY] else FEAR
-    return valence, (step + uniform(key, step, S_SPONTANEOUS_TIME)) * pace, _intensity(
-        p, uniform(key, step, S_SPONTANEOUS_INTENSITY))
+    return (
+        valence,
+        (step + uniform(key, step, S_SPONTANEOUS_TIME)) * pace,
+        _intensity(p, uniform(key, step, S_SPONTANEOUS_INTENSITY)),
+    )
 
 
 @njit(cache=True)

@@ -33,9 +33,12 @@ class PopulationError(ConfigError):
 PARAMETERS: dict[str, tuple[int, float, float, str]] = {
     "attention": (M.P_ATTENTION, 0.0, 1.0, "probability of reacting to a non-neutral judgement at all"),
     "consistency": (M.P_CONSISTENCY, 0.0, 1.0, "probability that a reaction has the judgement's valence"),
-    "fatigue_half_life_min": (M.P_FATIGUE_HALF_LIFE, 0.0, math.inf,
-                              "minutes of paced time in which attention and consistency's distance from "
-                              "chance halve (inf: no fatigue)"),
+    "fatigue_half_life_min": (
+        M.P_FATIGUE_HALF_LIFE,
+        0.0,
+        math.inf,
+        "minutes of paced time in which attention and consistency's distance from chance halve (inf: no fatigue)",
+    ),
     "delay_median_s": (M.P_DELAY_MEDIAN, 0.0, 10.0, "median reaction delay (log-normal), seconds"),
     "delay_sigma": (M.P_DELAY_SIGMA, 0.0, 2.0, "spread of the log-normal delay (sd of its log)"),
     "delay_max_s": (M.P_DELAY_MAX, 0.0, 10.0, "longest delay, seconds (longer draws are cut)"),
@@ -53,11 +56,18 @@ PARAMETERS: dict[str, tuple[int, float, float, str]] = {
 def _check_value(where: str, key: str, value) -> float:
     _, low, high, what = PARAMETERS[key]
     positive = key == "fatigue_half_life_min"  # a half-life of 0 would mean no participant at all
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) \
-            or not low <= value <= high or (positive and value <= 0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or math.isnan(value)
+        or not low <= value <= high
+        or (positive and value <= 0)
+    ):
         allowed = "> 0 (inf: no fatigue)" if positive else f"in [{low:g}, {high:g}]"
-        raise PopulationError(f"{where}: parameters.{key} ({what}) must be a number {allowed}, or [low, high] "
-                              f"of such numbers; got {value!r}")
+        raise PopulationError(
+            f"{where}: parameters.{key} ({what}) must be a number {allowed}, or [low, high] "
+            f"of such numbers; got {value!r}"
+        )
     return float(value)
 
 
@@ -88,7 +98,8 @@ class ParticipantParams:
         if math.ceil(longest / pace) + 1 > M.HISTORY:
             raise PopulationError(
                 f"population {self.population}: delay_max_s + onset_s + hold_s + offset_s = {longest:g} s is more "
-                f"than {M.HISTORY - 2} paced steps of {pace:g} s, the longest reaction the model keeps")
+                f"than {M.HISTORY - 2} paced steps of {pace:g} s, the longest reaction the model keeps"
+            )
         return row
 
 
@@ -125,26 +136,30 @@ def load_population(name_or_path: str | Path) -> Population:
     text = str(name_or_path)
     path = SHIPPED / f"{text}.toml" if text in shipped_populations() else Path(text)
     if not path.is_file():
-        raise PopulationError(f"population {text!r}: no such file, and not a shipped population "
-                              f"({', '.join(shipped_populations())})")
+        raise PopulationError(
+            f"population {text!r}: no such file, and not a shipped population ({', '.join(shipped_populations())})"
+        )
     try:
         table = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise PopulationError(f"population file {path}: {e}") from e
     unknown = set(table) - {"description", "parameters"}
     if unknown:
-        raise PopulationError(f"population file {path}: unknown keys {sorted(unknown)}; allowed: description, "
-                              "parameters")
+        raise PopulationError(
+            f"population file {path}: unknown keys {sorted(unknown)}; allowed: description, parameters"
+        )
     parameters = table.get("parameters")
     if not isinstance(parameters, dict):
         raise PopulationError(f"population file {path}: needs a [parameters] table with {', '.join(PARAMETERS)}")
     unknown = set(parameters) - set(PARAMETERS)
     missing = [k for k in PARAMETERS if k not in parameters]
     if unknown or missing:
-        raise PopulationError(f"population file {path}: [parameters] "
-                              + (f"has unknown keys {sorted(unknown)}; " if unknown else "")
-                              + (f"lacks {', '.join(missing)}; " if missing else "")
-                              + f"allowed: {', '.join(PARAMETERS)}")
+        raise PopulationError(
+            f"population file {path}: [parameters] "
+            + (f"has unknown keys {sorted(unknown)}; " if unknown else "")
+            + (f"lacks {', '.join(missing)}; " if missing else "")
+            + f"allowed: {', '.join(PARAMETERS)}"
+        )
     ranges = {}
     for key in PARAMETERS:
         value = parameters[key]

@@ -28,8 +28,9 @@ class VirtualParticipant:
     """A participant's face, one paced step at a time. `index_seed` (participant index, population seed)
     defaults to the one `params` was drawn with: it keys the random stream."""
 
-    def __init__(self, params: ParticipantParams, index_seed: tuple[int, int] | None = None,
-                 pace_seconds: float = 1.0) -> None:
+    def __init__(
+        self, params: ParticipantParams, index_seed: tuple[int, int] | None = None, pace_seconds: float = 1.0
+    ) -> None:
         index, seed = index_seed if index_seed is not None else (params.index, params.seed)
         self.params = params
         self.pace_seconds = pace_seconds

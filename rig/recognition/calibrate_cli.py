@@ -33,8 +33,14 @@ import cv2
 from rig.config import ConfigError, add_config_arguments
 from rig.messages import EXPRESSIONS
 from rig.recognition.calibration import PROMPTS, CalibrationSession
-from rig.recognition.from_config import (capture_limits, config_for_user, make_calibration, make_source, make_tracker,
-                                         tracker_settings)
+from rig.recognition.from_config import (
+    capture_limits,
+    config_for_user,
+    make_calibration,
+    make_source,
+    make_tracker,
+    tracker_settings,
+)
 from rig.recognition.offline import VideoError, calibrate_from_video
 from rig.recognition.grabber import LatestFrameGrabber
 from rig.recognition.prototypes import CalibrationFileError, CalibrationStore
@@ -104,14 +110,17 @@ def holding_message(path: Path, holders: list[tuple[int, str]]) -> str:
     """What to do when the webcam is held, rather than retrying for ever behind OpenCV's warnings."""
     who = "; ".join(f"pid {pid}: {cmd or '?'}" for pid, cmd in holders)
     if any("earl-camera" in cmd or "processes.camera" in cmd for _, cmd in holders):
-        return (f"the rig's camera process holds {path} ({who}). Calibrate through it instead: "
-                "`c` in the dashboard (`earl dashboard`), which runs the same wizard; or stop it first "
-                "(`sudo systemctl stop earl-camera`, or quit `earl up`) and run earl calibrate again.")
+        return (
+            f"the rig's camera process holds {path} ({who}). Calibrate through it instead: "
+            "`c` in the dashboard (`earl dashboard`), which runs the same wizard; or stop it first "
+            "(`sudo systemctl stop earl-camera`, or quit `earl up`) and run earl calibrate again."
+        )
     return f"{path} is in use by another program ({who}); close it and run earl calibrate again."
 
 
-def run_live(session: CalibrationSession, grabber: LatestFrameGrabber, source, tracker, *, auto: bool,
-        keys, out, timeout: float) -> int:
+def run_live(
+    session: CalibrationSession, grabber: LatestFrameGrabber, source, tracker, *, auto: bool, keys, out, timeout: float
+) -> int:
     sequence = 0
     while session.active:
         expression = session.expression
@@ -152,8 +161,12 @@ def run_live(session: CalibrationSession, grabber: LatestFrameGrabber, source, t
                 session.feed(constellation, frame.capture_time, frame.image)
                 found = constellation.confidence
             if not waiting and time.monotonic() > deadline:
-                print(f"  no complete face for {timeout:.0f} s (stickers tracked: {found or 0:.0%}); check the "
-                      "light and that all 9 stickers are visible", file=out, flush=True)
+                print(
+                    f"  no complete face for {timeout:.0f} s (stickers tracked: {found or 0:.0%}); check the "
+                    "light and that all 9 stickers are visible",
+                    file=out,
+                    flush=True,
+                )
                 if auto:
                     return 1
                 deadline = time.monotonic() + timeout
@@ -168,19 +181,32 @@ def run_live(session: CalibrationSession, grabber: LatestFrameGrabber, source, t
 def run_video(args, cfg, user: str, store: CalibrationStore) -> int:
     ranges = {e: getattr(args, e) for e in EXPRESSIONS}
     if None in ranges.values():
-        print("earl calibrate: --from-video needs --neutral, --happy and --fear ranges (e.g. --neutral 0-90 or "
-              "--neutral 0-3s)", file=sys.stderr)
+        print(
+            "earl calibrate: --from-video needs --neutral, --happy and --fear ranges (e.g. --neutral 0-90 or "
+            "--neutral 0-3s)",
+            file=sys.stderr,
+        )
         return 2
     stickers = tracker_settings(cfg.camera) if cfg.camera.tracker == "stickers" else None
     try:
-        result = calibrate_from_video(args.from_video, ranges, make_tracker(cfg.camera), user,
-                                      capture_limits(cfg.camera), cfg.camera.point_weights, stickers)
+        result = calibrate_from_video(
+            args.from_video,
+            ranges,
+            make_tracker(cfg.camera),
+            user,
+            capture_limits(cfg.camera),
+            cfg.camera.point_weights,
+            stickers,
+        )
     except VideoError as e:
         print(f"earl calibrate: {e}", file=sys.stderr)
         return 2
     for expression, capture in result.captures.items():
-        print(f"  {expression:8} frames {ranges[expression]}: {capture.frames} tracked ({capture.tracked:.0%}), "
-              f"spread {capture.spread:.3f}, drift {capture.drift:.3f}", flush=True)
+        print(
+            f"  {expression:8} frames {ranges[expression]}: {capture.frames} tracked ({capture.tracked:.0%}), "
+            f"spread {capture.spread:.3f}, drift {capture.drift:.3f}",
+            flush=True,
+        )
     if result.problems:
         for expression, problem in result.problems.items():
             print(f"refused: --{expression} {ranges[expression]}: {problem}", flush=True)
@@ -188,10 +214,13 @@ def run_video(args, cfg, user: str, store: CalibrationStore) -> int:
         blanks = iter(["A-B", "C-D", "E-F"])
         redo = {e: (next(blanks) if e in result.problems else ranges[e]) for e in EXPRESSIONS}
         named = " and ".join(redo[e] for e in EXPRESSIONS if e in result.problems)
-        print(f"Nothing was saved. Choose a range where each refused expression is held (replace {named}) "
-              "and run:\n"
-              f"  earl calibrate --user {user} --from-video {shlex.quote(str(args.from_video))} "
-              + " ".join(f"--{e} {r}" for e, r in redo.items()), flush=True)
+        print(
+            f"Nothing was saved. Choose a range where each refused expression is held (replace {named}) "
+            "and run:\n"
+            f"  earl calibrate --user {user} --from-video {shlex.quote(str(args.from_video))} "
+            + " ".join(f"--{e} {r}" for e, r in redo.items()),
+            flush=True,
+        )
         return 1
     try:
         path = store.save(result.prototypes)
@@ -206,12 +235,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl calibrate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--user", help="whose prototypes (default: camera.user)")
     parser.add_argument("--auto", action="store_true", help="capture without key presses (for the synthetic face)")
-    parser.add_argument("--timeout", type=float, default=20.0,
-                        help="seconds without a complete face before complaining (--auto: giving up)")
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=20.0,
+        help="seconds without a complete face before complaining (--auto: giving up)",
+    )
     parser.add_argument("--from-video", metavar="FILE", help="calibrate from a recorded video, not the camera")
     for expression in EXPRESSIONS:
-        parser.add_argument(f"--{expression}", metavar="RANGE",
-                            help=f"with --from-video: the frames showing {expression} (120-180 or 4-6s)")
+        parser.add_argument(
+            f"--{expression}",
+            metavar="RANGE",
+            help=f"with --from-video: the frames showing {expression} (120-180 or 4-6s)",
+        )
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     try:
@@ -224,8 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         store.load(user)
     except CalibrationFileError as e:
-        print(f"warning: {e}\n  It will be moved aside (timestamped) when the new calibration is saved.",
-              file=sys.stderr)
+        print(
+            f"warning: {e}\n  It will be moved aside (timestamped) when the new calibration is saved.", file=sys.stderr
+        )
     if args.from_video:
         return run_video(args, cfg, user, store)
     if cfg.camera.source == "webcam":
@@ -235,17 +272,30 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     source = make_source(cfg.camera)
     if args.auto and not isinstance(source, SyntheticFaceSource):
-        print("earl calibrate: --auto needs camera.source = 'synthetic' (a person has to hold each expression)",
-              file=sys.stderr)
+        print(
+            "earl calibrate: --auto needs camera.source = 'synthetic' (a person has to hold each expression)",
+            file=sys.stderr,
+        )
         return 2
     session = make_calibration(cfg.camera, user, store)
-    print(f"Calibrating {user} with the {source.name} camera; {cfg.camera.calibration_frames} frames per "
-          f"expression, saved to {store.path_for(user)}", flush=True)
+    print(
+        f"Calibrating {user} with the {source.name} camera; {cfg.camera.calibration_frames} frames per "
+        f"expression, saved to {store.path_for(user)}",
+        flush=True,
+    )
     with LatestFrameGrabber(source, retry_max_s=cfg.camera.retry_max_seconds) as grabber:
         try:
             with keys_mode(sys.stdin):
-                return run_live(session, grabber, source, make_tracker(cfg.camera), auto=args.auto, keys=sys.stdin,
-                                out=sys.stdout, timeout=args.timeout)
+                return run_live(
+                    session,
+                    grabber,
+                    source,
+                    make_tracker(cfg.camera),
+                    auto=args.auto,
+                    keys=sys.stdin,
+                    out=sys.stdout,
+                    timeout=args.timeout,
+                )
         except (Cancelled, KeyboardInterrupt) as e:
             session.cancel()
             print(f"\nCalibration cancelled ({e or 'Ctrl-C'}); nothing was saved.", flush=True)

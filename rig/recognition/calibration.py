@@ -40,17 +40,27 @@ PROMPTS = {
 
 def calibrated_prototypes(user: str, captures: dict[str, Capture], hues: Sequence[float]) -> Prototypes:
     """The prototypes of three accepted captures (and the stickers' median hue, when measured)."""
-    return Prototypes(points={e: captures[e].prototype for e in EXPRESSIONS}, user=user,
-                      frames={e: captures[e].frames for e in EXPRESSIONS},
-                      sticker_hue=round(float(np.median(hues)), 1) if len(hues) else None)
+    return Prototypes(
+        points={e: captures[e].prototype for e in EXPRESSIONS},
+        user=user,
+        frames={e: captures[e].frames for e in EXPRESSIONS},
+        sticker_hue=round(float(np.median(hues)), 1) if len(hues) else None,
+    )
 
 
 class CalibrationSession:
     """State of one user's calibration; thread-safe (commands arrive on bus threads, frames on another)."""
 
-    def __init__(self, user: str, store: CalibrationStore, frames_per_expression: int = 10,
-                 settle_seconds: float = SETTLE_SECONDS, limits: CaptureLimits | None = None,
-                 weights: Sequence[float] = DEFAULT_WEIGHTS, stickers: TrackerSettings | None = None) -> None:
+    def __init__(
+        self,
+        user: str,
+        store: CalibrationStore,
+        frames_per_expression: int = 10,
+        settle_seconds: float = SETTLE_SECONDS,
+        limits: CaptureLimits | None = None,
+        weights: Sequence[float] = DEFAULT_WEIGHTS,
+        stickers: TrackerSettings | None = None,
+    ) -> None:
         self.user = check_user(user)
         self.store = store
         self.frames_per_expression = frames_per_expression
@@ -159,14 +169,25 @@ class CalibrationSession:
             self.error = f"could not save the calibration to {self.store.path_for(self.user)}: {e}"
             log.error(self.error)
             return
-        self.result = Prototypes(points=prototypes.points, user=self.user, source=str(self.saved),
-                                 frames=prototypes.frames, sticker_hue=prototypes.sticker_hue)
+        self.result = Prototypes(
+            points=prototypes.points,
+            user=self.user,
+            source=str(self.saved),
+            frames=prototypes.frames,
+            sticker_hue=prototypes.sticker_hue,
+        )
         log.info("calibration for %s saved to %s", self.user, self.saved)
 
     def status(self) -> FaceCalibration:
         with self._lock:
             progress = len(self._samples) / self.frames_per_expression if self.capturing else 0.0
             return FaceCalibration(
-                user=self.user, file=str(self.saved or self.store.path_for(self.user)),
-                stored=[e for e in EXPRESSIONS if e in self.captures], active=self.active,
-                prompt=self.prompt, expression=self.expression, progress=progress, error=self.error)
+                user=self.user,
+                file=str(self.saved or self.store.path_for(self.user)),
+                stored=[e for e in EXPRESSIONS if e in self.captures],
+                active=self.active,
+                prompt=self.prompt,
+                expression=self.expression,
+                progress=progress,
+                error=self.error,
+            )

@@ -57,38 +57,50 @@ def summarise(expression: str, samples: Sequence[np.ndarray], offered: int, weig
     distances = [weighted_distance(sample, prototype, weights) for sample in stack]
     half = len(stack) // 2
     drift = weighted_distance(stack[:half].mean(axis=0), stack[half:].mean(axis=0), weights) if half else 0.0
-    return Capture(expression, prototype, float(np.percentile(distances, 90)), float(drift),
-                   len(stack) / max(offered, 1), len(stack))
+    return Capture(
+        expression,
+        prototype,
+        float(np.percentile(distances, 90)),
+        float(drift),
+        len(stack) / max(offered, 1),
+        len(stack),
+    )
 
 
 def capture_problem(capture: Capture, limits: CaptureLimits, min_frames: int = 1) -> str | None:
     """Why this capture cannot be used, or None."""
     if capture.frames < min_frames:
-        return (f"only {capture.frames} {capture.expression} frames had every point tracked (need {min_frames}): "
-                "check the light and that the face is fully visible")
+        return (
+            f"only {capture.frames} {capture.expression} frames had every point tracked (need {min_frames}): "
+            "check the light and that the face is fully visible"
+        )
     if capture.tracked < limits.min_tracked:
-        return (f"only {capture.tracked:.0%} of the {capture.expression} frames had every point tracked "
-                f"(need {limits.min_tracked:.0%}): check the light and that the face is fully visible")
+        return (
+            f"only {capture.tracked:.0%} of the {capture.expression} frames had every point tracked "
+            f"(need {limits.min_tracked:.0%}): check the light and that the face is fully visible"
+        )
     if capture.drift > limits.max_drift:
-        return (f"the {capture.expression} face changed during the capture: its first and second half differ "
-                f"by {capture.drift:.3f} (at most {limits.max_drift:.3f}), as when a capture straddles two "
-                "expressions")
+        return (
+            f"the {capture.expression} face changed during the capture: its first and second half differ "
+            f"by {capture.drift:.3f} (at most {limits.max_drift:.3f}), as when a capture straddles two "
+            "expressions"
+        )
     if capture.spread > limits.max_spread:
-        return (f"the {capture.expression} frames spread {capture.spread:.3f} around their mean (at most "
-                f"{limits.max_spread:.3f}): the expression was not held steadily")
+        return (
+            f"the {capture.expression} frames spread {capture.spread:.3f} around their mean (at most "
+            f"{limits.max_spread:.3f}): the expression was not held steadily"
+        )
     return None
 
 
-def separation_problem(captures: Mapping[str, Capture], limits: CaptureLimits,
-                       weights) -> tuple[str, str] | None:
+def separation_problem(captures: Mapping[str, Capture], limits: CaptureLimits, weights) -> tuple[str, str] | None:
     """(expression to capture again, why) for the closest pair of prototypes that is too close, or None.
     Of a pair, the expression other than neutral is redone (neutral is the easiest to hold), else the later."""
     pair = too_close_pair(captures, limits, weights)
     return None if pair is None else (pair[1], f"{pair[2]}: the {pair[1]} face was not different enough from {pair[0]}")
 
 
-def too_close_pair(captures: Mapping[str, Capture], limits: CaptureLimits,
-                   weights) -> tuple[str, str, str] | None:
+def too_close_pair(captures: Mapping[str, Capture], limits: CaptureLimits, weights) -> tuple[str, str, str] | None:
     """(a, b, why) for the closest pair of prototypes that is too close (a before b in EXPRESSIONS), or None.
     Nothing in two steady captures of one face says which was meant to be the other expression: a video's
     ranges name both (offline), the live wizard asks again for b (separation_problem)."""

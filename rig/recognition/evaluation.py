@@ -39,16 +39,16 @@ class AccuracyResult:
         lines = ["shown \\ recognised".ljust(20) + "".join(e.rjust(width) for e in EXPRESSIONS)]
         for i, expression in enumerate(EXPRESSIONS):
             lines.append(expression.ljust(20) + "".join(str(int(v)).rjust(width) for v in self.confusion[i]))
-        lines.append(f"no face: {self.no_face}   correct: {np.trace(self.confusion)}/{self.total} "
-                     f"= {100 * self.accuracy:.1f}%")
+        lines.append(
+            f"no face: {self.no_face}   correct: {np.trace(self.confusion)}/{self.total} = {100 * self.accuracy:.1f}%"
+        )
         return "\n".join(lines)
 
 
 Renderer = Callable[[str, np.random.Generator], np.ndarray]  # (expression, rng) -> a fresh BGR frame
 
 
-def calibrate_renders(render_expression: Renderer, tracker, rng: np.random.Generator,
-                      frames: int = 10) -> Prototypes:
+def calibrate_renders(render_expression: Renderer, tracker, rng: np.random.Generator, frames: int = 10) -> Prototypes:
     """Prototypes averaged from `frames` completely tracked renders of each expression (each tracked cold)."""
     points = {}
     for expression in EXPRESSIONS:
@@ -59,13 +59,21 @@ def calibrate_renders(render_expression: Renderer, tracker, rng: np.random.Gener
             if constellation.complete:
                 samples.append(constellation.points)
         points[expression] = np.mean(samples, axis=0)
-    return Prototypes(points=points, user="synthetic", source="calibrate_renders",
-                      frames={e: frames for e in EXPRESSIONS})
+    return Prototypes(
+        points=points, user="synthetic", source="calibrate_renders", frames={e: frames for e in EXPRESSIONS}
+    )
 
 
-def evaluate_renders(prototypes: Prototypes, render_expression: Renderer, tracker, rng: np.random.Generator,
-                     per_expression: int = 50, weights=DEFAULT_WEIGHTS, temperature: float = DEFAULT_TEMPERATURE,
-                     cold: bool = True) -> AccuracyResult:
+def evaluate_renders(
+    prototypes: Prototypes,
+    render_expression: Renderer,
+    tracker,
+    rng: np.random.Generator,
+    per_expression: int = 50,
+    weights=DEFAULT_WEIGHTS,
+    temperature: float = DEFAULT_TEMPERATURE,
+    cold: bool = True,
+) -> AccuracyResult:
     """Balanced test: `per_expression` fresh renders of each pure expression (`cold`: each tracked on its own,
     no help from the previous frame)."""
     recognizer = Recognizer(prototypes, weights, temperature)
@@ -84,27 +92,48 @@ def evaluate_renders(prototypes: Prototypes, render_expression: Renderer, tracke
     return AccuracyResult(confusion, no_face)
 
 
-def sticker_renderer(identity: FaceIdentity, motion: float, noise: float,
-                     scene: FaceScene | None = None) -> Renderer:
+def sticker_renderer(identity: FaceIdentity, motion: float, noise: float, scene: FaceScene | None = None) -> Renderer:
     def render_expression(expression: str, rng: np.random.Generator) -> np.ndarray:
         scene_ = random_scene(rng, base=scene, motion=motion, noise=noise).with_(identity=identity)
         return render({expression: 1.0}, scene_, rng)[0]
+
     return render_expression
 
 
-def calibrate_synthetic(identity: FaceIdentity, rng: np.random.Generator, frames: int = 10,
-                        motion: float = 0.3, noise: float = 0.5,
-                        tracker: StickerTracker | None = None) -> Prototypes:
+def calibrate_synthetic(
+    identity: FaceIdentity,
+    rng: np.random.Generator,
+    frames: int = 10,
+    motion: float = 0.3,
+    noise: float = 0.5,
+    tracker: StickerTracker | None = None,
+) -> Prototypes:
     """Prototypes for a simulated user, averaged from `frames` tracked renders of each expression."""
     return calibrate_renders(sticker_renderer(identity, motion, noise), tracker or StickerTracker(), rng, frames)
 
 
-def evaluate(prototypes: Prototypes, identity: FaceIdentity, rng: np.random.Generator, per_expression: int = 50,
-             motion: float = 1.0, noise: float = 1.0, weights=DEFAULT_WEIGHTS, temperature: float = DEFAULT_TEMPERATURE,
-             tracker_settings: TrackerSettings | None = None, scene: FaceScene | None = None) -> AccuracyResult:
+def evaluate(
+    prototypes: Prototypes,
+    identity: FaceIdentity,
+    rng: np.random.Generator,
+    per_expression: int = 50,
+    motion: float = 1.0,
+    noise: float = 1.0,
+    weights=DEFAULT_WEIGHTS,
+    temperature: float = DEFAULT_TEMPERATURE,
+    tracker_settings: TrackerSettings | None = None,
+    scene: FaceScene | None = None,
+) -> AccuracyResult:
     """Balanced test on the rendered sticker face, every frame tracked cold."""
-    return evaluate_renders(prototypes, sticker_renderer(identity, motion, noise, scene),
-                            StickerTracker(tracker_settings), rng, per_expression, weights, temperature)
+    return evaluate_renders(
+        prototypes,
+        sticker_renderer(identity, motion, noise, scene),
+        StickerTracker(tracker_settings),
+        rng,
+        per_expression,
+        weights,
+        temperature,
+    )
 
 
 # --- a video with cuts and jumps (the markerless tracker's presence check) -------------------------------
@@ -123,15 +152,22 @@ class SequenceResult:
     detections: int
 
     def line(self) -> str:
-        return (f"face frames {self.correct}/{self.face_frames} correct ({100 * self.correct / self.face_frames:.1f}%, "
-                f"{self.face_missed} reported as no face); no-face frames read as a face: {self.no_face_read} of "
-                f"{self.no_face_frames}; CPU {self.cpu_ms_per_frame:.2f} ms a frame; {self.detections} detections")
+        return (
+            f"face frames {self.correct}/{self.face_frames} correct ({100 * self.correct / self.face_frames:.1f}%, "
+            f"{self.face_missed} reported as no face); no-face frames read as a face: {self.no_face_read} of "
+            f"{self.no_face_frames}; CPU {self.cpu_ms_per_frame:.2f} ms a frame; {self.detections} detections"
+        )
 
 
-def cuts_and_jumps(render_face: Callable[[str, FaceScene, np.random.Generator], np.ndarray],
-                   no_face: Callable[[np.random.Generator], np.ndarray], rng: np.random.Generator,
-                   segments: int = 12, per_segment: int = 25, cut_frames: int = 10,
-                   base: FaceScene | None = None) -> list[tuple[np.ndarray, str | None]]:
+def cuts_and_jumps(
+    render_face: Callable[[str, FaceScene, np.random.Generator], np.ndarray],
+    no_face: Callable[[np.random.Generator], np.ndarray],
+    rng: np.random.Generator,
+    segments: int = 12,
+    per_segment: int = 25,
+    cut_frames: int = 10,
+    base: FaceScene | None = None,
+) -> list[tuple[np.ndarray, str | None]]:
     """(frame, expression shown or None) in order: `segments` runs of about `per_segment` frames (+-5, so
     cuts and jumps do not fall on the detector's period) of one expression with a slowly moving head, each
     starting at a new random place (a sudden jump), and after every other run a cut to `cut_frames` frames
@@ -141,16 +177,24 @@ def cuts_and_jumps(render_face: Callable[[str, FaceScene, np.random.Generator], 
         expression = EXPRESSIONS[int(rng.integers(len(EXPRESSIONS)))]
         start = random_scene(rng, base=base, motion=1.0, noise=0.0)  # the jump
         for n in range(per_segment + int(rng.integers(-5, 6))):
-            scene = start.with_(center=(start.center[0] + 1.5 * n, start.center[1] + 0.5 * np.sin(n / 4)),
-                                roll_deg=start.roll_deg + 0.2 * n, noise_sigma=3.0)
+            scene = start.with_(
+                center=(start.center[0] + 1.5 * n, start.center[1] + 0.5 * np.sin(n / 4)),
+                roll_deg=start.roll_deg + 0.2 * n,
+                noise_sigma=3.0,
+            )
             frames.append((render_face(expression, scene, rng), expression))
         if k % 2 == 1:
             frames += [(no_face(rng), None) for _ in range(cut_frames)]
     return frames
 
 
-def evaluate_sequence(prototypes: Prototypes, frames: list[tuple[np.ndarray, str | None]], tracker,
-                      weights=DEFAULT_WEIGHTS, temperature: float = DEFAULT_TEMPERATURE) -> SequenceResult:
+def evaluate_sequence(
+    prototypes: Prototypes,
+    frames: list[tuple[np.ndarray, str | None]],
+    tracker,
+    weights=DEFAULT_WEIGHTS,
+    temperature: float = DEFAULT_TEMPERATURE,
+) -> SequenceResult:
     recognizer = Recognizer(prototypes, weights, temperature)
     tracker.reset()
     before = getattr(tracker, "detections", 0)
@@ -167,5 +211,12 @@ def evaluate_sequence(prototypes: Prototypes, frames: list[tuple[np.ndarray, str
         else:
             correct += reading.dominant == shown
     faces = sum(shown is not None for _, shown in frames)
-    return SequenceResult(faces, correct, missed, len(frames) - faces, read, 1000 * cpu / len(frames),
-                          getattr(tracker, "detections", 0) - before)
+    return SequenceResult(
+        faces,
+        correct,
+        missed,
+        len(frames) - faces,
+        read,
+        1000 * cpu / len(frames),
+        getattr(tracker, "detections", 0) - before,
+    )

@@ -32,24 +32,48 @@ BROWS = (1, 2, 3, 4)
 MOUTH = (5, 6, 7, 8)
 N_POINTS = len(POINT_NAMES)
 
-NEUTRAL_POINTS = np.array([
-    (0.0, 0.0),
-    (-62.0, -92.0), (-24.0, -96.0), (24.0, -96.0), (62.0, -92.0),
-    (-36.0, 52.0), (36.0, 52.0), (0.0, 42.0), (0.0, 64.0),
-])
+NEUTRAL_POINTS = np.array(
+    [
+        (0.0, 0.0),
+        (-62.0, -92.0),
+        (-24.0, -96.0),
+        (24.0, -96.0),
+        (62.0, -92.0),
+        (-36.0, 52.0),
+        (36.0, 52.0),
+        (0.0, 42.0),
+        (0.0, 64.0),
+    ]
+)
 
 EXPRESSION_OFFSETS = {
     "neutral": np.zeros((N_POINTS, 2)),
-    "happy": np.array([
-        (0.0, 0.0),
-        (0.0, -2.0), (0.0, -2.0), (0.0, -2.0), (0.0, -2.0),
-        (-10.0, -12.0), (10.0, -12.0), (0.0, -2.0), (0.0, 4.0),
-    ]),
-    "fear": np.array([
-        (0.0, 0.0),
-        (0.0, -10.0), (5.0, -18.0), (-5.0, -18.0), (0.0, -10.0),
-        (-8.0, 6.0), (8.0, 6.0), (0.0, -2.0), (0.0, 16.0),
-    ]),
+    "happy": np.array(
+        [
+            (0.0, 0.0),
+            (0.0, -2.0),
+            (0.0, -2.0),
+            (0.0, -2.0),
+            (0.0, -2.0),
+            (-10.0, -12.0),
+            (10.0, -12.0),
+            (0.0, -2.0),
+            (0.0, 4.0),
+        ]
+    ),
+    "fear": np.array(
+        [
+            (0.0, 0.0),
+            (0.0, -10.0),
+            (5.0, -18.0),
+            (-5.0, -18.0),
+            (0.0, -10.0),
+            (-8.0, 6.0),
+            (8.0, 6.0),
+            (0.0, -2.0),
+            (0.0, 16.0),
+        ]
+    ),
 }
 
 # How far each point stands out of the face plane (pixels at scale 1): the nose tip moves most when the
@@ -57,8 +81,7 @@ EXPRESSION_OFFSETS = {
 DEPTH = np.array([25.0, 0.0, 4.0, 4.0, 0.0, 4.0, 4.0, 8.0, 8.0])
 
 
-def blend_points(blend: Mapping[str, float], base: np.ndarray = NEUTRAL_POINTS,
-                 amplitude: float = 1.0) -> np.ndarray:
+def blend_points(blend: Mapping[str, float], base: np.ndarray = NEUTRAL_POINTS, amplitude: float = 1.0) -> np.ndarray:
     """Face-frame points for an expression blend such as {"happy": 0.7, "neutral": 0.3}.
 
     Weights are normalised to sum 1 (an all-zero or empty blend is neutral)."""

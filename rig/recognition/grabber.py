@@ -20,8 +20,14 @@ log = logging.getLogger(__name__)
 
 
 class LatestFrameGrabber:
-    def __init__(self, source: FrameSource, *, retry_first_s: float = 0.25, retry_max_s: float = 10.0,
-                 on_problem: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        source: FrameSource,
+        *,
+        retry_first_s: float = 0.25,
+        retry_max_s: float = 10.0,
+        on_problem: Callable[[str], None] | None = None,
+    ) -> None:
         self.source = source
         self.retry_first_s, self.retry_max_s = retry_first_s, retry_max_s
         self.on_problem = on_problem or (lambda message: None)

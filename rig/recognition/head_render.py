@@ -40,11 +40,19 @@ MARKER_HUE = 110  # OpenCV hue of the markers: the tracker's default blue
 # in the tracker's order: nose, left lid outer, left lid inner, right lid inner, right lid outer,
 # mouth left, mouth right, upper lip, lower lip. Close to the average face, so the tracker's plausibility
 # check (within 0.6 brow spans of the average face's expressions) accepts every pose.
-NEUTRAL_MARKERS = np.array([
-    (0.0, 0.0),
-    (-62.0, -92.0), (-24.0, -96.0), (24.0, -96.0), (62.0, -92.0),
-    (-36.0, 52.0), (36.0, 52.0), (0.0, 42.0), (0.0, 64.0),
-])
+NEUTRAL_MARKERS = np.array(
+    [
+        (0.0, 0.0),
+        (-62.0, -92.0),
+        (-24.0, -96.0),
+        (24.0, -96.0),
+        (62.0, -92.0),
+        (-36.0, 52.0),
+        (36.0, 52.0),
+        (0.0, 42.0),
+        (0.0, 64.0),
+    ]
+)
 EYE_CENTRES = ((-43.0, -55.0), (43.0, -55.0))
 IRIS_RADIUS = 16.0  # area ~800 px: more than 4 markers' worth, so never a marker candidate
 LID_LIFT_OUTER = 10.0  # pixels the outer end of an eyelid rises at +1
@@ -81,9 +89,13 @@ def _lit_iris(rgb: tuple[int, int, int]) -> tuple[int, int, int]:
     return (b, g, r)
 
 
-def render_head(joints: Mapping[str, float], rgb: tuple[int, int, int] = NEUTRAL_RGB,
-                scene: FaceScene | None = None, rng: np.random.Generator | None = None,
-                marker_hue: int = MARKER_HUE) -> tuple[np.ndarray, np.ndarray]:
+def render_head(
+    joints: Mapping[str, float],
+    rgb: tuple[int, int, int] = NEUTRAL_RGB,
+    scene: FaceScene | None = None,
+    rng: np.random.Generator | None = None,
+    marker_hue: int = MARKER_HUE,
+) -> tuple[np.ndarray, np.ndarray]:
     """One BGR frame of the head; returns (image, true marker centres in image pixels, shape (9, 2))."""
     scene = scene or FaceScene()
     rng = rng or np.random.default_rng()
@@ -106,7 +118,7 @@ def render_head(joints: Mapping[str, float], rgb: tuple[int, int, int] = NEUTRAL
     poly(_ellipse(0, -20, 126, 144), SHELL_BGR)
     gaze = -GAZE_TRAVEL * _joint(joints, "eyes")
     iris = _lit_iris(rgb)
-    for (ex, ey) in EYE_CENTRES:
+    for ex, ey in EYE_CENTRES:
         poly(_ellipse(ex, ey, IRIS_RADIUS + 4, IRIS_RADIUS + 4), SOCKET_BGR)
         poly(_ellipse(ex, ey, IRIS_RADIUS, IRIS_RADIUS), iris)
         poly(_ellipse(ex, ey + gaze, 6, 6), PUPIL_BGR)
@@ -115,25 +127,34 @@ def render_head(joints: Mapping[str, float], rgb: tuple[int, int, int] = NEUTRAL
         normal = np.array((direction[1], -direction[0]))
         normal *= np.sign(-normal[1]) or 1.0  # pointing up
         ends = (outer - 8 * direction, inner + 8 * direction)
-        poly(np.array([ends[0] + 8 * normal, ends[1] + 8 * normal, ends[1] - 8 * normal, ends[0] - 8 * normal]),
-             LID_BGR)
+        poly(
+            np.array([ends[0] + 8 * normal, ends[1] + 8 * normal, ends[1] - 8 * normal, ends[0] - 8 * normal]), LID_BGR
+        )
     poly(np.array([(0, -30), (-10, 4), (10, 4)], float), SHELL_EDGE_BGR)  # the nose nub
     left, right, upper, lower = markers[5], markers[6], markers[7], markers[8]
-    mouth = np.array([left, (left + upper) / 2 + (0, -4), upper + (0, -4), (right + upper) / 2 + (0, -4), right,
-                      (right + lower) / 2 + (0, 4), lower + (0, 4), (left + lower) / 2 + (0, 4)])
+    mouth = np.array(
+        [
+            left,
+            (left + upper) / 2 + (0, -4),
+            upper + (0, -4),
+            (right + upper) / 2 + (0, -4),
+            right,
+            (right + lower) / 2 + (0, 4),
+            lower + (0, 4),
+            (left + lower) / 2 + (0, 4),
+        ]
+    )
     poly(mouth, MOUTH_BGR)
 
     centres = project(markers, scene)
     marker_bgr = cv2.cvtColor(np.uint8([[[marker_hue, 220, 230]]]), cv2.COLOR_HSV2BGR)[0, 0]
     radius = int(round(MARKER_RADIUS * scene.scale * (1 << SUBPIXEL_BITS)))
     for cx, cy in _fixed(centres).reshape(-1, 2):
-        cv2.circle(image, (int(cx), int(cy)), radius, tuple(int(v) for v in marker_bgr), -1, cv2.LINE_AA,
-                   SUBPIXEL_BITS)
+        cv2.circle(image, (int(cx), int(cy)), radius, tuple(int(v) for v in marker_bgr), -1, cv2.LINE_AA, SUBPIXEL_BITS)
     return film(image, scene, rng), centres
 
 
-def render_pose(pose: HeadPose, scene: FaceScene | None = None,
-                rng: np.random.Generator | None = None) -> np.ndarray:
+def render_pose(pose: HeadPose, scene: FaceScene | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
     """The image of a commanded pose (settled: the head reached it)."""
     return render_head(pose.joints, pose.rgb, scene, rng)[0]
 
@@ -141,5 +162,3 @@ def render_pose(pose: HeadPose, scene: FaceScene | None = None,
 def measured_joints(measured: Mapping[str, float], commanded: Mapping[str, float]) -> dict[str, float]:
     """What `head/state` says the joints are: measured where reported, else commanded, else neutral."""
     return {name: float(measured.get(name, commanded.get(name, 0.0))) for name in JOINT_NAMES}
-
-

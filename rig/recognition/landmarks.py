@@ -55,8 +55,10 @@ def predictor_path() -> Path:
     # Located without importing the package: its __init__ needs pkg_resources, which new setuptools lack.
     spec = importlib.util.find_spec("face_recognition_models")
     if spec is None or not spec.submodule_search_locations:
-        raise LandmarkModelMissing("camera.tracker = 'landmarks' needs the face-recognition-models package "
-                                   "(pip install face-recognition-models)")
+        raise LandmarkModelMissing(
+            "camera.tracker = 'landmarks' needs the face-recognition-models package "
+            "(pip install face-recognition-models)"
+        )
     path = Path(spec.submodule_search_locations[0]) / "models" / PREDICTOR_FILE
     if not path.is_file():
         raise LandmarkModelMissing(f"the landmark model {path} is missing; reinstall face-recognition-models")
@@ -115,8 +117,11 @@ class LandmarkTracker:
             # Remember where the detector put its box relative to the landmarks, so carried boxes frame
             # the face the way the predictor was trained on.
             centre, size = _landmark_frame(landmarks)
-            self._box_in_landmarks = ((box.center().x - centre[0]) / size, (box.center().y - centre[1]) / size,
-                                      box.width() / size)
+            self._box_in_landmarks = (
+                (box.center().x - centre[0]) / size,
+                (box.center().y - centre[1]) / size,
+                box.width() / size,
+            )
         self._landmarks = landmarks
         return constellation_from_landmarks(landmarks)
 
@@ -137,7 +142,7 @@ class LandmarkTracker:
             if box is not None:
                 margin = box.width()
                 x0, y0 = max(0, box.left() - margin // 2), max(0, box.top() - margin // 2)
-                region = gray[y0:box.bottom() + margin // 2 + 1, x0:box.right() + margin // 2 + 1]
+                region = gray[y0 : box.bottom() + margin // 2 + 1, x0 : box.right() + margin // 2 + 1]
                 found = self._largest(region)
                 if found is not None:
                     return dlib.translate_rect(found, dlib.point(x0, y0))
@@ -157,8 +162,9 @@ class LandmarkTracker:
         height, width_px = shape
         if not (0 <= cx < width_px and 0 <= cy < height) or half < 4:
             return None  # the face left the image
-        return dlib.rectangle(int(round(cx - half)), int(round(cy - half)), int(round(cx + half)),
-                              int(round(cy + half)))
+        return dlib.rectangle(
+            int(round(cx - half)), int(round(cy - half)), int(round(cx + half)), int(round(cy + half))
+        )
 
 
 def _patch(gray: np.ndarray, box) -> np.ndarray | None:
@@ -186,5 +192,11 @@ def constellation_from_landmarks(landmarks: np.ndarray) -> Constellation:
     scale = float(np.hypot(*axis))
     if scale < 1e-6:
         return Constellation(found=False)
-    return Constellation(found=True, points=normalise(image_points), image_points=image_points,
-                         roll=float(np.arctan2(axis[1], axis[0])), scale=scale, blobs=0)
+    return Constellation(
+        found=True,
+        points=normalise(image_points),
+        image_points=image_points,
+        roll=float(np.arctan2(axis[1], axis[0])),
+        scale=scale,
+        blobs=0,
+    )

@@ -95,9 +95,15 @@ def csv_columns() -> list[str]:
 def row(frame: Frame, constellation: Constellation, recognizer: Recognizer) -> dict:
     """One output row: image pixels (`_x`, `_y`) and normalised points (`_nx`, `_ny`); None where untracked."""
     reading = recognizer.recognise(constellation)
-    out = {"frame": frame.video_frame, "time_s": round(frame.video_time, 6), "face_found": reading.found,
-           **{e: round(reading.intensities[e], 6) for e in EXPRESSIONS}, "dominant": reading.dominant,
-           "confidence": round(reading.confidence, 6), "missing": " ".join(constellation.missing)}
+    out = {
+        "frame": frame.video_frame,
+        "time_s": round(frame.video_time, 6),
+        "face_found": reading.found,
+        **{e: round(reading.intensities[e], 6) for e in EXPRESSIONS},
+        "dominant": reading.dominant,
+        "confidence": round(reading.confidence, 6),
+        "missing": " ".join(constellation.missing),
+    }
     present = constellation.present if constellation.found else np.zeros(len(POINT_NAMES), bool)
     for i, name in enumerate(POINT_NAMES):
         pixel, normalised = constellation.image_points[i], constellation.points[i]
@@ -143,15 +149,18 @@ class VideoCalibration:
     problems: dict[str, str]  # expression -> why its capture was refused
 
 
-def blame_close_pair(pair: tuple[str, str, str], captures: dict[str, Capture], ranges: dict[str, str],
-                     weights) -> dict[str, str]:
+def blame_close_pair(
+    pair: tuple[str, str, str], captures: dict[str, Capture], ranges: dict[str, str], weights
+) -> dict[str, str]:
     """Two ranges with the same face: the one whose face the built-in prototypes read as another expression
     is the wrong one (a neutral range that straddles into the happy frames looks happy); if that does not
     single one out, both are named, so the rerun never keeps the wrong range and replaces the right one."""
     a, b, why = pair
     built_in = Prototypes.built_in().points
-    misread = {e: min(EXPRESSIONS, key=lambda p: weighted_distance(captures[e].prototype, built_in[p], weights))
-               for e in (a, b)}
+    misread = {
+        e: min(EXPRESSIONS, key=lambda p: weighted_distance(captures[e].prototype, built_in[p], weights))
+        for e in (a, b)
+    }
     wrong = [e for e in (a, b) if misread[e] != e]
     if len(wrong) == 1:
         e = wrong[0]
@@ -164,12 +173,21 @@ def refuse_overlaps(parsed: dict[str, FrameRange], ranges: dict[str, str]) -> No
     for a, b in combinations(EXPRESSIONS, 2):
         first, last = max(parsed[a].first, parsed[b].first), min(parsed[a].last, parsed[b].last)
         if first <= last:
-            raise VideoError(f"--{a} {ranges[a]} and --{b} {ranges[b]} share frames {first}-{last}: each frame "
-                             "shows one expression, so one of the two ranges is wrong")
+            raise VideoError(
+                f"--{a} {ranges[a]} and --{b} {ranges[b]} share frames {first}-{last}: each frame "
+                "shows one expression, so one of the two ranges is wrong"
+            )
 
 
-def calibrate_from_video(path: str | Path, ranges: dict[str, str], tracker, user: str, limits: CaptureLimits,
-                         weights, stickers: TrackerSettings | None = None) -> VideoCalibration:
+def calibrate_from_video(
+    path: str | Path,
+    ranges: dict[str, str],
+    tracker,
+    user: str,
+    limits: CaptureLimits,
+    weights,
+    stickers: TrackerSettings | None = None,
+) -> VideoCalibration:
     """Prototypes from the frames of each expression's range (FrameRange text, see parse_range), with the
     same checks as the live wizard; every frame is tracked in order, only the ranges' frames count."""
     samples: dict[str, list[np.ndarray]] = {e: [] for e in EXPRESSIONS}
@@ -198,8 +216,9 @@ def calibrate_from_video(path: str | Path, ranges: dict[str, str], tracker, user
         raise VideoError(f"video file {path} yields no frames")
     for expression, frame_range in parsed.items():
         if frame_range.last >= frames_seen:
-            raise VideoError(f"--{expression} {ranges[expression]}: the video has only {frames_seen} frames "
-                             f"(0-{frames_seen - 1})")
+            raise VideoError(
+                f"--{expression} {ranges[expression]}: the video has only {frames_seen} frames (0-{frames_seen - 1})"
+            )
     captures = {e: summarise(e, samples[e], offered[e], weights) for e in EXPRESSIONS}
     problems = {e: p for e in EXPRESSIONS if (p := capture_problem(captures[e], limits, MIN_VIDEO_FRAMES))}
     if not problems:

@@ -75,8 +75,10 @@ def expression_offsets(landmarks: np.ndarray, expression: str, amplitude: float 
 def warp(image: np.ndarray, landmarks: np.ndarray, offsets: np.ndarray, step: int = 8) -> np.ndarray:
     """The image warped so that each landmark moves by its offset (the border stays put)."""
     height, width = image.shape[:2]
-    border = np.array([(x, y) for x in np.linspace(0, width - 1, 9) for y in (0, height - 1)]
-                      + [(x, y) for y in np.linspace(0, height - 1, 9)[1:-1] for x in (0, width - 1)])
+    border = np.array(
+        [(x, y) for x in np.linspace(0, width - 1, 9) for y in (0, height - 1)]
+        + [(x, y) for y in np.linspace(0, height - 1, 9)[1:-1] for x in (0, width - 1)]
+    )
     moved = [i for i in range(len(landmarks)) if i not in STILL or np.any(offsets[i])]
     targets = np.vstack([landmarks[moved] + offsets[moved], landmarks[list(STILL)], border])
     shifts = np.vstack([offsets[moved], np.zeros((len(STILL) + len(border), 2))])
@@ -97,8 +99,12 @@ def expression_photograph(expression: str, amplitude: float = 1.0) -> np.ndarray
     return warp(image, landmarks, expression_offsets(landmarks, expression, amplitude))
 
 
-def render_photo(blend: Mapping[str, float], scene: FaceScene | None = None,
-                 rng: np.random.Generator | None = None, amplitude: float = 1.0) -> np.ndarray:
+def render_photo(
+    blend: Mapping[str, float],
+    scene: FaceScene | None = None,
+    rng: np.random.Generator | None = None,
+    amplitude: float = 1.0,
+) -> np.ndarray:
     """One BGR frame of the photographed face showing the blend's dominant expression (at `amplitude`
     times the full offsets), filmed in `scene`."""
     scene = scene or FaceScene()
@@ -112,8 +118,9 @@ def render_photo(blend: Mapping[str, float], scene: FaceScene | None = None,
     c, s = np.cos(roll), np.sin(roll)
     linear = zoom * np.array([[c, -s], [s, c]]) @ np.diag([squeeze, np.cos(np.radians(scene.pitch_deg))])
     matrix = np.hstack([linear, (np.asarray(scene.center) - linear @ face_centre)[:, None]])
-    image = cv2.warpAffine(source, matrix, (scene.width, scene.height), flags=cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
+    image = cv2.warpAffine(
+        source, matrix, (scene.width, scene.height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     return film(image, scene, rng)
 
 

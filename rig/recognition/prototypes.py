@@ -56,8 +56,10 @@ class Prototypes:
 
 def check_user(user: str) -> str:
     if not isinstance(user, str) or not USER_NAME.match(user):
-        raise ValueError(f"user name {user!r} is not allowed; use 1-64 letters, digits, '.', '-' or '_', "
-                         "starting with a letter or digit")
+        raise ValueError(
+            f"user name {user!r} is not allowed; use 1-64 letters, digits, '.', '-' or '_', "
+            "starting with a letter or digit"
+        )
     return user
 
 
@@ -111,8 +113,9 @@ class CalibrationStore:
 
 def parse_calibration(data: object, user: str, where: str) -> Prototypes:
     def refuse(problem: str) -> CalibrationFileError:
-        return CalibrationFileError(f"calibration file {where} {problem}; it was not used "
-                                    f"(recalibrate with `earl calibrate --user {user}`)")
+        return CalibrationFileError(
+            f"calibration file {where} {problem}; it was not used (recalibrate with `earl calibrate --user {user}`)"
+        )
 
     if not isinstance(data, dict):
         raise refuse("does not hold a JSON object")
@@ -135,13 +138,18 @@ def parse_calibration(data: object, user: str, where: str) -> Prototypes:
         except (KeyError, TypeError, ValueError):
             raise refuse(f"has no usable prototype for {expression!r}") from None
         if array.shape != (N_POINTS, 2) or not np.isfinite(array).all():
-            raise refuse(f"has a {expression!r} prototype of shape {array.shape}, expected ({N_POINTS}, 2) "
-                         "finite numbers")
+            raise refuse(
+                f"has a {expression!r} prototype of shape {array.shape}, expected ({N_POINTS}, 2) finite numbers"
+            )
         points[expression] = array
     hue = data.get("sticker_hue")
     if hue is not None and (isinstance(hue, bool) or not isinstance(hue, (int, float)) or not 0 <= hue < 180):
         raise refuse(f"has sticker_hue {hue!r}, expected an OpenCV hue in [0, 180)")
     frames = data.get("frames") if isinstance(data.get("frames"), dict) else {}
-    return Prototypes(points=points, user=user, source=where,
-                      frames={e: int(frames.get(e, 0)) for e in EXPRESSIONS if isinstance(frames.get(e, 0), int)},
-                      sticker_hue=None if hue is None else float(hue))
+    return Prototypes(
+        points=points,
+        user=user,
+        source=where,
+        frames={e: int(frames.get(e, 0)) for e in EXPRESSIONS if isinstance(frames.get(e, 0), int)},
+        sticker_hue=None if hue is None else float(hue),
+    )

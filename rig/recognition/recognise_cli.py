@@ -43,8 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     if problem:
         print(f"warning: {problem}; using the built-in prototypes", file=sys.stderr)
     elif prototypes.user is None:
-        print(f"warning: no calibration for {user!r}; using the built-in prototypes (an average face)",
-              file=sys.stderr)
+        print(f"warning: no calibration for {user!r}; using the built-in prototypes (an average face)", file=sys.stderr)
     tracker = make_tracker(cfg.camera, prototypes)
     try:
         count = write_table(recognise_video(args.video, tracker, make_recognizer(cfg.camera, prototypes)), args.out)

@@ -45,8 +45,12 @@ class Reading:
 
 
 class Recognizer:
-    def __init__(self, prototypes: Prototypes, weights: Sequence[float] = DEFAULT_WEIGHTS,
-                 temperature: float = DEFAULT_TEMPERATURE) -> None:
+    def __init__(
+        self,
+        prototypes: Prototypes,
+        weights: Sequence[float] = DEFAULT_WEIGHTS,
+        temperature: float = DEFAULT_TEMPERATURE,
+    ) -> None:
         weights = np.asarray(weights, dtype=float)
         if weights.shape != (N_POINTS,) or (weights < 0).any() or weights.sum() <= 0:
             raise ValueError(f"point weights must be {N_POINTS} numbers >= 0 with a positive sum, got {weights}")
@@ -63,7 +67,7 @@ class Recognizer:
         if not constellation.found or w.sum() <= 0:
             return None
         diff = self._stack[:, present] - constellation.points[present][None]
-        squared = (diff ** 2).sum(axis=2)  # (3, n_present)
+        squared = (diff**2).sum(axis=2)  # (3, n_present)
         return np.sqrt((squared * w[present]).sum(axis=1) / w.sum())
 
     def recognise(self, constellation: Constellation) -> Reading:
@@ -76,5 +80,6 @@ class Recognizer:
         p /= p.sum()
         intensities = {e: float(v) for e, v in zip(EXPRESSIONS, p)}
         dominant = EXPRESSIONS[int(np.argmax(p))]
-        return Reading(True, intensities, dominant, constellation.confidence,
-                       {e: float(v) for e, v in zip(EXPRESSIONS, d)})
+        return Reading(
+            True, intensities, dominant, constellation.confidence, {e: float(v) for e, v in zip(EXPRESSIONS, d)}
+        )

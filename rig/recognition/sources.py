@@ -74,8 +74,13 @@ class WebcamSource:
     name = "webcam"
     every_frame = False
 
-    def __init__(self, device: str = DEFAULTS.camera.device, width: int = DEFAULTS.camera.width,
-                 height: int = DEFAULTS.camera.height, fps: float = DEFAULTS.camera.fps) -> None:
+    def __init__(
+        self,
+        device: str = DEFAULTS.camera.device,
+        width: int = DEFAULTS.camera.width,
+        height: int = DEFAULTS.camera.height,
+        fps: float = DEFAULTS.camera.fps,
+    ) -> None:
         self.device = int(device) if device.isdigit() else device
         self.width, self.height, self.fps = width, height, fps
         self._capture: cv2.VideoCapture | None = None
@@ -177,8 +182,9 @@ def parse_script(text: str) -> list[tuple[dict[str, float], float]]:
         for term in what.split("+"):
             name, eq, weight = term.strip().partition("=")
             if name not in EXPRESSIONS:
-                raise ValueError(f"script segment {item!r}: unknown expression {name!r}; allowed: "
-                                 f"{', '.join(EXPRESSIONS)}")
+                raise ValueError(
+                    f"script segment {item!r}: unknown expression {name!r}; allowed: {', '.join(EXPRESSIONS)}"
+                )
             blend[name] = float(weight) if eq else 1.0
         duration = float(seconds)
         if duration <= 0 or sum(blend.values()) <= 0:
@@ -213,11 +219,19 @@ class SyntheticFaceSource:
     name = "synthetic"
     every_frame = False
 
-    def __init__(self, width: int = DEFAULTS.camera.width, height: int = DEFAULTS.camera.height,
-                 fps: float = DEFAULTS.camera.fps, sticker_hue: int = DEFAULTS.camera.synthetic_hue,
-                 noise: float = DEFAULTS.camera.synthetic_noise, motion: float = DEFAULTS.camera.synthetic_motion,
-                 script: ExpressionScript | None = None,
-                 identity: FaceIdentity | None = None, seed: int = 0, look: str = "stickers") -> None:
+    def __init__(
+        self,
+        width: int = DEFAULTS.camera.width,
+        height: int = DEFAULTS.camera.height,
+        fps: float = DEFAULTS.camera.fps,
+        sticker_hue: int = DEFAULTS.camera.synthetic_hue,
+        noise: float = DEFAULTS.camera.synthetic_noise,
+        motion: float = DEFAULTS.camera.synthetic_motion,
+        script: ExpressionScript | None = None,
+        identity: FaceIdentity | None = None,
+        seed: int = 0,
+        look: str = "stickers",
+    ) -> None:
         """`look`: "stickers" (the rendered face with 9 blue stickers) or "photo" (a real photograph warped
         to the expression, for the markerless tracker; `rig.recognition.photo_face`, needs scikit-image)."""
         self.width, self.height = width, height
@@ -253,7 +267,8 @@ class SyntheticFaceSource:
         two_pi = 2 * np.pi
         cx, cy = self.width / 2, self.height * 0.52
         return FaceScene(
-            width=self.width, height=self.height,
+            width=self.width,
+            height=self.height,
             center=(cx + m * 50 * np.sin(two_pi * 0.13 * t), cy + m * 30 * np.sin(two_pi * 0.07 * t + 1)),
             scale=(self.height / 480) * float(np.exp(m * 0.15 * np.sin(two_pi * 0.05 * t))),
             roll_deg=m * 12 * np.sin(two_pi * 0.11 * t + 2),
@@ -274,8 +289,7 @@ class SyntheticFaceSource:
         self._pacer.wait()
         return self.render_now()
 
-    def render_now(self, blend: Mapping[str, float] | None = None,
-                   move: tuple[str, int, int] | None = None) -> Frame:
+    def render_now(self, blend: Mapping[str, float] | None = None, move: tuple[str, int, int] | None = None) -> Frame:
         """One frame, unpaced: of `blend` (a reaction to `move`) when given, else of what the face shows now
         (frame per move renders one for each move this way)."""
         # One stamp for the choice and the pixels: the expression is read, then rendered from that reading,
@@ -287,6 +301,7 @@ class SyntheticFaceSource:
         blend = dict(blend)
         if self.look == "photo":
             from rig.recognition.photo_face import render_photo  # scikit-image: only for this look
+
             image = render_photo(blend, self.scene_at(t), self._rng)
         else:
             image, _ = render(blend, self.scene_at(t), self._rng)
@@ -308,6 +323,7 @@ class HeadFilmSource(SyntheticFaceSource):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         from firmware_protocol.joints import NEUTRAL_RGB
+
         self._joints: dict[str, float] = {}
         self._rgb: tuple[int, int, int] = NEUTRAL_RGB
 
@@ -317,6 +333,7 @@ class HeadFilmSource(SyntheticFaceSource):
         if blend:
             from rig.head.pad import pad_to_pose
             from rig.emotion.tdrl import calibration_pads
+
             pose = pad_to_pose(*calibration_pads()[max(blend, key=blend.get)])
             self.show(pose.joints, pose.rgb)
 
@@ -325,18 +342,24 @@ class HeadFilmSource(SyntheticFaceSource):
         with self._lock:
             self._joints, self._rgb = dict(joints), tuple(rgb)
 
-    def render_now(self, blend: Mapping[str, float] | None = None,
-                   move: tuple[str, int, int] | None = None) -> Frame:
+    def render_now(self, blend: Mapping[str, float] | None = None, move: tuple[str, int, int] | None = None) -> Frame:
         """One frame of the head as it is now (`blend` is ignored: the head shows what it shows)."""
         stamp = time.time()
         with self._lock:
             joints, rgb = self._joints, self._rgb
         return self.film(joints, rgb, time.monotonic() - self._t0, stamp, move)
 
-    def film(self, joints: Mapping[str, float], rgb: tuple[int, int, int], t: float, stamp: float | None = None,
-             move: tuple[str, int, int] | None = None) -> Frame:
+    def film(
+        self,
+        joints: Mapping[str, float],
+        rgb: tuple[int, int, int],
+        t: float,
+        stamp: float | None = None,
+        move: tuple[str, int, int] | None = None,
+    ) -> Frame:
         """The frame of a given pose at scene time `t` (seconds: the sway and light follow it)."""
         from rig.recognition.head_render import render_head
+
         image, _ = render_head(joints, rgb, self.scene_at(t), self._rng, marker_hue=self.sticker_hue)
         self._count += 1
         return Frame(image, time.time() if stamp is None else stamp, self._count, move=move)

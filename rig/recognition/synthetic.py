@@ -51,8 +51,10 @@ class FaceIdentity:
             offsets = rng.normal(0.0, shape_sigma, (N_POINTS, 2))
             offsets[0] = 0.0  # the nose defines the origin
             identity = cls(offsets=offsets, amplitude=float(rng.uniform(0.8, 1.25)))
-            if all(_min_gap(blend_points({e: 1.0}, identity.base, identity.amplitude)) >= MIN_STICKER_GAP
-                   for e in EXPRESSIONS):
+            if all(
+                _min_gap(blend_points({e: 1.0}, identity.base, identity.amplitude)) >= MIN_STICKER_GAP
+                for e in EXPRESSIONS
+            ):
                 return identity
 
     @property
@@ -82,8 +84,9 @@ class FaceScene:
         return replace(self, **changes)
 
 
-def random_scene(rng: np.random.Generator, base: FaceScene | None = None, motion: float = 1.0,
-                 noise: float = 1.0) -> FaceScene:
+def random_scene(
+    rng: np.random.Generator, base: FaceScene | None = None, motion: float = 1.0, noise: float = 1.0
+) -> FaceScene:
     """A scene with head motion, lighting, blur and noise drawn around `base` (scaled by motion/noise)."""
     base = base or FaceScene()
     return base.with_(
@@ -119,8 +122,9 @@ def _fixed(points: np.ndarray) -> np.ndarray:
     return np.round(points * (1 << SUBPIXEL_BITS)).astype(np.int32).reshape(-1, 1, 2)
 
 
-def render(blend: Mapping[str, float], scene: FaceScene | None = None,
-           rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+def render(
+    blend: Mapping[str, float], scene: FaceScene | None = None, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Render one BGR frame; return (image, true sticker centres in image pixels, shape (9, 2))."""
     scene = scene or FaceScene()
     rng = rng or np.random.default_rng()
@@ -142,8 +146,18 @@ def render(blend: Mapping[str, float], scene: FaceScene | None = None,
         poly(_ellipse(side * 42, brow_y + 30, 20, 9), EYE_WHITE_BGR)
         poly(_ellipse(side * 42, brow_y + 30, 7, 7), IRIS_BGR)
     left, right, upper, lower = stickers[5], stickers[6], stickers[7], stickers[8]
-    lips = np.array([left, (left + upper) / 2 + (0, -3), upper + (0, 4), (right + upper) / 2 + (0, -3), right,
-                     (right + lower) / 2 + (0, 3), lower + (0, -4), (left + lower) / 2 + (0, 3)])
+    lips = np.array(
+        [
+            left,
+            (left + upper) / 2 + (0, -3),
+            upper + (0, 4),
+            (right + upper) / 2 + (0, -3),
+            right,
+            (right + lower) / 2 + (0, 3),
+            lower + (0, -4),
+            (left + lower) / 2 + (0, 3),
+        ]
+    )
     poly(lips, LIP_BGR)
     poly(np.array([(0, -45), (-8, -5), (0, 4), (8, -5)], float), (135, 165, 210))  # nose ridge shading
 
@@ -151,8 +165,9 @@ def render(blend: Mapping[str, float], scene: FaceScene | None = None,
     sticker_bgr = cv2.cvtColor(np.uint8([[[scene.sticker_hue, 220, 230]]]), cv2.COLOR_HSV2BGR)[0, 0]
     radius = int(round(STICKER_RADIUS * scene.scale * (1 << SUBPIXEL_BITS)))
     for cx, cy in _fixed(centres).reshape(-1, 2):
-        cv2.circle(image, (int(cx), int(cy)), radius, tuple(int(v) for v in sticker_bgr), -1, cv2.LINE_AA,
-                   SUBPIXEL_BITS)
+        cv2.circle(
+            image, (int(cx), int(cy)), radius, tuple(int(v) for v in sticker_bgr), -1, cv2.LINE_AA, SUBPIXEL_BITS
+        )
 
     return film(image, scene, rng), centres
 

@@ -25,8 +25,14 @@ import cv2
 import numpy as np
 
 from rig.config import DEFAULTS
-from rig.recognition.face_geometry import (EXPRESSION_OFFSETS, N_POINTS, NOSE, POINT_NAMES, canonical_prototypes,
-                                          to_face_frame)
+from rig.recognition.face_geometry import (
+    EXPRESSION_OFFSETS,
+    N_POINTS,
+    NOSE,
+    POINT_NAMES,
+    canonical_prototypes,
+    to_face_frame,
+)
 
 
 @dataclass(frozen=True)
@@ -98,7 +104,8 @@ def detect_blob_shapes(image: np.ndarray, settings: TrackerSettings) -> tuple[np
     width, height = stats[keep, cv2.CC_STAT_WIDTH], stats[keep, cv2.CC_STAT_HEIGHT]
     ellipse = np.pi / 4 * width * height
     roundness = np.minimum(areas[keep] / ellipse, ellipse / np.maximum(areas[keep], 1)) * (
-        np.minimum(width, height) / np.maximum(width, height))
+        np.minimum(width, height) / np.maximum(width, height)
+    )
     return centroids[1:][keep], areas[keep], roundness
 
 
@@ -271,7 +278,7 @@ def similarity(source: np.ndarray, target: np.ndarray, weights: np.ndarray | Non
     w = w / w.sum()
     mu_s, mu_t = w @ source, w @ target
     a, b = source - mu_s, target - mu_t
-    variance = float((w * (a ** 2).sum(axis=1)).sum())
+    variance = float((w * (a**2).sum(axis=1)).sum())
     if len(source) < 2 or variance < 1e-9:
         return Similarity(1.0, 0.0, mu_t - mu_s)
     # Complex-number form: b ~ z * a with z = scale * exp(i angle).
@@ -288,8 +295,9 @@ def apply(transform: Similarity, points: np.ndarray) -> np.ndarray:
     return transform.scale * points @ np.array([[c, -s], [s, c]]).T + transform.shift
 
 
-def sticker_hue(image: np.ndarray, constellation: Constellation, settings: TrackerSettings,
-                search: int = 45) -> float | None:
+def sticker_hue(
+    image: np.ndarray, constellation: Constellation, settings: TrackerSettings, search: int = 45
+) -> float | None:
     """Median hue of the saturated pixels on the tracked stickers (within `search` of the configured hue),
     or None when there are too few: what this user's stickers look like through this camera."""
     if not constellation.found:
@@ -299,7 +307,7 @@ def sticker_hue(image: np.ndarray, constellation: Constellation, settings: Track
     hues = []
     for x, y in constellation.image_points[constellation.present]:
         x0, y0 = int(round(x)), int(round(y))
-        patch = hsv[max(0, y0 - radius):y0 + radius + 1, max(0, x0 - radius):x0 + radius + 1].reshape(-1, 3)
+        patch = hsv[max(0, y0 - radius) : y0 + radius + 1, max(0, x0 - radius) : x0 + radius + 1].reshape(-1, 3)
         patch = patch[(patch[:, 1] >= settings.min_saturation) & (patch[:, 2] >= settings.min_value)]
         offset = (patch[:, 0].astype(int) - settings.sticker_hue + 90) % 180 - 90  # wraps around 0/180
         hues.extend(offset[np.abs(offset) <= search])

@@ -83,8 +83,14 @@ def wrap_payload(key: str, payload: bytes, publish_time_ns: int) -> bytes:
     if not is_image(key):
         return payload
     sec, nsec = divmod(publish_time_ns, 1_000_000_000)
-    return json.dumps({"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": "camera", "format": "jpeg",
-                       "data": base64.b64encode(payload).decode()}).encode()
+    return json.dumps(
+        {
+            "timestamp": {"sec": sec, "nsec": nsec},
+            "frame_id": "camera",
+            "format": "jpeg",
+            "data": base64.b64encode(payload).decode(),
+        }
+    ).encode()
 
 
 def unwrap_payload(key: str, stored: bytes) -> bytes:

@@ -98,16 +98,20 @@ def report(result: RecordingCheck) -> list[str]:
     lines = []
     for part in result.parts:
         end = f"torn tail ({part.torn}): read to its last complete chunk" if part.torn else "complete"
-        lines.append(f"{part.path.name}: {part.messages} messages, {part.refilled} refilled from caches "
-                     f"({part.repeats} repeats of an earlier part left out), {end}")
+        lines.append(
+            f"{part.path.name}: {part.messages} messages, {part.refilled} refilled from caches "
+            f"({part.repeats} repeats of an earlier part left out), {end}"
+        )
         if part.disk_gap:
             lines.append(f"  after a full disk: {json.dumps(part.disk_gap)}")
     lines.append("messages per key:")
     lines += [f"  {key:<22} {n:>9}" for key, n in sorted(result.counts.items())]
     if result.gaps:
         lines.append(f"gaps: {len(result.gaps)} (messages the recorder knows it did not record)")
-        lines += [f"  {g.reason}: {g.count} on {g.key or '?'} ({g.source or 'recorder'}) at {g.start:.3f}"
-                  for g in result.gaps]
+        lines += [
+            f"  {g.reason}: {g.count} on {g.key or '?'} ({g.source or 'recorder'}) at {g.start:.3f}"
+            for g in result.gaps
+        ]
     else:
         lines.append("gaps: none recorded")
     if result.backwards:
@@ -116,8 +120,10 @@ def report(result: RecordingCheck) -> list[str]:
         lines.append("trials: not checked (not a session directory with trials.jsonl)")
     elif result.trials_missing:
         shown = ", ".join(f"run {r} trial {t}" for r, t in result.trials_missing[:20])
-        lines.append(f"trials: {len(result.trials_missing)} of {len(result.trials_expected)} in trials.jsonl are "
-                     f"NOT in the recording: {shown}")
+        lines.append(
+            f"trials: {len(result.trials_missing)} of {len(result.trials_expected)} in trials.jsonl are "
+            f"NOT in the recording: {shown}"
+        )
     else:
         lines.append(f"trials: all {len(result.trials_expected)} of trials.jsonl are in the recording")
     return lines

@@ -26,8 +26,11 @@ log = logging.getLogger("earl.replay")
 
 
 def _source_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("source", metavar="SESSION_OR_FILE",
-                        help="a recording-NNN.mcap, a session directory, or a session name under rig.session_dir")
+    parser.add_argument(
+        "source",
+        metavar="SESSION_OR_FILE",
+        help="a recording-NNN.mcap, a session directory, or a session name under rig.session_dir",
+    )
     add_config_arguments(parser)
 
 
@@ -46,8 +49,12 @@ def _load(args: argparse.Namespace, prog: str) -> tuple[RigConfig, list[Path]] |
 def replay_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl replay", description="publish a recording back onto the bus")
     _source_argument(parser)
-    parser.add_argument("--speed", type=float, default=1.0,
-                        help="playback speed: 2 = twice as fast, 0 = as fast as possible (default 1)")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="playback speed: 2 = twice as fast, 0 = as fast as possible (default 1)",
+    )
     parser.add_argument("--rig-id", help="publish as this rig (default: rig.rig_id)")
     args = parser.parse_args(argv)
     if args.speed < 0:
@@ -71,8 +78,14 @@ def replay_main(argv: list[str] | None = None) -> int:
             print(f"earl replay: {e}", file=sys.stderr)
             return 1
         meta = read_metadata(parts[0])
-        log.info("replaying session %s (rig %s, %d part(s)) onto rig %s at speed %s",
-                 meta.get("session", "?"), meta.get("rig_id", "?"), len(parts), bus.rig_id, args.speed)
+        log.info(
+            "replaying session %s (rig %s, %d part(s)) onto rig %s at speed %s",
+            meta.get("session", "?"),
+            meta.get("rig_id", "?"),
+            len(parts),
+            bus.rig_id,
+            args.speed,
+        )
         sent = replay(bus, read_recording(args.source, cfg.rig.session_dir), speed=args.speed, stop=stop)
         log.info("replayed %d messages", sent)
     return 0
@@ -96,8 +109,11 @@ def export_main(argv: list[str] | None = None) -> int:
 def recording_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="earl recording", description="look into a session's recording")
     commands = parser.add_subparsers(dest="command", required=True)
-    check = commands.add_parser("check", help="counts per key, parts, torn tails, gaps, and whether every trial "
-                                "of the session's trials.jsonl is in the recording (exit 1 if one is not)")
+    check = commands.add_parser(
+        "check",
+        help="counts per key, parts, torn tails, gaps, and whether every trial "
+        "of the session's trials.jsonl is in the recording (exit 1 if one is not)",
+    )
     _source_argument(check)
     args = parser.parse_args(argv)
     loaded = _load(args, "earl recording check")

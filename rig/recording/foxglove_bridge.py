@@ -17,8 +17,18 @@ import math
 
 import foxglove
 from foxglove.channels import CompressedImageChannel, SceneUpdateChannel
-from foxglove.messages import (ArrowPrimitive, Color, CompressedImage, CubePrimitive, Pose, Quaternion,
-                               SceneEntity, SceneUpdate, Timestamp, Vector3)
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CompressedImage,
+    CubePrimitive,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    Timestamp,
+    Vector3,
+)
 
 from rig.recording.channels import channel_spec, is_image, topic_of
 from rig.world.maze import CELL_SIZE, FOOD, WALL, MazeError, load_maze
@@ -26,8 +36,12 @@ from rig.world.maze import CELL_SIZE, FOOD, WALL, MazeError, load_maze
 log = logging.getLogger(__name__)
 
 FRAME = "maze"
-COLORS = {"wall": Color(r=0.3, g=0.3, b=0.35, a=1.0), "food": Color(r=0.1, g=0.8, b=0.2, a=1.0),
-          "social": Color(r=0.9, g=0.6, b=0.1, a=0.6), "agent": Color(r=0.2, g=0.5, b=1.0, a=1.0)}
+COLORS = {
+    "wall": Color(r=0.3, g=0.3, b=0.35, a=1.0),
+    "food": Color(r=0.1, g=0.8, b=0.2, a=1.0),
+    "social": Color(r=0.9, g=0.6, b=0.1, a=0.6),
+    "agent": Color(r=0.2, g=0.5, b=1.0, a=1.0),
+}
 
 
 class FoxgloveError(RuntimeError):
@@ -46,28 +60,41 @@ def _yaw(angle: float) -> Quaternion:
 def _cell_cube(i: int, j: int, color: Color, height: float) -> CubePrimitive:
     # world y grows downwards (rows); the scene's y grows upwards, so rows are mirrored
     centre = Vector3(x=(i + 0.5) * CELL_SIZE, y=-(j + 0.5) * CELL_SIZE, z=height / 2)
-    return CubePrimitive(pose=Pose(position=centre, orientation=_yaw(0.0)),
-                         size=Vector3(x=CELL_SIZE, y=CELL_SIZE, z=height), color=color)
+    return CubePrimitive(
+        pose=Pose(position=centre, orientation=_yaw(0.0)), size=Vector3(x=CELL_SIZE, y=CELL_SIZE, z=height), color=color
+    )
 
 
 def maze_scene(name: str, log_ns: int) -> SceneUpdate:
     maze = load_maze(name)
-    cubes = [_cell_cube(i, j, COLORS["wall"], CELL_SIZE) for j in range(maze.height) for i in range(maze.width)
-             if maze.kind[j, i] == WALL]
-    cubes += [_cell_cube(i, j, COLORS["food"], CELL_SIZE * 0.1) for j in range(maze.height)
-              for i in range(maze.width) if maze.kind[j, i] == FOOD]
+    cubes = [
+        _cell_cube(i, j, COLORS["wall"], CELL_SIZE)
+        for j in range(maze.height)
+        for i in range(maze.width)
+        if maze.kind[j, i] == WALL
+    ]
+    cubes += [
+        _cell_cube(i, j, COLORS["food"], CELL_SIZE * 0.1)
+        for j in range(maze.height)
+        for i in range(maze.width)
+        if maze.kind[j, i] == FOOD
+    ]
     cubes += [_cell_cube(i, j, COLORS["social"], CELL_SIZE * 0.1) for i, j in maze.social]
     return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(log_ns), frame_id=FRAME, id="maze", cubes=cubes)])
 
 
 def agent_scene(step: dict, log_ns: int) -> SceneUpdate:
     angle = step["heading"] * 2 * math.pi / 16  # heading 0 east, counter-clockwise
-    pose = Pose(position=Vector3(x=float(step["x"]), y=-float(step["y"]), z=CELL_SIZE * 0.5),
-                orientation=_yaw(angle))
-    arrow = ArrowPrimitive(pose=pose, shaft_length=CELL_SIZE * 0.4, shaft_diameter=CELL_SIZE * 0.15,
-                           head_length=CELL_SIZE * 0.3, head_diameter=CELL_SIZE * 0.35, color=COLORS["agent"])
-    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(log_ns), frame_id=FRAME, id="agent",
-                                             arrows=[arrow])])
+    pose = Pose(position=Vector3(x=float(step["x"]), y=-float(step["y"]), z=CELL_SIZE * 0.5), orientation=_yaw(angle))
+    arrow = ArrowPrimitive(
+        pose=pose,
+        shaft_length=CELL_SIZE * 0.4,
+        shaft_diameter=CELL_SIZE * 0.15,
+        head_length=CELL_SIZE * 0.3,
+        head_diameter=CELL_SIZE * 0.35,
+        color=COLORS["agent"],
+    )
+    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(log_ns), frame_id=FRAME, id="agent", arrows=[arrow])])
 
 
 class FoxgloveBridge:
@@ -93,16 +120,22 @@ class FoxgloveBridge:
         """Forward one sample; anything wrong with it is logged by the bus, never raised here."""
         if is_image(key):
             channel = self._images.get(key) or self._images.setdefault(key, CompressedImageChannel(topic_of(key)))
-            channel.log(CompressedImage(timestamp=_stamp(log_ns), frame_id="camera", data=payload, format="jpeg"),
-                        log_time=log_ns)
+            channel.log(
+                CompressedImage(timestamp=_stamp(log_ns), frame_id="camera", data=payload, format="jpeg"),
+                log_time=log_ns,
+            )
             return
         channel = self._channels.get(key)
         if channel is None:
             spec = channel_spec(key)
-            schema = (foxglove.Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
-                      if spec.schema_name else None)  # schemaless: raw bytes of a key the rig does not define
-            channel = self._channels[key] = foxglove.Channel(topic_of(key), schema=schema,
-                                                             message_encoding=spec.message_encoding or "json")
+            schema = (
+                foxglove.Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
+                if spec.schema_name
+                else None
+            )  # schemaless: raw bytes of a key the rig does not define
+            channel = self._channels[key] = foxglove.Channel(
+                topic_of(key), schema=schema, message_encoding=spec.message_encoding or "json"
+            )
         channel.log(payload, log_time=log_ns)
         try:
             if key == "agent/status":

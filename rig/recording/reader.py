@@ -75,8 +75,7 @@ def read_part(path: str | os.PathLike, ending: dict[str, str] | None = None) -> 
                     channels[record.id] = record
                 elif isinstance(record, Message):
                     key = key_of(channels[record.channel_id].topic)
-                    yield Recorded(key, unwrap_payload(key, record.data), record.log_time, record.publish_time,
-                                   path)
+                    yield Recorded(key, unwrap_payload(key, record.data), record.log_time, record.publish_time, path)
                 elif isinstance(record, Footer):
                     if ending is not None:
                         del ending["torn"]
@@ -90,8 +89,13 @@ def read_part(path: str | os.PathLike, ending: dict[str, str] | None = None) -> 
                 log.warning("%s ends early (%s): read up to its last complete chunk", path, why)
 
 
-def read_recording(path: str | os.PathLike, session_root: str | os.PathLike | None = None, *,
-                   repeats: bool = False, left_out: dict[Path, int] | None = None) -> Iterator[Recorded]:
+def read_recording(
+    path: str | os.PathLike,
+    session_root: str | os.PathLike | None = None,
+    *,
+    repeats: bool = False,
+    left_out: dict[Path, int] | None = None,
+) -> Iterator[Recorded]:
     """Every message of a file or session, part after part, each part in time order.
 
     A restarted recorder begins its part with what it refilled from the publishers' caches (published

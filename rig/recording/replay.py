@@ -36,8 +36,10 @@ class ReplayError(RuntimeError):
 def check_target(bus: Bus, timeout: float = 1.0) -> None:
     live = sorted(LIVE_CONSUMERS & bus.alive(timeout=timeout))
     if live:
-        raise ReplayError(f"rig {bus.rig_id} is live ({', '.join(live)} running): a replay there would feed "
-                          f"them past steps and faces; replay onto another id, e.g. --rig-id {bus.rig_id}-replay")
+        raise ReplayError(
+            f"rig {bus.rig_id} is live ({', '.join(live)} running): a replay there would feed "
+            f"them past steps and faces; replay onto another id, e.g. --rig-id {bus.rig_id}-replay"
+        )
 
 
 def replay_playing(bus: Bus, timeout: float = 1.0) -> bool:
@@ -54,8 +56,7 @@ def marked_as_replay(payload: bytes) -> bytes:
     return messages.encode(status)
 
 
-def replay(bus: Bus, recorded: Iterable[Recorded], *, speed: float = 1.0,
-           stop: threading.Event | None = None) -> int:
+def replay(bus: Bus, recorded: Iterable[Recorded], *, speed: float = 1.0, stop: threading.Event | None = None) -> int:
     """Publish `recorded` on `bus`; returns how many messages went out (stops early when `stop` is set)."""
     stop = stop or threading.Event()
     first_ns = start = None

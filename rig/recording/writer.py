@@ -63,9 +63,14 @@ def next_part_path(session_dir: str | os.PathLike) -> tuple[int, Path]:
 class RecordingWriter:
     """Writes bus messages into one new MCAP file; `close()` finishes it."""
 
-    def __init__(self, path: str | os.PathLike, *, metadata: dict[str, str],
-                 chunk_seconds: float = DEFAULTS.recorder.chunk_seconds,
-                 compression: str = DEFAULTS.recorder.compression) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        metadata: dict[str, str],
+        chunk_seconds: float = DEFAULTS.recorder.chunk_seconds,
+        compression: str = DEFAULTS.recorder.compression,
+    ) -> None:
         self.path = Path(path)
         self.chunk_seconds = chunk_seconds
         self.messages = 0
@@ -97,7 +102,8 @@ class RecordingWriter:
                 schema = self._schemas.get(spec.schema_name)
                 if schema is None:
                     schema = self._schemas[spec.schema_name] = self._mcap.register_schema(
-                        spec.schema_name, spec.schema_encoding, spec.schema_data)
+                        spec.schema_name, spec.schema_encoding, spec.schema_data
+                    )
             channel = self._channels[key] = self._mcap.register_channel(topic_of(key), spec.message_encoding, schema)
         return channel
 
@@ -109,8 +115,13 @@ class RecordingWriter:
         publish_time_ns = log_time_ns if publish_time_ns is None else publish_time_ns
         sequence = self._sequence.get(key, 0)
         self._sequence[key] = sequence + 1
-        self._mcap.add_message(self._channel(key), log_time=log_time_ns, publish_time=publish_time_ns,
-                               data=wrap_payload(key, payload, publish_time_ns), sequence=sequence)
+        self._mcap.add_message(
+            self._channel(key),
+            log_time=log_time_ns,
+            publish_time=publish_time_ns,
+            data=wrap_payload(key, payload, publish_time_ns),
+            sequence=sequence,
+        )
         self.messages += 1
         self._unflushed += 1
 

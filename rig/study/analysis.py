@@ -92,19 +92,42 @@ def window_outcomes(rows: list[dict], window: tuple[int, int]) -> dict[tuple[str
         if window[0] <= r["trial"] <= window[1]:
             cell = cells.setdefault((r["participant"], r["condition"]), {"steps": [], "period": r["period"]})
             cell["steps"].append(float(r["steps"]))
-    return {k: {"y": math.log(np.mean(v["steps"])), "period": v["period"], "trials": len(v["steps"]),
-                "log_steps": [math.log(s) for s in v["steps"]]} for k, v in cells.items() if v["steps"]}
+    return {
+        k: {
+            "y": math.log(np.mean(v["steps"])),
+            "period": v["period"],
+            "trials": len(v["steps"]),
+            "log_steps": [math.log(s) for s in v["steps"]],
+        }
+        for k, v in cells.items()
+        if v["steps"]
+    }
 
 
 def paired(cells: dict[tuple[str, str], dict], conditions: tuple[str, ...]) -> list[PairedResult]:
     baseline, out = conditions[0], []
     people = sorted({p for p, _ in cells})
     for c in conditions[1:]:
-        d = np.array([cells[(p, c)]["y"] - cells[(p, baseline)]["y"] for p in people
-                      if (p, c) in cells and (p, baseline) in cells])
+        d = np.array(
+            [
+                cells[(p, c)]["y"] - cells[(p, baseline)]["y"]
+                for p in people
+                if (p, c) in cells and (p, baseline) in cells
+            ]
+        )
         low, high = bootstrap_ratio_ci(d)
-        out.append(PairedResult(c, baseline, len(d), float(np.exp(d.mean())) if len(d) else float("nan"), low, high,
-                                int((d < 0).sum()), wilcoxon_p(d)))
+        out.append(
+            PairedResult(
+                c,
+                baseline,
+                len(d),
+                float(np.exp(d.mean())) if len(d) else float("nan"),
+                low,
+                high,
+                int((d < 0).sum()),
+                wilcoxon_p(d),
+            )
+        )
     adjusted = holm([r.p_wilcoxon for r in out])
     return [PairedResult(**{**asdict(r), "p_holm": a}) for r, a in zip(out, adjusted)]
 
@@ -120,8 +143,11 @@ def per_participant(cells: dict[tuple[str, str], dict], conditions: tuple[str, .
             if (p, c) in cells and (p, baseline) in cells:
                 a, b = cells[(p, c)], cells[(p, baseline)]
                 entry[f"ratio_{c}"] = float(np.exp(a["y"] - b["y"]))
-                test = stats.mannwhitneyu(a["log_steps"], b["log_steps"]) if min(len(a["log_steps"]),
-                                                                                   len(b["log_steps"])) > 1 else None
+                test = (
+                    stats.mannwhitneyu(a["log_steps"], b["log_steps"])
+                    if min(len(a["log_steps"]), len(b["log_steps"])) > 1
+                    else None
+                )
                 entry[f"p_trials_{c}"] = float(test.pvalue) if test is not None else None
         out.append(entry)
     return out
@@ -134,11 +160,17 @@ def fit_model(cells: dict[tuple[str, str], dict], conditions: tuple[str, ...], d
     import statsmodels.formula.api as smf
 
     if design == "within":
-        frame = pd.DataFrame([{"participant": p, "condition": c, "period": v["period"], "y": v["y"]}
-                              for (p, c), v in cells.items()])
+        frame = pd.DataFrame(
+            [{"participant": p, "condition": c, "period": v["period"], "y": v["y"]} for (p, c), v in cells.items()]
+        )
     else:
-        frame = pd.DataFrame([{"participant": p, "condition": c, "period": 1, "y": y}
-                              for (p, c), v in cells.items() for y in v["log_steps"]])
+        frame = pd.DataFrame(
+            [
+                {"participant": p, "condition": c, "period": 1, "y": y}
+                for (p, c), v in cells.items()
+                for y in v["log_steps"]
+            ]
+        )
     terms = {c: f"c{k}" for k, c in enumerate(conditions[1:], 1) if (frame["condition"] == c).any()}
     for c, column in terms.items():
         frame[column] = (frame["condition"] == c).astype(float)
@@ -158,23 +190,46 @@ def fit_model(cells: dict[tuple[str, str], dict], conditions: tuple[str, ...], d
     for c, column in terms.items():
         coef, low, high = float(fit.params[column]), float(ci.loc[column, 0]), float(ci.loc[column, 1])
         p = float(fit.pvalues[column]) if np.isfinite(fit.pvalues[column]) else None
-        out.append(ModelResult(
-            formula=f"{shown} + (1 | participant)", term=c, coef=coef, ci_low=low, ci_high=high, p=p,
-            ratio=math.exp(coef), ratio_low=math.exp(low), ratio_high=math.exp(high),
-            participants=int(frame["participant"].nunique()), observations=len(frame),
-            converged=bool(getattr(fit, "converged", True)), warnings=notes))
+        out.append(
+            ModelResult(
+                formula=f"{shown} + (1 | participant)",
+                term=c,
+                coef=coef,
+                ci_low=low,
+                ci_high=high,
+                p=p,
+                ratio=math.exp(coef),
+                ratio_low=math.exp(low),
+                ratio_high=math.exp(high),
+                participants=int(frame["participant"].nunique()),
+                observations=len(frame),
+                converged=bool(getattr(fit, "converged", True)),
+                warnings=notes,
+            )
+        )
     return out
 
 
 def analyse_rows(rows: list[dict], window: tuple[int, int], conditions: tuple[str, ...], design: str) -> dict:
     """Everything `earl study analyse` reports, from trial rows (participant, condition, period, trial, steps)."""
     cells = window_outcomes(rows, window)
-    result = {"window": list(window), "design": design, "conditions": list(conditions),
-              "participants": sorted({p for p, _ in cells}), "model": [], "model_error": None,
-              "capped": {c: [sum(1 for r in rows if r["condition"] == c and window[0] <= r["trial"] <= window[1]
-                                 and r.get("capped")),
-                             sum(1 for r in rows if r["condition"] == c and window[0] <= r["trial"] <= window[1])]
-                         for c in conditions}}
+    result = {
+        "window": list(window),
+        "design": design,
+        "conditions": list(conditions),
+        "participants": sorted({p for p, _ in cells}),
+        "model": [],
+        "model_error": None,
+        "capped": {
+            c: [
+                sum(
+                    1 for r in rows if r["condition"] == c and window[0] <= r["trial"] <= window[1] and r.get("capped")
+                ),
+                sum(1 for r in rows if r["condition"] == c and window[0] <= r["trial"] <= window[1]),
+            ]
+            for c in conditions
+        },
+    }
     try:
         result["model"] = [asdict(m) for m in fit_model(cells, conditions, design)]
     except ModelError as e:
@@ -183,9 +238,14 @@ def analyse_rows(rows: list[dict], window: tuple[int, int], conditions: tuple[st
         result["paired"] = [asdict(r) for r in paired(cells, conditions)]
         result["per_participant"] = per_participant(cells, conditions)
     else:
-        result["groups"] = {c: {"participants": sum(1 for _, k in cells if k == c),
-                                "mean_steps": float(np.exp(np.mean([v["y"] for (_, k), v in cells.items() if k == c])))}
-                            for c in conditions if any(k == c for _, k in cells)}
+        result["groups"] = {
+            c: {
+                "participants": sum(1 for _, k in cells if k == c),
+                "mean_steps": float(np.exp(np.mean([v["y"] for (_, k), v in cells.items() if k == c]))),
+            }
+            for c in conditions
+            if any(k == c for _, k in cells)
+        }
     return result
 
 
@@ -204,8 +264,11 @@ def analyse(study: Study, store: StudyStore, out: Path, *, figures: bool = True)
     (out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
     if figures:
         from rig.study.figures import plot_participants, plot_pooled
-        result["figures"] = [str(p.relative_to(out)) for p in
-                             plot_participants(out / "participants", rows, study) + [plot_pooled(out, rows, study)]]
+
+        result["figures"] = [
+            str(p.relative_to(out))
+            for p in plot_participants(out / "participants", rows, study) + [plot_pooled(out, rows, study)]
+        ]
     (out / "report.md").write_text(report(result, study))
     return result
 
@@ -216,32 +279,50 @@ def _p(p: float | None) -> str:
 
 def report(result: dict, study: Study) -> str:
     w = result["window"]
-    lines = [f"# Study {study.name}: analysis", "",
-             f"Design {study.design}, conditions {', '.join(result['conditions'])} (baseline "
-             f"{result['conditions'][0]}); analysis window trials {w[0]}-{w[1]}; {len(result['participants'])} "
-             f"participants analysed, {len(result['left_out_incomplete'])} left out as incomplete "
-             f"({', '.join(result['left_out_incomplete']) or 'none'}), {result['withdrawn']} withdrawn (no data kept).",
-             "", "Outcome: y = log(mean steps over the window) per participant and condition; ratios are "
-             "geometric means of steps against the baseline (below 1: fewer steps, faster learning).",
-             "Window trials that hit the step cap (agent.cap; their steps are the cap, a floor on the truth): "
-             + ", ".join(f"{c} {n}/{total}" for c, (n, total) in result["capped"].items()) + ".", ""]
+    lines = [
+        f"# Study {study.name}: analysis",
+        "",
+        f"Design {study.design}, conditions {', '.join(result['conditions'])} (baseline "
+        f"{result['conditions'][0]}); analysis window trials {w[0]}-{w[1]}; {len(result['participants'])} "
+        f"participants analysed, {len(result['left_out_incomplete'])} left out as incomplete "
+        f"({', '.join(result['left_out_incomplete']) or 'none'}), {result['withdrawn']} withdrawn (no data kept).",
+        "",
+        "Outcome: y = log(mean steps over the window) per participant and condition; ratios are "
+        "geometric means of steps against the baseline (below 1: fewer steps, faster learning).",
+        "Window trials that hit the step cap (agent.cap; their steps are the cap, a floor on the truth): "
+        + ", ".join(f"{c} {n}/{total}" for c, (n, total) in result["capped"].items())
+        + ".",
+        "",
+    ]
     if "paired" in result:
-        lines += ["## Paired comparison (pooled)", "",
-                  "| condition | pairs | ratio | 95% bootstrap CI | fewer steps | Wilcoxon p | Holm p |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            "## Paired comparison (pooled)",
+            "",
+            "| condition | pairs | ratio | 95% bootstrap CI | fewer steps | Wilcoxon p | Holm p |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for r in result["paired"]:
-            lines.append(f"| {r['condition']} vs {r['baseline']} | {r['pairs']} | {r['ratio']:.3f} | "
-                         f"{r['ci_low']:.3f}-{r['ci_high']:.3f} | {r['fewer_steps']}/{r['pairs']} | "
-                         f"{_p(r['p_wilcoxon'])} | {_p(r['p_holm'])} |")
+            lines.append(
+                f"| {r['condition']} vs {r['baseline']} | {r['pairs']} | {r['ratio']:.3f} | "
+                f"{r['ci_low']:.3f}-{r['ci_high']:.3f} | {r['fewer_steps']}/{r['pairs']} | "
+                f"{_p(r['p_wilcoxon'])} | {_p(r['p_holm'])} |"
+            )
         lines += ["", "## Per participant", ""]
         conds = result["conditions"]
-        head = ["participant", *[f"steps {c}" for c in conds], *[f"ratio {c}" for c in conds[1:]],
-                *[f"trials MWU p {c} (descriptive)" for c in conds[1:]]]
+        head = [
+            "participant",
+            *[f"steps {c}" for c in conds],
+            *[f"ratio {c}" for c in conds[1:]],
+            *[f"trials MWU p {c} (descriptive)" for c in conds[1:]],
+        ]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for e in result["per_participant"]:
-            cells = [e["participant"], *[f"{e.get(f'steps_{c}', float('nan')):.1f}" for c in conds],
-                     *[f"{e.get(f'ratio_{c}', float('nan')):.3f}" for c in conds[1:]],
-                     *[_p(e.get(f"p_trials_{c}")) for c in conds[1:]]]
+            cells = [
+                e["participant"],
+                *[f"{e.get(f'steps_{c}', float('nan')):.1f}" for c in conds],
+                *[f"{e.get(f'ratio_{c}', float('nan')):.3f}" for c in conds[1:]],
+                *[_p(e.get(f"p_trials_{c}")) for c in conds[1:]],
+            ]
             lines.append("| " + " | ".join(cells) + " |")
     else:
         lines += ["## Groups", "", "| condition | participants | geometric mean steps |", "|---|---|---|"]
@@ -251,11 +332,14 @@ def report(result: dict, study: Study) -> str:
     if result["model_error"]:
         lines.append(f"Not fitted: {result['model_error']}")
     for m in result["model"]:
-        lines += [f"`{m['formula']}` (statsmodels MixedLM, REML; {m['participants']} participants, "
-                  f"{m['observations']} observations{'' if m['converged'] else ', DID NOT CONVERGE'})", "",
-                  f"- {m['term']} vs {result['conditions'][0]}: coefficient {m['coef']:+.3f} (95% CI "
-                  f"{m['ci_low']:+.3f} to {m['ci_high']:+.3f}, p {_p(m['p'])}): steps ratio {m['ratio']:.3f} "
-                  f"({m['ratio_low']:.3f}-{m['ratio_high']:.3f})"]
+        lines += [
+            f"`{m['formula']}` (statsmodels MixedLM, REML; {m['participants']} participants, "
+            f"{m['observations']} observations{'' if m['converged'] else ', DID NOT CONVERGE'})",
+            "",
+            f"- {m['term']} vs {result['conditions'][0]}: coefficient {m['coef']:+.3f} (95% CI "
+            f"{m['ci_low']:+.3f} to {m['ci_high']:+.3f}, p {_p(m['p'])}): steps ratio {m['ratio']:.3f} "
+            f"({m['ratio_low']:.3f}-{m['ratio_high']:.3f})",
+        ]
         if m["warnings"]:
             lines.append(f"- fit warnings: {'; '.join(m['warnings'])}")
     if result.get("figures"):

@@ -1,14 +1,14 @@
 """`earl study`: run a study with participants (docs/study.md).
 
-    earl study init FILE               write a study file (and its consent text) to edit
-    earl study check FILE              check it; every problem names its key and what is allowed
-    earl study next FILE               enrol the next participant: their pseudonymous id and conditions in order
-    earl study run FILE ID             consent (before anything is recorded), calibration, their next condition
-                                       on the rig (--all: every remaining one); run again to resume
-    earl study status FILE             participants, conditions, completion
-    earl study withdraw FILE ID        delete everything of a participant; an audit line without personal data
-    earl study analyse FILE            paired comparison, mixed-effects model, figures, report
-    earl study export FILE             one Parquet dataset (pseudonymous, no images) and its codebook
+earl study init FILE               write a study file (and its consent text) to edit
+earl study check FILE              check it; every problem names its key and what is allowed
+earl study next FILE               enrol the next participant: their pseudonymous id and conditions in order
+earl study run FILE ID             consent (before anything is recorded), calibration, their next condition
+                                   on the rig (--all: every remaining one); run again to resume
+earl study status FILE             participants, conditions, completion
+earl study withdraw FILE ID        delete everything of a participant; an audit line without personal data
+earl study analyse FILE            paired comparison, mixed-effects model, figures, report
+earl study export FILE             one Parquet dataset (pseudonymous, no images) and its codebook
 """
 
 from __future__ import annotations
@@ -24,12 +24,14 @@ from rig.config import ConfigError
 def _study(path: str):
     from rig.study.schema import load_study
     from rig.study.store import StudyStore
+
     study = load_study(path)
     return study, StudyStore(study)
 
 
 def cmd_init(args) -> int:
     from rig.study.schema import CONSENT_TEMPLATE, TEMPLATE
+
     path = Path(args.file)
     if path.exists() and not args.force:
         print(f"earl study init: {path} exists; --force overwrites it", file=sys.stderr)
@@ -46,15 +48,20 @@ def cmd_init(args) -> int:
 
 def cmd_check(args) -> int:
     from rig.study import assignment
+
     study, store = _study(args.file)
     unit = assignment.complete_unit(study.design, len(study.conditions))
-    print(f"study {study.name}: {study.design} design, {len(study.conditions)} conditions "
-          f"({', '.join(f'{c.name}={c.setting}' for c in study.conditions)}), {study.participants} participants, "
-          f"analysis window trials {study.window[0]}-{study.window[1]}; data in {study.data_dir}")
+    print(
+        f"study {study.name}: {study.design} design, {len(study.conditions)} conditions "
+        f"({', '.join(f'{c.name}={c.setting}' for c in study.conditions)}), {study.participants} participants, "
+        f"analysis window trials {study.window[0]}-{study.window[1]}; data in {study.data_dir}"
+    )
     if study.participants % unit:
-        print(f"warning: study.participants ({study.participants}) is not a multiple of {unit} "
-              f"({'rows of the balanced Latin square' if study.design == 'within' else 'conditions per block'}): "
-              "the last orders will not be balanced")
+        print(
+            f"warning: study.participants ({study.participants}) is not a multiple of {unit} "
+            f"({'rows of the balanced Latin square' if study.design == 'within' else 'conditions per block'}): "
+            "the last orders will not be balanced"
+        )
     if study.design == "within":
         for k, row in enumerate(assignment.schedule(study.design, study.condition_names, study.seed, unit)):
             print(f"  order {k + 1}: {' -> '.join(row)}")
@@ -65,20 +72,33 @@ def cmd_check(args) -> int:
 def cmd_next(args) -> int:
     study, store = _study(args.file)
     p = store.enrol()
-    print(f"{p.id}: {' -> '.join(p.order)}  (slot {p.slot}; write the id, never a name, on the participant's "
-          f"sheet; then `earl study run {args.file} {p.id}`)")
+    print(
+        f"{p.id}: {' -> '.join(p.order)}  (slot {p.slot}; write the id, never a name, on the participant's "
+        f"sheet; then `earl study run {args.file} {p.id}`)"
+    )
     return 0
 
 
 def cmd_run(args) -> int:
     from rig.study.consent import ConsentError
     from rig.study.runner import Visit
+
     study, store = _study(args.file)
-    visit = Visit(study, store, args.id, config=args.config, headless=args.headless, only=args.only, sets=args.set,
-                  stall_seconds=args.stall_seconds, say=lambda line: print(f"earl study: {line}", flush=True))
+    visit = Visit(
+        study,
+        store,
+        args.id,
+        config=args.config,
+        headless=args.headless,
+        only=args.only,
+        sets=args.set,
+        stall_seconds=args.stall_seconds,
+        say=lambda line: print(f"earl study: {line}", flush=True),
+    )
 
     def stop(*_):
         visit.stopping.set()
+
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, stop)
     try:
@@ -92,20 +112,24 @@ def cmd_status(args) -> int:
     study, store = _study(args.file)
     people = store.participants()
     done = 0
-    print(f"study {study.name}: {len(people)} of {study.participants} participants active, "
-          f"{store.withdrawn_count()} withdrawn")
+    print(
+        f"study {study.name}: {len(people)} of {study.participants} participants active, "
+        f"{store.withdrawn_count()} withdrawn"
+    )
     print(f"{'id':<6} {'slot':>4}  {'order':<30} progress")
     for p in people:
         states = store.progress(p)
         from rig.study import consent
+
         record = consent.load(store, p.id)
         complete = all(s.state == "finished" for s in states)
         done += complete
-        progress = ", ".join(f"{s.condition} {s.state}" + (f" ({s.trials} trials)" if s.trials else "")
-                             for s in states)
+        progress = ", ".join(f"{s.condition} {s.state}" + (f" ({s.trials} trials)" if s.trials else "") for s in states)
         video = "no consent yet" if record is None else ("video kept" if record.face_video else "no video")
-        print(f"{p.id:<6} {p.slot:>4}  {' -> '.join(p.order):<30} {progress}; {video}"
-              + ("  COMPLETE" if complete else ""))
+        print(
+            f"{p.id:<6} {p.slot:>4}  {' -> '.join(p.order):<30} {progress}; {video}"
+            + ("  COMPLETE" if complete else "")
+        )
     print(f"{done} complete")
     return 0
 
@@ -114,21 +138,26 @@ def cmd_withdraw(args) -> int:
     study, store = _study(args.file)
     if not args.yes:
         if not sys.stdin.isatty():
-            print("earl study withdraw: deleting is final: give --yes (or run it on a terminal to be asked)",
-                  file=sys.stderr)
+            print(
+                "earl study withdraw: deleting is final: give --yes (or run it on a terminal to be asked)",
+                file=sys.stderr,
+            )
             return 2
         answer = input(f"delete every file of {args.id}, and every analysis and export of {study.name}? [yes/no] ")
         if answer.strip().lower() not in ("y", "yes"):
             print("nothing deleted")
             return 1
     gone = store.withdraw(args.id)
-    print(f"{args.id} withdrawn: {gone['files']} files ({gone['bytes']} bytes) deleted, with every analysis and "
-          "export (rerun them); the audit log records the withdrawal without the id")
+    print(
+        f"{args.id} withdrawn: {gone['files']} files ({gone['bytes']} bytes) deleted, with every analysis and "
+        "export (rerun them); the audit log records the withdrawal without the id"
+    )
     return 0
 
 
 def cmd_analyse(args) -> int:
     from rig.study.analysis import analyse
+
     study, store = _study(args.file)
     out = Path(args.out) if args.out else store.root / "analysis"
     try:
@@ -143,6 +172,7 @@ def cmd_analyse(args) -> int:
 
 def cmd_export(args) -> int:
     from rig.study.export import export
+
     study, store = _study(args.file)
     data, book, n = export(study, store, Path(args.out) if args.out else store.root / "exports")
     print(f"wrote {data} ({n} rows) and {book}")
@@ -150,9 +180,12 @@ def cmd_export(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="earl study", description=__doc__.split("\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="\n".join(__doc__.split("\n")[2:]))
+    parser = argparse.ArgumentParser(
+        prog="earl study",
+        description=__doc__.split("\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(__doc__.split("\n")[2:]),
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     def command(name, func, help_):
@@ -173,10 +206,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--headless", action="store_true", help="no dashboard (simulated participants, scripts)")
     p.add_argument("--only", metavar="NAMES", help="earl up --only: the processes to run (the router always)")
     p.add_argument("--config", metavar="FILE", help="your rig config under the study's (default as earl up)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="a further rig config override (ports, rig id)")
-    p.add_argument("--stall-seconds", type=float, default=0.0, metavar="S",
-                   help="stop the rig when no trial finishes for S seconds (0: never; for scripted runs)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="a further rig config override (ports, rig id)",
+    )
+    p.add_argument(
+        "--stall-seconds",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stop the rig when no trial finishes for S seconds (0: never; for scripted runs)",
+    )
     command("status", cmd_status, "participants, conditions, completion")
     p = command("withdraw", cmd_withdraw, "delete everything of a participant")
     p.add_argument("id", help="the participant's pseudonymous id")
@@ -192,6 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from rig.study.store import StudyStoreError
+
     try:
         return args.func(args)
     except ConfigError as e:

@@ -49,8 +49,16 @@ def parse_answer(text: str | None, what: str) -> bool | None:
     return answer
 
 
-def ask(study: Study, pid: str, *, agree: str | None, face_video: str | None, stdin: IO[str], stdout: IO[str],
-        interactive: bool) -> ConsentRecord:
+def ask(
+    study: Study,
+    pid: str,
+    *,
+    agree: str | None,
+    face_video: str | None,
+    stdin: IO[str],
+    stdout: IO[str],
+    interactive: bool,
+) -> ConsentRecord:
     """The answers from the flags, else asked on the terminal after showing the consent text."""
     agreed = parse_answer(agree, "--consent")
     video = parse_answer(face_video, "--face-video")
@@ -58,8 +66,10 @@ def ask(study: Study, pid: str, *, agree: str | None, face_video: str | None, st
         video = False
     if agreed is None or video is None:
         if not interactive:
-            raise ConsentError("consent not recorded for this participant and no terminal to ask on: give "
-                               "--consent yes|no and --face-video yes|no (the participant's own answers)")
+            raise ConsentError(
+                "consent not recorded for this participant and no terminal to ask on: give "
+                "--consent yes|no and --face-video yes|no (the participant's own answers)"
+            )
         print(f"\n--- consent (version {study.consent.version}), participant {pid} ---\n", file=stdout)
         print(study.consent.text_file.read_text(), file=stdout)
         if agreed is None:

@@ -70,15 +70,24 @@ def plot_pooled(out: Path, rows: list[dict], study: Study) -> Path:
     means = np.full((len(people), len(names)), np.nan)
     for i, p in enumerate(people):
         for j, c in enumerate(names):
-            steps = [r["steps"] for r in rows if r["participant"] == p and r["condition"] == c
-                     and first <= r["trial"] <= last]
+            steps = [
+                r["steps"]
+                for r in rows
+                if r["participant"] == p and r["condition"] == c and first <= r["trial"] <= last
+            ]
             if steps:
                 means[i, j] = np.mean(steps)
     for i in range(len(people)):
         left.plot(range(len(names)), means[i], color="grey", alpha=0.6, marker="o", markersize=3)
     with np.errstate(invalid="ignore"):
-        left.plot(range(len(names)), np.exp(np.nanmean(np.log(means), axis=0)), color="black", linewidth=2.5,
-                  marker="o", label="geometric mean")
+        left.plot(
+            range(len(names)),
+            np.exp(np.nanmean(np.log(means), axis=0)),
+            color="black",
+            linewidth=2.5,
+            marker="o",
+            label="geometric mean",
+        )
     left.set_xticks(range(len(names)), names)
     left.set_yscale("log")
     left.set_ylabel(f"mean steps, trials {first}-{last}")

@@ -56,20 +56,31 @@ def study_line(study: Study, p: Participant, condition: str, states: list[Condit
         steps.append(f"[{s.condition}]" if s.condition == condition else s.condition + mark)
     position = p.order.index(condition) + 1
     video = "face video kept" if face_video else "no face video kept"
-    return (f"study {study.name} · participant {p.id} · condition {position}/{len(p.order)}: {condition} "
-            f"({study.condition(condition).setting}) · plan: {' → '.join(steps)} · {video}")
+    return (
+        f"study {study.name} · participant {p.id} · condition {position}/{len(p.order)}: {condition} "
+        f"({study.condition(condition).setting}) · plan: {' → '.join(steps)} · {video}"
+    )
 
 
-def run_config(study: Study, store: StudyStore, p: Participant, condition: str, consent: ConsentRecord,
-               base: dict[str, Any], break_at: float) -> dict[str, Any]:
+def run_config(
+    study: Study,
+    store: StudyStore,
+    p: Participant,
+    condition: str,
+    consent: ConsentRecord,
+    base: dict[str, Any],
+    break_at: float,
+) -> dict[str, Any]:
     """The whole rig config of one participant's condition (what goes into its config file)."""
     merged = _merge(_merge(base, study.config), study.condition(condition).config)
     fixed = {
         "rig": {"session_dir": str(store.sessions_dir(p.id, condition)), "keep_face_video": consent.face_video},
         "camera": {"calibration_dir": str(store.calibration_dir(p.id)), "user": p.id},
         "agent": {"setting": study.condition(condition).setting, "seed": p.seed},
-        "dashboard": {"study_line": study_line(study, p, condition, store.progress(p), consent.face_video),
-                      "study_break_at": break_at},
+        "dashboard": {
+            "study_line": study_line(study, p, condition, store.progress(p), consent.face_video),
+            "study_break_at": break_at,
+        },
     }
     return _merge(merged, fixed)
 
@@ -85,9 +96,19 @@ def write_run_config(store: StudyStore, p: Participant, condition: str, config: 
 class Visit:
     """Runs one participant's calibration and conditions; `say` gets every line for the experimenter."""
 
-    def __init__(self, study: Study, store: StudyStore, pid: str, *, config: str | None = None,
-                 headless: bool = False, only: str | None = None, sets: list[str] | None = None,
-                 stall_seconds: float = 0.0, say: Callable[[str], None] = print) -> None:
+    def __init__(
+        self,
+        study: Study,
+        store: StudyStore,
+        pid: str,
+        *,
+        config: str | None = None,
+        headless: bool = False,
+        only: str | None = None,
+        sets: list[str] | None = None,
+        stall_seconds: float = 0.0,
+        say: Callable[[str], None] = print,
+    ) -> None:
         self.study, self.store = study, store
         self.p = store.participant(pid)
         self.base = _base_config(config)
@@ -102,15 +123,24 @@ class Visit:
         record = consent_mod.load(self.store, self.p.id)
         if record is not None:
             return record
-        record = consent_mod.ask(self.study, self.p.id, agree=agree, face_video=face_video, stdin=sys.stdin,
-                                 stdout=sys.stdout, interactive=sys.stdin.isatty())
+        record = consent_mod.ask(
+            self.study,
+            self.p.id,
+            agree=agree,
+            face_video=face_video,
+            stdin=sys.stdin,
+            stdout=sys.stdout,
+            interactive=sys.stdin.isatty(),
+        )
         if not record.agreed:
             self.store.withdraw(self.p.id, reason="declined")
             self.say(f"{self.p.id} did not consent: nothing was recorded; their slot goes to the next participant")
             return None
         consent_mod.record(self.store, self.p.id, record)
-        self.say(f"{self.p.id}: consent {record.version} recorded; face video "
-                 f"{'kept' if record.face_video else 'not kept (no camera frame is stored or sent off the machine)'}")
+        self.say(
+            f"{self.p.id}: consent {record.version} recorded; face video "
+            f"{'kept' if record.face_video else 'not kept (no camera frame is stored or sent off the machine)'}"
+        )
         return record
 
     def remaining(self) -> list[str]:
@@ -118,16 +148,35 @@ class Visit:
 
     def calibrate(self, consent: ConsentRecord) -> bool:
         from rig.recognition.prototypes import CalibrationStore
-        if not self.study.plan.calibrate or CalibrationStore(self.store.calibration_dir(self.p.id)).path_for(
-                self.p.id).exists():
+
+        if (
+            not self.study.plan.calibrate
+            or CalibrationStore(self.store.calibration_dir(self.p.id)).path_for(self.p.id).exists()
+        ):
             return True
         condition = self.remaining()[0]
-        path = write_run_config(self.store, self.p, condition,
-                                run_config(self.study, self.store, self.p, condition, consent, self.base, 0.0))
+        path = write_run_config(
+            self.store,
+            self.p,
+            condition,
+            run_config(self.study, self.store, self.p, condition, consent, self.base, 0.0),
+        )
         synthetic = load_config(path).camera.source == "synthetic"
-        self.say(f"{self.p.id}: calibration ({'the synthetic face, automatic' if synthetic else 'hold each expression when asked'})")
-        command = [sys.executable, "-m", "rig.cli", "calibrate", "--user", self.p.id, "--config", str(path),
-                   *(["--auto"] if synthetic else []), *[a for s in self.sets for a in ("--set", s)]]
+        self.say(
+            f"{self.p.id}: calibration ({'the synthetic face, automatic' if synthetic else 'hold each expression when asked'})"
+        )
+        command = [
+            sys.executable,
+            "-m",
+            "rig.cli",
+            "calibrate",
+            "--user",
+            self.p.id,
+            "--config",
+            str(path),
+            *(["--auto"] if synthetic else []),
+            *[a for s in self.sets for a in ("--set", s)],
+        ]
         done = subprocess.run(command, stdin=subprocess.DEVNULL if synthetic else None)
         if done.returncode != 0:
             self.say(f"{self.p.id}: calibration did not finish (exit {done.returncode}); run again to retry")
@@ -142,15 +191,30 @@ class Visit:
         path = write_run_config(self.store, self.p, condition, config)
         total = load_config(path, self.sets).agent.trials
         what = "resuming" if before.state == "running" else "starting"
-        self.say(f"{self.p.id}: {what} condition {condition} (setting {self.study.condition(condition).setting}"
-                 + (f", at trial {before.trials + 1} of {total}" if before.state == "running" else f", {total} trials")
-                 + ")")
-        command = [sys.executable, "-m", "rig.cli", "up", "--config", str(path), "--log-dir",
-                   str(self.store.logs_dir(self.p.id, condition)), *(["--headless"] if self.headless else []),
-                   *(["--only", self.only] if self.only else []), *[a for s in self.sets for a in ("--set", s)]]
-        self.proc = subprocess.Popen(command, stdin=subprocess.DEVNULL if self.headless else None,
-                                     stdout=subprocess.DEVNULL if self.headless else None,
-                                     start_new_session=self.headless)
+        self.say(
+            f"{self.p.id}: {what} condition {condition} (setting {self.study.condition(condition).setting}"
+            + (f", at trial {before.trials + 1} of {total}" if before.state == "running" else f", {total} trials")
+            + ")"
+        )
+        command = [
+            sys.executable,
+            "-m",
+            "rig.cli",
+            "up",
+            "--config",
+            str(path),
+            "--log-dir",
+            str(self.store.logs_dir(self.p.id, condition)),
+            *(["--headless"] if self.headless else []),
+            *(["--only", self.only] if self.only else []),
+            *[a for s in self.sets for a in ("--set", s)],
+        ]
+        self.proc = subprocess.Popen(
+            command,
+            stdin=subprocess.DEVNULL if self.headless else None,
+            stdout=subprocess.DEVNULL if self.headless else None,
+            start_new_session=self.headless,
+        )
         last, last_change, outcome = before.trials, time.monotonic(), "interrupted"
         try:
             while True:
@@ -165,8 +229,10 @@ class Visit:
                     outcome = "finished"
                     break
                 if self.proc.poll() is not None:
-                    self.say(f"{self.p.id}: the rig stopped (exit {self.proc.returncode}) before {condition} "
-                             f"finished; logs in {self.store.logs_dir(self.p.id, condition)}")
+                    self.say(
+                        f"{self.p.id}: the rig stopped (exit {self.proc.returncode}) before {condition} "
+                        f"finished; logs in {self.store.logs_dir(self.p.id, condition)}"
+                    )
                     outcome = "interrupted" if state.state in ("running", "not started") else "failed"
                     break
                 if self.stall_seconds and time.monotonic() - last_change > self.stall_seconds:
@@ -205,7 +271,9 @@ class Visit:
             condition = self.remaining()[0]
             outcome = self.run_condition(condition, consent, started)
             if outcome != "finished":
-                self.say(f"{self.p.id}: {condition} {outcome}; `earl study run {self.study.path} {self.p.id}` resumes it")
+                self.say(
+                    f"{self.p.id}: {condition} {outcome}; `earl study run {self.study.path} {self.p.id}` resumes it"
+                )
                 return 1
             left = self.remaining()
             self.say(f"{self.p.id}: {condition} finished" + (f"; next: {left[0]}" if left else "; all conditions done"))
@@ -213,10 +281,14 @@ class Visit:
                 return 0
             elapsed = (time.time() - started) / 60
             if elapsed > self.study.plan.max_visit_minutes:
-                self.say(f"{self.p.id}: this visit has taken {elapsed:.0f} min, over plan.max_visit_minutes "
-                         f"({self.study.plan.max_visit_minutes:.0f}); consider another day for {left[0]}")
-            self.say(f"BREAK: {self.study.plan.break_minutes:g} minutes before {left[0]} "
-                     f"(plan.break_minutes); then `earl study run {self.study.path} {self.p.id}`")
+                self.say(
+                    f"{self.p.id}: this visit has taken {elapsed:.0f} min, over plan.max_visit_minutes "
+                    f"({self.study.plan.max_visit_minutes:.0f}); consider another day for {left[0]}"
+                )
+            self.say(
+                f"BREAK: {self.study.plan.break_minutes:g} minutes before {left[0]} "
+                f"(plan.break_minutes); then `earl study run {self.study.path} {self.p.id}`"
+            )
             if not all_conditions:
                 return 0
         return 0 if not self.remaining() else 1

@@ -25,8 +25,16 @@ DESIGNS = ("within", "between")
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,39}$")
 PREFIX = re.compile(r"^[A-Za-z]{1,8}$")
 # set by the study for each run (rig.study.runner.run_overrides): a study file cannot move them
-STUDY_KEYS = ("rig.session_dir", "rig.keep_face_video", "camera.calibration_dir", "camera.user", "agent.setting",
-              "agent.seed", "dashboard.study_line", "dashboard.study_break_at")
+STUDY_KEYS = (
+    "rig.session_dir",
+    "rig.keep_face_video",
+    "camera.calibration_dir",
+    "camera.user",
+    "agent.setting",
+    "agent.seed",
+    "dashboard.study_line",
+    "dashboard.study_break_at",
+)
 TABLES = {
     "study": ("name", "design", "participants", "seed", "id_prefix", "data_dir"),
     "conditions": ("name", "setting", "config"),
@@ -120,8 +128,9 @@ def _parse(p: Path, data: dict, problems: list[str]) -> Study | None:
         tables = values if table == "conditions" and isinstance(values, list) else [values]
         for t in tables:
             if not isinstance(t, dict):
-                problems.append(f"[{table}] must be a table" + (" ([[conditions]] entries)" if table == "conditions"
-                                                                 else ""))
+                problems.append(
+                    f"[{table}] must be a table" + (" ([[conditions]] entries)" if table == "conditions" else "")
+                )
             elif keys is not None:
                 for key in sorted(set(t) - set(keys)):
                     problems.append(f"unknown key {table}.{key}; allowed: {', '.join(keys)}")
@@ -137,30 +146,35 @@ def _parse(p: Path, data: dict, problems: list[str]) -> Study | None:
 
     name = get(s, "name", "", str, "a name of letters, digits, '-' or '_' (at most 40)", "study.name")
     if not NAME.match(name):
-        problems.append(f"study.name: {name!r} is not allowed; expected a name of letters, digits, '-' or '_', "
-                        "starting with a letter or digit, at most 40 (it names directories)")
+        problems.append(
+            f"study.name: {name!r} is not allowed; expected a name of letters, digits, '-' or '_', "
+            "starting with a letter or digit, at most 40 (it names directories)"
+        )
     design = get(s, "design", "within", str, " or ".join(DESIGNS), "study.design")
     if design not in DESIGNS:
         problems.append(f"study.design: {design!r} is not allowed; expected {' or '.join(DESIGNS)}")
-    target = get(s, "participants", 0, int, "an integer >= 1 (the target number of participants)",
-                 "study.participants")
+    target = get(s, "participants", 0, int, "an integer >= 1 (the target number of participants)", "study.participants")
     if target < 1:
-        problems.append(f"study.participants: {target!r} is not allowed; expected an integer >= 1 (the target number "
-                        "of participants)")
+        problems.append(
+            f"study.participants: {target!r} is not allowed; expected an integer >= 1 (the target number "
+            "of participants)"
+        )
     seed = get(s, "seed", 0, int, "an integer >= 0", "study.seed")
     if seed < 0:
         problems.append(f"study.seed: {seed!r} is not allowed; expected an integer >= 0")
     prefix = get(s, "id_prefix", "P", str, "1-8 letters", "study.id_prefix")
     if not PREFIX.match(prefix):
         problems.append(f"study.id_prefix: {prefix!r} is not allowed; expected 1-8 letters")
-    data_dir = get(s, "data_dir", f"{name}-data", str, "a directory path (relative to the study file)",
-                   "study.data_dir")
+    data_dir = get(
+        s, "data_dir", f"{name}-data", str, "a directory path (relative to the study file)", "study.data_dir"
+    )
 
     config = data.get("config", {})
     if not isinstance(config, dict):
         config = {}
     rig_cfg = _check_config("config", config, problems)
     from rig.settings import load_settings
+
     try:
         settings = load_settings(rig_cfg.agent.settings_file if rig_cfg is not None else None)
     except ConfigError as e:
@@ -170,8 +184,9 @@ def _parse(p: Path, data: dict, problems: list[str]) -> Study | None:
     conditions: list[Condition] = []
     raw = data.get("conditions", [])
     if not isinstance(raw, list) or not raw:
-        problems.append("[[conditions]]: at least 2 conditions are needed (each a [[conditions]] table with name "
-                        "and setting)")
+        problems.append(
+            "[[conditions]]: at least 2 conditions are needed (each a [[conditions]] table with name and setting)"
+        )
         raw = []
     for k, c in enumerate(raw, 1):
         if not isinstance(c, dict):
@@ -179,8 +194,10 @@ def _parse(p: Path, data: dict, problems: list[str]) -> Study | None:
         where = f"conditions[{k}]"
         cname = get(c, "name", "", str, "a name of letters, digits, '-' or '_'", f"{where}.name")
         if not NAME.match(cname):
-            problems.append(f"{where}.name: {cname!r} is not allowed; expected a name of letters, digits, '-' or "
-                            "'_', starting with a letter or digit, at most 40 (it names a directory)")
+            problems.append(
+                f"{where}.name: {cname!r} is not allowed; expected a name of letters, digits, '-' or "
+                "'_', starting with a letter or digit, at most 40 (it names a directory)"
+            )
         setting = get(c, "setting", "", str, "a setting name", f"{where}.setting")
         if settings and setting not in settings:
             problems.append(f"{where}.setting: {setting!r} is not allowed; expected one of {', '.join(settings)}")
@@ -200,41 +217,57 @@ def _parse(p: Path, data: dict, problems: list[str]) -> Study | None:
     pl = data.get("plan", {}) if isinstance(data.get("plan"), dict) else {}
     plan = Plan(
         calibrate=get(pl, "calibrate", True, bool, "true or false", "plan.calibrate"),
-        break_minutes=float(get(pl, "break_minutes", 5.0, (int, float), "a number of minutes >= 0",
-                                "plan.break_minutes")),
-        remind_after_minutes=float(get(pl, "remind_after_minutes", 45.0, (int, float), "a number of minutes > 0",
-                                       "plan.remind_after_minutes")),
-        max_visit_minutes=float(get(pl, "max_visit_minutes", 120.0, (int, float), "a number of minutes > 0",
-                                    "plan.max_visit_minutes")),
+        break_minutes=float(
+            get(pl, "break_minutes", 5.0, (int, float), "a number of minutes >= 0", "plan.break_minutes")
+        ),
+        remind_after_minutes=float(
+            get(pl, "remind_after_minutes", 45.0, (int, float), "a number of minutes > 0", "plan.remind_after_minutes")
+        ),
+        max_visit_minutes=float(
+            get(pl, "max_visit_minutes", 120.0, (int, float), "a number of minutes > 0", "plan.max_visit_minutes")
+        ),
     )
     for key in ("break_minutes", "remind_after_minutes", "max_visit_minutes"):
         value = getattr(plan, key)
         if value < 0 or (value == 0 and key != "break_minutes"):
-            problems.append(f"plan.{key}: {value!r} is not allowed; expected a number of minutes "
-                            f"{'>= 0' if key == 'break_minutes' else '> 0'}")
+            problems.append(
+                f"plan.{key}: {value!r} is not allowed; expected a number of minutes "
+                f"{'>= 0' if key == 'break_minutes' else '> 0'}"
+            )
 
     co = data.get("consent", {}) if isinstance(data.get("consent"), dict) else {}
-    version = get(co, "version", "", str, "the consent text's version, e.g. \"2026-01\"", "consent.version")
+    version = get(co, "version", "", str, 'the consent text\'s version, e.g. "2026-01"', "consent.version")
     if not version.strip():
-        problems.append("consent.version: missing; expected the consent text's version, e.g. \"2026-01\" (it is "
-                        "recorded with every participant's answers)")
-    text_file = get(co, "text_file", "consent.txt", str, "a text file path (relative to the study file)",
-                    "consent.text_file")
+        problems.append(
+            'consent.version: missing; expected the consent text\'s version, e.g. "2026-01" (it is '
+            "recorded with every participant's answers)"
+        )
+    text_file = get(
+        co, "text_file", "consent.txt", str, "a text file path (relative to the study file)", "consent.text_file"
+    )
     text_path = (p.parent / text_file).expanduser()
     if not text_path.is_file():
-        problems.append(f"consent.text_file: {str(text_path)!r} does not exist; expected the consent text shown to "
-                        "each participant")
-    consent = Consent(version, text_path, get(co, "ask_face_video", True, bool, "true or false",
-                                              "consent.ask_face_video"))
+        problems.append(
+            f"consent.text_file: {str(text_path)!r} does not exist; expected the consent text shown to each participant"
+        )
+    consent = Consent(
+        version, text_path, get(co, "ask_face_video", True, bool, "true or false", "consent.ask_face_video")
+    )
 
     an = data.get("analysis", {}) if isinstance(data.get("analysis"), dict) else {}
     window = an.get("window")
     if window is not None:
         trials = rig_cfg.agent.trials if rig_cfg is not None else 200
-        if not (isinstance(window, list) and len(window) == 2 and all(type(t) is int for t in window)
-                and 1 <= window[0] <= window[1] <= trials):
-            problems.append(f"analysis.window: {window!r} is not allowed; expected [first, last] trials with "
-                            f"1 <= first <= last <= agent.trials ({trials})")
+        if not (
+            isinstance(window, list)
+            and len(window) == 2
+            and all(type(t) is int for t in window)
+            and 1 <= window[0] <= window[1] <= trials
+        ):
+            problems.append(
+                f"analysis.window: {window!r} is not allowed; expected [first, last] trials with "
+                f"1 <= first <= last <= agent.trials ({trials})"
+            )
             window = None
         else:
             window = (window[0], window[1])
@@ -242,13 +275,26 @@ def _parse(p: Path, data: dict, problems: list[str]) -> Study | None:
         social = [settings[c.setting] for c in conditions if c.setting in settings and settings[c.setting].social]
         window = social[0].window if social else None
         if conditions and not social:
-            problems.append("analysis.window: missing; no condition has a critical window to default to, so give "
-                            "[first, last] trials")
+            problems.append(
+                "analysis.window: missing; no condition has a critical window to default to, so give "
+                "[first, last] trials"
+            )
     if problems:
         return None
-    return Study(path=p, name=name, design=design, participants=target, seed=seed, id_prefix=prefix,
-                 data_dir=(p.parent / data_dir).expanduser().resolve(), conditions=tuple(conditions), plan=plan,
-                 consent=consent, window=window, config=config)
+    return Study(
+        path=p,
+        name=name,
+        design=design,
+        participants=target,
+        seed=seed,
+        id_prefix=prefix,
+        data_dir=(p.parent / data_dir).expanduser().resolve(),
+        conditions=tuple(conditions),
+        plan=plan,
+        consent=consent,
+        window=window,
+        config=config,
+    )
 
 
 def _merge(base: dict, extra: dict) -> dict:
@@ -267,8 +313,10 @@ def _check_config(where: str, config: dict, problems: list[str], only: dict | No
         if isinstance(values, dict):
             for key in values:
                 if f"{section}.{key}" in STUDY_KEYS:
-                    problems.append(f"{where}.{section}.{key}: set by the study for each participant and condition; "
-                                    f"remove it (study-set keys: {', '.join(STUDY_KEYS)})")
+                    problems.append(
+                        f"{where}.{section}.{key}: set by the study for each participant and condition; "
+                        f"remove it (study-set keys: {', '.join(STUDY_KEYS)})"
+                    )
     try:
         return build_config(config, source=where)
     except ConfigError as e:
@@ -282,7 +330,7 @@ def flat_overrides(config: dict[str, dict[str, Any]]) -> dict[str, Any]:
     return {f"{section}.{key}": value for section, values in config.items() for key, value in values.items()}
 
 
-TEMPLATE = '''# A study: who does which conditions, in which order, with what consent (docs/study.md).
+TEMPLATE = """# A study: who does which conditions, in which order, with what consent (docs/study.md).
 # `earl study check {file}` checks it; every key is explained in docs/study.md.
 
 [study]
@@ -322,7 +370,7 @@ ask_face_video = true      # ask whether the face video may be kept; false: it i
 # pacing = "frame_per_move"
 # [config.camera]
 # participant_population = "typical"
-'''
+"""
 
 CONSENT_TEMPLATE = """Consent to take part (replace this text with your ethics board's approved wording).
 

@@ -95,8 +95,10 @@ class StudyStore:
         except (ValueError, KeyError, TypeError) as e:
             raise StudyStoreError(f"{path} cannot be read ({e!r}); restore it from your backup") from e
         if data.get("study") != self.study.name:
-            raise StudyStoreError(f"{path} belongs to study {data.get('study')!r}, not {self.study.name!r}: "
-                                  "give this study its own study.data_dir")
+            raise StudyStoreError(
+                f"{path} belongs to study {data.get('study')!r}, not {self.study.name!r}: "
+                "give this study its own study.data_dir"
+            )
         return data["participants"]
 
     def _write(self, entries: list[dict]) -> None:
@@ -125,8 +127,9 @@ class StudyStore:
         for p in self.participants():
             if p.id == pid:
                 return p
-        raise StudyStoreError(f"no active participant {pid!r} in study {self.study.name} (`earl study status` "
-                              "lists them)")
+        raise StudyStoreError(
+            f"no active participant {pid!r} in study {self.study.name} (`earl study status` lists them)"
+        )
 
     def enrol(self) -> Participant:
         """The next pseudonymous id and its slot's conditions (`earl study next`)."""
@@ -135,14 +138,21 @@ class StudyStore:
             held = {e["slot"] for e in entries if e.get("state") == ENROLLED}
             active = len(held)
             if active >= self.study.participants:
-                raise StudyStoreError(f"study {self.study.name} has its {self.study.participants} participants "
-                                      "(study.participants); raise it to enrol more")
+                raise StudyStoreError(
+                    f"study {self.study.name} has its {self.study.participants} participants "
+                    "(study.participants); raise it to enrol more"
+                )
             slot = assignment.next_slot(held)
-            order = assignment.schedule(self.study.design, self.study.condition_names, self.study.seed,
-                                        slot + 1)[slot]
+            order = assignment.schedule(self.study.design, self.study.condition_names, self.study.seed, slot + 1)[slot]
             index = len(entries)
-            p = Participant(id=self.pid_of(index), index=index, slot=slot, order=order, seed=self.study.seed + index,
-                            enrolled=utc_now())
+            p = Participant(
+                id=self.pid_of(index),
+                index=index,
+                slot=slot,
+                order=order,
+                seed=self.study.seed + index,
+                enrolled=utc_now(),
+            )
             entries.append({"state": ENROLLED, **asdict(p), "order": list(order)})
             self._write(entries)
             self.participant_dir(p.id).mkdir(parents=True, exist_ok=True)
@@ -184,8 +194,12 @@ class StudyStore:
                     shutil.rmtree(target)
             entries[index] = {"state": WITHDRAWN}
             self._write(entries)
-        self.audit(reason, files_deleted=files, bytes_deleted=size,
-                   note="the participant's data and every analysis and export were deleted")
+        self.audit(
+            reason,
+            files_deleted=files,
+            bytes_deleted=size,
+            note="the participant's data and every analysis and export were deleted",
+        )
         return {"files": files, "bytes": size}
 
 

@@ -20,8 +20,10 @@ from rig import up
 
 def up_arguments(checkpoint: str, *, wire: bool = False, realtime: bool = False) -> list[str]:
     """The `earl up` arguments of a teaching loop (before the user's own, which override them)."""
-    sets = [f"teacher.channel={'wire' if wire else 'face'}",
-            f"dashboard.expected_processes={['agent', 'teacher'] if wire else ['agent', 'camera', 'teacher', 'head']}"]
+    sets = [
+        f"teacher.channel={'wire' if wire else 'face'}",
+        f"dashboard.expected_processes={['agent', 'teacher'] if wire else ['agent', 'camera', 'teacher', 'head']}",
+    ]
     if not wire:
         sets += ["camera.source=head", "camera.user=head", "head.state_hz=50"]
     if not realtime:
@@ -30,8 +32,11 @@ def up_arguments(checkpoint: str, *, wire: bool = False, realtime: bool = False)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="earl teach", description=__doc__.split("\n\n")[0],
-                                     epilog="other options go to earl up (see earl up --help)")
+    parser = argparse.ArgumentParser(
+        prog="earl teach",
+        description=__doc__.split("\n\n")[0],
+        epilog="other options go to earl up (see earl up --help)",
+    )
     parser.add_argument("checkpoint", help="the parent: a finished run's session directory or checkpoint")
     parser.add_argument("--wire", action="store_true", help="the control arm: valence as a number, no head/camera")
     parser.add_argument("--realtime", action="store_true", help="agent.pacing = realtime instead of frame_per_move")

@@ -51,7 +51,8 @@ class HeadFeed:
     def on_emotion(self, emotion: EmotionState) -> None:
         with self._condition:
             self._emotions[(emotion.run, emotion.trial, emotion.step)] = pad_to_pose(
-                emotion.pleasure, emotion.arousal, emotion.dominance)
+                emotion.pleasure, emotion.arousal, emotion.dominance
+            )
             while len(self._emotions) > EMOTIONS_KEPT:
                 self._emotions.popitem(last=False)
             self._condition.notify_all()
@@ -60,8 +61,9 @@ class HeadFeed:
         pose, state = self._emotions.get(move), self._state
         if pose is None or state is None:
             return False
-        return (_matches(state.commanded, pose.joints, COMMANDED)
-                and _matches(measured_joints(state.measured, state.commanded), pose.joints, SETTLED))
+        return _matches(state.commanded, pose.joints, COMMANDED) and _matches(
+            measured_joints(state.measured, state.commanded), pose.joints, SETTLED
+        )
 
     def wait_for(self, step: AgentStep, timeout: float, stop: threading.Event | None = None) -> bool:
         """Wait until the head shows the parent's reaction to `step` (True) or `timeout` s passed (False)."""
@@ -81,5 +83,4 @@ class HeadFeed:
         if pad is None:
             bus.publish("cmd/head", HeadCommand(action="release"))
         else:
-            bus.publish("cmd/head", HeadCommand(action="override", pleasure=pad[0], arousal=pad[1],
-                                                dominance=pad[2]))
+            bus.publish("cmd/head", HeadCommand(action="override", pleasure=pad[0], arousal=pad[1], dominance=pad[2]))

@@ -49,8 +49,9 @@ def head_source(camera: CameraSection, seed: int = 0) -> HeadFilmSource:
     return cast(HeadFilmSource, make_source(msgspec.structs.replace(camera, source="head"), seed))
 
 
-def calibrate_on_head(camera: CameraSection, store: CalibrationStore, user: str = "head",
-                      params: dict | None = None, seed: int = 0) -> Prototypes:
+def calibrate_on_head(
+    camera: CameraSection, store: CalibrationStore, user: str = "head", params: dict | None = None, seed: int = 0
+) -> Prototypes:
     """The calibration wizard fed with frames of the head holding its neutral, joy and fear poses, as
     `earl calibrate --user head` does live; saved in `store`. RuntimeError when a capture is refused."""
     source = head_source(camera, seed)
@@ -81,11 +82,22 @@ class TeachResult:
     seconds: float = 0.0
 
 
-def run_offline(maze: Maze, parent: Parent, setting: Setting, camera: CameraSection, *, runs: int = 20,
-                trials: int = 100, base_seed: int = 1, cap: int = 5000, variant: str = "default",
-                params: dict | None = None, prototypes: Prototypes | None = None,
-                progress: Callable[[int, int], None] | None = None,
-                on_trial: Callable | None = None) -> TeachResult:
+def run_offline(
+    maze: Maze,
+    parent: Parent,
+    setting: Setting,
+    camera: CameraSection,
+    *,
+    runs: int = 20,
+    trials: int = 100,
+    base_seed: int = 1,
+    cap: int = 5000,
+    variant: str = "default",
+    params: dict | None = None,
+    prototypes: Prototypes | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    on_trial: Callable | None = None,
+) -> TeachResult:
     """Run `runs` pairs of the three arms for `trials` trials (see the module doc)."""
     started = time.monotonic()
     non_social = Setting(name="non-social", magnitude=0.0)

@@ -54,15 +54,18 @@ def _read_any(path: Path) -> tuple[str, dict]:
             if "checkpoint, not a" not in str(e):  # corrupt, altered, not EARL: say so at once
                 raise
     found, _ = checkpoint._decode_any(data, source)
-    raise CheckpointError(f"{source} holds a {found!r} checkpoint; a parent is a trained agent: a live agent's "
-                          f"session (kind {SESSION_KIND!r}) or a LiveRun file (kind {LIVE_RUN_KIND!r})")
+    raise CheckpointError(
+        f"{source} holds a {found!r} checkpoint; a parent is a trained agent: a live agent's "
+        f"session (kind {SESSION_KIND!r}) or a LiveRun file (kind {LIVE_RUN_KIND!r})"
+    )
 
 
 class Parent:
     """The value net of a trained run, evaluated on poses of the same maze (float64, no learning)."""
 
-    def __init__(self, weights: dict[str, np.ndarray], maze: Maze, centre_inputs: bool, source: str,
-                 trials_done: int) -> None:
+    def __init__(
+        self, weights: dict[str, np.ndarray], maze: Maze, centre_inputs: bool, source: str, trials_done: int
+    ) -> None:
         self.maze = maze
         self.source = source
         self.trials_done = trials_done
@@ -86,8 +89,9 @@ class Parent:
         hidden = torch.sigmoid(s @ self.w1.T + self.b1)
         return (hidden @ self.w2 + self.b2).numpy()
 
-    def judge(self, before: tuple[float, float, int], after: tuple[float, float, int], env_reward: float,
-              done: bool) -> Judgement:
+    def judge(
+        self, before: tuple[float, float, int], after: tuple[float, float, int], env_reward: float, done: bool
+    ) -> Judgement:
         v, v_next = self.values(np.array([before, after], dtype=np.float64))
         return judgement(float(v), float(v_next), env_reward, done)
 
@@ -120,11 +124,19 @@ def load_parent(path: str | Path, maze: Maze) -> Parent:
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
         raise CheckpointError(f"{source} does not hold a learner's state ({e!r} missing or malformed)") from e
     if stored_maze != maze.render():
-        raise CheckpointError(f"{source} was trained on another maze than the child's (agent.maze = "
-                              f"{maze.name!r}); a parent judges moves only in the maze it learned")
+        raise CheckpointError(
+            f"{source} was trained on another maze than the child's (agent.maze = "
+            f"{maze.name!r}); a parent judges moves only in the maze it learned"
+        )
     try:
-        live = LiveRun(maze, Setting.from_dict(live_state["setting"]), variant=Variant(**live_state["variant"]),
-                       trials=trials, cap=int(engine["config"]["cap"]), seed=int(live_state["seed"]))
+        live = LiveRun(
+            maze,
+            Setting.from_dict(live_state["setting"]),
+            variant=Variant(**live_state["variant"]),
+            trials=trials,
+            cap=int(engine["config"]["cap"]),
+            seed=int(live_state["seed"]),
+        )
         check_live_state(live_state, live)
         live.load_state_dict(live_state)
     except CheckpointError as e:
@@ -132,6 +144,7 @@ def load_parent(path: str | Path, maze: Maze) -> Parent:
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source} does not load into a learner: {e!r}") from e
     if not live.finished:
-        raise CheckpointError(f"{source} is an unfinished run (at trial {live.trial} of {trials}); a parent must "
-                              "be a finished run")
+        raise CheckpointError(
+            f"{source} is an unfinished run (at trial {live.trial} of {trials}); a parent must be a finished run"
+        )
     return Parent(live.weights(), maze, live.variant.centre_inputs, str(path), trials)

@@ -38,24 +38,44 @@ class ParentEmotion:
         self.emotion = Emotion()
 
     def feel(self, judgement: Judgement, env_reward: float, done: bool, trial: int = 0, step: int = 0) -> Emotion:
-        self.emotion = self.model.step(Transition(env_reward=env_reward, value=judgement.value,
-                                                  next_value=judgement.next_value, td_error=judgement.td_error,
-                                                  done=done, trial=trial, step=step))
+        self.emotion = self.model.step(
+            Transition(
+                env_reward=env_reward,
+                value=judgement.value,
+                next_value=judgement.next_value,
+                td_error=judgement.td_error,
+                done=done,
+                trial=trial,
+                step=step,
+            )
+        )
         return self.emotion
 
-    def watch(self, before: Pose, after: Pose, env_reward: float, done: bool, trial: int = 0,
-              step: int = 0) -> Emotion:
+    def watch(self, before: Pose, after: Pose, env_reward: float, done: bool, trial: int = 0, step: int = 0) -> Emotion:
         return self.feel(self.parent.judge(before, after, env_reward, done), env_reward, done, trial, step)
 
 
-def wire_reading(pad: tuple[float, float, float], pads: dict[str, tuple[float, float, float]],
-                 move: tuple[str, int, int] | None, frame: int) -> FaceExpression:
+def wire_reading(
+    pad: tuple[float, float, float],
+    pads: dict[str, tuple[float, float, float]],
+    move: tuple[str, int, int] | None,
+    frame: int,
+) -> FaceExpression:
     """The wire control: the parent's valence as a reading the child's agent already consumes (no head, no
     camera). The intensities carry the number itself: happy = max(P, 0), fear = max(-P, 0)."""
     pleasure = pad[0]
     happy, fear = min(1.0, max(pleasure, 0.0)), min(1.0, max(-pleasure, 0.0))
     intensities = {"neutral": max(0.0, 1.0 - happy - fear), "happy": happy, "fear": fear}
     t = now()
-    return FaceExpression(frame=frame, capture_time=t, latency_ms=0.0, face_found=True,
-                          intensities={e: intensities[e] for e in EXPRESSIONS}, dominant=meant(pad, pads),
-                          confidence=1.0, user="wire", source="wire", move=move)
+    return FaceExpression(
+        frame=frame,
+        capture_time=t,
+        latency_ms=0.0,
+        face_found=True,
+        intensities={e: intensities[e] for e in EXPRESSIONS},
+        dominant=meant(pad, pads),
+        confidence=1.0,
+        user="wire",
+        source="wire",
+        move=move,
+    )

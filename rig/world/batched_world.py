@@ -9,8 +9,20 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rig.world.gridworld import (FOOD_REWARD, HEADINGS, MOVES, PAD, PERCEPT_SIZE, SENSOR_DX, SENSOR_DY,
-                                 START_HEADING, STEP_DX, STEP_DY, TURN, feature_grid)
+from rig.world.gridworld import (
+    FOOD_REWARD,
+    HEADINGS,
+    MOVES,
+    PAD,
+    PERCEPT_SIZE,
+    SENSOR_DX,
+    SENSOR_DY,
+    START_HEADING,
+    STEP_DX,
+    STEP_DY,
+    TURN,
+    feature_grid,
+)
 from rig.world.maze import CELL_SIZE, FOOD, WALL, Maze
 
 
@@ -32,8 +44,9 @@ class BatchedWorld:
         # The last row/column never serve as top-left (a sensor stays inside the padding), so wrap is harmless.
         nodes = [np.roll(grid, (-dj, -di), axis=(1, 2)) for dj, di in ((0, 0), (0, 1), (1, 0), (1, 1))]
         self.patches = torch.tensor(np.stack(nodes).transpose(2, 3, 0, 1).reshape(-1, 4, 3), **f64)
-        self.kind = torch.tensor(np.pad(maze.kind, PAD, constant_values=WALL), dtype=torch.long,
-                                 device=self.device).reshape(-1)
+        self.kind = torch.tensor(
+            np.pad(maze.kind, PAD, constant_values=WALL), dtype=torch.long, device=self.device
+        ).reshape(-1)
         self.step_offsets = torch.tensor(np.stack([STEP_DX, STEP_DY], axis=1), **f64)  # (16, 2)
         self.sensor_offsets = torch.tensor(np.stack([SENSOR_DX, SENSOR_DY], axis=1), **f64)  # (16, 2, 8)
         self.turn = torch.tensor(TURN, device=self.device)
@@ -59,7 +72,7 @@ class BatchedWorld:
 
     def _padded_index(self, position: torch.Tensor) -> torch.Tensor:
         # A move ends at most one cell outside the grid, inside the padding; the clamp only guards the index.
-        cell = (torch.floor(position / CELL_SIZE).long() + PAD)
+        cell = torch.floor(position / CELL_SIZE).long() + PAD
         i = cell[..., 0].clamp(0, self.grid_w - 1)
         j = cell[..., 1].clamp(0, self.grid_h - 1)
         return j * self.grid_w + i

@@ -71,8 +71,9 @@ class GeodesicField:
         x = torch.as_tensor(x, dtype=torch.float32)
         y = torch.as_tensor(y, dtype=torch.float32, device=x.device)
         if x.device not in self._tables:  # one copy per device, so batched lookups never leave the GPU
-            self._tables[x.device] = tuple(torch.from_numpy(t).to(x.device)
-                                           for t in (self.distance_table, self.direction_table))
+            self._tables[x.device] = tuple(
+                torch.from_numpy(t).to(x.device) for t in (self.distance_table, self.direction_table)
+            )
         table = self._tables[x.device][which]
         col = torch.floor(x / self.resolution).long()
         row = torch.floor(y / self.resolution).long()
@@ -102,8 +103,9 @@ class GeodesicField:
         best = np.full(len(points), np.inf)
         target = np.full((len(points), 2), np.nan)
         for fx, fy in self._foods:
-            nearest = np.stack([np.clip(points[:, 0], fx, fx + CELL_SIZE),
-                                np.clip(points[:, 1], fy, fy + CELL_SIZE)], axis=1)
+            nearest = np.stack(
+                [np.clip(points[:, 0], fx, fx + CELL_SIZE), np.clip(points[:, 1], fy, fy + CELL_SIZE)], axis=1
+            )
             d = np.linalg.norm(nearest - points, axis=1)
             seen = _visible_pairs(points, nearest, self._walls)
             better = seen & (d < best)
@@ -180,7 +182,7 @@ def _blocking_rectangles(maze: Maze) -> np.ndarray:
     near_free = np.zeros_like(wall)
     for dj in (-1, 0, 1):
         for di in (-1, 0, 1):
-            near_free |= padded_free[1 + dj:1 + dj + wall.shape[0], 1 + di:1 + di + wall.shape[1]]
+            near_free |= padded_free[1 + dj : 1 + dj + wall.shape[0], 1 + di : 1 + di + wall.shape[1]]
     boundary = wall & near_free
     rects = []
     for j, i in zip(*np.nonzero(boundary)):

@@ -50,7 +50,7 @@ _FEATURE_ORDER = (PATH, WALL, FOOD)
 def feature_grid(maze: Maze) -> np.ndarray:
     """(3, height + 2*PAD, width + 2*PAD) one-hot (path, wall, food) per cell, padded with wall."""
     kind = np.full((maze.height + 2 * PAD, maze.width + 2 * PAD), WALL, dtype=np.int8)
-    kind[PAD:PAD + maze.height, PAD:PAD + maze.width] = maze.kind
+    kind[PAD : PAD + maze.height, PAD : PAD + maze.width] = maze.kind
     return np.stack([(kind == k).astype(np.float64) for k in _FEATURE_ORDER])
 
 
@@ -108,5 +108,9 @@ def bilinear(grid: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
     j0 = np.floor(v).astype(np.int64)
     a = u - i0
     b = v - j0
-    return ((1 - a) * (1 - b) * grid[:, j0, i0] + a * (1 - b) * grid[:, j0, i0 + 1]
-            + (1 - a) * b * grid[:, j0 + 1, i0] + a * b * grid[:, j0 + 1, i0 + 1])
+    return (
+        (1 - a) * (1 - b) * grid[:, j0, i0]
+        + a * (1 - b) * grid[:, j0, i0 + 1]
+        + (1 - a) * b * grid[:, j0 + 1, i0]
+        + a * b * grid[:, j0 + 1, i0 + 1]
+    )

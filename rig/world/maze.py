@@ -82,8 +82,10 @@ def parse_maze(text: str, name: str = "maze") -> Maze:
             notes.append(f"{name}: line {j + 1} has {len(line)} cells, not {width}; padded with wall")
         for i, ch in enumerate(line):
             if ch not in LEGEND:
-                raise MazeError(f"{name}: line {j + 1}, column {i + 1}: unknown character {ch!r}; "
-                                f"allowed: {', '.join(f'{c!r} {w}' for c, w in LEGEND.items())}")
+                raise MazeError(
+                    f"{name}: line {j + 1}, column {i + 1}: unknown character {ch!r}; "
+                    f"allowed: {', '.join(f'{c!r} {w}' for c, w in LEGEND.items())}"
+                )
             if ch == "#":
                 continue
             kind[j, i] = FOOD if ch == "F" else PATH

@@ -96,7 +96,7 @@ class ScriptedObserver:
         return self.maze.height * per_cell, self.maze.width * per_cell
 
     def expression(self, x: float, y: float, heading: int) -> str:
-        """"neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode): the
+        """ "neutral", "happy" or "fear" for one agent (drives the synthetic face in end-to-end mode): the
         reaction table read as the CPU kernel reads it (`cpu_kernel._human_at`: `__call__` for one agent),
         in numpy. The table is built on the first call (a camera builds it at start, not on its first move)."""
         if self._table is None:
@@ -105,8 +105,13 @@ class ScriptedObserver:
         xf, yf = f32(x), f32(y)
         col, row = math.floor(xf / f32(self.field.resolution)), math.floor(yf / f32(self.field.resolution))
         i, j = math.floor(xf / f32(CELL_SIZE)), math.floor(yf / f32(CELL_SIZE))
-        if not (0 <= row < table.shape[0] and 0 <= col < table.shape[1] and 0 <= j < self._social.shape[0]
-                and 0 <= i < self._social.shape[1] and self._social[j, i]):
+        if not (
+            0 <= row < table.shape[0]
+            and 0 <= col < table.shape[1]
+            and 0 <= j < self._social.shape[0]
+            and 0 <= i < self._social.shape[1]
+            and self._social[j, i]
+        ):
             return "neutral"
         return EXPRESSION_OF[int(table[row, col, int(heading)])]
 
@@ -125,5 +130,7 @@ class ScriptedObserver:
         i = torch.floor(x / CELL_SIZE).long()
         j = torch.floor(y / CELL_SIZE).long()
         inside = (i >= 0) & (i < self.maze.width) & (j >= 0) & (j < self.maze.height)
-        social = torch.from_numpy(self._social).to(x.device)[j.clamp(0, self.maze.height - 1), i.clamp(0, self.maze.width - 1)]
+        social = torch.from_numpy(self._social).to(x.device)[
+            j.clamp(0, self.maze.height - 1), i.clamp(0, self.maze.width - 1)
+        ]
         return inside & social
