@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import collections
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -272,14 +273,29 @@ def burn(n: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
-def recorder_pids(up_log: Path) -> list[int]:
-    """The pids `earl up` started the recorder with, in order (its `started recorder (pid N)` lines)."""
+def started_pids(up_log: Path) -> dict[str, list[int]]:
+    """The pids `earl up` started each process with, in order (its `started NAME (pid N)` lines)."""
     text = up_log.read_text(errors="replace") if up_log.exists() else ""
-    return [
-        int(line.rsplit("pid ", 1)[1].rstrip(")"))
-        for line in text.splitlines()
-        if line.startswith("earl up: started recorder (pid ")
-    ]
+    found = collections.defaultdict(list)
+    for match in re.finditer(r"^earl up: started (\S+) \(pid (\d+)\)$", text, re.MULTILINE):
+        found[match[1]].append(int(match[2]))
+    return dict(found)
+
+
+def recorder_pids(up_log: Path) -> list[int]:
+    """The pids `earl up` started the recorder with, in order."""
+    return started_pids(up_log).get("recorder", [])
+
+
+def process_cpu(pids: dict[str, int]) -> dict[str, float]:
+    """CPU seconds so far of each named process (0 for one that is gone)."""
+    out = {}
+    for name, pid in pids.items():
+        try:
+            out[name] = cpu_seconds(pid)
+        except OSError:
+            out[name] = 0.0
+    return out
 
 
 def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, kill_at: float | None = None) -> dict:
@@ -325,7 +341,8 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
             wait_for_traffic(endpoint, rig_id, ["agent/step", "emotion/state"])
         elif name != "flood":
             wait_for_traffic(endpoint, rig_id, ["agent/step", "face/expression", "emotion/state", "head/state"])
-        cpu0, wall0 = cpu_seconds(pid), time.monotonic()
+        pids = {name: ps[-1] for name, ps in started_pids(up_log).items()}
+        cpu0, wall0, each0 = cpu_seconds(pid), time.monotonic(), process_cpu(pids)
         if name == "flood":
             steps_sent, statuses_sent = flood(endpoint, rig_id, seconds, rate)
             sent = 2 * steps_sent + statuses_sent
@@ -339,6 +356,7 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
             time.sleep(seconds)  # the measured window
         if killed is None:
             cpu1, wall1 = cpu_seconds(pid), time.monotonic()
+        each1, wall_each1 = process_cpu(pids), time.monotonic()
     finally:
         up.send_signal(signal.SIGTERM)
         up.wait(timeout=120)
@@ -364,6 +382,7 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
         "payload_bytes": payload_bytes,
         "messages_per_s": len(recorded) / span,
         "cpu": (cpu1 - cpu0) / (wall1 - wall0),
+        "cpu_by_process": {n: (each1[n] - each0[n]) / (wall_each1 - wall0) for n in pids if each1[n]},
         "mb_per_hour": size / span * 3600 / 1e6,
     }
     if sent is not None:
@@ -442,6 +461,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['messages_per_s']:.0f} messages/s: headroom {r['messages_per_s'] / max(r['cpu'], 1e-6):.0f} "
                 "messages/s per core"
             )
+            if r["cpu_by_process"]:
+                print(
+                    "   CPU of each process over the window (cores): "
+                    + ", ".join(f"{n} {c:.2f}" for n, c in sorted(r["cpu_by_process"].items(), key=lambda kv: -kv[1]))
+                    + f"; all {sum(r['cpu_by_process'].values()):.2f}"
+                )
             if "sent" in r:
                 print(
                     f"   flood: {r['sent']} messages sent, {len_recorded(r)} recorded (gap records: "
