@@ -9,7 +9,7 @@ from scipy import stats
 from rig.experiment import analysis
 from rig.experiment.analysis import (analyse, compare, finding_verdicts, learning_curve, moving_average,
                                      paired_log_ratios, paired_window, steps_matrix, trial_windows)
-from rig.experiment.figure import plot_figure2
+from rig.experiment.figure import figure2, plot_figure2
 from rig.experiment import power
 from rig.experiment.report import build_summary, render_markdown, write_summary
 from rig.settings import Setting, load_settings
@@ -275,3 +275,42 @@ def test_figure2_is_a_grid_not_a_strip(tmp_path, rng, arms, rows, cols):
     width, height = struct.unpack(">II", (tmp_path / "f.png").read_bytes()[16:24])  # the PNG's IHDR
     assert width / height < 3.6, (width, height)  # the strip of nine was 9.9 times wider than high
     assert width == pytest.approx(4.6 * cols * 120, rel=0.02)  # 120 dpi, 4.6 inches a column
+
+
+def test_figure2_draws_no_panel_for_settings_without_runs(tmp_path, rng):
+    """--social-runs 0: the social settings have empty matrices; one panel shows the non-social runs."""
+    import struct
+    empty = {name: np.zeros((0, 1)) for name, s in SETTINGS.items() if s.social}
+    matrices = {"non-social": rng.uniform(100, 3000, size=(200, 1)), **empty}
+    figure = figure2(matrices, SETTINGS, "non-social", "a title long enough to be wrapped over several lines "
+                     "in a figure of one panel, which is 4.6 inches wide")
+    drawn = [ax for ax in figure.axes if ax.axison]
+    assert len(drawn) == 1 and drawn[0].get_title() == "setting non-social (no social runs)"
+    assert [t for t in drawn[0].get_xticks()] == [1]  # one trial: one tick, not 0.96, 0.98, ...
+    plot_figure2(tmp_path / "f.png", matrices, SETTINGS, "non-social", "synthetic")
+    width, _ = struct.unpack(">II", (tmp_path / "f.png").read_bytes()[16:24])
+    assert width == pytest.approx(4.6 * 120, rel=0.02)
+
+
+@pytest.mark.parametrize("arms", [0, 1, 3, 11, 12])
+def test_figure2_fixed_layout_keeps_every_text_inside_the_figure_and_apart(rng, arms):
+    """The fixed layout must hold what constrained layout made room for: wide y tick labels, the y label,
+    titles, the wrapped suptitle; no panel's labels run into another panel."""
+    names = [f"c-credit-b{k:03d}" for k in range(arms)]  # as long as the shipped c-credit-bias
+    settings = {"non-social": Setting("non-social"),
+                **{name: Setting(name, magnitude=2.0, window=(29, 45), learns_social_model=True) for name in names}}
+    matrices = {name: rng.uniform(100, 40_000, size=(3, 50)) for name in settings}  # labels up to -10000
+    title = "variant default, seed 0, 200 non-social / 15 social runs, 200 trials, cap 50000, maze reference; " \
+            "observer: scripted (not human data)"
+    figure = figure2(matrices, settings, "non-social", title)
+    renderer = figure.canvas.get_renderer()
+    figure.draw(renderer)
+    page = figure.bbox
+    boxes = [ax.get_tightbbox(renderer) for ax in figure.axes if ax.axison]
+    for box in [*boxes, figure._suptitle.get_window_extent(renderer)]:
+        assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1, box
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not a.overlaps(b), (a, b)
+    title_box = figure._suptitle.get_window_extent(renderer)
+    assert all(title_box.y0 >= box.y1 for box in boxes)
