@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 
@@ -29,6 +30,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# Commands whose process has nothing left to clean up but memory once they return: the program freezes the
+# garbage collector's objects, so the interpreter's exit does not collect every object that numba, scipy
+# and matplotlib made (0.4 s of a 2 s `earl reproduce`). Objects are still freed by reference counting and
+# atexit handlers still run; only the __del__ of objects in reference cycles is skipped.
+FAST_EXIT = frozenset({"reproduce"})
+
+
 def usage() -> str:
     lines = ["usage: earl <command> [options]", "", "commands:"]
     lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items()]
@@ -37,6 +45,9 @@ def usage() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `earl ARGV`; without `argv`, as the program itself (the console script, `python -m rig.cli`),
+    from sys.argv and ending with the process."""
+    program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
@@ -47,7 +58,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module_name, func_name = COMMANDS[name][0].split(":")
     func = getattr(importlib.import_module(module_name), func_name)
-    return int(func(rest) or 0)
+    status = int(func(rest) or 0)
+    if program and name in FAST_EXIT:
+        gc.freeze()
+    return status
 
 
 if __name__ == "__main__":

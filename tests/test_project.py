@@ -57,6 +57,24 @@ def test_unknown_earl_command_is_refused(capsys):
     assert "unknown command 'frobnicate'" in capsys.readouterr().err
 
 
+def _returns_zero(argv) -> int:
+    return 0
+
+
+def test_only_the_program_freezes_the_collector_for_a_fast_exit(monkeypatch):
+    """`earl reproduce` as a process skips the exit's collection; called with argv (tests, other
+    programs), the caller's collector is left alone."""
+    import gc
+    monkeypatch.setitem(cli.COMMANDS, "reproduce", ("tests.test_project:_returns_zero", ""))
+    assert "reproduce" in cli.FAST_EXIT
+    try:
+        assert cli.main(["reproduce"]) == 0 and gc.get_freeze_count() == 0
+        monkeypatch.setattr(sys, "argv", ["earl", "reproduce"])
+        assert cli.main() == 0 and gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
+
+
 def normalised(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
