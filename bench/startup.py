@@ -10,9 +10,11 @@ parquet file, the analysis, figure 2 and the summary; in each `--precision`. Eac
 `--repeat` fresh processes (a new DIR each time), with the machine's load average: other processes on the
 same cores add to every figure. "in run" is the part `summary.json` times from the runner's construction
 to the summary (session_wall_seconds), "stepping" the part spent in the loop (compute_seconds, the
-compiled kernel's load from the cache included); the rest of the wall time is the interpreter, the
-imports and figure 2 (drawn after the summary). Cold: NUMBA_CACHE_DIR set to an empty folder,
-so the kernel is compiled in that process (a first run after an install or an edit of the kernel).
+compiled kernel's load from the cache included); "outside" the rest of the wall time: the interpreter,
+the imports, figure 2 (drawn after the summary) and the exit. The run's part shares the cores with
+whatever else runs, so "outside" is the steadier figure to compare checkouts by. Cold: NUMBA_CACHE_DIR
+set to an empty folder, so the kernel is compiled in that process (a first run after an install or an
+edit of the kernel).
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ def reproduce_once(root: Path, precision: str | None, env: dict | None = None) -
 
 
 def show(label: str, wall: float, timing: dict) -> None:
-    print(f"{label:<38} {wall:>7.2f} s wall   in run {timing['session_wall_seconds']:.2f} s, stepping "
-          f"{timing['compute_seconds']:.2f} s   (load {load()})")
+    run = timing["session_wall_seconds"]
+    print(f"{label:<38} {wall:>7.2f} s wall   in run {run:.2f} s, stepping {timing['compute_seconds']:.2f} s, "
+          f"outside {wall - run:.2f} s   (load {load()})")
 
 
 def main(argv=None) -> int:
