@@ -39,8 +39,13 @@ def load() -> str:
 def timed(argv: list[str], root: Path, env: dict | None = None) -> float:
     """Wall seconds of `python -m rig.cli ARGV` run from `root` (its rig package, not the installed one)."""
     started = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "rig.cli", *argv], cwd=root, check=True, capture_output=True,
-                   env={**os.environ, "PYTHONPATH": str(root), **(env or {})})
+    subprocess.run(
+        [sys.executable, "-m", "rig.cli", *argv],
+        cwd=root,
+        check=True,
+        capture_output=True,
+        env={**os.environ, "PYTHONPATH": str(root), **(env or {})},
+    )
     return time.perf_counter() - started
 
 
@@ -54,8 +59,10 @@ def reproduce_once(root: Path, precision: str | None, env: dict | None = None) -
 
 def show(label: str, wall: float, timing: dict) -> None:
     run = timing["session_wall_seconds"]
-    print(f"{label:<38} {wall:>7.2f} s wall   in run {run:.2f} s, stepping {timing['compute_seconds']:.2f} s, "
-          f"outside {wall - run:.2f} s   (load {load()})")
+    print(
+        f"{label:<38} {wall:>7.2f} s wall   in run {run:.2f} s, stepping {timing['compute_seconds']:.2f} s, "
+        f"outside {wall - run:.2f} s   (load {load()})"
+    )
 
 
 def main(argv=None) -> int:
@@ -63,16 +70,28 @@ def main(argv=None) -> int:
     parser.add_argument("--root", type=Path, default=ROOT, help="the checkout to run (default: this one)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--cold", action="store_true", help="also once with an empty numba cache")
-    parser.add_argument("--precisions", nargs="+", default=["float64", "float32"],
-                        help="--precision values to run ('default': give none, for checkouts without it)")
+    parser.add_argument(
+        "--precisions",
+        nargs="+",
+        default=["float64", "float32"],
+        help="--precision values to run ('default': give none, for checkouts without it)",
+    )
     args = parser.parse_args(argv)
     root = args.root.resolve()
-    probe = subprocess.run([sys.executable, "-c", "import rig; print(rig.__file__)"], cwd=root, text=True,
-                           capture_output=True, check=True, env={**os.environ, "PYTHONPATH": str(root)})
+    probe = subprocess.run(
+        [sys.executable, "-c", "import rig; print(rig.__file__)"],
+        cwd=root,
+        text=True,
+        capture_output=True,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(root)},
+    )
     print(f"checkout {root} (rig from {probe.stdout.strip()}); load average {load()}; cpus {os.cpu_count()}")
     helps = [timed(["--help"], root) for _ in range(max(args.repeat, 5))]
-    print(f"{'earl --help':<38} {min(helps):>7.2f} s wall   (best of {len(helps)}; median "
-          f"{sorted(helps)[len(helps) // 2]:.2f} s; load {load()})")
+    print(
+        f"{'earl --help':<38} {min(helps):>7.2f} s wall   (best of {len(helps)}; median "
+        f"{sorted(helps)[len(helps) // 2]:.2f} s; load {load()})"
+    )
     for precision in args.precisions:
         value = None if precision == "default" else precision
         if args.cold:

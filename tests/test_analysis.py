@@ -7,8 +7,17 @@ import pytest
 from scipy import stats
 
 from rig.experiment import analysis
-from rig.experiment.analysis import (analyse, compare, finding_verdicts, learning_curve, moving_average,
-                                     paired_log_ratios, paired_window, steps_matrix, trial_windows)
+from rig.experiment.analysis import (
+    analyse,
+    compare,
+    finding_verdicts,
+    learning_curve,
+    moving_average,
+    paired_log_ratios,
+    paired_window,
+    steps_matrix,
+    trial_windows,
+)
 from rig.experiment.figure import figure2, plot_figure2
 from rig.experiment import power
 from rig.experiment.report import build_summary, render_markdown, write_summary
@@ -26,7 +35,7 @@ def learning(rng, runs: int) -> np.ndarray:
 
 def with_effect(matrix: np.ndarray, first: int, last: int, factor: float) -> np.ndarray:
     out = matrix.copy()
-    out[:, first - 1:last] *= factor
+    out[:, first - 1 : last] *= factor
     return out
 
 
@@ -67,8 +76,12 @@ def test_trial_windows_split_the_run_and_clip_to_its_length():
     assert trial_windows(a, 200) == {"before": (1, 19), "during": (20, 30), "post": (31, 45), "after": (31, 200)}
     assert trial_windows(a, 25) == {"before": (1, 19), "during": (20, 25), "post": None, "after": None}
     assert trial_windows(a, 10) == {"before": (1, 10), "during": None, "post": None, "after": None}
-    assert trial_windows(Setting("x", 1.0, (1, 5)), 8) == {"before": None, "during": (1, 5), "post": (6, 8),
-                                                          "after": (6, 8)}
+    assert trial_windows(Setting("x", 1.0, (1, 5)), 8) == {
+        "before": None,
+        "during": (1, 5),
+        "post": (6, 8),
+        "after": (6, 8),
+    }
 
 
 def test_compare_gives_cliffs_delta_and_one_sided_p():
@@ -90,7 +103,7 @@ def make_matrices(rng, drop_ab: float, kept_c: float, pairs: int = 30) -> dict[s
     for name, factor, until in (("a", drop_ab, None), ("b", drop_ab, None), ("c", kept_c, TRIALS)):
         first, last = SETTINGS[name].window
         arm = non_social.copy()
-        arm[:, first - 1:] = learning(rng, pairs)[:, first - 1:]
+        arm[:, first - 1 :] = learning(rng, pairs)[:, first - 1 :]
         matrices[name] = with_effect(arm, first, until or last, factor)
     return matrices
 
@@ -106,8 +119,11 @@ def test_a_drop_during_the_window_and_recovery_after_it_make_findings_1_and_2_ho
     assert found[("a", "post")] == found[("b", "post")] == "equivalent"
     assert found[("c", "after")] == "holds"
     assert found[("a", "before")] == "identical"  # the same runs until the window opens
-    assert finding_verdicts(results) == {1: {"a": "holds", "b": "holds"}, 2: {"a": "equivalent", "b": "equivalent"},
-                                         3: {"c": "holds"}}
+    assert finding_verdicts(results) == {
+        1: {"a": "holds", "b": "holds"},
+        2: {"a": "equivalent", "b": "equivalent"},
+        3: {"c": "holds"},
+    }
 
 
 def test_no_effect_does_not_hold_and_harm_is_reversed(rng):
@@ -174,17 +190,26 @@ def test_equivalence_test_within_twenty_percent():
     assert analysis.equivalence_p(far) > 0.5
     # Against scipy's one-sided tests directly.
     d = np.log(np.array([0.9, 1.1, 1.25, 0.85, 1.0, 1.15, 0.7, 1.05]))
-    expected = max(stats.wilcoxon(d - np.log(0.8), alternative="greater").pvalue,
-                   stats.wilcoxon(d - np.log(1.2), alternative="less").pvalue)
+    expected = max(
+        stats.wilcoxon(d - np.log(0.8), alternative="greater").pvalue,
+        stats.wilcoxon(d - np.log(1.2), alternative="less").pvalue,
+    )
     assert analysis.equivalence_p(d) == pytest.approx(expected)
 
 
 def test_summary_files_and_figure_are_written(tmp_path, rng):
     matrices = make_matrices(rng, drop_ab=0.5, kept_c=1.0)
     _, results = verdicts(matrices)
-    meta = {"variant": "default", "seed": 3, "runs": 30, "social_runs": 30, "trials": TRIALS, "cap": 5000,
-            "maze": "reference", "timing": {"compute_seconds": 12.5, "sessions": 2, "agent_steps": 1000,
-                                            "steps_per_second": 80.0}}
+    meta = {
+        "variant": "default",
+        "seed": 3,
+        "runs": 30,
+        "social_runs": 30,
+        "trials": TRIALS,
+        "cap": 5000,
+        "maze": "reference",
+        "timing": {"compute_seconds": 12.5, "sessions": 2, "agent_steps": 1000, "steps_per_second": 80.0},
+    }
     summary = build_summary(results, meta, {"a": {"capped": 1, "trials": 3000}})
     write_summary(tmp_path, summary)
     loaded = json.loads((tmp_path / "summary.json").read_text())
@@ -208,12 +233,13 @@ def test_alpha_is_the_documented_level():
 def test_social_model_quality_on_a_constant_model():
     from rig.experiment.social_model import quality
     from rig.world.maze import load_maze
+
     weights = {"w1": np.zeros((24, 24)), "b1": np.zeros(24), "w2": np.zeros(24), "b2": np.array(0.5)}
     q = quality(load_maze("reference"), [weights, weights], magnitude=2.0, centre_inputs=False)
     assert q["runs"] == 2 and q["maze_mean"] == pytest.approx(0.5)
     assert q["e_happy"] == q["e_fear"] == q["e_neutral"] == pytest.approx(0.5)
     # At `e`: headings 10-13 happy (+2), 0-7 fear (-2), the other 4 neutral (docs/experiments.md).
-    assert q["e_rmse"] == pytest.approx(np.sqrt((4 * 1.5 ** 2 + 8 * 2.5 ** 2 + 4 * 0.5 ** 2) / 16))
+    assert q["e_rmse"] == pytest.approx(np.sqrt((4 * 1.5**2 + 8 * 2.5**2 + 4 * 0.5**2) / 16))
     assert "  #" in q["map_text"][0] and "+50" in "".join(q["map_text"])
 
 
@@ -248,8 +274,12 @@ def test_a_summary_says_what_does_not_hold_means_with_its_pairs(tmp_path, rng):
     matrices = {name: m[:8] for name, m in make_matrices(rng, drop_ab=0.9, kept_c=0.95).items()}
     _, results = verdicts(matrices)
     summary = build_summary(results, {"runs": 8, "social_runs": 8, "trials": TRIALS}, {})
-    failing = [(arm, w) for arm, a in summary["arms"].items() for w, c in a["windows"].items()
-               if c is not None and c["finding"] is not None and c["verdict"] == "does not hold"]
+    failing = [
+        (arm, w)
+        for arm, a in summary["arms"].items()
+        for w, c in a["windows"].items()
+        if c is not None and c["finding"] is not None and c["verdict"] == "does not hold"
+    ]
     assert failing, "the fixture should give at least one 'does not hold'"
     notes = {(n["arm"], n["window"]): n for n in summary["does_not_hold"]}
     assert set(notes) == set(failing)
@@ -267,8 +297,11 @@ def test_figure2_is_a_grid_not_a_strip(tmp_path, rng, arms, rows, cols):
     """Nine settings made a 4,968 x 504 strip; the panels go in rows of at most 3."""
     import struct
     from rig.experiment.figure import grid_shape
-    settings = {"non-social": Setting("non-social"),
-                **{f"s{k}": Setting(f"s{k}", magnitude=0.5, window=(20, 30)) for k in range(arms)}}
+
+    settings = {
+        "non-social": Setting("non-social"),
+        **{f"s{k}": Setting(f"s{k}", magnitude=0.5, window=(20, 30)) for k in range(arms)},
+    }
     matrices = {name: rng.uniform(100, 3000, size=(3, 40)) for name in settings}
     assert grid_shape(arms) == (rows, cols)
     plot_figure2(tmp_path / "f.png", matrices, settings, "non-social", "synthetic")
@@ -280,10 +313,15 @@ def test_figure2_is_a_grid_not_a_strip(tmp_path, rng, arms, rows, cols):
 def test_figure2_draws_no_panel_for_settings_without_runs(tmp_path, rng):
     """--social-runs 0: the social settings have empty matrices; one panel shows the non-social runs."""
     import struct
+
     empty = {name: np.zeros((0, 1)) for name, s in SETTINGS.items() if s.social}
     matrices = {"non-social": rng.uniform(100, 3000, size=(200, 1)), **empty}
-    figure = figure2(matrices, SETTINGS, "non-social", "a title long enough to be wrapped over several lines "
-                     "in a figure of one panel, which is 4.6 inches wide")
+    figure = figure2(
+        matrices,
+        SETTINGS,
+        "non-social",
+        "a title long enough to be wrapped over several lines in a figure of one panel, which is 4.6 inches wide",
+    )
     drawn = [ax for ax in figure.axes if ax.axison]
     assert len(drawn) == 1 and drawn[0].get_title() == "setting non-social (no social runs)"
     assert [t for t in drawn[0].get_xticks()] == [1]  # one trial: one tick, not 0.96, 0.98, ...
@@ -297,11 +335,15 @@ def test_figure2_fixed_layout_keeps_every_text_inside_the_figure_and_apart(rng, 
     """The fixed layout must hold what constrained layout made room for: wide y tick labels, the y label,
     titles, the wrapped suptitle; no panel's labels run into another panel."""
     names = [f"c-credit-b{k:03d}" for k in range(arms)]  # as long as the shipped c-credit-bias
-    settings = {"non-social": Setting("non-social"),
-                **{name: Setting(name, magnitude=2.0, window=(29, 45), learns_social_model=True) for name in names}}
+    settings = {
+        "non-social": Setting("non-social"),
+        **{name: Setting(name, magnitude=2.0, window=(29, 45), learns_social_model=True) for name in names},
+    }
     matrices = {name: rng.uniform(100, 40_000, size=(3, 50)) for name in settings}  # labels up to -10000
-    title = "variant default, seed 0, 200 non-social / 15 social runs, 200 trials, cap 50000, maze reference; " \
-            "observer: scripted (not human data)"
+    title = (
+        "variant default, seed 0, 200 non-social / 15 social runs, 200 trials, cap 50000, maze reference; "
+        "observer: scripted (not human data)"
+    )
     figure = figure2(matrices, settings, "non-social", title)
     renderer = figure.canvas.get_renderer()
     figure.draw(renderer)
@@ -310,7 +352,7 @@ def test_figure2_fixed_layout_keeps_every_text_inside_the_figure_and_apart(rng, 
     for box in [*boxes, figure._suptitle.get_window_extent(renderer)]:
         assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1, box
     for i, a in enumerate(boxes):
-        for b in boxes[i + 1:]:
+        for b in boxes[i + 1 :]:
             assert not a.overlaps(b), (a, b)
     title_box = figure._suptitle.get_window_extent(renderer)
     assert all(title_box.y0 >= box.y1 for box in boxes)

@@ -65,6 +65,7 @@ def test_only_the_program_freezes_the_collector_for_a_fast_exit(monkeypatch):
     """`earl reproduce` as a process skips the exit's collection; called with argv (tests, other
     programs), the caller's collector is left alone."""
     import gc
+
     monkeypatch.setitem(cli.COMMANDS, "reproduce", ("tests.test_project:_returns_zero", ""))
     assert "reproduce" in cli.FAST_EXIT
     try:
@@ -94,6 +95,7 @@ def test_no_other_installed_distribution_claims_our_top_level_names():
     # `processes` and `firmware_protocol` are generic import names (the directories are fixed by the
     # developers' guide); a dependency that brought a package of the same name would shadow ours unseen.
     import importlib.metadata
+
     claims = importlib.metadata.packages_distributions()
     for name in ("rig", "processes", "firmware_protocol"):
         assert set(claims.get(name, [])) == {"earl-rig"}, f"top-level {name!r} is also installed by {claims[name]}"
@@ -106,14 +108,18 @@ def test_package_data_names_only_files_that_exist():
             assert list((ROOT / package).glob(pattern)), f"package data {package}/{pattern} matches nothing"
 
 
-@pytest.mark.parametrize("override, message", [
-    ("agent.pace_seconds=-1", "agent.pace_seconds"),
-    ("camera.source=usb", "camera.source"),
-    ("agent.nope=1", "unknown config key agent.nope"),
-    ("nosection.key=1", "unknown config section"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("agent.pace_seconds=-1", "agent.pace_seconds"),
+        ("camera.source=usb", "camera.source"),
+        ("agent.nope=1", "unknown config key agent.nope"),
+        ("nosection.key=1", "unknown config section"),
+    ],
+)
 def test_bad_config_names_the_key(override, message):
     from rig.config import ConfigError, load_config
+
     with pytest.raises(ConfigError, match=re.escape(message)):
         load_config(overrides=[override])
 
@@ -122,14 +128,16 @@ def test_bench_scripts_import_the_installed_package_from_any_directory(tmp_path)
     # One interpreter loads every script as a module (its main() not run), from a directory that is not
     # the repository and without PYTHONPATH: what `.venv/bin/python bench/<name>.py` needs.
     scripts = sorted(str(p) for p in (ROOT / "bench").glob("*.py"))
-    load = ("import importlib.util, sys\n"
-            "sys.path.insert(0, sys.argv[1].rsplit('/', 1)[0])\n"  # as for a script: its own folder first
-            "for path in sys.argv[1:]:\n"
-            "    spec = importlib.util.spec_from_file_location('bench_script', path)\n"
-            "    module = sys.modules['bench_script'] = importlib.util.module_from_spec(spec)\n"  # as a run script is
-            "    spec.loader.exec_module(module)\n")
+    load = (
+        "import importlib.util, sys\n"
+        "sys.path.insert(0, sys.argv[1].rsplit('/', 1)[0])\n"  # as for a script: its own folder first
+        "for path in sys.argv[1:]:\n"
+        "    spec = importlib.util.spec_from_file_location('bench_script', path)\n"
+        "    module = sys.modules['bench_script'] = importlib.util.module_from_spec(spec)\n"  # as a run script is
+        "    spec.loader.exec_module(module)\n"
+    )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    done = subprocess.run([sys.executable, "-c", load, *scripts], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=180)
+    done = subprocess.run(
+        [sys.executable, "-c", load, *scripts], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180
+    )
     assert done.returncode == 0, done.stderr
-

@@ -32,8 +32,9 @@ GAPS = {"wspace": 0.14, "hspace": 0.76}
 PAD_INCHES = 3 / 72  # between the y label and the figure's edge: constrained layout's default pad
 
 
-def plot_figure2(path: Path, matrices: dict[str, np.ndarray], settings: dict[str, Setting], baseline: str,
-                 title: str) -> None:
+def plot_figure2(
+    path: Path, matrices: dict[str, np.ndarray], settings: dict[str, Setting], baseline: str, title: str
+) -> None:
     """Write the figure (`figure2`) as a PNG."""
     figure2(matrices, settings, baseline, title).savefig(path, dpi=120)
 
@@ -48,8 +49,8 @@ def figure2(matrices: dict[str, np.ndarray], settings: dict[str, Setting], basel
     figure = Figure(figsize=(PANEL_INCHES[0] * cols, PANEL_INCHES[1] * rows + title_inches))
     FigureCanvasAgg(figure)
     grid = figure.subplots(rows, cols, sharey=True, squeeze=False)
-    axes = list(grid.flat)[:max(len(social), 1)]
-    for spare in list(grid.flat)[len(axes):]:  # the last row's empty places
+    axes = list(grid.flat)[: max(len(social), 1)]
+    for spare in list(grid.flat)[len(axes) :]:  # the last row's empty places
         spare.set_axis_off()
     base = learning_curve(matrices[baseline]) if _runs(matrices.get(baseline)) > 0 else None
     for k, ax in enumerate(axes):
@@ -88,9 +89,14 @@ def fixed_layout(rows: int, cols: int, title_inches: float, left_inches: float) 
     top = MARGINS["top"] + title_inches
     panel_width = (width - left_inches - MARGINS["right"] - (cols - 1) * GAPS["wspace"]) / cols
     panel_height = (height - top - MARGINS["bottom"] - (rows - 1) * GAPS["hspace"]) / rows
-    return {"left": left_inches / width, "right": 1 - MARGINS["right"] / width,
-            "bottom": MARGINS["bottom"] / height, "top": 1 - top / height,
-            "wspace": GAPS["wspace"] / panel_width, "hspace": GAPS["hspace"] / panel_height}
+    return {
+        "left": left_inches / width,
+        "right": 1 - MARGINS["right"] / width,
+        "bottom": MARGINS["bottom"] / height,
+        "top": 1 - top / height,
+        "wspace": GAPS["wspace"] / panel_width,
+        "hspace": GAPS["hspace"] / panel_height,
+    }
 
 
 def _y_labels_inches(figure: Figure, ax) -> float:
