@@ -277,9 +277,8 @@ class CameraSection(Section):
     synthetic_hue: Hue = 110  # the rendered stickers' hue (differs from sticker_hue to test a mismatch)
     # 0 clean .. 1 the accuracy benchmark's noise, blur and lighting range
     synthetic_noise: Annotated[float, Meta(ge=0, le=2)] = 0.5
-    synthetic_motion: Annotated[float, Meta(ge=0, le=2)] = (
-        0.5  # 0 still head .. 1 the accuracy benchmark's head-motion range
-    )
+    # 0 still head .. 1 the accuracy benchmark's head-motion range
+    synthetic_motion: Annotated[float, Meta(ge=0, le=2)] = 0.5
     # 0 = the average face (the built-in prototypes); N > 0 = simulated user N's face
     synthetic_face: Annotated[int, Meta(ge=0)] = 0
     # "stickers": the rendered face with 9 blue stickers; "photo": a real photograph warped to the expression

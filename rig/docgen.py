@@ -27,11 +27,17 @@ FIELD_LINE = re.compile(r"^\s+(\w+)\s*:\s*[^=]+?(?:=\s*(.*?))?\s*(?:#\s*(.*))?$"
 
 
 def _comments(section_type: type) -> dict[str, str]:
-    """field name -> its comment in the class source."""
+    """field name -> its comment in the class source (the class body's own lines: a method's parameters,
+    one per line as the formatter writes them, look like fields too)."""
     out: dict[str, str] = {}
     above: list[str] = []
-    for line in inspect.getsource(section_type).splitlines():
+    lines = inspect.getsource(section_type).splitlines()[1:]
+    body = next(len(line) - len(line.lstrip()) for line in lines if line.strip())
+    for line in lines:
         stripped = line.strip()
+        if stripped and len(line) - len(line.lstrip()) != body:
+            above = []
+            continue
         if stripped.startswith("#"):
             above.append(stripped.lstrip("#").strip())
             continue
