@@ -102,7 +102,10 @@ class HeadService:
     def on_emotion(self, message: EmotionState) -> None:
         with self._lock:
             self._emotion = message
-        self._wake.set()
+        # one state per agent step (thousands a second unpaced): wake the loop only when a command may go
+        # now; otherwise its next tick, at most 1 / command_hz away, takes the newest state
+        if time.monotonic() >= self._next_command:
+            self._wake.set()
 
     def on_command(self, command: HeadCommand) -> None:
         unknown = set(command.joints) - set(NEUTRAL_POSE.joints)
