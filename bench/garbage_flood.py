@@ -14,11 +14,9 @@ calibration commands for bad users, NaN emotions). Prints, per process: its log'
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 import random
-import re
 import signal
 import subprocess
 import sys
@@ -42,6 +40,7 @@ from rig.messages import (  # noqa: E402
     HeadCommand,
     LogRecord,
 )
+from rig.up import started_pids  # noqa: E402
 
 PROCESSES = ["router", "head-emulator", "recorder", "agent", "camera", "emotion", "head"]
 
@@ -178,7 +177,7 @@ def main() -> int:
     bus.close()
     after, recorded_after = sizes(work / "logs"), recordings()
     text = (work / "up.out").read_text()
-    starts = collections.Counter(re.findall(r"started (\S+) \(pid", text))
+    starts = {name: len(pids) for name, pids in started_pids(text).items()}
     up.send_signal(signal.SIGTERM)
     try:
         up_code = up.wait(timeout=120)

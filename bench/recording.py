@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import collections
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -50,6 +49,7 @@ from rig.config import DEFAULTS
 from rig.recording.check import check_recording
 from rig.recording.reader import read_metadata, read_part, read_recording, subscribed_ns
 from rig.recording.writer import part_paths
+from rig.up import started_pids
 
 SETTINGS = """
 [non-social]
@@ -273,18 +273,14 @@ def burn(n: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
-def started_pids(up_log: Path) -> dict[str, list[int]]:
-    """The pids `earl up` started each process with, in order (its `started NAME (pid N)` lines)."""
-    text = up_log.read_text(errors="replace") if up_log.exists() else ""
-    found = collections.defaultdict(list)
-    for match in re.finditer(r"^earl up: started (\S+) \(pid (\d+)\)$", text, re.MULTILINE):
-        found[match[1]].append(int(match[2]))
-    return dict(found)
+def started(up_log: Path) -> dict[str, list[int]]:
+    """The pids `earl up` started each process with, in order, from its output file."""
+    return started_pids(up_log.read_text(errors="replace") if up_log.exists() else "")
 
 
 def recorder_pids(up_log: Path) -> list[int]:
     """The pids `earl up` started the recorder with, in order."""
-    return started_pids(up_log).get("recorder", [])
+    return started(up_log).get("recorder", [])
 
 
 def process_cpu(pids: dict[str, int]) -> dict[str, float]:
@@ -341,7 +337,7 @@ def run(name: str, seconds: float, work: Path, rate: float, burners: int = 0, ki
             wait_for_traffic(endpoint, rig_id, ["agent/step", "emotion/state"])
         elif name != "flood":
             wait_for_traffic(endpoint, rig_id, ["agent/step", "face/expression", "emotion/state", "head/state"])
-        pids = {name: ps[-1] for name, ps in started_pids(up_log).items()}
+        pids = {name: ps[-1] for name, ps in started(up_log).items()}
         cpu0, wall0, each0 = cpu_seconds(pid), time.monotonic(), process_cpu(pids)
         if name == "flood":
             steps_sent, statuses_sent = flood(endpoint, rig_id, seconds, rate)

@@ -20,7 +20,6 @@ import collections
 import json
 import os
 import random
-import re
 import signal
 import socket
 import subprocess
@@ -35,6 +34,7 @@ from rig import owner
 from rig.bus import Bus, BusError
 from rig.config import load_config
 from rig.session import Session
+from rig.up import started_pids
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -175,7 +175,7 @@ def main() -> int:
     for pid in orphans:
         os.kill(pid, signal.SIGKILL)
     text = (work / "up.out").read_text()
-    starts = collections.Counter(re.findall(r"started (\S+) \(pid", text))
+    starts = {name: len(pids) for name, pids in started_pids(text).items()}
     logs = {p.stem: p.read_text(errors="replace") for p in (work / "logs").glob("*.log")}
     bound_hits = {name: log.count("did not stop within") for name, log in logs.items() if "did not stop within" in log}
     sessions = [s for s in Session.all_in(work / "sessions")]

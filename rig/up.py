@@ -28,6 +28,7 @@ import argparse
 import collections
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -77,6 +78,17 @@ class UpLog:
             )
         except Exception:  # the dashboard's copy is a convenience; stderr has the line
             pass
+
+
+STARTED = re.compile(r"^earl up: started (\S+) \(pid (\d+)\)$", re.MULTILINE)  # the line start() says
+
+
+def started_pids(output: str) -> dict[str, list[int]]:
+    """From `earl up`'s output: the pids it started each process with, in order (restarts after the first)."""
+    found: dict[str, list[int]] = collections.defaultdict(list)
+    for match in STARTED.finditer(output):
+        found[match[1]].append(int(match[2]))
+    return dict(found)
 
 
 def say(text: str, warning: bool = False) -> None:
