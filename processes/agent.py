@@ -41,7 +41,6 @@ import logging
 import queue
 import sys
 import threading
-import time
 from typing import Any
 
 import torch
@@ -70,7 +69,6 @@ from rig.messages import (
     FeedbackCommand,
     HUMAN_VALUE,
     TrialRecord,
-    now,
 )
 from rig.checkpoint import CheckpointError
 from rig.checkpoint_validation import check_session_state
@@ -103,6 +101,7 @@ class AgentService:
     ) -> None:
         self.cfg = cfg
         self.bus = bus
+        self.clock = bus.clock  # time stamps, intervals and the paced waits (a test may own it)
         self.maze = load_maze(cfg.agent.maze)
         self.settings = load_settings(cfg.agent.settings_file)
         self.setting = resolve_setting(cfg.agent.setting, self.settings)
@@ -116,7 +115,7 @@ class AgentService:
         self._stop = stop if stop is not None else threading.Event()
         self._commands: queue.Queue[ExperimentCommand] = queue.Queue()
         self._lock = threading.Lock()
-        self.faces = FaceReadings()
+        self.faces = FaceReadings(self.clock)
         self._manual: FeedbackCommand | None = None  # given during the current paced wait
         self._pacing: tuple[int, int] | None = None  # (trial, step) while a paced step waits for the human
         self._emotion: EmotionState | None = None
@@ -192,7 +191,7 @@ class AgentService:
                 )
         else:
             if a.pace_seconds > 0:
-                self._stop.wait(max(0.0, move_time + a.pace_seconds - now()))
+                self.clock.wait(self._stop, move_time + a.pace_seconds - self.clock.time())
             fresh_from = move_time + a.min_reaction_seconds
             got = self.faces.wait(
                 lambda r: r.capture_time >= fresh_from,
@@ -202,7 +201,7 @@ class AgentService:
             got = got or self.faces.latest
         with self._lock:
             manual, self._manual, self._pacing = self._manual, None, None  # later keys are answered "refused"
-        read_time = now()
+        read_time = self.clock.time()
         if self._frame_per_move:
             reaction = judge_frame(got, read_time=read_time)
         else:
@@ -331,7 +330,7 @@ class AgentService:
                 "records": self.records,
                 "manual_events": self.manual_events,
                 "reactions": dict(self.reactions),
-                "time": now(),
+                "time": self.clock.time(),
             }
         )
 
@@ -380,7 +379,11 @@ class AgentService:
     def finish_trial(self, record: TrialRecord) -> None:
         counts = {outcome: self.reactions[outcome] for outcome in PACED_OUTCOMES}
         trial = AgentTrial.of(
-            record, session=self.session.name, manual_events=self.manual_events, time=now(), reactions=counts
+            record,
+            session=self.session.name,
+            manual_events=self.manual_events,
+            time=self.clock.time(),
+            reactions=counts,
         )
         row = trial.row()
         self.records.append(row)
@@ -438,7 +441,7 @@ class AgentService:
             in_social_cell=pending.in_social_cell,
             paced=paced,
             done=pending.done,
-            time=now(),
+            time=self.clock.time(),
             provisional=provisional,
         )
         if provisional:  # the camera's face and the person react to this one: never dropped under load
@@ -464,7 +467,7 @@ class AgentService:
                 face_latency_s=reaction.face_latency_s,
                 manual=reaction.manual,
                 move_time=move_time,
-                time=now(),
+                time=self.clock.time(),
             ),
         )
 
@@ -474,7 +477,7 @@ class AgentService:
         """False while less than rig.min_free_mb is free under the session directory (the run is held). A
         floor of 0 holds only on a failed write (ENOSPC); any hold ends with at least 1 MB free and a
         checkpoint that could be written."""
-        self._last_disk_check = time.monotonic()
+        self._last_disk_check = self.clock.monotonic()
         floor = self.cfg.rig.min_free_mb
         free = free_mb(self.cfg.rig.session_dir)
         if free >= floor and (self.state is not RunState.DISK_FULL or free >= max(floor, 1)):
@@ -580,7 +583,7 @@ class AgentService:
         return None, detail
 
     def publish_status(self) -> None:
-        self._last_status = time.monotonic()
+        self._last_status = self.clock.monotonic()
         live, session = self.live, self.session
         trial = live.trial if live is not None else (self.records[-1]["trial"] if self.records else 0)
         paced = live is not None and self.setting.paced(trial)
@@ -596,7 +599,7 @@ class AgentService:
                 variant=self.cfg.agent.variant,
                 trials_total=self.cfg.agent.trials,
                 maze=self.cfg.agent.maze,
-                time=now(),
+                time=self.clock.time(),
                 definition=self.setting.as_dict(),
                 next_setting=self.setting.name,
                 settings={name: s.as_dict() for name, s in self.settings.items()},
@@ -616,7 +619,7 @@ class AgentService:
                     starting = False
                     if self.disk_ok():
                         self.begin(self.setting)
-                if time.monotonic() - self._last_disk_check >= DISK_CHECK_SECONDS:
+                if self.clock.monotonic() - self._last_disk_check >= DISK_CHECK_SECONDS:
                     was_held = self.state is RunState.DISK_FULL
                     if self.disk_ok() and was_held and self.state is RunState.IDLE and self.cfg.agent.autostart:
                         self.begin(self.setting)
@@ -638,7 +641,7 @@ class AgentService:
                     self._commands.put(self._commands.get(timeout=0.2))
                 except queue.Empty:
                     pass
-            if time.monotonic() - self._last_status >= self.cfg.agent.status_every_seconds:
+            if self.clock.monotonic() - self._last_status >= self.cfg.agent.status_every_seconds:
                 self.publish_status()
         return steps
 

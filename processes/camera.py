@@ -18,7 +18,6 @@ import logging
 import queue
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -28,7 +27,7 @@ import numpy as np
 from rig.bus import Bus
 from rig.config import ConfigError, RigConfig
 from rig.service import Context, ServiceDefinition, run_service
-from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression, now
+from rig.messages import AgentStep, CalibrateCommand, FaceCalibration, FaceExpression
 from rig.ratelimit import RateLimitedLog, shorten
 from rig.recognition.face_geometry import POINT_NAMES
 from rig.recognition.from_config import (
@@ -67,6 +66,9 @@ class CameraService:
         self.config = config
         self.camera = config.camera
         self.bus = bus
+        # intervals and this process's own stamps; a frame's capture_time is its source's (the machine's
+        # clock for a webcam, a file or the synthetic face; a test's source may stamp with this clock)
+        self.clock = bus.clock
         self.source = source or make_source(self.camera)
         self.store = CalibrationStore(self.camera.calibration_dir)
         prototypes, self.prototype_error = load_prototypes(self.camera, self.camera.user)
@@ -200,16 +202,16 @@ class CameraService:
         while not stop.is_set():
             got = self.grabber.next_frame(sequence, timeout=NO_FRAME_REPORT_S)
             if got is None:
-                if self.grabber.problem is not None and time.monotonic() - last_report >= NO_FRAME_REPORT_S:
-                    last_report = time.monotonic()
+                if self.grabber.problem is not None and self.clock.monotonic() - last_report >= NO_FRAME_REPORT_S:
+                    last_report = self.clock.monotonic()
                     self.publish_no_frame()
                 continue
             sequence, frame = got
             try:
                 self.process(frame)
             except Exception as e:  # an odd frame (depth, format) must not stop the camera
-                if time.monotonic() - last_failure >= FAILURE_LOG_INTERVAL_S:
-                    last_failure = time.monotonic()
+                if self.clock.monotonic() - last_failure >= FAILURE_LOG_INTERVAL_S:
+                    last_failure = self.clock.monotonic()
                     log.exception("frame %d could not be processed (%r); reported as no face", frame.index, e)
                 self.publish_no_frame()
 
@@ -252,8 +254,8 @@ class CameraService:
             with self._lock:
                 self._follow_prompt()
             self.publish_calibration()
-        if time.monotonic() - self._last_preview >= 1.0 / self.camera.preview_hz:
-            self._last_preview = time.monotonic()
+        if self.clock.monotonic() - self._last_preview >= 1.0 / self.camera.preview_hz:
+            self._last_preview = self.clock.monotonic()
             self.bus.publish_image(PREVIEW_KEY, preview_jpeg(frame.image, constellation, reading))
         return message
 
@@ -262,7 +264,7 @@ class CameraService:
         return FaceExpression(
             frame=frame.index,
             capture_time=frame.capture_time,
-            latency_ms=(now() - frame.capture_time) * 1000,
+            latency_ms=(self.clock.time() - frame.capture_time) * 1000,
             face_found=reading.found,
             intensities=reading.intensities,
             dominant=reading.dominant,
@@ -276,7 +278,7 @@ class CameraService:
         )
 
     def publish_no_frame(self, move: tuple[str, int, int] | None = None) -> None:
-        t = now()
+        t = self.clock.time()
         self.bus.publish(
             EXPRESSION_KEY,
             FaceExpression(

@@ -21,7 +21,7 @@ from rig.bus import Bus
 from rig.config import ConfigError, RigConfig
 from rig.service import Context, ServiceDefinition, run_service
 from rig.emotion import Emotion, EmotionModel, Transition, create_model
-from rig.messages import AgentStep, now
+from rig.messages import AgentStep
 from rig.ratelimit import RateLimitedLog, cut
 
 log = logging.getLogger("earl.emotion")
@@ -67,7 +67,9 @@ class EmotionService:
         # missed a burst refills it from here as it refills the steps (docs/recording.md)
         self.bus.publisher(STATE_KEY, history=max(1, self.cache))
         self.model.reset()
-        self.bus.publish(STATE_KEY, Emotion().to_message(self.model_name, time=now()))  # neutral until a step
+        self.bus.publish(
+            STATE_KEY, Emotion().to_message(self.model_name, time=self.bus.clock.time())
+        )  # neutral until a step
         self.bus.subscribe(STEP_KEY, self.on_step)
 
     def on_step(self, step: AgentStep) -> None:
@@ -102,7 +104,9 @@ class EmotionService:
             # Published under the lock so that states leave in the order of the steps.
             self.bus.publish(
                 STATE_KEY,
-                emotion.to_message(self.model_name, run=step.run, trial=step.trial, step=step.step, time=now()),
+                emotion.to_message(
+                    self.model_name, run=step.run, trial=step.trial, step=step.step, time=self.bus.clock.time()
+                ),
             )
 
     def _problem(self, text: str) -> None:

@@ -13,7 +13,6 @@ import logging
 import math
 import sys
 import threading
-import time
 from dataclasses import replace
 
 from firmware_protocol.emulator import default_link
@@ -72,6 +71,7 @@ class HeadService:
         self.config = config
         self.cfg = config.head
         self.bus = bus
+        self.clock = bus.clock  # command pacing and state stamps (a test may own it)
         self.head: Head = head if head is not None else make_head(config)
         self.port = getattr(self.head, "port", head_port(config))
         self._lock = threading.Lock()
@@ -104,7 +104,7 @@ class HeadService:
             self._emotion = message
         # one state per agent step (thousands a second unpaced): wake the loop only when a command may go
         # now; otherwise its next tick, at most 1 / command_hz away, takes the newest state
-        if time.monotonic() >= self._next_command:
+        if self.clock.monotonic() >= self._next_command:
             self._wake.set()
 
     def on_command(self, command: HeadCommand) -> None:
@@ -142,8 +142,8 @@ class HeadService:
     def run(self, stop: threading.Event) -> None:
         try:
             while not stop.is_set():
-                self.step(time.monotonic())
-                self._wake.wait(timeout=1.0 / self.cfg.command_hz)
+                self.step(self.clock.monotonic())
+                self.clock.wait(self._wake, 1.0 / self.cfg.command_hz)
                 self._wake.clear()
         finally:
             self.shutdown()
@@ -236,7 +236,7 @@ class HeadService:
             firmware=self.head.firmware,
             faults=list(self.faults),
             override=override,
-            time=time.time(),
+            time=self.clock.time(),
         )
 
     def publish_state(self) -> None:

@@ -27,6 +27,7 @@ import zenoh
 import zenoh.ext
 
 from rig import messages
+from rig.clock import SYSTEM, Clock
 from rig.config import ConfigError, RigConfig
 from rig.messages import LogRecord, Message, MessageError
 from rig.ratelimit import RateLimitedLog, shorten
@@ -284,8 +285,10 @@ class Bus:
         rig_id: str = "rig0",
         announce: bool = True,
         log_to_bus: bool = True,
+        clock: Clock = SYSTEM,
     ) -> None:
         self.session = session
+        self.clock = clock  # what the services on this bus read time from (rig.clock)
         self.process = process
         self.rig_id = rig_id
         self.closed = False
@@ -469,7 +472,7 @@ class Bus:
                 action=action,
                 outcome=outcome,
                 detail=refused if refused is not None else detail,
-                time=messages.now(),
+                time=self.clock.time(),
             ),
         )
 

@@ -10,7 +10,8 @@ holds a lock while it publishes must not deadlock here when it would not on Zeno
 show (real sockets, ACLs, TLS, congestion, other OS processes) stays with the real-Zenoh tests.
 
 `hub.settle()` waits until everything published so far has been delivered, so a test can assert without
-sleeping.
+sleeping. `LoopbackHub(clock=ManualClock())` gives every service on the hub a clock the test moves
+(rig.clock): pacing and intervals then follow the test, not the machine's load.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any
 import zenoh
 
 from rig.bus import Bus
+from rig.clock import SYSTEM, Clock
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +90,8 @@ class _Publisher:
 class LoopbackHub:
     """The router of an in-process bus: subscriptions, caches, presence and one delivery thread."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Clock = SYSTEM) -> None:
+        self.clock = clock  # every bus of this hub hands it to its service (a test may pass a ManualClock)
         self._lock = threading.Lock()
         self._subscribers: list[_Subscriber] = []
         self._caches: list[_Publisher] = []
@@ -205,7 +208,9 @@ class LoopbackBus(Bus):
     ) -> None:
         self.hub = hub
         self._session_id = f"loop{next(hub._ids)}"
-        super().__init__(None, process=process, rig_id=rig_id, announce=announce, log_to_bus=log_to_bus)
+        super().__init__(
+            None, process=process, rig_id=rig_id, announce=announce, log_to_bus=log_to_bus, clock=hub.clock
+        )
 
     def _new_publisher(self, suffix: str, history: int, block: bool, destination) -> _Publisher:
         # Bus.publisher / history_publisher keep the options check; a history-only cache is not live

@@ -23,7 +23,6 @@ from rig.messages import (
     EmotionState,
     ExperimentCommand,
     FaceExpression,
-    FeedbackCommand,
     LogRecord,
 )
 from rig.session import Session
@@ -207,109 +206,6 @@ def deliver(sender: Bus, key: str, message, service: AgentService, attribute: st
         return got is not None and (got == message or (isinstance(got, tuple) and got[0] == message))
 
     wait_for(stored, timeout, f"{key} to reach the agent")
-
-
-def paced_step(service: AgentService, steps: "queue.Queue", max_steps: int = 20000) -> AgentStep:
-    """Step until a complete paced step was published; return it (steps from before the call ignored)."""
-    since = time.time()
-    for _ in range(max_steps):
-        service.step()
-        while not steps.empty():
-            s = steps.get_nowait()
-            if s.paced and not s.provisional and s.time > since:
-                return s
-    pytest.fail("the agent never reached the social cell")
-
-
-class FaceFeed:
-    """A camera stand-in on the real bus: publishes the current reading every 20 ms, freshly stamped."""
-
-    def __init__(self, bus: Bus) -> None:
-        self.bus, self.reading = bus, ("neutral", 0.0, True)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.02):
-            self.bus.publish("face/expression", face(*self.reading))
-
-    def show(self, service: AgentService, expression: str, age: float = 0.0, found: bool = True) -> None:
-        self.reading = (expression, age, found)
-
-        def arrived() -> bool:
-            received = service.faces.latest
-            got = received.reading if received is not None else None
-            return (
-                got is not None
-                and (got.dominant, got.face_found) == (expression, found)
-                and abs(time.time() - got.capture_time - age) < 1.0
-            )
-
-        wait_for(arrived, 30, "the face reading to reach the agent", interval=0.01)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
-def test_social_reward_from_face_manual_and_stale(loop_factory, tmp_path):
-    cfg = make_cfg(LOOP, tmp_path, setting="early", pace_seconds=0.2)
-    service = AgentService(cfg, loop_factory("agent"))
-    watcher = loop_factory("dashboard", log_to_bus=False)
-    steps: queue.Queue = queue.Queue()
-    provisional = []
-    watcher.subscribe("agent/step", steps.put)
-    watcher.subscribe("agent/step", lambda s: provisional.append(s) if s.provisional else None)
-    service.begin(service.setting)
-    camera = FaceFeed(loop_factory("camera"))
-    try:
-        camera.show(service, "happy")
-        step = paced_step(service, steps)
-        assert step.social_source == "face" and step.social_reward == 2.0 and step.in_social_cell
-        # the paced step was announced first (provisional: same pose, no reward yet), then completed
-        wait_for(
-            lambda: any((p.trial, p.step) == (step.trial, step.step) for p in provisional),
-            30,
-            "the provisional step",
-            interval=0.01,
-        )
-        match = next(p for p in provisional if (p.trial, p.step) == (step.trial, step.step))
-        assert match.social_reward == 0.0 and (match.x, match.y) == (step.x, step.y)
-
-        camera.show(service, "fear")
-        step = paced_step(service, steps)
-        assert step.social_source == "face" and step.social_reward == -2.0
-
-        camera.show(service, "happy", age=10.0)  # captured before the move: it cannot judge it, neutral
-        step = paced_step(service, steps)
-        assert step.social_source == "none" and step.social_reward == 0.0
-
-        camera.show(service, "happy", found=False)
-        step = paced_step(service, steps)
-        assert step.social_reward == 0.0
-
-        # a key counts only while a paced step waits (elsewhere it is refused): keep pressing fear
-        feeder, pressing = loop_factory("dashboard2"), threading.Event()
-
-        def press() -> None:
-            while not pressing.wait(0.02):
-                feeder.publish("cmd/feedback", FeedbackCommand(expression="fear", time=time.time()))
-
-        presser = threading.Thread(target=press, daemon=True)
-        presser.start()
-        try:
-            for _ in range(20):  # the first waits may pass before the new subscription is routed
-                step = paced_step(service, steps)
-                if step.social_source == "manual":
-                    break
-        finally:
-            pressing.set()
-            presser.join()
-        assert step.social_source == "manual" and step.social_reward == -2.0
-    finally:
-        camera.close()
-    service.close()
 
 
 def test_unpaced_outside_the_window_and_non_social(loop_factory, tmp_path):

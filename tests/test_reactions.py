@@ -1,14 +1,12 @@
-"""`agent/reaction`: for every step in `e`, the reading the agent used and what came of it, or why nothing."""
+"""`agent/reaction` for the steps in `e` that are not paced: why no reading was used. The paced ones, one
+case per outcome on a test's clock, are in tests/test_clock.py."""
 
 import queue
-import time
 
 import pytest
 
 from processes.agent import AgentService
 from rig.config import build_config
-from rig.messages import AgentReaction
-from tests.test_agent_process import FaceFeed, paced_step
 
 SETTINGS = """
 [non-social]
@@ -47,48 +45,6 @@ def service_for(router, tmp_path, bus_factory, setting: str) -> AgentService:
     service = AgentService(cfg, bus_factory("agent"))
     service.begin(service.setting)
     return service
-
-
-def reaction_for(reactions: "queue.Queue", step, timeout: float = 5.0) -> AgentReaction:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            r = reactions.get(timeout=0.1)
-        except queue.Empty:
-            continue
-        if (r.trial, r.step) == (step.trial, step.step):
-            return r
-    pytest.fail(f"no agent/reaction for trial {step.trial} step {step.step}")
-
-
-def test_each_paced_step_says_which_reading_it_used_or_why_none(loop_factory, tmp_path):
-    service = service_for(LOOP, tmp_path, loop_factory, "early")
-    watcher = loop_factory("watcher", log_to_bus=False)
-    steps: queue.Queue = queue.Queue()
-    reactions: queue.Queue = queue.Queue()
-    watcher.subscribe("agent/step", steps.put)
-    watcher.subscribe("agent/reaction", reactions.put)
-    step = paced_step(service, steps)  # no camera yet
-    r = reaction_for(reactions, step)
-    assert (r.outcome, r.face, r.human, r.social_reward) == ("no_reading", None, 0.0, 0.0) and r.paced
-    camera = FaceFeed(loop_factory("camera"))
-    try:
-        for shown, outcome, reward in [
-            (("happy",), "face", 2.0),
-            (("fear",), "face", -2.0),
-            (("happy", 100.0), "before_move", 0.0),
-            (("happy", 0.0, False), "no_face", 0.0),
-        ]:
-            camera.show(service, *shown)
-            step = paced_step(service, steps)
-            r = reaction_for(reactions, step)
-            assert (r.outcome, r.social_reward, step.social_reward) == (outcome, reward, reward), shown
-            assert r.face is not None and r.face.dominant == shown[0] and r.session == step.session
-            expected_age = shown[1] if len(shown) > 1 else 0.0
-            assert abs(r.face_age_s - expected_age) < 5.0
-    finally:
-        camera.close()
-    service.close()
 
 
 @pytest.mark.parametrize("setting, outcome", [("non-social", "not_paced"), ("late", "outside_window")])

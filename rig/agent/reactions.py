@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-import time
 from collections import OrderedDict
 from collections.abc import Callable
 
-from rig.messages import HUMAN_VALUE, PACED_OUTCOMES, FaceExpression, ReactionOutcome, now
+from rig.clock import SYSTEM, Clock
+from rig.messages import HUMAN_VALUE, PACED_OUTCOMES, FaceExpression, ReactionOutcome
 
 # The shortest agent.pace_seconds at which at least 99% of paced steps were judged by a reading of their own
 # move on the 2-core development machine (bench/causal_loop.py; docs/experiments.md, "The live loop");
@@ -55,14 +55,15 @@ class Received:
 class FaceReadings:
     """The newest `face/expression`, a count of arrivals, and frame per move the reading of each move."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Clock = SYSTEM) -> None:
+        self._clock = clock
         self._condition = threading.Condition()
         self._latest: Received | None = None
         self._arrivals = 0
         self._by_move: OrderedDict[tuple[str, int, int], Received] = OrderedDict()
 
     def put(self, reading: FaceExpression) -> None:
-        got = Received(reading, now())
+        got = Received(reading, self._clock.time())
         with self._condition:
             self._latest = got
             self._arrivals += 1
@@ -100,14 +101,14 @@ class FaceReadings:
     def _wait(
         self, found: Callable[[], Received | None], timeout: float, stop: threading.Event | None
     ) -> Received | None:
-        deadline = time.monotonic() + timeout
+        deadline = self._clock.monotonic() + timeout
         with self._condition:
             while True:
                 got = found()
-                left = deadline - time.monotonic()
+                left = deadline - self._clock.monotonic()
                 if got is not None or left <= 0 or (stop is not None and stop.is_set()):
                     return got
-                self._condition.wait(min(left, WAIT_SLICE_S))
+                self._clock.wait_condition(self._condition, min(left, WAIT_SLICE_S))
 
 
 def judge(
