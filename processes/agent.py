@@ -41,13 +41,12 @@ import logging
 import queue
 import sys
 import threading
+from importlib.metadata import version
 from typing import Any
 
-import torch
-
 from rig.agent.core import run_seed
-from rig.agent.batched import BatchedLearner
 from rig.agent.live import LiveRun, live_for_session
+from rig.agent.specs import torch_engine_refusal
 from rig.agent.run_control import Effect, RunState, decide
 from rig.agent.reactions import FaceReadings, Reaction, judge, judge_frame, totals, unusable_share
 from rig.bus import Bus, BusError
@@ -87,7 +86,7 @@ DISK_CHECK_SECONDS = 1.0
 def resolve_setting(name: str, settings: dict[str, Setting], key: str = "agent.setting") -> Setting:
     if name not in settings:
         raise ConfigError(f"config key {key}: {name!r} is not allowed; expected one of {', '.join(settings)}")
-    why = BatchedLearner.refusal(settings[name])
+    why = torch_engine_refusal(settings[name])
     if why is not None:
         raise ConfigError(f"config key {key}: {why}")
     return settings[name]
@@ -546,7 +545,7 @@ class AgentService:
                 unusable = f"unknown setting {cut(command.setting)}; allowed: {', '.join(self.settings)}"
             else:
                 wanted = self.settings[command.setting]
-                unusable = BatchedLearner.refusal(wanted)
+                unusable = torch_engine_refusal(wanted)
         trial = self.live.trial if self.live is not None else 0
         decision = decide(
             command.action,
@@ -667,6 +666,12 @@ class AgentService:
             log.info("checkpointed session %s at trial %d", self.session.path, self.live.trial)
 
 
+def cuda_available() -> bool:
+    import torch  # only for agent.device = cuda...: the CPU agent runs without torch
+
+    return torch.cuda.is_available()
+
+
 def check(cfg: RigConfig) -> list[str]:
     """Every problem of the agent's configuration: settings file and setting, maze, variant, disk."""
     problems = []
@@ -684,10 +689,10 @@ def check(cfg: RigConfig) -> list[str]:
         problems.append(
             f"config key agent.variant: {cfg.agent.variant!r} is not allowed; expected one of {', '.join(VARIANTS)}"
         )
-    if cfg.agent.device.startswith("cuda") and not torch.cuda.is_available():
+    if cfg.agent.device.startswith("cuda") and not cuda_available():
         problems.append(
             f"config key agent.device: {cfg.agent.device!r} is not allowed here: this torch "
-            f"({torch.__version__}) sees no CUDA GPU; expected 'cpu'"
+            f"({version('torch')}) sees no CUDA GPU; expected 'cpu'"
         )
     return problems
 

@@ -19,7 +19,17 @@ def loaded_after(statement: str) -> set[str]:
 
 
 @pytest.mark.parametrize(
-    "module", ["rig.world.gym_env", "rig.agent.reference", "processes.dashboard", "processes.camera"]
+    "module",
+    [
+        "rig.world.gym_env",
+        "rig.agent.reference",
+        "processes.dashboard",
+        "processes.camera",
+        "processes.agent",  # the live agent runs the CPU kernel: torch only for torch checkpoints and CUDA
+        "processes.emotion",
+        "processes.head",
+        "processes.recorder",
+    ],
 )
 def test_numpy_only_paths_load_no_torch_or_scipy(module):
     assert loaded_after(f"import {module}") == set()

@@ -31,6 +31,7 @@ import torch
 
 from rig.agent import core
 from rig.config import ConfigError
+from rig.agent.specs import torch_engine_refusal
 from rig.agent.variants import Variant, get_variant, stored_variant
 from rig.settings import MODEL_USE, Setting
 from rig.world.batched_world import BatchedWorld
@@ -264,16 +265,7 @@ class BatchedLearner:
         self.shaping_any = bool((uses & (self.model_use == MODEL_USE.index("shaping"))).any())
         self.bias_any = bool((uses & (self.model_use == MODEL_USE.index("bias"))).any())
 
-    @staticmethod
-    def refusal(setting: Setting) -> str | None:
-        """Why this engine (and so the live agent) cannot run `setting`; None when it can."""
-        if setting.feedback == "credit":
-            return (
-                f'setting {setting.name!r}: feedback "credit" runs in earl reproduce on the CPU engine only '
-                "(--engine cpu); the torch engine does not implement its credit assignment, and the live agent "
-                "does not offer it yet"
-            )
-        return None
+    refusal = staticmethod(torch_engine_refusal)  # why this engine cannot run a setting; None when it can
 
     def load_run(self, slot: int, seed: int, setting: Setting, variant: str | Variant | None = None) -> None:
         """Start a fresh run (initial weights and action stream from `seed`) in `slot`; `variant` (default:

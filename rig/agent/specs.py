@@ -23,3 +23,15 @@ class RunSpec:
 def _spec_key(spec: RunSpec) -> list:
     variant = dataclasses.asdict(spec.variant) if spec.variant is not None else None
     return [spec.setting.as_dict(), spec.run, spec.seed, variant]
+
+
+def torch_engine_refusal(setting: Setting) -> str | None:
+    """Why the torch engine cannot run `setting`, and so neither the live agent (it runs that engine for
+    torch checkpoints and CUDA); None when it can."""
+    if setting.feedback == "credit":
+        return (
+            f'setting {setting.name!r}: feedback "credit" runs in earl reproduce on the CPU engine only '
+            "(--engine cpu); the torch engine does not implement its credit assignment, and the live agent "
+            "does not offer it yet"
+        )
+    return None
