@@ -29,6 +29,7 @@ def loaded_after(statement: str) -> set[str]:
         "processes.emotion",
         "processes.head",
         "processes.recorder",
+        "processes.teacher",  # the parent's value net is numpy
     ],
 )
 def test_numpy_only_paths_load_no_torch_or_scipy(module):

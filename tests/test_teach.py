@@ -82,6 +82,35 @@ def test_the_parents_td_error_is_the_learners_topped_one():
     assert judgement(1.0, 5.0, 10.0, True).td_error == pytest.approx(9.0)
 
 
+def test_the_parents_values_are_its_value_net_on_the_worlds_percept(tmp_path):
+    """The parent (numpy, so the teacher process loads no torch) reads a pose as the batched torch world
+    does, and applies the value net as the torch engine did."""
+    import torch
+
+    from rig.world.batched_world import BatchedWorld
+    from rig.world.maze import CELL_SIZE
+
+    maze = load_maze("reference")
+    make_parent(tmp_path / "parent.bin", maze)
+    parent = load_parent(tmp_path / "parent.bin", maze)
+    rng = np.random.default_rng(5)
+    open_cells = np.argwhere(maze.kind != 1)  # (row, column) of every cell that is not wall
+    cells = open_cells[rng.integers(len(open_cells), size=300)]
+    poses = np.column_stack(
+        [
+            (cells[:, 1] + rng.random(300)) * CELL_SIZE,
+            (cells[:, 0] + rng.random(300)) * CELL_SIZE,
+            rng.integers(16, size=300),
+        ]
+    )
+    percepts = BatchedWorld(maze, 1)._percept_at(torch.tensor(poses[:, :2]), torch.tensor(poses[:, 2]).long())
+    w1, b1, w2 = (torch.tensor(w) for w in (parent.w1, parent.b1, parent.w2))  # the checkpoint's V net
+    s = percepts.double() * parent.scale + parent.shift
+    expected = (torch.sigmoid(s @ w1.T + b1) @ w2 + parent.b2).numpy()
+    np.testing.assert_allclose(parent.values(poses), expected, rtol=0, atol=1e-12)
+    assert np.ptp(expected) > 0.0  # the poses differ in value: the comparison can tell them apart
+
+
 def test_a_parent_from_another_maze_an_unfinished_or_a_corrupt_one_is_refused(tmp_path):
     reference = load_maze("reference")
     other = tmp_path / "other.bin"

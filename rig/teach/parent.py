@@ -19,12 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from rig import checkpoint
 from rig.agent import core
 from rig.checkpoint import CheckpointError
-from rig.world.batched_world import BatchedWorld
+from rig.world.gridworld import PERCEPT_SIZE, SENSOR_DX, SENSOR_DY, bilinear, feature_grid
 from rig.world.maze import Maze
 
 SESSION_KIND = "agent session"
@@ -69,25 +68,28 @@ class Parent:
         self.maze = maze
         self.source = source
         self.trials_done = trials_done
-        self.w1 = torch.tensor(weights["w1"][core.V])  # (24 hidden, 24 inputs)
-        self.b1 = torch.tensor(weights["b1"][core.V])
-        self.w2 = torch.tensor(weights["w2"][core.V])
+        self.w1 = np.asarray(weights["w1"][core.V], dtype=np.float64)  # (24 hidden, 24 inputs)
+        self.b1 = np.asarray(weights["b1"][core.V], dtype=np.float64)
+        self.w2 = np.asarray(weights["w2"][core.V], dtype=np.float64)
         self.b2 = float(weights["b2"][core.V])
         self.scale, self.shift = (2.0, -1.0) if centre_inputs else (1.0, 0.0)
-        self._world = BatchedWorld(maze, 1)
+        self._grid = feature_grid(maze)
 
     def values(self, poses: np.ndarray) -> np.ndarray:
         """V_parent at (n, 3) poses (x, y, heading)."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-        position = torch.tensor(poses[:, :2])
-        heading = torch.tensor(poses[:, 2], dtype=torch.long)
-        return self.values_of_percepts(self._world._percept_at(position, heading))
+        heading = poses[:, 2].astype(np.int64)
+        px = poses[:, :1] + SENSOR_DX[heading]  # (n, 8) sensor points, as rig.world.gridworld.World.percept
+        py = poses[:, 1:2] + SENSOR_DY[heading]
+        percepts = bilinear(self._grid, px, py).transpose(1, 0, 2).reshape(len(poses), PERCEPT_SIZE)
+        return self.values_of_percepts(percepts)
 
-    def values_of_percepts(self, percepts: torch.Tensor) -> np.ndarray:
-        """V_parent of (n, 24) raw percepts (in [0, 1], before any variant's input centring)."""
-        s = percepts.double() * self.scale + self.shift
-        hidden = torch.sigmoid(s @ self.w1.T + self.b1)
-        return (hidden @ self.w2 + self.b2).numpy()
+    def values_of_percepts(self, percepts) -> np.ndarray:
+        """V_parent of (n, 24) raw percepts (in [0, 1], before any variant's input centring); a numpy array
+        or a CPU torch tensor (the offline teacher's engine)."""
+        s = np.asarray(percepts, dtype=np.float64) * self.scale + self.shift
+        hidden = 1.0 / (1.0 + np.exp(-(s @ self.w1.T + self.b1)))
+        return hidden @ self.w2 + self.b2
 
     def judge(
         self, before: tuple[float, float, int], after: tuple[float, float, int], env_reward: float, done: bool
