@@ -234,13 +234,15 @@ class Emulator(EmulatedHead):
                 self._write(self.outbound.apply(reply))
 
     def _write(self, data: bytes) -> None:
+        master = self._master
+        assert master is not None  # written from the serving loop, which runs only while the pty is open
         view = memoryview(data)
         while view and not self._stop.is_set():
             try:
-                written = os.write(self._master, view)
+                written = os.write(master, view)
                 view = view[written:]
             except BlockingIOError:
-                select.select([], [self._master], [], TICK_SECONDS)
+                select.select([], [master], [], TICK_SECONDS)
             except OSError as e:
                 log.warning("head emulator: write failed (%s); reply dropped", e)
                 return

@@ -302,7 +302,7 @@ def verdict(w: PairedWindow) -> str:
         if w.p_paired >= ALPHA:
             return "no difference"
         return "fewer steps" if w.ratio < 1 else "more steps"
-    if w.p_holm < ALPHA:
+    if w.p_holm is not None and w.p_holm < ALPHA:  # a primary test always has its Holm p
         return "holds" if w.ratio < 1 else "reversed"
     return "does not hold"
 
@@ -330,7 +330,9 @@ def analyse(
     primary = [(a, w) for a in arms for w, c in a.windows.items() if c is not None and c.finding is not None]
     adjusted = holm([primary_p(a.windows[w]) for a, w in primary])
     for (a, w), p in zip(primary, adjusted):
-        a.windows[w] = dataclasses.replace(a.windows[w], p_holm=p)
+        window = a.windows[w]
+        assert window is not None  # primary holds windows that exist
+        a.windows[w] = dataclasses.replace(window, p_holm=p)
     for a in arms:
         for w, c in a.windows.items():
             if c is not None:

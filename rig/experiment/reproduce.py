@@ -776,7 +776,9 @@ def protocol_from_args(args: argparse.Namespace) -> tuple[Protocol, Maze, dict[s
         if args.runs is not None or args.social_runs is not None:
             raise ConfigError("--pairs N sets --runs and --social-runs to N: give either --pairs or those two")
         args.runs = args.social_runs = args.pairs
-    values = {key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()}
+    values: dict[str, Any] = {
+        key: getattr(args, key) if getattr(args, key) is not None else default for key, default in sizes.items()
+    }
     variant = get_variant(args.variant)
     engine = args.engine or ("torch" if args.device == "cuda" else "cpu")
     precision = args.precision if args.precision is not None else ENGINE_PRECISION[engine]

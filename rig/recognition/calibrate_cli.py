@@ -124,7 +124,7 @@ def run_live(
     sequence = 0
     while session.active:
         expression = session.expression
-        if isinstance(source, SyntheticFaceSource):
+        if isinstance(source, SyntheticFaceSource) and expression is not None:
             source.set_expression({expression: 1.0})
         print(f"\n[{expression}] {session.prompt}" + ("" if auto else "  (q cancels)"), file=out, flush=True)
         waiting, found, last_status = not auto, None, 0.0

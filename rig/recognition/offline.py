@@ -200,12 +200,14 @@ def calibrate_from_video(
             parsed = {e: parse_range(ranges[e], source.fps) for e in EXPRESSIONS}
             refuse_overlaps(parsed, ranges)
             end = max(r.last for r in parsed.values())
-        if frame.video_frame > end:
+        index = frame.video_frame
+        assert index is not None  # a video file's frames carry their number
+        if index > end:
             break
-        frames_seen = frame.video_frame + 1
+        frames_seen = index + 1
         constellation = tracker.track(frame.image)
         for expression, frame_range in parsed.items():
-            if frame.video_frame in frame_range:
+            if index in frame_range:
                 offered[expression] += 1
                 if constellation.complete:
                     samples[expression].append(constellation.points.copy())

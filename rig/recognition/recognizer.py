@@ -51,13 +51,13 @@ class Recognizer:
         weights: Sequence[float] = DEFAULT_WEIGHTS,
         temperature: float = DEFAULT_TEMPERATURE,
     ) -> None:
-        weights = np.asarray(weights, dtype=float)
-        if weights.shape != (N_POINTS,) or (weights < 0).any() or weights.sum() <= 0:
-            raise ValueError(f"point weights must be {N_POINTS} numbers >= 0 with a positive sum, got {weights}")
+        point_weights = np.asarray(weights, dtype=float)
+        if point_weights.shape != (N_POINTS,) or (point_weights < 0).any() or point_weights.sum() <= 0:
+            raise ValueError(f"point weights must be {N_POINTS} numbers >= 0 with a positive sum, got {point_weights}")
         if temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         self.prototypes = prototypes
-        self.weights = weights
+        self.weights = point_weights
         self.temperature = float(temperature)
         self._stack = np.stack([prototypes.points[e] for e in EXPRESSIONS])  # (3, 9, 2)
 

@@ -59,7 +59,8 @@ def marked_as_replay(payload: bytes) -> bytes:
 def replay(bus: Bus, recorded: Iterable[Recorded], *, speed: float = 1.0, stop: threading.Event | None = None) -> int:
     """Publish `recorded` on `bus`; returns how many messages went out (stops early when `stop` is set)."""
     stop = stop or threading.Event()
-    first_ns = start = None
+    first_ns: int | None = None  # the first message's log time, and when it was sent (paced replay)
+    start = 0.0
     sent = 0
     for message in recorded:
         key = message.key
