@@ -13,7 +13,7 @@ from rig.agent.batched import BatchedLearner, action_uniforms
 from rig.agent.cpu_engine import CpuRunner
 from rig.agent.reference import ReferenceLearner
 from rig.agent.runner import RunSpec
-from rig.agent.variants import Variant
+from rig.agent.variants import Variant, get_variant
 from rig.settings import Setting, get_setting
 from rig.world.maze import load_maze
 
@@ -42,20 +42,21 @@ def _variant(variant):
     }.get(variant, variant)
 
 
-def inputs(steps, runs, hooks):
-    """The human reactions and extra rewards (steps, runs) that every engine and the reference see."""
+def inputs(steps, runs, hooks, always_react=False):
+    """The human reactions and extra rewards (steps, runs) that every engine and the reference see;
+    `always_react`: no neutral reactions (a run that meets `e` once still gets a social event)."""
     rng = np.random.default_rng(5)
-    humans = rng.choice([-1.0, 0.0, 1.0], size=(steps, runs))
+    humans = rng.choice([-1.0, 1.0] if always_react else [-1.0, 0.0, 1.0], size=(steps, runs))
     extras = rng.normal(0, 0.05, size=(steps, runs)) if hooks else np.zeros((steps, runs))
     return humans, extras
 
 
 @functools.cache
-def reference_run(variant, setting, *, runs, slot, steps, trials, cap, hooks):
+def reference_run(variant, setting, *, runs, slot, steps, trials, cap, hooks, always_react=False):
     """The reference learner (seed 11) driven by column `slot` of `inputs`: (learner, actions, records).
     Cached: the engines' tests compare with the same run (treat the result as read-only)."""
     reference = ReferenceLearner(MAZE, setting, variant=_variant(variant), seed=11, trials=trials, cap=cap)
-    humans, extras = inputs(steps, runs, hooks)
+    humans, extras = inputs(steps, runs, hooks, always_react)
     actions, records = [], []
     kw = dict(beta_scale=0.7, lr_scale=1.3) if hooks else {}
     for n in range(steps):
@@ -224,15 +225,43 @@ CHANNELS = {
 }
 
 
-@pytest.mark.parametrize("variant", ["paper", "default", "preference-traced"])
-@pytest.mark.parametrize("channel", list(CHANNELS))
-def test_same_through_every_social_channel(variant, channel):
-    setting = CHANNELS[channel]
-    reference, engine, ref_actions, engine_actions, records = run_both(
-        variant, setting, runs=3, slot=1, steps=900, trials=10, cap=150
+# Every (variant, channel) pair in one batch: slot k runs CHANNEL_CASES[k] (seed 11) on column k of the
+# inputs, so one engine run serves every comparison (the torch engine's step costs per call, not per
+# slot). It also holds that slots with other settings and variants do not disturb one another.
+CHANNEL_CASES = [(variant, channel) for variant in ("paper", "default", "preference-traced") for channel in CHANNELS]
+CHANNEL_RUN = dict(steps=900, trials=10, cap=150)
+
+
+def channel_reference(slot: int):
+    variant, channel = CHANNEL_CASES[slot]
+    return reference_run(
+        variant, CHANNELS[channel], runs=len(CHANNEL_CASES), slot=slot, hooks=False, always_react=True, **CHANNEL_RUN
     )
-    assert engine_actions == ref_actions
-    assert_same_weights(reference, engine, 1, atol=1e-7)
+
+
+@functools.cache
+def torch_channels() -> tuple[BatchedLearner, np.ndarray]:
+    """The torch engine over CHANNEL_CASES: (engine, actions (slots, steps))."""
+    runs, steps = len(CHANNEL_CASES), CHANNEL_RUN["steps"]
+    engine = BatchedLearner(MAZE, runs, trials=CHANNEL_RUN["trials"], cap=CHANNEL_RUN["cap"], dtype=torch.float64)
+    for slot, (variant, channel) in enumerate(CHANNEL_CASES):
+        engine.load_run(slot, 11, CHANNELS[channel], _variant(variant))
+    humans, extras = inputs(steps, runs, False, always_react=True)
+    actions = []
+    for n in range(steps):
+        pending = engine.act()
+        engine.learn(torch.tensor(humans[n]), torch.tensor(extras[n]))
+        actions.append(pending.action.tolist())
+    return engine, np.array(actions).T
+
+
+@pytest.mark.parametrize("slot", range(len(CHANNEL_CASES)), ids=["-".join(reversed(c)) for c in CHANNEL_CASES])
+def test_same_through_every_social_channel(slot):
+    setting = CHANNELS[CHANNEL_CASES[slot][1]]
+    reference, ref_actions, records = channel_reference(slot)
+    engine, actions = torch_channels()
+    assert actions[slot].tolist() == ref_actions
+    assert_same_weights(reference, engine, slot, atol=1e-7)
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
     assert any(r.trial > 5 for r in records), "the test never left the window"
     if setting.model_use == "shaping":
@@ -256,7 +285,9 @@ def test_the_channels_change_learning_where_they_should():
     # changes only the choice after the window, and every channel differs from the paper's.
     results = {}
     for name, setting in {"reward": SOCIAL_C, **CHANNELS}.items():
-        reference, _, actions, _, records = run_both("default", setting, runs=1, slot=0, steps=900, trials=10, cap=150)
+        reference, actions, records = reference_run(
+            "default", setting, runs=1, slot=0, steps=900, trials=10, cap=150, hooks=False
+        )
         results[name] = (actions, reference.weights(), records)
     paper_actions = results["reward"][0]
     for name in CHANNELS:
@@ -376,15 +407,37 @@ def test_cpu_engine_same_through_social_window_and_social_model(variant):
     assert any(r.trial > 5 and r.social_reward != 0 for r in records)
 
 
-@pytest.mark.parametrize("variant", ["paper", "default", "preference-traced"])
-@pytest.mark.parametrize("channel", list(CHANNELS))
-def test_cpu_engine_same_through_every_social_channel(variant, channel):
-    reference, engine, ref_actions, engine_actions, records, engine_records = run_cpu(
-        variant, CHANNELS[channel], runs=3, slot=1, steps=900, trials=10, cap=150
+@functools.cache
+def cpu_channels() -> tuple[CpuRunner, dict[int, list]]:
+    """The CPU engine over CHANNEL_CASES, in uneven chunks: (engine, trial records by slot)."""
+    runs, steps = len(CHANNEL_CASES), CHANNEL_RUN["steps"]
+    humans, _ = inputs(steps, runs, False, always_react=True)
+    specs = [
+        RunSpec(CHANNELS[channel], slot, 11, variant=get_variant(_variant(variant)))
+        for slot, (variant, channel) in enumerate(CHANNEL_CASES)
+    ]
+    engine = CpuRunner(
+        MAZE, specs, trials=CHANNEL_RUN["trials"], cap=CHANNEL_RUN["cap"], humans=humans.T, threads=2, log_actions=steps
     )
-    assert engine_actions == ref_actions
-    assert_same_weights(reference, engine, 1, atol=1e-10)
-    assert_same_records(engine_records, records)
+    records: dict[int, list] = {slot: [] for slot in range(runs)}
+    done = 0
+    for chunk in itertools.cycle((1, 37, 150)):
+        if done == steps:
+            break
+        chunk = min(chunk, steps - done)
+        for r in engine.advance(chunk):
+            records[r.run].append(r)
+        done += chunk
+    return engine, records
+
+
+@pytest.mark.parametrize("slot", range(len(CHANNEL_CASES)), ids=["-".join(reversed(c)) for c in CHANNEL_CASES])
+def test_cpu_engine_same_through_every_social_channel(slot):
+    reference, ref_actions, records = channel_reference(slot)
+    engine, engine_records = cpu_channels()
+    assert engine.actions[slot].tolist() == ref_actions
+    assert_same_weights(reference, engine, slot, atol=1e-10)
+    assert_same_records(engine_records[slot], records)
     assert sum(r.social_events for r in records) > 0, "the agent never met the social cell: test too weak"
 
 
