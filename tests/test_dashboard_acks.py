@@ -32,6 +32,16 @@ TIMEOUT = 20.0
 NO_ROUTER = "tcp/127.0.0.1:1"  # the config's endpoint: unused, every service here is on the loopback bus
 
 
+class RestingAgent(AgentService):
+    """An agent that rests a millisecond after each step (under a thousand steps a second, as a live rig
+    runs): these tests are about commands and their answers, and an unpaced agent beside the app would
+    take a whole core from both for nothing."""
+
+    def step(self) -> None:
+        super().step()
+        self._stop.wait(0.001)
+
+
 class Rig:
     """An agent serving on the bus, and the dashboard connected to it."""
 
@@ -54,7 +64,7 @@ class Rig:
                 "camera": {"calibration_dir": str(tmp_path / "calibration")},
             }
         )
-        self.agent = AgentService(self.cfg, loop_factory("agent"))
+        self.agent = RestingAgent(self.cfg, loop_factory("agent"))
         self.thread = threading.Thread(target=self.agent.serve, daemon=True)
         self.thread.start()
         state = LiveState()
