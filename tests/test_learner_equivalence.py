@@ -122,6 +122,7 @@ SCHEDULED = Variant(
 )
 
 
+@pytest.mark.xdist_group("reference-actions")  # one worker: the engines compare with the same cached references
 @pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred", "preference-traced"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_same_actions_and_weights(variant, runs, slot):
@@ -255,6 +256,7 @@ def torch_channels() -> tuple[BatchedLearner, np.ndarray]:
     return engine, np.array(actions).T
 
 
+@pytest.mark.xdist_group("reference-channels")  # one worker: the engines compare with the same cached references
 @pytest.mark.parametrize("slot", range(len(CHANNEL_CASES)), ids=["-".join(reversed(c)) for c in CHANNEL_CASES])
 def test_same_through_every_social_channel(slot):
     setting = CHANNELS[CHANNEL_CASES[slot][1]]
@@ -358,6 +360,7 @@ def assert_same_records(engine_records, records):
         assert mine.social_reward == pytest.approx(theirs.social_reward, abs=1e-9)
 
 
+@pytest.mark.xdist_group("reference-actions")  # one worker: the engines compare with the same cached references
 @pytest.mark.parametrize("variant", ["paper", "default", "all-switches", "traced", "centred", "preference-traced"])
 @pytest.mark.parametrize("runs,slot", [(1, 0), (8, 5)])
 def test_cpu_engine_same_actions_and_weights(variant, runs, slot):
@@ -431,6 +434,7 @@ def cpu_channels() -> tuple[CpuRunner, dict[int, list]]:
     return engine, records
 
 
+@pytest.mark.xdist_group("reference-channels")  # one worker: the engines compare with the same cached references
 @pytest.mark.parametrize("slot", range(len(CHANNEL_CASES)), ids=["-".join(reversed(c)) for c in CHANNEL_CASES])
 def test_cpu_engine_same_through_every_social_channel(slot):
     reference, ref_actions, records = channel_reference(slot)
