@@ -640,6 +640,8 @@ class Bus:
         A liveliness query sometimes completes at once with no replies at all, even with tokens present
         (seen with zenoh 1.10 clients shortly after other sessions came and went); an empty answer is
         therefore asked again until `timeout`, so an empty set means "none seen for `timeout` seconds".
+        A non-empty answer comes at once: a session that has just connected holds its own token at once and
+        the others' a moment later, so wait for the name you expect rather than asking once.
         """
         self._check_open()
         deadline = time.monotonic() + timeout

@@ -119,7 +119,7 @@ def test_publishes_expressions_previews_and_presence_and_stops_on_sigterm(camera
     jpeg = previews.wait(lambda b: len(b) > 100)
     preview = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert preview.shape == (240, 320, 3)
-    assert "camera" in bus.alive()
+    wait_for(lambda: "camera" in bus.alive(), 30, "the camera's token")
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(15) == 0
     assert "stopping after" in proc.log_path.read_text()

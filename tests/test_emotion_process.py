@@ -13,6 +13,7 @@ import pytest
 from processes.emotion import EmotionService, sanitized
 from rig.emotion import Emotion, RollsModel, TDRLModel, Transition, create_model
 from rig.messages import AgentStep, EmotionState
+from tests.conftest import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -199,7 +200,7 @@ def test_earl_emotion_process_end_to_end(router, bus_factory):
     try:
         neutral = states.get(timeout=20)  # the cached neutral state, delivered to us as a late joiner
         assert (neutral.model, neutral.pleasure, neutral.step) == ("tdrl", 0.0, 0)
-        assert "emotion" in head.alive()
+        wait_for(lambda: "emotion" in head.alive(), 30, "the emotion process's token")
         agent = bus_factory("agent")
         probe_until_routed(agent, states)
         agent.publish("agent/step", agent_step(1, 1, 1, td_error=1.0))

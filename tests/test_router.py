@@ -54,7 +54,9 @@ def test_written_config_opens_a_working_router(tmp_path):
             Bus.connect(local, process="agent", user="rig", password="pw1", log_to_bus=False) as agent,
             Bus.connect(remote, process="analysis", user="analyst", password="pw2", log_to_bus=False) as analyst,
         ):
-            assert "agent" in analyst.alive()  # the analyst sees the rig's processes ...
+            # the analyst sees the rig's processes (alive() answers with the tokens it has seen so far, its
+            # own at once: the agent's reaches a new session a moment later) ...
+            wait_for(lambda: "agent" in analyst.alive(), 30, "the agent's token to reach the analyst")
             assert "analysis" not in agent.alive()  # ... but cannot announce itself to it
     finally:
         session.close()

@@ -192,7 +192,7 @@ def test_readonly_analyst_receives_but_cannot_put(secured):
     assert sorted(history.get(timeout=5).trial for _ in range(3)) == [1, 2, 3]
     # the analyst's liveliness token does not reach the rig: it cannot pose as a rig process
     assert "analysis" not in rig.alive()
-    assert {"agent", "router"} <= analyst.alive()
+    wait_for(lambda: {"agent", "router"} <= analyst.alive(), 30, "the rig's tokens to reach the analyst")
     # a user in neither list gets nothing at all (and, above, its puts reached nobody)
     assert stranger_got.empty()
 
