@@ -67,9 +67,8 @@ class EmotionService:
         # missed a burst refills it from here as it refills the steps (docs/recording.md)
         self.bus.publisher(STATE_KEY, history=max(1, self.cache))
         self.model.reset()
-        self.bus.publish(
-            STATE_KEY, Emotion().to_message(self.model_name, time=self.bus.clock.time())
-        )  # neutral until a step
+        # neutral until a step
+        self.bus.publish(STATE_KEY, Emotion().to_message(self.model_name, time=self.bus.clock.time()))
         self.bus.subscribe(STEP_KEY, self.on_step)
 
     def on_step(self, step: AgentStep) -> None:
