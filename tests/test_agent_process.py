@@ -184,11 +184,12 @@ def make_cfg(router, tmp_path, **agent):
     return build_config({"rig": {"connect": router, "session_dir": str(tmp_path / "sessions")}, "agent": agent_section})
 
 
-def face(expression: str, age: float = 0.0, found: bool = True) -> FaceExpression:
+def face(expression: str, age: float = 0.0, found: bool = True, now: float | None = None) -> FaceExpression:
+    """A reading of `expression` whose frame was captured `age` s before `now` (default: the machine's clock)."""
     intensities = {e: (1.0 if e == expression else 0.0) for e in messages.EXPRESSIONS}
     return FaceExpression(
         frame=1,
-        capture_time=time.time() - age,
+        capture_time=(time.time() if now is None else now) - age,
         latency_ms=5.0,
         face_found=found,
         intensities=intensities,

@@ -12,14 +12,13 @@ from firmware_protocol.emulator import EmulatedHead
 from firmware_protocol.urlhandler.protocol_earlhead import serve
 from processes.agent import AgentService
 from processes.head import HeadService
-from rig import messages
 from rig.clock import ManualClock
 from rig.head.pad import EMOTIONS, pad_to_pose
 from rig.loopback import LoopbackHub
-from rig.messages import EmotionState, FaceExpression, FeedbackCommand
+from rig.messages import FaceExpression, FeedbackCommand
 from tests.conftest import wait_for
-from tests.test_agent_process import LOOP, drain_until, make_cfg
-from tests.test_head import NO_ROUTER, head_config
+from tests.test_agent_process import LOOP, drain_until, face, make_cfg
+from tests.test_head import NO_ROUTER, emotion, head_config
 
 
 @pytest.fixture
@@ -66,15 +65,7 @@ PACE, LAG, GRACE, STALE = 0.5, 0.1, 0.3, 0.25
 
 def reading(clock: ManualClock, expression: str = "happy", found: bool = True) -> FaceExpression:
     """A reading whose frame was captured now, on the test's clock."""
-    intensities = {e: (1.0 if e == expression else 0.0) for e in messages.EXPRESSIONS}
-    return FaceExpression(
-        frame=1,
-        capture_time=clock.time(),
-        latency_ms=0.0,
-        face_found=found,
-        intensities=intensities,
-        dominant=expression,
-    )
+    return face(expression, found=found, now=clock.time())
 
 
 def start_paced_agent(hub, clock, tmp_path, *, camera_heard: bool = True):
@@ -237,11 +228,6 @@ def test_an_idle_agent_publishes_its_status_on_the_clocks_interval(hub, clock, t
     finally:
         agent.stop()
         serving.join(timeout=30)
-
-
-def emotion(name: str) -> EmotionState:
-    p, a, d = EMOTIONS[name]
-    return EmotionState(model="test", pleasure=p, arousal=a, dominance=d)
 
 
 def test_the_head_sends_at_most_one_command_per_period_of_the_clock(hub, clock):

@@ -81,12 +81,17 @@ def run_both(variant, setting, *, runs, slot, steps, dtype=torch.float64, trials
     humans, extras = inputs(steps, runs, hooks)
     if hooks:
         engine.beta_scale[slot], engine.lr_scale[slot] = 0.7, 1.3
-    engine_actions = []
-    for n in range(steps):
+    return reference, engine, ref_actions, step_torch(engine, humans, extras)[slot].tolist(), records
+
+
+def step_torch(engine: BatchedLearner, humans: np.ndarray, extras: np.ndarray) -> np.ndarray:
+    """Step `engine` once per row of the (steps, runs) inputs; its actions, (runs, steps)."""
+    actions = []
+    for n in range(len(humans)):
         pending = engine.act()
         engine.learn(torch.tensor(humans[n]), torch.tensor(extras[n]))
-        engine_actions.append(int(pending.action[slot]))
-    return reference, engine, ref_actions, engine_actions, records
+        actions.append(pending.action.tolist())
+    return np.array(actions).T
 
 
 def assert_same_weights(reference, engine, slot, atol, rtol=0.0):
@@ -247,13 +252,7 @@ def torch_channels() -> tuple[BatchedLearner, np.ndarray]:
     engine = BatchedLearner(MAZE, runs, trials=CHANNEL_RUN["trials"], cap=CHANNEL_RUN["cap"], dtype=torch.float64)
     for slot, (variant, channel) in enumerate(CHANNEL_CASES):
         engine.load_run(slot, 11, CHANNELS[channel], _variant(variant))
-    humans, extras = inputs(steps, runs, False, always_react=True)
-    actions = []
-    for n in range(steps):
-        pending = engine.act()
-        engine.learn(torch.tensor(humans[n]), torch.tensor(extras[n]))
-        actions.append(pending.action.tolist())
-    return engine, np.array(actions).T
+    return engine, step_torch(engine, *inputs(steps, runs, False, always_react=True))
 
 
 @pytest.mark.xdist_group("reference-channels")  # one worker: the engines compare with the same cached references
@@ -341,14 +340,19 @@ def run_cpu(variant, setting, *, runs, slot, steps, trials=200, cap=5000, precis
         log_actions=steps,
         precision=precision,
     )
-    engine_records, done = [], 0
-    for chunk in itertools.cycle((1, 37, 150)):
-        if done == steps:
-            break
-        chunk = min(chunk, steps - done)
-        engine_records += [r for r in engine.advance(chunk) if r.run == slot]
-        done += chunk
+    engine_records = [r for r in advance_unevenly(engine, steps) if r.run == slot]
     return reference, engine, ref_actions, engine.actions[slot].tolist(), records, engine_records
+
+
+def advance_unevenly(engine: CpuRunner, steps: int) -> list:
+    """Advance `engine` `steps` steps in chunks of 1, 37 and 150 in turn (a chunk's end must not matter);
+    the trial records, in order."""
+    records, done, chunks = [], 0, itertools.cycle((1, 37, 150))
+    while done < steps:
+        chunk = min(next(chunks), steps - done)
+        records += engine.advance(chunk)
+        done += chunk
+    return records
 
 
 def assert_same_records(engine_records, records):
@@ -423,14 +427,8 @@ def cpu_channels() -> tuple[CpuRunner, dict[int, list]]:
         MAZE, specs, trials=CHANNEL_RUN["trials"], cap=CHANNEL_RUN["cap"], humans=humans.T, threads=2, log_actions=steps
     )
     records: dict[int, list] = {slot: [] for slot in range(runs)}
-    done = 0
-    for chunk in itertools.cycle((1, 37, 150)):
-        if done == steps:
-            break
-        chunk = min(chunk, steps - done)
-        for r in engine.advance(chunk):
-            records[r.run].append(r)
-        done += chunk
+    for r in advance_unevenly(engine, steps):
+        records[r.run].append(r)
     return engine, records
 
 
